@@ -1,0 +1,54 @@
+"""mtnftc: adaptive fault-tolerant prescribed-performance control of switched nonlinear
+systems with multi-dimensional Taylor network approximators."""
+
+from .controller import Controller
+from .errors import ExpressionError, ScenarioError, SimulationError
+from .faults import ActuatorFaults, LockInPlace, LossOfEffectiveness
+from .funnel import Funnel
+from .plant import ExternalFault, Mode, Plant
+from .reference import Reference
+from .result import SimulationResult
+from .scenario import Scenario, SimulationOptions
+from .scenario_file import (
+    apply_overrides,
+    builtin_scenarios,
+    load_scenario,
+    scenario_from_dict,
+    scenario_to_dict,
+    scenario_to_toml,
+)
+from .simulate import simulate
+from .switching import PeriodicSwitching, RandomSwitching, ScheduledSwitching
+from .taylor import MTNBasis
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "ActuatorFaults",
+    "Controller",
+    "ExpressionError",
+    "ExternalFault",
+    "Funnel",
+    "LockInPlace",
+    "LossOfEffectiveness",
+    "MTNBasis",
+    "Mode",
+    "PeriodicSwitching",
+    "Plant",
+    "RandomSwitching",
+    "Reference",
+    "Scenario",
+    "ScenarioError",
+    "ScheduledSwitching",
+    "SimulationError",
+    "SimulationOptions",
+    "SimulationResult",
+    "__version__",
+    "apply_overrides",
+    "builtin_scenarios",
+    "load_scenario",
+    "scenario_from_dict",
+    "scenario_to_dict",
+    "scenario_to_toml",
+    "simulate",
+]

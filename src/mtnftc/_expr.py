@@ -1,0 +1,222 @@
+"""Safe parsing of model expressions into SymPy.
+
+User text such as ``"0.1*x1*sin(x1)"`` is parsed with :mod:`ast` and walked
+against an allow-list: numbers, declared names, ``+ - * / **``, unary signs and
+a fixed set of functions. Each node is turned into a SymPy object directly;
+nothing is ever passed to ``eval``, ``exec``, ``sympify`` or ``parse_expr``.
+The parser is bounded in text length, nesting depth, node count and exponent
+size, so no expression can hang it or exhaust memory.
+"""
+
+from __future__ import annotations
+
+import ast
+import math
+from collections.abc import Iterable, Mapping
+
+import sympy as sp
+
+from .errors import ExpressionError
+
+__all__ = ["FUNCTIONS", "MAX_DEPTH", "MAX_EXPONENT", "MAX_LENGTH", "parse_expression"]
+
+MAX_LENGTH = 2000
+MAX_DEPTH = 40
+MAX_NODES = 500
+MAX_EXPONENT = 64
+
+FUNCTIONS: Mapping[str, sp.Function] = {
+    "sin": sp.sin,
+    "cos": sp.cos,
+    "tan": sp.tan,
+    "exp": sp.exp,
+    "log": sp.log,
+    "sqrt": sp.sqrt,
+    "tanh": sp.tanh,
+    "sinh": sp.sinh,
+    "cosh": sp.cosh,
+    "atan": sp.atan,
+    "abs": sp.Abs,
+    "Abs": sp.Abs,
+}
+CONSTANTS: Mapping[str, sp.Expr] = {"pi": sp.pi, "E": sp.E}
+
+_BINARY = {
+    ast.Add: lambda a, b: a + b,
+    ast.Sub: lambda a, b: a - b,
+    ast.Mult: lambda a, b: a * b,
+    ast.Div: lambda a, b: a / b,
+}
+
+
+def _describe(node: ast.AST) -> str:
+    names = {
+        ast.Attribute: "attribute access",
+        ast.Subscript: "subscripts",
+        ast.Lambda: "lambdas",
+        ast.ListComp: "comprehensions",
+        ast.GeneratorExp: "comprehensions",
+        ast.SetComp: "comprehensions",
+        ast.DictComp: "comprehensions",
+        ast.Compare: "comparisons",
+        ast.BoolOp: "boolean operators",
+        ast.IfExp: "conditional expressions",
+        ast.Starred: "starred arguments",
+        ast.JoinedStr: "strings",
+        ast.NamedExpr: "assignment expressions",
+    }
+    for kind, text in names.items():
+        if isinstance(node, kind):
+            return text
+    if isinstance(node, ast.Constant):
+        return f"constants of type {type(node.value).__name__}"
+    if isinstance(node, ast.BinOp):
+        return f"the operator {type(node.op).__name__}"
+    return f"{type(node).__name__} syntax"
+
+
+class _Builder:
+    """Turn an allow-listed AST into a SymPy expression."""
+
+    def __init__(self, symbols: Mapping[str, sp.Symbol]):
+        self.symbols = symbols
+        self.nodes = 0
+
+    def build(self, node: ast.AST, depth: int = 0) -> sp.Expr:
+        self.nodes += 1
+        if self.nodes > MAX_NODES:
+            raise ExpressionError(f"expression has more than {MAX_NODES} parts")
+        if depth > MAX_DEPTH:
+            raise ExpressionError(f"expression is nested deeper than {MAX_DEPTH} levels")
+        if isinstance(node, ast.Constant):
+            return self._constant(node)
+        if isinstance(node, ast.Name):
+            return self._name(node.id)
+        if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.UAdd, ast.USub)):
+            operand = self.build(node.operand, depth + 1)
+            return -operand if isinstance(node.op, ast.USub) else operand
+        if isinstance(node, ast.BinOp) and isinstance(node.op, ast.Pow):
+            return self._power(node, depth)
+        if isinstance(node, ast.BinOp) and type(node.op) in _BINARY:
+            left = self.build(node.left, depth + 1)
+            right = self.build(node.right, depth + 1)
+            if isinstance(node.op, ast.Div) and right.is_zero:
+                raise ExpressionError("division by zero")
+            return _BINARY[type(node.op)](left, right)
+        if isinstance(node, ast.Call):
+            return self._call(node, depth)
+        raise ExpressionError(f"not allowed in an expression: {_describe(node)}")
+
+    def _constant(self, node: ast.Constant) -> sp.Expr:
+        value = node.value
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ExpressionError(f"not allowed in an expression: {_describe(node)}")
+        if isinstance(value, int):
+            if abs(value) > 10**15:
+                raise ExpressionError(f"integer literal {value} is too large")
+            return sp.Integer(value)
+        if not math.isfinite(value):
+            raise ExpressionError("non-finite number in expression")
+        return sp.Float(value)
+
+    def _name(self, name: str) -> sp.Expr:
+        if name in self.symbols:
+            return self.symbols[name]
+        if name in CONSTANTS:
+            return CONSTANTS[name]
+        allowed = ", ".join(sorted(self.symbols)) or "none"
+        raise ExpressionError(f"unknown name {name!r} (allowed names here: {allowed})")
+
+    def _power(self, node: ast.BinOp, depth: int) -> sp.Expr:
+        base = self.build(node.left, depth + 1)
+        exponent = self.build(node.right, depth + 1)
+        if not exponent.is_number:
+            raise ExpressionError("exponents must be numbers")
+        if abs(float(exponent)) > MAX_EXPONENT:
+            raise ExpressionError(f"exponent {exponent} exceeds the limit of {MAX_EXPONENT}")
+        if base.is_number and abs(complex(base)) > 1e15:
+            raise ExpressionError("power of a number too large")
+        if base.is_zero and float(exponent) < 0:
+            raise ExpressionError("division by zero")
+        return base**exponent
+
+    def _call(self, node: ast.Call, depth: int) -> sp.Expr:
+        if not isinstance(node.func, ast.Name):
+            raise ExpressionError(f"not allowed in an expression: calls through {_describe(node.func)}")
+        name = node.func.id
+        if name not in FUNCTIONS:
+            known = ", ".join(sorted(FUNCTIONS))
+            raise ExpressionError(f"unknown function {name!r} (allowed: {known})")
+        if node.keywords:
+            raise ExpressionError("keyword arguments are not allowed")
+        if len(node.args) != 1:
+            raise ExpressionError(f"{name}() takes exactly one argument")
+        arg = node.args[0]
+        if isinstance(arg, ast.Starred):
+            raise ExpressionError("starred arguments are not allowed")
+        return FUNCTIONS[name](self.build(arg, depth + 1))
+
+
+def symbols_for(names: Iterable[str]) -> dict[str, sp.Symbol]:
+    """Return real SymPy symbols for ``names`` (the ones mtnftc uses everywhere)."""
+    return {name: sp.Symbol(name, real=True) for name in names}
+
+
+def parse_expression(text: object, names: Iterable[str]) -> sp.Expr:
+    """Parse ``text`` into a SymPy expression over the allowed ``names``.
+
+    Parameters
+    ----------
+    text
+        The expression, a ``str`` (or a plain number).
+    names
+        The variable names allowed in it, for instance ``["x1", "x2"]``.
+
+    Returns
+    -------
+    sympy.Expr
+        The expression, built from real symbols named as in ``names``.
+
+    Raises
+    ------
+    ExpressionError
+        If the text is not a valid, allowed, finite expression.
+    """
+    symbols = symbols_for(names)
+    if isinstance(text, bool):
+        raise ExpressionError("expected an expression (a string or a number), got a boolean")
+    if isinstance(text, (int, float)):
+        text = repr(float(text)) if isinstance(text, float) else str(text)
+    if not isinstance(text, str):
+        raise ExpressionError(f"expected an expression string, got {type(text).__name__}")
+    if len(text) > MAX_LENGTH:
+        raise ExpressionError(f"expression longer than {MAX_LENGTH} characters")
+    if not text.strip():
+        raise ExpressionError("empty expression")
+    if "\x00" in text:
+        raise ExpressionError("expression contains a NUL character")
+    # A cheap bound before ast.parse, whose own recursion could otherwise blow up.
+    if text.count("(") > MAX_DEPTH * 4:
+        raise ExpressionError(f"expression is nested deeper than {MAX_DEPTH} levels")
+    try:
+        tree = ast.parse(text.strip(), mode="eval")
+    except (SyntaxError, ValueError, RecursionError, MemoryError) as exc:
+        msg = getattr(exc, "msg", None) or "invalid syntax"
+        raise ExpressionError(f"cannot parse {text.strip()!r}: {msg}") from None
+    builder = _Builder(symbols)
+    try:
+        expr = builder.build(tree.body)
+    except RecursionError:
+        raise ExpressionError(f"expression is nested deeper than {MAX_DEPTH} levels") from None
+    if expr.has(sp.zoo, sp.oo, -sp.oo, sp.nan):
+        raise ExpressionError("expression is not finite (division by zero?)")
+    if expr.has(sp.I):
+        raise ExpressionError("expression is not real")
+    for number in expr.atoms(sp.Number):
+        try:
+            too_large = abs(float(number)) > 1e300
+        except OverflowError:
+            too_large = True
+        if too_large:
+            raise ExpressionError("a number in the expression is too large")
+    return expr

@@ -1,0 +1,159 @@
+"""The closed loop as numbers: plant + faults + controller, segment by segment.
+
+The state of the closed loop is ``y = [x_1..x_n, betahat_1..betahat_n, betahat]``
+(n plant states and n + 1 adaptive scalars). Between two breakpoints (switching
+instants, actuator-fault times, the external-fault time) the right-hand side is
+smooth; a :class:`Segment` holds what is constant on one such open interval.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._codegen import broadcast_rows, numpy_function
+from .controller import ControlSignals, control_law
+from .faults import PhaseInputs
+from .plant import state_names
+from .scenario import Scenario
+
+__all__ = ["ClosedLoop", "Segment"]
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One open interval ``(start, end)`` on which the closed loop is smooth."""
+
+    start: float
+    end: float
+    mode: int  # 1-based
+    phase: int  # actuator-fault phase index
+    external: bool  # external fault switched on
+    h_prime: float  # the plant's h'_{n,k} (8)
+    locked_sum: float  # the plant's locked sum (8)
+    ctrl_h_prime: float  # what the controller uses
+    ctrl_locked_sum: float
+
+
+class ClosedLoop:
+    """Numerical closed loop of a :class:`~mtnftc.scenario.Scenario`."""
+
+    def __init__(self, scenario: Scenario):
+        self.scenario = scenario
+        sc = scenario
+        self.n, self.p = sc.n, sc.p
+        names = state_names(sc.n)
+        self._plant_fns = [numpy_function([*m.h, *m.l], names) for m in sc.plant.modes]
+        ext = sc.plant.external_fault
+        self._external_fn = numpy_function([ext.E], names) if ext is not None else None
+        self._hbar = [np.asarray(m.hbar) for m in sc.plant.modes]
+        self._rho = np.asarray(sc.actuators.rho)
+        self.phases: list[PhaseInputs] = sc.actuators.phases()
+        self._ref_orders = max(1, sc.controller.reference_orders() + 1)
+
+    @property
+    def dim(self) -> int:
+        """Dimension of the closed-loop state."""
+        return 2 * self.n + 1
+
+    def initial_state(self) -> np.ndarray:
+        """Return ``y(0)``."""
+        c = self.scenario.controller
+        return np.array([*self.scenario.plant.x0, *c.betahat0, c.betahat_F0], dtype=float)
+
+    def segments(self) -> list[Segment]:
+        """Return the smooth segments covering ``[0, t_final]``."""
+        sc = self.scenario
+        t_final = sc.simulation.t_final
+        edges = [0.0, *sc.breakpoints(), t_final]
+        ext = sc.plant.external_fault
+        healthy = self.phases[0]
+        out = []
+        for start, end in zip(edges[:-1], edges[1:], strict=True):
+            mode = int(sc.switching.mode_at(start, t_final))
+            q = sc.actuators.phase_index(start)
+            phase, hbar = self.phases[q], self._hbar[mode - 1]
+            known = phase if sc.controller.fault_aware else healthy
+            known_sum = known.locked_sum(hbar) if sc.controller.fault_aware else 0.0
+            out.append(
+                Segment(
+                    start, end, mode, q,
+                    ext is not None and start >= ext.time,
+                    phase.h_prime(hbar, self._rho), phase.locked_sum(hbar),
+                    known.h_prime(hbar, self._rho), known_sum,
+                )
+            )
+        return out
+
+    def reference(self, t) -> list[np.ndarray]:
+        """Return ``[y_d, y_d', ...]`` at ``t``, as many as the controller needs."""
+        ref = self.scenario.reference
+        return [ref.evaluate(t, k) for k in range(self._ref_orders)]
+
+    def control(self, t, y, seg: Segment) -> ControlSignals:
+        """Return the control signals at ``t`` for closed-loop states ``y`` (rows)."""
+        n, sc = self.n, self.scenario
+        return control_law(
+            sc.controller, sc.funnel, t, y[:n], y[n : 2 * n], y[2 * n],
+            self.reference(t), seg.ctrl_h_prime, seg.ctrl_locked_sum,
+        )
+
+    def actuator_outputs(self, v0, seg: Segment) -> tuple[np.ndarray, np.ndarray]:
+        """Return the commands ``u_j = rho_j v0`` (6) and the delivered ``v_j`` (5)."""
+        v0 = np.asarray(v0, dtype=float)
+        u = self._rho.reshape((-1,) + (1,) * v0.ndim) * v0
+        return u, self.phases[seg.phase].outputs(u)
+
+    def plant_terms(self, x, seg: Segment) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return ``h_{1..n-1,k}(x)``, ``l_{1..n,k}(x)`` and ``K E(x)`` for states ``x`` (rows)."""
+        n = self.n
+        values = broadcast_rows(self._plant_fns[seg.mode - 1](*x), np.asarray(x[0]))
+        external = np.zeros_like(np.asarray(x[0], dtype=float))
+        if seg.external and self._external_fn is not None:
+            external = external + self._external_fn(*x)[0]
+        return values[: n - 1], values[n - 1 :], external
+
+    def rhs(self, t: float, y: np.ndarray, seg: Segment) -> np.ndarray:
+        """Return ``dy/dt`` of the closed loop on segment ``seg``, (1), (48), (49)."""
+        n = self.n
+        x = y[:n]
+        sig = self.control(t, y, seg)
+        _, v = self.actuator_outputs(sig.v0, seg)
+        h, l_, external = self.plant_terms(x, seg)
+        dx = np.empty(n)
+        dx[: n - 1] = h * x[1:] + l_[: n - 1]
+        dx[n - 1] = self._hbar[seg.mode - 1] @ v + l_[n - 1] + external
+        return np.concatenate([dx, sig.betahat_dot, [sig.betahat_F_dot]])
+
+    def signals(self, t: np.ndarray, y: np.ndarray, seg: Segment) -> dict[str, np.ndarray]:
+        """Return every named signal along states ``y`` (shape ``(dim, len(t))``) on ``seg``."""
+        n, p, sc = self.n, self.p, self.scenario
+        sig = self.control(t, y, seg)
+        u, v = self.actuator_outputs(sig.v0, seg)
+        funnel = sc.funnel
+        out = {
+            "y": y[0],
+            "y_d": self.reference(t)[0],
+            "gamma": sig.gamma,
+            "funnel_lower": funnel.lower(t),
+            "funnel_upper": funnel.upper(t),
+            "sigma": np.full(t.shape, float(seg.mode)),
+        }
+        out.update({f"x{i + 1}": y[i] for i in range(n)})
+        out.update({f"u{j + 1}": u[j] for j in range(p)})
+        out.update({f"v{j + 1}": v[j] for j in range(p)})
+        out.update({"v0": sig.v0, "v_F": sig.v_F})
+        out.update({f"z{i + 1}": sig.z[i] for i in range(n)})
+        out.update({f"betahat_{i + 1}": y[n + i] for i in range(n)})
+        out["betahat"] = y[2 * n]
+        out.update(
+            {
+                "xi": funnel.xi(t),
+                "zeta": sig.zeta,
+                "eta": sig.eta,
+                "margin": funnel.margin(sig.gamma, t),
+                "phase": np.full(t.shape, float(seg.phase)),
+            }
+        )
+        return {k: np.broadcast_to(np.asarray(val, dtype=float), t.shape) for k, val in out.items()}

@@ -1,0 +1,2 @@
+"""Integration engines: each turns a :class:`~mtnftc.closed_loop.ClosedLoop` into a
+:class:`~mtnftc.engines._trajectory.Trajectory`."""

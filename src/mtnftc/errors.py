@@ -1,0 +1,50 @@
+"""Error types of mtnftc.
+
+Every problem with user input is a :class:`ScenarioError` whose text names the
+source (file or API), the key path and the reason, on one line.
+"""
+
+from __future__ import annotations
+
+__all__ = ["ExpressionError", "ScenarioError", "SimulationError"]
+
+
+class ScenarioError(ValueError):
+    """Invalid scenario input: a file, a value, a key or an expression.
+
+    Parameters
+    ----------
+    reason
+        What is wrong, in a short phrase.
+    key
+        The key path inside the scenario (``"funnel.xi_0"``), if known.
+    source
+        The file (or ``"<api>"``) the scenario came from, if known.
+    """
+
+    def __init__(self, reason: str, *, key: str | None = None, source: str | None = None):
+        self.reason = reason
+        self.key = key
+        self.source = source
+        super().__init__(self._text())
+
+    def _text(self) -> str:
+        parts = [p for p in (self.source, self.key) if p]
+        return ": ".join([*parts, self.reason])
+
+    def at(self, prefix: str) -> ScenarioError:
+        """Return a copy whose key path is prefixed by ``prefix``."""
+        key = f"{prefix}.{self.key}" if self.key else prefix
+        return type(self)(self.reason, key=key, source=self.source)
+
+    def in_source(self, source: str) -> ScenarioError:
+        """Return a copy that names ``source`` (unless it names one already)."""
+        return type(self)(self.reason, key=self.key, source=self.source or source)
+
+
+class ExpressionError(ScenarioError):
+    """An expression string that the safe parser refuses."""
+
+
+class SimulationError(RuntimeError):
+    """A simulation that could not be carried out (raised only when asked to)."""

@@ -1,0 +1,182 @@
+"""The switched strict-feedback plant class, (1).
+
+.. math::
+    \\dot x_i = h_{i,k}(\\bar x_i) x_{i+1} + l_{i,k}(\\bar x_i),\\quad i < n, \\qquad
+    \\dot x_n = \\sum_j \\bar h_{n_j,k} v_j + l_{n,k}(x) + K(t-T) E(x)
+
+Model functions are SymPy expressions; they are parsed from text by the safe
+parser of :mod:`mtnftc._expr` when given as strings.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import sympy as sp
+
+from . import _validate as v
+from ._expr import parse_expression, symbols_for
+from .errors import ScenarioError
+
+__all__ = ["ExternalFault", "Mode", "Plant", "state_names"]
+
+
+def state_names(n: int) -> list[str]:
+    """Return the state names ``x1..xn``."""
+    return [f"x{i}" for i in range(1, n + 1)]
+
+
+def as_expression(value: object, names: Sequence[str], key: str) -> sp.Expr:
+    """Return ``value`` (text, number or SymPy expression) as an expression over ``names``."""
+    if isinstance(value, sp.Basic):
+        expr = value
+        allowed = set(symbols_for(names).values())
+        extra = sorted(str(s) for s in expr.free_symbols if s not in allowed)
+        if extra:
+            raise ScenarioError(
+                f"depends on {', '.join(extra)}, allowed here: {', '.join(names)}", key=key
+            )
+        return expr
+    try:
+        return parse_expression(value, names)
+    except ScenarioError as exc:
+        raise exc.at(key) from None
+
+
+def _expressions(values: object, count: int, names_of, key: str) -> tuple[sp.Expr, ...]:
+    if isinstance(values, (str, bytes)) or not isinstance(values, Sequence):
+        raise ScenarioError("expected a list of expressions", key=key)
+    if len(values) != count:
+        raise ScenarioError(f"expected {count} expressions, got {len(values)}", key=key)
+    return tuple(as_expression(e, names_of(i), f"{key}[{i}]") for i, e in enumerate(values))
+
+
+@dataclass(frozen=True)
+class Mode:
+    """One subsystem k of the switched plant.
+
+    Parameters
+    ----------
+    h
+        ``h_{1,k} .. h_{n-1,k}``: ``h[i-1]`` may depend on ``x1..xi`` only.
+    l
+        ``l_{1,k} .. l_{n,k}``: ``l[i-1]`` may depend on ``x1..xi`` only, with ``l(0) = 0``.
+    hbar
+        The known input gains ``hbar_{n_1,k} .. hbar_{n_p,k}``.
+    """
+
+    h: tuple
+    l: tuple  # noqa: E741 - the paper's symbol
+    hbar: tuple
+
+    def __post_init__(self) -> None:
+        if isinstance(self.l, (str, bytes)) or not isinstance(self.l, Sequence):
+            raise ScenarioError("expected a list of n expressions", key="l")
+        n = len(self.l)
+        if n < 2:
+            raise ScenarioError(f"the plant needs n >= 2 states, got n = {n}", key="l")
+        names = state_names(n)
+        prefix = lambda i: names[: i + 1]  # noqa: E731 - strict-feedback structure
+        h = _expressions(self.h, n - 1, prefix, "h")
+        l_ = _expressions(self.l, n, prefix, "l")
+        hbar = v.vector(self.hbar, "hbar")
+        if not hbar:
+            raise ScenarioError("needs at least one actuator gain", key="hbar")
+        origin = dict.fromkeys(symbols_for(names).values(), 0)
+        for i, expr in enumerate(l_):
+            value = expr.subs(origin)
+            if value != 0:
+                raise ScenarioError(
+                    f"the plant class needs l_i(0) = 0, got {sp.sstr(value)}", key=f"l[{i}]"
+                )
+        object.__setattr__(self, "h", h)
+        object.__setattr__(self, "l", l_)
+        object.__setattr__(self, "hbar", hbar)
+
+    @property
+    def n(self) -> int:
+        """Number of states."""
+        return len(self.l)
+
+    @property
+    def p(self) -> int:
+        """Number of actuators."""
+        return len(self.hbar)
+
+
+@dataclass(frozen=True)
+class ExternalFault:
+    """The external fault ``K(t - T) E(x)`` entering the last state equation, (1)-(2).
+
+    Parameters
+    ----------
+    E
+        Expression over ``x1..xn``.
+    time
+        The onset ``T >= 0``.
+    """
+
+    E: object
+    time: float
+
+    def bind(self, n: int) -> ExternalFault:
+        """Return a copy whose ``E`` is an expression checked against ``n`` states."""
+        expr = as_expression(self.E, state_names(n), "E")
+        return ExternalFault(expr, v.nonnegative(self.time, "time"))
+
+
+@dataclass(frozen=True)
+class Plant:
+    """The switched plant: its modes, initial state and external fault.
+
+    Parameters
+    ----------
+    modes
+        The subsystems, ``modes[k-1]`` for mode ``k``; all with the same n and p.
+    x0
+        Initial state ``x(0)``.
+    external_fault
+        The external fault, or ``None``.
+    """
+
+    modes: tuple
+    x0: tuple
+    external_fault: ExternalFault | None = None
+
+    def __post_init__(self) -> None:
+        modes = tuple(self.modes)
+        if not modes:
+            raise ScenarioError("needs at least one mode", key="modes")
+        for k, mode in enumerate(modes):
+            if not isinstance(mode, Mode):
+                raise ScenarioError(f"expected a Mode, got {type(mode).__name__}", key=f"modes[{k}]")
+            if (mode.n, mode.p) != (modes[0].n, modes[0].p):
+                raise ScenarioError(
+                    f"has n = {mode.n}, p = {mode.p}; mode 1 has n = {modes[0].n}, "
+                    f"p = {modes[0].p}",
+                    key=f"modes[{k}]",
+                )
+        object.__setattr__(self, "modes", modes)
+        object.__setattr__(self, "x0", v.vector(self.x0, "x0", modes[0].n))
+        if self.external_fault is not None:
+            try:
+                bound = self.external_fault.bind(self.n)
+            except ScenarioError as exc:
+                raise exc.at("external_fault") from None
+            object.__setattr__(self, "external_fault", bound)
+
+    @property
+    def n(self) -> int:
+        """Number of states."""
+        return self.modes[0].n
+
+    @property
+    def p(self) -> int:
+        """Number of actuators."""
+        return self.modes[0].p
+
+    @property
+    def s(self) -> int:
+        """Number of modes."""
+        return len(self.modes)

@@ -1,0 +1,123 @@
+"""The result of one simulation: named series, integrator statistics, status, metrics."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+from .closed_loop import ClosedLoop
+from .engines._trajectory import Trajectory
+from .scenario import Scenario
+
+__all__ = ["SimulationResult"]
+
+
+class SimulationResult:
+    """A closed-loop run.
+
+    Series are sampled on the output grid plus both sides of every breakpoint
+    (so a time appears twice where a signal jumps). ``result["gamma"]`` returns
+    one series; :attr:`names` lists them in CSV order.
+
+    Attributes
+    ----------
+    t : numpy.ndarray
+        Output times.
+    status : str
+        ``completed``, ``funnel_violated``, ``diverged``, ``solver_failed`` or ``interrupted``.
+    message : str
+        Why the run ended.
+    metrics : dict
+        See :func:`mtnftc.metrics.compute_metrics`.
+    """
+
+    def __init__(self, scenario: Scenario, loop: ClosedLoop, traj: Trajectory):
+        self.scenario = scenario
+        self.status, self.message = traj.status, traj.message
+        self.event = traj.event
+        self.engine = traj.engine
+        self.n_steps, self.n_rejected, self.n_rhs = traj.n_steps, traj.n_rejected, traj.n_rhs
+        pieces = [loop.signals(pc.t, pc.y, pc.segment) for pc in traj.pieces if pc.t.size]
+        self.t = np.concatenate([pc.t for pc in traj.pieces if pc.t.size])
+        self._series = {k: np.concatenate([pc[k] for pc in pieces]) for k in pieces[0]}
+        self.t_end = float(self.t[-1])
+        self.step_t = np.asarray(traj.step_t)
+        self.step_margin = self._step_margins(scenario, traj)
+        from .metrics import compute_metrics
+
+        self.metrics = compute_metrics(self)
+
+    @staticmethod
+    def _step_margins(sc: Scenario, traj: Trajectory) -> np.ndarray:
+        if not traj.step_t:
+            return np.empty(0)
+        t = np.asarray(traj.step_t)
+        x1 = np.asarray([y[0] for y in traj.step_y])
+        with np.errstate(all="ignore"):
+            return sc.funnel.margin(x1 - sc.reference.evaluate(t), t)
+
+    @property
+    def names(self) -> list[str]:
+        """The series names, in CSV column order (``t`` excluded)."""
+        return list(self._series)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        if name == "t":
+            return self.t
+        try:
+            return self._series[name]
+        except KeyError:
+            raise KeyError(f"no series {name!r}; available: t, {', '.join(self.names)}") from None
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(["t", *self.names])
+
+    @property
+    def success(self) -> bool:
+        """True if the run reached t_final inside the funnel."""
+        return self.status == "completed"
+
+    def to_csv(self, path: str | Path) -> Path:
+        """Write every series as CSV (atomically) and return the path."""
+        from ._io import atomic_write_text
+
+        cols = ["t", *self.names]
+        data = np.column_stack([self[c] for c in cols])
+        lines = [",".join(cols)]
+        lines.extend(",".join(f"{x:.10g}" for x in row) for row in data)
+        return atomic_write_text(Path(path), "\n".join(lines) + "\n")
+
+    def metrics_json(self) -> str:
+        """Return the metrics as JSON text."""
+        return json.dumps(_jsonable(self.metrics), indent=2, allow_nan=True) + "\n"
+
+    def claims(self) -> list[tuple[str, bool, str]]:
+        """Return the paper's claims checked on this run (see :func:`mtnftc.metrics.claims`)."""
+        from .metrics import claims
+
+        return claims(self)
+
+    def plot(self, which: str | None = None, **kwargs):
+        """Plot the paper's figure set (see :func:`mtnftc.plotting.plot_result`)."""
+        from .plotting import plot_result
+
+        return plot_result(self, which=which, **kwargs)
+
+    def __repr__(self) -> str:
+        return (
+            f"SimulationResult({self.scenario.name!r}, status={self.status!r}, "
+            f"t_end={self.t_end:g}, n_steps={self.n_steps})"
+        )
+
+
+def _jsonable(value):
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    return value

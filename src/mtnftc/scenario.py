@@ -1,0 +1,221 @@
+"""A scenario: everything needed to simulate one closed loop.
+
+A :class:`Scenario` is built from its parts (in code) or loaded from a TOML file
+(:func:`mtnftc.load_scenario`). Building one checks every part and every
+cross-reference between the parts, so an invalid scenario cannot exist.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from . import _validate as v
+from .controller import Controller
+from .errors import ScenarioError
+from .faults import ActuatorFaults
+from .funnel import Funnel
+from .plant import Plant
+from .reference import Reference
+from .switching import AbstractSwitching, RandomSwitching
+
+__all__ = ["METHODS", "Scenario", "SimulationOptions"]
+
+METHODS = ("RK45", "DOP853", "RK23", "Radau", "BDF", "LSODA")
+
+
+@dataclass(frozen=True)
+class SimulationOptions:
+    """How to integrate.
+
+    Parameters
+    ----------
+    t_final
+        Horizon in seconds (``> 0``).
+    rtol, atol
+        Integrator tolerances.
+    method
+        SciPy method of the reference engine.
+    output_dt
+        Spacing of the output grid (integrator steps are kept too).
+    max_step
+        Largest step the integrator may take (``inf``: no limit).
+    max_steps
+        Accepted steps after which the run stops as ``solver_failed``.
+    divergence_bound
+        ``|state|`` beyond which the run stops as ``diverged``.
+    settle_time
+        Time after which the steady-state metrics are taken (default ``5 / a``, when
+        the funnel has shrunk to within 1 % of ``xi_inf``).
+    """
+
+    t_final: float = 50.0
+    rtol: float = 1e-6
+    atol: float = 1e-9
+    method: str = "RK45"
+    output_dt: float = 0.01
+    max_step: float = float("inf")
+    max_steps: int = 5_000_000
+    divergence_bound: float = 1e8
+    settle_time: float | None = None
+
+    def __post_init__(self) -> None:
+        set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
+        set_("t_final", v.positive(self.t_final, "t_final"))
+        for name in ("rtol", "atol"):
+            value = v.positive(getattr(self, name), name)
+            if value >= 1:
+                raise ScenarioError(f"must be < 1, got {value:g}", key=name)
+            set_(name, value)
+        if self.rtol < 1e-13:
+            raise ScenarioError(f"must be >= 1e-13, got {self.rtol:g}", key="rtol")
+        if self.method not in METHODS:
+            raise ScenarioError(
+                f"must be one of {', '.join(METHODS)}, got {self.method!r}", key="method"
+            )
+        set_("output_dt", v.positive(self.output_dt, "output_dt"))
+        if self.t_final / self.output_dt > 10_000_000:
+            raise ScenarioError("more than 10^7 output points", key="output_dt")
+        if self.max_step != float("inf"):
+            set_("max_step", v.positive(self.max_step, "max_step"))
+        set_("max_steps", v.integer(self.max_steps, "max_steps", low=1))
+        set_("divergence_bound", v.positive(self.divergence_bound, "divergence_bound"))
+        if self.settle_time is not None:
+            set_("settle_time", v.nonnegative(self.settle_time, "settle_time"))
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One closed loop: plant, actuators and faults, reference, funnel, controller, switching.
+
+    Parameters
+    ----------
+    name
+        A short name.
+    plant, actuators, reference, funnel, controller, switching
+        The parts.
+    simulation
+        Integration settings.
+    description
+        Free text.
+    """
+
+    name: str
+    plant: Plant
+    actuators: ActuatorFaults
+    reference: Reference
+    funnel: Funnel
+    controller: Controller
+    switching: AbstractSwitching
+    simulation: SimulationOptions = field(default_factory=SimulationOptions)
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        kinds = {
+            "plant": Plant,
+            "actuators": ActuatorFaults,
+            "reference": Reference,
+            "funnel": Funnel,
+            "controller": Controller,
+            "switching": AbstractSwitching,
+            "simulation": SimulationOptions,
+        }
+        for key, kind in kinds.items():
+            if not isinstance(getattr(self, key), kind):
+                got = type(getattr(self, key)).__name__
+                raise ScenarioError(f"expected a {kind.__name__}, got {got}", key=key)
+        self._check_dimensions()
+        self._check_faults()
+        self._check_initial_error()
+
+    def _check_dimensions(self) -> None:
+        n, p, s = self.plant.n, self.plant.p, self.plant.s
+        if self.actuators.p != p:
+            raise ScenarioError(
+                f"has {self.actuators.p} actuators, the plant's modes have {p} gains",
+                key="actuators.rho",
+            )
+        if self.controller.n != n:
+            raise ScenarioError(f"expected {n} gains, got {self.controller.n}", key="controller.mu")
+        for mode in sorted(self.switching.modes_used()):
+            if mode > s:
+                raise ScenarioError(f"names mode {mode}, the plant has {s}", key="switching")
+        if isinstance(self.switching, RandomSwitching) and self.switching.s != s:
+            raise ScenarioError(f"s = {self.switching.s}, the plant has {s} modes", key="switching")
+
+    def _check_faults(self) -> None:
+        for q, phase in enumerate(self.actuators.phases()):
+            if phase.locked.all():
+                raise ScenarioError(
+                    f"every actuator is locked from t = {phase.start:g}: the plant is not "
+                    "controllable",
+                    key="actuators.faults",
+                )
+            for k, mode in enumerate(self.plant.modes, start=1):
+                hp = phase.h_prime(mode.hbar, self.actuators.rho)
+                if hp <= 0:
+                    raise ScenarioError(
+                        f"h'_(n,{k}) = {hp:g} <= 0 in fault phase {q} (from t = {phase.start:g}):"
+                        " the input cannot act on the plant",
+                        key="actuators.faults" if q else f"plant.modes[{k - 1}].hbar",
+                    )
+
+    def _check_initial_error(self) -> None:
+        gamma0 = self.plant.x0[0] - float(self.reference.evaluate(0.0))
+        if not np.isfinite(gamma0):
+            raise ScenarioError("y_d(0) is not finite", key="reference.y_d")
+        lo, hi = float(self.funnel.lower(0.0)), float(self.funnel.upper(0.0))
+        if not lo < gamma0 < hi:
+            raise ScenarioError(
+                f"initial tracking error x1(0) - y_d(0) = {gamma0:g} is outside the funnel "
+                f"({lo:g}, {hi:g})",
+                key="plant.x0[0]",
+            )
+
+    @property
+    def n(self) -> int:
+        """Number of states."""
+        return self.plant.n
+
+    @property
+    def p(self) -> int:
+        """Number of actuators."""
+        return self.plant.p
+
+    @property
+    def s(self) -> int:
+        """Number of modes."""
+        return self.plant.s
+
+    def breakpoints(self) -> list[float]:
+        """Return the instants at which the right-hand side jumps, inside ``(0, t_final)``."""
+        t_final = self.simulation.t_final
+        times = {t for t, _ in self.switching.segments(t_final)}
+        times.update(self.actuators.times)
+        if self.plant.external_fault is not None:
+            times.add(self.plant.external_fault.time)
+        return sorted(t for t in times if 0.0 < t < t_final)
+
+    def derived(self) -> list[dict]:
+        """Return h'_{n,k} and the locked sum for every mode and fault phase (8).
+
+        Each row: ``phase``, ``start``, ``mode``, ``h_prime``, ``locked_sum``.
+        """
+        rows = []
+        for q, phase in enumerate(self.actuators.phases()):
+            for k, mode in enumerate(self.plant.modes, start=1):
+                rows.append(
+                    {
+                        "phase": q,
+                        "start": phase.start,
+                        "mode": k,
+                        "h_prime": phase.h_prime(mode.hbar, self.actuators.rho),
+                        "locked_sum": phase.locked_sum(mode.hbar),
+                    }
+                )
+        return rows
+
+    def with_options(self, **changes) -> Scenario:
+        """Return a copy with some :class:`SimulationOptions` changed."""
+        return replace(self, simulation=replace(self.simulation, **changes))

@@ -1,0 +1,432 @@
+"""Scenario files (TOML): loading, overrides, and writing back.
+
+The schema is documented in ``docs/scenario-files.md``. Every key is checked:
+unknown keys, wrong types and invalid values raise one :class:`ScenarioError`
+naming the file, the key path and the reason.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from collections.abc import Iterable, Mapping
+from importlib import resources
+from pathlib import Path
+
+import sympy as sp
+
+from .controller import Controller
+from .errors import ScenarioError
+from .faults import ActuatorFaults, LockInPlace, LossOfEffectiveness
+from .funnel import Funnel
+from .plant import ExternalFault, Mode, Plant
+from .reference import Reference
+from .scenario import Scenario, SimulationOptions
+from .switching import PeriodicSwitching, RandomSwitching, ScheduledSwitching
+from .taylor import MTNBasis
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+__all__ = [
+    "apply_overrides",
+    "builtin_scenarios",
+    "load_scenario",
+    "scenario_from_dict",
+    "scenario_to_dict",
+    "scenario_to_toml",
+]
+
+MAX_FILE_BYTES = 1_000_000
+_REQUIRED = object()
+
+
+class _Table:
+    """A TOML table being read: tracks the keys asked for, to reject the others."""
+
+    def __init__(self, data: object, path: str):
+        if not isinstance(data, Mapping):
+            raise ScenarioError(f"expected a table, got {type(data).__name__}", key=path or None)
+        self.data, self.path, self.asked = data, path, []
+
+    def key(self, name: str) -> str:
+        return f"{self.path}.{name}" if self.path else name
+
+    def get(self, name: str, default=_REQUIRED):
+        self.asked.append(name)
+        if name in self.data:
+            return self.data[name]
+        if default is _REQUIRED:
+            raise ScenarioError("missing required key", key=self.key(name))
+        return default
+
+    def table(self, name: str, required: bool = True) -> _Table | None:
+        value = self.get(name, _REQUIRED if required else None)
+        return None if value is None else _Table(value, self.key(name))
+
+    def tables(self, name: str, required: bool = True) -> list[_Table]:
+        value = self.get(name, _REQUIRED if required else [])
+        if not isinstance(value, list):
+            raise ScenarioError("expected an array of tables", key=self.key(name))
+        return [_Table(item, f"{self.key(name)}[{i}]") for i, item in enumerate(value)]
+
+    def string(self, name: str, default=_REQUIRED) -> str:
+        value = self.get(name, default)
+        if not isinstance(value, str):
+            raise ScenarioError(f"expected a string, got {type(value).__name__}", key=self.key(name))
+        return value
+
+    def done(self) -> None:
+        unknown = [k for k in self.data if k not in self.asked]
+        if unknown:
+            allowed = ", ".join(dict.fromkeys(self.asked))
+            raise ScenarioError(f"unknown key {unknown[0]!r} (allowed: {allowed})", key=self.path or None)
+
+    def build(self, factory, **kwargs):
+        """Call ``factory(**kwargs)``, prefixing any error with this table's path."""
+        try:
+            return factory(**kwargs)
+        except ScenarioError as exc:
+            raise (exc.at(self.path) if self.path else exc) from None
+
+
+def _plant(root: _Table) -> Plant:
+    tab = root.table("plant")
+    modes = []
+    for mt in tab.tables("modes"):
+        mode = mt.build(Mode, h=mt.get("h", []), l=mt.get("l"), hbar=mt.get("hbar"))
+        mt.done()
+        modes.append(mode)
+    ext = None
+    et = tab.table("external_fault", required=False)
+    if et is not None:
+        ext = ExternalFault(et.get("E"), et.get("time"))
+        et.done()
+    plant = tab.build(Plant, modes=modes, x0=tab.get("x0"), external_fault=ext)
+    tab.done()
+    return plant
+
+
+def _actuators(root: _Table, p: int) -> ActuatorFaults:
+    tab = root.table("actuators", required=False) or _Table({}, "actuators")
+    faults = []
+    for ft in tab.tables("faults", required=False):
+        kind = ft.string("kind")
+        common = {"actuator": ft.get("actuator"), "time": ft.get("time")}
+        if kind == "loss_of_effectiveness":
+            faults.append(ft.build(LossOfEffectiveness, w=ft.get("w"), **common))
+        elif kind == "lock_in_place":
+            faults.append(ft.build(LockInPlace, value=ft.get("value"), **common))
+        else:
+            raise ScenarioError(
+                f"must be loss_of_effectiveness or lock_in_place, got {kind!r}", key=ft.key("kind")
+            )
+        ft.done()
+    out = tab.build(ActuatorFaults, rho=tab.get("rho", [1.0] * p), faults=faults)
+    tab.done()
+    return out
+
+
+def _controller(root: _Table) -> Controller:
+    tab = root.table("controller")
+    mt = tab.table("mtn", required=False) or _Table({}, "controller.mtn")
+    basis = mt.build(MTNBasis, kind=mt.string("basis", "pure"), order=mt.get("order", 2))
+    inputs = mt.string("inputs", "errors")
+    mt.done()
+    names = ("q_m", "mu", "c", "Lambda", "c_F", "Lambda_F", "fault_aware", "betahat0", "betahat_F0")
+    defaults = {"c": 1.0, "Lambda": 1.0, "c_F": 1.0, "Lambda_F": 1.0, "fault_aware": True,
+                "betahat0": 0.0, "betahat_F0": 0.0}
+    kwargs = {k: tab.get(k, defaults.get(k, _REQUIRED)) for k in names}
+    out = tab.build(Controller, basis=basis, inputs=inputs, **kwargs)
+    tab.done()
+    return out
+
+
+def _switching(root: _Table, s: int):
+    tab = root.table("switching")
+    kind = tab.string("kind")
+    if kind == "periodic":
+        seq = tab.get("sequence", list(range(1, s + 1)))
+        out = tab.build(PeriodicSwitching, dwell=tab.get("dwell"), sequence=seq)
+    elif kind == "schedule":
+        out = tab.build(ScheduledSwitching, times=tab.get("times"), modes=tab.get("modes"))
+    elif kind == "random":
+        out = tab.build(
+            RandomSwitching, min_dwell=tab.get("min_dwell"), max_dwell=tab.get("max_dwell"),
+            seed=tab.get("seed"), s=s, initial_mode=tab.get("initial_mode", 1),
+        )
+    else:
+        raise ScenarioError(
+            f"must be periodic, schedule or random, got {kind!r}", key=tab.key("kind")
+        )
+    tab.done()
+    return out
+
+
+def _simple(root: _Table, name: str, factory, fields: Iterable[str], required: bool):
+    tab = root.table(name, required=required) or _Table({}, name)
+    kwargs = {k: tab.data[k] for k in fields if k in tab.data}
+    tab.asked.extend(fields)
+    tab.done()
+    if required:
+        for k in fields:
+            if k not in kwargs:
+                raise ScenarioError("missing required key", key=tab.key(k))
+    return tab.build(factory, **kwargs)
+
+
+def scenario_from_dict(data: Mapping, source: str = "<api>") -> Scenario:
+    """Build a :class:`Scenario` from the parsed content of a scenario file.
+
+    Raises
+    ------
+    ScenarioError
+        Naming ``source``, the key path and the reason.
+    """
+    try:
+        root = _Table(data, "")
+        plant = _plant(root)
+        actuators = _actuators(root, plant.p)
+        ref_tab = root.table("reference")
+        reference = ref_tab.build(Reference, y_d=ref_tab.get("y_d"))
+        ref_tab.done()
+        funnel = _simple(root, "funnel", Funnel, ("xi_0", "xi_inf", "a", "s_min", "s_max"), True)
+        controller = _controller(root)
+        switching = _switching(root, plant.s)
+        sim_fields = tuple(SimulationOptions.__dataclass_fields__)
+        simulation = _simple(root, "simulation", SimulationOptions, sim_fields, False)
+        name = root.string("name", "scenario")
+        description = root.string("description", "")
+        root.done()
+        return Scenario(
+            name, plant, actuators, reference, funnel, controller, switching, simulation,
+            description,
+        )
+    except ScenarioError as exc:
+        raise exc.in_source(source) from None
+
+
+def builtin_scenarios() -> dict[str, Path]:
+    """Return the built-in scenario names and their files."""
+    folder = resources.files("mtnftc") / "scenarios"
+    return {Path(p.name).stem: Path(str(p)) for p in folder.iterdir() if p.name.endswith(".toml")}
+
+
+def read_scenario_dict(name_or_path: str | Path) -> tuple[dict, str]:
+    """Read a scenario file (or a built-in name) into a dict; return it with its source."""
+    builtins = builtin_scenarios()
+    if isinstance(name_or_path, str) and name_or_path in builtins:
+        path = builtins[name_or_path]
+    else:
+        path = Path(name_or_path)
+    source = str(path)
+    if not path.exists():
+        known = ", ".join(sorted(builtins))
+        raise ScenarioError(f"no such file or built-in scenario (built-in: {known})", source=source)
+    if not path.is_file():
+        raise ScenarioError("not a regular file", source=source)
+    raw = path.read_bytes()[: MAX_FILE_BYTES + 1]
+    if len(raw) > MAX_FILE_BYTES:
+        raise ScenarioError(f"file larger than {MAX_FILE_BYTES} bytes", source=source)
+    if not raw.strip():
+        raise ScenarioError("file is empty", source=source)
+    if b"\x00" in raw:
+        raise ScenarioError("binary file (contains NUL bytes), expected TOML text", source=source)
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"not UTF-8 text (byte {exc.start})", source=source) from None
+    try:
+        return tomllib.loads(text), source
+    except tomllib.TOMLDecodeError as exc:
+        reason = str(exc).splitlines()[0]
+        raise ScenarioError(f"invalid TOML: {reason}", source=source) from None
+
+
+def _parse_value(text: str):
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text  # a bare string, such as an expression
+
+
+def _split_key(key: str) -> list:
+    parts: list = []
+    for piece in key.split("."):
+        name, *indices = piece.split("[")
+        if not name and not parts:
+            raise ValueError
+        if name:
+            parts.append(name)
+        for idx in indices:
+            if not idx.endswith("]") or not idx[:-1].isdigit():
+                raise ValueError
+            parts.append(int(idx[:-1]))
+    return parts
+
+
+def apply_overrides(data: dict, overrides: Iterable[str], source: str = "--set") -> dict:
+    """Return a copy of ``data`` with ``KEY=VALUE`` overrides applied.
+
+    ``KEY`` is a dotted path with ``[i]`` indices (``controller.mu``,
+    ``actuators.faults[0].time``); ``VALUE`` is a TOML value, or else a string.
+    """
+    data = json.loads(json.dumps(data))  # deep copy of plain TOML data
+    for item in overrides:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise ScenarioError(f"expected KEY=VALUE, got {item!r}", source=source)
+        try:
+            parts = _split_key(key)
+        except ValueError:
+            raise ScenarioError("not a valid key path", key=key, source=source) from None
+        node = data
+        for depth, part in enumerate(parts[:-1]):
+            nxt = parts[depth + 1]
+            if isinstance(part, int):
+                if not isinstance(node, list) or part >= len(node):
+                    raise ScenarioError("index out of range", key=key, source=source)
+                node = node[part]
+            else:
+                if not isinstance(node, dict):
+                    raise ScenarioError("not a table", key=key, source=source)
+                node = node.setdefault(part, [] if isinstance(nxt, int) else {})
+        last = parts[-1]
+        value = _parse_value(text.strip())
+        if isinstance(last, int):
+            if not isinstance(node, list) or last > len(node):
+                raise ScenarioError("index out of range", key=key, source=source)
+            node[last:last + 1] = [value]
+        elif isinstance(node, dict):
+            node[last] = value
+        else:
+            raise ScenarioError("not a table", key=key, source=source)
+    return data
+
+
+def load_scenario(name_or_path: str | Path, overrides: Iterable[str] = ()) -> Scenario:
+    """Load a scenario from a built-in name (``"paper-example-1"``) or a TOML file.
+
+    Parameters
+    ----------
+    name_or_path
+        A name listed by :func:`builtin_scenarios`, or a path.
+    overrides
+        ``"KEY=VALUE"`` strings applied before validation (as ``mtnftc run --set``).
+
+    Raises
+    ------
+    ScenarioError
+        With a one-line message naming the file, the key path and the reason.
+    """
+    data, source = read_scenario_dict(name_or_path)
+    overrides = list(overrides)
+    if overrides:
+        data = apply_overrides(data, overrides)
+        source = f"{source} (with --set)"
+    return scenario_from_dict(data, source)
+
+
+# -- writing back ---------------------------------------------------------------------------
+
+
+def _expr_text(expr: sp.Expr) -> str:
+    return sp.sstr(expr, full_prec=False)
+
+
+def scenario_to_dict(sc: Scenario) -> dict:
+    """Return the scenario as the dict a scenario file holds (inverse of ``scenario_from_dict``)."""
+    plant: dict = {
+        "x0": list(sc.plant.x0),
+        "modes": [
+            {"h": [_expr_text(e) for e in m.h], "l": [_expr_text(e) for e in m.l],
+             "hbar": list(m.hbar)}
+            for m in sc.plant.modes
+        ],
+    }
+    if sc.plant.external_fault is not None:
+        ext = sc.plant.external_fault
+        plant["external_fault"] = {"E": _expr_text(ext.E), "time": ext.time}
+    faults = []
+    for f in sc.actuators.faults:
+        if isinstance(f, LockInPlace):
+            faults.append({"actuator": f.actuator, "kind": "lock_in_place", "time": f.time,
+                           "value": f.value})
+        else:
+            faults.append({"actuator": f.actuator, "kind": "loss_of_effectiveness",
+                           "time": f.time, "w": f.w})
+    c = sc.controller
+    sw = sc.switching
+    if isinstance(sw, PeriodicSwitching):
+        switching = {"kind": "periodic", "dwell": sw.dwell, "sequence": list(sw.sequence)}
+    elif isinstance(sw, ScheduledSwitching):
+        switching = {"kind": "schedule", "times": list(sw.times), "modes": list(sw.modes)}
+    else:
+        switching = {"kind": "random", "min_dwell": sw.min_dwell, "max_dwell": sw.max_dwell,
+                     "seed": sw.seed, "initial_mode": sw.initial_mode}
+    sim = {k: getattr(sc.simulation, k) for k in SimulationOptions.__dataclass_fields__}
+    sim = {k: val for k, val in sim.items() if val is not None}
+    return {
+        "name": sc.name,
+        "description": sc.description,
+        "plant": plant,
+        "actuators": {"rho": list(sc.actuators.rho), "faults": faults},
+        "reference": {"y_d": _expr_text(sc.reference.y_d)},
+        "funnel": {k: getattr(sc.funnel, k) for k in ("xi_0", "xi_inf", "a", "s_min", "s_max")},
+        "controller": {
+            "q_m": c.q_m, "mu": list(c.mu), "c": list(c.c), "Lambda": list(c.Lambda),
+            "c_F": c.c_F, "Lambda_F": c.Lambda_F, "fault_aware": c.fault_aware,
+            "betahat0": list(c.betahat0), "betahat_F0": c.betahat_F0,
+            "mtn": {"basis": c.basis.kind, "order": c.basis.order, "inputs": c.inputs},
+        },
+        "switching": switching,
+        "simulation": sim,
+    }
+
+
+def _toml_value(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        if math.isinf(value):
+            return "inf" if value > 0 else "-inf"
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, list):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise TypeError(f"cannot write {type(value).__name__} to TOML")
+
+
+def _toml_table(data: Mapping, prefix: str, lines: list[str]) -> None:
+    scalars = {k: v for k, v in data.items() if not isinstance(v, dict) and not _is_tables(v)}
+    for k, v in scalars.items():
+        lines.append(f"{k} = {_toml_value(v)}")
+    for k, v in data.items():
+        name = f"{prefix}.{k}" if prefix else k
+        if isinstance(v, dict):
+            lines.extend(["", f"[{name}]"])
+            _toml_table(v, name, lines)
+        elif _is_tables(v):
+            for item in v:
+                lines.extend(["", f"[[{name}]]"])
+                _toml_table(item, name, lines)
+
+
+def _is_tables(value) -> bool:
+    return isinstance(value, list) and bool(value) and all(isinstance(v, dict) for v in value)
+
+
+def scenario_to_toml(sc: Scenario) -> str:
+    """Return the scenario as TOML text that :func:`load_scenario` reads back."""
+    lines: list[str] = []
+    _toml_table(scenario_to_dict(sc), "", lines)
+    return "\n".join(lines).strip() + "\n"
