@@ -1,5 +1,9 @@
-"""mtnftc: adaptive fault-tolerant prescribed-performance control of switched nonlinear
-systems with multi-dimensional Taylor network approximators."""
+"""Adaptive fault-tolerant prescribed-performance control of switched nonlinear systems.
+
+mtnftc implements the multi-dimensional Taylor network (MTN) controller of He, Zhu,
+Lu and Han for any switched strict-feedback system of the paper's class, simulates
+it in closed loop and checks the paper's claims on every run.
+"""
 
 from .controller import Controller
 from .errors import ExpressionError, ScenarioError, SimulationError

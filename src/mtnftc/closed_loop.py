@@ -8,6 +8,7 @@ smooth; a :class:`Segment` holds what is constant on one such open interval.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -70,7 +71,7 @@ class ClosedLoop:
         ext = sc.plant.external_fault
         healthy = self.phases[0]
         out = []
-        for start, end in zip(edges[:-1], edges[1:], strict=True):
+        for start, end in itertools.pairwise(edges):
             mode = int(sc.switching.mode_at(start, t_final))
             q = sc.actuators.phase_index(start)
             phase, hbar = self.phases[q], self._hbar[mode - 1]
@@ -108,7 +109,12 @@ class ClosedLoop:
     def plant_terms(self, x, seg: Segment) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return ``h_{1..n-1,k}(x)``, ``l_{1..n,k}(x)`` and ``K E(x)`` for states ``x`` (rows)."""
         n = self.n
-        values = broadcast_rows(self._plant_fns[seg.mode - 1](*x), np.asarray(x[0]))
+        raw = self._plant_fns[seg.mode - 1](*x)
+        if np.ndim(x[0]) == 0:  # one state: the integrator's hot path
+            values = np.array(raw, dtype=float)
+            external = self._external_fn(*x)[0] if seg.external and self._external_fn else 0.0
+            return values[: n - 1], values[n - 1 :], float(external)
+        values = broadcast_rows(raw, np.asarray(x[0]))
         external = np.zeros_like(np.asarray(x[0], dtype=float))
         if seg.external and self._external_fn is not None:
             external = external + self._external_fn(*x)[0]
@@ -156,4 +162,5 @@ class ClosedLoop:
                 "phase": np.full(t.shape, float(seg.phase)),
             }
         )
-        return {k: np.broadcast_to(np.asarray(val, dtype=float), t.shape) for k, val in out.items()}
+        shape = t.shape
+        return {k: np.broadcast_to(np.asarray(x, dtype=float), shape) for k, x in out.items()}

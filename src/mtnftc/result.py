@@ -91,8 +91,8 @@ class SimulationResult:
         return atomic_write_text(Path(path), "\n".join(lines) + "\n")
 
     def metrics_json(self) -> str:
-        """Return the metrics as JSON text."""
-        return json.dumps(_jsonable(self.metrics), indent=2, allow_nan=True) + "\n"
+        """Return the metrics as JSON text (non-finite numbers become ``null``)."""
+        return json.dumps(_jsonable(self.metrics), indent=2, allow_nan=False) + "\n"
 
     def claims(self) -> list[tuple[str, bool, str]]:
         """Return the paper's claims checked on this run (see :func:`mtnftc.metrics.claims`)."""
@@ -119,5 +119,7 @@ def _jsonable(value):
     if isinstance(value, (list, tuple)):
         return [_jsonable(v) for v in value]
     if isinstance(value, (np.floating, np.integer)):
-        return value.item()
+        value = value.item()
+    if isinstance(value, float) and not np.isfinite(value):
+        return None  # JSON has no NaN or infinity
     return value

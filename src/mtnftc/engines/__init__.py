@@ -1,2 +1,5 @@
-"""Integration engines: each turns a :class:`~mtnftc.closed_loop.ClosedLoop` into a
-:class:`~mtnftc.engines._trajectory.Trajectory`."""
+"""Integration engines.
+
+Each turns a :class:`~mtnftc.closed_loop.ClosedLoop` into a
+:class:`~mtnftc.engines._trajectory.Trajectory`.
+"""

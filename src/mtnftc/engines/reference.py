@@ -63,7 +63,7 @@ class _SegmentRun:
         return out_y[-1] if ok else None
 
     def _steps(self, solver, inner, out_t, out_y) -> bool:
-        traj, opts = self.traj, self.opts
+        traj = self.traj
         while solver.status == "running":
             t_old = solver.t
             with np.errstate(all="ignore"):
