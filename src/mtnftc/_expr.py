@@ -11,11 +11,13 @@ size, so no expression can hang it or exhaust memory.
 from __future__ import annotations
 
 import ast
+import cmath
 import math
 from collections.abc import Iterable, Mapping
 
 import sympy as sp
 
+from ._validate import one_line
 from .errors import ExpressionError
 
 __all__ = ["FUNCTIONS", "MAX_DEPTH", "MAX_EXPONENT", "MAX_LENGTH", "parse_expression"]
@@ -142,7 +144,8 @@ class _Builder:
 
     def _call(self, node: ast.Call, depth: int) -> sp.Expr:
         if not isinstance(node.func, ast.Name):
-            raise ExpressionError(f"not allowed in an expression: calls through {_describe(node.func)}")
+            what = _describe(node.func)
+            raise ExpressionError(f"not allowed in an expression: calls through {what}")
         name = node.func.id
         if name not in FUNCTIONS:
             known = ", ".join(sorted(FUNCTIONS))
@@ -155,6 +158,64 @@ class _Builder:
         if isinstance(arg, ast.Starred):
             raise ExpressionError("starred arguments are not allowed")
         return FUNCTIONS[name](self.build(arg, depth + 1))
+
+
+_NUMERIC = {
+    sp.sin: cmath.sin,
+    sp.cos: cmath.cos,
+    sp.tan: cmath.tan,
+    sp.exp: cmath.exp,
+    sp.log: cmath.log,
+    sp.tanh: cmath.tanh,
+    sp.sinh: cmath.sinh,
+    sp.cosh: cmath.cosh,
+    sp.atan: cmath.atan,
+    sp.Abs: abs,
+}
+
+
+def _numeric(expr: sp.Expr) -> complex:
+    """Evaluate a constant expression built by :class:`_Builder` in complex floating point."""
+    if expr is sp.pi:
+        return complex(math.pi)
+    if expr is sp.E:
+        return complex(math.e)
+    if isinstance(expr, sp.Rational):
+        return complex(int(expr.p) / int(expr.q))
+    if isinstance(expr, sp.Number):
+        return complex(float(expr))
+    args = [_numeric(a) for a in expr.args]
+    if isinstance(expr, sp.Add):
+        return complex(sum(args))
+    if isinstance(expr, sp.Mul):
+        return complex(math.prod(args))
+    if isinstance(expr, sp.Pow):
+        return complex(args[0] ** args[1])
+    if expr.func in _NUMERIC:
+        return complex(_NUMERIC[expr.func](*args))
+    raise TypeError(f"cannot evaluate {expr.func}")
+
+
+def _check_constants(expr: sp.Expr) -> None:
+    """Refuse constant parts that are not finite reals, such as exp(1000) or (-8)**(1/3).
+
+    They are evaluated in floating point: sympy's ``evalf`` can take forever on
+    ``exp(exp(exp(50)))``.
+    """
+    pending = [expr]
+    while pending:
+        sub = pending.pop()
+        if isinstance(sub, sp.Number) or not sub.args:
+            continue
+        if not sub.is_number:
+            pending.extend(sub.args)
+            continue
+        try:
+            value = _numeric(sub)
+        except (TypeError, ValueError, OverflowError, ZeroDivisionError):
+            raise ExpressionError(f"{sp.sstr(sub)[:40]} is not a finite real number") from None
+        if not (cmath.isfinite(value) and abs(value.imag) <= 1e-12 * max(1.0, abs(value))):
+            raise ExpressionError(f"{sp.sstr(sub)[:40]} is not a finite real number")
 
 
 def symbols_for(names: Iterable[str]) -> dict[str, sp.Symbol]:
@@ -201,17 +262,29 @@ def parse_expression(text: object, names: Iterable[str]) -> sp.Expr:
     try:
         tree = ast.parse(text.strip(), mode="eval")
     except (SyntaxError, ValueError, RecursionError, MemoryError) as exc:
-        msg = getattr(exc, "msg", None) or "invalid syntax"
-        raise ExpressionError(f"cannot parse {text.strip()!r}: {msg}") from None
+        msg = one_line(getattr(exc, "msg", None) or "invalid syntax")
+        shown = one_line(repr(text.strip()), 60)
+        raise ExpressionError(f"cannot parse {shown}: {msg}") from None
     builder = _Builder(symbols)
     try:
         expr = builder.build(tree.body)
     except RecursionError:
         raise ExpressionError(f"expression is nested deeper than {MAX_DEPTH} levels") from None
+    _check_result(expr)
+    return expr
+
+
+def _check_result(expr: sp.Expr) -> None:
+    """Refuse a built expression that is not finite and real, or whose numbers are absurd."""
     if expr.has(sp.zoo, sp.oo, -sp.oo, sp.nan):
         raise ExpressionError("expression is not finite (division by zero?)")
     if expr.has(sp.I):
         raise ExpressionError("expression is not real")
+    for power in expr.atoms(sp.Pow):
+        # sympy merges nested powers, (x**64)**64 = x**4096: bound the result too.
+        if power.exp.is_number and abs(float(power.exp)) > MAX_EXPONENT:
+            raise ExpressionError(f"exponent {power.exp} exceeds the limit of {MAX_EXPONENT}")
+    _check_constants(expr)
     for number in expr.atoms(sp.Number):
         try:
             too_large = abs(float(number)) > 1e300
@@ -219,4 +292,3 @@ def parse_expression(text: object, names: Iterable[str]) -> sp.Expr:
             too_large = True
         if too_large:
             raise ExpressionError("a number in the expression is too large")
-    return expr

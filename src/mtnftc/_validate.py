@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from numbers import Real
+from numbers import Integral, Real
 
 from .errors import ScenarioError
 
@@ -18,7 +18,10 @@ def real(value: object, key: str) -> float:
     """Return ``value`` as a finite float, or raise naming ``key``."""
     if isinstance(value, bool) or not isinstance(value, Real):
         raise ScenarioError(f"expected a number, got {_kind(value)}", key=key)
-    out = float(value)
+    try:
+        out = float(value)
+    except OverflowError:  # an integer too large for a float
+        raise ScenarioError("must be finite, got a number too large", key=key) from None
     if not math.isfinite(out):
         raise ScenarioError(f"must be finite, got {out}", key=key)
     return out
@@ -42,7 +45,7 @@ def nonnegative(value: object, key: str) -> float:
 
 def integer(value: object, key: str, *, low: int | None = None, high: int | None = None) -> int:
     """Return ``value`` as an int within ``[low, high]``."""
-    if isinstance(value, bool) or not isinstance(value, int):
+    if isinstance(value, bool) or not isinstance(value, Integral):
         if isinstance(value, float) and value.is_integer():
             value = int(value)
         else:
@@ -65,6 +68,17 @@ def vector(
     if length is not None and len(value) != length:
         raise ScenarioError(f"expected {length} values, got {len(value)}", key=key)
     return tuple(check(v, f"{key}[{i}]") for i, v in enumerate(value))
+
+
+def one_line(text: object, limit: int = 300) -> str:
+    """Return ``text`` on one line: control characters escaped, at most ``limit`` characters."""
+    text = str(text)
+    if any((ch.isspace() and ch != " ") or not ch.isprintable() for ch in text):
+        text = "".join(
+            ch if ch == " " or (ch.isprintable() and not ch.isspace()) else repr(ch)[1:-1]
+            for ch in text
+        )
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _kind(value: object) -> str:

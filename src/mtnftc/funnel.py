@@ -44,7 +44,7 @@ class Funnel:
             )
 
     def xi(self, t):
-        """Return the performance function xi(t), (9)."""
+        """Return the performance function, (9)."""
         return (self.xi_0 - self.xi_inf) * np.exp(-self.a * t) + self.xi_inf
 
     def xi_dot(self, t):

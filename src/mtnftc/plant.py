@@ -1,8 +1,8 @@
-"""The switched strict-feedback plant class, (1).
+r"""The switched strict-feedback plant class, (1).
 
 .. math::
-    \\dot x_i = h_{i,k}(\\bar x_i) x_{i+1} + l_{i,k}(\\bar x_i),\\quad i < n, \\qquad
-    \\dot x_n = \\sum_j \\bar h_{n_j,k} v_j + l_{n,k}(x) + K(t-T) E(x)
+    \dot x_i = h_{i,k}(\bar x_i) x_{i+1} + l_{i,k}(\bar x_i),\quad i < n, \qquad
+    \dot x_n = \sum_j \bar h_{n_j,k} v_j + l_{n,k}(x) + K(t-T) E(x)
 
 Model functions are SymPy expressions; they are parsed from text by the safe
 parser of :mod:`mtnftc._expr` when given as strings.
@@ -14,6 +14,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import sympy as sp
+from sympy.core.function import AppliedUndef
 
 from . import _validate as v
 from ._expr import parse_expression, symbols_for
@@ -30,25 +31,41 @@ def state_names(n: int) -> list[str]:
 def as_expression(value: object, names: Sequence[str], key: str) -> sp.Expr:
     """Return ``value`` (text, number or SymPy expression) as an expression over ``names``."""
     if isinstance(value, sp.Basic):
-        expr = value
-        allowed = set(symbols_for(names).values())
-        extra = sorted(str(s) for s in expr.free_symbols if s not in allowed)
-        if extra:
-            raise ScenarioError(
-                f"depends on {', '.join(extra)}, allowed here: {', '.join(names)}", key=key
-            )
-        return expr
+        return _sympy_expression(value, names, key)
     try:
         return parse_expression(value, names)
     except ScenarioError as exc:
         raise exc.at(key) from None
 
 
+def _sympy_expression(expr: sp.Basic, names: Sequence[str], key: str) -> sp.Expr:
+    """Check a SymPy expression given through the API; its symbols are matched by name."""
+    if not isinstance(expr, sp.Expr) or isinstance(expr, sp.MatrixBase):
+        raise ScenarioError(f"expected a scalar expression, got {type(expr).__name__}", key=key)
+    symbols = symbols_for(names)
+    extra = sorted(str(s) for s in expr.free_symbols if str(s) not in symbols)
+    if extra:
+        raise ScenarioError(
+            f"depends on {', '.join(extra)}, allowed here: {', '.join(names)}", key=key
+        )
+    expr = expr.xreplace({s: symbols[str(s)] for s in expr.free_symbols})
+    if expr.atoms(AppliedUndef):
+        raise ScenarioError("contains an undefined function", key=key)
+    if expr.has(sp.zoo, sp.oo, -sp.oo, sp.nan, sp.I):
+        raise ScenarioError("expression is not finite and real", key=key)
+    return expr
+
+
 def _expressions(values: object, count: int, names_of, key: str) -> tuple[sp.Expr, ...]:
     if isinstance(values, (str, bytes)) or not isinstance(values, Sequence):
         raise ScenarioError("expected a list of expressions", key=key)
     if len(values) != count:
-        raise ScenarioError(f"expected {count} expressions, got {len(values)}", key=key)
+        what = "n - 1" if key == "h" else "n"
+        raise ScenarioError(
+            f"expected {what} = {count} expressions (l has {count + (key == 'h')}), "
+            f"got {len(values)}",
+            key=key,
+        )
     return tuple(as_expression(e, names_of(i), f"{key}[{i}]") for i, e in enumerate(values))
 
 
@@ -84,6 +101,13 @@ class Mode:
         if not hbar:
             raise ScenarioError("needs at least one actuator gain", key="hbar")
         origin = dict.fromkeys(symbols_for(names).values(), 0)
+        for i, expr in enumerate(h):
+            value = expr.subs(origin)
+            if value.is_number and value.is_comparable and float(value) <= 0:
+                raise ScenarioError(
+                    f"h_i must be > 0 (Assumption 1), got h_i(0) = {sp.sstr(value)}",
+                    key=f"h[{i}]",
+                )
         for i, expr in enumerate(l_):
             value = expr.subs(origin)
             if value != 0:
@@ -120,6 +144,9 @@ class ExternalFault:
     E: object
     time: float
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "time", v.nonnegative(self.time, "time"))
+
     def bind(self, n: int) -> ExternalFault:
         """Return a copy whose ``E`` is an expression checked against ``n`` states."""
         expr = as_expression(self.E, state_names(n), "E")
@@ -150,12 +177,17 @@ class Plant:
             raise ScenarioError("needs at least one mode", key="modes")
         for k, mode in enumerate(modes):
             if not isinstance(mode, Mode):
-                raise ScenarioError(f"expected a Mode, got {type(mode).__name__}", key=f"modes[{k}]")
-            if (mode.n, mode.p) != (modes[0].n, modes[0].p):
+                got = type(mode).__name__
+                raise ScenarioError(f"expected a Mode, got {got}", key=f"modes[{k}]")
+            if mode.n != modes[0].n:
                 raise ScenarioError(
-                    f"has n = {mode.n}, p = {mode.p}; mode 1 has n = {modes[0].n}, "
-                    f"p = {modes[0].p}",
-                    key=f"modes[{k}]",
+                    f"has {mode.n} functions (n = {mode.n}), modes[0].l has {modes[0].n}",
+                    key=f"modes[{k}].l",
+                )
+            if mode.p != modes[0].p:
+                raise ScenarioError(
+                    f"has {mode.p} input gains, modes[0].hbar has {modes[0].p}",
+                    key=f"modes[{k}].hbar",
                 )
         object.__setattr__(self, "modes", modes)
         object.__setattr__(self, "x0", v.vector(self.x0, "x0", modes[0].n))

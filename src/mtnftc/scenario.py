@@ -19,6 +19,7 @@ from .funnel import Funnel
 from .plant import Plant
 from .reference import Reference
 from .switching import AbstractSwitching, RandomSwitching
+from .taylor import MAX_TERMS
 
 __all__ = ["METHODS", "Scenario", "SimulationOptions"]
 
@@ -137,12 +138,28 @@ class Scenario:
                 key="actuators.rho",
             )
         if self.controller.n != n:
-            raise ScenarioError(f"expected {n} gains, got {self.controller.n}", key="controller.mu")
+            raise ScenarioError(
+                f"expected {n} gains, got {self.controller.n}", key="controller.mu"
+            )
         for mode in sorted(self.switching.modes_used()):
             if mode > s:
                 raise ScenarioError(f"names mode {mode}, the plant has {s}", key="switching")
         if isinstance(self.switching, RandomSwitching) and self.switching.s != s:
-            raise ScenarioError(f"s = {self.switching.s}, the plant has {s} modes", key="switching")
+            raise ScenarioError(
+                f"s = {self.switching.s}, the plant has {s} modes", key="switching"
+            )
+        try:  # too many switches up to t_final
+            self.switching.segments(self.simulation.t_final)
+        except ScenarioError as exc:
+            raise exc.at("switching") from None
+        ctrl = self.controller
+        q = n + (n + 1 if ctrl.reference_orders() else 0)  # inputs of the last MTN
+        if ctrl.basis.size(q) > MAX_TERMS:
+            raise ScenarioError(
+                f"the MTN of step {n} would have {ctrl.basis.size(q)} terms ({q} inputs), "
+                f"more than {MAX_TERMS}",
+                key="controller.mtn.order",
+            )
 
     def _check_faults(self) -> None:
         for q, phase in enumerate(self.actuators.phases()):

@@ -7,6 +7,7 @@ naming the file, the key path and the reason.
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import sys
@@ -16,6 +17,7 @@ from pathlib import Path
 
 import sympy as sp
 
+from ._validate import one_line
 from .controller import Controller
 from .errors import ScenarioError
 from .faults import ActuatorFaults, LockInPlace, LossOfEffectiveness
@@ -76,14 +78,17 @@ class _Table:
     def string(self, name: str, default=_REQUIRED) -> str:
         value = self.get(name, default)
         if not isinstance(value, str):
-            raise ScenarioError(f"expected a string, got {type(value).__name__}", key=self.key(name))
+            got = type(value).__name__
+            raise ScenarioError(f"expected a string, got {got}", key=self.key(name))
         return value
 
     def done(self) -> None:
         unknown = [k for k in self.data if k not in self.asked]
         if unknown:
             allowed = ", ".join(dict.fromkeys(self.asked))
-            raise ScenarioError(f"unknown key {unknown[0]!r} (allowed: {allowed})", key=self.path or None)
+            raise ScenarioError(
+                f"unknown key {unknown[0]!r} (allowed: {allowed})", key=self.path or None
+            )
 
     def build(self, factory, **kwargs):
         """Call ``factory(**kwargs)``, prefixing any error with this table's path."""
@@ -97,13 +102,13 @@ def _plant(root: _Table) -> Plant:
     tab = root.table("plant")
     modes = []
     for mt in tab.tables("modes"):
-        mode = mt.build(Mode, h=mt.get("h", []), l=mt.get("l"), hbar=mt.get("hbar"))
+        mode = mt.build(Mode, h=mt.get("h"), l=mt.get("l"), hbar=mt.get("hbar"))
         mt.done()
         modes.append(mode)
     ext = None
     et = tab.table("external_fault", required=False)
     if et is not None:
-        ext = ExternalFault(et.get("E"), et.get("time"))
+        ext = et.build(ExternalFault, E=et.get("E"), time=et.get("time"))
         et.done()
     plant = tab.build(Plant, modes=modes, x0=tab.get("x0"), external_fault=ext)
     tab.done()
@@ -130,13 +135,21 @@ def _actuators(root: _Table, p: int) -> ActuatorFaults:
     return out
 
 
-def _controller(root: _Table) -> Controller:
+def _controller(root: _Table, n: int) -> Controller:
     tab = root.table("controller")
+    mu = tab.get("mu")
+    if isinstance(mu, list) and len(mu) != n:
+        # Checked first: otherwise c or Lambda (n values) would be blamed for it.
+        raise ScenarioError(
+            f"expected {n} gains (one per state), got {len(mu)}", key=tab.key("mu")
+        )
     mt = tab.table("mtn", required=False) or _Table({}, "controller.mtn")
     basis = mt.build(MTNBasis, kind=mt.string("basis", "pure"), order=mt.get("order", 2))
     inputs = mt.string("inputs", "errors")
     mt.done()
-    names = ("q_m", "mu", "c", "Lambda", "c_F", "Lambda_F", "fault_aware", "betahat0", "betahat_F0")
+    names = (
+        "q_m", "mu", "c", "Lambda", "c_F", "Lambda_F", "fault_aware", "betahat0", "betahat_F0",
+    )
     defaults = {"c": 1.0, "Lambda": 1.0, "c_F": 1.0, "Lambda_F": 1.0, "fault_aware": True,
                 "betahat0": 0.0, "betahat_F0": 0.0}
     kwargs = {k: tab.get(k, defaults.get(k, _REQUIRED)) for k in names}
@@ -194,11 +207,13 @@ def scenario_from_dict(data: Mapping, source: str = "<api>") -> Scenario:
         reference = ref_tab.build(Reference, y_d=ref_tab.get("y_d"))
         ref_tab.done()
         funnel = _simple(root, "funnel", Funnel, ("xi_0", "xi_inf", "a", "s_min", "s_max"), True)
-        controller = _controller(root)
+        controller = _controller(root, plant.n)
         switching = _switching(root, plant.s)
         sim_fields = tuple(SimulationOptions.__dataclass_fields__)
         simulation = _simple(root, "simulation", SimulationOptions, sim_fields, False)
         name = root.string("name", "scenario")
+        if not name.strip() or one_line(name) != name:
+            raise ScenarioError("must be a non-empty single line of printable text", key="name")
         description = root.string("description", "")
         root.done()
         return Scenario(
@@ -206,7 +221,13 @@ def scenario_from_dict(data: Mapping, source: str = "<api>") -> Scenario:
             description,
         )
     except ScenarioError as exc:
-        raise exc.in_source(source) from None
+        raise _one_line_error(exc.in_source(source)) from None
+
+
+def _one_line_error(exc: ScenarioError) -> ScenarioError:
+    """Return ``exc`` with its reason, key and source on one line (user text can hold anything)."""
+    clean = lambda text: None if text is None else one_line(text)  # noqa: E731
+    return type(exc)(clean(exc.reason), key=clean(exc.key), source=clean(exc.source))
 
 
 def builtin_scenarios() -> dict[str, Path]:
@@ -222,13 +243,20 @@ def read_scenario_dict(name_or_path: str | Path) -> tuple[dict, str]:
         path = builtins[name_or_path]
     else:
         path = Path(name_or_path)
-    source = str(path)
+    source = one_line(path)
     if not path.exists():
         known = ", ".join(sorted(builtins))
-        raise ScenarioError(f"no such file or built-in scenario (built-in: {known})", source=source)
+        raise ScenarioError(
+            f"no such file or built-in scenario (built-in: {known})", source=source
+        )
     if not path.is_file():
         raise ScenarioError("not a regular file", source=source)
-    raw = path.read_bytes()[: MAX_FILE_BYTES + 1]
+    try:
+        with path.open("rb") as fh:
+            raw = fh.read(MAX_FILE_BYTES + 1)
+    except OSError as exc:
+        reason = one_line(exc.strerror or exc)
+        raise ScenarioError(f"cannot read: {reason}", source=source) from None
     if len(raw) > MAX_FILE_BYTES:
         raise ScenarioError(f"file larger than {MAX_FILE_BYTES} bytes", source=source)
     if not raw.strip():
@@ -236,13 +264,13 @@ def read_scenario_dict(name_or_path: str | Path) -> tuple[dict, str]:
     if b"\x00" in raw:
         raise ScenarioError("binary file (contains NUL bytes), expected TOML text", source=source)
     try:
-        text = raw.decode("utf-8")
+        text = raw.decode("utf-8").removeprefix("\ufeff")
     except UnicodeDecodeError as exc:
         raise ScenarioError(f"not UTF-8 text (byte {exc.start})", source=source) from None
     try:
         return tomllib.loads(text), source
     except tomllib.TOMLDecodeError as exc:
-        reason = str(exc).splitlines()[0]
+        reason = one_line(str(exc).strip().split("\n")[0] or "syntax error")
         raise ScenarioError(f"invalid TOML: {reason}", source=source) from None
 
 
@@ -274,12 +302,15 @@ def apply_overrides(data: dict, overrides: Iterable[str], source: str = "--set")
     ``KEY`` is a dotted path with ``[i]`` indices (``controller.mu``,
     ``actuators.faults[0].time``); ``VALUE`` is a TOML value, or else a string.
     """
-    data = json.loads(json.dumps(data))  # deep copy of plain TOML data
+    data = copy.deepcopy(data)
     for item in overrides:
+        if not isinstance(item, str):
+            got = type(item).__name__
+            raise ScenarioError(f"expected a KEY=VALUE string, got {got}", source=source)
         key, sep, text = item.partition("=")
-        key = key.strip()
+        key = one_line(key.strip())
         if not sep or not key:
-            raise ScenarioError(f"expected KEY=VALUE, got {item!r}", source=source)
+            raise ScenarioError(f"expected KEY=VALUE, got {one_line(repr(item))}", source=source)
         try:
             parts = _split_key(key)
         except ValueError:
@@ -339,7 +370,7 @@ def _expr_text(expr: sp.Expr) -> str:
 
 
 def scenario_to_dict(sc: Scenario) -> dict:
-    """Return the scenario as the dict a scenario file holds (inverse of ``scenario_from_dict``)."""
+    """Return the scenario as the dict a scenario file holds (inverse of scenario_from_dict)."""
     plant: dict = {
         "x0": list(sc.plant.x0),
         "modes": [

@@ -59,14 +59,14 @@ class PeriodicSwitching(AbstractSwitching):
             raise ScenarioError("needs at least one mode", key="sequence")
         object.__setattr__(self, "sequence", seq)
 
-    def segments(self, t_final: float) -> list[tuple[float, int]]:
+    def segments(self, t_final: float) -> list[tuple[float, int]]:  # noqa: D102
         count = int(np.ceil(t_final / self.dwell))
         if count > MAX_SWITCHES:
             raise ScenarioError(f"more than {MAX_SWITCHES} switches up to t_final", key="dwell")
         out = [(i * self.dwell, self.sequence[i % len(self.sequence)]) for i in range(count)]
         return out or [(0.0, self.sequence[0])]
 
-    def modes_used(self) -> set[int]:
+    def modes_used(self) -> set[int]:  # noqa: D102
         return set(self.sequence)
 
 
@@ -92,19 +92,21 @@ class ScheduledSwitching(AbstractSwitching):
         object.__setattr__(self, "times", times)
         object.__setattr__(self, "modes", modes)
 
-    def segments(self, t_final: float) -> list[tuple[float, int]]:
+    def segments(self, t_final: float) -> list[tuple[float, int]]:  # noqa: D102
         return [(t, m) for t, m in zip(self.times, self.modes, strict=True) if t < t_final] or [
             (0.0, self.modes[0])
         ]
 
-    def modes_used(self) -> set[int]:
+    def modes_used(self) -> set[int]:  # noqa: D102
         return set(self.modes)
 
 
 @dataclass(frozen=True)
 class RandomSwitching(AbstractSwitching):
-    """Random switching: dwell times uniform in ``[min_dwell, max_dwell]``, next mode uniform
-    among the other ``s`` modes, reproducible from ``seed`` (NumPy's PCG64).
+    """Random switching with dwell times uniform in ``[min_dwell, max_dwell]``.
+
+    The next mode is uniform among the other ``s`` modes; reproducible from ``seed``
+    (NumPy's PCG64).
     """
 
     min_dwell: float
@@ -131,9 +133,11 @@ class RandomSwitching(AbstractSwitching):
                 key="initial_mode",
             )
 
-    def segments(self, t_final: float) -> list[tuple[float, int]]:
+    def segments(self, t_final: float) -> list[tuple[float, int]]:  # noqa: D102
         if t_final / self.min_dwell > MAX_SWITCHES:
-            raise ScenarioError(f"more than {MAX_SWITCHES} switches up to t_final", key="min_dwell")
+            raise ScenarioError(
+                f"more than {MAX_SWITCHES} switches up to t_final", key="min_dwell"
+            )
         rng = np.random.default_rng(self.seed)
         t, mode, out = 0.0, self.initial_mode, []
         while t < t_final:
@@ -144,5 +148,5 @@ class RandomSwitching(AbstractSwitching):
                 mode = others[int(rng.integers(len(others)))]
         return out
 
-    def modes_used(self) -> set[int]:
+    def modes_used(self) -> set[int]:  # noqa: D102
         return set(range(1, self.s + 1))

@@ -61,7 +61,9 @@ class MTNBasis:
 
     def __post_init__(self) -> None:
         if self.kind not in BASES:
-            raise ScenarioError(f"must be one of {', '.join(BASES)}, got {self.kind!r}", key="basis")
+            raise ScenarioError(
+                f"must be one of {', '.join(BASES)}, got {self.kind!r}", key="basis"
+            )
         object.__setattr__(
             self, "order", v.integer(self.order, "order", low=1, high=MAX_ORDER)
         )
