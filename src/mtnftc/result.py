@@ -44,6 +44,10 @@ class SimulationResult:
         self.t = np.concatenate([pc.t for pc in traj.pieces if pc.t.size])
         self._series = {k: np.concatenate([pc[k] for pc in pieces]) for k in pieces[0]}
         self.t_end = float(self.t[-1])
+        if self.status != "completed":
+            # what the signals were when the run stopped, for the report
+            last = {k: float(self._series[k][-1]) for k in self._series}
+            self.event = {**traj.event, "time": self.t_end, "values": last}
         self.step_t = np.asarray(traj.step_t)
         self.step_margin = self._step_margins(scenario, traj)
         from .metrics import compute_metrics
