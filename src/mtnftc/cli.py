@@ -1,0 +1,278 @@
+"""The ``mtnftc`` command line: a thin layer over the library.
+
+Every command loads and checks its scenario (and output folder) before it writes
+anything; bad input ends with one line ``mtnftc: error: <message>`` on stderr and
+exit status 2. See :data:`EPILOG` for the exit statuses.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import click
+
+from . import __version__
+from .errors import ScenarioError
+from .output import FORMATS, OutputFolderError, check_output_folder, summary_text, write_run
+from .result import SimulationResult
+from .scenario import Scenario
+from .scenario_file import builtin_scenarios, load_scenario, scenario_to_toml
+from .simulate import ENGINES, simulate
+
+__all__ = ["EXIT_STATUS", "cli", "exit_status", "main"]
+
+DEFAULT_OUT = Path("mtnftc-output")
+WIDTHS = (5, 10, 4, 10, 10)  # of the derived table
+PAPER_SCENARIOS = ("paper-example-1", "paper-example-2")
+EXIT_CLAIM_FAILED = 1
+EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130
+EXIT_STATUS = {
+    "completed": 0,
+    "funnel_violated": 3,
+    "diverged": 4,
+    "solver_failed": 5,
+    "interrupted": EXIT_INTERRUPTED,
+}
+
+EPILOG = """\b
+Exit status:
+  0    every run completed and every claim of the paper held
+  1    a run completed but a claim of the paper failed
+  2    bad input (scenario file, --set, option, output folder): nothing written
+  3    a run left the funnel (funnel_violated): partial results written
+  4    a run diverged: partial results written
+  5    the integrator failed (solver_failed): partial results written
+  130  interrupted (Ctrl-C): what was computed is written, marked interrupted
+With several runs (reproduce), 130 wins, then the first of 3/4/5, then 1.
+"""
+
+
+def _error(message: str) -> None:
+    """Print one error line on stderr."""
+    text = " ".join(str(message).split())
+    click.echo(f"mtnftc: error: {text}", err=True)
+
+
+class _Group(click.Group):
+    """A group that maps every failure to one stderr line and an exit status."""
+
+    def main(
+        self,
+        args: Sequence[str] | None = None,
+        prog_name: str | None = None,
+        complete_var: str | None = None,
+        standalone_mode: bool = True,
+        **extra,
+    ):
+        """Run the command line; exit with (or, if not standalone, return) its status."""
+        argv = list(sys.argv[1:] if args is None else args)
+        extra.setdefault("obj", {"argv": argv})
+        code = _guarded(
+            lambda: super(_Group, self).main(
+                argv, prog_name or "mtnftc", complete_var, standalone_mode=False, **extra
+            )
+        )
+        if standalone_mode:
+            sys.exit(code)
+        return code
+
+
+def _guarded(invoke: Callable[[], object]) -> int:
+    """Run the command line; return its exit status, printing one line on failure."""
+    no_args = getattr(click.exceptions, "NoArgsIsHelpError", ())
+    try:
+        value = invoke()
+    except no_args as exc:  # bare ``mtnftc``: the help, as click does
+        click.echo(exc.ctx.get_help())
+        return 0
+    except click.ClickException as exc:
+        ctx = getattr(exc, "ctx", None)
+        hint = f" (try '{ctx.command_path} --help')" if ctx is not None else ""
+        _error(exc.format_message() + hint)
+        return EXIT_BAD_INPUT
+    except (ScenarioError, OutputFolderError) as exc:
+        _error(str(exc))
+        return EXIT_BAD_INPUT
+    except click.Abort:
+        click.echo("mtnftc: interrupted", err=True)
+        return EXIT_INTERRUPTED
+    except OSError as exc:
+        _error(f"cannot write: {exc}")
+        return EXIT_BAD_INPUT
+    return value if isinstance(value, int) else 0
+
+
+def exit_status(results: Sequence[SimulationResult]) -> int:
+    """Return the exit status of a sequence of runs (see :data:`EPILOG`)."""
+    codes = []
+    for result in results:
+        code = EXIT_STATUS.get(result.status, EXIT_CLAIM_FAILED)
+        if code == 0 and not all(held for _, held, _ in result.claims()):
+            code = EXIT_CLAIM_FAILED
+        codes.append(code)
+    if EXIT_INTERRUPTED in codes:
+        return EXIT_INTERRUPTED
+    failed = [c for c in codes if c not in (0, EXIT_CLAIM_FAILED)]
+    return failed[0] if failed else max(codes, default=0)
+
+
+# -- shared options ------------------------------------------------------------------------
+
+_set_option = click.option(
+    "--set", "overrides", multiple=True, metavar="KEY=VALUE",
+    help="Override one scenario value (TOML syntax; repeatable), e.g. "
+    "--set simulation.t_final=10 --set controller.mu=[15,8,5].",
+)
+_force_option = click.option(
+    "--force", is_flag=True, help="Write into an existing non-empty output folder."
+)
+_format_option = click.option(
+    "--format", "fmt", type=click.Choice(FORMATS), default="png", show_default=True,
+    help="Figure file format.",
+)
+
+
+@click.group(
+    cls=_Group, epilog=EPILOG, context_settings={"help_option_names": ["-h", "--help"]}
+)
+@click.version_option(__version__, "--version", "-V", prog_name="mtnftc")
+def cli() -> None:
+    """Adaptive fault-tolerant prescribed-performance control of switched systems (MTN).
+
+    SCENARIO is a built-in name (see `mtnftc list`) or the path of a TOML scenario file.
+    """
+
+
+# -- commands ------------------------------------------------------------------------------
+
+
+@cli.command("list")
+def list_command() -> int:
+    """List the built-in scenarios with their descriptions."""
+    names = sorted(builtin_scenarios())
+    width = max((len(n) for n in names), default=0)
+    for name in names:
+        try:
+            description = load_scenario(name).description
+        except ScenarioError as exc:
+            description = f"<invalid: {exc}>"
+        click.echo(f"{name:<{width}}  {description}".rstrip())
+    return 0
+
+
+@cli.command()
+@click.argument("scenario")
+@_set_option
+def show(scenario: str, overrides: tuple[str, ...]) -> int:
+    """Print the resolved SCENARIO as TOML, its derived h'_{n,k} and breakpoints.
+
+    The derived values are printed as TOML comments, so the output loads back.
+    """
+    sc = load_scenario(scenario, overrides)
+    click.echo(scenario_to_toml(sc), nl=False)
+    click.echo("\n".join(derived_lines(sc)))
+    return 0
+
+
+def derived_lines(sc: Scenario) -> list[str]:
+    """Return the table of h'_{n,k} and locked sums (8) and the breakpoints, as comments."""
+    columns = ("phase", "from t [s]", "mode", "h'_{n,k}", "locked sum")
+    header = "#  " + "  ".join(f"{c:>{w}}" for c, w in zip(columns, WIDTHS, strict=True))
+    lines = [
+        "",
+        "# ---- derived (not read back) ----",
+        "# h'_{n,k} = sum over unlocked j of w_j hbar_{n_j,k} rho_j, and the locked-actuator",
+        "# sum over locked j of hbar_{n_j,k} vbar_j (8), for every fault phase and mode:",
+        header,
+    ]
+    for row in sc.derived():
+        lines.append(
+            f"#  {row['phase']:>5}  {row['start']:>10g}  {row['mode']:>4}  "
+            f"{row['h_prime']:>10.6g}  {row['locked_sum']:>10.6g}"
+        )
+    points = ", ".join(f"{t:g}" for t in sc.breakpoints()) or "none"
+    lines.append(f"# breakpoints in (0, t_final = {sc.simulation.t_final:g} s) [s]: {points}")
+    return lines
+
+
+@cli.command()
+@click.argument("scenario")
+@_set_option
+def validate(scenario: str, overrides: tuple[str, ...]) -> int:
+    """Check SCENARIO (with any --set overrides) without simulating it."""
+    sc = load_scenario(scenario, overrides)
+    click.echo(f"OK: {sc.name} (n={sc.n}, p={sc.p}, s={sc.s})")
+    return 0
+
+
+@cli.command()
+@click.argument("scenario")
+@click.option(
+    "--out", "-o", type=click.Path(path_type=Path), default=None,
+    help=f"Run folder [default: {DEFAULT_OUT}/<scenario name>].",
+)
+@_set_option
+@_force_option
+@_format_option
+@click.option(
+    "--engine", type=click.Choice(ENGINES), default=None,
+    help="Integration engine [default: chosen by mtnftc.simulate].",
+)
+@click.pass_obj
+def run(
+    obj: dict, scenario: str, out: Path | None, overrides: tuple[str, ...], force: bool,
+    fmt: str, engine: str | None,
+) -> int:
+    """Simulate SCENARIO and write its run folder (data, metrics, figures, summary)."""
+    sc = load_scenario(scenario, overrides)
+    folder = check_output_folder(out if out is not None else DEFAULT_OUT / sc.name, force=force)
+    result = _simulate_and_write(sc, folder, obj, overrides, force=force, fmt=fmt, engine=engine)
+    return exit_status([result])
+
+
+@cli.command()
+@click.option(
+    "--out", "-o", type=click.Path(path_type=Path), default=DEFAULT_OUT, show_default=True,
+    help="Parent folder: each example goes to OUT/<scenario name>.",
+)
+@_force_option
+@_format_option
+@click.pass_obj
+def reproduce(obj: dict, out: Path, force: bool, fmt: str) -> int:
+    """Run the paper's two examples (paper-example-1 and paper-example-2)."""
+    jobs = [(load_scenario(name), out / name) for name in PAPER_SCENARIOS]
+    for _, folder in jobs:
+        check_output_folder(folder, force=force)
+    results = []
+    for sc, folder in jobs:
+        result = _simulate_and_write(sc, folder, obj, (), force=force, fmt=fmt, engine=None)
+        results.append(result)
+        if result.status == "interrupted":
+            break
+    return exit_status(results)
+
+
+def _simulate_and_write(
+    sc: Scenario, folder: Path, obj: dict, overrides: Sequence[str], *, force: bool, fmt: str,
+    engine: str | None,
+) -> SimulationResult:
+    """Simulate, write the run folder, print the summary; return the result."""
+    kwargs = {} if engine is None else {"engine": engine}
+    result = simulate(sc, **kwargs)
+    command = ["mtnftc", *obj.get("argv", [])] if obj else None
+    write_run(result, folder, fmt=fmt, force=force, command=command, overrides=overrides)
+    click.echo(summary_text(result), nl=False)
+    click.echo(f"output: {folder}\n")
+    return result
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line with ``argv`` (default: ``sys.argv[1:]``); return the exit status."""
+    return cli.main(argv, prog_name="mtnftc", standalone_mode=False)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

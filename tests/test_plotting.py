@@ -1,0 +1,172 @@
+"""The figure set: pure functions of a result, Agg only, faults and partial runs marked."""
+
+from __future__ import annotations
+
+import io
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import numpy as np
+import pytest
+from matplotlib.figure import Figure
+
+import mtnftc
+from mtnftc.plotting import FIGURES, figure_title, plot_figure, plot_result, status_note
+
+# Faults moved inside a 3 s horizon, so that every kind of event line is drawn.
+EARLY_FAULTS = [
+    "simulation.t_final=3",
+    "actuators.faults[0].time=1",
+    "actuators.faults[1].time=1",
+    "plant.external_fault.time=2",
+]
+LEAVES_FUNNEL = ["controller.mu=[0.01,0.01,0.01]", "controller.q_m=100"]
+
+
+@pytest.fixture(scope="module")
+def result():
+    return mtnftc.simulate(mtnftc.load_scenario("paper-example-1", EARLY_FAULTS))
+
+
+@pytest.fixture(scope="module")
+def partial():
+    sc = mtnftc.load_scenario("paper-example-1", [*LEAVES_FUNNEL, "simulation.t_final=5"])
+    out = mtnftc.simulate(sc)
+    assert out.status == "funnel_violated"
+    return out
+
+
+@pytest.fixture(scope="module")
+def example2():
+    return mtnftc.simulate(mtnftc.load_scenario("paper-example-2", ["simulation.t_final=2"]))
+
+
+def _vertical_lines(ax) -> list[float]:
+    out = []
+    for line in ax.get_lines():
+        x = np.asarray(line.get_xdata(), dtype=float)
+        if x.size == 2 and x[0] == x[1]:
+            out.append(float(x[0]))
+    return out
+
+
+def _labels(ax) -> list[str]:
+    legend = ax.get_legend()
+    return [t.get_text() for t in legend.get_texts()] if legend else []
+
+
+def test_plot_result_returns_every_figure(result):
+    figs = plot_result(result)
+    assert list(figs) == list(FIGURES)
+    assert all(isinstance(f, Figure) for f in figs.values())
+    assert len(figs["overview"].axes) == 6
+
+
+def test_plot_result_which_and_result_plot(result):
+    fig = result.plot("funnel")
+    assert isinstance(fig, Figure)
+    assert isinstance(plot_result(result, which="tracking"), Figure)
+    assert set(result.plot()) == set(FIGURES)
+
+
+def test_unknown_figure(result):
+    with pytest.raises(ValueError, match="no figure 'nope'"):
+        plot_result(result, which="nope")
+
+
+def test_no_pyplot_figures_left_open(result):
+    import matplotlib.pyplot as plt
+
+    before = plt.get_fignums()
+    plot_result(result)
+    assert plt.get_fignums() == before
+
+
+def test_funnel_draws_both_edges_and_gamma(result):
+    ax = plot_figure(result, "funnel").axes[0]
+    ydata = [np.asarray(line.get_ydata(), dtype=float) for line in ax.get_lines()]
+    for name in ("funnel_lower", "funnel_upper", "gamma"):
+        assert any(y.shape == result[name].shape and np.array_equal(y, result[name])
+                   for y in ydata), name
+    labels = " ".join(_labels(ax))
+    assert "varsigma_{max}" in labels and "varsigma_{min}" in labels
+
+
+def test_series_plotted_as_is_with_duplicate_breakpoints(result):
+    ax = plot_figure(result, "tracking").axes[0]
+    x = np.asarray(ax.get_lines()[1].get_xdata(), dtype=float)
+    assert np.array_equal(x, result.t)
+    assert np.any(np.diff(result.t) == 0)  # the jump instants are kept
+
+
+@pytest.mark.parametrize("name", [n for n in FIGURES if n != "overview"])
+def test_each_figure_is_labelled_and_marks_faults(result, name):
+    fig = plot_figure(result, name)
+    ax = fig.axes[0]
+    assert ax.get_xlabel() == "time t [s]"
+    assert ax.get_ylabel()
+    assert result.scenario.name in ax.get_title()
+    assert {1.0, 2.0} <= set(_vertical_lines(ax))
+    labels = _labels(ax)
+    assert any(lab.startswith("actuator fault (t = 1 s)") for lab in labels)
+    assert any(lab.startswith("external fault (t = 2 s)") for lab in labels)
+
+
+def test_overview_marks_faults_in_every_panel(result):
+    fig = plot_figure(result, "overview")
+    assert result.scenario.name in fig.get_suptitle()
+    for ax in fig.axes[:6]:
+        assert {1.0, 2.0} <= set(_vertical_lines(ax))
+
+
+def test_content_of_each_panel(result):
+    p = result.scenario.p
+    inputs = plot_figure(result, "inputs").axes[0]
+    assert sum("actuator" in lab and "output" in lab for lab in _labels(inputs)) == p
+    states = plot_figure(result, "states").axes[0]
+    assert [lab for lab in _labels(states) if lab.startswith("$x")] == ["$x_2$", "$x_3$"]
+    switching = plot_figure(result, "switching").axes[0]
+    sigma = switching.get_lines()[0]
+    assert sigma.get_drawstyle() == "steps-post"
+    assert list(switching.get_yticks()) == [1, 2]
+
+
+def test_example2_states_shows_x2(example2):
+    states = plot_figure(example2, "states").axes[0]
+    assert [lab for lab in _labels(states) if lab.startswith("$x")] == ["$x_2$"]
+
+
+def test_fault_times_beyond_the_run_are_not_drawn(example2):
+    ax = plot_figure(example2, "funnel").axes[0]
+    assert not [x for x in _vertical_lines(ax) if x > example2.t_end]
+
+
+def test_partial_run_is_marked(partial):
+    note = status_note(partial)
+    assert note.startswith("PARTIAL: funnel_violated at t=")
+    for name, fig in plot_result(partial).items():
+        title = fig.get_suptitle() if name == "overview" else fig.axes[0].get_title()
+        assert note in title, name
+    ax = plot_figure(partial, "funnel").axes[0]
+    assert partial.t_end in _vertical_lines(ax)
+    assert any(lab == "run stopped: funnel_violated" for lab in _labels(ax))
+    assert ax.get_xlim()[1] > partial.t_end  # the stop line is visible
+
+
+def test_completed_title_has_no_note(result):
+    assert status_note(result) == ""
+    assert "PARTIAL" not in figure_title(result, "x")
+
+
+def test_fault_lines_can_be_switched_off(result):
+    ax = plot_figure(result, "tracking", fault_lines=False).axes[0]
+    assert not _vertical_lines(ax)
+
+
+@pytest.mark.parametrize("fmt", ["png", "svg"])
+def test_figures_render(result, fmt):
+    buf = io.BytesIO()
+    plot_figure(result, "overview").savefig(buf, format=fmt, dpi=50)
+    assert buf.getvalue()
