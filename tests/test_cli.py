@@ -13,7 +13,7 @@ import pytest
 from click.testing import CliRunner
 
 import mtnftc
-from mtnftc.cli import EPILOG, cli, main
+from mtnftc.cli import EPILOG, cli, folder_name, main
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -242,6 +242,7 @@ def test_run_leaving_the_funnel(tmp_path):
                  "--set", "simulation.t_final=5")
     assert res.exit_code == 3, res.output
     assert "status: PARTIAL: funnel_violated at t=" in res.stdout
+    assert "at the stop: gamma" in res.stdout
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["status"] == "funnel_violated"
     assert metrics["t_end"] < 5
@@ -349,3 +350,21 @@ def test_paths_are_strings_or_paths(tmp_path, no_figures):
     res = invoke("run", str(Path(mtnftc.builtin_scenarios()["paper-example-2"])),
                  "--out", str(tmp_path / "p"), "--set", "simulation.t_final=1")
     assert res.exit_code == 0, res.output
+
+
+@pytest.mark.parametrize(
+    ("name", "expected"),
+    [("paper-example-1", "paper-example-1"), ("../../etc", "_.._etc"), ("a/b c", "a_b_c"),
+     ("..", "scenario")],
+)
+def test_folder_name_is_safe(name, expected):
+    assert folder_name(name) == expected
+
+
+def test_default_folder_uses_a_safe_name(tmp_path, monkeypatch, no_figures):
+    monkeypatch.chdir(tmp_path)
+    res = invoke("run", "paper-example-2", "--set", "name=../escape", "--set",
+                 "simulation.t_final=1")
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "mtnftc-output" / "_escape" / "metrics.json").exists()
+    assert not (tmp_path / "escape").exists()

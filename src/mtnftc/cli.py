@@ -7,6 +7,7 @@ exit status 2. See :data:`EPILOG` for the exit statuses.
 
 from __future__ import annotations
 
+import re
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -21,7 +22,7 @@ from .scenario import Scenario
 from .scenario_file import builtin_scenarios, load_scenario, scenario_to_toml
 from .simulate import ENGINES, simulate
 
-__all__ = ["EXIT_STATUS", "cli", "exit_status", "main"]
+__all__ = ["EXIT_STATUS", "cli", "exit_status", "folder_name", "main"]
 
 DEFAULT_OUT = Path("mtnftc-output")
 WIDTHS = (5, 10, 4, 10, 10)  # of the derived table
@@ -105,6 +106,12 @@ def _guarded(invoke: Callable[[], object]) -> int:
     return value if isinstance(value, int) else 0
 
 
+def folder_name(name: str) -> str:
+    """Return a scenario name made safe as one folder name (no separators, no ``..``)."""
+    safe = re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip(".")
+    return safe or "scenario"
+
+
 def exit_status(results: Sequence[SimulationResult]) -> int:
     """Return the exit status of a sequence of runs (see :data:`EPILOG`)."""
     codes = []
@@ -132,6 +139,11 @@ _force_option = click.option(
 _format_option = click.option(
     "--format", "fmt", type=click.Choice(FORMATS), default="png", show_default=True,
     help="Figure file format.",
+)
+
+_engine_option = click.option(
+    "--engine", type=click.Choice(ENGINES), default=None,
+    help="Integration engine [default: chosen by mtnftc.simulate].",
 )
 
 
@@ -217,10 +229,7 @@ def validate(scenario: str, overrides: tuple[str, ...]) -> int:
 @_set_option
 @_force_option
 @_format_option
-@click.option(
-    "--engine", type=click.Choice(ENGINES), default=None,
-    help="Integration engine [default: chosen by mtnftc.simulate].",
-)
+@_engine_option
 @click.pass_obj
 def run(
     obj: dict, scenario: str, out: Path | None, overrides: tuple[str, ...], force: bool,
@@ -228,7 +237,8 @@ def run(
 ) -> int:
     """Simulate SCENARIO and write its run folder (data, metrics, figures, summary)."""
     sc = load_scenario(scenario, overrides)
-    folder = check_output_folder(out if out is not None else DEFAULT_OUT / sc.name, force=force)
+    folder = out if out is not None else DEFAULT_OUT / folder_name(sc.name)
+    check_output_folder(folder, force=force)
     result = _simulate_and_write(sc, folder, obj, overrides, force=force, fmt=fmt, engine=engine)
     return exit_status([result])
 
@@ -240,15 +250,16 @@ def run(
 )
 @_force_option
 @_format_option
+@_engine_option
 @click.pass_obj
-def reproduce(obj: dict, out: Path, force: bool, fmt: str) -> int:
+def reproduce(obj: dict, out: Path, force: bool, fmt: str, engine: str | None) -> int:
     """Run the paper's two examples (paper-example-1 and paper-example-2)."""
-    jobs = [(load_scenario(name), out / name) for name in PAPER_SCENARIOS]
+    jobs = [(load_scenario(name), out / folder_name(name)) for name in PAPER_SCENARIOS]
     for _, folder in jobs:
         check_output_folder(folder, force=force)
     results = []
     for sc, folder in jobs:
-        result = _simulate_and_write(sc, folder, obj, (), force=force, fmt=fmt, engine=None)
+        result = _simulate_and_write(sc, folder, obj, (), force=force, fmt=fmt, engine=engine)
         results.append(result)
         if result.status == "interrupted":
             break

@@ -174,6 +174,20 @@ def _status_line(result: SimulationResult) -> str:
     )
 
 
+def _stop_lines(result: SimulationResult) -> list[str]:
+    """Return where a partial run stopped: the error against the funnel, the inputs."""
+    values = result.event.get("values") if result.status != "completed" else None
+    if not values:
+        return []
+    p = result.scenario.p
+    inputs = ", ".join(f"{values.get(f'u{j}', float('nan')):.4g}" for j in range(1, p + 1))
+    return [
+        f"  at the stop: gamma {values.get('gamma', float('nan')):.6g} in "
+        f"({values.get('funnel_lower', float('nan')):.6g}, "
+        f"{values.get('funnel_upper', float('nan')):.6g}), u_j {inputs}"
+    ]
+
+
 def summary_text(result: SimulationResult) -> str:
     """Return a short summary of a run: what ran, key metrics, the claims check, the status."""
     m, sc = result.metrics, result.scenario
@@ -186,6 +200,7 @@ def summary_text(result: SimulationResult) -> str:
         f"rms |gamma| after {m['settle_time']:.3g} s {m['rms_tracking_error']:.4g}, "
         f"max |gamma| {m['max_abs_tracking_error']:.4g}",
         f"  max |u_j| {inputs}; control energy {m['control_energy']:.4g}",
+        *_stop_lines(result),
         "claims of the paper (Theorem 1):",
         *_claims_lines(result),
         _status_line(result),
