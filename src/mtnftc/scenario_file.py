@@ -308,12 +308,15 @@ def apply_overrides(data: dict, overrides: Iterable[str], source: str = "--set")
             got = type(item).__name__
             raise ScenarioError(f"expected a KEY=VALUE string, got {got}", source=source)
         key, sep, text = item.partition("=")
-        key = one_line(key.strip())
+        key = key.strip()
         if not sep or not key:
             raise ScenarioError(f"expected KEY=VALUE, got {one_line(repr(item))}", source=source)
         try:
+            if one_line(key) != key:
+                raise ValueError
             parts = _split_key(key)
         except ValueError:
+            key = one_line(key)
             raise ScenarioError("not a valid key path", key=key, source=source) from None
         node = data
         for depth, part in enumerate(parts[:-1]):
@@ -357,8 +360,8 @@ def load_scenario(name_or_path: str | Path, overrides: Iterable[str] = ()) -> Sc
     data, source = read_scenario_dict(name_or_path)
     overrides = list(overrides)
     if overrides:
-        data = apply_overrides(data, overrides)
         source = f"{source} (with --set)"
+        data = apply_overrides(data, overrides, source)
     return scenario_from_dict(data, source)
 
 
