@@ -5,6 +5,7 @@ Lu and Han for any switched strict-feedback system of the paper's class, simulat
 it in closed loop and checks the paper's claims on every run.
 """
 
+from .batch import simulate_many
 from .controller import Controller
 from .errors import ExpressionError, ScenarioError, SimulationError
 from .faults import ActuatorFaults, LockInPlace, LossOfEffectiveness
@@ -55,4 +56,5 @@ __all__ = [
     "scenario_to_dict",
     "scenario_to_toml",
     "simulate",
+    "simulate_many",
 ]
