@@ -226,6 +226,7 @@ def test_run_force_format_engine(completed_run):
                  "--engine", "reference", "--set", "simulation.t_final=1")
     assert res.exit_code == 0, res.output
     assert (out / "funnel.svg").exists()
+    assert not (out / "funnel.png").exists()  # the earlier run's figures are not left behind
     assert json.loads((out / "metrics.json").read_text())["t_final"] == 1.0
 
 
@@ -293,6 +294,26 @@ def test_interrupted_run_writes_partial_results(tmp_path, monkeypatch):
     assert (out / "funnel.png").exists()
 
 
+def test_engine_warnings_are_one_line_each(tmp_path, monkeypatch, no_figures):
+    import warnings
+
+    real = mtnftc.simulate
+
+    def warns(sc, **kwargs):
+        for _ in range(3):
+            warnings.warn("falling back to the reference engine:\n numba missing", UserWarning,
+                          stacklevel=2)
+        return real(sc, engine="reference")
+
+    monkeypatch.setattr("mtnftc.cli.simulate", warns)
+    res = invoke("run", "paper-example-2", "--out", str(tmp_path / "w"),
+                 "--set", "simulation.t_final=1")
+    assert res.exit_code == 0, res.output
+    assert res.stderr.splitlines() == [
+        "mtnftc: warning: falling back to the reference engine: numba missing"
+    ]
+
+
 def test_interrupt_outside_the_engine(tmp_path, monkeypatch):
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
@@ -309,7 +330,7 @@ def test_ctrl_c_in_a_subprocess(tmp_path):
     out = tmp_path / "sig"
     proc = subprocess.Popen(
         [sys.executable, "-m", "mtnftc.cli", "run", "paper-example-1", "--out", str(out),
-         "--set", "simulation.t_final=400"],
+         "--engine", "reference", "--set", "simulation.t_final=400"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     time.sleep(4.0)

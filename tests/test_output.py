@@ -92,10 +92,10 @@ def test_scenario_toml_is_the_resolved_scenario(folder, result):
     assert mtnftc.scenario_to_toml(back) == mtnftc.scenario_to_toml(result.scenario)
 
 
-def test_run_json_provenance(folder):
+def test_run_json_provenance(folder, result):
     info = json.loads((folder / "run.json").read_text())
     assert info["mtnftc_version"] == mtnftc.__version__
-    assert info["engine"].startswith("reference")
+    assert info["engine"] == result.engine
     assert info["command"] == ["mtnftc", "run", "x"]
     assert info["overrides"] == SHORT
     assert info["seed"] is None

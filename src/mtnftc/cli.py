@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import re
 import sys
+import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -220,7 +221,7 @@ def validate(scenario: str, overrides: tuple[str, ...]) -> int:
     return 0
 
 
-@cli.command()
+@cli.command(epilog=EPILOG)
 @click.argument("scenario")
 @click.option(
     "--out", "-o", type=click.Path(path_type=Path), default=None,
@@ -243,7 +244,7 @@ def run(
     return exit_status([result])
 
 
-@cli.command()
+@cli.command(epilog=EPILOG)
 @click.option(
     "--out", "-o", type=click.Path(path_type=Path), default=DEFAULT_OUT, show_default=True,
     help="Parent folder: each example goes to OUT/<scenario name>.",
@@ -272,7 +273,11 @@ def _simulate_and_write(
 ) -> SimulationResult:
     """Simulate, write the run folder, print the summary; return the result."""
     kwargs = {} if engine is None else {"engine": engine}
-    result = simulate(sc, **kwargs)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = simulate(sc, **kwargs)
+    for message in dict.fromkeys(" ".join(str(w.message).split()) for w in caught):
+        click.echo(f"mtnftc: warning: {message}", err=True)
     command = ["mtnftc", *obj.get("argv", [])] if obj else None
     write_run(result, folder, fmt=fmt, force=force, command=command, overrides=overrides)
     click.echo(summary_text(result), nl=False)

@@ -237,7 +237,8 @@ def write_run(
     fmt
         Figure format: ``png``, ``pdf`` or ``svg``.
     force
-        Write into an existing non-empty folder, replacing files of the same names.
+        Write into an existing non-empty folder, replacing the files of a run (figures
+        of an earlier run in another format are removed; other files are kept).
     command, overrides
         Recorded in ``run.json``.
     figures
@@ -264,7 +265,18 @@ def write_run(
     if figures:
         _write_figures(result, path, fmt)
     atomic_write_text(path / "summary.txt", summary_text(result))
+    _remove_stale_figures(path, fmt if figures else None)
     return path
+
+
+def _remove_stale_figures(folder: Path, fmt: str | None) -> None:
+    """Remove figures of an earlier run (other formats) that this run did not rewrite."""
+    from .plotting import FIGURES
+
+    for name in FIGURES:
+        for other in FORMATS:
+            if other != fmt:
+                (folder / f"{name}.{other}").unlink(missing_ok=True)
 
 
 def _write_figures(result: SimulationResult, folder: Path, fmt: str) -> None:
