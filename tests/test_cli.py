@@ -321,22 +321,55 @@ def test_interrupt_outside_the_engine(tmp_path, monkeypatch):
     monkeypatch.setattr("mtnftc.cli.simulate", interrupted)
     res = invoke("run", "paper-example-1", "--out", str(tmp_path / "i"), *SHORT)
     assert res.exit_code == 130
-    assert "interrupted" in res.stderr
+    assert res.stderr.splitlines()[-1] == (
+        "mtnftc: interrupted paper-example-1: before the run produced any result (nothing written)"
+    )
     assert not (tmp_path / "i").exists()
+
+
+def test_interrupt_while_writing(tmp_path, monkeypatch):
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr("mtnftc.output._write_figures", interrupted)
+    out = tmp_path / "w"
+    res = invoke("run", "paper-example-2", "--out", str(out), "--set", "simulation.t_final=1")
+    assert res.exit_code == 130
+    assert "while writing" in res.stderr and "incomplete" in res.stderr
+    assert not [p.name for p in out.iterdir() if p.name.endswith(".tmp")]
+
+
+def test_engine_failure_is_one_line(tmp_path, monkeypatch):
+    def unavailable(*args, **kwargs):
+        raise mtnftc.SimulationError("the compiled engine is not available here")
+
+    monkeypatch.setattr("mtnftc.cli.simulate", unavailable)
+    res = invoke("run", "paper-example-2", "--out", str(tmp_path / "e"), "--engine", "compiled")
+    assert_one_line_error(res, "compiled engine is not available")
+    assert not (tmp_path / "e").exists()
+
+
+def _run_and_interrupt(out: Path, delay: float) -> tuple[int, str, str]:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "mtnftc.cli", "run", "paper-example-1", "--out", str(out),
+         "--force", "--engine", "reference", "--set", "simulation.t_final=2000",
+         "--set", "simulation.output_dt=0.1"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    time.sleep(delay)
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=120)
+    return proc.returncode, stdout, stderr
 
 
 @pytest.mark.slow
 def test_ctrl_c_in_a_subprocess(tmp_path):
     out = tmp_path / "sig"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "mtnftc.cli", "run", "paper-example-1", "--out", str(out),
-         "--engine", "reference", "--set", "simulation.t_final=400"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )
-    time.sleep(4.0)
-    proc.send_signal(signal.SIGINT)
-    stdout, stderr = proc.communicate(timeout=120)
-    assert proc.returncode == 130, stderr
+    for delay in (3.0, 8.0):  # a busy machine may still be importing after the first delay
+        code, stdout, stderr = _run_and_interrupt(out, delay)
+        if "PARTIAL: interrupted" in stdout:
+            break
+    assert code == 130, stderr
     assert "PARTIAL: interrupted" in stdout
     assert json.loads((out / "metrics.json").read_text())["status"] == "interrupted"
     assert (out / "overview.png").exists()

@@ -16,7 +16,7 @@ from pathlib import Path
 import click
 
 from . import __version__
-from .errors import ScenarioError
+from .errors import ScenarioError, SimulationError
 from .output import FORMATS, OutputFolderError, check_output_folder, summary_text, write_run
 from .result import SimulationResult
 from .scenario import Scenario
@@ -50,6 +50,10 @@ Exit status:
   130  interrupted (Ctrl-C): what was computed is written, marked interrupted
 With several runs (reproduce), 130 wins, then the first of 3/4/5, then 1.
 """
+
+
+class _Interrupted(Exception):
+    """Ctrl-C outside the engine: nothing (or not everything) could be written."""
 
 
 def _error(message: str) -> None:
@@ -95,9 +99,12 @@ def _guarded(invoke: Callable[[], object]) -> int:
         hint = f" (try '{ctx.command_path} --help')" if ctx is not None else ""
         _error(exc.format_message() + hint)
         return EXIT_BAD_INPUT
-    except (ScenarioError, OutputFolderError) as exc:
+    except (ScenarioError, OutputFolderError, SimulationError) as exc:
         _error(str(exc))
         return EXIT_BAD_INPUT
+    except _Interrupted as exc:
+        click.echo(f"mtnftc: interrupted {exc}", err=True)
+        return EXIT_INTERRUPTED
     except click.Abort:
         click.echo("mtnftc: interrupted", err=True)
         return EXIT_INTERRUPTED
@@ -272,16 +279,29 @@ def _simulate_and_write(
     engine: str | None,
 ) -> SimulationResult:
     """Simulate, write the run folder, print the summary; return the result."""
-    kwargs = {} if engine is None else {"engine": engine}
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        result = simulate(sc, **kwargs)
-    for message in dict.fromkeys(" ".join(str(w.message).split()) for w in caught):
-        click.echo(f"mtnftc: warning: {message}", err=True)
+    result = _simulate(sc, engine)
     command = ["mtnftc", *obj.get("argv", [])] if obj else None
-    write_run(result, folder, fmt=fmt, force=force, command=command, overrides=overrides)
+    try:
+        write_run(result, folder, fmt=fmt, force=force, command=command, overrides=overrides)
+    except KeyboardInterrupt:
+        raise _Interrupted(f"while writing {folder}: the run folder is incomplete") from None
     click.echo(summary_text(result), nl=False)
     click.echo(f"output: {folder}\n")
+    return result
+
+
+def _simulate(sc: Scenario, engine: str | None) -> SimulationResult:
+    """Simulate (passing ``engine`` only if given); print each warning once, on one line."""
+    kwargs = {} if engine is None else {"engine": engine}
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            result = simulate(sc, **kwargs)
+    except KeyboardInterrupt:
+        message = f"{sc.name}: before the run produced any result (nothing written)"
+        raise _Interrupted(message) from None
+    for message in dict.fromkeys(" ".join(str(w.message).split()) for w in caught):
+        click.echo(f"mtnftc: warning: {message}", err=True)
     return result
 
 
