@@ -108,8 +108,8 @@ def _guarded(invoke: Callable[[], object]) -> int:
     except click.Abort:
         click.echo("mtnftc: interrupted", err=True)
         return EXIT_INTERRUPTED
-    except OSError as exc:
-        _error(f"cannot write: {exc}")
+    except OSError as exc:  # a file that cannot be read or written
+        _error(str(exc))
         return EXIT_BAD_INPUT
     return value if isinstance(value, int) else 0
 
