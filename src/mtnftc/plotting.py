@@ -163,7 +163,7 @@ def figure_title(result: SimulationResult, what: str = "") -> str:
 
 
 ACTUATOR_FAULT_STYLE = {"color": "0.25", "ls": "--", "lw": 0.9}
-EXTERNAL_FAULT_STYLE = {"color": "C5", "ls": "-.", "lw": 1.1}
+EXTERNAL_FAULT_STYLE = {"color": "C5", "ls": (0, (7, 3)), "lw": 1.1}
 STOP_STYLE = {"color": "red", "ls": "-", "lw": 1.5}
 
 
@@ -213,13 +213,14 @@ def _finish_axes(ax: Axes, r: SimulationResult, *, fault_lines: bool, outside: b
     if outside:
         ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=9)
         return
-    _pad_for_legend(ax, len(handles))
-    ax.legend(handles=handles, loc="upper right", fontsize=7.5, framealpha=0.85)
+    ncols = 1 if len(handles) <= 5 else 2
+    _pad_for_legend(ax, -(-len(handles) // ncols))
+    ax.legend(handles=handles, loc="upper right", fontsize=7.5, framealpha=0.85, ncols=ncols)
 
 
-def _pad_for_legend(ax: Axes, entries: int) -> None:
+def _pad_for_legend(ax: Axes, rows: int) -> None:
     """Leave room above the data so that the legend (upper right) does not cover it."""
-    share = min(0.6, 0.04 + 0.062 * entries)  # the legend's share of the axes height
+    share = min(0.6, 0.04 + 0.062 * rows)  # the legend's share of the axes height
     lo, hi = ax.get_ylim()
     ax.set_ylim(lo, hi + (hi - lo) * share / (1.0 - share))
 
