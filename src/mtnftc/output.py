@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 import os
 import platform
 import sys
@@ -188,6 +189,14 @@ def _stop_lines(result: SimulationResult) -> list[str]:
     ]
 
 
+def _settled(m: dict) -> str:
+    """Return the steady-state errors, or why there are none."""
+    rms, peak = m["rms_tracking_error"], m["max_abs_tracking_error"]
+    if not (math.isfinite(rms) and math.isfinite(peak)):
+        return "no steady-state error (the run ended before)"
+    return f"rms |gamma| {rms:.4g}, max |gamma| {peak:.4g}"
+
+
 def summary_text(result: SimulationResult) -> str:
     """Return a short summary of a run: what ran, key metrics, the claims check, the status."""
     m, sc = result.metrics, result.scenario
@@ -196,9 +205,8 @@ def summary_text(result: SimulationResult) -> str:
         f"{sc.name}: n={sc.n}, p={sc.p}, s={sc.s}, t = 0..{result.t_end:.6g} s "
         f"of {m['t_final']:g} s, engine {result.engine}",
         f"  steps {m['n_steps']} (rejected {m['n_rejected']}), rhs evaluations {m['n_rhs']}",
-        f"  min funnel margin {m['min_funnel_margin']:.4g}, "
-        f"rms |gamma| after {m['settle_time']:.3g} s {m['rms_tracking_error']:.4g}, "
-        f"max |gamma| {m['max_abs_tracking_error']:.4g}",
+        f"  min funnel margin {m['min_funnel_margin']:.4g}; after t = {m['settle_time']:.3g} s: "
+        + _settled(m),
         f"  max |u_j| {inputs}; control energy {m['control_energy']:.4g}",
         *_stop_lines(result),
         "claims of the paper (Theorem 1):",
