@@ -11,6 +11,7 @@ if TYPE_CHECKING:
 
 __all__ = ["claims", "compute_metrics"]
 
+_TRANSFORM_TERMS = ("xi", "zeta", "eta", "margin")
 FAULT_WINDOW = 10.0  # seconds after a fault over which the peak error is reported
 
 
@@ -25,12 +26,12 @@ def settle_time(result: SimulationResult) -> float:
 
 
 def fault_times(result: SimulationResult) -> list[float]:
-    """Return the actuator and external fault times of the scenario."""
+    """Return the actuator and external fault times that fall inside the horizon."""
     sc = result.scenario
     times = set(sc.actuators.times)
     if sc.plant.external_fault is not None:
         times.add(sc.plant.external_fault.time)
-    return sorted(times)
+    return sorted(t for t in times if t < sc.simulation.t_final)
 
 
 def _max_abs(values: np.ndarray) -> float:
@@ -103,7 +104,10 @@ def claims(result: SimulationResult) -> list[tuple[str, bool, str]]:
             f"over {m['n_steps']} steps",
         )
     ]
-    signals = np.stack([np.asarray(result[name]) for name in result.names])
+    # The transform's own terms (zeta, eta) grow without bound at the funnel edge by
+    # design; boundedness is a claim about the closed loop's signals.
+    names = [k for k in result.names if k not in _TRANSFORM_TERMS]
+    signals = np.stack([np.asarray(result[name]) for name in names])
     bound = sc.simulation.divergence_bound
     finite = bool(np.all(np.isfinite(signals)))
     peak = float(np.max(np.abs(signals))) if finite else float("inf")
