@@ -3,11 +3,16 @@
 from __future__ import annotations
 
 import copy
+import sys
 
 import pytest
-import tomllib
 
 from mtnftc import builtin_scenarios, load_scenario
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
 
 EXAMPLES = ("paper-example-1", "paper-example-2")
 
