@@ -28,6 +28,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from .engines._codegen_kernel import structure as _structure
 from .engines._packing import N_COUNTERS, N_INFO, N_METRICS, STATUS_CODES, pack, resolve_method
 from .engines.compiled import engine_label, load_kernel
 from .errors import ScenarioError
@@ -114,11 +115,18 @@ def _set(obj, parts: list, value, path: str, where: str = ""):
         raise (exc.at(where) if where else exc) from None
 
 
-def _structure(sc: Scenario) -> tuple:
-    """Return what the compiled code depends on (see engines._codegen_kernel)."""
-    ext = sc.plant.external_fault
-    modes = tuple((m.h, m.l) for m in sc.plant.modes)
-    return (sc.n, modes, None if ext is None else ext.E, sc.reference.y_d)
+def _lookup(obj, parts: list, path: str):
+    """Return the field at ``parts``; raise ScenarioError if there is none."""
+    for part in parts:
+        if isinstance(part, int):
+            if not isinstance(obj, tuple) or part >= len(obj):
+                raise ScenarioError("index out of range", key=path)
+            obj = obj[part]
+        elif dataclasses.is_dataclass(obj) and part in {f.name for f in dataclasses.fields(obj)}:
+            obj = getattr(obj, part)
+        else:
+            raise ScenarioError("no such parameter", key=path)
+    return obj
 
 
 def _variants(scenarios, params: Mapping | None) -> tuple[list, dict]:
@@ -132,6 +140,8 @@ def _variants(scenarios, params: Mapping | None) -> tuple[list, dict]:
         if len(sizes) != 1 or any(a.ndim != 1 for a in arrays.values()):
             raise ScenarioError("parameter arrays must be 1-D and of one length", key="params")
         paths = {k: _split_path(k) for k in arrays}
+        for key, parts in paths.items():
+            _lookup(base, parts, key)  # a wrong path is an error of the call, not a variant
         out = []
         for i in range(sizes.pop()):
             sc = base

@@ -34,12 +34,13 @@ from sympy.printing.pycode import PythonCodePrinter
 
 from ..scenario import Scenario
 
-__all__ = ["Kernel", "cache_dir", "kernel_for", "kernel_source"]
+__all__ = ["Kernel", "cache_dir", "kernel_for", "kernel_source", "structure"]
 
 _BEGIN = "# --- generated: begin"
 _END = "# --- generated: end ---"
 _LOCK = threading.Lock()
 _LOADED: dict[str, Kernel] = {}
+_KEYS: dict[tuple, str] = {}  # structure -> hash: printing the source costs milliseconds
 
 
 class _MathPrinter(PythonCodePrinter):
@@ -163,6 +164,13 @@ def _write_once(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+def structure(sc: Scenario) -> tuple:
+    """Return what the generated code depends on: n and the expressions."""
+    ext = sc.plant.external_fault
+    modes = tuple((m.h, m.l) for m in sc.plant.modes)
+    return (sc.n, modes, None if ext is None else ext.E, sc.reference.y_d)
+
+
 def kernel_for(sc: Scenario) -> Kernel:
     """Return the compiled kernel of ``sc``'s structure (generated and loaded once).
 
@@ -173,10 +181,15 @@ def kernel_for(sc: Scenario) -> Kernel:
     OSError
         If the cache directory cannot be written.
     """
+    shape = structure(sc)
+    with _LOCK:
+        if shape in _KEYS:
+            return _LOADED[_KEYS[shape]]
     source = kernel_source(sc)
     key = hashlib.sha256(source.encode("utf-8")).hexdigest()[:24]
     with _LOCK:
         if key in _LOADED:
+            _KEYS[shape] = key
             return _LOADED[key]
         name = f"mtnftc_kernel_{key}"
         path = cache_dir() / f"{name}.py"
@@ -186,5 +199,5 @@ def kernel_for(sc: Scenario) -> Kernel:
         sys.modules[name] = module
         spec.loader.exec_module(module)
         kernel = Kernel(key, path, module)
-        _LOADED[key] = kernel
+        _LOADED[key], _KEYS[shape] = kernel, key
         return kernel

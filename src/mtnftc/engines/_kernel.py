@@ -173,53 +173,53 @@ def mtn_add(chi, order, kind, acc, hd):
 
 
 def control_law(t, y, n, chp, cls, fpar, ipar, ws):
-    """Evaluate the control law (14), (20), (28), (36), (45), (46) and adaptive laws (48), (49).
+    """Evaluate the control law (14), (20)-(46) and the adaptive laws (48), (49).
 
-    Fills ``ws[0] = z`` and ``ws[1] = S_i^T S_i``; ``ws[5][0..1]`` receives
-    ``betahat_dot_F`` and ``v0``; returns ``gamma``. The adaptive-law derivatives
-    ``betahat_i'`` go to ``ws[4][0..n-1]``.
+    ``ws[5][0..2]`` receives ``betahat_F'``, ``v0`` and ``lambda = gamma / xi``, and
+    ``ws[4][0..n-1]`` the ``betahat_i'``; returns ``gamma``. ``z_i`` and ``S_i^T S_i``
+    stay scalars: each step needs only its own and the MTN sum grows input by input.
     """
-    z, ss, hd, ref, bdot, out = ws[0], ws[1], ws[2], ws[3], ws[4], ws[5]
+    hd, ref, bdot, out = ws[2], ws[3], ws[4], ws[5]
     kind, order, on_states, with_ref = ipar[0], ipar[1], ipar[2], ipar[3]
-    xi0, xiinf, a, s_min, s_max, q_m, c_f, lam_f = (
-        fpar[0], fpar[1], fpar[2], fpar[3], fpar[4], fpar[5], fpar[6], fpar[7],
-    )
     if with_ref:
         reference_terms(t, ref)
+        y_d = ref[0]
     else:
-        ref[0] = reference_value(t)
-    gamma = y[0] - ref[0]
-    xi = (xi0 - xiinf) * math.exp(-a * t) + xiinf
+        y_d = reference_value(t)
+    gamma = y[0] - y_d
+    xi = (fpar[0] - fpar[1]) * math.exp(-fpar[2] * t) + fpar[1]
     lam = gamma / xi
-    lo, hi = lam + s_min, s_max - lam
-    zeta = 0.5 * math.log(lo / hi)  # (11)
-    eta = 0.5 * (lo + hi) / (xi * lo * hi)  # (12): 1/(2 xi) (1/lo + 1/hi)
-    z[0] = zeta - fpar[8]  # (14), fpar[8] = ln(s_min/s_max) / 2
-    hd[0] = 1.0
-    for d in range(1, order + 1):
-        hd[d] = 0.0
+    s_min, s_max = fpar[3], fpar[4]
+    # Written as in controller.py, operation for operation: both engines then round
+    # alike and take the same steps.
+    zeta = 0.5 * math.log((lam + s_min) / (s_max - lam))  # (11)
+    eta = 0.5 / xi * (1.0 / (lam + s_min) + 1.0 / (s_max - lam))  # (12)
+    z = zeta - fpar[8]  # (14), fpar[8] = ln(s_min/s_max) / 2
+    if kind == 1:
+        hd[0] = 1.0
+        for d in range(1, order + 1):
+            hd[d] = 0.0
     acc = 0.0
     if with_ref:
-        acc = mtn_add(ref[0], order, kind, acc, hd)
+        acc = mtn_add(y_d, order, kind, acc, hd)
     v_n = 0.0
     for i in range(n):
-        acc = mtn_add(y[i] if on_states else z[i], order, kind, acc, hd)
+        acc = mtn_add(y[i] if on_states else z, order, kind, acc, hd)
         if with_ref:
             acc = mtn_add(ref[i + 1], order, kind, acc, hd)
-        ss[i] = acc
-        mu, c = fpar[9 + i], fpar[9 + n + i]
-        w = z[i] * acc / (2.0 * c * c)
-        g = mu * z[i] + y[n + i] * w
+        c = fpar[9 + n + i]
+        g = fpar[9 + i] * z + z * y[n + i] * acc / (2.0 * c * c)
+        bdot[i] = -fpar[9 + 2 * n + i] * y[n + i] + z * z * acc / (2.0 * c * c)  # (49)
         if i == n - 1:
             v_n = -(g + cls) / chp  # (45)
         else:
-            alpha = -g / (q_m * eta) if i == 0 else -g / q_m  # (20), (28), (36)
-            z[i + 1] = y[i + 1] - alpha  # (14)
-        bdot[i] = -fpar[9 + 2 * n + i] * y[n + i] + z[i] * w  # (49)
-    z_n, ss_n, b_f = z[n - 1], ss[n - 1], y[2 * n]
-    v_f = -(z_n + z_n * b_f * ss_n / (c_f * c_f)) / (2.0 * chp)  # (46)
-    out[0] = -lam_f * b_f + z_n * z_n * ss_n / (2.0 * c_f * c_f)  # (48)
+            alpha = -g / (fpar[5] * eta) if i == 0 else -g / fpar[5]  # (20), (28), (36)
+            z = y[i + 1] - alpha  # (14)
+    c_f, b_f = fpar[6], y[2 * n]
+    v_f = -(z + z * b_f * acc / (c_f * c_f)) / (2.0 * chp)  # (46)
+    out[0] = -fpar[7] * b_f + z * z * acc / (2.0 * c_f * c_f)  # (48)
     out[1] = v_n + v_f
+    out[2] = lam
     return gamma
 
 
@@ -244,7 +244,7 @@ def new_workspace(n, order):
     """Scratch arrays of the control law and the plant (no allocation per call)."""
     return (
         np.empty(n), np.empty(n), np.empty(order + 1), np.empty(n + 1),
-        np.empty(n), np.empty(2), np.empty(max(n - 1, 1)), np.empty(n),
+        np.empty(n), np.empty(3), np.empty(max(n - 1, 1)), np.empty(n),
     )
 
 
@@ -626,12 +626,12 @@ def run_segment(y, s, ctx, gk, rec):
             set_status(counters, ST_NONFINITE)
             info[I_EVENT] = t_new
             return gk
-        if method == M_RK4_FIXED:
-            hermite_dense(y, y_new, t_new - t, K, Q)
-        else:
-            dopri_dense(K, Q)
+        # The last evaluation was f(t_new, y_new): its lambda gives the margin there.
+        event = lambda_margin(ws[5][2], fpar) <= FUNNEL_EVENT_MARGIN
+        if event or (gk <= int(opt[7]) and grid_time(gk, opt) <= t_new):
+            dense(y, y_new, t_new - t, K, Q, method)  # only when something reads it
         y_old[:] = y
-        if margin_at(t_new, y_new, fpar) <= FUNNEL_EVENT_MARGIN:
+        if event:
             return funnel_event(t, t_new, y, y_old, Q, tmp, s, ctx, gk, rec)
         gk = emit_grid(t, t_new, gk, y_old, Q, tmp, s, ctx, rec)
         y[:] = y_new
@@ -644,6 +644,20 @@ def run_segment(y, s, ctx, gk, rec):
             return gk
         K[0, :] = K[6, :]  # first same as last
         t = t_new
+
+
+def dense(y, y_new, h, K, Q, method):
+    """Fill the interpolant coefficients of the step just taken."""
+    if method == M_RK4_FIXED:
+        hermite_dense(y, y_new, h, K, Q)
+    else:
+        dopri_dense(K, Q)
+
+
+def lambda_margin(lam, fpar):
+    """Return the funnel margin for ``lambda = gamma / xi`` (-1 where not finite)."""
+    value = min(lam + fpar[3], fpar[4] - lam) / (fpar[3] + fpar[4])
+    return value if math.isfinite(value) else -1.0
 
 
 def all_finite(v):
@@ -707,12 +721,12 @@ JIT_FUNCTIONS = (
     "dopri_dense", "rk4_step", "hermite_dense", "dense_eval", "event_value", "locate_event",
     "set_status", "grid_time", "emit_point", "fold_point", "funnel_margin_raw", "fold_margin",
     "record_step", "run_one", "emit_grid", "adaptive_step", "fixed_steps", "run_segment",
-    "all_finite", "funnel_event", "limits", "stalled",
+    "all_finite", "funnel_event", "limits", "stalled", "dense", "lambda_margin",
 )
 
 
-INLINE = ("py_max", "py_min", "mtn_add", "control_law", "rhs", "plant_terms", "reference_value",
-          "reference_terms", "external_term")
+# Small helpers inlined at numba's level (LLVM would inline them too, later and less surely).
+INLINE = ("py_max", "py_min", "mtn_add", "lambda_margin", "set_status", "sticky_max")
 
 
 def jit_all(namespace, njit):

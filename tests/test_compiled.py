@@ -1,0 +1,212 @@
+"""The compiled engine against the reference engine (the accuracy oracle).
+
+Every run here compiles at most three scenario structures (both paper examples and
+demo-4state); numba's disk cache makes later runs of the suite cheap.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import mtnftc
+from mtnftc import LockInPlace, LossOfEffectiveness, PeriodicSwitching
+from mtnftc.closed_loop import ClosedLoop
+from mtnftc.engines import compiled
+from mtnftc.engines._codegen_kernel import kernel_for, kernel_source
+from mtnftc.engines._packing import segment_table
+from mtnftc.errors import ScenarioError
+
+
+def _bound(res, rtol: float, atol: float) -> float:
+    """An engine-agreement bound derived from the tolerances (both engines err by that)."""
+    scale = float(np.max(np.abs(res["y"])))
+    return 100.0 * (rtol * (1.0 + scale) + atol)
+
+
+def _agree(sc, **kw):
+    ref = mtnftc.simulate(sc, engine="reference", **kw)
+    com = mtnftc.simulate(sc, engine="compiled", **kw)
+    assert com.engine == "compiled (DOPRI5)"
+    assert com.status == ref.status, (com.message, ref.message)
+    assert com.t.shape == ref.t.shape
+    np.testing.assert_allclose(com.t, ref.t, rtol=1e-12, atol=1e-14)
+    o = com.scenario.simulation
+    assert np.max(np.abs(com["y"] - ref["y"])) <= _bound(ref, o.rtol, o.atol)
+    assert abs(com.n_steps - ref.n_steps) <= max(2, 0.02 * ref.n_steps)
+    return com, ref
+
+
+@pytest.fixture(scope="module")
+def example1():
+    return mtnftc.load_scenario("paper-example-1")
+
+
+@pytest.mark.parametrize("name", ["paper-example-1", "paper-example-2", "demo-4state"])
+def test_engines_agree_short(name):
+    sc = mtnftc.load_scenario(name)
+    _agree(sc, t_final=6.0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["paper-example-1", "paper-example-2", "demo-4state"])
+def test_engines_agree_full_horizon(name):
+    com, ref = _agree(mtnftc.load_scenario(name))
+    assert com.status == "completed"
+    for key in ("min_funnel_margin", "rms_tracking_error", "max_abs_state", "control_energy"):
+        assert com.metrics[key] == pytest.approx(ref.metrics[key], rel=1e-6)
+
+
+def test_funnel_violation_agrees(example1):
+    sc = replace(
+        example1,
+        funnel=replace(example1.funnel, a=10.0, xi_inf=0.01),
+        controller=replace(example1.controller, mu=(0.1, 0.1, 0.1)),
+        plant=replace(example1.plant, x0=(1.0, 2.0, 2.0)),
+    ).with_options(t_final=1.0)
+    com, ref = _agree(sc)
+    assert com.status == "funnel_violated"
+    assert com.event["time"] == pytest.approx(ref.event["time"], rel=1e-9, abs=1e-12)
+    assert com.metrics["funnel_kept"] is False
+    assert com.message == ref.message
+
+
+def test_divergence_bound_and_max_steps(example1):
+    sc = example1.with_options(t_final=2.0)
+    for kw in ({"divergence_bound": 1.0}, {"max_steps": 50}):
+        ref = mtnftc.simulate(sc, engine="reference", **kw)
+        com = mtnftc.simulate(sc, engine="compiled", **kw)
+        assert (com.status, com.message) == (ref.status, ref.message)
+        assert com.t_end == pytest.approx(ref.t_end, rel=1e-5)
+
+
+@settings(
+    max_examples=8, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    mu=st.tuples(*[st.floats(2.0, 20.0)] * 3),
+    x1=st.floats(-0.5, 0.5),
+    a=st.floats(0.5, 3.0),
+    dwell=st.floats(0.3, 2.0),
+    fault_time=st.floats(0.2, 2.5),
+    w=st.floats(0.2, 1.0),
+    vbar=st.floats(-5.0, 5.0),
+    aware=st.booleans(),
+    basis=st.sampled_from(["pure", "full"]),
+    inputs=st.sampled_from(["errors", "states", "errors+reference"]),
+)
+def test_random_scenarios_agree(example1, mu, x1, a, dwell, fault_time, w, vbar, aware, basis,
+                                inputs):
+    # Random numbers on Example 1's structure: one compiled kernel serves them all.
+    sc = replace(
+        example1,
+        plant=replace(example1.plant, x0=(x1, 0.0, 0.0)),
+        funnel=replace(example1.funnel, a=a),
+        controller=replace(
+            example1.controller, mu=mu, fault_aware=aware, inputs=inputs,
+            basis=mtnftc.MTNBasis(basis, 2),
+        ),
+        actuators=replace(
+            example1.actuators,
+            faults=(LossOfEffectiveness(1, fault_time, w), LockInPlace(2, fault_time, vbar)),
+        ),
+        switching=PeriodicSwitching(dwell, (1, 2)),
+    ).with_options(t_final=3.0, max_steps=3000)  # a stiff draw stops, in both engines alike
+    _agree(sc)
+
+
+@pytest.mark.parametrize("name", ["paper-example-1", "paper-example-2", "demo-4state"])
+def test_segment_table_matches_closed_loop(name):
+    sc = mtnftc.load_scenario(name)
+    table = segment_table(sc)
+    segs = ClosedLoop(sc).segments()
+    assert table.shape == (len(segs), 8)
+    for row, seg in zip(table, segs, strict=True):
+        expected = (seg.start, seg.end, seg.mode, float(seg.external), seg.h_prime,
+                    seg.locked_sum, seg.ctrl_h_prime, seg.ctrl_locked_sum)
+        np.testing.assert_allclose(row, expected, rtol=1e-15, atol=0)
+
+
+def test_no_recompilation_with_new_numbers(example1):
+    sc = example1.with_options(t_final=1.0)
+    mtnftc.simulate(sc, engine="compiled")
+    kernel = kernel_for(sc)
+    before = (kernel.compilations(), kernel.cache_misses())
+    other = replace(
+        sc,
+        controller=replace(sc.controller, mu=(9.0, 7.0, 4.0), c=(0.5, 1.0, 2.0)),
+        actuators=replace(
+            sc.actuators, faults=(LossOfEffectiveness(1, 0.3, 0.7), LockInPlace(2, 0.6, 3.0))
+        ),
+        switching=mtnftc.RandomSwitching(0.1, 0.4, seed=11),
+        funnel=replace(sc.funnel, xi_0=2.5, s_min=0.9),
+    ).with_options(t_final=1.5, rtol=1e-7, atol=1e-10)
+    res = mtnftc.simulate(other, engine="compiled")
+    assert res.status == "completed"
+    assert kernel_for(other) is kernel
+    assert (kernel.compilations(), kernel.cache_misses()) == before
+
+
+def test_structure_key_depends_on_expressions_only(example1):
+    numbers = replace(example1, controller=replace(example1.controller, mu=(1.0, 2.0, 3.0)))
+    assert kernel_source(numbers) == kernel_source(example1)
+    mode = replace(example1.plant.modes[0], l=("0.2*x1*sin(x1)", "0.2*x1**2*x2", "0.2*x2*x3**2"))
+    other = replace(example1, plant=replace(example1.plant, modes=(mode, example1.plant.modes[1])))
+    assert kernel_source(other) != kernel_source(example1)
+
+
+def test_generated_floats_round_trip(example1):
+    mode = replace(example1.plant.modes[0], l=("0.1234567890123456*x1", "0", "0"))
+    sc = replace(example1, plant=replace(example1.plant, modes=(mode, example1.plant.modes[1])))
+    assert "0.1234567890123456" in kernel_source(sc)
+
+
+def test_auto_falls_back_visibly(example1):
+    sc = example1.with_options(t_final=0.5, method="RK23")
+    with pytest.warns(UserWarning, match="falling back to the reference engine"):
+        res = mtnftc.simulate(sc)
+    assert res.engine.startswith("reference (RK23), fallback")
+    with pytest.raises(ScenarioError, match="RK23"):
+        mtnftc.simulate(sc, engine="compiled")
+
+
+def test_auto_falls_back_when_numba_is_missing(example1, monkeypatch):
+    def no_numba(scenario):
+        raise ImportError("No module named 'numba'")
+
+    monkeypatch.setattr(compiled, "kernel_for", no_numba)
+    with pytest.warns(UserWarning, match="numba is not available"):
+        res = mtnftc.simulate(example1, t_final=0.5)
+    assert "fallback" in res.engine
+    assert res.status == "completed"
+
+
+def test_auto_uses_compiled_without_warning(example1):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        res = mtnftc.simulate(example1, t_final=0.5)
+    assert res.engine == "compiled (DOPRI5)"
+
+
+def test_bad_engine_options(example1):
+    with pytest.raises(ScenarioError, match="dt"):
+        mtnftc.simulate(example1, engine="compiled", method="RK4")
+    with pytest.raises(ScenarioError, match="compiled engine"):
+        mtnftc.simulate(example1, engine="reference", method="RK4", dt=0.01)
+    with pytest.raises(ScenarioError, match="positive"):
+        mtnftc.simulate(example1, engine="compiled", method="RK4", dt=-1.0)
+
+
+def test_result_is_complete(example1):
+    res = mtnftc.simulate(example1, engine="compiled", t_final=2.0)
+    ref = mtnftc.simulate(example1, engine="reference", t_final=2.0)
+    assert res.names == ref.names
+    assert res.n_rhs == ref.n_rhs
+    assert res.step_t.shape == ref.step_t.shape
+    # Rounding-level differences in the error estimate move the steps a little.
+    np.testing.assert_allclose(res.step_t, ref.step_t, rtol=1e-4)
