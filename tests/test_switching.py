@@ -96,3 +96,26 @@ def test_too_many_switches():
         PeriodicSwitching(dwell=1e-6).segments(10.0)
     with pytest.raises(ScenarioError, match="switches"):
         RandomSwitching(min_dwell=1e-6, max_dwell=1.0, seed=0).segments(10.0)
+
+
+def test_many_switches_are_not_quadratic(example2):
+    import time
+
+    from mtnftc.closed_loop import ClosedLoop
+
+    sc = example2.with_options(t_final=50.0)
+    sc = type(sc)(**{**sc.__dict__, "switching": PeriodicSwitching(dwell=0.005)})
+    start = time.perf_counter()
+    segs = ClosedLoop(sc).segments()
+    assert len(segs) >= 10_000
+    assert time.perf_counter() - start < 5.0  # was ~1 minute before the segments were cached
+    assert [s.mode for s in segs[:4]] == [1, 2, 1, 2]
+
+
+class _Unhashable(PeriodicSwitching):
+    __hash__ = None
+
+
+def test_unhashable_signal_still_works():
+    sw = _Unhashable(dwell=1.0, sequence=(1, 2))
+    np.testing.assert_array_equal(sw.mode_at([0.5, 1.5, 2.5], 5.0), [1, 2, 1])

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -39,10 +40,23 @@ class AbstractSwitching(ABC):
     def mode_at(self, t, t_final: float | None = None):
         """Return sigma(t) (vectorised over ``t``)."""
         t = np.asarray(t, dtype=float)
-        horizon = float(np.max(t)) + 1.0 if t_final is None else t_final
-        starts, modes = zip(*self.segments(horizon), strict=True)
-        index = np.searchsorted(np.asarray(starts), t, side="right") - 1
-        return np.asarray(modes)[np.clip(index, 0, None)]
+        horizon = float(np.max(t)) + 1.0 if t_final is None else float(t_final)
+        try:
+            starts, modes = _segment_arrays(self, horizon)
+        except TypeError:  # an unhashable user-defined signal
+            starts, modes = _segment_arrays.__wrapped__(self, horizon)
+        index = np.searchsorted(starts, t, side="right") - 1
+        return modes[np.clip(index, 0, None)]
+
+
+@lru_cache(maxsize=16)
+def _segment_arrays(signal: AbstractSwitching, horizon: float) -> tuple[np.ndarray, np.ndarray]:
+    # Cached: the closed loop asks for the mode of every segment, which would otherwise
+    # regenerate all the segments each time (quadratic in the number of switches).
+    starts, modes = zip(*signal.segments(horizon), strict=True)
+    starts, modes = np.asarray(starts, dtype=float), np.asarray(modes)
+    starts.flags.writeable = modes.flags.writeable = False
+    return starts, modes
 
 
 @dataclass(frozen=True)
