@@ -500,3 +500,12 @@ def test_api_case(case, make, key, word):
 def test_api_scenario_is_valid_when_unchanged():
     sc = _scenario()
     assert sc.n == 2 and sc.p == 1 and sc.s == 1
+
+
+@pytest.mark.parametrize("name", ["x" * 5000 + ".toml", "a\x00b.toml"])
+def test_unreadable_names(name):
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(name)
+    message = str(info.value)
+    assert "\n" not in message and len(message) < 500
+    assert "cannot read" in message or "no such file" in message

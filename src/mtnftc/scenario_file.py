@@ -244,12 +244,17 @@ def read_scenario_dict(name_or_path: str | Path) -> tuple[dict, str]:
     else:
         path = Path(name_or_path)
     source = one_line(path)
-    if not path.exists():
+    try:
+        exists, regular = path.exists(), path.is_file()
+    except (OSError, ValueError) as exc:  # a name too long, a NUL byte...
+        reason = one_line(getattr(exc, "strerror", None) or exc)
+        raise ScenarioError(f"cannot read: {reason}", source=source) from None
+    if not exists:
         known = ", ".join(sorted(builtins))
         raise ScenarioError(
             f"no such file or built-in scenario (built-in: {known})", source=source
         )
-    if not path.is_file():
+    if not regular:
         raise ScenarioError("not a regular file", source=source)
     try:
         with path.open("rb") as fh:
@@ -296,6 +301,23 @@ def _split_key(key: str) -> list:
     return parts
 
 
+def _split_override(item: object, source: str) -> tuple[str, list, str]:
+    """Return the key, its parsed path and the value text of one ``KEY=VALUE``."""
+    if not isinstance(item, str):
+        got = type(item).__name__
+        raise ScenarioError(f"expected a KEY=VALUE string, got {got}", source=source)
+    key, sep, text = item.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise ScenarioError(f"expected KEY=VALUE, got {one_line(repr(item))}", source=source)
+    try:
+        if one_line(key) != key:
+            raise ValueError
+        return key, _split_key(key), text
+    except ValueError:
+        raise ScenarioError("not a valid key path", key=one_line(key), source=source) from None
+
+
 def apply_overrides(data: dict, overrides: Iterable[str], source: str = "--set") -> dict:
     """Return a copy of ``data`` with ``KEY=VALUE`` overrides applied.
 
@@ -304,20 +326,7 @@ def apply_overrides(data: dict, overrides: Iterable[str], source: str = "--set")
     """
     data = copy.deepcopy(data)
     for item in overrides:
-        if not isinstance(item, str):
-            got = type(item).__name__
-            raise ScenarioError(f"expected a KEY=VALUE string, got {got}", source=source)
-        key, sep, text = item.partition("=")
-        key = key.strip()
-        if not sep or not key:
-            raise ScenarioError(f"expected KEY=VALUE, got {one_line(repr(item))}", source=source)
-        try:
-            if one_line(key) != key:
-                raise ValueError
-            parts = _split_key(key)
-        except ValueError:
-            key = one_line(key)
-            raise ScenarioError("not a valid key path", key=key, source=source) from None
+        key, parts, text = _split_override(item, source)
         node = data
         for depth, part in enumerate(parts[:-1]):
             nxt = parts[depth + 1]
