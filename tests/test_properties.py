@@ -266,3 +266,47 @@ def test_fuzzed_overrides(key, value):
         assert "\n" not in str(exc)
         return
     _check(data)
+
+
+# -- fuzzed file text -------------------------------------------------------------------
+
+BASE_BYTES = builtin_scenarios()["paper-example-1"].read_bytes()
+SNIPPETS = [b'"', b"[", b"]", b"=", b"\n", b"nan", b"1e999", b"-", b"x", b"**99", b"{", b".",
+            b"0", b"\xff", b"\x00", b"'''", b"#"]
+
+
+@st.composite
+def mutated_text(draw):
+    data = bytearray(BASE_BYTES)
+    for _ in range(draw(st.integers(1, 4))):
+        pos = draw(st.integers(0, len(data) - 1))
+        op = draw(st.sampled_from(["byte", "cut", "insert"]))
+        if op == "byte":
+            data[pos] = draw(st.integers(0, 255))
+        elif op == "cut":
+            del data[pos : pos + draw(st.integers(1, 20))]
+        else:
+            data[pos:pos] = draw(st.sampled_from(SNIPPETS))
+    return bytes(data)
+
+
+@settings(max_examples=300, deadline=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@given(mutated_text())
+def test_fuzzed_file_text(text):
+    import tempfile
+    from pathlib import Path
+
+    from mtnftc import load_scenario
+
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "fuzz.toml"
+        path.write_bytes(text)
+        try:
+            sc = load_scenario(path)
+        except ScenarioError as exc:
+            event("rejected")
+            assert "\n" not in str(exc) and str(exc).startswith(str(path))
+        else:
+            event("accepted")
+            assert isinstance(sc, Scenario)

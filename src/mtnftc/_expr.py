@@ -13,6 +13,7 @@ from __future__ import annotations
 import ast
 import cmath
 import math
+import warnings
 from collections.abc import Iterable, Mapping
 
 import sympy as sp
@@ -260,7 +261,9 @@ def parse_expression(text: object, names: Iterable[str]) -> sp.Expr:
     if text.count("(") > MAX_DEPTH * 4:
         raise ExpressionError(f"expression is nested deeper than {MAX_DEPTH} levels")
     try:
-        tree = ast.parse(text.strip(), mode="eval")
+        with warnings.catch_warnings():  # "invalid decimal literal" and the like
+            warnings.simplefilter("ignore", SyntaxWarning)
+            tree = ast.parse(text.strip(), mode="eval")
     except (SyntaxError, ValueError, RecursionError, MemoryError) as exc:
         msg = one_line(getattr(exc, "msg", None) or "invalid syntax")
         shown = one_line(repr(text.strip()), 60)
