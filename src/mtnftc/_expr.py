@@ -18,8 +18,7 @@ from collections.abc import Iterable, Mapping
 
 import sympy as sp
 
-from ._validate import one_line
-from .errors import ExpressionError
+from .errors import ExpressionError, one_line
 
 __all__ = ["FUNCTIONS", "MAX_DEPTH", "MAX_EXPONENT", "MAX_LENGTH", "parse_expression"]
 

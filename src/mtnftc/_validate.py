@@ -70,17 +70,6 @@ def vector(
     return tuple(check(v, f"{key}[{i}]") for i, v in enumerate(value))
 
 
-def one_line(text: object, limit: int = 300) -> str:
-    """Return ``text`` on one line: control characters escaped, at most ``limit`` characters."""
-    text = str(text)
-    if any((ch.isspace() and ch != " ") or not ch.isprintable() for ch in text):
-        text = "".join(
-            ch if ch == " " or (ch.isprintable() and not ch.isspace()) else repr(ch)[1:-1]
-            for ch in text
-        )
-    return text if len(text) <= limit else text[: limit - 3] + "..."
-
-
 def _kind(value: object) -> str:
     if isinstance(value, str):
         shown = value if len(value) <= 30 else value[:27] + "..."

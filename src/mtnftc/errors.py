@@ -6,7 +6,18 @@ source (file or API), the key path and the reason, on one line.
 
 from __future__ import annotations
 
-__all__ = ["ExpressionError", "ScenarioError", "SimulationError"]
+__all__ = ["ExpressionError", "ScenarioError", "SimulationError", "one_line"]
+
+
+def one_line(text: object, limit: int = 300) -> str:
+    """Return ``text`` on one line: control characters escaped, at most ``limit`` characters."""
+    text = str(text)
+    if any((ch.isspace() and ch != " ") or not ch.isprintable() for ch in text):
+        text = "".join(
+            ch if ch == " " or (ch.isprintable() and not ch.isspace()) else repr(ch)[1:-1]
+            for ch in text
+        )
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 class ScenarioError(ValueError):
@@ -29,8 +40,9 @@ class ScenarioError(ValueError):
         super().__init__(self._text())
 
     def _text(self) -> str:
-        parts = [p for p in (self.source, self.key) if p]
-        return ": ".join([*parts, self.reason])
+        # one line, whatever user text a part carries (file names, keys, expressions)
+        parts = [one_line(p) for p in (self.source, self.key) if p]
+        return ": ".join([*parts, one_line(self.reason, limit=600)])
 
     def at(self, prefix: str) -> ScenarioError:
         """Return a copy whose key path is prefixed by ``prefix``."""

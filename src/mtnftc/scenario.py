@@ -57,7 +57,7 @@ class SimulationOptions:
     method: str = "RK45"
     output_dt: float = 0.01
     max_step: float = float("inf")
-    max_steps: int = 5_000_000
+    max_steps: int = 500_000
     divergence_bound: float = 1e8
     settle_time: float | None = None
 

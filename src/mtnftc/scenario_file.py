@@ -17,9 +17,8 @@ from pathlib import Path
 
 import sympy as sp
 
-from ._validate import one_line
 from .controller import Controller
-from .errors import ScenarioError
+from .errors import ScenarioError, one_line
 from .faults import ActuatorFaults, LockInPlace, LossOfEffectiveness
 from .funnel import Funnel
 from .plant import ExternalFault, Mode, Plant
