@@ -83,10 +83,10 @@ def python_control(loop: ClosedLoop) -> tuple[np.ndarray, np.ndarray]:
 
     o = loop.scenario.simulation
     y, ts, ys = loop.initial_state(), [], []
-    for seg in loop.segments():
+    for index, seg in enumerate(loop.segments()):
         system = control.nlsys(
             lambda t, x, u, params, seg=seg: loop.rhs(t, x, seg), None,
-            inputs=0, states=loop.dim, outputs=loop.dim, name=f"seg{seg.start:g}",
+            inputs=0, states=loop.dim, outputs=loop.dim, name=f"segment{index}",
         )
         resp = control.input_output_response(
             system, _grid_of(loop, seg), 0.0, y,
@@ -330,7 +330,7 @@ def main() -> None:
     rows = []
     for name in SCENARIOS:
         rows.append(scenario_rows(name, repeat))
-        print(f"  done {name}", flush=True)
+        print(f"  {rows[-1]}", flush=True)
     first = first_run_costs()
     batch = batch_costs(100 if args.quick else 1000, 2 if args.quick else 5)
     text = report(rows, first, batch, header)

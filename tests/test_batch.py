@@ -103,6 +103,10 @@ def test_random_switching_seeds(example1):
 def test_mixed_structures_are_rejected(example1):
     with pytest.raises(ScenarioError, match="another structure"):
         mtnftc.simulate_many([example1, mtnftc.load_scenario("paper-example-2")])
+    with pytest.raises(ScenarioError, match="numbers only"):
+        mtnftc.simulate_many(example1, {"reference.y_d": ["sin(t)", "cos(t)"]})
+    with pytest.raises(ScenarioError, match="threads"):
+        mtnftc.simulate_many(example1, threads=0)
 
 
 @pytest.mark.parametrize(

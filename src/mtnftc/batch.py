@@ -303,11 +303,20 @@ def simulate_many(
     variants, arrays = _variants(scenarios, params)
     if options:
         variants = [_with_options(v, options) for v in variants]
+    if threads is not None and (not isinstance(threads, int) or threads < 1):
+        raise ScenarioError(f"must be a positive integer, got {threads!r}", key="threads")
     valid = [i for i, v in enumerate(variants) if isinstance(v, Scenario)]
-    first = variants[valid[0]] if valid else None
-    if first is None:
-        m = _metrics(variants, [], None, None, None, 0)
-        return BatchResult(m, arrays, "compiled")
+    if not valid:
+        return BatchResult(_metrics(variants, [], None, None, None, 0), arrays, "compiled")
+    first = variants[valid[0]]
+    shape = _structure(first)
+    for i in valid:
+        if _structure(variants[i]) != shape:  # a parameter array changed an expression
+            raise ScenarioError(
+                f"variant {i} has another structure than variant {valid[0]}: parameter "
+                "arrays may change numbers only",
+                key="params",
+            )
     kind, step = resolve_method(first, method, dt)
     kernel = load_kernel(first)
     packed = [pack(variants[i], kind, step) for i in valid]

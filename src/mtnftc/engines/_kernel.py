@@ -415,9 +415,11 @@ def locate_event(t_old, t_new, y_old, Q, fpar, tmp):
 
 
 # ------------------------------------------------------------------------- recording
-# A run's record is the tuple ``rec = (store, step_buf, step_seg, out_buf, out_seg,
-# counters, info, metrics)``: with ``store`` the accepted steps and output points go to
-# the buffers (a single run); without it they are only folded into ``metrics`` (a batch).
+# A run's record is the tuple ``rec = (step_buf, step_seg, out_buf, out_seg, counters,
+# info, metrics)``. Accepted steps and output points always go to the buffers; a batch
+# folds them into ``metrics`` afterwards (fold_metrics). Folding on the fly would put a
+# call taking the whole context on the hot path, which costs ~100 ns a point even when
+# not taken (numba's reference counting of the arrays in the tuples).
 
 
 def set_status(counters, code):
@@ -434,21 +436,18 @@ def grid_time(k, opt):
     return k * (t_final / count)
 
 
-def emit_point(tt, y, s, ctx, rec):
-    """One output point (a piece's start, a grid point, a segment end or the event)."""
-    store, out_buf, out_seg, counters, metrics = rec[0], rec[3], rec[4], rec[5], rec[7]
+def emit_point(tt, y, s, rec):
+    """Store one output point (a piece's start, a grid point, a segment end, the event)."""
+    out_buf, out_seg, counters, info = rec[2], rec[3], rec[4], rec[5]
     k = counters[C_OUT]
-    if store:
-        if k >= out_buf.shape[0]:
-            counters[C_STATUS] = ST_FULL
-            return
-        out_buf[k, 0] = tt
-        out_buf[k, 1:] = y
-        out_seg[k] = s
-    else:
-        fold_point(tt, y, ctx, metrics)
+    if k >= out_buf.shape[0]:
+        counters[C_STATUS] = ST_FULL
+        return
+    out_buf[k, 0] = tt
+    out_buf[k, 1:] = y
+    out_seg[k] = s
     counters[C_OUT] = k + 1
-    metrics[K_PREV_T] = tt
+    info[I_T_END] = tt
 
 
 def fold_point(tt, y, ctx, metrics):
@@ -491,18 +490,15 @@ def fold_margin(value, metrics):
 
 
 def record_step(tt, y, s, fpar, rec):
-    """One accepted step (or the located event)."""
-    store, step_buf, step_seg, counters, metrics = rec[0], rec[1], rec[2], rec[5], rec[7]
+    """Store one accepted step (or the located event)."""
+    step_buf, step_seg, counters = rec[0], rec[1], rec[4]
     k = counters[C_STORED]
-    if store:
-        if k >= step_buf.shape[0]:
-            counters[C_STATUS] = ST_FULL
-            return
-        step_buf[k, 0] = tt
-        step_buf[k, 1:] = y
-        step_seg[k] = s
-    else:
-        fold_margin(funnel_margin_raw(y[0] - reference_value(tt), tt, fpar), metrics)
+    if k >= step_buf.shape[0]:
+        counters[C_STATUS] = ST_FULL
+        return
+    step_buf[k, 0] = tt
+    step_buf[k, 1:] = y
+    step_seg[k] = s
     counters[C_STORED] = k + 1
 
 
@@ -516,25 +512,22 @@ def run_one(y0, fpar, ipar, segs, nseg, opt, rec):
     tuple ``rec``, filled in place. If a buffer is too small the status is
     ``ST_FULL`` and the caller runs again with larger buffers.
     """
-    counters, info, metrics = rec[5], rec[6], rec[7]
+    counters, info = rec[4], rec[5]
     n = (y0.size - 1) // 2
     ws = new_workspace(n, ipar[1])
     counters[:] = 0
     info[I_T_END], info[I_EVENT] = 0.0, math.nan
-    metrics[:] = 0.0
-    metrics[K_MIN_MARGIN] = math.inf
     y = y0.copy()
     gk = 0  # next output-grid index
     count = int(opt[7])
     for s in range(nseg):
         ctx = (n, segs[s], fpar, ipar, ws, opt)
-        emit_point(segs[s, 0], y, s, ctx, rec)
+        emit_point(segs[s, 0], y, s, rec)
         while gk <= count and grid_time(gk, opt) <= segs[s, 0]:
             gk += 1
         gk = run_segment(y, s, ctx, gk, rec)
         if counters[C_STATUS] != ST_COMPLETED:
             break
-    info[I_T_END] = metrics[K_PREV_T]
 
 
 def emit_grid(t_old, t_new, gk, y_old, Q, tmp, s, ctx, rec):
@@ -548,7 +541,7 @@ def emit_grid(t_old, t_new, gk, y_old, Q, tmp, s, ctx, rec):
             break
         if tg > t_old:
             dense_eval(tg, t_old, h, y_old, Q, tmp)
-            emit_point(tg, tmp, s, ctx, rec)
+            emit_point(tg, tmp, s, rec)
         gk += 1
     return gk
 
@@ -593,7 +586,7 @@ def fixed_steps(start, end, dt):
 def run_segment(y, s, ctx, gk, rec):
     """Integrate segment ``s`` from state ``y`` (updated in place); return the grid index."""
     n, seg, fpar, ipar, ws, opt = ctx
-    counters, info = rec[5], rec[6]
+    counters, info = rec[4], rec[5]
     start, end, method, dim = seg[0], seg[1], int(opt[5]), y.size
     K, Q = np.empty((7, dim)), np.empty((dim, 4))
     tmp, y_new, y_old = np.empty(dim), np.empty(dim), np.empty(dim)
@@ -638,7 +631,7 @@ def run_segment(y, s, ctx, gk, rec):
         record_step(t_new, y, s, fpar, rec)
         stop = limits(y, t_new, opt, counters, info)
         if stop or t_new - end >= 0:
-            emit_point(t_new, y, s, ctx, rec)
+            emit_point(t_new, y, s, rec)
             return gk
         if counters[C_STATUS] == ST_FULL:
             return gk
@@ -670,11 +663,11 @@ def all_finite(v):
 
 def funnel_event(t, t_new, y, y_old, Q, tmp, s, ctx, gk, rec):
     """Locate, record and stop at the funnel event inside this step."""
-    fpar, counters, info = ctx[2], rec[5], rec[6]
+    fpar, counters, info = ctx[2], rec[4], rec[5]
     t_ev = locate_event(t, t_new, y_old, Q, fpar, tmp)
     gk = emit_grid(t, t_ev, gk, y_old, Q, tmp, s, ctx, rec)
     dense_eval(t_ev, t, t_new - t, y_old, Q, y)
-    emit_point(t_ev, y, s, ctx, rec)
+    emit_point(t_ev, y, s, rec)
     record_step(t_ev, y, s, fpar, rec)
     set_status(counters, ST_FUNNEL)
     info[I_EVENT] = t_ev
@@ -703,15 +696,44 @@ def stalled(t, y, fpar, counters, info):
     info[I_EVENT] = t
 
 
+def fold_metrics(y0, fpar, ipar, segs, opt, rec):
+    """Fold a stored run into ``rec``'s metrics (metrics.py's definitions, streamed)."""
+    step_buf, out_buf, out_seg, counters, metrics = rec[0], rec[2], rec[3], rec[4], rec[6]
+    n = (y0.size - 1) // 2
+    ws = new_workspace(n, ipar[1])
+    metrics[:] = 0.0
+    metrics[K_MIN_MARGIN] = math.inf
+    for k in range(counters[C_OUT]):
+        ctx = (n, segs[out_seg[k]], fpar, ipar, ws, opt)
+        fold_point(out_buf[k, 0], out_buf[k, 1:], ctx, metrics)
+        metrics[K_PREV_T] = out_buf[k, 0]
+    for k in range(counters[C_STORED]):
+        tt = step_buf[k, 0]
+        fold_margin(funnel_margin_raw(step_buf[k, 1] - reference_value(tt), tt, fpar), metrics)
+
+
+def run_variant(y0, fpar, ipar, segs, nseg, opt, counters, info, metrics):
+    """Run one batch variant: buffers grown until the run fits, then its metrics."""
+    dim = y0.size
+    steps = min(int(opt[3]) + 1, 16384)
+    outs = int(opt[7]) + 2 * nseg + 4
+    while True:
+        rec = (
+            np.empty((steps, dim + 1)), np.empty(steps, np.int64), np.empty((outs, dim + 1)),
+            np.empty(outs, np.int64), counters, info, metrics,
+        )
+        run_one(y0, fpar, ipar, segs, nseg, opt, rec)
+        if counters[C_STATUS] != ST_FULL:
+            break
+        steps = min(int(opt[3]) + 2, 4 * steps)
+    fold_metrics(y0, fpar, ipar, segs, opt, rec)
+
+
 def run_many(y0s, fpars, ipars, segss, nsegs, opts, counters, infos, metrics):
     """Run every variant (rows of the arrays) in parallel over the cores; metrics only."""
-    dim = y0s.shape[1]
     for v in prange(y0s.shape[0]):
-        rec = (
-            False, np.empty((0, dim + 1)), np.empty(0, np.int64), np.empty((0, dim + 1)),
-            np.empty(0, np.int64), counters[v], infos[v], metrics[v],
-        )
-        run_one(y0s[v], fpars[v], ipars[v], segss[v], nsegs[v], opts[v], rec)
+        run_variant(y0s[v], fpars[v], ipars[v], segss[v], nsegs[v], opts[v], counters[v],
+                    infos[v], metrics[v])
 
 
 JIT_FUNCTIONS = (
@@ -722,6 +744,7 @@ JIT_FUNCTIONS = (
     "set_status", "grid_time", "emit_point", "fold_point", "funnel_margin_raw", "fold_margin",
     "record_step", "run_one", "emit_grid", "adaptive_step", "fixed_steps", "run_segment",
     "all_finite", "funnel_event", "limits", "stalled", "dense", "lambda_margin",
+    "fold_metrics", "run_variant",
 )
 
 

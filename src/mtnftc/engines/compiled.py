@@ -72,7 +72,7 @@ def _buffers(packed: Packed, steps: int) -> tuple:
     dim = packed.y0.size
     outs = int(packed.opt[7]) + 2 * packed.segs.shape[0] + 4  # grid + both ends of each piece
     return (
-        True, np.empty((steps, dim + 1)), np.empty(steps, np.int64),
+        np.empty((steps, dim + 1)), np.empty(steps, np.int64),
         np.empty((outs, dim + 1)), np.empty(outs, np.int64),
         np.zeros(N_COUNTERS, np.int64), np.zeros(N_INFO), np.zeros(N_METRICS),
     )
@@ -91,13 +91,13 @@ def run_packed(kernel: Kernel, packed: Packed) -> tuple:
             )
         except Exception as exc:  # numba typing errors and the like: a bug, said plainly
             raise CompiledEngineUnavailable(f"the compiled kernel failed: {exc}") from exc
-        if rec[5][0] != ST_FULL:
+        if rec[4][0] != ST_FULL:
             return rec
         steps = min(max_steps + 2, 4 * steps)
 
 
 def _trajectory(loop: ClosedLoop, rec: tuple, label: str) -> Trajectory:
-    _, step_buf, step_seg, out_buf, out_seg, counters, info, _ = rec
+    step_buf, step_seg, out_buf, out_seg, counters, info, _ = rec
     status_code, n_steps, n_rejected, n_rhs, n_out, n_stored = (int(c) for c in counters)
     traj = Trajectory(engine=label)
     traj.n_steps, traj.n_rejected, traj.n_rhs = n_steps, n_rejected, n_rhs
