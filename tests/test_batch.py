@@ -121,3 +121,14 @@ def test_mixed_structures_are_rejected(example1):
 def test_bad_parameter_arrays(example1, params, match):
     with pytest.raises(ScenarioError, match=match):
         mtnftc.simulate_many(example1, params)
+
+
+def test_fixed_step_batch(example1):
+    sc = example1.with_options(t_final=2.0)
+    batch = mtnftc.simulate_many(sc, {"controller.mu[0]": [15.0, 10.0]}, method="RK4", dt=0.005)
+    assert batch.engine == "compiled (RK4, fixed dt = 0.005)"
+    assert list(batch["n_steps"]) == [400, 400]
+    single = mtnftc.simulate(sc, engine="compiled", method="RK4", dt=0.005)
+    assert batch["min_funnel_margin"][0] == pytest.approx(
+        single.metrics["min_funnel_margin"], rel=1e-12
+    )
