@@ -11,6 +11,7 @@ from scipy.integrate import RK45
 import mtnftc
 from mtnftc.engines import _kernel
 from mtnftc.engines._packing import pack, resolve_method
+from mtnftc.engines._trajectory import FUNNEL_EVENT_MARGIN
 from mtnftc.engines.reference import output_grid
 
 
@@ -40,6 +41,7 @@ def test_tableau_is_scipys_rk45():
     np.testing.assert_array_equal(_kernel.RK_E, RK45.E)
     np.testing.assert_array_equal(_kernel.RK_P, RK45.P)
     assert _kernel.ERROR_EXPONENT == -1 / (RK45.error_estimator_order + 1)
+    assert _kernel.FUNNEL_EVENT_MARGIN == FUNNEL_EVENT_MARGIN  # the kernel keeps a copy
 
 
 @pytest.mark.parametrize(("method", "order"), [("RK4", 4), ("DOPRI5", 5)])
