@@ -309,9 +309,9 @@ def simulate_many(
     if not valid:
         return BatchResult(_metrics(variants, [], None, None, None, 0), arrays, "compiled")
     first = variants[valid[0]]
-    shape = _structure(first)
+    shape = (_structure(first), first.p)  # p sets the metrics' columns
     for i in valid:
-        if _structure(variants[i]) != shape:  # a parameter array changed an expression
+        if (_structure(variants[i]), variants[i].p) != shape:  # e.g. an expression changed
             raise ScenarioError(
                 f"variant {i} has another structure than variant {valid[0]}: parameter "
                 "arrays may change numbers only",
