@@ -313,8 +313,9 @@ def simulate_many(
     for i in valid:
         if (_structure(variants[i]), variants[i].p) != shape:  # e.g. an expression changed
             raise ScenarioError(
-                f"variant {i} has another structure than variant {valid[0]}: parameter "
-                "arrays may change numbers only",
+                f"variant {i} has another structure (expressions or number of actuators) "
+                f"than variant {valid[0]}: a batch runs one structure, parameter arrays may "
+                "change numbers only",
                 key="params",
             )
     kind, step = resolve_method(first, method, dt)
