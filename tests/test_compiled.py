@@ -116,7 +116,13 @@ def test_random_scenarios_agree(example1, mu, x1, a, dwell, fault_time, w, vbar,
             faults=(LossOfEffectiveness(1, fault_time, w), LockInPlace(2, fault_time, vbar)),
         ),
         switching=PeriodicSwitching(dwell, (1, 2)),
-    ).with_options(t_final=3.0, max_steps=1500)  # a stiff draw stops, in both engines alike
+    ).with_options(t_final=3.0, max_steps=1500)
+    ref = mtnftc.simulate(sc, engine="reference")
+    if ref.status == "solver_failed":
+        # Too stiff for the step budget: both engines stop, at slightly different times
+        # (the step sequences of a stiff run drift apart at rounding level).
+        assert mtnftc.simulate(sc, engine="compiled").status == "solver_failed"
+        return
     _agree(sc)
 
 

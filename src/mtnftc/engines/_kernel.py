@@ -35,8 +35,8 @@ from numba import prange
 # --- generated: begin (replaced by the scenario's own functions) ---
 
 
-def plant_terms(mode, x, h, l):  # noqa: E741 - the paper's symbol
-    """Fill ``h[0..n-2]`` and ``l[0..n-1]`` of mode ``mode`` (1-based) at ``x``."""
+def plant_rhs(mode, x, inp, dy):
+    """Fill ``dy[i] = h_{i,k} x_{i+1} + l_{i,k}`` (i < n) and ``dy[n-1] = inp + l_{n,k}``."""
     raise NotImplementedError
 
 
@@ -151,12 +151,24 @@ def margin_at(t, y, fpar):
 # ------------------------------------------------------------------------ controller
 
 
-def mtn_add(chi, order, kind, acc, hd):
+def slots(n, order):
+    """Return the offsets of ``hd``, ``betahat_i'`` and ``(betahat_F', v0, lambda)``.
+
+    The flat work array holds the ``y_d`` derivatives from 0, then those. One flat
+    array, not a tuple of arrays: handing tuples of arrays between numba functions
+    costs reference counting on every call (~35 ns per control-law call).
+    """
+    o_hd = n + 1
+    o_b = o_hd + order + 1
+    return o_hd, o_b, o_b + n
+
+
+def mtn_add(chi, order, kind, acc, w, o_hd):
     """Add input ``chi`` to the running ``S^T S`` of the MTN layer; return the new sum.
 
     ``pure``: ``S^T S = sum_inputs sum_{k=1..m} chi^(2k)``, additive over inputs.
     ``full``: ``S^T S = sum_{d=1..m} h_d(chi_1^2, ..)``, the complete homogeneous
-    symmetric polynomials, updated one input at a time in ``hd`` (``hd[0] = 1``).
+    symmetric polynomials, updated one input at a time in ``hd = w[o_hd:]`` (``hd[0] = 1``).
     """
     c2 = chi * chi
     if kind == 0:
@@ -167,23 +179,24 @@ def mtn_add(chi, order, kind, acc, hd):
         return acc
     total = 0.0
     for d in range(1, order + 1):
-        hd[d] += c2 * hd[d - 1]
-        total += hd[d]
+        w[o_hd + d] += c2 * w[o_hd + d - 1]
+        total += w[o_hd + d]
     return total
 
 
-def control_law(t, y, n, chp, cls, fpar, ipar, ws):
+def control_law(t, y, n, chp, cls, fpar, ipar, w):
     """Evaluate the control law (14), (20)-(46) and the adaptive laws (48), (49).
 
-    ``ws[5][0..2]`` receives ``betahat_F'``, ``v0`` and ``lambda = gamma / xi``, and
-    ``ws[4][0..n-1]`` the ``betahat_i'``; returns ``gamma``. ``z_i`` and ``S_i^T S_i``
-    stay scalars: each step needs only its own and the MTN sum grows input by input.
+    The work array ``w`` (see :func:`slots`) receives the ``betahat_i'`` and
+    ``betahat_F'``, ``v0`` and ``lambda = gamma / xi``; returns ``gamma``. ``z_i`` and
+    ``S_i^T S_i`` stay scalars: each step needs only its own, and the MTN sum grows
+    input by input.
     """
-    hd, ref, bdot, out = ws[2], ws[3], ws[4], ws[5]
     kind, order, on_states, with_ref = ipar[0], ipar[1], ipar[2], ipar[3]
+    o_hd, o_b, o_out = slots(n, order)
     if with_ref:
-        reference_terms(t, ref)
-        y_d = ref[0]
+        reference_terms(t, w)  # y_d^(k) into w[k]
+        y_d = w[0]
     else:
         y_d = reference_value(t)
     gamma = y[0] - y_d
@@ -196,20 +209,20 @@ def control_law(t, y, n, chp, cls, fpar, ipar, ws):
     eta = 0.5 / xi * (1.0 / (lam + s_min) + 1.0 / (s_max - lam))  # (12)
     z = zeta - fpar[8]  # (14), fpar[8] = ln(s_min/s_max) / 2
     if kind == 1:
-        hd[0] = 1.0
+        w[o_hd] = 1.0
         for d in range(1, order + 1):
-            hd[d] = 0.0
+            w[o_hd + d] = 0.0
     acc = 0.0
     if with_ref:
-        acc = mtn_add(y_d, order, kind, acc, hd)
+        acc = mtn_add(y_d, order, kind, acc, w, o_hd)
     v_n = 0.0
     for i in range(n):
-        acc = mtn_add(y[i] if on_states else z, order, kind, acc, hd)
+        acc = mtn_add(y[i] if on_states else z, order, kind, acc, w, o_hd)
         if with_ref:
-            acc = mtn_add(ref[i + 1], order, kind, acc, hd)
+            acc = mtn_add(w[i + 1], order, kind, acc, w, o_hd)
         c = fpar[9 + n + i]
         g = fpar[9 + i] * z + z * y[n + i] * acc / (2.0 * c * c)
-        bdot[i] = -fpar[9 + 2 * n + i] * y[n + i] + z * z * acc / (2.0 * c * c)  # (49)
+        w[o_b + i] = -fpar[9 + 2 * n + i] * y[n + i] + z * z * acc / (2.0 * c * c)  # (49)
         if i == n - 1:
             v_n = -(g + cls) / chp  # (45)
         else:
@@ -217,35 +230,28 @@ def control_law(t, y, n, chp, cls, fpar, ipar, ws):
             z = y[i + 1] - alpha  # (14)
     c_f, b_f = fpar[6], y[2 * n]
     v_f = -(z + z * b_f * acc / (c_f * c_f)) / (2.0 * chp)  # (46)
-    out[0] = -fpar[7] * b_f + z * z * acc / (2.0 * c_f * c_f)  # (48)
-    out[1] = v_n + v_f
-    out[2] = lam
+    w[o_out] = -fpar[7] * b_f + z * z * acc / (2.0 * c_f * c_f)  # (48)
+    w[o_out + 1] = v_n + v_f
+    w[o_out + 2] = lam
     return gamma
 
 
-def rhs(t, y, n, seg, fpar, ipar, ws, dy):
+def rhs(t, y, n, seg, fpar, ipar, w, dy):
     """Closed-loop right-hand side on segment row ``seg``, (1), (48), (49)."""
-    control_law(t, y, n, seg[6], seg[7], fpar, ipar, ws)
-    hv, lv, bdot, out = ws[6], ws[7], ws[4], ws[5]
-    plant_terms(int(seg[2]), y, hv, lv)
-    for i in range(n - 1):
-        dy[i] = hv[i] * y[i + 1] + lv[i]
-    # sum_j hbar_j v_j = h' v0 + locked sum, (8); K(t - T) E(x), (1).
-    last = seg[4] * out[1] + seg[5] + lv[n - 1]
+    control_law(t, y, n, seg[6], seg[7], fpar, ipar, w)
+    _, o_b, o_out = slots(n, ipar[1])
+    # sum_j hbar_j v_j = h' v0 + locked sum, (8); then K(t - T) E(x), (1).
+    plant_rhs(int(seg[2]), y, seg[4] * w[o_out + 1] + seg[5], dy)
     if seg[3] != 0.0:
-        last += external_term(y)
-    dy[n - 1] = last
+        dy[n - 1] += external_term(y)
     for i in range(n):
-        dy[n + i] = bdot[i]
-    dy[2 * n] = out[0]
+        dy[n + i] = w[o_b + i]
+    dy[2 * n] = w[o_out]
 
 
 def new_workspace(n, order):
-    """Scratch arrays of the control law and the plant (no allocation per call)."""
-    return (
-        np.empty(n), np.empty(n), np.empty(order + 1), np.empty(n + 1),
-        np.empty(n), np.empty(3), np.empty(max(n - 1, 1)), np.empty(n),
-    )
+    """Return the flat work array of the control law (no allocation per call)."""
+    return np.zeros(slots(n, order)[2] + 3)
 
 
 # ----------------------------------------------------------------------- integrators
@@ -288,9 +294,8 @@ def initial_step(t0, y0, f0, t_bound, ctx, tmp, f1):
     return py_min(py_min(py_min(100 * h0, h1), length), max_step)
 
 
-def dopri_stages(t, y, h, ctx, K, tmp, y_new):
+def dopri_stages(t, y, h, n, seg, fpar, ipar, ws, K, tmp, y_new):
     """One Dormand-Prince step from ``(t, y)`` with ``K[0] = f(t, y)``: 6 evaluations."""
-    n, seg, fpar, ipar, ws, _ = ctx
     dim = y.size
     for s in range(1, 6):
         for i in range(dim):
@@ -328,9 +333,8 @@ def dopri_dense(K, Q):
             Q[i, k] = acc
 
 
-def rk4_step(t, y, h, ctx, K, tmp, y_new):
+def rk4_step(t, y, h, n, seg, fpar, ipar, ws, K, tmp, y_new):
     """Classic RK4 from ``(t, y)`` with ``K[0] = f(t, y)``; ``K[6] = f(t + h, y_new)``."""
-    n, seg, fpar, ipar, ws, _ = ctx
     dim = y.size
     for i in range(dim):
         tmp[i] = y[i] + 0.5 * h * K[0, i]
@@ -454,7 +458,7 @@ def fold_point(tt, y, ctx, metrics):
     """Fold one output point into the batch metrics (metrics.py's definitions)."""
     n, seg, fpar, ipar, ws, opt = ctx
     gamma = control_law(tt, y, n, seg[6], seg[7], fpar, ipar, ws)
-    v0 = ws[5][1]
+    v0 = ws[slots(n, ipar[1])[2] + 1]
     fold_margin(funnel_margin_raw(gamma, tt, fpar), metrics)
     if tt >= opt[9]:
         metrics[K_SETTLED] += 1.0
@@ -546,9 +550,9 @@ def emit_grid(t_old, t_new, gk, y_old, Q, tmp, s, ctx, rec):
     return gk
 
 
-def adaptive_step(t, y, h_abs, ctx, K, tmp, y_new, counters):
+def adaptive_step(t, y, h_abs, n, seg, fpar, ipar, ws, opt, K, tmp, y_new, counters):
     """SciPy's ``RungeKutta._step_impl``: return ``(t_new, next h_abs)``, NaN if too small."""
-    opt, end = ctx[5], ctx[1][1]
+    end = seg[1]
     rtol, atol, max_step = opt[0], opt[1], opt[2]
     min_step = 10 * abs(np.nextafter(t, math.inf) - t)
     if h_abs > max_step:
@@ -564,7 +568,7 @@ def adaptive_step(t, y, h_abs, ctx, K, tmp, y_new, counters):
             t_new = end
         h = t_new - t
         h_abs = abs(h)
-        dopri_stages(t, y, h, ctx, K, tmp, y_new)
+        dopri_stages(t, y, h, n, seg, fpar, ipar, ws, K, tmp, y_new)
         counters[C_RHS] += 6
         err = dopri_error(y, y_new, h, K, rtol, atol, tmp)
         if err < 1:
@@ -588,6 +592,7 @@ def run_segment(y, s, ctx, gk, rec):
     n, seg, fpar, ipar, ws, opt = ctx
     counters, info = rec[4], rec[5]
     start, end, method, dim = seg[0], seg[1], int(opt[5]), y.size
+    o_lam = slots(n, ipar[1])[2] + 2
     K, Q = np.empty((7, dim)), np.empty((dim, 4))
     tmp, y_new, y_old = np.empty(dim), np.empty(dim), np.empty(dim)
     rhs(start, y, n, seg, fpar, ipar, ws, K[0])
@@ -601,7 +606,9 @@ def run_segment(y, s, ctx, gk, rec):
     t, k_fixed = start, 0
     while True:
         if method == M_DOPRI5:
-            t_new, h_abs = adaptive_step(t, y, h_abs, ctx, K, tmp, y_new, counters)
+            t_new, h_abs = adaptive_step(
+                t, y, h_abs, n, seg, fpar, ipar, ws, opt, K, tmp, y_new, counters
+            )
             if t_new != t_new:
                 stalled(t, y, fpar, counters, info)
                 return gk
@@ -609,10 +616,10 @@ def run_segment(y, s, ctx, gk, rec):
             k_fixed += 1
             t_new = end if k_fixed == n_fixed else start + k_fixed * ((end - start) / n_fixed)
             if method == M_RK4_FIXED:
-                rk4_step(t, y, t_new - t, ctx, K, tmp, y_new)
+                rk4_step(t, y, t_new - t, n, seg, fpar, ipar, ws, K, tmp, y_new)
                 counters[C_RHS] += 4
             else:
-                dopri_stages(t, y, t_new - t, ctx, K, tmp, y_new)
+                dopri_stages(t, y, t_new - t, n, seg, fpar, ipar, ws, K, tmp, y_new)
                 counters[C_RHS] += 6
         counters[C_STEPS] += 1
         if not all_finite(y_new):
@@ -620,7 +627,7 @@ def run_segment(y, s, ctx, gk, rec):
             info[I_EVENT] = t_new
             return gk
         # The last evaluation was f(t_new, y_new): its lambda gives the margin there.
-        event = lambda_margin(ws[5][2], fpar) <= FUNNEL_EVENT_MARGIN
+        event = lambda_margin(ws[o_lam], fpar) <= FUNNEL_EVENT_MARGIN
         if event or (gk <= int(opt[7]) and grid_time(gk, opt) <= t_new):
             dense(y, y_new, t_new - t, K, Q, method)  # only when something reads it
         y_old[:] = y
@@ -737,8 +744,8 @@ def run_many(y0s, fpars, ipars, segss, nsegs, opts, counters, infos, metrics):
 
 
 JIT_FUNCTIONS = (
-    "plant_terms", "external_term", "reference_value", "reference_terms", "py_max", "py_min",
-    "sticky_max", "funnel_margin", "margin_at", "mtn_add", "control_law", "rhs",
+    "plant_rhs", "slots", "external_term", "reference_value", "reference_terms", "py_max",
+    "py_min", "sticky_max", "funnel_margin", "margin_at", "mtn_add", "control_law", "rhs",
     "new_workspace", "rms_norm", "initial_step", "dopri_stages", "dopri_error",
     "dopri_dense", "rk4_step", "hermite_dense", "dense_eval", "event_value", "locate_event",
     "set_status", "grid_time", "emit_point", "fold_point", "funnel_margin_raw", "fold_margin",
@@ -749,7 +756,8 @@ JIT_FUNCTIONS = (
 
 
 # Small helpers inlined at numba's level (LLVM would inline them too, later and less surely).
-INLINE = ("py_max", "py_min", "mtn_add", "lambda_margin", "set_status", "sticky_max")
+INLINE = ("py_max", "py_min", "mtn_add", "lambda_margin", "set_status", "sticky_max", "slots",
+          "plant_rhs", "reference_value", "control_law")
 
 
 def jit_all(namespace, njit):

@@ -22,7 +22,9 @@ from ..errors import ScenarioError
 from ..scenario import Scenario
 from ..taylor import BASES
 
-__all__ = ["METHODS", "STATUS_CODES", "Packed", "pack", "resolve_method", "segment_table"]
+__all__ = [
+    "METHODS", "STATUS_CODES", "Packed", "pack", "resolve_method", "segment_table", "table_of",
+]
 
 METHODS = ("DOPRI5", "RK4")
 # The kernel's status codes, as (Trajectory status, message template).
@@ -112,8 +114,22 @@ class Packed:
     opt: np.ndarray
 
 
-def pack(sc: Scenario, method: str = "DOPRI5", dt: float = 0.0) -> Packed:
-    """Return ``sc``'s numbers as kernel arrays, for a method of :func:`resolve_method`."""
+def table_of(segments) -> np.ndarray:
+    """Return the segment table of :class:`~mtnftc.closed_loop.Segment` objects."""
+    return np.array(
+        [(g.start, g.end, g.mode, float(g.external), g.h_prime, g.locked_sum, g.ctrl_h_prime,
+          g.ctrl_locked_sum) for g in segments],
+        dtype=float,
+    ).reshape(-1, 8)
+
+
+def pack(
+    sc: Scenario, method: str = "DOPRI5", dt: float = 0.0, segs: np.ndarray | None = None
+) -> Packed:
+    """Return ``sc``'s numbers as kernel arrays, for a method of :func:`resolve_method`.
+
+    ``segs`` is the segment table if the caller has it already (see :func:`table_of`).
+    """
     c, f, o = sc.controller, sc.funnel, sc.simulation
     fpar = np.array(
         [f.xi_0, f.xi_inf, f.a, f.s_min, f.s_max, c.q_m, c.c_F, c.Lambda_F,
@@ -133,4 +149,4 @@ def pack(sc: Scenario, method: str = "DOPRI5", dt: float = 0.0) -> Packed:
         dtype=float,
     )
     y0 = np.array([*sc.plant.x0, *c.betahat0, c.betahat_F0], dtype=float)
-    return Packed(y0, fpar, ipar, segment_table(sc), opt)
+    return Packed(y0, fpar, ipar, segment_table(sc) if segs is None else segs, opt)

@@ -41,6 +41,7 @@ from ._packing import (
     Packed,
     pack,
     resolve_method,
+    table_of,
 )
 from ._trajectory import Piece, Trajectory
 
@@ -96,7 +97,7 @@ def run_packed(kernel: Kernel, packed: Packed) -> tuple:
         steps = min(max_steps + 2, 4 * steps)
 
 
-def _trajectory(loop: ClosedLoop, rec: tuple, label: str) -> Trajectory:
+def _trajectory(segments: list, rec: tuple, label: str, opts) -> Trajectory:
     step_buf, step_seg, out_buf, out_seg, counters, info, _ = rec
     status_code, n_steps, n_rejected, n_rhs, n_out, n_stored = (int(c) for c in counters)
     traj = Trajectory(engine=label)
@@ -105,7 +106,6 @@ def _trajectory(loop: ClosedLoop, rec: tuple, label: str) -> Trajectory:
     traj.step_t = steps[:, 0].tolist()
     traj.step_y = list(steps[:, 1:])
     traj.step_segment = step_seg[:n_stored].tolist()
-    segments = loop.segments()
     points, owner = out_buf[:n_out], out_seg[:n_out]
     cuts = np.flatnonzero(np.diff(owner)) + 1
     for idx in np.split(np.arange(n_out), cuts):
@@ -113,7 +113,6 @@ def _trajectory(loop: ClosedLoop, rec: tuple, label: str) -> Trajectory:
         traj.pieces.append(Piece(seg, points[idx, 0].copy(), points[idx, 1:].T.copy()))
     traj.t_end = float(info[0])
     if status_code:
-        opts = loop.scenario.simulation
         status, template = STATUS_CODES[status_code]
         t = float(info[1])
         message = template.format(t=t, bound=opts.divergence_bound, max_steps=opts.max_steps)
@@ -151,5 +150,6 @@ def integrate_compiled(
     sc = loop.scenario
     method, dt = resolve_method(sc, method, dt)
     kernel = load_kernel(sc)
-    rec = run_packed(kernel, pack(sc, method, dt))
-    return _trajectory(loop, rec, engine_label(method, dt))
+    segments = loop.segments()
+    rec = run_packed(kernel, pack(sc, method, dt, table_of(segments)))
+    return _trajectory(segments, rec, engine_label(method, dt), sc.simulation)
