@@ -138,17 +138,17 @@ def rhs_cost_ns(sc) -> float:
     from mtnftc.engines._packing import pack
 
     module, packed = load_kernel(sc).module, pack(sc)
-    rhs, workspace = module.rhs, module.new_workspace
+    rhs_row, workspace = module.rhs_row, module.new_workspace  # the integrator's form
 
     @numba.njit
     def loop(y, fpar, ipar, seg, count):
         n = (y.size - 1) // 2
         ws = workspace(n, ipar[1])
-        dy = np.empty(y.size)
+        out = np.empty((1, y.size))
         acc = 0.0
         for i in range(count):
-            rhs(0.5 + 1e-7 * i, y, n, seg, fpar, ipar, ws, dy)
-            acc += dy[0]
+            rhs_row(0.5 + 1e-7 * i, y, n, seg, fpar, ipar, ws, out, 0)
+            acc += out[0, 0]
         return acc
 
     args = (packed.y0 + 0.01, packed.fpar, packed.ipar, packed.segs[-1])

@@ -85,15 +85,15 @@ def _assignments(exprs, targets, indent: str) -> list[str]:
 
 def _plant_source(sc: Scenario) -> list[str]:
     n = sc.n
-    lines = ["def plant_rhs(mode, x, inp, dy):", '    """Generated."""']
+    lines = ["def plant_rhs(mode, x, inp, out, row):", '    """Generated."""']
     lines += [f"    x{i + 1} = x[{i}]" for i in range(n)]
     for k, mode in enumerate(sc.plant.modes, start=1):
         lines.append(f"    {'if' if k == 1 else 'elif'} mode == {k}:")
         targets = [f"_h{i}" for i in range(n - 1)] + [f"_l{i}" for i in range(n)]
         lines += _assignments([*mode.h, *mode.l], targets, " " * 8)
         # The order of operations of ClosedLoop.rhs: h * x + l, (input + l) + E.
-        lines += [f"        dy[{i}] = _h{i} * x{i + 2} + _l{i}" for i in range(n - 1)]
-        lines.append(f"        dy[{n - 1}] = inp + _l{n - 1}")
+        lines += [f"        out[row, {i}] = _h{i} * x{i + 2} + _l{i}" for i in range(n - 1)]
+        lines.append(f"        out[row, {n - 1}] = inp + _l{n - 1}")
     lines += ["", "", "def external_term(x):", '    """Generated."""']
     lines += [f"    x{i + 1} = x[{i}]" for i in range(n)]
     ext = sc.plant.external_fault

@@ -35,8 +35,8 @@ from numba import prange
 # --- generated: begin (replaced by the scenario's own functions) ---
 
 
-def plant_rhs(mode, x, inp, dy):
-    """Fill ``dy[i] = h_{i,k} x_{i+1} + l_{i,k}`` (i < n) and ``dy[n-1] = inp + l_{n,k}``."""
+def plant_rhs(mode, x, inp, out, row):
+    """Fill ``out[row, i] = h_{i,k} x_{i+1} + l_{i,k}`` (i < n-1) and ``inp + l_{n,k}``."""
     raise NotImplementedError
 
 
@@ -236,17 +236,25 @@ def control_law(t, y, n, chp, cls, fpar, ipar, w):
     return gamma
 
 
-def rhs(t, y, n, seg, fpar, ipar, w, dy):
-    """Closed-loop right-hand side on segment row ``seg``, (1), (48), (49)."""
+def rhs_row(t, y, n, seg, fpar, ipar, w, out, row):
+    """Closed-loop right-hand side on segment row ``seg`` into ``out[row]``, (1), (48), (49).
+
+    A row index rather than a row view: every view is a reference-counted array.
+    """
     control_law(t, y, n, seg[6], seg[7], fpar, ipar, w)
     _, o_b, o_out = slots(n, ipar[1])
     # sum_j hbar_j v_j = h' v0 + locked sum, (8); then K(t - T) E(x), (1).
-    plant_rhs(int(seg[2]), y, seg[4] * w[o_out + 1] + seg[5], dy)
+    plant_rhs(int(seg[2]), y, seg[4] * w[o_out + 1] + seg[5], out, row)
     if seg[3] != 0.0:
-        dy[n - 1] += external_term(y)
+        out[row, n - 1] += external_term(y)
     for i in range(n):
-        dy[n + i] = w[o_b + i]
-    dy[2 * n] = w[o_out]
+        out[row, n + i] = w[o_b + i]
+    out[row, 2 * n] = w[o_out]
+
+
+def rhs(t, y, n, seg, fpar, ipar, w, dy):
+    """Closed-loop right-hand side into the vector ``dy`` (off the hot path)."""
+    rhs_row(t, y, n, seg, fpar, ipar, w, dy.reshape((1, dy.size)), 0)
 
 
 def new_workspace(n, order):
@@ -303,13 +311,13 @@ def dopri_stages(t, y, h, n, seg, fpar, ipar, ws, K, tmp, y_new):
             for j in range(s):
                 acc += K[j, i] * RK_A[s, j]
             tmp[i] = y[i] + acc * h
-        rhs(t + RK_C[s] * h, tmp, n, seg, fpar, ipar, ws, K[s])
+        rhs_row(t + RK_C[s] * h, tmp, n, seg, fpar, ipar, ws, K, s)
     for i in range(dim):
         acc = 0.0
         for j in range(6):
             acc += K[j, i] * RK_B[j]
         y_new[i] = y[i] + h * acc
-    rhs(t + h, y_new, n, seg, fpar, ipar, ws, K[6])
+    rhs_row(t + h, y_new, n, seg, fpar, ipar, ws, K, 6)
 
 
 def dopri_error(y, y_new, h, K, rtol, atol, tmp):
@@ -338,16 +346,16 @@ def rk4_step(t, y, h, n, seg, fpar, ipar, ws, K, tmp, y_new):
     dim = y.size
     for i in range(dim):
         tmp[i] = y[i] + 0.5 * h * K[0, i]
-    rhs(t + 0.5 * h, tmp, n, seg, fpar, ipar, ws, K[1])
+    rhs_row(t + 0.5 * h, tmp, n, seg, fpar, ipar, ws, K, 1)
     for i in range(dim):
         tmp[i] = y[i] + 0.5 * h * K[1, i]
-    rhs(t + 0.5 * h, tmp, n, seg, fpar, ipar, ws, K[2])
+    rhs_row(t + 0.5 * h, tmp, n, seg, fpar, ipar, ws, K, 2)
     for i in range(dim):
         tmp[i] = y[i] + h * K[2, i]
-    rhs(t + h, tmp, n, seg, fpar, ipar, ws, K[3])
+    rhs_row(t + h, tmp, n, seg, fpar, ipar, ws, K, 3)
     for i in range(dim):
         y_new[i] = y[i] + h / 6.0 * (K[0, i] + 2.0 * K[1, i] + 2.0 * K[2, i] + K[3, i])
-    rhs(t + h, y_new, n, seg, fpar, ipar, ws, K[6])
+    rhs_row(t + h, y_new, n, seg, fpar, ipar, ws, K, 6)
 
 
 def hermite_dense(y, y_new, h, K, Q):
@@ -448,7 +456,8 @@ def emit_point(tt, y, s, rec):
         counters[C_STATUS] = ST_FULL
         return
     out_buf[k, 0] = tt
-    out_buf[k, 1:] = y
+    for i in range(y.size):
+        out_buf[k, 1 + i] = y[i]
     out_seg[k] = s
     counters[C_OUT] = k + 1
     info[I_T_END] = tt
@@ -501,7 +510,8 @@ def record_step(tt, y, s, fpar, rec):
         counters[C_STATUS] = ST_FULL
         return
     step_buf[k, 0] = tt
-    step_buf[k, 1:] = y
+    for i in range(y.size):
+        step_buf[k, 1 + i] = y[i]
     step_seg[k] = s
     counters[C_STORED] = k + 1
 
@@ -595,7 +605,7 @@ def run_segment(y, s, ctx, gk, rec):
     o_lam = slots(n, ipar[1])[2] + 2
     K, Q = np.empty((7, dim)), np.empty((dim, 4))
     tmp, y_new, y_old = np.empty(dim), np.empty(dim), np.empty(dim)
-    rhs(start, y, n, seg, fpar, ipar, ws, K[0])
+    rhs_row(start, y, n, seg, fpar, ipar, ws, K, 0)
     counters[C_RHS] += 1
     h_abs, n_fixed = 0.0, 0
     if method == M_DOPRI5:
@@ -630,11 +640,11 @@ def run_segment(y, s, ctx, gk, rec):
         event = lambda_margin(ws[o_lam], fpar) <= FUNNEL_EVENT_MARGIN
         if event or (gk <= int(opt[7]) and grid_time(gk, opt) <= t_new):
             dense(y, y_new, t_new - t, K, Q, method)  # only when something reads it
-        y_old[:] = y
+        copy_into(y_old, y)
         if event:
             return funnel_event(t, t_new, y, y_old, Q, tmp, s, ctx, gk, rec)
         gk = emit_grid(t, t_new, gk, y_old, Q, tmp, s, ctx, rec)
-        y[:] = y_new
+        copy_into(y, y_new)
         record_step(t_new, y, s, fpar, rec)
         stop = limits(y, t_new, opt, counters, info)
         if stop or t_new - end >= 0:
@@ -642,7 +652,8 @@ def run_segment(y, s, ctx, gk, rec):
             return gk
         if counters[C_STATUS] == ST_FULL:
             return gk
-        K[0, :] = K[6, :]  # first same as last
+        for i in range(dim):  # first same as last
+            K[0, i] = K[6, i]
         t = t_new
 
 
@@ -658,6 +669,12 @@ def lambda_margin(lam, fpar):
     """Return the funnel margin for ``lambda = gamma / xi`` (-1 where not finite)."""
     value = min(lam + fpar[3], fpar[4] - lam) / (fpar[3] + fpar[4])
     return value if math.isfinite(value) else -1.0
+
+
+def copy_into(dst, src):
+    """``dst[:] = src`` without a slice view (each view is a reference-counted array)."""
+    for i in range(src.size):
+        dst[i] = src[i]
 
 
 def all_finite(v):
@@ -745,7 +762,8 @@ def run_many(y0s, fpars, ipars, segss, nsegs, opts, counters, infos, metrics):
 
 JIT_FUNCTIONS = (
     "plant_rhs", "slots", "external_term", "reference_value", "reference_terms", "py_max",
-    "py_min", "sticky_max", "funnel_margin", "margin_at", "mtn_add", "control_law", "rhs",
+    "py_min", "sticky_max", "funnel_margin", "margin_at", "mtn_add", "control_law", "rhs_row",
+    "copy_into", "rhs",
     "new_workspace", "rms_norm", "initial_step", "dopri_stages", "dopri_error",
     "dopri_dense", "rk4_step", "hermite_dense", "dense_eval", "event_value", "locate_event",
     "set_status", "grid_time", "emit_point", "fold_point", "funnel_margin_raw", "fold_margin",
@@ -757,7 +775,7 @@ JIT_FUNCTIONS = (
 
 # Small helpers inlined at numba's level (LLVM would inline them too, later and less surely).
 INLINE = ("py_max", "py_min", "mtn_add", "lambda_margin", "set_status", "sticky_max", "slots",
-          "plant_rhs", "reference_value", "control_law")
+          "plant_rhs", "reference_value", "control_law", "copy_into")
 
 
 def jit_all(namespace, njit):
