@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -44,14 +45,22 @@ class ClosedLoop:
         self.scenario = scenario
         sc = scenario
         self.n, self.p = sc.n, sc.p
-        names = state_names(sc.n)
-        self._plant_fns = [numpy_function([*m.h, *m.l], names) for m in sc.plant.modes]
-        ext = sc.plant.external_fault
-        self._external_fn = numpy_function([ext.E], names) if ext is not None else None
         self._hbar = [np.asarray(m.hbar) for m in sc.plant.modes]
         self._rho = np.asarray(sc.actuators.rho)
         self.phases: list[PhaseInputs] = sc.actuators.phases()
         self._ref_orders = max(1, sc.controller.reference_orders() + 1)
+
+    # The NumPy functions are generated on first use (about 10 ms): an engine that
+    # only needs the segments and, later, the signals does not pay for them twice.
+    @cached_property
+    def _plant_fns(self) -> list:
+        names = state_names(self.n)
+        return [numpy_function([*m.h, *m.l], names) for m in self.scenario.plant.modes]
+
+    @cached_property
+    def _external_fn(self):
+        ext = self.scenario.plant.external_fault
+        return numpy_function([ext.E], state_names(self.n)) if ext is not None else None
 
     @property
     def dim(self) -> int:

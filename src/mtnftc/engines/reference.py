@@ -151,8 +151,8 @@ def _rejected_steps(solver, accepted: int) -> int:
     """Return the rejected steps of an explicit RK45/RK23 solver (0 where SciPy hides them)."""
     if type(solver) not in (si.RK45, si.RK23):
         return 0
-    # One evaluation for f(t0), two for the initial step, n_stages per attempt (FSAL).
-    attempts = max(0, (int(solver.nfev) - 3) // solver.n_stages)
+    # One evaluation for f(t0), one for the initial step, n_stages per attempt (FSAL).
+    attempts = max(0, (int(solver.nfev) - 2) // solver.n_stages)
     return max(0, attempts - accepted)
 
 
