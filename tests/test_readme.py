@@ -19,7 +19,7 @@ BLOCKS = re.findall(r"```python\n(.*?)```", README.read_text(encoding="utf-8"), 
 def test_readme_python_block_runs(index, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     namespace: dict = {}
-    exec(compile(BLOCKS[index], f"README block {index}", "exec"), namespace)  # noqa: S102
+    exec(compile(BLOCKS[index], f"README block {index}", "exec"), namespace)  # our own README
     res = namespace.get("res")
     if res is not None:
         assert res.status == "completed"
