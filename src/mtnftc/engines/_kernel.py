@@ -252,6 +252,9 @@ def rhs_row(t, y, n, seg, fpar, ipar, w, out, row):
     out[row, 2 * n] = w[o_out]
 
 
+stage_rhs = rhs_row  # jit_all makes this an inlined copy, for the integrator's stages
+
+
 def rhs(t, y, n, seg, fpar, ipar, w, dy):
     """Closed-loop right-hand side into the vector ``dy`` (off the hot path)."""
     rhs_row(t, y, n, seg, fpar, ipar, w, dy.reshape((1, dy.size)), 0)
@@ -303,7 +306,11 @@ def initial_step(t0, y0, f0, t_bound, ctx, tmp, f1):
 
 
 def dopri_stages(t, y, h, n, seg, fpar, ipar, ws, K, tmp, y_new):
-    """One Dormand-Prince step from ``(t, y)`` with ``K[0] = f(t, y)``: 6 evaluations."""
+    """One Dormand-Prince step from ``(t, y)`` with ``K[0] = f(t, y)``: 6 evaluations.
+
+    ``stage_rhs`` is :func:`rhs_row` inlined (see :func:`jit_all`): a call passing seven
+    arrays costs more than a cheap right-hand side; inlined, LLVM keeps them in registers.
+    """
     dim = y.size
     for s in range(1, 6):
         for i in range(dim):
@@ -311,13 +318,13 @@ def dopri_stages(t, y, h, n, seg, fpar, ipar, ws, K, tmp, y_new):
             for j in range(s):
                 acc += K[j, i] * RK_A[s, j]
             tmp[i] = y[i] + acc * h
-        rhs_row(t + RK_C[s] * h, tmp, n, seg, fpar, ipar, ws, K, s)
+        stage_rhs(t + RK_C[s] * h, tmp, n, seg, fpar, ipar, ws, K, s)
     for i in range(dim):
         acc = 0.0
         for j in range(6):
             acc += K[j, i] * RK_B[j]
         y_new[i] = y[i] + h * acc
-    rhs_row(t + h, y_new, n, seg, fpar, ipar, ws, K, 6)
+    stage_rhs(t + h, y_new, n, seg, fpar, ipar, ws, K, 6)
 
 
 def dopri_error(y, y_new, h, K, rtol, atol, tmp):
@@ -332,13 +339,21 @@ def dopri_error(y, y_new, h, K, rtol, atol, tmp):
 
 
 def dopri_dense(K, Q):
-    """``Q = K^T P``: coefficients of SciPy's 4th-order interpolant."""
+    """``Q = K^T P``: coefficients of SciPy's 4th-order interpolant.
+
+    The terms of ``P``'s zeros (row 1, column 0 below the first row) are left out:
+    they add exact zeros, as ``K[1..5]`` are finite whenever the step's ``y_new`` is
+    (this is called only then). ``K[6]`` (taken at ``y_new``) may not be, so its zero
+    term stays. The sums run in the order of the full product; the results are the same.
+    """
     for i in range(Q.shape[0]):
-        for k in range(4):
-            acc = 0.0
-            for j in range(7):
-                acc += K[j, i] * RK_P[j, k]
-            Q[i, k] = acc
+        k0, k2, k3, k4, k5, k6 = K[0, i], K[2, i], K[3, i], K[4, i], K[5, i], K[6, i]
+        Q[i, 0] = 0.0 + k0 + k6 * 0.0
+        for k in range(1, 4):
+            Q[i, k] = (
+                0.0 + k0 * RK_P[0, k] + k2 * RK_P[2, k] + k3 * RK_P[3, k] + k4 * RK_P[4, k]
+                + k5 * RK_P[5, k] + k6 * RK_P[6, k]
+            )
 
 
 def rk4_step(t, y, h, n, seg, fpar, ipar, ws, K, tmp, y_new):
@@ -448,9 +463,8 @@ def grid_time(k, opt):
     return k * (t_final / count)
 
 
-def emit_point(tt, y, s, rec):
+def emit_point(tt, y, s, out_buf, out_seg, counters, info):
     """Store one output point (a piece's start, a grid point, a segment end, the event)."""
-    out_buf, out_seg, counters, info = rec[2], rec[3], rec[4], rec[5]
     k = counters[C_OUT]
     if k >= out_buf.shape[0]:
         counters[C_STATUS] = ST_FULL
@@ -502,9 +516,8 @@ def fold_margin(value, metrics):
         metrics[K_MIN_MARGIN] = value
 
 
-def record_step(tt, y, s, fpar, rec):
+def record_step(tt, y, s, step_buf, step_seg, counters):
     """Store one accepted step (or the located event)."""
-    step_buf, step_seg, counters = rec[0], rec[1], rec[4]
     k = counters[C_STORED]
     if k >= step_buf.shape[0]:
         counters[C_STATUS] = ST_FULL
@@ -536,7 +549,7 @@ def run_one(y0, fpar, ipar, segs, nseg, opt, rec):
     count = int(opt[7])
     for s in range(nseg):
         ctx = (n, segs[s], fpar, ipar, ws, opt)
-        emit_point(segs[s, 0], y, s, rec)
+        emit_point(segs[s, 0], y, s, rec[2], rec[3], counters, info)
         while gk <= count and grid_time(gk, opt) <= segs[s, 0]:
             gk += 1
         gk = run_segment(y, s, ctx, gk, rec)
@@ -544,9 +557,8 @@ def run_one(y0, fpar, ipar, segs, nseg, opt, rec):
             break
 
 
-def emit_grid(t_old, t_new, gk, y_old, Q, tmp, s, ctx, rec):
-    """Output-grid points inside ``(t_old, t_new]`` and before the segment end."""
-    opt, end = ctx[5], ctx[1][1]
+def emit_grid(t_old, t_new, gk, y_old, Q, tmp, s, end, opt, out_buf, out_seg, counters, info):
+    """Output-grid points inside ``(t_old, t_new]`` and before the segment end ``end``."""
     count = int(opt[7])
     h = t_new - t_old if t_new > t_old else 1.0
     while gk <= count:
@@ -555,7 +567,7 @@ def emit_grid(t_old, t_new, gk, y_old, Q, tmp, s, ctx, rec):
             break
         if tg > t_old:
             dense_eval(tg, t_old, h, y_old, Q, tmp)
-            emit_point(tg, tmp, s, rec)
+            emit_point(tg, tmp, s, out_buf, out_seg, counters, info)
         gk += 1
     return gk
 
@@ -600,7 +612,9 @@ def fixed_steps(start, end, dt):
 def run_segment(y, s, ctx, gk, rec):
     """Integrate segment ``s`` from state ``y`` (updated in place); return the grid index."""
     n, seg, fpar, ipar, ws, opt = ctx
-    counters, info = rec[4], rec[5]
+    # The buffers taken out of the tuple once: passing the tuple on, or taking arrays out
+    # of it, per step or output point costs reference counting (~100 ns a point).
+    step_buf, step_seg, out_buf, out_seg, counters, info = rec[:6]
     start, end, method, dim = seg[0], seg[1], int(opt[5]), y.size
     o_lam = slots(n, ipar[1])[2] + 2
     K, Q = np.empty((7, dim)), np.empty((dim, 4))
@@ -643,12 +657,14 @@ def run_segment(y, s, ctx, gk, rec):
         copy_into(y_old, y)
         if event:
             return funnel_event(t, t_new, y, y_old, Q, tmp, s, ctx, gk, rec)
-        gk = emit_grid(t, t_new, gk, y_old, Q, tmp, s, ctx, rec)
+        gk = emit_grid(
+            t, t_new, gk, y_old, Q, tmp, s, end, opt, out_buf, out_seg, counters, info
+        )
         copy_into(y, y_new)
-        record_step(t_new, y, s, fpar, rec)
+        record_step(t_new, y, s, step_buf, step_seg, counters)
         stop = limits(y, t_new, opt, counters, info)
         if stop or t_new - end >= 0:
-            emit_point(t_new, y, s, rec)
+            emit_point(t_new, y, s, out_buf, out_seg, counters, info)
             return gk
         if counters[C_STATUS] == ST_FULL:
             return gk
@@ -687,12 +703,13 @@ def all_finite(v):
 
 def funnel_event(t, t_new, y, y_old, Q, tmp, s, ctx, gk, rec):
     """Locate, record and stop at the funnel event inside this step."""
-    fpar, counters, info = ctx[2], rec[4], rec[5]
+    fpar, end, opt = ctx[2], ctx[1][1], ctx[5]
+    step_buf, step_seg, out_buf, out_seg, counters, info = rec[:6]
     t_ev = locate_event(t, t_new, y_old, Q, fpar, tmp)
-    gk = emit_grid(t, t_ev, gk, y_old, Q, tmp, s, ctx, rec)
+    gk = emit_grid(t, t_ev, gk, y_old, Q, tmp, s, end, opt, out_buf, out_seg, counters, info)
     dense_eval(t_ev, t, t_new - t, y_old, Q, y)
-    emit_point(t_ev, y, s, rec)
-    record_step(t_ev, y, s, fpar, rec)
+    emit_point(t_ev, y, s, out_buf, out_seg, counters, info)
+    record_step(t_ev, y, s, step_buf, step_seg, counters)
     set_status(counters, ST_FUNNEL)
     info[I_EVENT] = t_ev
     return gk
@@ -773,14 +790,20 @@ JIT_FUNCTIONS = (
 )
 
 
-# Small helpers inlined at numba's level (LLVM would inline them too, later and less surely).
+# Small helpers inlined at numba's level (LLVM would inline them too, later and less surely),
+# and the step itself (stages and step control) into run_segment: every call between jitted
+# functions passes each array as seven values and reference-counts it. This doubles the
+# compile time of a new structure (~15 s -> ~30 s) and takes ~10 % off a run.
 INLINE = ("py_max", "py_min", "mtn_add", "lambda_margin", "set_status", "sticky_max", "slots",
-          "plant_rhs", "reference_value", "control_law", "copy_into")
+          "plant_rhs", "reference_value", "control_law", "copy_into", "dopri_stages",
+          "adaptive_step")
 
 
 def jit_all(namespace, njit):
     """Replace each function of :data:`JIT_FUNCTIONS` in ``namespace`` by its jitted self."""
     options = {"cache": True, "error_model": "numpy", "nogil": True}
+    # The integrator's stages call an inlined copy of rhs_row; everything else calls it.
+    namespace["stage_rhs"] = njit(**options, inline="always")(namespace["rhs_row"])
     for name in JIT_FUNCTIONS:
         extra = {"inline": "always"} if name in INLINE else {}
         namespace[name] = njit(**options, **extra)(namespace[name])

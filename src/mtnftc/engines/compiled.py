@@ -27,6 +27,8 @@ while inside compiled code; it takes milliseconds.
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 
 from ..closed_loop import ClosedLoop
@@ -107,10 +109,12 @@ def _trajectory(segments: list, rec: tuple, label: str, opts) -> Trajectory:
     traj.step_y = list(steps[:, 1:])
     traj.step_segment = step_seg[:n_stored].tolist()
     points, owner = out_buf[:n_out], out_seg[:n_out]
-    cuts = np.flatnonzero(np.diff(owner)) + 1
-    for idx in np.split(np.arange(n_out), cuts):
-        seg = segments[int(owner[idx[0]])]
-        traj.pieces.append(Piece(seg, points[idx, 0].copy(), points[idx, 1:].T.copy()))
+    # Runs of equal segment index, as slices (fancy indexing per piece costs more).
+    bounds = [0, *(np.flatnonzero(np.diff(owner)) + 1).tolist(), n_out] if n_out else []
+    for lo, hi in itertools.pairwise(bounds):
+        block = points[lo:hi]
+        piece = Piece(segments[int(owner[lo])], block[:, 0].copy(), block[:, 1:].T.copy())
+        traj.pieces.append(piece)
     traj.t_end = float(info[0])
     if status_code:
         status, template = STATUS_CODES[status_code]
