@@ -68,8 +68,12 @@ def plain_solve_ivp(loop: ClosedLoop) -> tuple[np.ndarray, np.ndarray, int]:
     y, ts, ys, nfev = loop.initial_state(), [], [], 0
     for seg in loop.segments():
         sol = si.solve_ivp(
-            lambda t, y, seg=seg: loop.rhs(t, y, seg), (seg.start, seg.end), y,
-            rtol=o.rtol, atol=o.atol, t_eval=_grid_of(loop, seg),
+            lambda t, y, seg=seg: loop.rhs(t, y, seg),
+            (seg.start, seg.end),
+            y,
+            rtol=o.rtol,
+            atol=o.atol,
+            t_eval=_grid_of(loop, seg),
         )
         y, nfev = sol.y[:, -1], nfev + sol.nfev
         ts.append(sol.t)
@@ -85,12 +89,20 @@ def python_control(loop: ClosedLoop) -> tuple[np.ndarray, np.ndarray]:
     y, ts, ys = loop.initial_state(), [], []
     for index, seg in enumerate(loop.segments()):
         system = control.nlsys(
-            lambda t, x, u, params, seg=seg: loop.rhs(t, x, seg), None,
-            inputs=0, states=loop.dim, outputs=loop.dim, name=f"segment{index}",
+            lambda t, x, u, params, seg=seg: loop.rhs(t, x, seg),
+            None,
+            inputs=0,
+            states=loop.dim,
+            outputs=loop.dim,
+            name=f"segment{index}",
         )
         resp = control.input_output_response(
-            system, _grid_of(loop, seg), 0.0, y,
-            solve_ivp_kwargs={"rtol": o.rtol, "atol": o.atol}, solve_ivp_method="RK45",
+            system,
+            _grid_of(loop, seg),
+            0.0,
+            y,
+            solve_ivp_kwargs={"rtol": o.rtol, "atol": o.atol},
+            solve_ivp_method="RK45",
         )
         y = resp.states[:, -1]
         ts.append(resp.time)
@@ -124,8 +136,15 @@ def scenario_rows(name: str, repeat: int) -> dict:
     row["err_reference"] = max_diff(ref.t, ref["y"], tight)
     row["err_baseline"] = max_diff(bt, by, tight)
     row["err_control"] = max_diff(ct, cy, tight) if ct is not None else float("nan")
-    row.update(steps=com.n_steps, rejected=com.n_rejected, rhs=com.n_rhs, ref_rhs=ref.n_rhs,
-               baseline_rhs=bfev, status=com.status, traj_steps=traj.n_steps)
+    row.update(
+        steps=com.n_steps,
+        rejected=com.n_rejected,
+        rhs=com.n_rhs,
+        ref_rhs=ref.n_rhs,
+        baseline_rhs=bfev,
+        status=com.status,
+        traj_steps=traj.n_steps,
+    )
     row["rhs_ns"] = rhs_cost_ns(sc)
     row["flops"] = flop_estimate(sc)
     return row
@@ -185,8 +204,9 @@ def first_run_costs() -> dict:
     with tempfile.TemporaryDirectory() as cache:
         env = {**os.environ, "MTNFTC_CACHE_DIR": cache}
         for key in ("fresh_cache_s", "warm_disk_s"):
-            text = subprocess.run([sys.executable, "-c", code], env=env, check=True,
-                                  capture_output=True, text=True).stdout
+            text = subprocess.run(
+                [sys.executable, "-c", code], env=env, check=True, capture_output=True, text=True
+            ).stdout
             out[key] = float(text.split()[-1])
     sc = mtnftc.load_scenario("paper-example-1")
     kernel = load_kernel(sc)
@@ -194,8 +214,10 @@ def first_run_costs() -> dict:
     other = replace(
         sc,
         controller=replace(sc.controller, mu=(12.0, 6.0, 4.0)),
-        actuators=replace(sc.actuators, faults=(
-            mtnftc.LossOfEffectiveness(1, 11.0, 0.6), mtnftc.LockInPlace(2, 17.0, 6.0))),
+        actuators=replace(
+            sc.actuators,
+            faults=(mtnftc.LossOfEffectiveness(1, 11.0, 0.6), mtnftc.LockInPlace(2, 17.0, 6.0)),
+        ),
         switching=mtnftc.RandomSwitching(2.0, 6.0, seed=3),
     )
     out["new_numbers_s"], _ = timed(lambda: mtnftc.simulate(other, engine="compiled"), 1)
@@ -205,8 +227,9 @@ def first_run_costs() -> dict:
 
 def batch_costs(count: int, sample: int) -> dict:
     """simulate_many over random variants of Example 1 against serial reference runs."""
-    base = replace(mtnftc.load_scenario("paper-example-1"),
-                   switching=mtnftc.RandomSwitching(2.0, 6.0, seed=0))
+    base = replace(
+        mtnftc.load_scenario("paper-example-1"), switching=mtnftc.RandomSwitching(2.0, 6.0, seed=0)
+    )
     rng = np.random.default_rng(2026)
     params = {
         "switching.seed": np.arange(count),
@@ -224,18 +247,32 @@ def batch_costs(count: int, sample: int) -> dict:
         sc = replace(
             base,
             switching=mtnftc.RandomSwitching(2.0, 6.0, seed=i),
-            actuators=replace(base.actuators, faults=(
-                mtnftc.LossOfEffectiveness(1, params["actuators.faults[0].time"][i],
-                                           params["actuators.faults[0].w"][i]),
-                mtnftc.LockInPlace(2, params["actuators.faults[1].time"][i],
-                                   params["actuators.faults[1].value"][i]))),
+            actuators=replace(
+                base.actuators,
+                faults=(
+                    mtnftc.LossOfEffectiveness(
+                        1,
+                        params["actuators.faults[0].time"][i],
+                        params["actuators.faults[0].w"][i],
+                    ),
+                    mtnftc.LockInPlace(
+                        2,
+                        params["actuators.faults[1].time"][i],
+                        params["actuators.faults[1].value"][i],
+                    ),
+                ),
+            ),
         )
         t, _ = timed(lambda sc=sc: mtnftc.simulate(sc, engine="reference"), 1)
         serial.append(t)
     statuses = {s: int(np.sum(batch["status"] == s)) for s in set(batch["status"])}
     return {
-        "count": count, "seconds": seconds, "first_call_s": first, "statuses": statuses,
-        "serial_each_s": float(np.mean(serial)), "sample": sample,
+        "count": count,
+        "seconds": seconds,
+        "first_call_s": first,
+        "statuses": statuses,
+        "serial_each_s": float(np.mean(serial)),
+        "sample": sample,
         "steps_mean": float(np.mean(batch["n_steps"])),
     }
 
@@ -269,11 +306,16 @@ def machine() -> str:
 
 def report(rows: list, first: dict, batch: dict, header: str) -> str:
     """The Markdown report."""
-    lines = [header, "", "### Single runs (default tolerances rtol 1e-6, atol 1e-9)", "",
-             "| scenario | n,p,s | horizon | compiled engine | compiled simulate() | reference "
-             "| plain solve_ivp | python-control | baseline / compiled engine "
-             "| baseline / compiled simulate() |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        header,
+        "",
+        "### Single runs (default tolerances rtol 1e-6, atol 1e-9)",
+        "",
+        "| scenario | n,p,s | horizon | compiled engine | compiled simulate() | reference "
+        "| plain solve_ivp | python-control | baseline / compiled engine "
+        "| baseline / compiled simulate() |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
         lines.append(
             f"| {r['name']} | {r['n']},{r['p']},{r['s']} | {r['t_final']:g} s "
@@ -282,13 +324,17 @@ def report(rows: list, first: dict, batch: dict, header: str) -> str:
             f"| **{r['baseline_s'] / r['engine_s']:.0f}x** "
             f"| {r['baseline_s'] / r['simulate_s']:.0f}x |"
         )
-    lines += ["", "### Accuracy against the reference engine at rtol 1e-10 (max |y - y_tight| "
-              "on the output grid), steps and right-hand-side cost", "",
-              "| scenario | compiled | reference | plain solve_ivp | python-control | steps "
-              "(rejected) | RHS evals compiled / reference / baseline | ns per RHS "
-              "(compiled, in a loop) | engine ns per RHS incl. integrator "
-              "| flops per RHS (est.) |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+    lines += [
+        "",
+        "### Accuracy against the reference engine at rtol 1e-10 (max |y - y_tight| "
+        "on the output grid), steps and right-hand-side cost",
+        "",
+        "| scenario | compiled | reference | plain solve_ivp | python-control | steps "
+        "(rejected) | RHS evals compiled / reference / baseline | ns per RHS "
+        "(compiled, in a loop) | engine ns per RHS incl. integrator "
+        "| flops per RHS (est.) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
         lines.append(
             f"| {r['name']} | {r['err_compiled']:.2e} | {r['err_reference']:.2e} "
@@ -298,14 +344,18 @@ def report(rows: list, first: dict, batch: dict, header: str) -> str:
             f"| ~{r['flops']} |"
         )
     lines += [
-        "", "### Compilation (paper-example-1)", "",
+        "",
+        "### Compilation (paper-example-1)",
+        "",
         f"- first run in a fresh cache directory, new process (code generation + numba "
         f"compile + run): {first['fresh_cache_s']:.1f} s",
         f"- new process, warm disk cache (load + run): {first['warm_disk_s']:.2f} s",
         f"- same process, same structure, new gains / fault times / switching seed: "
         f"{first['new_numbers_s'] * 1e3:.1f} ms, recompiled: {first['recompiled']}",
-        "", f"### Batch: {batch['count']} random variants of paper-example-1 (switching seeds, "
-        "fault times and severities), simulate_many on 2 threads", "",
+        "",
+        f"### Batch: {batch['count']} random variants of paper-example-1 (switching seeds, "
+        "fault times and severities), simulate_many on 2 threads",
+        "",
         f"- first simulate_many call (loads or compiles the parallel kernel): "
         f"{batch['first_call_s']:.1f} s",
         f"- {batch['count']} variants: {batch['seconds']:.2f} s = "

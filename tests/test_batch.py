@@ -12,8 +12,13 @@ from mtnftc.batch import BatchResult
 from mtnftc.errors import ScenarioError
 
 SAME = (
-    "t_end", "min_funnel_margin", "rms_tracking_error", "max_abs_tracking_error",
-    "control_energy", "max_abs_state", "max_betahat",
+    "t_end",
+    "min_funnel_margin",
+    "rms_tracking_error",
+    "max_abs_tracking_error",
+    "control_energy",
+    "max_abs_state",
+    "max_betahat",
 )
 
 

@@ -163,9 +163,20 @@ def test_output_folder_is_a_file(tmp_path):
 
 def test_subprocess_error_is_one_line(tmp_path):
     proc = subprocess.run(
-        [sys.executable, "-m", "mtnftc.cli", "run", "paper-example-1", "--set", "nope=1",
-         "--out", str(tmp_path / "o")],
-        capture_output=True, text=True, timeout=120,
+        [
+            sys.executable,
+            "-m",
+            "mtnftc.cli",
+            "run",
+            "paper-example-1",
+            "--set",
+            "nope=1",
+            "--out",
+            str(tmp_path / "o"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and proc.stderr.startswith("mtnftc: error: ")
@@ -195,9 +206,20 @@ def test_run_completed(completed_run):
     assert "status: completed, all" in res.stdout
     assert "[held]" in res.stdout
     names = {p.name for p in out.iterdir()}
-    assert {"timeseries.csv", "metrics.json", "scenario.toml", "run.json", "summary.txt",
-            "tracking.png", "funnel.png", "inputs.png", "v_F.png", "states.png",
-            "switching.png", "overview.png"} <= names
+    assert {
+        "timeseries.csv",
+        "metrics.json",
+        "scenario.toml",
+        "run.json",
+        "summary.txt",
+        "tracking.png",
+        "funnel.png",
+        "inputs.png",
+        "v_F.png",
+        "states.png",
+        "switching.png",
+        "overview.png",
+    } <= names
     assert not [n for n in names if n.startswith(".") or n.endswith(".tmp")]
     assert (out / "summary.txt").read_text() in res.stdout
 
@@ -213,8 +235,27 @@ def test_run_csv_columns(completed_run):
     _, out = completed_run
     header = (out / "timeseries.csv").read_text().splitlines()[0].split(",")
     assert header[:22] == [
-        "t", "y", "y_d", "gamma", "funnel_lower", "funnel_upper", "sigma", "x1", "x2", "x3",
-        "u1", "u2", "v1", "v2", "v0", "v_F", "z1", "z2", "z3", "betahat_1", "betahat_2",
+        "t",
+        "y",
+        "y_d",
+        "gamma",
+        "funnel_lower",
+        "funnel_upper",
+        "sigma",
+        "x1",
+        "x2",
+        "x3",
+        "u1",
+        "u2",
+        "v1",
+        "v2",
+        "v0",
+        "v_F",
+        "z1",
+        "z2",
+        "z3",
+        "betahat_1",
+        "betahat_2",
         "betahat_3",
     ]
     assert header[22] == "betahat"
@@ -222,8 +263,19 @@ def test_run_csv_columns(completed_run):
 
 def test_run_force_format_engine(completed_run):
     _, out = completed_run
-    res = invoke("run", "paper-example-1", "--out", str(out), "--force", "--format", "svg",
-                 "--engine", "reference", "--set", "simulation.t_final=1")
+    res = invoke(
+        "run",
+        "paper-example-1",
+        "--out",
+        str(out),
+        "--force",
+        "--format",
+        "svg",
+        "--engine",
+        "reference",
+        "--set",
+        "simulation.t_final=1",
+    )
     assert res.exit_code == 0, res.output
     assert (out / "funnel.svg").exists()
     assert not (out / "funnel.png").exists()  # the earlier run's figures are not left behind
@@ -239,8 +291,15 @@ def test_run_default_folder(tmp_path, monkeypatch, no_figures):
 
 def test_run_leaving_the_funnel(tmp_path):
     out = tmp_path / "v"
-    res = invoke("run", "paper-example-1", "--out", str(out), *LEAVES_FUNNEL,
-                 "--set", "simulation.t_final=5")
+    res = invoke(
+        "run",
+        "paper-example-1",
+        "--out",
+        str(out),
+        *LEAVES_FUNNEL,
+        "--set",
+        "simulation.t_final=5",
+    )
     assert res.exit_code == 3, res.output
     assert "status: PARTIAL: funnel_violated at t=" in res.stdout
     assert "at the stop: gamma" in res.stdout
@@ -254,8 +313,10 @@ def test_run_leaving_the_funnel(tmp_path):
 
 @pytest.mark.parametrize(
     ("setting", "status", "code"),
-    [("simulation.divergence_bound=0.5", "diverged", 4),
-     ("simulation.max_steps=20", "solver_failed", 5)],
+    [
+        ("simulation.divergence_bound=0.5", "diverged", 4),
+        ("simulation.max_steps=20", "solver_failed", 5),
+    ],
 )
 def test_run_exit_status_of_incomplete_runs(tmp_path, setting, status, code, no_figures):
     out = tmp_path / "r"
@@ -269,8 +330,9 @@ def test_claim_failed_exit_1(tmp_path, monkeypatch, no_figures):
         return [("a claim", False, "made up")]
 
     monkeypatch.setattr(mtnftc.SimulationResult, "claims", failing)
-    res = invoke("run", "paper-example-2", "--out", str(tmp_path / "c"),
-                 "--set", "simulation.t_final=1")
+    res = invoke(
+        "run", "paper-example-2", "--out", str(tmp_path / "c"), "--set", "simulation.t_final=1"
+    )
     assert res.exit_code == 1, res.output
     assert "[FAILED] a claim" in res.stdout
 
@@ -301,13 +363,15 @@ def test_engine_warnings_are_one_line_each(tmp_path, monkeypatch, no_figures):
 
     def warns(sc, **kwargs):
         for _ in range(3):
-            warnings.warn("falling back to the reference engine:\n numba missing", UserWarning,
-                          stacklevel=2)
+            warnings.warn(
+                "falling back to the reference engine:\n numba missing", UserWarning, stacklevel=2
+            )
         return real(sc, engine="reference")
 
     monkeypatch.setattr("mtnftc.cli.simulate", warns)
-    res = invoke("run", "paper-example-2", "--out", str(tmp_path / "w"),
-                 "--set", "simulation.t_final=1")
+    res = invoke(
+        "run", "paper-example-2", "--out", str(tmp_path / "w"), "--set", "simulation.t_final=1"
+    )
     assert res.exit_code == 0, res.output
     assert res.stderr.splitlines() == [
         "mtnftc: warning: falling back to the reference engine: numba missing"
@@ -351,10 +415,25 @@ def test_engine_failure_is_one_line(tmp_path, monkeypatch):
 
 def _run_and_interrupt(out: Path, delay: float) -> tuple[int, str, str]:
     proc = subprocess.Popen(
-        [sys.executable, "-m", "mtnftc.cli", "run", "paper-example-1", "--out", str(out),
-         "--force", "--engine", "reference", "--set", "simulation.t_final=2000",
-         "--set", "simulation.output_dt=0.1"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        [
+            sys.executable,
+            "-m",
+            "mtnftc.cli",
+            "run",
+            "paper-example-1",
+            "--out",
+            str(out),
+            "--force",
+            "--engine",
+            "reference",
+            "--set",
+            "simulation.t_final=2000",
+            "--set",
+            "simulation.output_dt=0.1",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     time.sleep(delay)
     proc.send_signal(signal.SIGINT)
@@ -401,15 +480,25 @@ def test_reproduce(tmp_path):
 
 
 def test_paths_are_strings_or_paths(tmp_path, no_figures):
-    res = invoke("run", str(Path(mtnftc.builtin_scenarios()["paper-example-2"])),
-                 "--out", str(tmp_path / "p"), "--set", "simulation.t_final=1")
+    res = invoke(
+        "run",
+        str(Path(mtnftc.builtin_scenarios()["paper-example-2"])),
+        "--out",
+        str(tmp_path / "p"),
+        "--set",
+        "simulation.t_final=1",
+    )
     assert res.exit_code == 0, res.output
 
 
 @pytest.mark.parametrize(
     ("name", "expected"),
-    [("paper-example-1", "paper-example-1"), ("../../etc", "_.._etc"), ("a/b c", "a_b_c"),
-     ("..", "scenario")],
+    [
+        ("paper-example-1", "paper-example-1"),
+        ("../../etc", "_.._etc"),
+        ("a/b c", "a_b_c"),
+        ("..", "scenario"),
+    ],
 )
 def test_folder_name_is_safe(name, expected):
     assert folder_name(name) == expected
@@ -417,8 +506,9 @@ def test_folder_name_is_safe(name, expected):
 
 def test_default_folder_uses_a_safe_name(tmp_path, monkeypatch, no_figures):
     monkeypatch.chdir(tmp_path)
-    res = invoke("run", "paper-example-2", "--set", "name=../escape", "--set",
-                 "simulation.t_final=1")
+    res = invoke(
+        "run", "paper-example-2", "--set", "name=../escape", "--set", "simulation.t_final=1"
+    )
     assert res.exit_code == 0, res.output
     assert (tmp_path / "mtnftc-output" / "_escape" / "metrics.json").exists()
     assert not (tmp_path / "escape").exists()

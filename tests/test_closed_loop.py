@@ -106,7 +106,11 @@ def test_n2_states_pure_order3():
 def test_n2_errors_reference_full():
     qm, mu = 0.5, (3.0, 4.0)
     ctrl = Controller(
-        q_m=qm, mu=mu, c=(2.0, 1.0), Lambda=1.0, basis=MTNBasis("full", 2),
+        q_m=qm,
+        mu=mu,
+        c=(2.0, 1.0),
+        Lambda=1.0,
+        basis=MTNBasis("full", 2),
         inputs="errors+reference",
     )
     assert ctrl.reference_orders() == 2
@@ -249,8 +253,13 @@ def test_example1_satisfies_the_plant_equations(full_runs):
     res = full_runs["paper-example-1"]
     t = res.t
     x1, x2, x3, v1, v2 = (res[k] for k in ("x1", "x2", "x3", "v1", "v2"))
-    windows = [(1.0, 3.5, 1, False), (5.0, 7.5, 2, False), (16.2, 19.5, 1, False),
-               (25.5, 27.5, 1, True), (28.5, 31.5, 2, True)]
+    windows = [
+        (1.0, 3.5, 1, False),
+        (5.0, 7.5, 2, False),
+        (16.2, 19.5, 1, False),
+        (25.5, 27.5, 1, True),
+        (28.5, 31.5, 2, True),
+    ]
     for lo, hi, mode, ext in windows:
         idx = np.nonzero((t > lo) & (t < hi))[0]
         assert np.all(res["sigma"][idx] == mode)

@@ -100,15 +100,19 @@ def test_divergence_bound_and_max_steps(example1):
     basis=st.sampled_from(["pure", "full"]),
     inputs=st.sampled_from(["errors", "states", "errors+reference"]),
 )
-def test_random_scenarios_agree(example1, mu, x1, a, dwell, fault_time, w, vbar, aware, basis,
-                                inputs):
+def test_random_scenarios_agree(
+    example1, mu, x1, a, dwell, fault_time, w, vbar, aware, basis, inputs
+):
     # Random numbers on Example 1's structure: one compiled kernel serves them all.
     sc = replace(
         example1,
         plant=replace(example1.plant, x0=(x1, 0.0, 0.0)),
         funnel=replace(example1.funnel, a=a),
         controller=replace(
-            example1.controller, mu=mu, fault_aware=aware, inputs=inputs,
+            example1.controller,
+            mu=mu,
+            fault_aware=aware,
+            inputs=inputs,
             basis=mtnftc.MTNBasis(basis, 2),
         ),
         actuators=replace(
@@ -133,8 +137,16 @@ def test_segment_table_matches_closed_loop(name):
     segs = ClosedLoop(sc).segments()
     assert table.shape == (len(segs), 8)
     for row, seg in zip(table, segs, strict=True):
-        expected = (seg.start, seg.end, seg.mode, float(seg.external), seg.h_prime,
-                    seg.locked_sum, seg.ctrl_h_prime, seg.ctrl_locked_sum)
+        expected = (
+            seg.start,
+            seg.end,
+            seg.mode,
+            float(seg.external),
+            seg.h_prime,
+            seg.locked_sum,
+            seg.ctrl_h_prime,
+            seg.ctrl_locked_sum,
+        )
         np.testing.assert_allclose(row, expected, rtol=1e-15, atol=0)
 
 

@@ -29,9 +29,10 @@ X1, X2, T = (sp.Symbol(n, real=True) for n in NAMES)
         ("exp(-t)*cos(t)", sp.exp(-T) * sp.cos(T)),
         ("sqrt(x1**2 + 1)", sp.sqrt(X1**2 + 1)),
         ("abs(x1) + Abs(x2)", sp.Abs(X1) + sp.Abs(X2)),
-        ("tanh(x1) + sinh(x1) + cosh(x1) + atan(x1) + tan(x1) + log(x1**2 + 1)",
-         sp.tanh(X1) + sp.sinh(X1) + sp.cosh(X1) + sp.atan(X1) + sp.tan(X1)
-         + sp.log(X1**2 + 1)),
+        (
+            "tanh(x1) + sinh(x1) + cosh(x1) + atan(x1) + tan(x1) + log(x1**2 + 1)",
+            sp.tanh(X1) + sp.sinh(X1) + sp.cosh(X1) + sp.atan(X1) + sp.tan(X1) + sp.log(X1**2 + 1),
+        ),
         ("pi*E", sp.pi * sp.E),
         ("2**-3", sp.Rational(1, 8)),
         ("1e-3 * x1", sp.Float(1e-3) * X1),
@@ -185,7 +186,7 @@ def no_code():
         raise _Tripwire("ran code")
 
     builtins.__import__ = guarded_import
-    for (owner, name) in saved:
+    for owner, name in saved:
         setattr(owner, name, boom)
     try:
         yield
@@ -235,8 +236,38 @@ def _check_outcome(text):
 
 ALPHABET = "x12t +-*/()**.e0123456789,sincoexpqrtlgabhE_pi \t\n"
 TOKENS = st.sampled_from(
-    ["x1", "x2", "t", "1", "2", "0", "0.5", "1e3", "64", "+", "-", "*", "/", "**", "(", ")",
-     "sin(", "exp(", "log(", "sqrt(", "abs(", "pi", "E", ",", " ", ".", "__", "[", "]", "'"]
+    [
+        "x1",
+        "x2",
+        "t",
+        "1",
+        "2",
+        "0",
+        "0.5",
+        "1e3",
+        "64",
+        "+",
+        "-",
+        "*",
+        "/",
+        "**",
+        "(",
+        ")",
+        "sin(",
+        "exp(",
+        "log(",
+        "sqrt(",
+        "abs(",
+        "pi",
+        "E",
+        ",",
+        " ",
+        ".",
+        "__",
+        "[",
+        "]",
+        "'",
+    ]
 )
 
 

@@ -57,7 +57,14 @@ def test_latest_fault_wins_on_one_actuator():
     got = [(p.h_prime(hbar, act.rho), p.locked_sum(hbar)) for p in phases]
     assert got == [(3.0, 0.0), (2.0, 0.0), (1.0, 6.0), (1.5, 0.0)]
     assert [act.phase_index(t) for t in (0.0, 4.9, 5.0, 9.0, 10.0, 19.99, 20.0, 99.0)] == [
-        0, 0, 1, 1, 2, 2, 3, 3,
+        0,
+        0,
+        1,
+        1,
+        2,
+        2,
+        3,
+        3,
     ]
 
 

@@ -46,8 +46,14 @@ MODES = (
 
 
 def build(switching=None, t_final=20.0, **controller):
-    gains = {"q_m": 0.8, "mu": (6.0, 5.0, 4.0, 3.0), "c": 1.0, "Lambda": 1.0,
-             "basis": MTNBasis("pure", 2), **controller}
+    gains = {
+        "q_m": 0.8,
+        "mu": (6.0, 5.0, 4.0, 3.0),
+        "c": 1.0,
+        "Lambda": 1.0,
+        "basis": MTNBasis("pure", 2),
+        **controller,
+    }
     return Scenario(
         name="four-state",
         plant=Plant(

@@ -49,11 +49,18 @@ def folder(result, tmp_path_factory):
 
 def expected_columns(n: int, p: int) -> list[str]:
     return [
-        "t", "y", "y_d", "gamma", "funnel_lower", "funnel_upper", "sigma",
+        "t",
+        "y",
+        "y_d",
+        "gamma",
+        "funnel_lower",
+        "funnel_upper",
+        "sigma",
         *[f"x{i}" for i in range(1, n + 1)],
         *[f"u{j}" for j in range(1, p + 1)],
         *[f"v{j}" for j in range(1, p + 1)],
-        "v0", "v_F",
+        "v0",
+        "v_F",
         *[f"z{i}" for i in range(1, n + 1)],
         *[f"betahat_{i}" for i in range(1, n + 1)],
         "betahat",

@@ -88,8 +88,9 @@ def test_funnel_draws_both_edges_and_gamma(result):
     ax = plot_figure(result, "funnel").axes[0]
     ydata = [np.asarray(line.get_ydata(), dtype=float) for line in ax.get_lines()]
     for name in ("funnel_lower", "funnel_upper", "gamma"):
-        assert any(y.shape == result[name].shape and np.array_equal(y, result[name])
-                   for y in ydata), name
+        assert any(
+            y.shape == result[name].shape and np.array_equal(y, result[name]) for y in ydata
+        ), name
     labels = " ".join(_labels(ax))
     assert "varsigma_{max}" in labels and "varsigma_{min}" in labels
 

@@ -88,8 +88,10 @@ def small_scenario(draw):
     names = [f"x{i}" for i in range(1, n + 1)]
     modes = []
     for _ in range(s):
-        h = [draw(st.sampled_from(["1", "1.2", "0.9 + 0.1*cos(x1)", "1 + 0.1*x1**2"]))
-             for _ in range(n - 1)]
+        h = [
+            draw(st.sampled_from(["1", "1.2", "0.9 + 0.1*cos(x1)", "1 + 0.1*x1**2"]))
+            for _ in range(n - 1)
+        ]
         l_ = [draw(polynomial(names[: i + 1])) for i in range(n)]
         hbar = draw(st.lists(st.floats(0.5, 2.0), min_size=p, max_size=p))
         modes.append(Mode(h=h, l=l_, hbar=hbar))
@@ -115,8 +117,12 @@ def small_scenario(draw):
         switching = ScheduledSwitching(times=times, modes=modes_)
     else:
         lo = draw(st.floats(0.05, 0.5))
-        switching = RandomSwitching(min_dwell=lo, max_dwell=lo + draw(st.floats(0.0, 1.0)),
-                                    seed=draw(st.integers(0, 2**32)), s=s)
+        switching = RandomSwitching(
+            min_dwell=lo,
+            max_dwell=lo + draw(st.floats(0.0, 1.0)),
+            seed=draw(st.integers(0, 2**32)),
+            s=s,
+        )
     ref = draw(st.sampled_from(["0.5*sin(t)", "0.2*cos(2*t) - 0.2", "0.1*t", "0"]))
     x0 = [draw(st.floats(-0.3, 0.3))] + [draw(st.floats(-0.5, 0.5)) for _ in range(n - 1)]
     basis_kind = draw(st.sampled_from(["pure", "full"]))
@@ -125,27 +131,38 @@ def small_scenario(draw):
     return Scenario(
         name="random",
         plant=Plant(modes=modes, x0=x0),
-        actuators=ActuatorFaults(rho=draw(st.lists(st.floats(0.5, 1.5), min_size=p, max_size=p)),
-                                 faults=faults),
+        actuators=ActuatorFaults(
+            rho=draw(st.lists(st.floats(0.5, 1.5), min_size=p, max_size=p)), faults=faults
+        ),
         reference=Reference(ref),
-        funnel=Funnel(xi_0=draw(st.floats(1.0, 2.0)), xi_inf=0.2, a=draw(st.floats(0.2, 2.0)),
-                      s_min=draw(st.floats(0.5, 1.5)), s_max=draw(st.floats(0.5, 1.5))),
+        funnel=Funnel(
+            xi_0=draw(st.floats(1.0, 2.0)),
+            xi_inf=0.2,
+            a=draw(st.floats(0.2, 2.0)),
+            s_min=draw(st.floats(0.5, 1.5)),
+            s_max=draw(st.floats(0.5, 1.5)),
+        ),
         controller=Controller(
             q_m=draw(st.floats(0.5, 1.0)),
             mu=draw(st.lists(st.floats(0.5, 5.0), min_size=n, max_size=n)),
-            c=1.0, Lambda=1.0,
+            c=1.0,
+            Lambda=1.0,
             basis=MTNBasis(basis_kind, draw(st.integers(1, 3))),
             inputs=draw(st.sampled_from(["errors", "states", "errors+reference"])),
             fault_aware=draw(st.booleans()),
         ),
         switching=switching,
-        simulation=SimulationOptions(t_final=draw(st.floats(0.2, 2.0)), max_steps=3000,
-                                     divergence_bound=1e6),
+        simulation=SimulationOptions(
+            t_final=draw(st.floats(0.2, 2.0)), max_steps=3000, divergence_bound=1e6
+        ),
     )
 
 
-@settings(max_examples=60, deadline=None,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@settings(
+    max_examples=60,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
 @given(data=st.data())
 def test_random_scenarios_end_with_a_status(data):
     try:
@@ -192,8 +209,9 @@ toml_scalar = st.one_of(
 )
 toml_value = st.recursive(
     toml_scalar,
-    lambda inner: st.one_of(st.lists(inner, max_size=4),
-                            st.dictionaries(st.text(max_size=5), inner, max_size=3)),
+    lambda inner: st.one_of(
+        st.lists(inner, max_size=4), st.dictionaries(st.text(max_size=5), inner, max_size=3)
+    ),
     max_leaves=6,
 )
 
@@ -218,8 +236,10 @@ def mutated(draw):
             del node[last]
         elif action == "add" and isinstance(node, dict):
             node[draw(st.text(min_size=1, max_size=8))] = draw(toml_value)
-        elif action == "nudge" and isinstance(node[last], (int, float)) and not isinstance(
-            node[last], bool
+        elif (
+            action == "nudge"
+            and isinstance(node[last], (int, float))
+            and not isinstance(node[last], bool)
         ):
             node[last] = node[last] * draw(st.sampled_from([-1, 0, 0.5, 2, 1e6]))
     return data
@@ -238,8 +258,11 @@ def _check(data):
         assert isinstance(sc, Scenario)
 
 
-@settings(max_examples=800, deadline=None,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@settings(
+    max_examples=800,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
 @given(mutated())
 def test_fuzzed_files(data):
     _check(data)
@@ -252,12 +275,17 @@ def _key(path):
     return out
 
 
-@settings(max_examples=300, deadline=None,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@settings(
+    max_examples=300,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
 @given(
     key=st.one_of(st.sampled_from([_key(path) for path in PATHS]), st.text(max_size=20)),
-    value=st.one_of(st.text(max_size=20), st.sampled_from(["nan", "inf", "[1, 2]", "{a = 1}",
-                                                           "true", "1e999", "-0", "'x'"])),
+    value=st.one_of(
+        st.text(max_size=20),
+        st.sampled_from(["nan", "inf", "[1, 2]", "{a = 1}", "true", "1e999", "-0", "'x'"]),
+    ),
 )
 def test_fuzzed_overrides(key, value):
     try:
@@ -271,8 +299,25 @@ def test_fuzzed_overrides(key, value):
 # -- fuzzed file text -------------------------------------------------------------------
 
 BASE_BYTES = builtin_scenarios()["paper-example-1"].read_bytes()
-SNIPPETS = [b'"', b"[", b"]", b"=", b"\n", b"nan", b"1e999", b"-", b"x", b"**99", b"{", b".",
-            b"0", b"\xff", b"\x00", b"'''", b"#"]
+SNIPPETS = [
+    b'"',
+    b"[",
+    b"]",
+    b"=",
+    b"\n",
+    b"nan",
+    b"1e999",
+    b"-",
+    b"x",
+    b"**99",
+    b"{",
+    b".",
+    b"0",
+    b"\xff",
+    b"\x00",
+    b"'''",
+    b"#",
+]
 
 
 @st.composite
@@ -290,8 +335,11 @@ def mutated_text(draw):
     return bytes(data)
 
 
-@settings(max_examples=300, deadline=None,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@settings(
+    max_examples=300,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
 @given(mutated_text())
 def test_fuzzed_file_text(text):
     import tempfile

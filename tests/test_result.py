@@ -18,9 +18,28 @@ def short_run():
 
 def test_required_series_in_order(short_run):
     expected = [
-        "y", "y_d", "gamma", "funnel_lower", "funnel_upper", "sigma",
-        "x1", "x2", "x3", "u1", "u2", "v1", "v2", "v0", "v_F",
-        "z1", "z2", "z3", "betahat_1", "betahat_2", "betahat_3", "betahat",
+        "y",
+        "y_d",
+        "gamma",
+        "funnel_lower",
+        "funnel_upper",
+        "sigma",
+        "x1",
+        "x2",
+        "x3",
+        "u1",
+        "u2",
+        "v1",
+        "v2",
+        "v0",
+        "v_F",
+        "z1",
+        "z2",
+        "z3",
+        "betahat_1",
+        "betahat_2",
+        "betahat_3",
+        "betahat",
     ]
     assert short_run.names[: len(expected)] == expected
     for name in ["t", *expected]:
@@ -63,11 +82,11 @@ def test_metrics_match_independent_computation(short_run):
     margin = np.minimum(lam + 0.8, 1.0 - lam) / 1.8
     assert m["min_funnel_margin"] <= np.min(margin) + 1e-15
     assert m["funnel_kept"] is True
-    assert m["max_abs_input"] == [pytest.approx(np.max(np.abs(r["u1"]))),
-                                  pytest.approx(np.max(np.abs(r["u2"])))]
-    assert m["max_abs_state"] == pytest.approx(
-        max(np.max(np.abs(r[f"x{i}"])) for i in (1, 2, 3))
-    )
+    assert m["max_abs_input"] == [
+        pytest.approx(np.max(np.abs(r["u1"]))),
+        pytest.approx(np.max(np.abs(r["u2"]))),
+    ]
+    assert m["max_abs_state"] == pytest.approx(max(np.max(np.abs(r[f"x{i}"])) for i in (1, 2, 3)))
     assert m["n_steps"] == r.n_steps > 0
     assert m["n_rhs"] >= 6 * m["n_steps"]
 

@@ -187,8 +187,10 @@ def _stack(packs: list) -> tuple:
     for i, p in enumerate(packs):
         segss[i, : p.segs.shape[0]] = p.segs
     return (
-        np.stack([p.y0 for p in packs]), np.stack([p.fpar for p in packs]),
-        np.stack([p.ipar for p in packs]), segss,
+        np.stack([p.y0 for p in packs]),
+        np.stack([p.fpar for p in packs]),
+        np.stack([p.ipar for p in packs]),
+        segss,
         np.array([p.segs.shape[0] for p in packs], dtype=np.int64),
         np.stack([p.opt for p in packs]),
     )
@@ -206,9 +208,7 @@ def _run(kernel, arrays: tuple, threads: int | None) -> tuple:
     try:
         for lo in range(0, count, CHUNK):
             sl = slice(lo, lo + CHUNK)
-            kernel.module.run_many(
-                *(a[sl] for a in arrays), counters[sl], infos[sl], acc[sl]
-            )
+            kernel.module.run_many(*(a[sl] for a in arrays), counters[sl], infos[sl], acc[sl])
     except KeyboardInterrupt:
         pass  # the variants not run keep status code -1: "interrupted"
     finally:
@@ -221,9 +221,19 @@ def _metrics(variants: list, valid: list, counters, infos, acc, p: int) -> dict:
     m = {
         "status": np.full(count, "invalid", dtype=object),
         "message": np.full(count, "", dtype=object),
-        **{k: np.full(count, np.nan) for k in (
-            "t_end", "event_time", "min_funnel_margin", "rms_tracking_error",
-            "max_abs_tracking_error", "control_energy", "max_abs_state", "max_betahat")},
+        **{
+            k: np.full(count, np.nan)
+            for k in (
+                "t_end",
+                "event_time",
+                "min_funnel_margin",
+                "rms_tracking_error",
+                "max_abs_tracking_error",
+                "control_energy",
+                "max_abs_state",
+                "max_betahat",
+            )
+        },
         "max_abs_input": np.full((count, p), np.nan),
         "funnel_kept": np.zeros(count, dtype=bool),
         **{k: np.zeros(count, dtype=np.int64) for k in ("n_steps", "n_rejected", "n_rhs")},
@@ -244,9 +254,7 @@ def _fill(m: dict, i: int, sc: Scenario, counters, info, acc) -> None:
     status, template = STATUS_CODES[code]
     o = sc.simulation
     m["status"][i] = status
-    m["message"][i] = template.format(
-        t=info[1], bound=o.divergence_bound, max_steps=o.max_steps
-    )
+    m["message"][i] = template.format(t=info[1], bound=o.divergence_bound, max_steps=o.max_steps)
     m["t_end"][i], m["event_time"][i] = info[0], info[1]
     m["n_steps"][i], m["n_rejected"][i], m["n_rhs"][i] = counters[1], counters[2], counters[3]
     finite = acc[1] == 0.0 and np.isfinite(acc[0])

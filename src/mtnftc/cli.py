@@ -137,7 +137,10 @@ def exit_status(results: Sequence[SimulationResult]) -> int:
 # -- shared options ------------------------------------------------------------------------
 
 _set_option = click.option(
-    "--set", "overrides", multiple=True, metavar="KEY=VALUE",
+    "--set",
+    "overrides",
+    multiple=True,
+    metavar="KEY=VALUE",
     help="Override one scenario value (TOML syntax; repeatable), e.g. "
     "--set simulation.t_final=10 --set controller.mu=[15,8,5].",
 )
@@ -145,19 +148,23 @@ _force_option = click.option(
     "--force", is_flag=True, help="Write into an existing non-empty output folder."
 )
 _format_option = click.option(
-    "--format", "fmt", type=click.Choice(FORMATS), default="png", show_default=True,
+    "--format",
+    "fmt",
+    type=click.Choice(FORMATS),
+    default="png",
+    show_default=True,
     help="Figure file format.",
 )
 
 _engine_option = click.option(
-    "--engine", type=click.Choice(ENGINES), default=None,
+    "--engine",
+    type=click.Choice(ENGINES),
+    default=None,
     help="Integration engine [default: chosen by mtnftc.simulate].",
 )
 
 
-@click.group(
-    cls=_Group, epilog=EPILOG, context_settings={"help_option_names": ["-h", "--help"]}
-)
+@click.group(cls=_Group, epilog=EPILOG, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, "--version", "-V", prog_name="mtnftc")
 def cli() -> None:
     """Adaptive fault-tolerant prescribed-performance control of switched systems (MTN).
@@ -231,7 +238,10 @@ def validate(scenario: str, overrides: tuple[str, ...]) -> int:
 @cli.command(epilog=EPILOG)
 @click.argument("scenario")
 @click.option(
-    "--out", "-o", type=click.Path(path_type=Path), default=None,
+    "--out",
+    "-o",
+    type=click.Path(path_type=Path),
+    default=None,
     help=f"Run folder [default: {DEFAULT_OUT}/<scenario name>].",
 )
 @_set_option
@@ -240,8 +250,13 @@ def validate(scenario: str, overrides: tuple[str, ...]) -> int:
 @_engine_option
 @click.pass_obj
 def run(
-    obj: dict, scenario: str, out: Path | None, overrides: tuple[str, ...], force: bool,
-    fmt: str, engine: str | None,
+    obj: dict,
+    scenario: str,
+    out: Path | None,
+    overrides: tuple[str, ...],
+    force: bool,
+    fmt: str,
+    engine: str | None,
 ) -> int:
     """Simulate SCENARIO and write its run folder (data, metrics, figures, summary)."""
     sc = load_scenario(scenario, overrides)
@@ -253,7 +268,11 @@ def run(
 
 @cli.command(epilog=EPILOG)
 @click.option(
-    "--out", "-o", type=click.Path(path_type=Path), default=DEFAULT_OUT, show_default=True,
+    "--out",
+    "-o",
+    type=click.Path(path_type=Path),
+    default=DEFAULT_OUT,
+    show_default=True,
     help="Parent folder: each example goes to OUT/<scenario name>.",
 )
 @_force_option
@@ -275,7 +294,13 @@ def reproduce(obj: dict, out: Path, force: bool, fmt: str, engine: str | None) -
 
 
 def _simulate_and_write(
-    sc: Scenario, folder: Path, obj: dict, overrides: Sequence[str], *, force: bool, fmt: str,
+    sc: Scenario,
+    folder: Path,
+    obj: dict,
+    overrides: Sequence[str],
+    *,
+    force: bool,
+    fmt: str,
     engine: str | None,
 ) -> SimulationResult:
     """Simulate, write the run folder, print the summary; return the result."""
@@ -293,6 +318,7 @@ def _simulate_and_write(
 def _simulate(sc: Scenario, engine: str | None) -> SimulationResult:
     """Simulate (passing ``engine`` only if given); print each warning once, on one line."""
     kwargs = {} if engine is None else {"engine": engine}
+    _compile_notice(sc, engine)
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
@@ -303,6 +329,24 @@ def _simulate(sc: Scenario, engine: str | None) -> SimulationResult:
     for message in dict.fromkeys(" ".join(str(w.message).split()) for w in caught):
         click.echo(f"mtnftc: warning: {message}", err=True)
     return result
+
+
+def _compile_notice(sc: Scenario, engine: str | None) -> None:
+    """Say so before a run that first compiles its scenario structure (about half a minute)."""
+    if engine == "reference":
+        return
+    try:
+        from .engines._codegen_kernel import is_compiled
+
+        due = not is_compiled(sc)
+    except (ImportError, OSError, TypeError, ValueError, NotImplementedError):
+        return  # no numba, an unwritable cache...: the engine itself will say
+    if due:
+        click.echo(
+            f"mtnftc: {sc.name}: compiling the closed loop for this scenario structure "
+            "(once; cached for later runs)...",
+            err=True,
+        )
 
 
 def main(argv: Sequence[str] | None = None) -> int:

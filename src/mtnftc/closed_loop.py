@@ -88,10 +88,15 @@ class ClosedLoop:
             known_sum = known.locked_sum(hbar) if sc.controller.fault_aware else 0.0
             out.append(
                 Segment(
-                    start, end, mode, q,
+                    start,
+                    end,
+                    mode,
+                    q,
                     ext is not None and start >= ext.time,
-                    phase.h_prime(hbar, self._rho), phase.locked_sum(hbar),
-                    known.h_prime(hbar, self._rho), known_sum,
+                    phase.h_prime(hbar, self._rho),
+                    phase.locked_sum(hbar),
+                    known.h_prime(hbar, self._rho),
+                    known_sum,
                 )
             )
         return out
@@ -105,8 +110,15 @@ class ClosedLoop:
         """Return the control signals at ``t`` for closed-loop states ``y`` (rows)."""
         n, sc = self.n, self.scenario
         return control_law(
-            sc.controller, sc.funnel, t, y[:n], y[n : 2 * n], y[2 * n],
-            self.reference(t), seg.ctrl_h_prime, seg.ctrl_locked_sum,
+            sc.controller,
+            sc.funnel,
+            t,
+            y[:n],
+            y[n : 2 * n],
+            y[2 * n],
+            self.reference(t),
+            seg.ctrl_h_prime,
+            seg.ctrl_locked_sum,
         )
 
     def actuator_outputs(self, v0, seg: Segment) -> tuple[np.ndarray, np.ndarray]:

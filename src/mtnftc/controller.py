@@ -182,6 +182,15 @@ def control_law(
     betahat_dot = -lam * np.asarray(betahat) + z_arr**2 * ss_arr / (2.0 * c**2)  # (49)
     betahat_F_dot = -ctrl.Lambda_F * betahat_F + z_n**2 * ss_n / (2.0 * ctrl.c_F**2)  # (48)
     return ControlSignals(
-        gamma, zeta, eta, z_arr, np.asarray(alpha), ss_arr, v_n, v_F, v_n + v_F,
-        betahat_dot, betahat_F_dot,
+        gamma,
+        zeta,
+        eta,
+        z_arr,
+        np.asarray(alpha),
+        ss_arr,
+        v_n,
+        v_F,
+        v_n + v_F,
+        betahat_dot,
+        betahat_F_dot,
     )

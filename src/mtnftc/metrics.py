@@ -73,9 +73,7 @@ def compute_metrics(result: SimulationResult) -> dict:
         ),
         "max_abs_tracking_error": _max_abs(gamma[settled]),
         "max_abs_input": [_max_abs(row) for row in u],
-        "max_abs_actuator_output": [
-            _max_abs(result[f"v{j}"]) for j in range(1, p + 1)
-        ],
+        "max_abs_actuator_output": [_max_abs(result[f"v{j}"]) for j in range(1, p + 1)],
         "control_energy": _trapezoid(np.sum(u**2, axis=0), t),
         "max_abs_state": _max_abs(states),
         "max_betahat": float(np.max(estimates)) if estimates.size else float("nan"),

@@ -55,10 +55,24 @@ def _funnel(ax: Axes, r: SimulationResult) -> None:
     sc = r.scenario.funnel
     lower, upper = r["funnel_lower"], r["funnel_upper"]
     ax.fill_between(r.t, lower, upper, color="C2", alpha=0.08, lw=0)
-    ax.plot(r.t, upper, color="C3", lw=1.2, ls="--", label=rf"$\varsigma_{{max}}\xi(t)$, "
-            rf"$\varsigma_{{max}} = {sc.s_max:g}$")
-    ax.plot(r.t, lower, color="C2", lw=1.2, ls="--", label=rf"$-\varsigma_{{min}}\xi(t)$, "
-            rf"$\varsigma_{{min}} = {sc.s_min:g}$")
+    ax.plot(
+        r.t,
+        upper,
+        color="C3",
+        lw=1.2,
+        ls="--",
+        label=rf"$\varsigma_{{max}}\xi(t)$, "
+        rf"$\varsigma_{{max}} = {sc.s_max:g}$",
+    )
+    ax.plot(
+        r.t,
+        lower,
+        color="C2",
+        lw=1.2,
+        ls="--",
+        label=rf"$-\varsigma_{{min}}\xi(t)$, "
+        rf"$\varsigma_{{min}} = {sc.s_min:g}$",
+    )
     ax.plot(r.t, r["gamma"], color="C0", lw=1.4, label=r"tracking error $\gamma = y - y_d$")
     ax.axhline(0.0, color="0.6", lw=0.6)
     ax.set_ylabel(r"$\gamma$")
@@ -68,8 +82,13 @@ def _funnel(ax: Axes, r: SimulationResult) -> None:
 def _inputs(ax: Axes, r: SimulationResult) -> None:
     styles = ("-", "--", ":", "-.")
     for j in range(1, r.scenario.p + 1):
-        ax.plot(r.t, r[f"v{j}"], lw=1.2, ls=styles[(j - 1) % len(styles)],
-                label=f"$v_{j}$ (actuator {j} output)")
+        ax.plot(
+            r.t,
+            r[f"v{j}"],
+            lw=1.2,
+            ls=styles[(j - 1) % len(styles)],
+            label=f"$v_{j}$ (actuator {j} output)",
+        )
     ax.set_ylabel("$v_j$")
     ax.set_title("actuator outputs")
 

@@ -147,10 +147,25 @@ def _controller(root: _Table, n: int) -> Controller:
     inputs = mt.string("inputs", "errors")
     mt.done()
     names = (
-        "q_m", "mu", "c", "Lambda", "c_F", "Lambda_F", "fault_aware", "betahat0", "betahat_F0",
+        "q_m",
+        "mu",
+        "c",
+        "Lambda",
+        "c_F",
+        "Lambda_F",
+        "fault_aware",
+        "betahat0",
+        "betahat_F0",
     )
-    defaults = {"c": 1.0, "Lambda": 1.0, "c_F": 1.0, "Lambda_F": 1.0, "fault_aware": True,
-                "betahat0": 0.0, "betahat_F0": 0.0}
+    defaults = {
+        "c": 1.0,
+        "Lambda": 1.0,
+        "c_F": 1.0,
+        "Lambda_F": 1.0,
+        "fault_aware": True,
+        "betahat0": 0.0,
+        "betahat_F0": 0.0,
+    }
     kwargs = {k: tab.get(k, defaults.get(k, _REQUIRED)) for k in names}
     out = tab.build(Controller, basis=basis, inputs=inputs, **kwargs)
     tab.done()
@@ -167,8 +182,12 @@ def _switching(root: _Table, s: int):
         out = tab.build(ScheduledSwitching, times=tab.get("times"), modes=tab.get("modes"))
     elif kind == "random":
         out = tab.build(
-            RandomSwitching, min_dwell=tab.get("min_dwell"), max_dwell=tab.get("max_dwell"),
-            seed=tab.get("seed"), s=s, initial_mode=tab.get("initial_mode", 1),
+            RandomSwitching,
+            min_dwell=tab.get("min_dwell"),
+            max_dwell=tab.get("max_dwell"),
+            seed=tab.get("seed"),
+            s=s,
+            initial_mode=tab.get("initial_mode", 1),
         )
     else:
         raise ScenarioError(
@@ -216,7 +235,14 @@ def scenario_from_dict(data: Mapping, source: str = "<api>") -> Scenario:
         description = root.string("description", "")
         root.done()
         return Scenario(
-            name, plant, actuators, reference, funnel, controller, switching, simulation,
+            name,
+            plant,
+            actuators,
+            reference,
+            funnel,
+            controller,
+            switching,
+            simulation,
             description,
         )
     except ScenarioError as exc:
@@ -342,7 +368,7 @@ def apply_overrides(data: dict, overrides: Iterable[str], source: str = "--set")
         if isinstance(last, int):
             if not isinstance(node, list) or last > len(node):
                 raise ScenarioError("index out of range", key=key, source=source)
-            node[last:last + 1] = [value]
+            node[last : last + 1] = [value]
         elif isinstance(node, dict):
             node[last] = value
         else:
@@ -385,8 +411,11 @@ def scenario_to_dict(sc: Scenario) -> dict:
     plant: dict = {
         "x0": list(sc.plant.x0),
         "modes": [
-            {"h": [_expr_text(e) for e in m.h], "l": [_expr_text(e) for e in m.l],
-             "hbar": list(m.hbar)}
+            {
+                "h": [_expr_text(e) for e in m.h],
+                "l": [_expr_text(e) for e in m.l],
+                "hbar": list(m.hbar),
+            }
             for m in sc.plant.modes
         ],
     }
@@ -396,11 +425,13 @@ def scenario_to_dict(sc: Scenario) -> dict:
     faults = []
     for f in sc.actuators.faults:
         if isinstance(f, LockInPlace):
-            faults.append({"actuator": f.actuator, "kind": "lock_in_place", "time": f.time,
-                           "value": f.value})
+            faults.append(
+                {"actuator": f.actuator, "kind": "lock_in_place", "time": f.time, "value": f.value}
+            )
         else:
-            faults.append({"actuator": f.actuator, "kind": "loss_of_effectiveness",
-                           "time": f.time, "w": f.w})
+            faults.append(
+                {"actuator": f.actuator, "kind": "loss_of_effectiveness", "time": f.time, "w": f.w}
+            )
     c = sc.controller
     sw = sc.switching
     if isinstance(sw, PeriodicSwitching):
@@ -408,8 +439,13 @@ def scenario_to_dict(sc: Scenario) -> dict:
     elif isinstance(sw, ScheduledSwitching):
         switching = {"kind": "schedule", "times": list(sw.times), "modes": list(sw.modes)}
     else:
-        switching = {"kind": "random", "min_dwell": sw.min_dwell, "max_dwell": sw.max_dwell,
-                     "seed": sw.seed, "initial_mode": sw.initial_mode}
+        switching = {
+            "kind": "random",
+            "min_dwell": sw.min_dwell,
+            "max_dwell": sw.max_dwell,
+            "seed": sw.seed,
+            "initial_mode": sw.initial_mode,
+        }
     sim = {k: getattr(sc.simulation, k) for k in SimulationOptions.__dataclass_fields__}
     sim = {k: val for k, val in sim.items() if val is not None}
     return {
@@ -420,9 +456,15 @@ def scenario_to_dict(sc: Scenario) -> dict:
         "reference": {"y_d": _expr_text(sc.reference.y_d)},
         "funnel": {k: getattr(sc.funnel, k) for k in ("xi_0", "xi_inf", "a", "s_min", "s_max")},
         "controller": {
-            "q_m": c.q_m, "mu": list(c.mu), "c": list(c.c), "Lambda": list(c.Lambda),
-            "c_F": c.c_F, "Lambda_F": c.Lambda_F, "fault_aware": c.fault_aware,
-            "betahat0": list(c.betahat0), "betahat_F0": c.betahat_F0,
+            "q_m": c.q_m,
+            "mu": list(c.mu),
+            "c": list(c.c),
+            "Lambda": list(c.Lambda),
+            "c_F": c.c_F,
+            "Lambda_F": c.Lambda_F,
+            "fault_aware": c.fault_aware,
+            "betahat0": list(c.betahat0),
+            "betahat_F0": c.betahat_F0,
             "mtn": {"basis": c.basis.kind, "order": c.basis.order, "inputs": c.inputs},
         },
         "switching": switching,

@@ -64,9 +64,7 @@ class MTNBasis:
             raise ScenarioError(
                 f"must be one of {', '.join(BASES)}, got {self.kind!r}", key="basis"
             )
-        object.__setattr__(
-            self, "order", v.integer(self.order, "order", low=1, high=MAX_ORDER)
-        )
+        object.__setattr__(self, "order", v.integer(self.order, "order", low=1, high=MAX_ORDER))
 
     def size(self, q: int) -> int:
         """Return the number of middle-layer terms for ``q`` inputs."""

@@ -87,9 +87,7 @@ RK_A = np.array(
     ]
 )
 RK_B = np.array([35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84])
-RK_E = np.array(
-    [-71 / 57600, 0.0, 71 / 16695, -71 / 1920, 17253 / 339200, -22 / 525, 1 / 40]
-)
+RK_E = np.array([-71 / 57600, 0.0, 71 / 16695, -71 / 1920, 17253 / 339200, -22 / 525, 1 / 40])
 RK_P = np.array(
     [
         [1.0, -8048581381 / 2820520608, 8663915743 / 2820520608, -12715105075 / 11282082432],
@@ -351,8 +349,13 @@ def dopri_dense(K, Q):
         Q[i, 0] = 0.0 + k0 + k6 * 0.0
         for k in range(1, 4):
             Q[i, k] = (
-                0.0 + k0 * RK_P[0, k] + k2 * RK_P[2, k] + k3 * RK_P[3, k] + k4 * RK_P[4, k]
-                + k5 * RK_P[5, k] + k6 * RK_P[6, k]
+                0.0
+                + k0 * RK_P[0, k]
+                + k2 * RK_P[2, k]
+                + k3 * RK_P[3, k]
+                + k4 * RK_P[4, k]
+                + k5 * RK_P[5, k]
+                + k6 * RK_P[6, k]
             )
 
 
@@ -657,9 +660,7 @@ def run_segment(y, s, ctx, gk, rec):
         copy_into(y_old, y)
         if event:
             return funnel_event(t, t_new, y, y_old, Q, tmp, s, ctx, gk, rec)
-        gk = emit_grid(
-            t, t_new, gk, y_old, Q, tmp, s, end, opt, out_buf, out_seg, counters, info
-        )
+        gk = emit_grid(t, t_new, gk, y_old, Q, tmp, s, end, opt, out_buf, out_seg, counters, info)
         copy_into(y, y_new)
         record_step(t_new, y, s, step_buf, step_seg, counters)
         stop = limits(y, t_new, opt, counters, info)
@@ -760,8 +761,13 @@ def run_variant(y0, fpar, ipar, segs, nseg, opt, counters, info, metrics):
     outs = int(opt[7]) + 2 * nseg + 4
     while True:
         rec = (
-            np.empty((steps, dim + 1)), np.empty(steps, np.int64), np.empty((outs, dim + 1)),
-            np.empty(outs, np.int64), counters, info, metrics,
+            np.empty((steps, dim + 1)),
+            np.empty(steps, np.int64),
+            np.empty((outs, dim + 1)),
+            np.empty(outs, np.int64),
+            counters,
+            info,
+            metrics,
         )
         run_one(y0, fpar, ipar, segs, nseg, opt, rec)
         if counters[C_STATUS] != ST_FULL:
@@ -773,20 +779,66 @@ def run_variant(y0, fpar, ipar, segs, nseg, opt, counters, info, metrics):
 def run_many(y0s, fpars, ipars, segss, nsegs, opts, counters, infos, metrics):
     """Run every variant (rows of the arrays) in parallel over the cores; metrics only."""
     for v in prange(y0s.shape[0]):
-        run_variant(y0s[v], fpars[v], ipars[v], segss[v], nsegs[v], opts[v], counters[v],
-                    infos[v], metrics[v])
+        run_variant(
+            y0s[v],
+            fpars[v],
+            ipars[v],
+            segss[v],
+            nsegs[v],
+            opts[v],
+            counters[v],
+            infos[v],
+            metrics[v],
+        )
 
 
 JIT_FUNCTIONS = (
-    "plant_rhs", "slots", "external_term", "reference_value", "reference_terms", "py_max",
-    "py_min", "sticky_max", "funnel_margin", "margin_at", "mtn_add", "control_law", "rhs_row",
-    "copy_into", "rhs",
-    "new_workspace", "rms_norm", "initial_step", "dopri_stages", "dopri_error",
-    "dopri_dense", "rk4_step", "hermite_dense", "dense_eval", "event_value", "locate_event",
-    "set_status", "grid_time", "emit_point", "fold_point", "funnel_margin_raw", "fold_margin",
-    "record_step", "run_one", "emit_grid", "adaptive_step", "fixed_steps", "run_segment",
-    "all_finite", "funnel_event", "limits", "stalled", "dense", "lambda_margin",
-    "fold_metrics", "run_variant",
+    "plant_rhs",
+    "slots",
+    "external_term",
+    "reference_value",
+    "reference_terms",
+    "py_max",
+    "py_min",
+    "sticky_max",
+    "funnel_margin",
+    "margin_at",
+    "mtn_add",
+    "control_law",
+    "rhs_row",
+    "copy_into",
+    "rhs",
+    "new_workspace",
+    "rms_norm",
+    "initial_step",
+    "dopri_stages",
+    "dopri_error",
+    "dopri_dense",
+    "rk4_step",
+    "hermite_dense",
+    "dense_eval",
+    "event_value",
+    "locate_event",
+    "set_status",
+    "grid_time",
+    "emit_point",
+    "fold_point",
+    "funnel_margin_raw",
+    "fold_margin",
+    "record_step",
+    "run_one",
+    "emit_grid",
+    "adaptive_step",
+    "fixed_steps",
+    "run_segment",
+    "all_finite",
+    "funnel_event",
+    "limits",
+    "stalled",
+    "dense",
+    "lambda_margin",
+    "fold_metrics",
+    "run_variant",
 )
 
 
@@ -794,9 +846,21 @@ JIT_FUNCTIONS = (
 # and the step itself (stages and step control) into run_segment: every call between jitted
 # functions passes each array as seven values and reference-counts it. This doubles the
 # compile time of a new structure (~15 s -> ~30 s) and takes ~10 % off a run.
-INLINE = ("py_max", "py_min", "mtn_add", "lambda_margin", "set_status", "sticky_max", "slots",
-          "plant_rhs", "reference_value", "control_law", "copy_into", "dopri_stages",
-          "adaptive_step")
+INLINE = (
+    "py_max",
+    "py_min",
+    "mtn_add",
+    "lambda_margin",
+    "set_status",
+    "sticky_max",
+    "slots",
+    "plant_rhs",
+    "reference_value",
+    "control_law",
+    "copy_into",
+    "dopri_stages",
+    "adaptive_step",
+)
 
 
 def jit_all(namespace, njit):

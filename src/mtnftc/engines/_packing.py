@@ -23,7 +23,13 @@ from ..scenario import Scenario
 from ..taylor import BASES
 
 __all__ = [
-    "METHODS", "STATUS_CODES", "Packed", "pack", "resolve_method", "segment_table", "table_of",
+    "METHODS",
+    "STATUS_CODES",
+    "Packed",
+    "pack",
+    "resolve_method",
+    "segment_table",
+    "table_of",
 ]
 
 METHODS = ("DOPRI5", "RK4")
@@ -96,8 +102,13 @@ def segment_table(sc: Scenario) -> np.ndarray:
         known = phase if sc.controller.fault_aware else phases[0]
         known_sum = known.locked_sum(hbar) if sc.controller.fault_aware else 0.0
         table[row] = (
-            start, end, mode, float(ext is not None and start >= ext.time),
-            phase.h_prime(hbar, rho), phase.locked_sum(hbar), known.h_prime(hbar, rho),
+            start,
+            end,
+            mode,
+            float(ext is not None and start >= ext.time),
+            phase.h_prime(hbar, rho),
+            phase.locked_sum(hbar),
+            known.h_prime(hbar, rho),
             known_sum,
         )
     return table
@@ -117,8 +128,19 @@ class Packed:
 def table_of(segments) -> np.ndarray:
     """Return the segment table of :class:`~mtnftc.closed_loop.Segment` objects."""
     return np.array(
-        [(g.start, g.end, g.mode, float(g.external), g.h_prime, g.locked_sum, g.ctrl_h_prime,
-          g.ctrl_locked_sum) for g in segments],
+        [
+            (
+                g.start,
+                g.end,
+                g.mode,
+                float(g.external),
+                g.h_prime,
+                g.locked_sum,
+                g.ctrl_h_prime,
+                g.ctrl_locked_sum,
+            )
+            for g in segments
+        ],
         dtype=float,
     ).reshape(-1, 8)
 
@@ -132,20 +154,47 @@ def pack(
     """
     c, f, o = sc.controller, sc.funnel, sc.simulation
     fpar = np.array(
-        [f.xi_0, f.xi_inf, f.a, f.s_min, f.s_max, c.q_m, c.c_F, c.Lambda_F,
-         0.5 * np.log(f.s_min / f.s_max), *c.mu, *c.c, *c.Lambda],
+        [
+            f.xi_0,
+            f.xi_inf,
+            f.a,
+            f.s_min,
+            f.s_max,
+            c.q_m,
+            c.c_F,
+            c.Lambda_F,
+            0.5 * np.log(f.s_min / f.s_max),
+            *c.mu,
+            *c.c,
+            *c.Lambda,
+        ],
         dtype=float,
     )
     ipar = np.array(
-        [BASES.index(c.basis.kind), c.basis.order, int(c.inputs.startswith("states")),
-         int(c.inputs.endswith("+reference"))],
+        [
+            BASES.index(c.basis.kind),
+            c.basis.order,
+            int(c.inputs.startswith("states")),
+            int(c.inputs.endswith("+reference")),
+        ],
         dtype=np.int64,
     )
     count = max(1, round(o.t_final / o.output_dt))  # as reference.output_grid
     settle = f.settle_time() if o.settle_time is None else o.settle_time
     opt = np.array(
-        [o.rtol, o.atol, o.max_step, o.max_steps, o.divergence_bound, _CODES[method], dt,
-         count, o.t_final, settle, float(np.sum(np.square(sc.actuators.rho)))],
+        [
+            o.rtol,
+            o.atol,
+            o.max_step,
+            o.max_steps,
+            o.divergence_bound,
+            _CODES[method],
+            dt,
+            count,
+            o.t_final,
+            settle,
+            float(np.sum(np.square(sc.actuators.rho))),
+        ],
         dtype=float,
     )
     y0 = np.array([*sc.plant.x0, *c.betahat0, c.betahat_F0], dtype=float)

@@ -75,9 +75,13 @@ def _buffers(packed: Packed, steps: int) -> tuple:
     dim = packed.y0.size
     outs = int(packed.opt[7]) + 2 * packed.segs.shape[0] + 4  # grid + both ends of each piece
     return (
-        np.empty((steps, dim + 1)), np.empty(steps, np.int64),
-        np.empty((outs, dim + 1)), np.empty(outs, np.int64),
-        np.zeros(N_COUNTERS, np.int64), np.zeros(N_INFO), np.zeros(N_METRICS),
+        np.empty((steps, dim + 1)),
+        np.empty(steps, np.int64),
+        np.empty((outs, dim + 1)),
+        np.empty(outs, np.int64),
+        np.zeros(N_COUNTERS, np.int64),
+        np.zeros(N_INFO),
+        np.zeros(N_METRICS),
     )
 
 
@@ -89,8 +93,13 @@ def run_packed(kernel: Kernel, packed: Packed) -> tuple:
         rec = _buffers(packed, steps)
         try:
             kernel.module.run_one(
-                packed.y0, packed.fpar, packed.ipar, packed.segs, packed.segs.shape[0],
-                packed.opt, rec,
+                packed.y0,
+                packed.fpar,
+                packed.ipar,
+                packed.segs,
+                packed.segs.shape[0],
+                packed.opt,
+                rec,
             )
         except Exception as exc:  # numba typing errors and the like: a bug, said plainly
             raise CompiledEngineUnavailable(f"the compiled kernel failed: {exc}") from exc
