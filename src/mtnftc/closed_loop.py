@@ -79,10 +79,14 @@ class ClosedLoop:
         edges = [0.0, *sc.breakpoints(), t_final]
         ext = sc.plant.external_fault
         healthy = self.phases[0]
+        # one vectorised look-up of the mode and the fault phase of every segment
+        starts = np.asarray(edges[:-1])
+        modes = np.asarray(sc.switching.mode_at(starts, t_final)).reshape(-1)
+        fault_times = np.array([t for t in sc.actuators.times if t > 0.0])
+        phase_of = np.searchsorted(fault_times, starts, side="right")
         out = []
-        for start, end in itertools.pairwise(edges):
-            mode = int(sc.switching.mode_at(start, t_final))
-            q = sc.actuators.phase_index(start)
+        for (start, end), mode, q in zip(itertools.pairwise(edges), modes, phase_of, strict=True):
+            mode, q = int(mode), int(q)
             phase, hbar = self.phases[q], self._hbar[mode - 1]
             known = phase if sc.controller.fault_aware else healthy
             known_sum = known.locked_sum(hbar) if sc.controller.fault_aware else 0.0

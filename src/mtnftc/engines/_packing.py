@@ -7,9 +7,7 @@ and of the controller), the tolerances and the output grid. The array layouts ar
 documented in :mod:`mtnftc.engines._kernel`.
 
 :func:`segment_table` is :meth:`mtnftc.closed_loop.ClosedLoop.segments` in array
-form. It does not build a :class:`~mtnftc.closed_loop.ClosedLoop` because that
-generates the NumPy plant functions (about 10 ms), which a batch of a thousand
-variants cannot afford; ``tests/test_compiled.py`` checks that both agree.
+form, so the segments of a run are derived in one place for both engines.
 """
 
 from __future__ import annotations
@@ -18,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..closed_loop import ClosedLoop
 from ..errors import ScenarioError
 from ..scenario import Scenario
 from ..taylor import BASES
@@ -81,37 +80,13 @@ def resolve_method(sc: Scenario, method: str | None, dt: float | None) -> tuple[
 
 
 def segment_table(sc: Scenario) -> np.ndarray:
-    """Return the segment table, one row per smooth segment (as :meth:`ClosedLoop.segments`).
+    """Return the segment table of ``sc``: :meth:`ClosedLoop.segments` in array form.
 
     Columns: start, end, mode, external, h', locked sum, controller h', controller
-    locked sum.
+    locked sum. (A :class:`ClosedLoop` generates its NumPy functions only on first use,
+    so building one per batch variant costs only the segment look-up.)
     """
-    t_final = sc.simulation.t_final
-    edges = np.array([0.0, *sc.breakpoints(), t_final])
-    starts = edges[:-1]
-    modes = np.asarray(sc.switching.mode_at(starts, t_final), dtype=np.int64).reshape(-1)
-    fault_times = np.array([t for t in sc.actuators.times if t > 0.0])
-    phase_of = np.searchsorted(fault_times, starts, side="right")
-    phases, rho = sc.actuators.phases(), np.asarray(sc.actuators.rho)
-    table = np.empty((starts.size, 8))
-    ext = sc.plant.external_fault
-    rows = zip(starts, edges[1:], modes, phase_of, strict=True)
-    for row, (start, end, mode, q) in enumerate(rows):
-        hbar = np.asarray(sc.plant.modes[mode - 1].hbar)
-        phase = phases[q]
-        known = phase if sc.controller.fault_aware else phases[0]
-        known_sum = known.locked_sum(hbar) if sc.controller.fault_aware else 0.0
-        table[row] = (
-            start,
-            end,
-            mode,
-            float(ext is not None and start >= ext.time),
-            phase.h_prime(hbar, rho),
-            phase.locked_sum(hbar),
-            known.h_prime(hbar, rho),
-            known_sum,
-        )
-    return table
+    return table_of(ClosedLoop(sc).segments())
 
 
 @dataclass(frozen=True)
