@@ -48,7 +48,7 @@ def test_parameter_arrays_match_single_runs(example1):
     }
     batch = mtnftc.simulate_many(example1, params, threads=2)
     assert len(batch) == 3
-    assert batch.engine == "compiled (DOPRI5)"
+    assert batch.engine == "compiled (RK45)"
     for i in range(3):
         faults = (
             mtnftc.LossOfEffectiveness(1, params["actuators.faults[0].time"][i], 0.5),

@@ -17,8 +17,9 @@ from hypothesis import strategies as st
 import mtnftc
 from mtnftc import LockInPlace, LossOfEffectiveness, PeriodicSwitching
 from mtnftc.closed_loop import ClosedLoop
-from mtnftc.engines import compiled
-from mtnftc.engines._codegen_kernel import kernel_for, kernel_source
+from mtnftc.engines import _kernels, compiled
+from mtnftc.engines._layout import Seg
+from mtnftc.engines._model import model_of
 from mtnftc.engines._packing import segment_table
 from mtnftc.errors import ScenarioError
 
@@ -32,7 +33,7 @@ def _bound(res, rtol: float, atol: float) -> float:
 def _agree(sc, **kw):
     ref = mtnftc.simulate(sc, engine="reference", **kw)
     com = mtnftc.simulate(sc, engine="compiled", **kw)
-    assert com.engine == "compiled (DOPRI5)"
+    assert com.engine == "compiled (RK45)"
     assert com.status == ref.status, (com.message, ref.message)
     assert com.t.shape == ref.t.shape
     np.testing.assert_allclose(com.t, ref.t, rtol=1e-6)  # grid exact; stop times to rounding
@@ -133,30 +134,39 @@ def test_random_scenarios_agree(
 @pytest.mark.parametrize("name", ["paper-example-1", "paper-example-2", "demo-4state"])
 def test_segment_table_matches_closed_loop(name):
     sc = mtnftc.load_scenario(name)
-    table = segment_table(sc)
+    model = model_of(sc)
     segs = ClosedLoop(sc).segments()
-    assert table.shape == (len(segs), 8)
+    table = segment_table(segs, model)
+    assert table.shape == (len(segs), len(Seg))
     for row, seg in zip(table, segs, strict=True):
-        expected = (
-            seg.start,
-            seg.end,
-            seg.mode,
-            float(seg.external),
-            seg.h_prime,
-            seg.locked_sum,
-            seg.ctrl_h_prime,
-            seg.ctrl_locked_sum,
-        )
-        np.testing.assert_allclose(row, expected, rtol=1e-15, atol=0)
+        expected = {
+            Seg.START: seg.start,
+            Seg.END: seg.end,
+            Seg.MODE: seg.mode,
+            Seg.GROUP: model.groups[seg.mode - 1],
+            Seg.OFFSET: model.offsets[seg.mode - 1],
+            Seg.EXTERNAL: float(seg.external),
+            Seg.H_PRIME: seg.h_prime,
+            Seg.LOCKED_SUM: seg.locked_sum,
+            Seg.CTRL_H_PRIME: seg.ctrl_h_prime,
+            Seg.CTRL_LOCKED_SUM: seg.ctrl_locked_sum,
+            Seg.PHASE: seg.phase,
+        }
+        assert [row[k] for k in expected] == list(expected.values())
 
 
 def test_no_recompilation_with_new_numbers(example1):
     sc = example1.with_options(t_final=1.0)
     mtnftc.simulate(sc, engine="compiled")
-    kernel = kernel_for(sc)
-    before = (kernel.compilations(), kernel.cache_misses())
+    drv = _kernels.driver().module
+    before = (len(drv.run_one.signatures), sum(drv.run_one.stats.cache_misses.values()))
+    name = _kernels.load_model(sc).name
+    # New numbers everywhere, the plant's and the reference's included: same shape.
+    mode = replace(example1.plant.modes[0], l=("0.3*x1*sin(x1)", "0.25*x1**2*x2", "0.7*x2*x3**2"))
     other = replace(
         sc,
+        plant=replace(sc.plant, modes=(mode, sc.plant.modes[1])),
+        reference=mtnftc.Reference("0.4*(sin(0.7*t) + sin(0.3*t))"),
         controller=replace(sc.controller, mu=(9.0, 7.0, 4.0), c=(0.5, 1.0, 2.0)),
         actuators=replace(
             sc.actuators, faults=(LossOfEffectiveness(1, 0.3, 0.7), LockInPlace(2, 0.6, 3.0))
@@ -166,22 +176,44 @@ def test_no_recompilation_with_new_numbers(example1):
     ).with_options(t_final=1.5, rtol=1e-7, atol=1e-10)
     res = mtnftc.simulate(other, engine="compiled")
     assert res.status == "completed"
-    assert kernel_for(other) is kernel
-    assert (kernel.compilations(), kernel.cache_misses()) == before
+    assert _kernels.load_model(other).name == name
+    after = (len(drv.run_one.signatures), sum(drv.run_one.stats.cache_misses.values()))
+    assert after == before
 
 
-def test_structure_key_depends_on_expressions_only(example1):
-    numbers = replace(example1, controller=replace(example1.controller, mu=(1.0, 2.0, 3.0)))
-    assert kernel_source(numbers) == kernel_source(example1)
-    mode = replace(example1.plant.modes[0], l=("0.2*x1*sin(x1)", "0.2*x1**2*x2", "0.2*x2*x3**2"))
+def test_model_shape_depends_on_the_form_only(example1):
+    numbers = replace(example1, controller=replace(example1.controller, mu=(1.5, 2.5, 3.5)))
+    a, b = model_of(numbers), model_of(example1)
+    assert a.source == b.source and a.constants.tolist() == b.constants.tolist()
+    mode = replace(example1.plant.modes[0], l=("0.2*x1*sin(x1)", "0.2*x1**2*x2", "0.2*x2*x3**3"))
     other = replace(example1, plant=replace(example1.plant, modes=(mode, example1.plant.modes[1])))
-    assert kernel_source(other) != kernel_source(example1)
+    assert model_of(other).source != model_of(example1).source
 
 
-def test_generated_floats_round_trip(example1):
-    mode = replace(example1.plant.modes[0], l=("0.1234567890123456*x1", "0", "0"))
+def test_modes_of_one_shape_share_one_branch(example1):
+    base = example1.plant.modes[0]
+    modes = tuple(
+        replace(base, h=(f"{0.1 + k / 100}*cos(x1) + 0.8", "1"), hbar=(4.0 + k, 2.0))
+        for k in range(40)
+    )
+    sc = replace(
+        example1,
+        plant=replace(example1.plant, modes=modes),
+        switching=PeriodicSwitching(0.2, tuple(range(1, 41))),
+    )
+    model = model_of(sc)
+    assert set(model.groups) == {0}
+    assert model.source.count("group ==") == 1
+    res = mtnftc.simulate(sc, engine="compiled", t_final=2.0)
+    ref = mtnftc.simulate(sc, engine="reference", t_final=2.0)
+    assert res.status == ref.status == "completed"
+    assert np.max(np.abs(res["y"] - ref["y"])) < 1e-6
+
+
+def test_generated_constants_round_trip(example1):
+    mode = replace(example1.plant.modes[0], l=("0.1234567890123456789*x1", "0", "0"))
     sc = replace(example1, plant=replace(example1.plant, modes=(mode, example1.plant.modes[1])))
-    assert "0.1234567890123456" in kernel_source(sc)
+    assert float("0.1234567890123456789") in model_of(sc).constants.tolist()
 
 
 def test_auto_falls_back_visibly(example1):
@@ -194,10 +226,10 @@ def test_auto_falls_back_visibly(example1):
 
 
 def test_auto_falls_back_when_numba_is_missing(example1, monkeypatch):
-    def no_numba(scenario):
+    def no_numba():
         raise ImportError("No module named 'numba'")
 
-    monkeypatch.setattr(compiled, "kernel_for", no_numba)
+    monkeypatch.setattr(compiled, "driver", no_numba)
     with pytest.warns(UserWarning, match="numba is not available"):
         res = mtnftc.simulate(example1, t_final=0.5)
     assert "fallback" in res.engine
@@ -208,15 +240,17 @@ def test_auto_uses_compiled_without_warning(example1):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         res = mtnftc.simulate(example1, t_final=0.5)
-    assert res.engine == "compiled (DOPRI5)"
+    assert res.engine == "compiled (RK45)"
 
 
 def test_bad_engine_options(example1):
     with pytest.raises(ScenarioError, match="dt"):
         mtnftc.simulate(example1, engine="compiled", method="RK4")
-    with pytest.raises(ScenarioError, match="compiled engine"):
+    with pytest.raises(ScenarioError, match="reference engine has no RK4"):
         mtnftc.simulate(example1, engine="reference", method="RK4", dt=0.01)
-    with pytest.raises(ScenarioError, match="positive"):
+    with pytest.raises(ScenarioError, match="adaptive steps only"):
+        mtnftc.simulate(example1, engine="reference", dt=0.01)
+    with pytest.raises(ScenarioError, match="dt: must be > 0"):
         mtnftc.simulate(example1, engine="compiled", method="RK4", dt=-1.0)
 
 

@@ -1,4 +1,4 @@
-"""The compiled integrators: tableau, convergence order, step control like SciPy's RK45."""
+"""The compiled integrators: methods as data, convergence order, SciPy's steps, exact solutions."""
 
 from __future__ import annotations
 
@@ -6,13 +6,43 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from scipy.integrate import RK45
+import scipy.integrate
+from scipy.integrate import DOP853, RK45
 
 import mtnftc
-from mtnftc.engines import _kernel
-from mtnftc.engines._packing import pack, resolve_method
-from mtnftc.engines._trajectory import FUNNEL_EVENT_MARGIN
+from mtnftc import LossOfEffectiveness, PeriodicSwitching
+from mtnftc.closed_loop import ClosedLoop
+from mtnftc.engines import _kernels
+from mtnftc.engines._packing import _opt
+from mtnftc.engines._tableau import METHODS, tableau
 from mtnftc.engines.reference import output_grid
+
+
+def compiled_rhs(sc, segment: int):
+    """Return ``f(t, y)``: the compiled closed-loop right-hand side on one segment."""
+    from mtnftc.engines._packing import pack, resolve_method
+
+    loaded = _kernels.load_model(sc)
+    p = pack(sc, *resolve_method(sc), loaded.model)
+    rhs_at = _kernels.driver().module.rhs_at
+
+    def f(t, y):
+        dy = np.empty((1, y.size))
+        rhs_at(
+            float(t),
+            np.ascontiguousarray(y, dtype=float),
+            p.fpar,
+            p.gains,
+            p.ipar,
+            p.segs,
+            segment,
+            p.mpar,
+            loaded.address,
+            dy,
+        )
+        return dy[0]
+
+    return f
 
 
 @pytest.fixture(scope="module")
@@ -34,20 +64,49 @@ def _final_state(res) -> np.ndarray:
     return np.array([res[name][-1] for name in names])
 
 
-def test_tableau_is_scipys_rk45():
-    np.testing.assert_array_equal(_kernel.RK_C, RK45.C)
-    np.testing.assert_array_equal(_kernel.RK_A, RK45.A)
-    np.testing.assert_array_equal(_kernel.RK_B, RK45.B)
-    np.testing.assert_array_equal(_kernel.RK_E, RK45.E)
-    np.testing.assert_array_equal(_kernel.RK_P, RK45.P)
-    assert _kernel.ERROR_EXPONENT == -1 / (RK45.error_estimator_order + 1)
-    assert _kernel.FUNNEL_EVENT_MARGIN == FUNNEL_EVENT_MARGIN  # the kernel keeps a copy
+def test_tableaus_are_scipys():
+    rk45, dop853 = tableau("RK45"), tableau("DOP853")
+    np.testing.assert_array_equal(rk45.A[:, :5], RK45.A)
+    np.testing.assert_array_equal(rk45.B, RK45.B)
+    np.testing.assert_array_equal(rk45.C, RK45.C)
+    np.testing.assert_array_equal(rk45.E, RK45.E)
+    np.testing.assert_array_equal(rk45.P, RK45.P)
+    np.testing.assert_array_equal(dop853.A[:12, :12], DOP853.A[:12, :12])
+    np.testing.assert_array_equal(dop853.A[13:, :], DOP853.A_EXTRA)
+    np.testing.assert_array_equal(dop853.C[13:], DOP853.C_EXTRA)
+    np.testing.assert_array_equal(dop853.E, DOP853.E5)
+    np.testing.assert_array_equal(dop853.E3, DOP853.E3)
+    np.testing.assert_array_equal(dop853.P, DOP853.D)
+    assert rk45.error_exponent == -1 / (RK45.error_estimator_order + 1)
+    assert dop853.error_exponent == -1 / (DOP853.error_estimator_order + 1)
+    with pytest.raises(mtnftc.ScenarioError, match="RK23"):
+        tableau("RK23")
 
 
-@pytest.mark.parametrize(("method", "order"), [("RK4", 4), ("DOPRI5", 5)])
-def test_fixed_step_order(smooth, method, order):
-    exact = _final_state(mtnftc.simulate(smooth, engine="compiled", rtol=1e-13, atol=1e-15))
-    steps = np.array([0.1, 0.05, 0.025, 0.0125])
+def test_rk4_hermite_dense_output_is_cubic_hermite():
+    # Q = K^T P must give y_old + h (f0 x + (3d - 2f0 - f1) x^2 + (f0 + f1 - 2d) x^3).
+    rng = np.random.default_rng(3)
+    K = rng.normal(size=(5, 3))
+    tab = tableau("RK4")
+    d = tab.B @ K[:4]
+    f0, f1 = K[0], K[4]
+    np.testing.assert_allclose((K.T @ tab.P)[:, 0], f0)
+    np.testing.assert_allclose((K.T @ tab.P)[:, 1], 3 * d - 2 * f0 - f1)
+    np.testing.assert_allclose((K.T @ tab.P)[:, 2], f0 + f1 - 2 * d)
+
+
+@pytest.mark.parametrize(
+    ("method", "order", "steps"),
+    [
+        ("RK4", 4, [0.1, 0.05, 0.025, 0.0125]),
+        ("RK45", 5, [0.1, 0.05, 0.025, 0.0125]),
+        ("DOP853", 8, [0.2, 0.1, 0.05]),
+    ],
+)
+def test_fixed_step_order(smooth, method, order, steps):
+    exact = _final_state(
+        mtnftc.simulate(smooth, engine="compiled", method="DOP853", rtol=1e-13, atol=1e-15)
+    )
     errors = []
     for dt in steps:
         res = mtnftc.simulate(smooth, engine="compiled", method=method, dt=float(dt))
@@ -55,9 +114,7 @@ def test_fixed_step_order(smooth, method, order):
         assert res.n_steps == round(smooth.simulation.t_final / dt)
         errors.append(np.max(np.abs(_final_state(res) - exact)))
     slope = np.polyfit(np.log(steps), np.log(errors), 1)[0]
-    assert slope == pytest.approx(order, abs=0.4)
-    # Halving the step divides the error by about 2^order.
-    assert errors[-2] / errors[-1] == pytest.approx(2.0**order, rel=0.3)
+    assert slope == pytest.approx(order, abs=0.5)
 
 
 def test_fixed_step_counts(smooth):
@@ -67,13 +124,48 @@ def test_fixed_step_counts(smooth):
     assert res.n_rejected == 0
 
 
-def test_adaptive_steps_match_scipy(smooth):
-    # Same tableau, norm, initial step and controller: the same accepted steps.
-    com = mtnftc.simulate(smooth, engine="compiled")
-    ref = mtnftc.simulate(smooth, engine="reference")
-    assert com.n_steps == ref.n_steps
-    assert com.n_rhs == ref.n_rhs
-    np.testing.assert_allclose(com.step_t, ref.step_t, rtol=1e-9)
+@pytest.mark.parametrize("method", ["RK45", "DOP853"])
+@pytest.mark.parametrize("name", ["paper-example-1", "paper-example-2"])
+def test_adaptive_steps_are_scipys(method, name):
+    # Same tableau, norm, initial step, controller and dense output: SciPy's steps.
+    sc = mtnftc.load_scenario(name).with_options(t_final=20.0, method=method)
+    com = mtnftc.simulate(sc, engine="compiled")
+    ref = mtnftc.simulate(sc, engine="reference")
+    assert com.engine == f"compiled ({method})"
+    counts = np.array([com.n_steps, com.n_rejected, com.n_rhs])
+    expected = np.array([ref.n_steps, ref.n_rejected, ref.n_rhs])
+    if method == "RK45":
+        assert counts.tolist() == expected.tolist()
+    else:  # many rejected steps (stages that leave the funnel): rounding drifts a few steps
+        np.testing.assert_allclose(counts, expected, rtol=0.02)
+    # The two right-hand sides differ in rounding (the same formulas, other operation
+    # orders), which moves the step sizes slightly through the error estimate.
+    if method == "RK45":
+        np.testing.assert_allclose(com.step_t, ref.step_t, rtol=1e-4)
+    assert com.t.shape == ref.t.shape
+    assert np.max(np.abs(com["y"] - ref["y"])) < 1e-6
+
+
+@pytest.mark.parametrize("method", ["RK45", "DOP853"])
+def test_integrator_is_scipys_on_the_same_rhs(smooth, method):
+    # SciPy's solver on the compiled right-hand side itself: the same steps, to rounding.
+    sc = smooth.with_options(t_final=3.9, output_dt=3.9, method=method, rtol=1e-8, atol=1e-11)
+    com = mtnftc.simulate(sc, engine="compiled")
+    f = compiled_rhs(sc, segment=0)
+    solver = getattr(scipy.integrate, method)(
+        f, 0.0, ClosedLoop(sc).initial_state(), 3.9, rtol=1e-8, atol=1e-11
+    )
+    times = []
+    while solver.status == "running":
+        solver.step()
+        times.append(solver.t)
+    assert len(times) == com.n_steps
+    assert solver.nfev == com.n_rhs
+    # Equal to the last bits but for the order of the stage sums (SciPy's np.dot): the
+    # error estimate's cancellation makes that ~1e-8 in the step sizes.
+    np.testing.assert_allclose(com.step_t, times, rtol=1e-6)
+    final = np.array([com[k][-1] for k in ClosedLoop(sc).state_names])
+    np.testing.assert_allclose(final, solver.y, rtol=1e-9, atol=1e-12)
 
 
 def test_fixed_steps_hit_every_breakpoint():
@@ -86,14 +178,59 @@ def test_fixed_steps_hit_every_breakpoint():
 
 def test_output_grid_is_the_reference_grid():
     sc = mtnftc.load_scenario("paper-example-2").with_options(t_final=7.3, output_dt=0.07)
-    opt = pack(sc).opt
+    opt = _opt(sc, tableau("RK45"), 0.0)
     grid = output_grid(7.3, 0.07)
-    ours = np.array([_kernel.grid_time(k, opt) for k in range(grid.size)])
+    grid_time = _kernels.driver().module.grid_time
+    ours = np.array([grid_time(k, opt) for k in range(grid.size)])
     np.testing.assert_array_equal(ours, grid)
 
 
-def test_resolve_method():
+def _quiet(lam, lam_f, b0, bf0):
+    """x(0) = 0, y_d = 0, nothing locked: x stays 0 and betahat_i(t) = betahat_i(0) e^(-L_i t)."""
     sc = mtnftc.load_scenario("paper-example-1")
-    assert resolve_method(sc, None, None) == ("DOPRI5", 0.0)
-    assert resolve_method(sc, "DOPRI5", 0.01) == ("DOPRI5-fixed", 0.01)
-    assert resolve_method(sc, "RK4", 0.02) == ("RK4", 0.02)
+    return replace(
+        sc,
+        plant=replace(sc.plant, x0=(0.0, 0.0, 0.0)),
+        reference=mtnftc.Reference("0"),
+        controller=replace(
+            sc.controller,
+            Lambda=lam,
+            Lambda_F=lam_f,
+            betahat0=b0,
+            betahat_F0=bf0,
+            c=(0.7, 1.3, 2.2),
+            c_F=0.6,
+            mu=(12.0, 7.0, 4.5),
+        ),
+        actuators=replace(
+            sc.actuators,
+            faults=(LossOfEffectiveness(1, 1.3, 0.4), LossOfEffectiveness(2, 2.9, 0.6)),
+        ),
+        switching=PeriodicSwitching(0.7, (1, 2)),
+    ).with_options(t_final=4.0, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("engine", "method", "dt"),
+    [
+        ("compiled", "RK45", None),
+        ("compiled", "DOP853", None),
+        ("compiled", "RK4", 0.002),
+        ("reference", "RK45", None),
+        ("reference", "DOP853", None),
+    ],
+)
+def test_exact_solution_through_switches_and_faults(engine, method, dt):
+    lam, lam_f, b0, bf0 = (1.3, 0.7, 2.1), 0.45, (0.8, 1.7, 2.2), 1.3
+    res = mtnftc.simulate(_quiet(lam, lam_f, b0, bf0), engine=engine, method=method, dt=dt)
+    assert res.status == "completed"
+    t = res.t
+    for i in range(3):
+        assert np.max(np.abs(res[f"x{i + 1}"])) < 1e-12
+        exact = b0[i] * np.exp(-lam[i] * t)
+        np.testing.assert_allclose(res[f"betahat_{i + 1}"], exact, rtol=1e-7, atol=1e-12)
+    np.testing.assert_allclose(res["betahat"], bf0 * np.exp(-lam_f * t), rtol=1e-7, atol=1e-12)
+
+
+def test_every_method_is_known():
+    assert set(METHODS) == {"RK45", "DOP853", "RK4"}

@@ -159,7 +159,7 @@ FILE_CASES = [
     ),
     (
         "unknown-simulation",
-        sub("output_dt = 0.01", "output_dt = 0.01\ndt = 1"),
+        sub("output_dt = 0.01", "output_dt = 0.01\nstep = 1"),
         "simulation",
         "allowed: t_final",
     ),

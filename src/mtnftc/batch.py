@@ -28,10 +28,13 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from .engines._codegen_kernel import structure as _structure
-from .engines._packing import N_COUNTERS, N_INFO, N_METRICS, STATUS_CODES, pack, resolve_method
-from .engines.compiled import engine_label, load_kernel
+from .engines._kernels import driver
+from .engines._kernels import structure as _structure
+from .engines._layout import Counter, Info, Status, message_for, metric_size
+from .engines._packing import method_arrays, pack, resolve_method
+from .engines.compiled import engine_label, load_compiled
 from .errors import ScenarioError
+from .metrics import metrics_dict
 from .scenario import Scenario
 
 __all__ = ["BatchResult", "simulate_many"]
@@ -180,93 +183,132 @@ def _with_options(variant, options: dict):
         return exc
 
 
+def _pad(arrays: list, fill: float = 0.0) -> np.ndarray:
+    """Stack arrays of one dimensionality, padding the first axis to the longest."""
+    size = max(a.shape[0] for a in arrays)
+    out = np.full((len(arrays), size, *arrays[0].shape[1:]), fill, dtype=arrays[0].dtype)
+    for i, a in enumerate(arrays):
+        out[i, : a.shape[0]] = a
+    return out
+
+
 def _stack(packs: list) -> tuple:
-    count = len(packs)
-    max_seg = max(p.segs.shape[0] for p in packs)
-    segss = np.zeros((count, max_seg, 8))
-    for i, p in enumerate(packs):
-        segss[i, : p.segs.shape[0]] = p.segs
+    """Return the driver's per-variant arrays, one row per variant."""
     return (
         np.stack([p.y0 for p in packs]),
         np.stack([p.fpar for p in packs]),
+        np.stack([p.gains for p in packs]),
         np.stack([p.ipar for p in packs]),
-        segss,
+        _pad([p.segs for p in packs]),
         np.array([p.segs.shape[0] for p in packs], dtype=np.int64),
+        _pad([p.act for p in packs]),
+        _pad([p.mpar for p in packs]),
         np.stack([p.opt for p in packs]),
+        _pad([p.windows for p in packs], np.inf),  # padding never matches a point
     )
 
 
-def _run(kernel, arrays: tuple, threads: int | None) -> tuple:
+def _run(arrays: tuple, tab, address: int, threads: int | None, p: int) -> tuple:
     import numba
 
     count = arrays[0].shape[0]
-    counters = np.zeros((count, N_COUNTERS), np.int64)
-    counters[:, 0] = -1  # not run
-    infos, acc = np.zeros((count, N_INFO)), np.zeros((count, N_METRICS))
+    counters = np.zeros((count, len(Counter)), np.int64)
+    counters[:, Counter.STATUS] = Status.NOT_RUN
+    infos = np.zeros((count, len(Info)))
+    metrics = np.zeros((count, metric_size(p, arrays[-1].shape[1])))
+    run_many = driver().module.run_many
     old = numba.get_num_threads()
     numba.set_num_threads(min(threads or old, numba.config.NUMBA_NUM_THREADS))
     try:
         for lo in range(0, count, CHUNK):
             sl = slice(lo, lo + CHUNK)
-            kernel.module.run_many(*(a[sl] for a in arrays), counters[sl], infos[sl], acc[sl])
+            run_many(
+                *(a[sl] for a in arrays),
+                *method_arrays(tab),
+                address,
+                counters[sl],
+                infos[sl],
+                metrics[sl],
+            )
     except KeyboardInterrupt:
-        pass  # the variants not run keep status code -1: "interrupted"
+        pass  # the variants not run keep Status.NOT_RUN: "interrupted"
     finally:
         numba.set_num_threads(old)
-    return counters, infos, acc
+    return counters, infos, metrics
 
 
-def _metrics(variants: list, valid: list, counters, infos, acc, p: int) -> dict:
-    count = len(variants)
-    m = {
-        "status": np.full(count, "invalid", dtype=object),
-        "message": np.full(count, "", dtype=object),
-        **{
-            k: np.full(count, np.nan)
-            for k in (
-                "t_end",
-                "event_time",
-                "min_funnel_margin",
-                "rms_tracking_error",
-                "max_abs_tracking_error",
-                "control_energy",
-                "max_abs_state",
-                "max_betahat",
-            )
-        },
-        "max_abs_input": np.full((count, p), np.nan),
-        "funnel_kept": np.zeros(count, dtype=bool),
-        **{k: np.zeros(count, dtype=np.int64) for k in ("n_steps", "n_rejected", "n_rhs")},
-    }
+def _metrics(variants: list, valid: list, counters, infos, acc, p: int, label: str) -> dict:
+    rows: list[dict | None] = [None] * len(variants)
+    for row, i in enumerate(valid):
+        rows[i] = _row(variants[i], counters[row], infos[row], acc[row], label)
+    m: dict = {}
+    for name, fill in _COLUMNS.items():
+        shape = (len(variants), p) if name in _PER_ACTUATOR else (len(variants),)
+        m[name] = np.full(shape, fill, dtype=_dtype(fill))
+    m["max_abs_tracking_error_after_fault"] = np.empty(len(variants), dtype=object)
     for i, sc in enumerate(variants):
         if isinstance(sc, ScenarioError):
-            m["message"][i] = str(sc)
-    for row, i in enumerate(valid):
-        _fill(m, i, variants[i], counters[row], infos[row], acc[row])
+            m["status"][i], m["message"][i] = "invalid", str(sc)
+            m["max_abs_tracking_error_after_fault"][i] = {}
+            continue
+        for name, value in rows[i].items():
+            m[name][i] = value
     return m
 
 
-def _fill(m: dict, i: int, sc: Scenario, counters, info, acc) -> None:
-    code = int(counters[0])
-    if code < 0:
-        m["status"][i], m["message"][i] = "interrupted", "interrupted by the user"
-        return
-    status, template = STATUS_CODES[code]
+def _dtype(fill):
+    if isinstance(fill, str):
+        return object
+    return bool if isinstance(fill, bool) else (np.int64 if isinstance(fill, int) else float)
+
+
+_PER_ACTUATOR = ("max_abs_input", "max_abs_actuator_output")
+_COLUMNS = {
+    "status": "invalid",
+    "message": "",
+    "t_end": np.nan,
+    "event_time": np.nan,
+    "funnel_kept": False,
+    "min_funnel_margin": np.nan,
+    "settle_time": np.nan,
+    "rms_tracking_error": np.nan,
+    "max_abs_tracking_error": np.nan,
+    "max_abs_input": np.nan,
+    "max_abs_actuator_output": np.nan,
+    "control_energy": np.nan,
+    "max_abs_state": np.nan,
+    "max_betahat": np.nan,
+    "n_steps": 0,
+    "n_rejected": 0,
+    "n_rhs": 0,
+}
+
+
+def _row(sc: Scenario, counters, info, acc, label: str) -> dict:
+    code = int(counters[Counter.STATUS])
+    if code == Status.NOT_RUN:
+        return {
+            "status": "interrupted",
+            "message": "interrupted by the user",
+            "max_abs_tracking_error_after_fault": {},
+        }
     o = sc.simulation
-    m["status"][i] = status
-    m["message"][i] = template.format(t=info[1], bound=o.divergence_bound, max_steps=o.max_steps)
-    m["t_end"][i], m["event_time"][i] = info[0], info[1]
-    m["n_steps"][i], m["n_rejected"][i], m["n_rhs"][i] = counters[1], counters[2], counters[3]
-    finite = acc[1] == 0.0 and np.isfinite(acc[0])
-    margin = acc[0] if finite else np.nan
-    m["min_funnel_margin"][i] = margin
-    m["funnel_kept"][i] = bool(status != "funnel_violated" and finite and margin > 0)
-    if acc[2] > 0:
-        m["rms_tracking_error"][i] = np.sqrt(acc[3] / acc[2])
-        m["max_abs_tracking_error"][i] = acc[4]
-    m["max_abs_input"][i] = np.asarray(sc.actuators.rho) * acc[5]
-    m["control_energy"][i] = acc[6]
-    m["max_abs_state"][i], m["max_betahat"][i] = acc[9], acc[10]
+    status, message = message_for(
+        code, t=info[Info.EVENT], bound=o.divergence_bound, max_steps=o.max_steps
+    )
+    named = metrics_dict(
+        acc,
+        sc,
+        status=status,
+        message=message,
+        engine=label,
+        t_end=float(info[Info.T_END]),
+        counts=counters,
+    )
+    out = {k: named[k] for k in _COLUMNS if k in named}
+    out["event_time"] = float(info[Info.EVENT])
+    out["max_abs_tracking_error_after_fault"] = named["max_abs_tracking_error_after_fault"]
+    return out
 
 
 def simulate_many(
@@ -309,13 +351,17 @@ def simulate_many(
         If the kernel cannot be built here.
     """
     variants, arrays = _variants(scenarios, params)
+    if method is not None:
+        options["method"] = {"DOPRI5": "RK45"}.get(method, method)
+    if dt is not None:
+        options["dt"] = dt
     if options:
         variants = [_with_options(v, options) for v in variants]
     if threads is not None and (not isinstance(threads, int) or threads < 1):
         raise ScenarioError(f"must be a positive integer, got {threads!r}", key="threads")
     valid = [i for i, v in enumerate(variants) if isinstance(v, Scenario)]
     if not valid:
-        return BatchResult(_metrics(variants, [], None, None, None, 0), arrays, "compiled")
+        return BatchResult(_metrics(variants, [], None, None, None, 0, ""), arrays, "compiled")
     first = variants[valid[0]]
     shape = (_structure(first), first.p)  # p sets the metrics' columns
     for i in valid:
@@ -326,9 +372,17 @@ def simulate_many(
                 "change numbers only",
                 key="params",
             )
-    kind, step = resolve_method(first, method, dt)
-    kernel = load_kernel(first)
-    packed = [pack(variants[i], kind, step) for i in valid]
-    counters, infos, acc = _run(kernel, _stack(packed), threads)
-    m = _metrics(variants, valid, counters, infos, acc, first.p)
-    return BatchResult(m, arrays, engine_label(kind, step))
+    tab, step = resolve_method(first)
+    for i in valid:
+        if resolve_method(variants[i]) != (tab, step):
+            raise ScenarioError(
+                f"variant {i} integrates with another method or step than variant {valid[0]}: "
+                "a batch runs one method",
+                key="params",
+            )
+    loaded = load_compiled(first)
+    packed = [pack(variants[i], tab, step, loaded.model) for i in valid]
+    counters, infos, acc = _run(_stack(packed), tab, loaded.address, threads, first.p)
+    label = engine_label(tab, step)
+    m = _metrics(variants, valid, counters, infos, acc, first.p, label)
+    return BatchResult(m, arrays, label)

@@ -336,7 +336,7 @@ def _compile_notice(sc: Scenario, engine: str | None) -> None:
     if engine == "reference":
         return
     try:
-        from .engines._codegen_kernel import is_compiled
+        from .engines._kernels import is_compiled
 
         due = not is_compiled(sc)
     except (ImportError, OSError, TypeError, ValueError, NotImplementedError):

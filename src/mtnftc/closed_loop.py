@@ -67,6 +67,12 @@ class ClosedLoop:
         """Dimension of the closed-loop state."""
         return 2 * self.n + 1
 
+    @property
+    def state_names(self) -> list[str]:
+        """Names of the closed-loop state's entries."""
+        n = self.n
+        return [*state_names(n), *(f"betahat_{i + 1}" for i in range(n)), "betahat"]
+
     def initial_state(self) -> np.ndarray:
         """Return ``y(0)``."""
         c = self.scenario.controller

@@ -2,87 +2,140 @@
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .engines import _layout, _packing
+
 if TYPE_CHECKING:
     from .result import SimulationResult
+    from .scenario import Scenario
 
-__all__ = ["claims", "compute_metrics"]
+__all__ = ["claims", "compute_metrics", "metrics_dict"]
 
 _TRANSFORM_TERMS = ("xi", "zeta", "eta", "margin")
-FAULT_WINDOW = 10.0  # seconds after a fault over which the peak error is reported
-
-
-def _trapezoid(y: np.ndarray, t: np.ndarray) -> float:
-    return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t))) if t.size > 1 else 0.0
+FAULT_WINDOW = _layout.FAULT_WINDOW  # seconds after a fault over which the peak error is reported
 
 
 def settle_time(result: SimulationResult) -> float:
     """Return the time after which steady-state metrics are taken."""
-    opt = result.scenario.simulation.settle_time
-    return result.scenario.funnel.settle_time() if opt is None else opt
+    return _packing.settle_time(result.scenario)
 
 
 def fault_times(result: SimulationResult) -> list[float]:
     """Return the actuator and external fault times that fall inside the horizon."""
-    sc = result.scenario
-    times = set(sc.actuators.times)
-    if sc.plant.external_fault is not None:
-        times.add(sc.plant.external_fault.time)
-    return sorted(t for t in times if t < sc.simulation.t_final)
+    return _packing.windows_of(result.scenario)
 
 
-def _max_abs(values: np.ndarray) -> float:
-    return float(np.max(np.abs(values))) if values.size else float("nan")
+def _finite_or_nan(value: float) -> float:
+    return float(value) if value != -math.inf else math.nan  # -inf: no point at all
 
 
-def compute_metrics(result: SimulationResult) -> dict:
-    """Return the metrics of a run (JSON-ready).
+def metrics_dict(
+    acc: np.ndarray, sc: Scenario, *, status: str, message: str, engine: str, t_end: float, counts
+) -> dict:
+    """Return the named metrics of a folded run (``acc``: layout :class:`~._layout.Metric`).
 
-    ``min_funnel_margin`` is the smallest distance to the nearer funnel edge over
-    the funnel width, over the output grid and every accepted integrator step.
+    ``counts`` is ``(n_steps, n_rejected, n_rhs)`` or the driver's counters.
+    ``min_funnel_margin`` is the smallest distance to the nearer funnel edge over the
+    funnel width, over the output points and every accepted integrator step; NaN if
+    any of them is not finite.
     """
-    sc, t = result.scenario, result.t
-    gamma = result["gamma"]
-    margins = np.concatenate([result["margin"], result.step_margin])
-    finite = bool(np.all(np.isfinite(margins)))
-    settled = t >= settle_time(result)
-    n, p = sc.n, sc.p
-    states = np.stack([result[f"x{i}"] for i in range(1, n + 1)])
-    estimates = np.stack([result[f"betahat_{i}"] for i in range(1, n + 1)] + [result["betahat"]])
-    u = np.stack([result[f"u{j}"] for j in range(1, p + 1)])
+    M, p = _layout.Metric, sc.p
+    if len(counts) > 3:
+        counts = (
+            counts[_layout.Counter.STEPS],
+            counts[_layout.Counter.REJECTED],
+            counts[_layout.Counter.RHS],
+        )
+    finite = acc[M.NONFINITE] == 0.0 and math.isfinite(acc[M.MIN_MARGIN])
+    margin = float(acc[M.MIN_MARGIN]) if finite else math.nan
+    settled = acc[M.SETTLED]
     windows = {}
-    for tf in fault_times(result):
-        sel = (t >= tf) & (t <= tf + FAULT_WINDOW)
-        if tf <= result.t_end and sel.any():
-            windows[f"{tf:g}"] = _max_abs(gamma[sel])
-    min_margin = float(np.min(margins)) if margins.size and finite else float("nan")
+    for w, tf in enumerate(_packing.windows_of(sc)):
+        value = acc[M.COUNT + 2 * p + w]
+        if value != -math.inf:
+            windows[f"{tf:g}"] = float(value)
     return {
-        "status": result.status,
-        "message": result.message,
-        "engine": result.engine,
-        "t_end": result.t_end,
+        "status": status,
+        "message": message,
+        "engine": engine,
+        "t_end": float(t_end),
         "t_final": sc.simulation.t_final,
-        "funnel_kept": bool(result.status != "funnel_violated" and finite and min_margin > 0),
-        "min_funnel_margin": min_margin,
-        "settle_time": settle_time(result),
-        "rms_tracking_error": (
-            float(np.sqrt(np.mean(gamma[settled] ** 2))) if settled.any() else float("nan")
-        ),
-        "max_abs_tracking_error": _max_abs(gamma[settled]),
-        "max_abs_input": [_max_abs(row) for row in u],
-        "max_abs_actuator_output": [_max_abs(result[f"v{j}"]) for j in range(1, p + 1)],
-        "control_energy": _trapezoid(np.sum(u**2, axis=0), t),
-        "max_abs_state": _max_abs(states),
-        "max_betahat": float(np.max(estimates)) if estimates.size else float("nan"),
+        "funnel_kept": bool(status != "funnel_violated" and finite and margin > 0),
+        "min_funnel_margin": margin,
+        "settle_time": _packing.settle_time(sc),
+        "rms_tracking_error": (math.sqrt(acc[M.SUM_G2] / settled) if settled > 0 else math.nan),
+        "max_abs_tracking_error": _finite_or_nan(acc[M.MAX_G]),
+        "max_abs_input": [_finite_or_nan(acc[M.COUNT + j]) for j in range(p)],
+        "max_abs_actuator_output": [_finite_or_nan(acc[M.COUNT + p + j]) for j in range(p)],
+        "control_energy": float(acc[M.ENERGY]),
+        "max_abs_state": _finite_or_nan(acc[M.MAX_X]),
+        "max_betahat": _finite_or_nan(acc[M.MAX_B]),
         "max_abs_tracking_error_after_fault": windows,
-        "n_steps": result.n_steps,
-        "n_rejected": result.n_rejected,
-        "n_rhs": result.n_rhs,
-        "event": result.event,
+        "n_steps": int(counts[0]),
+        "n_rejected": int(counts[1]),
+        "n_rhs": int(counts[2]),
     }
+
+
+def fold_signals(result: SimulationResult) -> np.ndarray:
+    """Fold a result's NumPy series with the driver's rule set (:mod:`.kernel.metrics`)."""
+    sc = result.scenario
+    n, p = sc.n, sc.p
+    t = np.ascontiguousarray(result.t)
+    states = [result[f"x{i}"] for i in range(1, n + 1)]
+    states += [result[f"betahat_{i}"] for i in range(1, n + 1)] + [result["betahat"]]
+    u = np.stack([result[f"u{j}"] for j in range(1, p + 1)])
+    v = np.stack([result[f"v{j}"] for j in range(1, p + 1)])
+    windows = np.array(_packing.windows_of(sc), dtype=float)
+    acc = np.zeros(_layout.metric_size(p, windows.size))
+    _fold()(
+        t,
+        np.ascontiguousarray(result["gamma"]),
+        np.ascontiguousarray(result["margin"]),
+        np.ascontiguousarray(u),
+        np.ascontiguousarray(v),
+        np.ascontiguousarray(states),
+        np.ascontiguousarray(result.step_margin, dtype=float),
+        n,
+        _packing.settle_time(sc),
+        windows,
+        result.t_end,
+        acc,
+    )
+    return acc
+
+
+def _fold():
+    """Return the compiled fold of the driver if numba is there, else the same code in Python."""
+    try:
+        from .engines._kernels import driver
+
+        return driver().module.fold_run
+    except ImportError:
+        from .engines.kernel.metrics import fold_run
+
+        return fold_run
+
+
+def compute_metrics(result: SimulationResult, acc: np.ndarray | None = None) -> dict:
+    """Return the metrics of a run (JSON-ready), from ``acc`` or folded from its series."""
+    if acc is None:
+        acc = fold_signals(result)
+    out = metrics_dict(
+        acc,
+        result.scenario,
+        status=result.status,
+        message=result.message,
+        engine=result.engine,
+        t_end=result.t_end,
+        counts=(result.n_steps, result.n_rejected, result.n_rhs),
+    )
+    out["event"] = result.event
+    return out
 
 
 def claims(result: SimulationResult) -> list[tuple[str, bool, str]]:

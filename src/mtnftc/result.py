@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Iterator
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -36,32 +37,44 @@ class SimulationResult:
 
     def __init__(self, scenario: Scenario, loop: ClosedLoop, traj: Trajectory):
         self.scenario = scenario
+        self._loop = loop
         self.status, self.message = traj.status, traj.message
         self.event = traj.event
         self.engine = traj.engine
         self.n_steps, self.n_rejected, self.n_rhs = traj.n_steps, traj.n_rejected, traj.n_rhs
-        pieces = [loop.signals(pc.t, pc.y, pc.segment) for pc in traj.pieces if pc.t.size]
-        self.t = np.concatenate([pc.t for pc in traj.pieces if pc.t.size])
-        self._series = {k: np.concatenate([pc[k] for pc in pieces]) for k in pieces[0]}
+        self._pieces = [pc for pc in traj.pieces if pc.t.size]
+        self.t = np.concatenate([pc.t for pc in self._pieces])
         self.t_end = float(self.t[-1])
         if self.status != "completed":
             # what the signals were when the run stopped, for the report
-            last = {k: float(self._series[k][-1]) for k in self._series}
-            self.event = {**traj.event, "time": self.t_end, "values": last}
-        self.step_t = np.asarray(traj.step_t)
-        self.step_margin = self._step_margins(scenario, traj)
+            last = self._pieces[-1]
+            values = loop.signals(last.t[-1:], last.y[:, -1:], last.segment)
+            self.event = {
+                **traj.event,
+                "time": self.t_end,
+                "values": {k: float(x[-1]) for k, x in values.items()},
+            }
+        self.step_t = np.asarray(traj.step_t, dtype=float)
+        self._step_x1 = np.asarray([y[0] for y in traj.step_y], dtype=float)
         from .metrics import compute_metrics
 
-        self.metrics = compute_metrics(self)
+        self.metrics = compute_metrics(self, traj.metrics)
 
-    @staticmethod
-    def _step_margins(sc: Scenario, traj: Trajectory) -> np.ndarray:
-        if not traj.step_t:
+    @cached_property
+    def _series(self) -> dict[str, np.ndarray]:
+        # The named series, computed on first use (a compiled run's metrics need none).
+        loop = self._loop
+        pieces = [loop.signals(pc.t, pc.y, pc.segment) for pc in self._pieces]
+        return {k: np.concatenate([pc[k] for pc in pieces]) for k in pieces[0]}
+
+    @cached_property
+    def step_margin(self) -> np.ndarray:
+        """The funnel margin at every accepted integrator step."""
+        sc, t = self.scenario, self.step_t
+        if not t.size:
             return np.empty(0)
-        t = np.asarray(traj.step_t)
-        x1 = np.asarray([y[0] for y in traj.step_y])
         with np.errstate(all="ignore"):
-            return sc.funnel.margin(x1 - sc.reference.evaluate(t), t)
+            return sc.funnel.margin(self._step_x1 - sc.reference.evaluate(t), t)
 
     @property
     def names(self) -> list[str]:

@@ -23,7 +23,8 @@ from .taylor import MAX_TERMS
 
 __all__ = ["METHODS", "Scenario", "SimulationOptions"]
 
-METHODS = ("RK45", "DOP853", "RK23", "Radau", "BDF", "LSODA")
+# SciPy's methods (the reference engine) and the compiled engine's (RK45, DOP853, RK4).
+METHODS = ("RK45", "DOP853", "RK23", "Radau", "BDF", "LSODA", "RK4")
 
 
 @dataclass(frozen=True)
@@ -37,7 +38,9 @@ class SimulationOptions:
     rtol, atol
         Integrator tolerances.
     method
-        SciPy method of the reference engine.
+        The integration method: ``RK45`` and ``DOP853`` (both engines, step for step
+        as SciPy's), ``RK4`` (compiled engine, fixed step), ``RK23``, ``Radau``, ``BDF``,
+        ``LSODA`` (reference engine).
     output_dt
         Spacing of the output grid (integrator steps are kept too).
     max_step
@@ -49,6 +52,9 @@ class SimulationOptions:
     settle_time
         Time after which the steady-state metrics are taken (default ``5 / a``, when
         the funnel has shrunk to within 1 % of ``xi_inf``).
+    dt
+        A fixed step (compiled engine): each segment is cut into equal steps of at
+        most ``dt``. ``None`` (default): adaptive steps. ``RK4`` needs one.
     """
 
     t_final: float = 50.0
@@ -60,6 +66,7 @@ class SimulationOptions:
     max_steps: int = 500_000
     divergence_bound: float = 1e8
     settle_time: float | None = None
+    dt: float | None = None
 
     def __post_init__(self) -> None:
         set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
@@ -84,6 +91,10 @@ class SimulationOptions:
         set_("divergence_bound", v.positive(self.divergence_bound, "divergence_bound"))
         if self.settle_time is not None:
             set_("settle_time", v.nonnegative(self.settle_time, "settle_time"))
+        if self.dt is not None:
+            set_("dt", v.positive(self.dt, "dt"))
+        elif self.method == "RK4":
+            raise ScenarioError("RK4 takes fixed steps: give simulation.dt too", key="method")
 
 
 @dataclass(frozen=True)

@@ -26,23 +26,23 @@ from .scenario import Scenario
 __all__ = ["ENGINES", "simulate"]
 
 ENGINES = ("auto", "compiled", "reference")
-COMPILED_METHODS = ("DOPRI5", "RK4")
+_ALIASES = {"DOPRI5": "RK45"}  # the compiled engine's former name for SciPy's RK45 pair
 
 
-def _compiled(loop: ClosedLoop, method: str | None, dt: float | None):
+def _compiled(loop: ClosedLoop):
     from .engines.compiled import integrate_compiled
 
-    return integrate_compiled(loop, method=method, dt=dt)
+    return integrate_compiled(loop)
 
 
-def _auto(loop: ClosedLoop, method: str | None, dt: float | None, stacklevel: int):
+def _auto(loop: ClosedLoop, stacklevel: int):
     from .engines.compiled import CompiledEngineUnavailable
 
     try:
-        return _compiled(loop, method, dt)
+        return _compiled(loop)
     except (CompiledEngineUnavailable, ScenarioError) as exc:
-        if method is not None or dt is not None:
-            raise  # the caller asked for a compiled integrator explicitly
+        if loop.scenario.simulation.dt is not None:
+            raise  # a fixed step: only the compiled engine has one
         warnings.warn(
             f"{loop.scenario.name}: falling back to the reference engine: {exc}",
             UserWarning,
@@ -74,10 +74,10 @@ def simulate(
         If true, raise :class:`~mtnftc.errors.SimulationError` when the run does not
         complete; by default the result carries the status and message.
     dt
-        Compiled engine only: a fixed step (with ``method="RK4"`` or ``"DOPRI5"``).
+        A fixed step (compiled engine): ``simulation.dt``.
     **options
-        Overrides of :class:`~mtnftc.scenario.SimulationOptions` (``t_final``, ``rtol``...).
-        ``method`` may also name a compiled integrator, ``"DOPRI5"`` or ``"RK4"``.
+        Overrides of :class:`~mtnftc.scenario.SimulationOptions` (``t_final``, ``rtol``,
+        ``method`` (``RK45``, ``DOP853``, ``RK4`` with ``dt``, or a SciPy method)...).
 
     Returns
     -------
@@ -95,18 +95,19 @@ def simulate(
         raise TypeError(f"scenario must be a Scenario, got {type(scenario).__name__}")
     if engine not in ENGINES:
         raise ScenarioError(f"must be one of {', '.join(ENGINES)}, got {engine!r}", key="engine")
-    method = options.pop("method", None) if options.get("method") in COMPILED_METHODS else None
-    if (method is not None or dt is not None) and engine == "reference":
-        raise ScenarioError("method DOPRI5/RK4 and dt belong to the compiled engine", key="engine")
+    if "method" in options:
+        options["method"] = _ALIASES.get(options["method"], options["method"])
+    if dt is not None:
+        options["dt"] = dt
     if options:
         scenario = scenario.with_options(**options)
     loop = ClosedLoop(scenario)
     if engine == "reference":
         traj = integrate_reference(loop)
     elif engine == "compiled":
-        traj = _compiled(loop, method, dt)
+        traj = _compiled(loop)
     else:
-        traj = _auto(loop, method, dt, stacklevel=3)
+        traj = _auto(loop, stacklevel=3)
     result = SimulationResult(scenario, loop, traj)
     if throw and not result.success:
         raise SimulationError(f"{scenario.name}: {result.status}: {result.message}")

@@ -1,13 +1,13 @@
-"""A scenario's numbers as the flat arrays the compiled kernel takes.
+"""A scenario's numbers as the arrays the compiled driver takes (layouts: :mod:`._layout`).
 
-Everything here is a *number* of the run, never part of the compiled structure:
-the funnel, the gains, the MTN basis kind, order and inputs, the initial state,
-the per-segment table (mode, external fault on, h' and locked sum of the plant
-and of the controller), the tolerances and the output grid. The array layouts are
-documented in :mod:`mtnftc.engines._kernel`.
+Everything here is a *number* of the run, never part of the compiled code: the
+funnel, the gains, the MTN basis kind, order and inputs, the initial state, the
+segment table (mode and its expression group, external fault on, the plant's and the
+controller's ``h'`` and locked sum, fault phase), the actuators per fault phase, the
+model's constants, the tolerances, the method's tableau and the output grid.
 
-:func:`segment_table` is :meth:`mtnftc.closed_loop.ClosedLoop.segments` in array
-form, so the segments of a run are derived in one place for both engines.
+:func:`segment_table` is :meth:`mtnftc.closed_loop.ClosedLoop.segments` in array form,
+so the segments of a run are derived in one place for both engines.
 """
 
 from __future__ import annotations
@@ -16,77 +16,69 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..closed_loop import ClosedLoop
+from ..closed_loop import ClosedLoop, Segment
 from ..errors import ScenarioError
 from ..scenario import Scenario
 from ..taylor import BASES
+from ._layout import Act, Fpar, Gain, Ipar, Opt, Seg
+from ._model import Model
+from ._tableau import Kind, Tableau, tableau
 
-__all__ = [
-    "METHODS",
-    "STATUS_CODES",
-    "Packed",
-    "pack",
-    "resolve_method",
-    "segment_table",
-    "table_of",
-]
-
-METHODS = ("DOPRI5", "RK4")
-# The kernel's status codes, as (Trajectory status, message template).
-STATUS_CODES = {
-    0: ("completed", "the run reached t_final"),
-    1: ("funnel_violated", "the tracking error reached the funnel edge at t = {t:.6g}"),
-    2: ("diverged", "non-finite state at t = {t:.6g}"),
-    3: ("diverged", "|state| exceeded {bound:g} at t = {t:.6g}"),
-    4: ("solver_failed", "more than max_steps = {max_steps} steps at t = {t:.6g}"),
-    5: (
-        "solver_failed",
-        "Required step size is less than spacing between numbers. at t = {t:.6g}",
-    ),
-    6: (
-        "funnel_violated",
-        "the tracking error reached the funnel edge at t = {t:.6g} (the integrator could not"
-        " go on inside it: Required step size is less than spacing between numbers.)",
-    ),
-}
-ST_FULL = 7
-N_COUNTERS, N_INFO, N_METRICS = 6, 2, 12
-_CODES = {"DOPRI5": 0, "DOPRI5-fixed": 1, "RK4": 2}
+__all__ = ["Packed", "pack", "resolve_method", "segment_table", "settle_time", "windows_of"]
 
 
-def resolve_method(sc: Scenario, method: str | None, dt: float | None) -> tuple[str, float]:
-    """Return the kernel method name (``DOPRI5``, ``DOPRI5-fixed``, ``RK4``) and its step.
+def resolve_method(sc: Scenario) -> tuple[Tableau, float]:
+    """Return the compiled method of ``simulation.method`` and its fixed step (0.0: adaptive).
 
-    ``method=None`` follows the scenario: SciPy's ``RK45`` is the same Dormand-Prince
-    pair, so it maps to ``DOPRI5``; any other SciPy method cannot be compiled.
+    Raises
+    ------
+    ScenarioError
+        If the compiled engine has no such method.
     """
-    if method is None:
-        if sc.simulation.method != "RK45":
-            raise ScenarioError(
-                f"the compiled engine integrates with DOPRI5 (SciPy's RK45) or RK4, not "
-                f"{sc.simulation.method}",
-                key="simulation.method",
-            )
-        method = "DOPRI5"
-    if method not in METHODS:
-        raise ScenarioError(f"must be one of {', '.join(METHODS)}, got {method!r}", key="method")
-    if dt is None:
-        if method == "RK4":
-            raise ScenarioError("fixed-step RK4 needs a step dt", key="dt")
-        return "DOPRI5", 0.0
-    if not np.isfinite(dt) or dt <= 0:
-        raise ScenarioError(f"must be a positive number, got {dt!r}", key="dt")
-    return ("RK4" if method == "RK4" else "DOPRI5-fixed"), float(dt)
+    tab = tableau(sc.simulation.method)
+    dt = sc.simulation.dt
+    if dt is None and not tab.adaptive:
+        raise ScenarioError(f"fixed-step {tab.name} needs simulation.dt", key="simulation.dt")
+    return tab, 0.0 if dt is None else float(dt)
 
 
-def segment_table(sc: Scenario) -> np.ndarray:
-    """Return the segment table of ``sc``: :meth:`ClosedLoop.segments` in array form.
+def settle_time(sc: Scenario) -> float:
+    """Return the time after which steady-state metrics are taken (one definition)."""
+    opt = sc.simulation.settle_time
+    return sc.funnel.settle_time() if opt is None else opt
 
-    Columns: start, end, mode, external, h', locked sum, controller h', controller
-    locked sum. (A :class:`ClosedLoop` generates its NumPy functions only on first use,
-    so building one per batch variant costs only the segment look-up.)
-    """
-    return table_of(ClosedLoop(sc).segments())
+
+def windows_of(sc: Scenario) -> list[float]:
+    """Return the fault times inside the horizon (actuator and external), sorted."""
+    times = set(sc.actuators.times)
+    if sc.plant.external_fault is not None:
+        times.add(sc.plant.external_fault.time)
+    return sorted(t for t in times if t < sc.simulation.t_final)
+
+
+def segment_table(segments: list[Segment], model: Model) -> np.ndarray:
+    """Return the segment table (columns :class:`~._layout.Seg`) of ``segments``."""
+    table = np.zeros((len(segments), len(Seg)))
+    for s, g in enumerate(segments):
+        row = table[s]
+        row[Seg.START], row[Seg.END], row[Seg.MODE] = g.start, g.end, g.mode
+        row[Seg.GROUP], row[Seg.OFFSET] = model.groups[g.mode - 1], model.offsets[g.mode - 1]
+        row[Seg.EXTERNAL] = float(g.external)
+        row[Seg.H_PRIME], row[Seg.LOCKED_SUM] = g.h_prime, g.locked_sum
+        row[Seg.CTRL_H_PRIME], row[Seg.CTRL_LOCKED_SUM] = g.ctrl_h_prime, g.ctrl_locked_sum
+        row[Seg.PHASE] = g.phase
+    return table
+
+
+def actuator_table(sc: Scenario) -> np.ndarray:
+    """Return ``act[phase, j]``: ``rho_j``, ``w_j`` (0 if locked), lock value (0 if not)."""
+    phases = sc.actuators.phases()
+    act = np.zeros((len(phases), sc.p, len(Act)))
+    for q, ph in enumerate(phases):
+        act[q, :, Act.RHO] = sc.actuators.rho
+        act[q, :, Act.W] = np.where(ph.locked, 0.0, ph.w)
+        act[q, :, Act.LOCK] = np.where(ph.locked, ph.vbar, 0.0)
+    return act
 
 
 @dataclass(frozen=True)
@@ -95,82 +87,75 @@ class Packed:
 
     y0: np.ndarray
     fpar: np.ndarray
+    gains: np.ndarray
     ipar: np.ndarray
     segs: np.ndarray
+    act: np.ndarray
+    mpar: np.ndarray
     opt: np.ndarray
+    windows: np.ndarray
 
 
-def table_of(segments) -> np.ndarray:
-    """Return the segment table of :class:`~mtnftc.closed_loop.Segment` objects."""
-    return np.array(
-        [
-            (
-                g.start,
-                g.end,
-                g.mode,
-                float(g.external),
-                g.h_prime,
-                g.locked_sum,
-                g.ctrl_h_prime,
-                g.ctrl_locked_sum,
-            )
-            for g in segments
-        ],
-        dtype=float,
-    ).reshape(-1, 8)
+def _ipar(sc: Scenario, tab: Tableau, dt: float) -> np.ndarray:
+    c = sc.controller
+    ipar = np.zeros(len(Ipar), dtype=np.int64)
+    ipar[Ipar.N], ipar[Ipar.P] = sc.n, sc.p
+    ipar[Ipar.BASIS], ipar[Ipar.ORDER] = BASES.index(c.basis.kind), c.basis.order
+    ipar[Ipar.ON_STATES] = int(c.inputs.startswith("states"))
+    ipar[Ipar.WITH_REF] = int(c.inputs.endswith("+reference"))
+    ipar[Ipar.METHOD], ipar[Ipar.STAGES] = tab.kind, tab.stages
+    ipar[Ipar.ERROR_KIND] = 0 if not tab.adaptive else (2 if tab.kind == Kind.DOP853 else 1)
+    ipar[Ipar.DENSE_KIND] = 1 if tab.kind == Kind.DOP853 else 0
+    ipar[Ipar.DENSE_STAGES] = tab.dense_stages
+    ipar[Ipar.DENSE_ORDER] = tab.P.shape[0] + 3 if tab.kind == Kind.DOP853 else tab.P.shape[1]
+    ipar[Ipar.FIXED] = int(dt > 0.0)
+    return ipar
+
+
+def _opt(sc: Scenario, tab: Tableau, dt: float) -> np.ndarray:
+    o = sc.simulation
+    opt = np.zeros(len(Opt))
+    opt[Opt.RTOL], opt[Opt.ATOL], opt[Opt.MAX_STEP] = o.rtol, o.atol, o.max_step
+    opt[Opt.MAX_STEPS], opt[Opt.DIVERGENCE_BOUND] = o.max_steps, o.divergence_bound
+    opt[Opt.DT] = dt
+    opt[Opt.GRID_COUNT] = max(1, round(o.t_final / o.output_dt))  # as reference.output_grid
+    opt[Opt.T_FINAL], opt[Opt.SETTLE_TIME] = o.t_final, settle_time(sc)
+    opt[Opt.ERROR_EXPONENT], opt[Opt.ERROR_ORDER] = tab.error_exponent, max(tab.error_order, 0)
+    return opt
 
 
 def pack(
-    sc: Scenario, method: str = "DOPRI5", dt: float = 0.0, segs: np.ndarray | None = None
+    sc: Scenario, tab: Tableau, dt: float, model: Model, segments: list[Segment] | None = None
 ) -> Packed:
-    """Return ``sc``'s numbers as kernel arrays, for a method of :func:`resolve_method`.
+    """Return ``sc``'s numbers as driver arrays for method ``tab`` (fixed step ``dt`` or 0).
 
-    ``segs`` is the segment table if the caller has it already (see :func:`table_of`).
+    ``segments`` are the loop's segments if the caller has them already.
     """
-    c, f, o = sc.controller, sc.funnel, sc.simulation
-    fpar = np.array(
-        [
-            f.xi_0,
-            f.xi_inf,
-            f.a,
-            f.s_min,
-            f.s_max,
-            c.q_m,
-            c.c_F,
-            c.Lambda_F,
-            0.5 * np.log(f.s_min / f.s_max),
-            *c.mu,
-            *c.c,
-            *c.Lambda,
-        ],
-        dtype=float,
-    )
-    ipar = np.array(
-        [
-            BASES.index(c.basis.kind),
-            c.basis.order,
-            int(c.inputs.startswith("states")),
-            int(c.inputs.endswith("+reference")),
-        ],
-        dtype=np.int64,
-    )
-    count = max(1, round(o.t_final / o.output_dt))  # as reference.output_grid
-    settle = f.settle_time() if o.settle_time is None else o.settle_time
-    opt = np.array(
-        [
-            o.rtol,
-            o.atol,
-            o.max_step,
-            o.max_steps,
-            o.divergence_bound,
-            _CODES[method],
-            dt,
-            count,
-            o.t_final,
-            settle,
-            float(np.sum(np.square(sc.actuators.rho))),
-        ],
-        dtype=float,
-    )
+    c, f = sc.controller, sc.funnel
+    fpar = np.zeros(len(Fpar))
+    fpar[Fpar.XI_0], fpar[Fpar.XI_INF], fpar[Fpar.A] = f.xi_0, f.xi_inf, f.a
+    fpar[Fpar.S_MIN], fpar[Fpar.S_MAX] = f.s_min, f.s_max
+    fpar[Fpar.Q_M], fpar[Fpar.C_F], fpar[Fpar.LAMBDA_F] = c.q_m, c.c_F, c.Lambda_F
+    fpar[Fpar.Z_OFFSET] = 0.5 * np.log(f.s_min / f.s_max)
+    gains = np.zeros((sc.n, len(Gain)))
+    gains[:, Gain.MU], gains[:, Gain.C], gains[:, Gain.LAMBDA] = c.mu, c.c, c.Lambda
+    if segments is None:
+        segments = ClosedLoop(sc).segments()
     y0 = np.array([*sc.plant.x0, *c.betahat0, c.betahat_F0], dtype=float)
-    return Packed(y0, fpar, ipar, segment_table(sc) if segs is None else segs, opt)
+    return Packed(
+        y0,
+        fpar,
+        gains,
+        _ipar(sc, tab, dt),
+        segment_table(segments, model),
+        actuator_table(sc),
+        np.ascontiguousarray(model.constants, dtype=float),
+        _opt(sc, tab, dt),
+        np.array(windows_of(sc), dtype=float),
+    )
+
+
+def method_arrays(tab: Tableau) -> tuple:
+    """Return the tableau as the driver's ``A, B, C, E, E3, P`` (contiguous float arrays)."""
+    arrays = (tab.A, tab.B, tab.C, tab.E, tab.E3, tab.P)
+    return tuple(np.ascontiguousarray(a, dtype=float) for a in arrays)

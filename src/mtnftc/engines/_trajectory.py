@@ -42,6 +42,7 @@ class Trajectory:
     n_rejected: int = 0
     n_rhs: int = 0
     engine: str = ""
+    metrics: np.ndarray | None = None  # the driver's metrics (compiled engine)
 
     def stop(self, status: str, message: str, **event) -> None:
         """Record how the run ended."""

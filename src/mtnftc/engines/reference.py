@@ -14,8 +14,13 @@ import scipy.integrate as si
 from scipy.optimize import brentq
 
 from ..closed_loop import ClosedLoop, Segment
+from ..errors import ScenarioError
 from ..scenario import SimulationOptions
-from ._trajectory import FUNNEL_EVENT_MARGIN, Piece, Trajectory
+from ._layout import FUNNEL_EVENT_MARGIN, STALL_MARGIN, Status, message_for
+from ._trajectory import Piece, Trajectory
+
+# The methods only the compiled engine has.
+COMPILED_ONLY = ("RK4",)
 
 __all__ = ["integrate_reference", "output_grid"]
 
@@ -32,6 +37,9 @@ class _SegmentRun:
     def __init__(self, loop: ClosedLoop, opts: SimulationOptions, traj: Trajectory, index: int):
         self.loop, self.opts, self.traj, self.index = loop, opts, traj, index
         self.accepted = 0
+        self.solver = None
+        self.dense_calls = 0
+        self.prior_attempts = traj.n_steps + traj.n_rejected
 
     def margin(self, t: float, y: np.ndarray) -> float:
         funnel = self.loop.scenario.funnel
@@ -39,14 +47,41 @@ class _SegmentRun:
         value = float(funnel.margin(gamma, t))
         return value if np.isfinite(value) else -1.0
 
+    def stop(self, code: Status, t: float, signal: str = "") -> None:
+        """End the run with status ``code`` at ``t`` (the compiled engine's messages)."""
+        opts = self.opts
+        status, message = message_for(
+            code, t=t, bound=opts.divergence_bound, max_steps=opts.max_steps, signal=signal
+        )
+        event = {"time": t, "signal": signal} if signal else {"time": t}
+        self.traj.stop(status, message, **event)
+
+    def _bad_start(self, seg: Segment, y0: np.ndarray) -> bool:
+        """Stop the run if the right-hand side is not finite at the segment's start."""
+        with np.errstate(all="ignore"):
+            f0 = self.loop.rhs(seg.start, y0, seg)
+        self.traj.n_rhs += 1
+        bad = np.flatnonzero(~np.isfinite(f0))
+        if not bad.size:
+            return False
+        name = self.loop.state_names[int(bad[0])]
+        self.stop(Status.NONFINITE_START, seg.start, f"d{name}/dt")
+        self.traj.pieces.append(Piece(seg, np.array([seg.start]), y0.reshape(-1, 1)))
+        self.traj.t_end = seg.start
+        return True
+
     def run(self, seg: Segment, y0: np.ndarray, grid: np.ndarray) -> np.ndarray | None:
         opts, traj = self.opts, self.traj
+        if self._bad_start(seg, y0):
+            return None
+        traj.n_rhs -= 1  # the solver evaluates f(t0) again itself
         solver_cls = getattr(si, opts.method)
         fun = lambda t, y: self.loop.rhs(t, y, seg)  # noqa: E731
         with np.errstate(all="ignore"):
             solver = solver_cls(
                 fun, seg.start, y0, seg.end, rtol=opts.rtol, atol=opts.atol, max_step=opts.max_step
             )
+        self.solver = solver
         out_t, out_y = [seg.start], [y0]
         inner = grid[(grid > seg.start) & (grid < seg.end)]
         ok = True
@@ -57,7 +92,7 @@ class _SegmentRun:
             ok = False
         finally:
             traj.n_rhs += int(solver.nfev)
-            traj.n_rejected += _rejected_steps(solver, self.accepted)
+            traj.n_rejected += _rejected_steps(solver, self.accepted, self.dense_calls)
             traj.pieces.append(Piece(seg, np.asarray(out_t), np.column_stack(out_y)))
             traj.t_end = out_t[-1]
         return out_y[-1] if ok else None
@@ -73,24 +108,29 @@ class _SegmentRun:
             t_new, y_new = solver.t, solver.y.copy()
             traj.n_steps += 1
             self.accepted += 1
-            if not np.all(np.isfinite(y_new)):
-                traj.stop("diverged", f"non-finite state at t = {t_new:.6g}", time=t_new)
+            bad = np.flatnonzero(~np.isfinite(y_new))
+            if bad.size:
+                self.stop(Status.NONFINITE, t_new, self.loop.state_names[int(bad[0])])
                 return False
-            dense = solver.dense_output()
-            if self.margin(t_new, y_new) <= FUNNEL_EVENT_MARGIN:
+            # The dense output only where something reads it (DOP853's costs 3 evaluations),
+            # as solve_ivp does with t_eval, and as the compiled engine does.
+            event = self.margin(t_new, y_new) <= FUNNEL_EVENT_MARGIN
+            sel = inner[(inner > t_old) & (inner <= t_new)]
+            dense = None
+            if event or sel.size:
+                dense = solver.dense_output()
+                self.dense_calls += 1
+            if event:
                 t_ev = self._locate(dense, t_old, t_new)
                 self._grid(dense, inner, t_old, t_ev, out_t, out_y)
                 y_ev = dense(t_ev)
                 out_t.append(t_ev)
                 out_y.append(y_ev)
                 self._record(t_ev, y_ev)
-                traj.stop(
-                    "funnel_violated",
-                    f"the tracking error reached the funnel edge at t = {t_ev:.6g}",
-                    time=t_ev,
-                )
+                self.stop(Status.FUNNEL, t_ev)
                 return False
-            self._grid(dense, inner, t_old, t_new, out_t, out_y)
+            if sel.size:
+                self._grid(dense, inner, t_old, t_new, out_t, out_y)
             self._record(t_new, y_new)
             stop = self._limits(t_new, y_new)
             if stop or solver.status == "finished":
@@ -101,30 +141,31 @@ class _SegmentRun:
         return True
 
     def _limits(self, t: float, y: np.ndarray) -> bool:
-        traj, opts = self.traj, self.opts
+        opts = self.opts
         if np.max(np.abs(y)) > opts.divergence_bound:
-            message = f"|state| exceeded {opts.divergence_bound:g} at t = {t:.6g}"
-            traj.stop("diverged", message, time=t)
+            self.stop(Status.BOUND, t)
             return True
-        if traj.n_steps >= opts.max_steps:
-            message = f"more than max_steps = {opts.max_steps} steps at t = {t:.6g}"
-            traj.stop("solver_failed", message, time=t)
+        attempts = self.prior_attempts + self.accepted + self._rejected_now()
+        if attempts >= opts.max_steps:  # step attempts, rejected ones included
+            self.stop(Status.MAX_STEPS, t)
             return True
         return False
+
+    def _rejected_now(self) -> int:
+        if self.solver is None:
+            return 0
+        return _rejected_steps(self.solver, self.accepted, self.dense_calls)
 
     def _failed(self, message, out_t, out_y) -> bool:
         t, y = out_t[-1], out_y[-1]
         if self.traj.step_t:
             t, y = self.traj.step_t[-1], self.traj.step_y[-1]
-        if self.margin(t, y) < 1e-6:
-            self.traj.stop(
-                "funnel_violated",
-                f"the tracking error reached the funnel edge at t = {t:.6g} "
-                f"(the integrator could not go on inside it: {message})",
-                time=t,
-            )
-        else:
+        if message != si.OdeSolver.TOO_SMALL_STEP:  # another solver's own failure
             self.traj.stop("solver_failed", f"{message} at t = {t:.6g}", time=t)
+        elif self.margin(t, y) < STALL_MARGIN:
+            self.stop(Status.FUNNEL_STALL, t)
+        else:
+            self.stop(Status.TOO_SMALL, t)
         return False
 
     def _record(self, t: float, y: np.ndarray) -> None:
@@ -147,12 +188,13 @@ class _SegmentRun:
             out_y.extend(ys.T)
 
 
-def _rejected_steps(solver, accepted: int) -> int:
-    """Return the rejected steps of an explicit RK45/RK23 solver (0 where SciPy hides them)."""
-    if type(solver) not in (si.RK45, si.RK23):
+def _rejected_steps(solver, accepted: int, dense_calls: int) -> int:
+    """Return the rejected steps of an explicit Runge-Kutta solver (0 where SciPy hides them)."""
+    extra = {si.RK45: 0, si.RK23: 0, si.DOP853: 3}.get(type(solver))
+    if extra is None:
         return 0
-    # One evaluation for f(t0), one for the initial step, n_stages per attempt (FSAL).
-    attempts = max(0, (int(solver.nfev) - 2) // solver.n_stages)
+    # f(t0) and the initial step, n_stages per attempt (FSAL), DOP853's dense output.
+    attempts = max(0, (int(solver.nfev) - 2 - extra * dense_calls) // solver.n_stages)
     return max(0, attempts - accepted)
 
 
@@ -168,8 +210,25 @@ def integrate_reference(loop: ClosedLoop) -> Trajectory:
     -------
     Trajectory
         Never raises on a numerical failure: the status says how the run ended.
+
+    Raises
+    ------
+    ScenarioError
+        For a method only the compiled engine has (``RK4``, a fixed ``dt``).
     """
     opts = loop.scenario.simulation
+    if opts.method in COMPILED_ONLY:
+        raise ScenarioError(
+            f"the reference engine has no {opts.method}: use the compiled engine or one of "
+            "SciPy's methods",
+            key="simulation.method",
+        )
+    if opts.dt is not None:
+        raise ScenarioError(
+            "the reference engine takes adaptive steps only (SciPy's solvers): leave "
+            "simulation.dt unset or use the compiled engine",
+            key="simulation.dt",
+        )
     traj = Trajectory(engine=f"reference ({opts.method})")
     grid = output_grid(opts.t_final, opts.output_dt)
     y = loop.initial_state()

@@ -1,0 +1,231 @@
+"""The compiled engine's array layouts, status codes and numeric constants, by name.
+
+Every array the driver (:mod:`mtnftc.engines._driver`) reads or writes is laid out
+here once; the driver and the Python side (:mod:`mtnftc.engines._packing`,
+:mod:`mtnftc.engines.compiled`, :mod:`mtnftc.batch`) index it with these names.
+The enums are :class:`~enum.IntEnum`, which numba compiles as integer constants.
+
+Per-step vectors (``mu``, ``c``, ``Lambda``) and per-actuator vectors are rows of 2-D
+arrays, so the layouts do not depend on n or p.
+"""
+
+from __future__ import annotations
+
+from enum import IntEnum
+
+from scipy.integrate import OdeSolver
+
+__all__ = [
+    "BUFFER_STEPS",
+    "FUNNEL_EVENT_MARGIN",
+    "MESSAGES",
+    "Act",
+    "Counter",
+    "Fpar",
+    "Gain",
+    "Info",
+    "Ipar",
+    "Metric",
+    "ModelFlag",
+    "Opt",
+    "Seg",
+    "Status",
+    "message_for",
+]
+
+# The run stops as funnel_violated when the margin (distance to the nearer edge over
+# the width) falls to this value: the transform is undefined at the edge itself.
+FUNNEL_EVENT_MARGIN = 1e-9
+# A step-size underflow this close to the edge is the funnel's doing, not the solver's.
+STALL_MARGIN = 1e-6
+# Brent's method on the step's interpolant (SciPy's brentq defaults for the event).
+BRENT_XTOL = 1e-14
+BRENT_RTOL = 4 * 2.220446049250313e-16
+BRENT_MAXITER = 100
+# Step controller (SciPy's rk.py).
+SAFETY, MIN_FACTOR, MAX_FACTOR = 0.9, 0.2, 10.0
+# First size of the accepted-step buffer; it grows (x4) until a run fits.
+BUFFER_STEPS = 16_384
+# Seconds after a fault over which the peak tracking error is reported.
+FAULT_WINDOW = 10.0
+
+
+class Fpar(IntEnum):
+    """Scalar controller and funnel numbers, ``fpar[...]``."""
+
+    XI_0 = 0
+    XI_INF = 1
+    A = 2
+    S_MIN = 3
+    S_MAX = 4
+    Q_M = 5
+    C_F = 6
+    LAMBDA_F = 7
+    Z_OFFSET = 8  # ln(s_min / s_max) / 2, (14)
+
+
+class Gain(IntEnum):
+    """Columns of the per-step gains ``gains[i, ...]`` (one row per backstepping step)."""
+
+    MU = 0
+    C = 1
+    LAMBDA = 2
+
+
+class Ipar(IntEnum):
+    """Integer settings, ``ipar[...]``."""
+
+    N = 0  # plant states
+    P = 1  # actuators
+    BASIS = 2  # 0 pure powers, 1 full multinomial
+    ORDER = 3  # MTN order m
+    ON_STATES = 4  # 1: MTN inputs are states, 0: error coordinates
+    WITH_REF = 5  # 1: y_d and its derivatives appended to the MTN inputs
+    METHOD = 6  # the method's kind (see _tableau.Kind)
+    STAGES = 7  # stages of one step (the FSAL evaluation not counted)
+    ERROR_KIND = 8  # 0 none (fixed step), 1 one embedded estimate, 2 DOP853's two
+    DENSE_KIND = 9  # 0 polynomial Q = K^T P, 1 DOP853's extra stages and F rows
+    DENSE_STAGES = 10  # extra evaluations the dense output needs (DOP853: 3)
+    DENSE_ORDER = 11  # columns of P (polynomial) or rows of F (DOP853)
+    FIXED = 12  # 1: fixed steps of opt[DT]
+
+
+class Opt(IntEnum):
+    """Integration settings, ``opt[...]``."""
+
+    RTOL = 0
+    ATOL = 1
+    MAX_STEP = 2
+    MAX_STEPS = 3
+    DIVERGENCE_BOUND = 4
+    DT = 5  # fixed step (0: adaptive)
+    GRID_COUNT = 6  # output grid np.linspace(0, t_final, count + 1)
+    T_FINAL = 7
+    SETTLE_TIME = 8
+    ERROR_EXPONENT = 9  # -1 / (error estimator order + 1)
+    ERROR_ORDER = 10  # the error estimator's order (initial-step rule)
+
+
+class Seg(IntEnum):
+    """Columns of the segment table ``segs[s, ...]`` (:class:`~mtnftc.closed_loop.Segment`)."""
+
+    START = 0
+    END = 1
+    MODE = 2  # 1-based
+    GROUP = 3  # the mode's expression group in the generated model
+    OFFSET = 4  # where the mode's constants start in the model parameters
+    EXTERNAL = 5  # 1.0 if the external fault is on
+    H_PRIME = 6  # the plant's h'_{n,k}, (8)
+    LOCKED_SUM = 7  # the plant's locked sum, (8)
+    CTRL_H_PRIME = 8  # what the controller uses
+    CTRL_LOCKED_SUM = 9
+    PHASE = 10  # actuator-fault phase index
+
+
+class Act(IntEnum):
+    """Columns of the actuator table ``act[phase, j, ...]``: ``u = rho v0``, ``v = w u + lock``."""
+
+    RHO = 0
+    W = 1  # effectiveness (0 where locked)
+    LOCK = 2  # lock value (0 where not locked)
+
+
+class ModelFlag(IntEnum):
+    """What the generated model function fills besides ``y_d``."""
+
+    REF_DERIVS = 1  # y_d', ..., y_d^(n)
+    PLANT = 2  # h_{i,k}, l_{i,k}
+    EXTERNAL = 4  # E(x)
+
+
+class Counter(IntEnum):
+    """``counters[...]`` (int64)."""
+
+    STATUS = 0
+    STEPS = 1
+    REJECTED = 2
+    RHS = 3
+    OUT = 4  # output points stored
+    STORED = 5  # accepted steps stored
+    ATTEMPTS = 6  # step attempts (accepted and rejected): every loop has a bound
+
+
+class Info(IntEnum):
+    """``info[...]`` (float)."""
+
+    T_END = 0
+    EVENT = 1
+    BAD_SIGNAL = 2  # index of the closed-loop state that went non-finite (-1: none)
+
+
+class Metric(IntEnum):
+    """Scalar metrics ``metrics[...]``; per-actuator and per-fault blocks follow them.
+
+    The blocks: ``max |u_j|`` at ``COUNT + j``, ``max |v_j|`` at ``COUNT + p + j``, the
+    peak ``|gamma|`` after fault ``w`` at ``COUNT + 2 p + w`` (see :func:`metric_size`).
+    """
+
+    MIN_MARGIN = 0
+    NONFINITE = 1
+    SETTLED = 2
+    SUM_G2 = 3
+    MAX_G = 4
+    ENERGY = 5
+    PREV_T = 6
+    PREV_U2 = 7
+    MAX_X = 8
+    MAX_B = 9
+    POINTS = 10
+    COUNT = 11
+
+
+def metric_size(p: int, windows: int) -> int:
+    """Return the length of a metrics array for ``p`` actuators and ``windows`` faults."""
+    return int(Metric.COUNT) + 2 * p + windows
+
+
+class Status(IntEnum):
+    """How a compiled run ended (``counters[Counter.STATUS]``)."""
+
+    COMPLETED = 0
+    FUNNEL = 1
+    NONFINITE = 2
+    BOUND = 3
+    MAX_STEPS = 4
+    TOO_SMALL = 5
+    FUNNEL_STALL = 6
+    NONFINITE_START = 7
+    FULL = 8  # a buffer is full: the caller runs again with larger ones
+    NOT_RUN = -1
+
+
+# (Trajectory status, message template) of each Status; both engines format these.
+MESSAGES = {
+    Status.COMPLETED: ("completed", "the run reached t_final"),
+    Status.FUNNEL: (
+        "funnel_violated",
+        "the tracking error reached the funnel edge at t = {t:.6g}",
+    ),
+    Status.NONFINITE: ("diverged", "non-finite state at t = {t:.6g}"),
+    Status.BOUND: ("diverged", "|state| exceeded {bound:g} at t = {t:.6g}"),
+    Status.MAX_STEPS: (
+        "solver_failed",
+        "more than max_steps = {max_steps} step attempts at t = {t:.6g}",
+    ),
+    Status.TOO_SMALL: ("solver_failed", f"{OdeSolver.TOO_SMALL_STEP} at t = {{t:.6g}}"),
+    Status.FUNNEL_STALL: (
+        "funnel_violated",
+        "the tracking error reached the funnel edge at t = {t:.6g} (the integrator could not"
+        f" go on inside it: {OdeSolver.TOO_SMALL_STEP})",
+    ),
+    Status.NONFINITE_START: (
+        "diverged",
+        "the closed-loop right-hand side is not finite at t = {t:.6g} ({signal})",
+    ),
+}
+
+
+def message_for(code: int, *, t: float, bound: float, max_steps: int, signal: str = "") -> tuple:
+    """Return ``(status, message)`` of a status code."""
+    status, template = MESSAGES[Status(code)]
+    return status, template.format(t=t, bound=bound, max_steps=max_steps, signal=signal)

@@ -1,0 +1,192 @@
+"""The control law and the closed-loop right-hand side, (1), (14), (20)-(49).
+
+What depends on the scenario's structure (the plant's ``h_{i,k}``, ``l_{i,k}``, the
+external fault ``E(x)``, the reference ``y_d`` and its derivatives) is one small
+compiled *model* function generated per structure (:mod:`mtnftc.engines._model`),
+called here through its address with the C signature
+
+    void model(double t, double *x, double *p, int64 group, int64 offset,
+               int64 flags, double *out)
+
+It fills ``out = [y_d, y_d', .., y_d^(n), h_1..h_{n-1}, l_1..l_n, E]`` (the derivatives,
+plant and external terms only as ``flags`` asks, :class:`~mtnftc.engines._layout.ModelFlag`).
+Everything else (funnel, MTN layer, backstepping, adaptive laws) is here, written
+operation for operation as :mod:`mtnftc.controller`, so both engines round alike.
+
+The "bundle" of a right-hand side is ``(n, law, sg, fpar, gains, mpar, mo, hd, model)``:
+``law = (basis kind, order, on states, with reference)``, ``sg`` the segment's
+``(group, offset, external, h', locked sum, controller h', controller locked sum)``,
+``mpar`` the model's constants, ``mo`` and ``hd`` work arrays, ``model`` the address.
+"""
+
+import math
+
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
+
+from mtnftc.engines._layout import Fpar, Gain, ModelFlag
+
+
+@intrinsic
+def data_pointer(typingctx, arr):
+    """Return the address of ``arr``'s first element as a typed pointer."""
+    if not isinstance(arr, types.Array):
+        return None
+
+    def codegen(context, builder, signature, args):
+        return context.make_array(signature.args[0])(context, builder, args[0]).data
+
+    return types.CPointer(arr.dtype)(arr), codegen
+
+
+@intrinsic
+def call_model(typingctx, address, t, x, p, group, offset, flags, out):
+    """Call the model function at ``address`` (an int64) with the C signature above."""
+    f64p = types.CPointer(types.float64)
+    sig = types.void(
+        types.int64, types.float64, f64p, f64p, types.int64, types.int64, types.int64, f64p
+    )
+
+    def codegen(context, builder, signature, args):
+        dbl, i64 = ir.DoubleType(), ir.IntType(64)
+        fnty = ir.FunctionType(
+            ir.VoidType(),
+            [dbl, dbl.as_pointer(), dbl.as_pointer(), i64, i64, i64, dbl.as_pointer()],
+        )
+        fn = builder.inttoptr(args[0], fnty.as_pointer())
+        builder.call(fn, args[1:])
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+def model_offsets(n):
+    """Return where ``h``, ``l`` and ``E`` start in the model output (``y_d^(k)`` at ``k``)."""
+    return n + 1, 2 * n, 3 * n
+
+
+def model_size(n):
+    """Return the length of the model output."""
+    return 3 * n + 1
+
+
+def evaluate_model(t, y, n, law, sg, mpar, mo, model, plant):
+    """Fill ``mo`` at ``(t, y)``: ``y_d`` (and its derivatives if the MTN needs them)."""
+    flags = 0
+    if law[3]:
+        flags += ModelFlag.REF_DERIVS
+    if plant:
+        flags += ModelFlag.PLANT
+        if sg[2] != 0.0:
+            flags += ModelFlag.EXTERNAL
+    call_model(
+        model,
+        t,
+        data_pointer(y),
+        data_pointer(mpar),
+        int(sg[0]),
+        int(sg[1]),
+        flags,
+        data_pointer(mo),
+    )
+
+
+def xi_of(t, fpar):
+    """Return the performance function ``xi(t)``, (9)."""
+    return (fpar[Fpar.XI_0] - fpar[Fpar.XI_INF]) * math.exp(-fpar[Fpar.A] * t) + fpar[Fpar.XI_INF]
+
+
+def margin_of(lam, fpar):
+    """Return the funnel margin for ``lambda = gamma / xi`` (NaN stays NaN)."""
+    s_min, s_max = fpar[Fpar.S_MIN], fpar[Fpar.S_MAX]
+    if lam != lam:
+        return math.nan
+    return min(lam + s_min, s_max - lam) / (s_min + s_max)
+
+
+def event_margin(lam, fpar):
+    """Return the funnel margin for the event test: -1 where it is not finite."""
+    value = margin_of(lam, fpar)
+    return value if math.isfinite(value) else -1.0
+
+
+def mtn_add(chi, order, kind, acc, hd):
+    """Add input ``chi`` to the running ``S^T S`` of the MTN layer; return the new sum.
+
+    ``pure``: ``S^T S = sum_inputs sum_{k=1..m} chi^(2k)``, additive over inputs.
+    ``full``: ``S^T S = sum_{d=1..m} h_d(chi_1^2, ..)``, the complete homogeneous
+    symmetric polynomials, updated one input at a time in ``hd`` (``hd[0] = 1``).
+    """
+    c2 = chi * chi
+    if kind == 0:
+        power = 1.0
+        for _ in range(order):
+            power *= c2
+            acc += power
+        return acc
+    total = 0.0
+    for d in range(1, order + 1):
+        hd[d] += c2 * hd[d - 1]
+        total += hd[d]
+    return total
+
+
+def control_law(t, y, n, law, chp, cls, fpar, gains, mo, hd, dy, row):
+    """Evaluate the control law and the adaptive laws (48), (49) into ``dy[row, n:]``.
+
+    ``mo`` holds ``y_d`` and, if the MTN inputs need them, its derivatives. Returns
+    ``(gamma, lambda, v0)``. ``z_i`` and ``S_i^T S_i`` stay scalars: each step needs
+    only its own, and the MTN sum grows input by input.
+    """
+    kind, order, on_states, with_ref = law
+    y_d = mo[0]
+    gamma = y[0] - y_d
+    xi = xi_of(t, fpar)
+    lam = gamma / xi
+    s_min, s_max = fpar[Fpar.S_MIN], fpar[Fpar.S_MAX]
+    zeta = 0.5 * math.log((lam + s_min) / (s_max - lam))  # (11)
+    eta = 0.5 / xi * (1.0 / (lam + s_min) + 1.0 / (s_max - lam))  # (12)
+    z = zeta - fpar[Fpar.Z_OFFSET]  # (14)
+    if kind == 1:
+        hd[0] = 1.0
+        for d in range(1, order + 1):
+            hd[d] = 0.0
+    acc = 0.0
+    if with_ref:
+        acc = mtn_add(y_d, order, kind, acc, hd)
+    v_n = 0.0
+    for i in range(n):
+        acc = mtn_add(y[i] if on_states else z, order, kind, acc, hd)
+        if with_ref:
+            acc = mtn_add(mo[i + 1], order, kind, acc, hd)
+        c = gains[i, Gain.C]
+        g = gains[i, Gain.MU] * z + z * y[n + i] * acc / (2.0 * c * c)
+        dy[row, n + i] = -gains[i, Gain.LAMBDA] * y[n + i] + z * z * acc / (2.0 * c * c)  # (49)
+        if i == n - 1:
+            v_n = -(g + cls) / chp  # (45)
+        else:
+            q_m = fpar[Fpar.Q_M]
+            alpha = -g / (q_m * eta) if i == 0 else -g / q_m  # (20), (28), (36)
+            z = y[i + 1] - alpha  # (14)
+    c_f, b_f = fpar[Fpar.C_F], y[2 * n]
+    v_f = -(z + z * b_f * acc / (c_f * c_f)) / (2.0 * chp)  # (46)
+    dy[row, 2 * n] = -fpar[Fpar.LAMBDA_F] * b_f + z * z * acc / (2.0 * c_f * c_f)  # (48)
+    return gamma, lam, v_n + v_f
+
+
+def closed_loop_rhs(t, y, dy, row, n, law, sg, fpar, gains, mpar, mo, hd, model):
+    """Write the closed-loop ``dy/dt`` at ``(t, y)`` into ``dy[row]``; return ``lambda``.
+
+    The plant (1): ``x_i' = h_i x_{i+1} + l_i``, ``x_n' = (h' v0 + locked sum) + l_n``
+    (+ ``E(x)`` once the external fault is on), with ``sum_j hbar_j v_j`` written as (8).
+    """
+    evaluate_model(t, y, n, law, sg, mpar, mo, model, True)
+    _, lam, v0 = control_law(t, y, n, law, sg[5], sg[6], fpar, gains, mo, hd, dy, row)
+    o_h, o_l, o_e = model_offsets(n)
+    for i in range(n - 1):
+        dy[row, i] = mo[o_h + i] * y[i + 1] + mo[o_l + i]
+    dy[row, n - 1] = (sg[3] * v0 + sg[4]) + mo[o_l + n - 1]
+    if sg[2] != 0.0:
+        dy[row, n - 1] += mo[o_e]
+    return lam

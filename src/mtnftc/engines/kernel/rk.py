@@ -1,0 +1,169 @@
+"""The Runge-Kutta core: one stage loop for every tableau, SciPy's error norms and dense output.
+
+A method is data (:mod:`mtnftc.engines._tableau`): ``A``, ``B``, ``C`` run by
+:func:`rk_step`; the embedded estimate ``E`` (and DOP853's ``E3``) by :func:`error_norm`;
+the dense output by :func:`dense_coefficients` and :func:`dense_eval`. Each follows
+SciPy's ``rk.py`` operation for operation, so the compiled engine takes SciPy's steps.
+Stage ``s`` of a step lives in ``K[s]``; ``K[stages]`` is the FSAL evaluation
+``f(t + h, y_new)``; DOP853's extra dense-output stages follow it.
+"""
+
+import math
+
+from mtnftc.engines.kernel.law import closed_loop_rhs
+
+
+def py_max(a, b):
+    """Python's ``max(a, b)``: keeps ``a`` unless ``b > a`` (NaN-wise too)."""
+    return b if b > a else a
+
+
+def py_min(a, b):
+    """Python's ``min(a, b)``: keeps ``a`` unless ``b < a``."""
+    return b if b < a else a
+
+
+def rms_norm(v):
+    """SciPy's ``norm``: the root-mean-square of ``v``."""
+    total = 0.0
+    for i in range(v.size):
+        total += v[i] * v[i]
+    return math.sqrt(total) / math.sqrt(v.size)
+
+
+def spacing(t):
+    """Return ``np.nextafter(t, inf) - t`` for ``t >= 0`` without a ufunc call."""
+    if t == 0.0:
+        return 5e-324
+    return math.ldexp(1.0, math.frexp(t)[1] - 53)
+
+
+def initial_step(t0, y0, f0, t_bound, max_step, rtol, atol, order, tmp, f1, bundle):
+    """SciPy's ``select_initial_step`` for an error estimator of order ``order``."""
+    n, law, sg, fpar, gains, mpar, mo, hd, model = bundle
+    dim = y0.size
+    length = abs(t_bound - t0)
+    if length == 0.0:
+        return 0.0
+    for i in range(dim):
+        tmp[0, i] = y0[i] / (atol + abs(y0[i]) * rtol)
+    d0 = rms_norm(tmp[0])
+    for i in range(dim):
+        tmp[0, i] = f0[i] / (atol + abs(y0[i]) * rtol)
+    d1 = rms_norm(tmp[0])
+    h0 = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
+    h0 = py_min(h0, length)
+    for i in range(dim):
+        tmp[0, i] = y0[i] + h0 * f0[i]
+    closed_loop_rhs(t0 + h0, tmp[0], f1, 0, n, law, sg, fpar, gains, mpar, mo, hd, model)
+    for i in range(dim):
+        tmp[0, i] = (f1[0, i] - f0[i]) / (atol + abs(y0[i]) * rtol)
+    d2 = rms_norm(tmp[0]) / h0
+    if d1 <= 1e-15 and d2 <= 1e-15:
+        h1 = py_max(1e-6, h0 * 1e-3)
+    else:
+        h1 = (0.01 / py_max(d1, d2)) ** (1.0 / (order + 1))
+    return py_min(py_min(py_min(100 * h0, h1), length), max_step)
+
+
+def rk_step(t, y, h, K, tmp, y_new, A, B, C, stages, bundle):
+    """One step from ``(t, y)`` with ``K[0] = f(t, y)``: stages, ``y_new``, FSAL; return lambda.
+
+    ``tmp`` is a ``(1, dim)`` array; the returned ``lambda = gamma / xi`` is the FSAL
+    evaluation's, i.e. at ``(t + h, y_new)``.
+    """
+    n, law, sg, fpar, gains, mpar, mo, hd, model = bundle
+    dim = y.size
+    for s in range(1, stages):
+        for i in range(dim):
+            acc = 0.0
+            for j in range(s):
+                acc += K[j, i] * A[s, j]
+            tmp[0, i] = y[i] + acc * h
+        closed_loop_rhs(t + C[s] * h, tmp[0], K, s, n, law, sg, fpar, gains, mpar, mo, hd, model)
+    for i in range(dim):
+        acc = 0.0
+        for j in range(stages):
+            acc += K[j, i] * B[j]
+        y_new[i] = y[i] + h * acc
+    return closed_loop_rhs(t + h, y_new, K, stages, n, law, sg, fpar, gains, mpar, mo, hd, model)
+
+
+def error_norm(kind, y, y_new, h, K, E, E3, rows, rtol, atol, tmp):
+    """SciPy's error norm: ``kind`` 1 one embedded estimate (RK45), 2 DOP853's pair."""
+    dim = y.size
+    if kind == 1:
+        for i in range(dim):
+            acc = 0.0
+            for j in range(rows):
+                acc += K[j, i] * E[j]
+            tmp[0, i] = acc * h / (atol + py_max(abs(y[i]), abs(y_new[i])) * rtol)
+        return rms_norm(tmp[0])
+    sum5, sum3 = 0.0, 0.0
+    for i in range(dim):
+        scale = atol + py_max(abs(y[i]), abs(y_new[i])) * rtol
+        acc5, acc3 = 0.0, 0.0
+        for j in range(rows):
+            acc5 += K[j, i] * E[j]
+            acc3 += K[j, i] * E3[j]
+        sum5 += (acc5 / scale) ** 2
+        sum3 += (acc3 / scale) ** 2
+    norm5, norm3 = math.sqrt(sum5) ** 2, math.sqrt(sum3) ** 2  # np.linalg.norm(...)**2
+    if norm5 == 0.0 and norm3 == 0.0:
+        return 0.0
+    return abs(h) * norm5 / math.sqrt((norm5 + 0.01 * norm3) * dim)
+
+
+def dense_coefficients(dense_kind, t, y, y_new, h, K, A, C, P, stages, extra, tmp, Q, bundle):
+    """Fill ``Q`` with the step's interpolant; return the evaluations it took.
+
+    ``dense_kind`` 0: ``Q = K^T P`` (SciPy's ``RkDenseOutput``). 1: DOP853's extra
+    stages, then ``Q[:, r] = F[r]`` (SciPy's ``Dop853DenseOutput``).
+    """
+    n, law, sg, fpar, gains, mpar, mo, hd, model = bundle
+    dim = y.size
+    if dense_kind == 0:
+        for i in range(dim):
+            for k in range(P.shape[1]):
+                acc = 0.0
+                for j in range(stages + 1):
+                    acc += K[j, i] * P[j, k]
+                Q[i, k] = acc
+        return 0
+    for s in range(stages + 1, stages + 1 + extra):
+        for i in range(dim):
+            acc = 0.0
+            for j in range(s):
+                acc += K[j, i] * A[s, j]
+            tmp[0, i] = y[i] + acc * h
+        closed_loop_rhs(t + C[s] * h, tmp[0], K, s, n, law, sg, fpar, gains, mpar, mo, hd, model)
+    for i in range(dim):
+        delta = y_new[i] - y[i]
+        f_old, f_new = K[0, i], K[stages, i]
+        Q[i, 0] = delta
+        Q[i, 1] = h * f_old - delta
+        Q[i, 2] = 2 * delta - h * (f_new + f_old)
+        for r in range(P.shape[0]):
+            acc = 0.0
+            for j in range(P.shape[1]):
+                acc += P[r, j] * K[j, i]
+            Q[i, 3 + r] = h * acc
+    return extra
+
+
+def dense_eval(dense_kind, order, tt, t_old, h, y_old, Q, out):
+    """Evaluate the step's interpolant at ``tt`` into ``out`` (SciPy's two forms)."""
+    x = (tt - t_old) / h
+    for i in range(y_old.size):
+        if dense_kind == 0:
+            acc, power = 0.0, 1.0
+            for k in range(order):
+                power *= x
+                acc += Q[i, k] * power
+            out[i] = y_old[i] + h * acc
+        else:
+            acc = 0.0
+            for r in range(order - 1, -1, -1):
+                acc += Q[i, r]
+                acc *= x if (order - 1 - r) % 2 == 0 else 1.0 - x
+            out[i] = acc + y_old[i]

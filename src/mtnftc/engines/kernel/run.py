@@ -1,0 +1,558 @@
+"""The driver: segments, steps, checks, the funnel event, recording, metrics, batches.
+
+:func:`run_one` mirrors :mod:`mtnftc.engines.reference`: it restarts the integrator
+(a fresh first step) at every segment boundary, so no step straddles a switching
+instant or fault time; a segment whose right-hand side is not finite at its start
+stops the run as ``diverged``; after each accepted step a non-finite state stops it
+as ``diverged``, a funnel margin at or below ``FUNNEL_EVENT_MARGIN`` as
+``funnel_violated`` at the crossing located by Brent's method on the step's
+interpolant, then the divergence bound and ``max_steps`` (step attempts, rejected
+ones included) apply. Every loop has a bound.
+
+Records: accepted steps go to ``step_buf`` (``t, y``) and ``step_seg``; output points
+(each segment's start, the grid points, each segment's end or the event) to
+``out_buf`` and ``out_seg``. A buffer that fills up ends the run with ``Status.FULL``
+and the caller runs it again with larger buffers.
+"""
+
+import math
+
+import numpy as np
+from numba import prange
+
+from mtnftc.engines._layout import (
+    BRENT_MAXITER,
+    BRENT_RTOL,
+    BRENT_XTOL,
+    BUFFER_STEPS,
+    FUNNEL_EVENT_MARGIN,
+    MAX_FACTOR,
+    MIN_FACTOR,
+    SAFETY,
+    STALL_MARGIN,
+    Act,
+    Counter,
+    Info,
+    Ipar,
+    Opt,
+    Seg,
+    Status,
+)
+from mtnftc.engines.kernel.law import (
+    closed_loop_rhs,
+    control_law,
+    evaluate_model,
+    event_margin,
+    margin_of,
+    model_size,
+    xi_of,
+)
+from mtnftc.engines.kernel.metrics import fold_run
+from mtnftc.engines.kernel.rk import (
+    dense_coefficients,
+    dense_eval,
+    error_norm,
+    initial_step,
+    py_max,
+    rk_step,
+    spacing,
+)
+
+
+def set_status(counters, code):
+    """Record how the run ended; the first reason (or a full buffer) wins."""
+    if counters[Counter.STATUS] == Status.COMPLETED:
+        counters[Counter.STATUS] = code
+
+
+def grid_time(k, opt):
+    """Point ``k`` of the output grid ``np.linspace(0, t_final, count + 1)``."""
+    count, t_final = int(opt[Opt.GRID_COUNT]), opt[Opt.T_FINAL]
+    if k >= count:
+        return t_final
+    return k * (t_final / count)
+
+
+def emit_point(tt, y, s, out_buf, out_seg, counters, info):
+    """Store one output point (a piece's start, a grid point, a segment end, the event)."""
+    k = counters[Counter.OUT]
+    if k >= out_buf.shape[0]:
+        counters[Counter.STATUS] = Status.FULL
+        return
+    out_buf[k, 0] = tt
+    for i in range(y.size):
+        out_buf[k, 1 + i] = y[i]
+    out_seg[k] = s
+    counters[Counter.OUT] = k + 1
+    info[Info.T_END] = tt
+
+
+def record_step(tt, y, s, step_buf, step_seg, counters):
+    """Store one accepted step (or the located event)."""
+    k = counters[Counter.STORED]
+    if k >= step_buf.shape[0]:
+        counters[Counter.STATUS] = Status.FULL
+        return
+    step_buf[k, 0] = tt
+    for i in range(y.size):
+        step_buf[k, 1 + i] = y[i]
+    step_seg[k] = s
+    counters[Counter.STORED] = k + 1
+
+
+def segment_scalars(segs, s):
+    """Return segment ``s`` as the right-hand side's ``sg`` tuple (see ``law``)."""
+    return (
+        segs[s, Seg.GROUP],
+        segs[s, Seg.OFFSET],
+        segs[s, Seg.EXTERNAL],
+        segs[s, Seg.H_PRIME],
+        segs[s, Seg.LOCKED_SUM],
+        segs[s, Seg.CTRL_H_PRIME],
+        segs[s, Seg.CTRL_LOCKED_SUM],
+    )
+
+
+def law_of(ipar):
+    """Return the control law's integer settings ``(kind, order, on states, with ref)``."""
+    return ipar[Ipar.BASIS], ipar[Ipar.ORDER], ipar[Ipar.ON_STATES], ipar[Ipar.WITH_REF]
+
+
+def margin_at(t, y, n, law, sg, fpar, mpar, mo, model):
+    """Return the funnel margin of state ``y`` at ``t`` (-1 where not finite)."""
+    evaluate_model(t, y, n, law, sg, mpar, mo, model, False)
+    return event_margin((y[0] - mo[0]) / xi_of(t, fpar), fpar)
+
+
+def locate_event(t_old, t_new, y_old, Q, tmp, ipar, bundle):
+    """Where the margin reaches the threshold inside the step: SciPy's ``brentq``."""
+    n, law, sg, fpar, _, mpar, mo, _, model = bundle
+    kind, order = ipar[Ipar.DENSE_KIND], ipar[Ipar.DENSE_ORDER]
+    h = t_new - t_old
+    xpre, xcur = t_old, t_new
+    dense_eval(kind, order, xpre, t_old, h, y_old, Q, tmp)
+    fpre = margin_at(xpre, tmp, n, law, sg, fpar, mpar, mo, model) - FUNNEL_EVENT_MARGIN
+    if fpre <= 0.0:
+        return t_old
+    dense_eval(kind, order, xcur, t_old, h, y_old, Q, tmp)
+    fcur = margin_at(xcur, tmp, n, law, sg, fpar, mpar, mo, model) - FUNNEL_EVENT_MARGIN
+    if fcur >= 0.0:  # the interpolant ends a hair above the threshold: the step's end
+        return t_new
+    xblk, fblk, spre, scur = 0.0, 0.0, 0.0, 0.0
+    for _ in range(BRENT_MAXITER):
+        if fpre != 0.0 and fcur != 0.0 and (fpre < 0.0) != (fcur < 0.0):
+            xblk, fblk = xpre, fpre
+            spre = scur = xcur - xpre
+        if abs(fblk) < abs(fcur):
+            xpre, xcur, xblk = xcur, xblk, xcur
+            fpre, fcur, fblk = fcur, fblk, fcur
+        delta = (BRENT_XTOL + BRENT_RTOL * abs(xcur)) / 2
+        sbis = (xblk - xcur) / 2
+        if fcur == 0.0 or abs(sbis) < delta:
+            return xcur
+        if abs(spre) > delta and abs(fcur) < abs(fpre):
+            if xpre == xblk:
+                stry = -fcur * (xcur - xpre) / (fcur - fpre)
+            else:
+                dpre = (fpre - fcur) / (xpre - xcur)
+                dblk = (fblk - fcur) / (xblk - xcur)
+                stry = -fcur * (fblk * dblk - fpre * dpre) / (dblk * dpre * (fblk - fpre))
+            if 2 * abs(stry) < min(abs(spre), 3 * abs(sbis) - delta):
+                spre, scur = scur, stry
+            else:
+                spre, scur = sbis, sbis
+        else:
+            spre, scur = sbis, sbis
+        xpre, fpre = xcur, fcur
+        xcur += scur if abs(scur) > delta else (delta if sbis > 0 else -delta)
+        dense_eval(kind, order, xcur, t_old, h, y_old, Q, tmp)
+        fcur = margin_at(xcur, tmp, n, law, sg, fpar, mpar, mo, model) - FUNNEL_EVENT_MARGIN
+    return xcur
+
+
+def emit_grid(
+    t_old, t_new, gk, y_old, Q, tmp, s, end, ipar, opt, out_buf, out_seg, counters, info
+):
+    """Output-grid points inside ``(t_old, t_new]`` and before the segment end ``end``."""
+    kind, order = ipar[Ipar.DENSE_KIND], ipar[Ipar.DENSE_ORDER]
+    count = int(opt[Opt.GRID_COUNT])
+    h = t_new - t_old if t_new > t_old else 1.0
+    while gk <= count:
+        tg = grid_time(gk, opt)
+        if tg > t_new or tg >= end:
+            break
+        if tg > t_old:
+            dense_eval(kind, order, tg, t_old, h, y_old, Q, tmp)
+            emit_point(tg, tmp, s, out_buf, out_seg, counters, info)
+        gk += 1
+    return gk
+
+
+def first_bad(v):
+    """Return the index of the first non-finite entry of ``v`` (-1 if all are finite)."""
+    for i in range(v.size):
+        if not math.isfinite(v[i]):
+            return i
+    return -1
+
+
+def adaptive_step(t, y, h_abs, end, K, tmp, y_new, A, B, C, E, E3, ipar, opt, counters, bundle):
+    """SciPy's ``RungeKutta._step_impl``: return ``(t_new, next h_abs, lambda)``.
+
+    ``t_new`` is NaN when the step size underflows, ``-inf`` when ``max_steps`` attempts
+    are spent.
+    """
+    rtol, atol, max_step = opt[Opt.RTOL], opt[Opt.ATOL], opt[Opt.MAX_STEP]
+    stages, err_kind = ipar[Ipar.STAGES], ipar[Ipar.ERROR_KIND]
+    exponent = opt[Opt.ERROR_EXPONENT]
+    min_step = 10 * spacing(t)
+    if h_abs > max_step:
+        h_abs = max_step
+    elif h_abs < min_step:
+        h_abs = min_step
+    rejected = False
+    while True:
+        if not h_abs >= min_step:  # NaN too
+            return math.nan, h_abs, 0.0
+        if counters[Counter.ATTEMPTS] >= opt[Opt.MAX_STEPS]:
+            return -math.inf, h_abs, 0.0
+        t_new = t + h_abs
+        if t_new - end > 0:
+            t_new = end
+        h = t_new - t
+        h_abs = abs(h)
+        lam = rk_step(t, y, h, K, tmp, y_new, A, B, C, stages, bundle)
+        counters[Counter.RHS] += stages
+        counters[Counter.ATTEMPTS] += 1
+        err = error_norm(err_kind, y, y_new, h, K, E, E3, stages + 1, rtol, atol, tmp)
+        if err < 1:
+            factor = MAX_FACTOR if err == 0 else min(MAX_FACTOR, SAFETY * err**exponent)
+            if rejected:
+                factor = min(1.0, factor)
+            return t_new, h_abs * factor, lam
+        # A NaN error (a stage left the funnel) shrinks by MIN_FACTOR, as in SciPy.
+        h_abs *= py_max(MIN_FACTOR, SAFETY * err**exponent)
+        rejected = True
+        counters[Counter.REJECTED] += 1
+
+
+def fixed_steps(start, end, dt):
+    """Return the number of equal steps of at most ``dt`` (up to rounding) over a segment."""
+    return max(1, math.ceil((end - start) / dt - 1e-9))
+
+
+def limits(y, t, opt, counters, info):
+    """Apply the divergence bound and max_steps; return True if the run stops."""
+    peak = 0.0
+    for i in range(y.size):
+        peak = py_max(peak, abs(y[i]))
+    if peak > opt[Opt.DIVERGENCE_BOUND]:
+        set_status(counters, Status.BOUND)
+    elif counters[Counter.ATTEMPTS] >= opt[Opt.MAX_STEPS]:
+        set_status(counters, Status.MAX_STEPS)
+    else:
+        return False
+    info[Info.EVENT] = t
+    return True
+
+
+def run_segment(  # noqa: C901 - SciPy's step loop with our checks, read top to bottom
+    y, s, gk, segs, fpar, gains, ipar, mpar, opt, A, B, C, E, E3, P, model, rec
+):
+    """Integrate segment ``s`` from state ``y`` (updated in place); return the grid index."""
+    step_buf, step_seg, out_buf, out_seg, counters, info = rec
+    n, dim = ipar[Ipar.N], y.size
+    law, sg = law_of(ipar), segment_scalars(segs, s)
+    start, end = segs[s, Seg.START], segs[s, Seg.END]
+    stages, extra = ipar[Ipar.STAGES], ipar[Ipar.DENSE_STAGES]
+    dense_kind, fixed = ipar[Ipar.DENSE_KIND], ipar[Ipar.FIXED]
+    mo, hd = np.empty(model_size(n)), np.empty(ipar[Ipar.ORDER] + 1)
+    bundle = (n, law, sg, fpar, gains, mpar, mo, hd, model)
+    K = np.empty((max(stages + 1 + extra, A.shape[0]), dim))
+    Q = np.empty((dim, 7))
+    tmp, y_new, y_old = np.empty((1, dim)), np.empty(dim), np.empty(dim)
+    closed_loop_rhs(start, y, K, 0, n, law, sg, fpar, gains, mpar, mo, hd, model)
+    counters[Counter.RHS] += 1
+    bad = first_bad(K[0])
+    if bad >= 0:
+        set_status(counters, Status.NONFINITE_START)
+        info[Info.EVENT], info[Info.BAD_SIGNAL] = start, bad
+        return gk
+    h_abs, n_fixed, k_fixed, t, lam = 0.0, 0, 0, start, 0.0
+    if fixed:
+        n_fixed = fixed_steps(start, end, opt[Opt.DT])
+    else:
+        h_abs = initial_step(
+            start,
+            y,
+            K[0],
+            end,
+            opt[Opt.MAX_STEP],
+            opt[Opt.RTOL],
+            opt[Opt.ATOL],
+            int(opt[Opt.ERROR_ORDER]),
+            tmp,
+            K[1:2],
+            bundle,
+        )
+        counters[Counter.RHS] += 1
+    while True:
+        if fixed:
+            if counters[Counter.ATTEMPTS] >= opt[Opt.MAX_STEPS]:
+                t_new = -math.inf
+            else:
+                k_fixed += 1
+                t_new = end if k_fixed == n_fixed else start + k_fixed * ((end - start) / n_fixed)
+                lam = rk_step(t, y, t_new - t, K, tmp, y_new, A, B, C, stages, bundle)
+                counters[Counter.RHS] += stages
+                counters[Counter.ATTEMPTS] += 1
+        else:
+            t_new, h_abs, lam = adaptive_step(
+                t, y, h_abs, end, K, tmp, y_new, A, B, C, E, E3, ipar, opt, counters, bundle
+            )
+        if t_new != t_new:
+            near = margin_at(t, y, n, law, sg, fpar, mpar, mo, model) < STALL_MARGIN
+            set_status(counters, Status.FUNNEL_STALL if near else Status.TOO_SMALL)
+            info[Info.EVENT] = t
+            return gk
+        if t_new == -math.inf:
+            set_status(counters, Status.MAX_STEPS)
+            info[Info.EVENT] = t
+            return gk
+        counters[Counter.STEPS] += 1
+        bad = first_bad(y_new)
+        if bad >= 0:
+            set_status(counters, Status.NONFINITE)
+            info[Info.EVENT], info[Info.BAD_SIGNAL] = t_new, bad
+            return gk
+        # The FSAL evaluation was f(t_new, y_new): its lambda gives the margin there.
+        event = event_margin(lam, fpar) <= FUNNEL_EVENT_MARGIN
+        tg = grid_time(gk, opt)  # the next grid point, if it falls inside this step
+        if event or (gk <= int(opt[Opt.GRID_COUNT]) and tg <= t_new and tg < end):
+            h = t_new - t
+            used = dense_coefficients(
+                dense_kind, t, y, y_new, h, K, A, C, P, stages, extra, tmp, Q, bundle
+            )
+            counters[Counter.RHS] += used
+        for i in range(dim):
+            y_old[i] = y[i]
+        if event:
+            t_ev = locate_event(t, t_new, y_old, Q, tmp[0], ipar, bundle)
+            gk = emit_grid(
+                t, t_ev, gk, y_old, Q, tmp[0], s, end, ipar, opt, out_buf, out_seg, counters, info
+            )
+            dense_eval(dense_kind, ipar[Ipar.DENSE_ORDER], t_ev, t, t_new - t, y_old, Q, y)
+            emit_point(t_ev, y, s, out_buf, out_seg, counters, info)
+            record_step(t_ev, y, s, step_buf, step_seg, counters)
+            set_status(counters, Status.FUNNEL)
+            info[Info.EVENT] = t_ev
+            return gk
+        gk = emit_grid(
+            t, t_new, gk, y_old, Q, tmp[0], s, end, ipar, opt, out_buf, out_seg, counters, info
+        )
+        for i in range(dim):
+            y[i] = y_new[i]
+        record_step(t_new, y, s, step_buf, step_seg, counters)
+        stop = limits(y, t_new, opt, counters, info)
+        if stop or t_new - end >= 0:
+            emit_point(t_new, y, s, out_buf, out_seg, counters, info)
+            return gk
+        if counters[Counter.STATUS] == Status.FULL:
+            return gk
+        for i in range(dim):  # first same as last
+            K[0, i] = K[stages, i]
+        t = t_new
+
+
+def integrate(y0, fpar, gains, ipar, segs, nseg, mpar, opt, A, B, C, E, E3, P, model, rec):
+    """Integrate one closed loop over its first ``nseg`` segments into the record ``rec``.
+
+    ``rec = (step_buf, step_seg, out_buf, out_seg, counters, info)``, filled in place.
+    """
+    counters, info = rec[4], rec[5]
+    for k in range(counters.size):
+        counters[k] = 0
+    info[Info.T_END], info[Info.EVENT], info[Info.BAD_SIGNAL] = 0.0, math.nan, -1.0
+    y = y0.copy()
+    gk = 0  # next output-grid index
+    count = int(opt[Opt.GRID_COUNT])
+    for s in range(nseg):
+        emit_point(segs[s, Seg.START], y, s, rec[2], rec[3], counters, info)
+        while gk <= count and grid_time(gk, opt) <= segs[s, Seg.START]:
+            gk += 1
+        gk = run_segment(
+            y, s, gk, segs, fpar, gains, ipar, mpar, opt, A, B, C, E, E3, P, model, rec
+        )
+        if counters[Counter.STATUS] != Status.COMPLETED:
+            break
+
+
+def output_signals(out_buf, out_seg, npts, fpar, gains, ipar, segs, act, mpar, model):
+    """Return ``gamma, margin, u, v`` on the stored output points (each with its segment)."""
+    n, p, dim = ipar[Ipar.N], ipar[Ipar.P], out_buf.shape[1] - 1
+    law = law_of(ipar)
+    mo, hd, scratch = np.empty(model_size(n)), np.empty(ipar[Ipar.ORDER] + 1), np.empty((1, dim))
+    gamma, margin = np.empty(npts), np.empty(npts)
+    u, v = np.empty((p, npts)), np.empty((p, npts))
+    for k in range(npts):
+        s = out_seg[k]
+        sg = segment_scalars(segs, s)
+        t, y = out_buf[k, 0], out_buf[k, 1:]
+        evaluate_model(t, y, n, law, sg, mpar, mo, model, False)
+        g, lam, v0 = control_law(t, y, n, law, sg[5], sg[6], fpar, gains, mo, hd, scratch, 0)
+        gamma[k], margin[k] = g, margin_of(lam, fpar)
+        phase = int(segs[s, Seg.PHASE])
+        for j in range(p):
+            u[j, k] = act[phase, j, Act.RHO] * v0  # (6)
+            v[j, k] = act[phase, j, Act.W] * u[j, k] + act[phase, j, Act.LOCK]  # (5)
+    return gamma, margin, u, v
+
+
+def step_margins(step_buf, step_seg, nsteps, fpar, ipar, segs, mpar, model):
+    """Return the funnel margin at every stored accepted step (NaN stays NaN)."""
+    n, law = ipar[Ipar.N], law_of(ipar)
+    mo = np.empty(model_size(n))
+    out = np.empty(nsteps)
+    for k in range(nsteps):
+        t = step_buf[k, 0]
+        sg = segment_scalars(segs, step_seg[k])
+        evaluate_model(t, step_buf[k, 1:], n, law, sg, mpar, mo, model, False)
+        out[k] = margin_of((step_buf[k, 1] - mo[0]) / xi_of(t, fpar), fpar)
+    return out
+
+
+def run_metrics(fpar, gains, ipar, segs, act, mpar, opt, windows, model, rec, metrics):
+    """Fold a stored run into ``metrics`` with the one rule set (``metrics.fold_run``)."""
+    step_buf, step_seg, out_buf, out_seg, counters, info = rec
+    npts, nsteps = counters[Counter.OUT], counters[Counter.STORED]
+    gamma, margin, u, v = output_signals(
+        out_buf, out_seg, npts, fpar, gains, ipar, segs, act, mpar, model
+    )
+    states = out_buf[:npts, 1:].T
+    margins = step_margins(step_buf, step_seg, nsteps, fpar, ipar, segs, mpar, model)
+    fold_run(
+        out_buf[:npts, 0],
+        gamma,
+        margin,
+        u,
+        v,
+        states,
+        margins,
+        ipar[Ipar.N],
+        opt[Opt.SETTLE_TIME],
+        windows,
+        info[Info.T_END],
+        metrics,
+    )
+
+
+def new_record(steps, outs, dim, counters, info):
+    """Return a record tuple with buffers for ``steps`` accepted steps and ``outs`` points."""
+    return (
+        np.empty((steps, dim + 1)),
+        np.empty(steps, np.int64),
+        np.empty((outs, dim + 1)),
+        np.empty(outs, np.int64),
+        counters,
+        info,
+    )
+
+
+def run_one(
+    y0,
+    fpar,
+    gains,
+    ipar,
+    segs,
+    nseg,
+    act,
+    mpar,
+    opt,
+    windows,
+    A,
+    B,
+    C,
+    E,
+    E3,
+    P,
+    model,
+    counters,
+    info,
+    metrics,
+    steps,
+):
+    """Integrate one run, growing the step buffer until it fits, then fold its metrics.
+
+    Returns the record ``(step_buf, step_seg, out_buf, out_seg, counters, info)``.
+    ``steps`` is the first size of the step buffer.
+    """
+    dim = y0.size
+    outs = int(opt[Opt.GRID_COUNT]) + 2 * nseg + 4  # grid + both ends of each piece
+    max_steps = int(opt[Opt.MAX_STEPS])
+    steps = min(max_steps + 1, steps)
+    while True:
+        rec = new_record(steps, outs, dim, counters, info)
+        integrate(y0, fpar, gains, ipar, segs, nseg, mpar, opt, A, B, C, E, E3, P, model, rec)
+        if counters[Counter.STATUS] != Status.FULL:
+            break
+        steps = min(max_steps + 2, 4 * steps)
+    run_metrics(fpar, gains, ipar, segs, act, mpar, opt, windows, model, rec, metrics)
+    return rec
+
+
+def run_many(
+    y0s,
+    fpars,
+    gainss,
+    ipars,
+    segss,
+    nsegs,
+    acts,
+    mpars,
+    opts,
+    windowss,
+    A,
+    B,
+    C,
+    E,
+    E3,
+    P,
+    model,
+    counters,
+    infos,
+    metrics,
+):
+    """Run every variant (rows of the arrays) in parallel over the cores; metrics only."""
+    for v in prange(y0s.shape[0]):
+        run_one(
+            y0s[v],
+            fpars[v],
+            gainss[v],
+            ipars[v],
+            segss[v],
+            nsegs[v],
+            acts[v],
+            mpars[v],
+            opts[v],
+            windowss[v],
+            A,
+            B,
+            C,
+            E,
+            E3,
+            P,
+            model,
+            counters[v],
+            infos[v],
+            metrics[v],
+            BUFFER_STEPS,
+        )
+
+
+def rhs_at(t, y, fpar, gains, ipar, segs, s, mpar, model, dy):
+    """Write the closed-loop right-hand side on segment ``s`` at ``(t, y)`` into ``dy[0]``."""
+    n = ipar[Ipar.N]
+    mo, hd = np.empty(model_size(n)), np.empty(ipar[Ipar.ORDER] + 1)
+    closed_loop_rhs(
+        t, y, dy, 0, n, law_of(ipar), segment_scalars(segs, s), fpar, gains, mpar, mo, hd, model
+    )
