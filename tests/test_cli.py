@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import errno
 import json
+import os
+import random
+import shutil
 import signal
 import subprocess
 import sys
@@ -125,7 +129,22 @@ BAD_INPUTS = {
     "no command": (["frobnicate"], "frobnicate"),
     "validate unknown key": (["validate", "paper-example-1", "--set", "x.y=1"], "unknown key"),
     "show bad set": (["show", "paper-example-1", "--set", "=1"], "KEY=VALUE"),
+    "too many output points": (
+        ["run", "paper-example-1", "--set", "simulation.output_dt=1e-7"],
+        "simulation.output_dt: t_final / output_dt = 5e+08 output points, more than 1e+06",
+    ),
 }
+
+
+def test_output_points_bound_names_the_keys():
+    from mtnftc.scenario import MAX_OUTPUT_POINTS
+
+    args = ["--set", "simulation.t_final=1"]
+    res = invoke("validate", "paper-example-1", *args, "--set", "simulation.output_dt=1e-7")
+    assert_one_line_error(res, "raise simulation.output_dt or lower simulation.t_final")
+    dt = 1 / MAX_OUTPUT_POINTS
+    res = invoke("validate", "paper-example-1", *args, "--set", f"simulation.output_dt={dt}")
+    assert res.exit_code == 0, res.output
 
 
 @pytest.mark.parametrize("case", list(BAD_INPUTS))
@@ -399,8 +418,10 @@ def test_interrupt_while_writing(tmp_path, monkeypatch):
     out = tmp_path / "w"
     res = invoke("run", "paper-example-2", "--out", str(out), "--set", "simulation.t_final=1")
     assert res.exit_code == 130
-    assert "while writing" in res.stderr and "incomplete" in res.stderr
-    assert not [p.name for p in out.iterdir() if p.name.endswith(".tmp")]
+    assert res.stderr.splitlines()[-1] == (
+        f"mtnftc: interrupted while writing {out}: nothing written (the folder is left as it was)"
+    )
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_engine_failure_is_one_line(tmp_path, monkeypatch):
@@ -512,3 +533,163 @@ def test_default_folder_uses_a_safe_name(tmp_path, monkeypatch, no_figures):
     assert res.exit_code == 0, res.output
     assert (tmp_path / "mtnftc-output" / "_escape" / "metrics.json").exists()
     assert not (tmp_path / "escape").exists()
+
+
+# -- failures while writing: one line naming the file, exit 6, the old folder kept ---------
+
+
+def _snapshot(folder: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
+
+
+def _fail_fsync_of(monkeypatch, name: str, error: int) -> None:
+    """Make the fsync of the file ``name`` fail with ``error``."""
+    real = os.fsync
+
+    def fsync(fd):
+        if os.path.basename(os.readlink(f"/proc/self/fd/{fd}")) == name:
+            raise OSError(error, os.strerror(error))
+        return real(fd)
+
+    monkeypatch.setattr(os, "fsync", fsync)
+
+
+def assert_write_error(res, line: str) -> None:
+    assert res.exit_code == 6, res.output
+    assert res.stderr.splitlines() == [line]
+    assert "Traceback" not in res.output and "Errno" not in res.output
+
+
+@pytest.mark.skipif(not Path("/proc/self/fd").is_dir(), reason="needs /proc")
+def test_disk_full_is_one_line_and_keeps_the_old_folder(tmp_path, monkeypatch, no_figures):
+    out = tmp_path / "x"
+    assert invoke("run", "paper-example-2", "--out", str(out), *SHORT).exit_code == 0
+    before = _snapshot(out)
+    _fail_fsync_of(monkeypatch, "metrics.json", errno.ENOSPC)
+    res = invoke("run", "paper-example-2", "--out", str(out), "--force", "--set", "funnel.a=2")
+    line = f"mtnftc: error: cannot write {out}/metrics.json: No space left on device"
+    assert_write_error(res, line)
+    assert _snapshot(out) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["x"]
+
+
+def test_permission_denied_is_one_line(tmp_path, monkeypatch, no_figures):
+    def denied(*args, **kwargs):
+        raise PermissionError(13, "Permission denied", str(tmp_path / ".x.abc.partial"))
+
+    monkeypatch.setattr("tempfile.mkdtemp", denied)
+    res = invoke("run", "paper-example-2", "--out", str(tmp_path / "x"), *SHORT)
+    assert_write_error(res, f"mtnftc: error: cannot create {tmp_path / 'x'}: Permission denied")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_dangling_symlink_for_out(tmp_path):
+    link = tmp_path / "link"
+    link.symlink_to(tmp_path / "gone")
+    res = invoke("run", "paper-example-2", "--out", str(link), "--force", *SHORT)
+    assert_one_line_error(res, f"{link}: is a symbolic link to {tmp_path / 'gone'}")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["link"]
+
+
+def test_folder_made_unusable_during_the_run(tmp_path, monkeypatch, no_figures):
+    real = mtnftc.simulate
+
+    def meanwhile(sc, **kwargs):
+        (tmp_path / "a").write_text("now a file")  # a component of --out becomes a file
+        return real(sc, **kwargs)
+
+    monkeypatch.setattr("mtnftc.cli.simulate", meanwhile)
+    res = invoke("run", "paper-example-2", "--out", str(tmp_path / "a" / "b"), *SHORT)
+    assert res.exit_code in (2, 6), res.output
+    assert len(res.stderr.splitlines()) == 1 and str(tmp_path / "a") in res.stderr
+    assert "Traceback" not in res.output and "Errno" not in res.output
+
+
+def test_other_os_errors_name_the_file():
+    from mtnftc.cli import _os_error_text
+
+    exc = FileNotFoundError(2, "No such file or directory", "/x/y")
+    assert _os_error_text(exc) == "/x/y: No such file or directory"
+    assert _os_error_text(OSError(28, "No space left on device")) == "No space left on device"
+
+
+@pytest.mark.skipif(not Path("/proc/self/fd").is_dir(), reason="needs /proc")
+def test_reproduce_failure_keeps_each_run_folder(tmp_path, monkeypatch, no_figures):
+    from mtnftc import cli as cli_module
+
+    real_load = cli_module.load_scenario
+    short = lambda name, overrides=(): real_load(name, ["simulation.t_final=1"])  # noqa: E731
+    monkeypatch.setattr(cli_module, "load_scenario", short)
+    assert invoke("reproduce", "--out", str(tmp_path)).exit_code == 0
+    before = {name: _snapshot(tmp_path / name) for name in ("paper-example-1", "paper-example-2")}
+    monkeypatch.setattr(
+        cli_module, "load_scenario", lambda name, o=(): real_load(name, ["simulation.t_final=2"])
+    )
+    real_write = cli_module.write_run
+    written = []
+
+    def second_fails(result, folder, **kwargs):
+        written.append(folder)
+        if len(written) == 2:
+            _fail_fsync_of(monkeypatch, "run.json", errno.ENOSPC)
+        return real_write(result, folder, **kwargs)
+
+    monkeypatch.setattr(cli_module, "write_run", second_fails)
+    res = invoke("reproduce", "--out", str(tmp_path), "--force")
+    ex2 = tmp_path / "paper-example-2"
+    assert_write_error(res, f"mtnftc: error: cannot write {ex2}/run.json: No space left on device")
+    assert _snapshot(ex2) == before["paper-example-2"]
+    new1 = json.loads((tmp_path / "paper-example-1" / "metrics.json").read_text())
+    assert new1["t_final"] == 2.0  # the first run was replaced, whole
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["paper-example-1", "paper-example-2"]
+
+
+def _complete_run(folder: Path) -> dict:
+    """Return a folder's metrics, checking that it is a whole run folder."""
+    from mtnftc.output import DATA_FILES
+    from mtnftc.plotting import FIGURES
+
+    names = {p.name for p in folder.iterdir()}
+    assert names == set(DATA_FILES) | {f"{name}.png" for name in FIGURES}, names
+    assert json.loads((folder / "run.json").read_text())["partial"] is False
+    return json.loads((folder / "metrics.json").read_text())
+
+
+@pytest.mark.slow
+def test_sigkill_while_writing_leaves_old_or_new(tmp_path):
+    """Kill ``run --force`` at random moments once it writes: the old or the new folder."""
+    out = tmp_path / "run"
+    command = [sys.executable, "-m", "mtnftc.cli", "run", "paper-example-2", "--out", str(out)]
+    command += ["--force", "--engine", "reference"]
+    old = subprocess.run([*command, *SHORT], capture_output=True, timeout=300)
+    assert old.returncode == 0, old.stderr
+    before = _snapshot(out)
+    rng = random.Random(12)
+    outcomes = set()
+    for _ in range(4):
+        proc = subprocess.Popen(
+            [*command, "--set", f"simulation.t_final={rng.uniform(1, 2):.3f}"],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        deadline = time.monotonic() + 300
+        while proc.poll() is None and time.monotonic() < deadline:
+            if any(p.name.endswith(".partial") for p in tmp_path.iterdir()):
+                break  # it has begun to write
+            time.sleep(0.005)
+        time.sleep(rng.uniform(0, 1.5))
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=60)
+        now = _snapshot(out)
+        if now == before:
+            outcomes.add("old")
+        else:
+            assert _complete_run(out)["t_final"] != 3.0
+            outcomes.add("new")
+            before = now
+        for leftover in tmp_path.iterdir():  # a killed run may leave its temporary folder
+            if leftover.name != "run":
+                assert leftover.name.startswith(".run.") and leftover.name.endswith(".partial")
+                shutil.rmtree(leftover)
+    assert "old" in outcomes or "new" in outcomes
+    assert os.path.isdir(out)

@@ -2,7 +2,10 @@
 
 Every command loads and checks its scenario (and output folder) before it writes
 anything; bad input ends with one line ``mtnftc: error: <message>`` on stderr and
-exit status 2. See :data:`EPILOG` for the exit statuses.
+exit status 2. A run folder that cannot be written once the run is done (disk full,
+permission denied...) ends with one line naming the file and the reason, e.g.
+``mtnftc: error: cannot write runs/x/metrics.json: No space left on device``, and exit
+status 6; the folder is then left as it was. See :data:`EPILOG` for the exit statuses.
 """
 
 from __future__ import annotations
@@ -17,7 +20,14 @@ import click
 
 from . import __version__
 from .errors import ScenarioError, SimulationError
-from .output import FORMATS, OutputFolderError, check_output_folder, summary_text, write_run
+from .output import (
+    FORMATS,
+    OutputFolderError,
+    OutputWriteError,
+    check_output_folder,
+    summary_text,
+    write_run,
+)
 from .result import SimulationResult
 from .scenario import Scenario
 from .scenario_file import builtin_scenarios, load_scenario, scenario_to_toml
@@ -30,6 +40,7 @@ WIDTHS = (5, 10, 4, 10, 10)  # of the derived table
 PAPER_SCENARIOS = ("paper-example-1", "paper-example-2")
 EXIT_CLAIM_FAILED = 1
 EXIT_BAD_INPUT = 2
+EXIT_WRITE_FAILED = 6
 EXIT_INTERRUPTED = 130
 EXIT_STATUS = {
     "completed": 0,
@@ -47,7 +58,10 @@ Exit status:
   3    a run left the funnel (funnel_violated): partial results written
   4    a run diverged: partial results written
   5    the integrator failed (solver_failed): partial results written
+  6    the run folder could not be written (disk full, permission...): the
+       folder is left as it was (one line names the file and the reason)
   130  interrupted (Ctrl-C): what was computed is written, marked interrupted
+       (Ctrl-C while writing: the folder is left as it was)
 With several runs (reproduce), 130 wins, then the first of 3/4/5, then 1.
 """
 
@@ -108,10 +122,19 @@ def _guarded(invoke: Callable[[], object]) -> int:
     except click.Abort:
         click.echo("mtnftc: interrupted", err=True)
         return EXIT_INTERRUPTED
-    except OSError as exc:  # a file that cannot be read or written
+    except OutputWriteError as exc:  # after the run: disk full, permission denied...
         _error(str(exc))
+        return EXIT_WRITE_FAILED
+    except OSError as exc:  # a file that cannot be read
+        _error(_os_error_text(exc))
         return EXIT_BAD_INPUT
     return value if isinstance(value, int) else 0
+
+
+def _os_error_text(exc: OSError) -> str:
+    """Return ``FILE: reason`` for an OS error (not Python's ``[Errno N] ...``)."""
+    reason = exc.strerror or str(exc) or type(exc).__name__
+    return f"{exc.filename}: {reason}" if exc.filename is not None else reason
 
 
 def folder_name(name: str) -> str:
@@ -309,7 +332,9 @@ def _simulate_and_write(
     try:
         write_run(result, folder, fmt=fmt, force=force, command=command, overrides=overrides)
     except KeyboardInterrupt:
-        raise _Interrupted(f"while writing {folder}: the run folder is incomplete") from None
+        raise _Interrupted(
+            f"while writing {folder}: nothing written (the folder is left as it was)"
+        ) from None
     click.echo(summary_text(result), nl=False)
     click.echo(f"output: {folder}\n")
     return result

@@ -13,25 +13,40 @@ summary.txt      the summary the CLI prints, with the paper's claims check
 <figure>.<fmt>   the figure set of :mod:`mtnftc.plotting` (``png`` by default)
 ================ ===========================================================
 
-Each file is written to a temporary file beside it and renamed, so a reader (or an
-interrupted run) never sees a half-written file.
+The whole folder is built in a hidden temporary folder beside it (same parent) and
+renamed into place only once every file is written, ``run.json`` last; an existing
+folder (``--force``) is replaced in that same rename. A failure, ``Ctrl-C`` or a
+``SIGKILL`` while writing therefore leaves the old folder (or no folder) exactly as it
+was, never a mix of old and new files. After a ``SIGKILL`` the temporary folder
+(``.<name>.<random>.partial``) may remain beside the target; it is never read.
+
+A write that fails after the checks raises :class:`OutputWriteError`, whose message
+names the file (in the target folder) and the reason, e.g. ``cannot write
+runs/x/metrics.json: No space left on device``.
 """
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import errno
 import io
 import json
 import math
 import os
 import platform
+import shutil
 import sys
-from collections.abc import Sequence
+import tempfile
+from collections.abc import Callable, Iterator, Sequence
 from datetime import datetime, timezone
 from importlib import metadata
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, BinaryIO
 
-from ._io import atomic_write_bytes, atomic_write_text
+import numpy as np
+
+from ._io import atomic_write_bytes
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -41,6 +56,7 @@ if TYPE_CHECKING:
 __all__ = [
     "FORMATS",
     "OutputFolderError",
+    "OutputWriteError",
     "check_output_folder",
     "run_info",
     "save_figure",
@@ -51,10 +67,37 @@ __all__ = [
 FORMATS = ("png", "pdf", "svg")
 DPI = 150
 VERSIONED = ("mtnftc", "numpy", "scipy", "sympy", "matplotlib", "click", "numba")
+DATA_FILES = ("scenario.toml", "timeseries.csv", "metrics.json", "summary.txt", "run.json")
+CSV_CHUNK = 10_000  # rows formatted and written at a time
+_STAGE_SUFFIX = ".partial"
+_OLD_SUFFIX = ".old"
 
 
 class OutputFolderError(ValueError):
     """The output folder cannot be used (exists and is not empty, not writable...)."""
+
+
+class OutputWriteError(OSError):
+    """Writing the run folder failed (disk full, permission denied...); nothing was written.
+
+    Parameters
+    ----------
+    action
+        What failed, e.g. ``"cannot write"``.
+    path
+        The file or folder concerned, as the user named it (never the temporary folder).
+    cause
+        The underlying error.
+    """
+
+    def __init__(self, action: str, path: str | Path, cause: BaseException):
+        reason = getattr(cause, "strerror", None) or str(cause) or type(cause).__name__
+        super().__init__(getattr(cause, "errno", None), f"{action} {path}: {reason}")
+        self.path = Path(path)
+        self.reason = reason
+
+    def __str__(self) -> str:
+        return self.strerror
 
 
 def check_output_folder(folder: str | Path, *, force: bool = False) -> Path:
@@ -79,20 +122,46 @@ def check_output_folder(folder: str | Path, *, force: bool = False) -> Path:
         created or written.
     """
     path = Path(folder)
+    if path.is_symlink() and not path.exists():
+        raise OutputFolderError(
+            f"{path}: is a symbolic link to {os.readlink(path)}, which does not exist"
+        )
     if path.exists():
         if not path.is_dir():
             raise OutputFolderError(f"{path}: exists and is not a folder")
-        if not force and any(path.iterdir()):
+        entries = sorted(p.name for p in path.iterdir())
+        if entries and not force:
             raise OutputFolderError(
                 f"{path}: output folder exists and is not empty (use --force to overwrite)"
             )
+        foreign = [name for name in entries if not _is_run_file(name)]
+        if foreign:
+            shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
+            raise OutputFolderError(
+                f"{path}: --force replaces a whole run folder, and this one holds files "
+                f"that are not a run's ({shown}): move them or choose another folder"
+            )
         _check_writable(path)
+        _check_writable(_target(path).parent)
         return path
     parent = _existing_ancestor(path)
     if not parent.is_dir():
         raise OutputFolderError(f"{path}: cannot create the folder ({parent} is not a folder)")
     _check_writable(parent)
     return path
+
+
+def _is_run_file(name: str) -> bool:
+    """Return whether ``name`` is a file that a run writes (or an older run's temporary)."""
+    from .plotting import FIGURES
+
+    figures = {f"{figure}.{fmt}" for figure in FIGURES for fmt in FORMATS}
+    return name in DATA_FILES or name in figures or (name[:1] == "." and name[-4:] == ".tmp")
+
+
+def _target(path: Path) -> Path:
+    """Return the folder that is really replaced: a symbolic link's target, not the link."""
+    return Path(os.path.realpath(path)) if path.is_symlink() else path
 
 
 def _existing_ancestor(path: Path) -> Path:
@@ -235,6 +304,10 @@ def write_run(
 ) -> Path:
     """Write a run folder (see the module documentation) and return its path.
 
+    The folder appears (or replaces an existing one) only when every file is written;
+    on any failure or ``KeyboardInterrupt`` nothing is left behind and an existing
+    folder is untouched.
+
     Parameters
     ----------
     result
@@ -245,8 +318,8 @@ def write_run(
     fmt
         Figure format: ``png``, ``pdf`` or ``svg``.
     force
-        Write into an existing non-empty folder, replacing the files of a run (figures
-        of an earlier run in another format are removed; other files are kept).
+        Replace an existing run folder as a whole. A folder holding files that a run
+        does not write is refused even so (they would be lost).
     command, overrides
         Recorded in ``run.json``.
     figures
@@ -256,6 +329,8 @@ def write_run(
     ------
     OutputFolderError
         If the folder cannot be used (checked before anything is written).
+    OutputWriteError
+        If writing fails (disk full, permission denied...); nothing is left behind.
     ValueError
         If ``fmt`` is not a known format.
     """
@@ -264,33 +339,185 @@ def write_run(
     from .scenario_file import scenario_to_toml
 
     path = check_output_folder(folder, force=force)
-    path.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(path / "scenario.toml", scenario_to_toml(result.scenario))
-    result.to_csv(path / "timeseries.csv")
-    atomic_write_text(path / "metrics.json", result.metrics_json())
-    info = run_info(result, command=command, overrides=overrides)
-    atomic_write_text(path / "run.json", json.dumps(info, indent=2) + "\n")
-    if figures:
-        _write_figures(result, path, fmt)
-    atomic_write_text(path / "summary.txt", summary_text(result))
-    _remove_stale_figures(path, fmt if figures else None)
+    with _staged_folder(path) as write:
+        write("scenario.toml", scenario_to_toml(result.scenario).encode("utf-8"))
+        write("timeseries.csv", lambda fh: write_csv(result, fh))
+        write("metrics.json", result.metrics_json().encode("utf-8"))
+        if figures:
+            _write_figures(result, write, fmt)
+        write("summary.txt", summary_text(result).encode("utf-8"))
+        info = run_info(result, command=command, overrides=overrides)
+        write("run.json", (json.dumps(info, indent=2) + "\n").encode("utf-8"))  # last
     return path
 
 
-def _remove_stale_figures(folder: Path, fmt: str | None) -> None:
-    """Remove figures of an earlier run (other formats) that this run did not rewrite."""
-    from .plotting import FIGURES
+def write_csv(result: SimulationResult, fh: BinaryIO) -> None:
+    """Write every series of ``result`` as CSV to the binary file ``fh``, in chunks of rows.
 
-    for name in FIGURES:
-        for other in FORMATS:
-            if other != fmt:
-                (folder / f"{name}.{other}").unlink(missing_ok=True)
+    The text is that of :meth:`SimulationResult.to_csv` (``%.10g`` numbers), without
+    ever holding more than :data:`CSV_CHUNK` formatted rows in memory.
+    """
+    cols = ["t", *result.names]
+    series = [result[c] for c in cols]
+    fh.write((",".join(cols) + "\n").encode("ascii"))
+    row = ",".join(["%.10g"] * len(cols))
+    for start in range(0, result.t.size, CSV_CHUNK):
+        block = np.column_stack([s[start : start + CSV_CHUNK] for s in series]).tolist()
+        fh.write(("\n".join([row % tuple(r) for r in block]) + "\n").encode("ascii"))
 
 
-def _write_figures(result: SimulationResult, folder: Path, fmt: str) -> None:
+Writer = Callable[[str, "bytes | Callable[[BinaryIO], None]"], None]
+
+
+@contextlib.contextmanager
+def _staged_folder(path: Path) -> Iterator[Writer]:
+    """Yield a writer of files into a temporary folder beside ``path``; then move it there.
+
+    On leaving normally the temporary folder replaces ``path`` (one rename, or an atomic
+    exchange with an existing folder). On any exception, ``KeyboardInterrupt`` included,
+    it is removed, as are the parent folders this created, and ``path`` is untouched.
+    """
+    target = _target(path)
+    created = _make_parents(path, target.parent)
+    stage: Path | None = None
+    try:
+        try:
+            stage = Path(
+                tempfile.mkdtemp(
+                    dir=target.parent, prefix=f".{target.name}.", suffix=_STAGE_SUFFIX
+                )
+            )
+        except OSError as exc:
+            raise OutputWriteError("cannot create", path, exc) from exc
+
+        def write(name: str, data: bytes | Callable[[BinaryIO], None], into=stage) -> None:
+            try:
+                with open(into / name, "xb") as fh:
+                    if callable(data):
+                        data(fh)
+                    else:
+                        fh.write(data)
+                    fh.flush()
+                    os.fsync(fh.fileno())
+            except OSError as exc:
+                raise OutputWriteError("cannot write", path / name, exc) from exc
+
+        yield write
+        try:
+            os.chmod(stage, 0o777 & ~_umask())  # mkdtemp makes 0700; give what mkdir would
+        except OSError as exc:
+            raise OutputWriteError("cannot write", path, exc) from exc
+        _fsync_dir(stage)
+        _move_into_place(stage, target, path)
+        stage = None
+    finally:
+        if stage is not None:
+            shutil.rmtree(stage, ignore_errors=True)
+            for folder in reversed(created):
+                with contextlib.suppress(OSError):
+                    folder.rmdir()
+
+
+def _make_parents(path: Path, parent: Path) -> list[Path]:
+    """Create ``parent`` and its missing ancestors; return those created, outermost first."""
+    missing = [p for p in [parent, *parent.parents] if not p.exists()][::-1]
+    for folder in missing:
+        try:
+            folder.mkdir()
+        except FileExistsError:
+            if not folder.is_dir():
+                raise OutputWriteError(
+                    "cannot create", path, NotADirectoryError(errno.ENOTDIR, f"{folder}")
+                ) from None
+        except OSError as exc:
+            for done in reversed(missing[: missing.index(folder)]):
+                with contextlib.suppress(OSError):
+                    done.rmdir()
+            raise OutputWriteError("cannot create", path, exc) from exc
+    return missing
+
+
+def _move_into_place(stage: Path, target: Path, path: Path) -> None:
+    """Rename the complete ``stage`` to ``target``, replacing (then removing) an old folder."""
+    if not os.path.lexists(target):
+        try:
+            os.rename(stage, target)
+        except OSError as exc:
+            raise OutputWriteError("cannot create", path, exc) from exc
+        _fsync_dir(target.parent)
+        return
+    try:
+        if _exchange(stage, target):  # atomic: the target is never missing
+            old = stage
+        else:
+            old = Path(
+                tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}.", suffix=_OLD_SUFFIX)
+            )
+            try:
+                os.rename(target, old)  # onto the empty folder just made
+            except BaseException:
+                old.rmdir()
+                raise
+            try:
+                os.rename(stage, target)
+            except BaseException:
+                os.rename(old, target)
+                raise
+    except OSError as exc:
+        raise OutputWriteError("cannot replace", path, exc) from exc
+    _fsync_dir(target.parent)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+_RENAME_EXCHANGE = 2
+_AT_FDCWD = -100
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two paths atomically (Linux ``renameat2``); return False where unsupported."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        renameat2 = ctypes.CDLL(None, use_errno=True).renameat2
+    except (OSError, AttributeError):
+        return False
+    renameat2.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p]
+    renameat2.argtypes += [ctypes.c_uint]
+    renameat2.restype = ctypes.c_int
+    if renameat2(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE) == 0:
+        return True
+    code = ctypes.get_errno()
+    if code in (errno.EINVAL, errno.ENOSYS, errno.EOPNOTSUPP):
+        return False  # a file system without exchange: fall back to two renames
+    raise OSError(code, os.strerror(code), str(b))
+
+
+def _fsync_dir(folder: Path) -> None:
+    """Flush a folder's entries to disk, where the platform allows it (best effort)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _write_figures(result: SimulationResult, write: Writer, fmt: str) -> None:
     from .plotting import FIGURES, plot_figure
 
     for name in FIGURES:
         fig = plot_figure(result, name)
-        save_figure(fig, folder / f"{name}.{fmt}", fmt=fmt)
+        buf = io.BytesIO()
+        fig.savefig(buf, format=fmt, dpi=DPI)
         fig.clear()
+        write(f"{name}.{fmt}", buf.getvalue())

@@ -24,6 +24,9 @@ from .taylor import MAX_TERMS
 __all__ = ["METHODS", "Scenario", "SimulationOptions"]
 
 METHODS = ("RK45", "DOP853", "RK23", "Radau", "BDF", "LSODA")
+MAX_OUTPUT_POINTS = 1_000_000
+"""Most output-grid points a run may ask for (``t_final / output_dt``): a run keeps some
+30 series of this length, plus its integrator steps, and writes them as CSV."""
 
 
 @dataclass(frozen=True)
@@ -39,7 +42,8 @@ class SimulationOptions:
     method
         SciPy method of the reference engine.
     output_dt
-        Spacing of the output grid (integrator steps are kept too).
+        Spacing of the output grid (integrator steps are kept too); ``t_final /
+        output_dt`` may not exceed :data:`MAX_OUTPUT_POINTS`.
     max_step
         Largest step the integrator may take (``inf``: no limit).
     max_steps
@@ -76,8 +80,14 @@ class SimulationOptions:
                 f"must be one of {', '.join(METHODS)}, got {self.method!r}", key="method"
             )
         set_("output_dt", v.positive(self.output_dt, "output_dt"))
-        if self.t_final / self.output_dt > 10_000_000:
-            raise ScenarioError("more than 10^7 output points", key="output_dt")
+        points = self.t_final / self.output_dt
+        if points > MAX_OUTPUT_POINTS:
+            raise ScenarioError(
+                f"t_final / output_dt = {points:.3g} output points, more than "
+                f"{MAX_OUTPUT_POINTS:.0e} (the series would need gigabytes): raise "
+                "simulation.output_dt or lower simulation.t_final",
+                key="output_dt",
+            )
         if self.max_step != float("inf"):
             set_("max_step", v.positive(self.max_step, "max_step"))
         set_("max_steps", v.integer(self.max_steps, "max_steps", low=1))
