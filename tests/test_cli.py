@@ -655,6 +655,16 @@ def _complete_run(folder: Path) -> dict:
     return json.loads((folder / "metrics.json").read_text())
 
 
+def _writing_began(parent: Path, out: Path, mtimes: dict[str, int]) -> bool:
+    """Return whether a run has begun to write ``out`` (whichever way it writes)."""
+    if any(p.name != out.name for p in parent.iterdir()):
+        return True  # a temporary folder beside it
+    try:
+        return {p.name: p.stat().st_mtime_ns for p in out.iterdir()} != mtimes
+    except OSError:
+        return True
+
+
 @pytest.mark.slow
 def test_sigkill_while_writing_leaves_old_or_new(tmp_path):
     """Kill ``run --force`` at random moments once it writes: the old or the new folder."""
@@ -663,33 +673,34 @@ def test_sigkill_while_writing_leaves_old_or_new(tmp_path):
     command += ["--force", "--engine", "reference"]
     old = subprocess.run([*command, *SHORT], capture_output=True, timeout=300)
     assert old.returncode == 0, old.stderr
-    before = _snapshot(out)
     rng = random.Random(12)
-    outcomes = set()
-    for _ in range(4):
+    outcomes = []
+    for low, high in [(0, 0.3), (0.3, 1), (1, 2), (2, 4), (4, 8)]:
+        before = _snapshot(out)
+        mtimes = {p.name: p.stat().st_mtime_ns for p in out.iterdir()}
+        t_final = f"{rng.uniform(1, 2):.3f}"  # every file of the new run differs from the old
         proc = subprocess.Popen(
-            [*command, "--set", f"simulation.t_final={rng.uniform(1, 2):.3f}"],
+            [*command, "--set", f"simulation.t_final={t_final}"],
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
         )
         deadline = time.monotonic() + 300
         while proc.poll() is None and time.monotonic() < deadline:
-            if any(p.name.endswith(".partial") for p in tmp_path.iterdir()):
-                break  # it has begun to write
-            time.sleep(0.005)
-        time.sleep(rng.uniform(0, 1.5))
+            if _writing_began(tmp_path, out, mtimes):
+                break
+            time.sleep(0.002)
+        time.sleep(rng.uniform(low, high))
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=60)
         now = _snapshot(out)
         if now == before:
-            outcomes.add("old")
-        else:
-            assert _complete_run(out)["t_final"] != 3.0
-            outcomes.add("new")
-            before = now
+            outcomes.append("old")
+        else:  # the whole new folder: complete, and not one file of the old one left
+            assert _complete_run(out)["t_final"] == float(t_final)
+            assert not [name for name in now if now[name] == before.get(name)]
+            outcomes.append("new")
         for leftover in tmp_path.iterdir():  # a killed run may leave its temporary folder
             if leftover.name != "run":
                 assert leftover.name.startswith(".run.") and leftover.name.endswith(".partial")
                 shutil.rmtree(leftover)
-    assert "old" in outcomes or "new" in outcomes
-    assert os.path.isdir(out)
+    assert os.path.isdir(out), outcomes
