@@ -390,3 +390,12 @@ def test_disk_full_on_a_real_small_filesystem(result, small_filesystem):
     assert str(info.value).startswith(f"cannot write {out}/")
     assert snapshot(out) == before
     assert siblings(out) == []
+
+
+def test_force_on_the_current_folder(result, tmp_path, monkeypatch):
+    out = write_run(partial_like(result), tmp_path / "run", figures=False)
+    monkeypatch.chdir(out)
+    write_run(result, Path("."), force=True, figures=False)
+    monkeypatch.chdir(tmp_path)
+    assert json.loads((out / "metrics.json").read_text()) == json.loads(result.metrics_json())
+    assert siblings(out) == []

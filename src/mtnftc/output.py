@@ -160,8 +160,8 @@ def _is_run_file(name: str) -> bool:
 
 
 def _target(path: Path) -> Path:
-    """Return the folder that is really replaced: a symbolic link's target, not the link."""
-    return Path(os.path.realpath(path)) if path.is_symlink() else path
+    """Return the folder that is really replaced: absolute, a symbolic link's target."""
+    return Path(os.path.realpath(path) if path.is_symlink() else os.path.abspath(path))
 
 
 def _existing_ancestor(path: Path) -> Path:
