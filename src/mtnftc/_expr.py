@@ -5,7 +5,11 @@ against an allow-list: numbers, declared names, ``+ - * / **``, unary signs and
 a fixed set of functions. Each node is turned into a SymPy object directly;
 nothing is ever passed to ``eval``, ``exec``, ``sympify`` or ``parse_expr``.
 The parser is bounded in text length, nesting depth, node count and exponent
-size, so no expression can hang it or exhaust memory.
+size, so no expression can hang it or exhaust memory. Every constant part is
+evaluated in complex floating point as soon as it is built (bottom-up, never by
+SymPy's ``evalf``, which can run for ever on ``exp(exp(exp(50)))``), and refused
+unless it is a finite real number: the magnitude of every constant SymPy later
+sees is bounded by that of a double.
 """
 
 from __future__ import annotations
@@ -20,12 +24,20 @@ import sympy as sp
 
 from .errors import ExpressionError, one_line
 
-__all__ = ["FUNCTIONS", "MAX_DEPTH", "MAX_EXPONENT", "MAX_LENGTH", "parse_expression"]
+__all__ = [
+    "FUNCTIONS",
+    "MAX_DEPTH",
+    "MAX_EXPONENT",
+    "MAX_LENGTH",
+    "numeric_value",
+    "parse_expression",
+]
 
 MAX_LENGTH = 2000
 MAX_DEPTH = 40
 MAX_NODES = 500
 MAX_EXPONENT = 64
+MAX_RATIONAL_BITS = 4096  # exact rationals raised to integer powers stay below this size
 
 FUNCTIONS: Mapping[str, sp.Function] = {
     "sin": sp.sin,
@@ -83,6 +95,7 @@ class _Builder:
     def __init__(self, symbols: Mapping[str, sp.Symbol]):
         self.symbols = symbols
         self.nodes = 0
+        self.values: dict = {}  # the value of each constant part built so far
 
     def build(self, node: ast.AST, depth: int = 0) -> sp.Expr:
         self.nodes += 1
@@ -90,6 +103,21 @@ class _Builder:
             raise ExpressionError(f"expression has more than {MAX_NODES} parts")
         if depth > MAX_DEPTH:
             raise ExpressionError(f"expression is nested deeper than {MAX_DEPTH} levels")
+        expr = self._build(node, depth)
+        if expr.is_number:
+            # Bottom-up: every constant part is a finite real before it is built upon,
+            # so no later step (SymPy's included) meets an astronomically large number.
+            self.value(expr, node)
+        return expr
+
+    def value(self, expr: sp.Expr, node: ast.AST | None = None) -> float:
+        """Return the value of the constant ``expr``; refuse it unless finite and real."""
+        if expr not in self.values:
+            shown = ast.unparse(node) if node is not None else None
+            self.values[expr] = _finite_real(expr, self.values, shown)
+        return self.values[expr]
+
+    def _build(self, node: ast.AST, depth: int) -> sp.Expr:
         if isinstance(node, ast.Constant):
             return self._constant(node)
         if isinstance(node, ast.Name):
@@ -134,12 +162,19 @@ class _Builder:
         exponent = self.build(node.right, depth + 1)
         if not exponent.is_number:
             raise ExpressionError("exponents must be numbers")
-        if abs(float(exponent)) > MAX_EXPONENT:
-            raise ExpressionError(f"exponent {exponent} exceeds the limit of {MAX_EXPONENT}")
-        if base.is_number and abs(complex(base)) > 1e15:
+        power = self.value(exponent)  # finite and real, checked when it was built
+        if abs(power) > MAX_EXPONENT:
+            shown = one_line(sp.sstr(exponent), 40)
+            raise ExpressionError(f"exponent {shown} exceeds the limit of {MAX_EXPONENT}")
+        if base.is_number and abs(self.value(base)) > 1e15:
             raise ExpressionError("power of a number too large")
-        if base.is_zero and float(exponent) < 0:
+        if base.is_zero and power < 0:
             raise ExpressionError("division by zero")
+        if isinstance(base, sp.Rational) and isinstance(exponent, sp.Integer):
+            # exact arithmetic: (p/q)**k has k times the digits of p/q
+            bits = max(int(base.p).bit_length(), int(base.q).bit_length()) * abs(int(exponent))
+            if bits > MAX_RATIONAL_BITS:
+                raise ExpressionError("power of a number too large (too many digits)")
         return base**exponent
 
     def _call(self, node: ast.Call, depth: int) -> sp.Expr:
@@ -171,29 +206,74 @@ _NUMERIC = {
     sp.cosh: cmath.cosh,
     sp.atan: cmath.atan,
     sp.Abs: abs,
+    sp.sign: lambda z: complex(0 if z == 0 else z / abs(z)),
 }
+_NOT_FINITE = {sp.zoo: complex("nan"), sp.oo: complex("inf"), -sp.oo: complex("-inf")}
 
 
-def _numeric(expr: sp.Expr) -> complex:
-    """Evaluate a constant expression built by :class:`_Builder` in complex floating point."""
+def _numeric(expr: sp.Expr, known: Mapping | None = None) -> complex:
+    """Evaluate a constant expression in complex floating point (never SymPy's ``evalf``).
+
+    Raises ``TypeError``, ``ValueError``, ``OverflowError`` or ``ZeroDivisionError`` when
+    it cannot; ``known`` maps already evaluated parts to their values.
+    """
+    if known and expr in known:
+        return complex(known[expr])
     if expr is sp.pi:
         return complex(math.pi)
     if expr is sp.E:
         return complex(math.e)
+    if expr is sp.I:
+        return 1j
+    if expr in _NOT_FINITE:
+        return _NOT_FINITE[expr]
     if isinstance(expr, sp.Rational):
         return complex(int(expr.p) / int(expr.q))
     if isinstance(expr, sp.Number):
         return complex(float(expr))
-    args = [_numeric(a) for a in expr.args]
+    args = [_numeric(a, known) for a in expr.args]
     if isinstance(expr, sp.Add):
         return complex(sum(args))
     if isinstance(expr, sp.Mul):
         return complex(math.prod(args))
     if isinstance(expr, sp.Pow):
         return complex(args[0] ** args[1])
-    if expr.func in _NUMERIC:
+    if expr.func in _NUMERIC and len(args) == 1:
         return complex(_NUMERIC[expr.func](*args))
     raise TypeError(f"cannot evaluate {expr.func}")
+
+
+def numeric_value(expr: sp.Expr) -> complex:
+    """Return the value of a constant expression in complex floating point, never hanging.
+
+    The result is ``nan`` when it cannot be evaluated (an unknown function, an
+    overflow, a pole); callers test it with :func:`cmath.isfinite` and its ``imag``.
+    """
+    try:
+        return _numeric(expr)
+    except (TypeError, ValueError, OverflowError, ZeroDivisionError, RecursionError):
+        return complex("nan")
+
+
+def is_finite_real(value: complex) -> bool:
+    """Return whether ``value`` (from :func:`numeric_value`) is a finite real number."""
+    return cmath.isfinite(value) and abs(value.imag) <= 1e-12 * max(1.0, abs(value))
+
+
+def _finite_real(expr: sp.Expr, known: Mapping | None = None, text: str | None = None) -> float:
+    """Return the value of the constant ``expr``, or refuse it with a one-line error."""
+    shown = one_line(text or sp.sstr(expr), 40)
+    try:
+        value = _numeric(expr, known)
+    except OverflowError:
+        raise ExpressionError(f"{shown} is not finite (too large)") from None
+    except (TypeError, ValueError, ZeroDivisionError):
+        raise ExpressionError(f"{shown} is not a finite real number") from None
+    if cmath.isinf(value):
+        raise ExpressionError(f"{shown} is not finite (too large)")
+    if not is_finite_real(value):
+        raise ExpressionError(f"{shown} is not a finite real number")
+    return value.real
 
 
 def _check_constants(expr: sp.Expr) -> None:
@@ -210,12 +290,7 @@ def _check_constants(expr: sp.Expr) -> None:
         if not sub.is_number:
             pending.extend(sub.args)
             continue
-        try:
-            value = _numeric(sub)
-        except (TypeError, ValueError, OverflowError, ZeroDivisionError):
-            raise ExpressionError(f"{sp.sstr(sub)[:40]} is not a finite real number") from None
-        if not (cmath.isfinite(value) and abs(value.imag) <= 1e-12 * max(1.0, abs(value))):
-            raise ExpressionError(f"{sp.sstr(sub)[:40]} is not a finite real number")
+        _finite_real(sub)
 
 
 def symbols_for(names: Iterable[str]) -> dict[str, sp.Symbol]:
@@ -284,8 +359,9 @@ def _check_result(expr: sp.Expr) -> None:
         raise ExpressionError("expression is not real")
     for power in expr.atoms(sp.Pow):
         # sympy merges nested powers, (x**64)**64 = x**4096: bound the result too.
-        if power.exp.is_number and abs(float(power.exp)) > MAX_EXPONENT:
-            raise ExpressionError(f"exponent {power.exp} exceeds the limit of {MAX_EXPONENT}")
+        if power.exp.is_number and abs(_finite_real(power.exp)) > MAX_EXPONENT:
+            shown = one_line(sp.sstr(power.exp), 40)
+            raise ExpressionError(f"exponent {shown} exceeds the limit of {MAX_EXPONENT}")
     _check_constants(expr)
     for number in expr.atoms(sp.Number):
         try:

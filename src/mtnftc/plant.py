@@ -17,7 +17,7 @@ import sympy as sp
 from sympy.core.function import AppliedUndef
 
 from . import _validate as v
-from ._expr import parse_expression, symbols_for
+from ._expr import is_finite_real, numeric_value, parse_expression, symbols_for
 from .errors import ScenarioError
 
 __all__ = ["ExternalFault", "Mode", "Plant", "state_names"]
@@ -103,10 +103,14 @@ class Mode:
         origin = dict.fromkeys(symbols_for(names).values(), 0)
         for i, expr in enumerate(h):
             value = expr.subs(origin)
-            if value.is_number and value.is_comparable and float(value) <= 0:
+            # numeric_value, not SymPy's evalf: h = exp(exp(exp(50 + x1))) would hang that
+            number = numeric_value(value) if value.is_number else None
+            if number is not None and not is_finite_real(number):
+                raise ScenarioError("h_i(0) is not a finite real number", key=f"h[{i}]")
+            if number is not None and number.real <= 0:
+                shown = sp.sstr(value) if len(sp.sstr(value)) <= 40 else f"{number.real:g}"
                 raise ScenarioError(
-                    f"h_i must be > 0 (Assumption 1), got h_i(0) = {sp.sstr(value)}",
-                    key=f"h[{i}]",
+                    f"h_i must be > 0 (Assumption 1), got h_i(0) = {shown}", key=f"h[{i}]"
                 )
         for i, expr in enumerate(l_):
             value = expr.subs(origin)

@@ -8,14 +8,15 @@ naming the file, the key path and the reason.
 from __future__ import annotations
 
 import copy
-import json
 import math
+import re
 import sys
 from collections.abc import Iterable, Mapping
 from importlib import resources
 from pathlib import Path
 
 import sympy as sp
+from sympy.printing.str import StrPrinter
 
 from .controller import Controller
 from .errors import ScenarioError, one_line
@@ -42,6 +43,7 @@ __all__ = [
 ]
 
 MAX_FILE_BYTES = 1_000_000
+MAX_NESTING = 100  # arrays and inline tables; tomllib recurses (RecursionError past ~1000)
 _REQUIRED = object()
 
 
@@ -223,6 +225,8 @@ def scenario_from_dict(data: Mapping, source: str = "<api>") -> Scenario:
         actuators = _actuators(root, plant.p)
         ref_tab = root.table("reference")
         reference = ref_tab.build(Reference, y_d=ref_tab.get("y_d"))
+        # The controller (the compiled engine) needs y_d .. y_d^(n): derive and bound them now.
+        ref_tab.build(reference.derivatives, order=plant.n)
         ref_tab.done()
         funnel = _simple(root, "funnel", Funnel, ("xi_0", "xi_inf", "a", "s_min", "s_max"), True)
         controller = _controller(root, plant.n)
@@ -297,17 +301,57 @@ def read_scenario_dict(name_or_path: str | Path) -> tuple[dict, str]:
         text = raw.decode("utf-8").removeprefix("\ufeff")
     except UnicodeDecodeError as exc:
         raise ScenarioError(f"not UTF-8 text (byte {exc.start})", source=source) from None
+    if _nesting(text) > MAX_NESTING:
+        reason = f"arrays or inline tables nested deeper than {MAX_NESTING} levels"
+        raise ScenarioError(f"invalid TOML: {reason}", source=source)
     try:
         return tomllib.loads(text), source
-    except tomllib.TOMLDecodeError as exc:
+    except (tomllib.TOMLDecodeError, RecursionError) as exc:
         reason = one_line(str(exc).strip().split("\n")[0] or "syntax error")
         raise ScenarioError(f"invalid TOML: {reason}", source=source) from None
 
 
-def _parse_value(text: str):
+# What _nesting jumps over: each kind of string, and comments.
+_SKIP = {
+    '"""': re.compile(r'(?:[^"\\]|\\.|"(?!""))*""""{0,2}', re.DOTALL),
+    "'''": re.compile(r"(?:[^']|'(?!''))*''''{0,2}", re.DOTALL),
+    '"': re.compile(r'(?:[^"\\\n]|\\.)*"'),
+    "'": re.compile(r"[^'\n]*'"),
+    "#": re.compile(r"[^\n]*"),
+}
+_NEXT = re.compile(r"\"\"\"|'''|[\"'#\[\]{}]")
+
+
+def _nesting(text: str) -> int:
+    """Return the deepest nesting of ``[ ]`` and ``{ }`` outside strings and comments.
+
+    A cheap scan (regular expressions jump over strings and comments), so that text
+    nested thousands of levels deep is refused before tomllib's recursion meets it.
+    """
+    if text.count("[") + text.count("{") <= MAX_NESTING:
+        return 0
+    depth = deepest = pos = 0
+    while (match := _NEXT.search(text, pos)) is not None:
+        token = match.group()
+        if token in _SKIP:
+            rest = _SKIP[token].match(text, match.end())
+            if rest is None:  # an unterminated string: tomllib reports it
+                return deepest
+            pos = rest.end()
+            continue
+        depth += 1 if token in "[{" else -1
+        deepest = max(deepest, depth)
+        pos = match.end()
+    return deepest
+
+
+def _parse_value(text: str, key: str, source: str):
+    if _nesting(f"v = {text}") > MAX_NESTING:
+        reason = f"value nested deeper than {MAX_NESTING} levels"
+        raise ScenarioError(reason, key=one_line(key), source=source)
     try:
         return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
+    except (tomllib.TOMLDecodeError, RecursionError):
         return text  # a bare string, such as an expression
 
 
@@ -364,7 +408,7 @@ def apply_overrides(data: dict, overrides: Iterable[str], source: str = "--set")
                     raise ScenarioError("not a table", key=key, source=source)
                 node = node.setdefault(part, [] if isinstance(nxt, int) else {})
         last = parts[-1]
-        value = _parse_value(text.strip())
+        value = _parse_value(text.strip(), key, source)
         if isinstance(last, int):
             if not isinstance(node, list) or last > len(node):
                 raise ScenarioError("index out of range", key=key, source=source)
@@ -402,8 +446,20 @@ def load_scenario(name_or_path: str | Path, overrides: Iterable[str] = ()) -> Sc
 # -- writing back ---------------------------------------------------------------------------
 
 
+class _ExactPrinter(StrPrinter):
+    """SymPy's str printer, with every float written so that it reads back the same.
+
+    ``sstr`` writes 15 significant digits (``0.1234567890123456789`` would come back
+    as ``0.123456789012346``); the shortest round-trip ``repr`` of the double is used
+    instead (the parser reads every number as a double).
+    """
+
+    def _print_Float(self, expr: sp.Float) -> str:
+        return repr(float(expr))
+
+
 def _expr_text(expr: sp.Expr) -> str:
-    return sp.sstr(expr, full_prec=False)
+    return _ExactPrinter().doprint(expr)
 
 
 def scenario_to_dict(sc: Scenario) -> dict:
@@ -484,10 +540,34 @@ def _toml_value(value) -> str:
             return "inf" if value > 0 else "-inf"
         return repr(value)
     if isinstance(value, str):
-        return json.dumps(value)
+        return _toml_string(value)
     if isinstance(value, list):
         return "[" + ", ".join(_toml_value(v) for v in value) + "]"
     raise TypeError(f"cannot write {type(value).__name__} to TOML")
+
+
+_ESCAPES = {
+    "\\": "\\\\",
+    '"': '\\"',
+    "\b": "\\b",
+    "\t": "\\t",
+    "\n": "\\n",
+    "\f": "\\f",
+    "\r": "\\r",
+}
+_MUST_ESCAPE = re.compile(r'[\\"\x00-\x1f\x7f]')
+
+
+def _toml_string(text: str) -> str:
+    r"""Return ``text`` as a TOML basic string: UTF-8, only ``\``, ``"`` and controls escaped.
+
+    (JSON's escaping is not TOML's: it writes a character outside the BMP as a surrogate
+    pair, ``"\ud83d\ude80"``, which TOML readers refuse.)
+    """
+    if any("\ud800" <= ch <= "\udfff" for ch in text):
+        raise ScenarioError("contains a lone surrogate character, which TOML cannot hold")
+    escape = lambda m: _ESCAPES.get(m.group(), f"\\u{ord(m.group()):04x}")  # noqa: E731
+    return '"' + _MUST_ESCAPE.sub(escape, text) + '"'
 
 
 def _toml_table(data: Mapping, prefix: str, lines: list[str]) -> None:
