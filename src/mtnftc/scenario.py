@@ -151,6 +151,10 @@ class Scenario:
         self._check_dimensions()
         self._check_faults()
         self._check_initial_error()
+        try:  # the derivatives of y_d the controller needs, bounded in size (reference.py)
+            self.reference.derivatives(self.n)
+        except ScenarioError as exc:
+            raise exc.at("reference") from None
 
     def _check_dimensions(self) -> None:
         n, p, s = self.plant.n, self.plant.p, self.plant.s
