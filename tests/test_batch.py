@@ -137,3 +137,35 @@ def test_fixed_step_batch(example1):
     assert batch["min_funnel_margin"][0] == pytest.approx(
         single.metrics["min_funnel_margin"], rel=1e-12
     )
+
+
+@pytest.mark.parametrize(
+    ("values", "word"),
+    [
+        ([3.0, None], "got None"),
+        ([3.0, True], "expected a number, got True"),
+        ([3.0, "4"], "expected a number"),
+    ],
+)
+def test_bad_values_are_invalid_variants(example1, values, word):
+    batch = mtnftc.simulate_many(example1.with_options(t_final=0.5), {"funnel.xi_0": values})
+    assert batch["status"][0] == "completed"
+    assert batch["status"][1] == "invalid"
+    assert "funnel.xi_0" in batch["message"][1]
+    assert word in batch["message"][1]
+
+
+def test_huge_integer_is_an_invalid_variant(example1):
+    batch = mtnftc.simulate_many(
+        example1.with_options(t_final=0.5), {"controller.mu[0]": [15, 2**70]}
+    )
+    assert list(batch["status"]) == ["completed", "invalid"]
+    assert "too large" in batch["message"][1]
+
+
+def test_nan_right_hand_side_at_a_segment_start_is_diverged(example1):
+    # E = sqrt(x1) is NaN once x1 < 0 when the external fault starts: no hang, a status.
+    sc = mtnftc.load_scenario("paper-example-1", ["plant.external_fault.E=sqrt(x1)"])
+    batch = mtnftc.simulate_many(sc, {"controller.mu[0]": [15.0]})
+    assert batch["status"][0] == "diverged"
+    assert "not finite at t = 25" in batch["message"][0]

@@ -274,3 +274,29 @@ def test_max_step_and_buffer_growth(example1):
     assert big.n_steps >= 20_000
     assert big.step_t.size == big.n_steps
     assert np.all(np.diff(big.step_t) > 0)
+
+
+@pytest.mark.parametrize("engine", ["compiled", "reference"])
+def test_nan_right_hand_side_at_a_segment_start_is_diverged(engine):
+    # x1 < 0 when the external fault E = sqrt(x1) starts at 25 s: the first step size
+    # would be NaN and the step loop would never end. Now: a status, partial results.
+    sc = mtnftc.load_scenario("paper-example-1", ["plant.external_fault.E=sqrt(x1)"])
+    res = mtnftc.simulate(sc, engine=engine)
+    assert res.status == "diverged"
+    assert res.message == "the closed-loop right-hand side is not finite at t = 25 (dx3/dt)"
+    assert res.t_end == 25.0
+    assert res.event["signal"] == "dx3/dt"
+    assert res.t[0] == 0.0 and res.t.size > 2000  # the run up to the fault is kept
+
+
+def test_rejected_steps_count_toward_max_steps(example1):
+    # Every attempt counts: a budget smaller than the attempts of the first seconds stops
+    # the run even where few steps are accepted.
+    sc = example1.with_options(t_final=20.0)
+    full = mtnftc.simulate(sc, engine="compiled")
+    budget = full.n_steps + full.n_rejected // 2
+    for engine in ("compiled", "reference"):
+        res = mtnftc.simulate(sc, engine=engine, max_steps=budget)
+        assert res.status == "solver_failed", engine
+        assert "step attempts" in res.message
+        assert res.n_steps + res.n_rejected <= budget + 1

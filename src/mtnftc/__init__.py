@@ -7,6 +7,7 @@ it in closed loop and checks the paper's claims on every run.
 
 from .batch import simulate_many
 from .controller import Controller
+from .engines import cache_clear, cache_info, precompile
 from .errors import ExpressionError, ScenarioError, SimulationError
 from .faults import ActuatorFaults, LockInPlace, LossOfEffectiveness
 from .funnel import Funnel
@@ -51,7 +52,10 @@ __all__ = [
     "__version__",
     "apply_overrides",
     "builtin_scenarios",
+    "cache_clear",
+    "cache_info",
     "load_scenario",
+    "precompile",
     "scenario_from_dict",
     "scenario_to_dict",
     "scenario_to_toml",

@@ -132,15 +132,39 @@ def _lookup(obj, parts: list, path: str):
     return obj
 
 
+def _values(values, key: str) -> list:
+    """Return one variant's values as plain Python scalars (a 1-D sequence of them)."""
+    items = values.tolist() if isinstance(values, np.ndarray) else values
+    if isinstance(items, (str, bytes)) or not isinstance(items, Sequence):
+        raise ScenarioError("parameter arrays must be 1-D and of one length", key=key)
+    items = [x.item() if isinstance(x, np.generic) else x for x in items]
+    if any(isinstance(x, (list, tuple, dict, np.ndarray)) for x in items):
+        raise ScenarioError("parameter arrays must be 1-D and of one length", key=key)
+    return items
+
+
+def _checked(value, current, key: str):
+    """Refuse a value that is not of the field's kind (a bool for a number, None...)."""
+    if isinstance(current, bool) or not isinstance(value, bool):
+        if value is None:
+            raise ScenarioError("expected a value, got None", key=key)
+        if isinstance(value, int) and not isinstance(value, bool) and abs(value) > 2**53:
+            raise ScenarioError(f"{value} is too large to be exact as a float", key=key)
+        if isinstance(current, (int, float)) and not isinstance(value, (int, float)):
+            raise ScenarioError(f"expected a number, got {type(value).__name__}", key=key)
+        return value
+    raise ScenarioError(f"expected a number, got {value}", key=key)
+
+
 def _variants(scenarios, params: Mapping | None) -> tuple[list, dict]:
     """Return the variants (a Scenario or the ScenarioError that stopped it) and the params."""
     if isinstance(scenarios, Scenario):
         base = scenarios
         if not params:
             return [base], {}
-        arrays = {k: np.asarray(v) for k, v in params.items()}
-        sizes = {a.shape[0] if a.ndim else 1 for a in arrays.values()}
-        if len(sizes) != 1 or any(a.ndim != 1 for a in arrays.values()):
+        arrays = {k: _values(v, k) for k, v in params.items()}
+        sizes = {len(a) for a in arrays.values()}
+        if len(sizes) != 1:
             raise ScenarioError("parameter arrays must be 1-D and of one length", key="params")
         paths = {k: _split_path(k) for k in arrays}
         for key, parts in paths.items():
@@ -150,9 +174,12 @@ def _variants(scenarios, params: Mapping | None) -> tuple[list, dict]:
             sc = base
             try:
                 for key, parts in paths.items():
-                    sc = _set(sc, parts, arrays[key][i].item(), key)
+                    value = _checked(arrays[key][i], _lookup(sc, parts, key), key)
+                    sc = _set(sc, parts, value, key)
             except ScenarioError as exc:
                 sc = exc
+            except (TypeError, ValueError, OverflowError) as exc:  # a value of no use there
+                sc = ScenarioError(f"cannot take {value!r} ({exc})", key=key)
             out.append(sc)
         return out, arrays
     if params:

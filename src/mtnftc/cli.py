@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import re
 import sys
+import threading
+import time
 import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -357,21 +359,110 @@ def _simulate(sc: Scenario, engine: str | None) -> SimulationResult:
 
 
 def _compile_notice(sc: Scenario, engine: str | None) -> None:
-    """Say so before a run that first compiles its scenario structure (about half a minute)."""
+    """Compile what the run needs first, never silently: a live line with the elapsed time."""
     if engine == "reference":
         return
     try:
-        from .engines._kernels import is_compiled
+        from .engines._kernels import driver_is_compiled, is_compiled
 
-        due = not is_compiled(sc)
-    except (ImportError, OSError, TypeError, ValueError, NotImplementedError):
-        return  # no numba, an unwritable cache...: the engine itself will say
-    if due:
-        click.echo(
-            f"mtnftc: {sc.name}: compiling the closed loop for this scenario structure "
-            "(once; cached for later runs)...",
-            err=True,
+        if is_compiled(sc):
+            return
+        what = (
+            "the scenario's model"
+            if driver_is_compiled()
+            else ("the engine's driver (once per installation, about a minute) and the model")
         )
+        from .engines.compiled import precompile
+    except (ImportError, OSError, TypeError, ValueError, NotImplementedError, ScenarioError):
+        return  # no numba, an unwritable cache...: the engine itself will say
+    with _Ticker(f"mtnftc: {sc.name}: compiling {what}"):
+        try:
+            precompile(sc)
+        except SimulationError:
+            pass  # the run falls back or says why
+
+
+class _Ticker:
+    """Show ``label`` with the elapsed seconds on stderr while a block runs.
+
+    On a terminal the line is redrawn every 0.2 s; elsewhere one line before and one
+    after, so logs stay readable.
+    """
+
+    def __init__(self, label: str):
+        self.label = label
+        self.tty = sys.stderr.isatty()
+        self._stop = threading.Event()
+
+    def _tick(self) -> None:
+        while not self._stop.wait(0.2):
+            click.echo(
+                f"\r{self.label}... {time.perf_counter() - self.start:.1f} s", nl=False, err=True
+            )
+
+    def __enter__(self):
+        self.start = time.perf_counter()
+        if self.tty:
+            self._thread = threading.Thread(target=self._tick, daemon=True)
+            self._thread.start()
+        else:
+            click.echo(f"{self.label}...", err=True)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        if self.tty:
+            self._thread.join()
+        done = "stopped" if exc[0] else "done"
+        prefix = "\r" if self.tty else ""
+        click.echo(
+            f"{prefix}{self.label}: {done} in {time.perf_counter() - self.start:.1f} s", err=True
+        )
+
+
+@cli.command("compile")
+@click.argument("scenario")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Override a key.")
+def compile_command(scenario: str, overrides: tuple[str, ...]) -> int:
+    """Compile SCENARIO's structure ahead of a run (the cache keeps it for later runs)."""
+    from .engines.compiled import precompile
+
+    sc = load_scenario(scenario, overrides)
+    with _Ticker(f"mtnftc: {sc.name}: compiling"):
+        info = precompile(sc)
+    state = "compiled" if info["compiled"] else "already compiled"
+    click.echo(f"{sc.name}: {state} ({info['model']}, {info['seconds']:.2f} s)")
+    return 0
+
+
+@cli.group("cache", invoke_without_command=False)
+def cache_group() -> None:
+    """Show or clear the compiled-code cache ($MTNFTC_CACHE_DIR)."""
+
+
+@cache_group.command("info")
+def cache_info_command() -> int:
+    """Show the cache folder, its entries and their size."""
+    from .engines._cache import cache_info
+
+    info = cache_info()
+    click.echo(f"folder: {info['folder']}")
+    for kind in ("driver", "models"):
+        entry = info[kind]
+        click.echo(f"{kind}: {entry['entries']} entries, {entry['bytes'] / 2**20:.1f} MiB")
+    click.echo(f"limit for models: {info['limit_bytes'] / 2**20:.0f} MiB ($MTNFTC_CACHE_MB)")
+    return 0
+
+
+@cache_group.command("clear")
+@click.option("--all", "everything", is_flag=True, help="Remove the driver too.")
+def cache_clear_command(everything: bool) -> int:
+    """Remove the compiled models (and with --all the driver)."""
+    from .engines._cache import cache_clear
+
+    freed = cache_clear(driver=everything)
+    click.echo(f"removed {freed / 2**20:.1f} MiB")
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -10,6 +10,7 @@ numba version) and loaded from the cache afterwards. A model is the small ``cfun
 from __future__ import annotations
 
 import ast
+import functools
 import hashlib
 import logging
 import threading
@@ -227,10 +228,8 @@ def driver() -> Driver:
         if _DRIVER is None:
             import numba  # noqa: F401 - ImportError here means "no compiled engine"
 
-            source = driver_source()
-            name = f"mtnftc_driver_{hashlib.sha256(source.encode()).hexdigest()[:24]}"
             start = time.perf_counter()
-            module, valid = load_module("driver", name, source, _build_driver)
+            module, valid = load_module("driver", _driver_name(), driver_source(), _build_driver)
             misses = sum(module.run_one.stats.cache_misses.values())
             seconds = time.perf_counter() - start
             _DRIVER = Driver(module, valid and misses == 0, seconds)
@@ -320,6 +319,21 @@ def load_model(sc: Scenario) -> LoadedModel:
     return LoadedModel(model, int(module.model.address), name)
 
 
+@functools.cache
+def _driver_name() -> str:
+    return f"mtnftc_driver_{hashlib.sha256(driver_source().encode()).hexdigest()[:24]}"
+
+
+def driver_is_compiled() -> bool:
+    """Return whether the driver is loaded or valid in the cache (no compile due)."""
+    from ._cache import _manifest_ok, cache_dir
+
+    with _LOCK:
+        if _DRIVER is not None:
+            return True
+    return _manifest_ok(cache_dir() / "driver", _driver_name())
+
+
 def is_compiled(sc: Scenario) -> bool:
     """Return whether running ``sc`` needs no compilation (driver and model ready)."""
     from ._cache import _manifest_ok, cache_dir
@@ -331,8 +345,4 @@ def is_compiled(sc: Scenario) -> bool:
     root = cache_dir()
     if not model_ready:
         model_ready = _manifest_ok(root / "models", name)
-    if not driver_ready:
-        source = driver_source()
-        dname = f"mtnftc_driver_{hashlib.sha256(source.encode()).hexdigest()[:24]}"
-        driver_ready = _manifest_ok(root / "driver", dname)
-    return model_ready and driver_ready
+    return model_ready and (driver_ready or driver_is_compiled())

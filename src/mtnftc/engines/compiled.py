@@ -21,6 +21,7 @@ A run cannot be interrupted while inside compiled code; it takes milliseconds.
 from __future__ import annotations
 
 import itertools
+import time
 
 import numpy as np
 
@@ -32,7 +33,13 @@ from ._packing import Packed, method_arrays, pack, resolve_method
 from ._tableau import Tableau
 from ._trajectory import Piece, Trajectory
 
-__all__ = ["CompiledEngineUnavailable", "engine_label", "integrate_compiled", "load_compiled"]
+__all__ = [
+    "CompiledEngineUnavailable",
+    "engine_label",
+    "integrate_compiled",
+    "load_compiled",
+    "precompile",
+]
 
 
 class CompiledEngineUnavailable(SimulationError):
@@ -48,6 +55,35 @@ def load_compiled(scenario) -> LoadedModel:
         raise CompiledEngineUnavailable(f"numba is not available ({exc})") from exc
     except (SyntaxError, TypeError, ValueError, NotImplementedError) as exc:
         raise CompiledEngineUnavailable(f"could not generate the model: {exc}") from exc
+
+
+def precompile(scenario) -> dict:
+    """Compile (or load from the cache) what running ``scenario`` compiled needs.
+
+    The driver is compiled once per installation (about a minute), a scenario
+    structure's model in about a second; both are cached on disk, so a later run, in
+    this process or another, starts at once. Progress goes to the ``mtnftc`` logger.
+
+    Returns
+    -------
+    dict
+        ``compiled`` (whether anything had to be compiled), ``seconds`` (wall time of
+        this call) and ``model`` (the model's cache entry name).
+
+    Raises
+    ------
+    CompiledEngineUnavailable
+        If numba is missing or the model cannot be generated.
+    """
+    from ._kernels import is_compiled
+
+    start = time.perf_counter()
+    try:
+        due = not is_compiled(scenario)
+    except ImportError as exc:
+        raise CompiledEngineUnavailable(f"numba is not available ({exc})") from exc
+    loaded = load_compiled(scenario)
+    return {"compiled": due, "seconds": time.perf_counter() - start, "model": loaded.name}
 
 
 def engine_label(tab: Tableau, dt: float) -> str:
