@@ -308,14 +308,10 @@ def load_model(sc: Scenario) -> LoadedModel:
         module = _MODULES.get(name)
         if module is None:
             start = time.perf_counter()
-            module, valid = load_module("models", name, model_source(model))
+            module, _ = load_module("models", name, model_source(model))
             _MODULES[name] = module
-            log.info(
-                "mtnftc: model %s %s in %.2f s",
-                name,
-                "loaded" if valid else "compiled",
-                time.perf_counter() - start,
-            )
+            state = "loaded" if module.model.cache_hits else "compiled"
+            log.info("mtnftc: model %s %s in %.2f s", name, state, time.perf_counter() - start)
     return LoadedModel(model, int(module.model.address), name)
 
 
