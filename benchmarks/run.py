@@ -1,18 +1,17 @@
-"""Benchmark the compiled engine against SciPy with a Python right-hand side.
+"""Benchmark the compiled engine, side by side in one run on one machine.
 
-Everything is measured side by side in one run, on one machine:
-
-1. per scenario (Example 1, Example 2, demo-4state), default tolerances: the compiled
-   engine (warm: integration alone, and the whole ``simulate`` call), the reference
-   engine, a plain ``solve_ivp`` of the same closed loop with its Python
-   right-hand side (restarted at every breakpoint), and python-control's
-   ``input_output_response`` on the same closed loop; the accuracy of each against
-   a reference-engine run at ``rtol = 1e-10``; steps and right-hand-side evaluations;
-2. the cost of one compiled right-hand-side evaluation against a flop count;
-3. the first run of a structure in a fresh cache (code generation + numba compile),
-   a fresh process on a warm disk cache, and a second run with new numbers;
-4. a batch of 1,000 variants of Example 1 through ``simulate_many`` on 2 threads,
-   against serial reference runs (estimated from a sample).
+1. Warm single runs, default tolerances (RK45, rtol 1e-6, atol 1e-9): the bare driver
+   call, the whole ``mtnftc.simulate()`` (result and metrics ready), the reference
+   engine, a generic ``solve_ivp`` over ``ClosedLoop.rhs`` and, for Example 1, the
+   hand-written baseline of ``benchmarks/handwritten_ex1.py`` (what a user writes);
+   accuracy against an rtol-1e-10 run; steps and evaluations; the floor (evaluations
+   times the cost of one compiled right-hand side in a loop).
+2. Cold start: a new process on a cache folder whose driver is compiled but which has
+   never seen the structure (each built-in scenario and a new 4-state file), and once
+   the driver's own compilation (a fresh installation).
+3. The indirect call: the generated model through its address (the route chosen),
+   through a numba first-class function, and inlined as a plain jitted function.
+4. A batch of random Example-1 variants through ``simulate_many`` on 2 threads.
 
 Usage::
 
@@ -24,25 +23,75 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import shutil
 import statistics
 import subprocess
 import sys
 import tempfile
+import textwrap
 import time
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-import scipy
 import scipy.integrate as si
 
 import mtnftc
 from mtnftc.closed_loop import ClosedLoop
-from mtnftc.engines.compiled import integrate_compiled, load_kernel
+from mtnftc.engines import _kernels
+from mtnftc.engines._cache import cache_dir
+from mtnftc.engines._packing import pack, resolve_method
+from mtnftc.engines.compiled import load_compiled, run_packed
 from mtnftc.engines.reference import output_grid
+
+sys.path.insert(0, str(Path(__file__).parent))
+import handwritten_ex1
 
 SCENARIOS = ("paper-example-1", "paper-example-2", "demo-4state")
 TIGHT = {"rtol": 1e-10, "atol": 1e-13}
+NEW_4STATE = """
+name = "bench-new-4state"
+[plant]
+x0 = [0.05, 0.0, 0.0, 0.0]
+[[plant.modes]]
+h = ["1 + 0.2*sin(x1)", "1", "0.9 + 0.1*cos(x2)"]
+l = ["0.1*x1", "0.05*x1*x2", "0.1*sin(x3)", "0.02*x1*x4**2"]
+hbar = [3, 1.5]
+[[plant.modes]]
+h = ["1.1 + 0.1*cos(x1)", "1", "1"]
+l = ["0.2*x1**2", "0.1*x2", "0.05*x3*x1", "0.1*tanh(x4)"]
+hbar = [2, 2]
+[actuators]
+rho = [1, 1]
+[[actuators.faults]]
+actuator = 2
+kind = "loss_of_effectiveness"
+time = 8.0
+w = 0.6
+[reference]
+y_d = "0.4*sin(0.6*t)"
+[funnel]
+xi_0 = 2.0
+xi_inf = 0.1
+a = 1.0
+s_min = 1.0
+s_max = 1.0
+[controller]
+q_m = 0.8
+mu = [10, 8, 6, 4]
+c = [1, 1, 1, 1]
+Lambda = [1, 1, 1, 1]
+[controller.mtn]
+basis = "pure"
+order = 2
+inputs = "errors"
+[switching]
+kind = "periodic"
+dwell = 3.0
+sequence = [1, 2]
+[simulation]
+t_final = 20.0
+"""
 
 
 def timed(fn, repeat: int) -> tuple[float, object]:
@@ -55,59 +104,25 @@ def timed(fn, repeat: int) -> tuple[float, object]:
     return statistics.median(times), out
 
 
-def _grid_of(loop: ClosedLoop, seg) -> np.ndarray:
+def generic_solve_ivp(loop: ClosedLoop) -> tuple[np.ndarray, np.ndarray, int]:
+    """solve_ivp segment by segment over the NumPy closed-loop right-hand side."""
     o = loop.scenario.simulation
     grid = output_grid(o.t_final, o.output_dt)
-    inner = grid[(grid > seg.start) & (grid < seg.end)]
-    return np.concatenate([[seg.start], inner, [seg.end]])
-
-
-def plain_solve_ivp(loop: ClosedLoop) -> tuple[np.ndarray, np.ndarray, int]:
-    """The baseline: solve_ivp segment by segment with the Python closed-loop RHS."""
-    o = loop.scenario.simulation
     y, ts, ys, nfev = loop.initial_state(), [], [], 0
     for seg in loop.segments():
+        inner = grid[(grid > seg.start) & (grid < seg.end)]
         sol = si.solve_ivp(
             lambda t, y, seg=seg: loop.rhs(t, y, seg),
             (seg.start, seg.end),
             y,
             rtol=o.rtol,
             atol=o.atol,
-            t_eval=_grid_of(loop, seg),
+            t_eval=np.concatenate([[seg.start], inner, [seg.end]]),
         )
         y, nfev = sol.y[:, -1], nfev + sol.nfev
         ts.append(sol.t)
         ys.append(sol.y[0])
     return np.concatenate(ts), np.concatenate(ys), nfev
-
-
-def python_control(loop: ClosedLoop) -> tuple[np.ndarray, np.ndarray]:
-    """python-control's input_output_response on the same closed loop, per segment."""
-    import control
-
-    o = loop.scenario.simulation
-    y, ts, ys = loop.initial_state(), [], []
-    for index, seg in enumerate(loop.segments()):
-        system = control.nlsys(
-            lambda t, x, u, params, seg=seg: loop.rhs(t, x, seg),
-            None,
-            inputs=0,
-            states=loop.dim,
-            outputs=loop.dim,
-            name=f"segment{index}",
-        )
-        resp = control.input_output_response(
-            system,
-            _grid_of(loop, seg),
-            0.0,
-            y,
-            solve_ivp_kwargs={"rtol": o.rtol, "atol": o.atol},
-            solve_ivp_method="RK45",
-        )
-        y = resp.states[:, -1]
-        ts.append(resp.time)
-        ys.append(resp.states[0])
-    return np.concatenate(ts), np.concatenate(ys)
 
 
 def max_diff(t, y, tight) -> float:
@@ -117,116 +132,161 @@ def max_diff(t, y, tight) -> float:
     return float(np.max(np.abs(y[first] - tight["y"][first_tight])))
 
 
-def scenario_rows(name: str, repeat: int) -> dict:
-    """Time every engine on one scenario and measure its accuracy."""
-    sc = mtnftc.load_scenario(name)
-    loop = ClosedLoop(sc)
-    mtnftc.simulate(sc, engine="compiled")  # compile (or load) first: warm timings only
-    row = {"name": name, "t_final": sc.simulation.t_final, "n": sc.n, "p": sc.p, "s": sc.s}
-    row["engine_s"], traj = timed(lambda: integrate_compiled(loop), 3 * repeat + 5)
-    row["simulate_s"], com = timed(lambda: mtnftc.simulate(sc, engine="compiled"), repeat + 2)
-    row["reference_s"], ref = timed(lambda: mtnftc.simulate(sc, engine="reference"), repeat)
-    row["baseline_s"], (bt, by, bfev) = timed(lambda: plain_solve_ivp(loop), repeat)
-    try:
-        row["control_s"], (ct, cy) = timed(lambda: python_control(loop), 1)
-    except ImportError:
-        row["control_s"], ct, cy = float("nan"), None, None
-    tight = mtnftc.simulate(sc, engine="reference", **TIGHT)
-    row["err_compiled"] = max_diff(com.t, com["y"], tight)
-    row["err_reference"] = max_diff(ref.t, ref["y"], tight)
-    row["err_baseline"] = max_diff(bt, by, tight)
-    row["err_control"] = max_diff(ct, cy, tight) if ct is not None else float("nan")
-    row.update(
-        steps=com.n_steps,
-        rejected=com.n_rejected,
-        rhs=com.n_rhs,
-        ref_rhs=ref.n_rhs,
-        baseline_rhs=bfev,
-        status=com.status,
-        traj_steps=traj.n_steps,
-    )
-    row["rhs_ns"] = rhs_cost_ns(sc)
-    row["flops"] = flop_estimate(sc)
-    return row
-
-
 def rhs_cost_ns(sc) -> float:
-    """Nanoseconds per compiled right-hand-side evaluation, in a compiled loop."""
+    """Nanoseconds per compiled closed-loop right-hand side, in a compiled loop."""
     import numba
 
-    from mtnftc.engines._packing import pack
-
-    module, packed = load_kernel(sc).module, pack(sc)
-    rhs_row, workspace = module.rhs_row, module.new_workspace  # the integrator's form
+    drv = _kernels.driver().module
+    rhs, law_of, scalars = drv.closed_loop_rhs, drv.law_of, drv.segment_scalars
+    loaded = load_compiled(sc)
+    p = pack(sc, *resolve_method(sc), loaded.model)
 
     @numba.njit
-    def loop(y, fpar, ipar, seg, count):
-        n = (y.size - 1) // 2
-        ws = workspace(n, ipar[1])
-        out = np.empty((1, y.size))
+    def loop(count, y, fpar, gains, ipar, segs, mpar, model):
+        n = ipar[0]
+        mo, hd, dy = np.empty(3 * n + 1), np.empty(ipar[3] + 1), np.empty((1, y.size))
+        law, sg = law_of(ipar), scalars(segs, segs.shape[0] - 1)
         acc = 0.0
-        for i in range(count):
-            rhs_row(0.5 + 1e-7 * i, y, n, seg, fpar, ipar, ws, out, 0)
-            acc += out[0, 0]
+        for k in range(count):
+            y[0] = 0.01 + 1e-9 * k
+            acc += rhs(0.5 + 1e-7 * k, y, dy, 0, n, law, sg, fpar, gains, mpar, mo, hd, model)
         return acc
 
-    args = (packed.y0 + 0.01, packed.fpar, packed.ipar, packed.segs[-1])
-    loop(*args, 10)
-    seconds, _ = timed(lambda: loop(*args, 1_000_000), 5)
+    args = (p.y0 + 0.01, p.fpar, p.gains, p.ipar, p.segs, p.mpar, loaded.address)
+    loop(10, *args)
+    seconds, _ = timed(lambda: loop(1_000_000, *args), 5)
     return seconds * 1e3  # 1e6 calls: s -> ns per call
 
 
-def flop_estimate(sc) -> int:
-    """Rough flops of one evaluation: arithmetic counted by SymPy, libm calls as 20 each."""
-    import sympy as sp
+def scenario_row(name: str, repeat: int) -> dict:
+    """Time every path on one scenario and measure its accuracy."""
+    sc = mtnftc.load_scenario(name)
+    loop = ClosedLoop(sc)
+    loaded = load_compiled(sc)
+    tab, step = resolve_method(sc)
+    packed = pack(sc, tab, step, loaded.model, loop.segments())
+    row = {"name": name, "t_final": sc.simulation.t_final, "n": sc.n, "p": sc.p, "s": sc.s}
+    row["kernel_s"], _ = timed(lambda: run_packed(packed, tab, loaded.address), 10 * repeat)
+    row["simulate_s"], com = timed(lambda: mtnftc.simulate(sc, engine="compiled"), 5 * repeat)
+    row["reference_s"], ref = timed(lambda: mtnftc.simulate(sc, engine="reference"), repeat)
+    row["generic_s"], (gt, gy, _) = timed(lambda: generic_solve_ivp(loop), repeat)
+    row["hand_s"] = float("nan")
+    if name == "paper-example-1":
+        row["hand_s"], _ = timed(lambda: handwritten_ex1._run(sc.simulation.t_final),
+                                              3 * repeat)  # fmt: skip
+    tight = mtnftc.simulate(sc, engine="reference", **TIGHT)
+    row["err_compiled"] = max_diff(com.t, com["y"], tight)
+    row["err_reference"] = max_diff(ref.t, ref["y"], tight)
+    row["err_generic"] = max_diff(gt, gy, tight)
+    row.update(steps=com.n_steps, rejected=com.n_rejected, rhs=com.n_rhs, ref_rhs=ref.n_rhs)
+    row["rhs_ns"] = rhs_cost_ns(sc)
+    return row
 
-    def ops(expr) -> int:
-        calls = sum(1 for _ in sp.preorder_traversal(expr) if isinstance(_, sp.Function))
-        return int(sp.count_ops(expr)) + 19 * calls
 
-    mode = sc.plant.modes[-1]
-    plant = sum(ops(e) for e in (*mode.h, *mode.l))
-    external = ops(sc.plant.external_fault.E) if sc.plant.external_fault else 0
-    n, m = sc.n, sc.controller.basis.order
-    # exp + 2 log (60), ~14 for the funnel, per step: MTN 2m + gains/adaptive law ~14.
-    controller = 60 + 14 + n * (2 * m + 14) + 10
-    return plant + external + ops(sc.reference.y_d) + controller + 3 * n
+COLD = textwrap.dedent(
+    """
+    import sys, time
+    t = time.perf_counter()
+    import mtnftc
+    sc = mtnftc.load_scenario(sys.argv[1])
+    r = mtnftc.simulate(sc, engine="compiled")
+    b = mtnftc.simulate_many(sc, {"controller.mu[0]": [sc.controller.mu[0]] * 2})
+    print(time.perf_counter() - t, r.status, b["status"][0])
+    """
+)
 
 
-def first_run_costs() -> dict:
-    """First run in a fresh cache, a fresh process on that cache, new numbers in-process."""
-    code = (
-        "import time, mtnftc; t = time.perf_counter(); "
-        "sc = mtnftc.load_scenario('paper-example-1'); "
-        "r = mtnftc.simulate(sc, engine='compiled'); print(time.perf_counter() - t)"
-    )
+def cold_starts(names: list[str]) -> dict:
+    """New process, driver compiled, structure never seen: wall seconds to a finished run."""
     out = {}
-    with tempfile.TemporaryDirectory() as cache:
-        env = {**os.environ, "MTNFTC_CACHE_DIR": cache}
-        for key in ("fresh_cache_s", "warm_disk_s"):
-            text = subprocess.run(
-                [sys.executable, "-c", code], env=env, check=True, capture_output=True, text=True
-            ).stdout
-            out[key] = float(text.split()[-1])
-    sc = mtnftc.load_scenario("paper-example-1")
-    kernel = load_kernel(sc)
-    before = kernel.compilations()
-    other = replace(
-        sc,
-        controller=replace(sc.controller, mu=(12.0, 6.0, 4.0)),
-        actuators=replace(
-            sc.actuators,
-            faults=(mtnftc.LossOfEffectiveness(1, 11.0, 0.6), mtnftc.LockInPlace(2, 17.0, 6.0)),
-        ),
-        switching=mtnftc.RandomSwitching(2.0, 6.0, seed=3),
-    )
-    out["new_numbers_s"], _ = timed(lambda: mtnftc.simulate(other, engine="compiled"), 1)
-    out["recompiled"] = kernel.compilations() != before
+    driver = cache_dir() / "driver"
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in names:
+            cache = Path(tmp) / f"cache-{len(out)}"
+            cache.mkdir(mode=0o700)
+            shutil.copytree(driver, cache / "driver")
+            env = {**os.environ, "MTNFTC_CACHE_DIR": str(cache)}
+            start = time.perf_counter()
+            text = subprocess.run([sys.executable, "-c", COLD, name], env=env, check=True,
+                                  capture_output=True, text=True).stdout  # fmt: skip
+            out[Path(name).stem] = (time.perf_counter() - start, float(text.split()[0]))
     return out
 
 
-def batch_costs(count: int, sample: int) -> dict:
-    """simulate_many over random variants of Example 1 against serial reference runs."""
+def driver_compile_seconds() -> float:
+    """A fresh installation: the driver's own compilation, in a new process."""
+    code = "import mtnftc.engines._kernels as k, time; t = time.perf_counter(); k.driver(); "
+    code += "print(time.perf_counter() - t)"
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "MTNFTC_CACHE_DIR": cache}
+        text = subprocess.run([sys.executable, "-c", code], env=env, check=True,
+                              capture_output=True, text=True).stdout  # fmt: skip
+    return float(text.split()[-1])
+
+
+def indirect_call() -> dict:
+    """ns per model call: through its address (chosen), first-class function, inlined."""
+    import numba
+
+    sc = mtnftc.load_scenario("paper-example-1")
+    loaded = load_compiled(sc)
+    drv = _kernels.driver().module
+    source = _kernels.model_source(loaded.model).replace(_kernels._MODEL_FOOT, "")
+    namespace: dict = {}
+    exec(compile(source, "<bench-model>", "exec"), namespace)  # our own generated text
+    cf = numba.cfunc(namespace["SIGNATURE"], error_model="numpy")(namespace["model"])
+    plain = numba.njit(inline="always", error_model="numpy")(namespace["model"])
+    sg = (0.0, float(loaded.model.offsets[0]), 1.0, 1.0, 0.0, 1.0, 0.0)
+
+    call_model = drv.call_model
+
+    @numba.njit
+    def by_address(count, x, p, out, model):
+        acc = 0.0
+        xp, pp, op = drv.data_pointer(x), drv.data_pointer(p), drv.data_pointer(out)
+        for k in range(count):
+            x[0] = 0.01 + 1e-9 * k
+            call_model(model, 1e-6 * k, xp, pp, 0, int(sg[1]), 6, op)
+            acc += out[0] + out[4]
+        return acc
+
+    @numba.njit
+    def first_class(count, x, p, out, model):
+        acc = 0.0
+        xp, pp, op = drv.data_pointer(x), drv.data_pointer(p), drv.data_pointer(out)
+        for k in range(count):
+            x[0] = 0.01 + 1e-9 * k
+            model(1e-6 * k, xp, pp, 0, int(sg[1]), 6, op)
+            acc += out[0] + out[4]
+        return acc
+
+    @numba.njit
+    def inlined(count, x, p, out):
+        acc = 0.0
+        xp, pp, op = drv.data_pointer(x), drv.data_pointer(p), drv.data_pointer(out)
+        for k in range(count):
+            x[0] = 0.01 + 1e-9 * k
+            plain(1e-6 * k, xp, pp, 0, int(sg[1]), 6, op)
+            acc += out[0] + out[4]
+        return acc
+
+    x, p, out = np.array([0.01, 0.1, 0.1]), loaded.model.constants.copy(), np.zeros(10)
+    result = {}
+    for label, call in (
+        ("address (chosen)", lambda c: by_address(c, x, p, out, loaded.address)),
+        ("first-class function", lambda c: first_class(c, x, p, out, cf)),
+        ("inlined njit", lambda c: inlined(c, x, p, out)),
+    ):
+        start = time.perf_counter()
+        call(10)
+        compile_s = time.perf_counter() - start
+        seconds, _ = timed(lambda call=call: call(1_000_000), 5)
+        result[label] = (seconds * 1e3, compile_s)
+    return result
+
+
+def batch_rate(count: int) -> dict:
+    """simulate_many over random variants of Example 1 on 2 threads."""
     base = replace(
         mtnftc.load_scenario("paper-example-1"), switching=mtnftc.RandomSwitching(2.0, 6.0, seed=0)
     )
@@ -238,158 +298,125 @@ def batch_costs(count: int, sample: int) -> dict:
         "actuators.faults[0].w": rng.uniform(0.3, 1.0, count),
         "actuators.faults[1].value": rng.uniform(-10.0, 10.0, count),
     }
-    start = time.perf_counter()
     mtnftc.simulate_many(base, {k: v[:2] for k, v in params.items()}, threads=2)
-    first = time.perf_counter() - start
     seconds, batch = timed(lambda: mtnftc.simulate_many(base, params, threads=2), 1)
-    serial = []
-    for i in range(sample):
-        sc = replace(
-            base,
-            switching=mtnftc.RandomSwitching(2.0, 6.0, seed=i),
-            actuators=replace(
-                base.actuators,
-                faults=(
-                    mtnftc.LossOfEffectiveness(
-                        1,
-                        params["actuators.faults[0].time"][i],
-                        params["actuators.faults[0].w"][i],
-                    ),
-                    mtnftc.LockInPlace(
-                        2,
-                        params["actuators.faults[1].time"][i],
-                        params["actuators.faults[1].value"][i],
-                    ),
-                ),
-            ),
-        )
-        t, _ = timed(lambda sc=sc: mtnftc.simulate(sc, engine="reference"), 1)
-        serial.append(t)
     statuses = {s: int(np.sum(batch["status"] == s)) for s in set(batch["status"])}
-    return {
-        "count": count,
-        "seconds": seconds,
-        "first_call_s": first,
-        "statuses": statuses,
-        "serial_each_s": float(np.mean(serial)),
-        "sample": sample,
-        "steps_mean": float(np.mean(batch["n_steps"])),
-    }
+    return {"count": count, "seconds": seconds, "rate": count / seconds, "statuses": statuses,
+            "steps": float(np.mean(batch["n_steps"]))}  # fmt: skip
 
 
 def machine() -> str:
-    """One paragraph on the machine and the versions."""
+    """Return a one-line description of the machine and the versions."""
     import numba
+    import scipy
 
-    model = "unknown CPU"
+    cpu = platform.processor() or platform.machine()
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
+                cpu = line.split(":", 1)[1].strip()
                 break
     except OSError:
         pass
-    try:
-        import control
-
-        ctl = control.__version__
-    except ImportError:
-        ctl = "not installed"
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     return (
-        f"{model}, nproc = {os.cpu_count()}, load average {load:.2f} at the start; "
-        f"Python {platform.python_version()}, NumPy {np.__version__}, "
-        f"SciPy {scipy.__version__}, "
-        f"numba {numba.__version__}, python-control {ctl}; mtnftc {mtnftc.__version__}."
+        f"{cpu}, nproc = {os.cpu_count()}, load average {load:.2f} at the start; Python "
+        f"{platform.python_version()}, NumPy {np.__version__}, SciPy {scipy.__version__}, "
+        f"numba {numba.__version__}; mtnftc {mtnftc.__version__}"
     )
 
 
-def report(rows: list, first: dict, batch: dict, header: str) -> str:
-    """The Markdown report."""
+def report(rows, cold, driver_s, calls, batch, header) -> str:
+    """Return the Markdown report."""
+    ms = lambda s: f"{s * 1e3:.2f} ms"  # noqa: E731
     lines = [
-        header,
+        "# Benchmark results",
         "",
-        "### Single runs (default tolerances rtol 1e-6, atol 1e-9)",
+        "Output of `python benchmarks/run.py` (latest run).",
         "",
-        "| scenario | n,p,s | horizon | compiled engine | compiled simulate() | reference "
-        "| plain solve_ivp | python-control | baseline / compiled engine "
-        "| baseline / compiled simulate() |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        f"Machine: {header}.",
+        "",
+        "### Warm single runs (RK45, rtol 1e-6, atol 1e-9)",
+        "",
+        "| scenario | n,p,s | horizon | driver call | simulate() | reference | generic "
+        "solve_ivp | hand-written solve_ivp | hand / simulate() | hand / driver | generic / "
+        "simulate() |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
+        hand = r["hand_s"]
+        ratio = lambda a, b: f"**{a / b:.0f}x**" if np.isfinite(a) else "-"  # noqa: E731
         lines.append(
             f"| {r['name']} | {r['n']},{r['p']},{r['s']} | {r['t_final']:g} s "
-            f"| {r['engine_s'] * 1e3:.2f} ms | {r['simulate_s'] * 1e3:.1f} ms "
-            f"| {r['reference_s']:.2f} s | {r['baseline_s']:.2f} s | {r['control_s']:.2f} s "
-            f"| **{r['baseline_s'] / r['engine_s']:.0f}x** "
-            f"| {r['baseline_s'] / r['simulate_s']:.0f}x |"
+            f"| {ms(r['kernel_s'])} | {ms(r['simulate_s'])} | {r['reference_s']:.2f} s "
+            f"| {r['generic_s']:.2f} s | {hand:.3f} s | {ratio(hand, r['simulate_s'])} "
+            f"| {ratio(hand, r['kernel_s'])} | {ratio(r['generic_s'], r['simulate_s'])} |"
         )
     lines += [
         "",
-        "### Accuracy against the reference engine at rtol 1e-10 (max |y - y_tight| "
-        "on the output grid), steps and right-hand-side cost",
+        "### Accuracy (max |y - y_tight| against rtol 1e-10), evaluations, the floor",
         "",
-        "| scenario | compiled | reference | plain solve_ivp | python-control | steps "
-        "(rejected) | RHS evals compiled / reference / baseline | ns per RHS "
-        "(compiled, in a loop) | engine ns per RHS incl. integrator "
-        "| flops per RHS (est.) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| scenario | compiled | reference | generic | steps (rejected) | evaluations compiled /"
+        " reference | ns per RHS (compiled, in a loop) | floor = evaluations x RHS | driver "
+        "call / floor |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
+        floor = r["rhs"] * r["rhs_ns"] * 1e-9
         lines.append(
             f"| {r['name']} | {r['err_compiled']:.2e} | {r['err_reference']:.2e} "
-            f"| {r['err_baseline']:.2e} | {r['err_control']:.2e} "
-            f"| {r['steps']} ({r['rejected']}) | {r['rhs']} / {r['ref_rhs']} / "
-            f"{r['baseline_rhs']} | {r['rhs_ns']:.0f} | {r['engine_s'] / r['rhs'] * 1e9:.0f} "
-            f"| ~{r['flops']} |"
+            f"| {r['err_generic']:.2e} | {r['steps']} ({r['rejected']}) | {r['rhs']} / "
+            f"{r['ref_rhs']} | {r['rhs_ns']:.0f} | {ms(floor)} | {r['kernel_s'] / floor:.2f} |"
         )
+    lines += ["", "### Cold start (new process; driver compiled, structure never seen)", ""]
+    lines += ["| structure | wall, process start to finished run and batch | in-process |"]
+    lines += ["|---|---|---|"]
+    for name, (wall, inside) in cold.items():
+        lines.append(f"| {name} | {wall:.2f} s | {inside:.2f} s |")
     lines += [
         "",
-        "### Compilation (paper-example-1)",
+        f"The driver's own compilation (once per installation, new process): {driver_s:.1f} s.",
         "",
-        f"- first run in a fresh cache directory, new process (code generation + numba "
-        f"compile + run): {first['fresh_cache_s']:.1f} s",
-        f"- new process, warm disk cache (load + run): {first['warm_disk_s']:.2f} s",
-        f"- same process, same structure, new gains / fault times / switching seed: "
-        f"{first['new_numbers_s'] * 1e3:.1f} ms, recompiled: {first['recompiled']}",
+        "### The indirect call (generated model of Example 1, plant and y_d, 10^6 calls)",
         "",
-        f"### Batch: {batch['count']} random variants of paper-example-1 (switching seeds, "
-        "fault times and severities), simulate_many on 2 threads",
-        "",
-        f"- first simulate_many call (loads or compiles the parallel kernel): "
-        f"{batch['first_call_s']:.1f} s",
-        f"- {batch['count']} variants: {batch['seconds']:.2f} s = "
-        f"**{batch['count'] / batch['seconds']:.0f} variants/s** "
-        f"(mean {batch['steps_mean']:.0f} steps each); statuses {batch['statuses']}",
-        f"- serial reference engine: {batch['serial_each_s']:.2f} s per variant (mean of "
-        f"{batch['sample']}), so {batch['count']} would take about "
-        f"{batch['serial_each_s'] * batch['count'] / 60:.0f} min: ratio "
-        f"**{batch['serial_each_s'] * batch['count'] / batch['seconds']:.0f}x**",
+        "| route | ns per call | first-call compile |",
+        "|---|---|---|",
     ]
-    return "\n".join(lines) + "\n"
+    for label, (ns, compile_s) in calls.items():
+        lines.append(f"| {label} | {ns:.1f} | {compile_s:.2f} s |")
+    lines += [
+        "",
+        f"### Batch: {batch['count']} random variants of paper-example-1, 2 threads",
+        "",
+        f"- {batch['seconds']:.2f} s = **{batch['rate']:.0f} variants/s** (mean "
+        f"{batch['steps']:.0f} steps each); statuses {batch['statuses']}",
+        "",
+    ]
+    return "\n".join(lines)
 
 
-def main() -> None:
+def main() -> int:
+    """Run the benchmarks and write the report."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, help="also write the report here")
-    parser.add_argument("--quick", action="store_true", help="fewer repeats and variants")
+    parser.add_argument("--out", type=Path, default=Path(__file__).with_name("RESULTS.md"))
+    parser.add_argument("--quick", action="store_true", help="fewer repeats (a smoke test)")
     args = parser.parse_args()
-    header = f"Machine: {machine()}"
-    print(header, flush=True)
     repeat = 1 if args.quick else 3
-    rows = []
-    for name in SCENARIOS:
-        rows.append(scenario_rows(name, repeat))
-        print(f"  {rows[-1]}", flush=True)
-    first = first_run_costs()
-    batch = batch_costs(100 if args.quick else 1000, 2 if args.quick else 5)
-    text = report(rows, first, batch, header)
+    header = machine()
+    _kernels.driver()
+    rows = [scenario_row(name, repeat) for name in SCENARIOS]
+    with tempfile.NamedTemporaryFile("w", suffix=".toml", delete=False) as fh:
+        fh.write(NEW_4STATE)
+    cold = cold_starts([*SCENARIOS, fh.name])
+    os.unlink(fh.name)
+    driver_s = float("nan") if args.quick else driver_compile_seconds()
+    calls = indirect_call()
+    batch = batch_rate(200 if args.quick else 1000)
+    text = report(rows, cold, driver_s, calls, batch, header)
+    args.out.write_text(text + "\n", encoding="utf-8")
     print(text)
-    if args.out:
-        args.out.write_text(
-            "# Benchmark results\n\nOutput of `python benchmarks/run.py` (latest run).\n\n" + text
-        )
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -156,32 +156,36 @@ def _checked(value, current, key: str):
     raise ScenarioError(f"expected a number, got {value}", key=key)
 
 
+def _variants_of(base: Scenario, params: Mapping | None) -> tuple[list, dict]:
+    """Return the variants of one scenario with parameter arrays (see :func:`_variants`)."""
+    if not params:
+        return [base], {}
+    arrays = {k: _values(v, k) for k, v in params.items()}
+    sizes = {len(a) for a in arrays.values()}
+    if len(sizes) != 1:
+        raise ScenarioError("parameter arrays must be 1-D and of one length", key="params")
+    paths = {k: _split_path(k) for k in arrays}
+    for key, parts in paths.items():
+        _lookup(base, parts, key)  # a wrong path is an error of the call, not a variant
+    out = []
+    for i in range(sizes.pop()):
+        sc = base
+        try:
+            for key, parts in paths.items():
+                value = _checked(arrays[key][i], _lookup(sc, parts, key), key)
+                sc = _set(sc, parts, value, key)
+        except ScenarioError as exc:
+            sc = exc
+        except (TypeError, ValueError, OverflowError) as exc:  # a value of no use there
+            sc = ScenarioError(f"cannot take {value!r} ({exc})", key=key)
+        out.append(sc)
+    return out, arrays
+
+
 def _variants(scenarios, params: Mapping | None) -> tuple[list, dict]:
     """Return the variants (a Scenario or the ScenarioError that stopped it) and the params."""
     if isinstance(scenarios, Scenario):
-        base = scenarios
-        if not params:
-            return [base], {}
-        arrays = {k: _values(v, k) for k, v in params.items()}
-        sizes = {len(a) for a in arrays.values()}
-        if len(sizes) != 1:
-            raise ScenarioError("parameter arrays must be 1-D and of one length", key="params")
-        paths = {k: _split_path(k) for k in arrays}
-        for key, parts in paths.items():
-            _lookup(base, parts, key)  # a wrong path is an error of the call, not a variant
-        out = []
-        for i in range(sizes.pop()):
-            sc = base
-            try:
-                for key, parts in paths.items():
-                    value = _checked(arrays[key][i], _lookup(sc, parts, key), key)
-                    sc = _set(sc, parts, value, key)
-            except ScenarioError as exc:
-                sc = exc
-            except (TypeError, ValueError, OverflowError) as exc:  # a value of no use there
-                sc = ScenarioError(f"cannot take {value!r} ({exc})", key=key)
-            out.append(sc)
-        return out, arrays
+        return _variants_of(scenarios, params)
     if params:
         raise ScenarioError("give parameter arrays with one scenario, not a list", key="params")
     scs = list(scenarios)

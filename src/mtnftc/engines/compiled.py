@@ -28,7 +28,7 @@ import numpy as np
 from ..closed_loop import ClosedLoop
 from ..errors import SimulationError
 from ._kernels import LoadedModel, driver, load_model
-from ._layout import BUFFER_STEPS, Counter, Info, Status, message_for, metric_size
+from ._layout import BUFFER_STEPS, Counter, Info, Opt, Seg, Status, message_for, metric_size
 from ._packing import Packed, method_arrays, pack, resolve_method
 from ._tableau import Tableau
 from ._trajectory import Piece, Trajectory
@@ -99,6 +99,11 @@ def run_packed(packed: Packed, tab: Tableau, address: int) -> tuple:
     info = np.zeros(len(Info))
     metrics = np.zeros(metric_size(packed.act.shape[1], packed.windows.size))
     p = packed
+    steps = BUFFER_STEPS
+    dt = float(p.opt[Opt.DT])
+    if dt > 0.0:  # fixed steps: their number is known, no run is repeated for a full buffer
+        lengths = p.segs[:, Seg.END] - p.segs[:, Seg.START]
+        steps = int(np.sum(np.maximum(1, np.ceil(lengths / dt - 1e-9)))) + 2
     try:
         rec = driver().module.run_one(
             p.y0,
@@ -116,7 +121,7 @@ def run_packed(packed: Packed, tab: Tableau, address: int) -> tuple:
             counters,
             info,
             metrics,
-            BUFFER_STEPS,
+            steps,
         )
     except Exception as exc:  # numba typing errors and the like: a bug, said plainly
         raise CompiledEngineUnavailable(f"the compiled driver failed: {exc}") from exc
