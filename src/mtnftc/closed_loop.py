@@ -20,7 +20,13 @@ from .faults import PhaseInputs
 from .plant import state_names
 from .scenario import Scenario
 
-__all__ = ["ClosedLoop", "Segment"]
+__all__ = ["ClosedLoop", "Segment", "initial_state"]
+
+
+def initial_state(sc: Scenario) -> np.ndarray:
+    """Return the closed loop's ``y(0) = [x(0), betahat_1..n(0), betahat(0)]``."""
+    c = sc.controller
+    return np.array([*sc.plant.x0, *c.betahat0, c.betahat_F0], dtype=float)
 
 
 @dataclass(frozen=True)
@@ -75,8 +81,7 @@ class ClosedLoop:
 
     def initial_state(self) -> np.ndarray:
         """Return ``y(0)``."""
-        c = self.scenario.controller
-        return np.array([*self.scenario.plant.x0, *c.betahat0, c.betahat_F0], dtype=float)
+        return initial_state(self.scenario)
 
     def segments(self) -> list[Segment]:
         """Return the smooth segments covering ``[0, t_final]``."""

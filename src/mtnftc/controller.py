@@ -162,7 +162,7 @@ def control_law(
     gamma = x[0] - y_d[0]
     zeta = funnel.zeta(gamma, t)
     eta = funnel.eta(gamma, t)
-    z = [zeta - 0.5 * np.log(funnel.s_min / funnel.s_max)]  # (14)
+    z = [zeta - funnel.z_offset]  # (14)
     alpha, norm_sq = [], []
     for i in range(n):
         ss = ctrl.basis.norm_sq(_mtn_inputs(ctrl, i, x, z, y_d))

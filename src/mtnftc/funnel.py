@@ -83,9 +83,14 @@ class Funnel:
         with np.errstate(invalid="ignore", divide="ignore"):
             return 0.5 / xi * (1.0 / (lam + self.s_min) + 1.0 / (self.s_max - lam))
 
+    @property
+    def z_offset(self) -> float:
+        """Return ``1/2 ln(s_min / s_max)``, the value of zeta at gamma = 0, (14)."""
+        return float(0.5 * np.log(self.s_min / self.s_max))
+
     def z1(self, gamma, t):
         """Return the first error coordinate z_1 = zeta - 1/2 ln(s_min/s_max), (14)."""
-        return self.zeta(gamma, t) - 0.5 * np.log(self.s_min / self.s_max)
+        return self.zeta(gamma, t) - self.z_offset
 
     def gamma_of_zeta(self, zeta, t):
         """Return gamma = xi H(zeta), the inverse transform, (10)."""

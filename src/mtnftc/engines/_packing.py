@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..closed_loop import ClosedLoop, Segment
+from ..closed_loop import ClosedLoop, Segment, initial_state
 from ..errors import ScenarioError
 from ..scenario import Scenario
 from ..taylor import BASES
@@ -136,12 +136,12 @@ def pack(
     fpar[Fpar.XI_0], fpar[Fpar.XI_INF], fpar[Fpar.A] = f.xi_0, f.xi_inf, f.a
     fpar[Fpar.S_MIN], fpar[Fpar.S_MAX] = f.s_min, f.s_max
     fpar[Fpar.Q_M], fpar[Fpar.C_F], fpar[Fpar.LAMBDA_F] = c.q_m, c.c_F, c.Lambda_F
-    fpar[Fpar.Z_OFFSET] = 0.5 * np.log(f.s_min / f.s_max)
+    fpar[Fpar.Z_OFFSET] = f.z_offset
     gains = np.zeros((sc.n, len(Gain)))
     gains[:, Gain.MU], gains[:, Gain.C], gains[:, Gain.LAMBDA] = c.mu, c.c, c.Lambda
     if segments is None:
         segments = ClosedLoop(sc).segments()
-    y0 = np.array([*sc.plant.x0, *c.betahat0, c.betahat_F0], dtype=float)
+    y0 = initial_state(sc)
     return Packed(
         y0,
         fpar,
