@@ -131,11 +131,14 @@ def _recorded(folder: Path, name: str) -> dict:
 
 
 def _manifest_ok(folder: Path, name: str) -> bool:
-    """Return whether numba's files of ``name`` are all there and as recorded."""
+    """Return whether every recorded numba file of ``name`` is there and as recorded.
+
+    Files that are not recorded do not count: loading deletes them (:func:`_verify`).
+    """
     recorded = _recorded(folder, name)
-    files = _numba_files(folder, name)
+    cache = folder / "__pycache__"
     try:
-        return bool(files) and {f.name: _digest(f) for f in files} == recorded
+        return bool(recorded) and all(_digest(cache / f) == d for f, d in recorded.items())
     except OSError:
         return False
 
