@@ -23,6 +23,7 @@ from .scenario_file import (
     scenario_to_toml,
 )
 from .simulate import simulate
+from .sweep import SweepResult, load_sweep_spec, read_sweep, sweep
 from .switching import PeriodicSwitching, RandomSwitching, ScheduledSwitching
 from .taylor import MTNBasis
 
@@ -48,13 +49,17 @@ __all__ = [
     "SimulationError",
     "SimulationOptions",
     "SimulationResult",
+    "SweepResult",
     "__version__",
     "apply_overrides",
     "builtin_scenarios",
     "load_scenario",
+    "load_sweep_spec",
+    "read_sweep",
     "scenario_from_dict",
     "scenario_to_dict",
     "scenario_to_toml",
     "simulate",
     "simulate_many",
+    "sweep",
 ]

@@ -374,6 +374,61 @@ def _compile_notice(sc: Scenario, engine: str | None) -> None:
         )
 
 
+@cli.command("sweep")
+@click.argument("spec", type=click.Path(path_type=Path))
+@click.option("--out", "-o", type=click.Path(path_type=Path), required=True, help="Sweep folder.")
+@click.option(
+    "--workers",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Run on a new local Dask cluster of N single-thread worker processes.",
+)
+@click.option(
+    "--scheduler",
+    metavar="ADDRESS",
+    default=None,
+    help="Run on the Dask cluster whose scheduler is at ADDRESS (tcp://host:8786).",
+)
+@click.option("--resume", is_flag=True, help="Continue the sweep in --out: keep finished chunks.")
+@click.option("--json", "as_json", is_flag=True, help="Print a JSON summary on stdout.")
+def sweep_command(
+    spec: Path, out: Path, workers: int | None, scheduler: str | None, resume: bool, as_json: bool
+) -> int:
+    """Run the sweep or Monte-Carlo study of SPEC (TOML) into a Parquet dataset in --out.
+
+    By default on every core of this machine; see docs/sweeps.md for the spec and for
+    starting a Dask cluster. Exit status: 0 every variant ran (whatever its run status),
+    2 bad input (nothing written), 6 a file could not be written, 130 interrupted
+    (finished chunks are kept: --resume continues).
+    """
+    import json
+    import logging
+
+    from .sweep import load_sweep_spec, sweep
+
+    if workers is not None and scheduler is not None:
+        raise click.UsageError("give --workers or --scheduler, not both")
+    plan = load_sweep_spec(spec)
+    log = logging.getLogger("mtnftc.sweep")
+    handler = None
+    if not sys.stderr.isatty():  # plain one-line updates instead of the live line
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("mtnftc: %(message)s"))
+        log.addHandler(handler)
+        log.setLevel(logging.INFO)
+    try:
+        result = sweep(plan, out, workers=workers, scheduler=scheduler, resume=resume)
+    finally:
+        if handler is not None:
+            log.removeHandler(handler)
+    if as_json:
+        click.echo(json.dumps(result.summary(), indent=2))
+    else:
+        counts = ", ".join(f"{n} {s}" for s, n in sorted(result.statuses.items())) or "none run"
+        click.echo(f"{result.status}: {result.done}/{result.total} variants ({counts}) in {out}")
+    return EXIT_INTERRUPTED if result.status == "interrupted" else 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line with ``argv`` (default: ``sys.argv[1:]``); return the exit status."""
     return cli.main(argv, prog_name="mtnftc", standalone_mode=False)

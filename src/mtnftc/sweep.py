@@ -1,0 +1,221 @@
+"""Sweeps and Monte-Carlo studies: many variants of a scenario, run in chunks, stored as Parquet.
+
+:func:`sweep` reads a sweep spec (``docs/sweeps.md``), checks every key path against
+the scenario before anything runs, and runs the variants in chunks through
+:func:`mtnftc.simulate_many`: on every core of this machine (threads), or on a Dask
+cluster (``workers=N`` starts a LocalCluster, ``scheduler="tcp://host:8786"`` uses a
+running one). Each finished chunk is written to the output folder at once (see
+:mod:`mtnftc._sweep_store`), so a sweep stopped by Ctrl-C, a kill or a crash leaves
+a valid partial dataset that ``resume=True`` continues; the final table is the same
+however the sweep was run.
+
+Examples
+--------
+>>> import mtnftc
+>>> res = mtnftc.sweep("fault-time.toml", "runs/fault-time")  # doctest: +SKIP
+>>> df = res.to_pandas()                                       # doctest: +SKIP
+>>> df.groupby("actuators.faults[0].time")["funnel_kept"].mean()  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ._sweep_dask import SweepError, open_cluster, run_on_dask
+from ._sweep_progress import Progress, logger
+from ._sweep_run import Interrupted, columns, run_chunk
+from ._sweep_spec import SweepPlan, load_sweep_spec, plan_from_dict
+from ._sweep_store import SweepFolder, arrow_schema
+
+__all__ = ["SweepError", "SweepPlan", "SweepResult", "load_sweep_spec", "read_sweep", "sweep"]
+
+
+def _pyarrow() -> None:
+    try:
+        import pyarrow
+        import pyarrow.parquet  # noqa: F401
+    except ImportError:
+        raise SweepError(
+            "mtnftc sweep writes Parquet and needs pyarrow: python -m pip install 'mtnftc[sweep]'"
+        ) from None
+
+
+@dataclass
+class SweepResult:
+    """What a sweep did, and its table.
+
+    Attributes
+    ----------
+    folder
+        The output folder.
+    status
+        ``"complete"`` or ``"interrupted"``.
+    total, done, skipped
+        Variants in the sweep, finished (in all sessions), and found finished on resume.
+    statuses
+        Run status -> number of variants, over this session's chunks.
+    elapsed, rate
+        Seconds of this session, and variants per second it ran.
+    """
+
+    folder: Path
+    status: str
+    total: int
+    done: int
+    skipped: int
+    statuses: dict = field(default_factory=dict)
+    elapsed: float = 0.0
+    rate: float = 0.0
+    where: str = "threads"
+
+    def to_pandas(self):
+        """Return the finished rows as a DataFrame, sorted by variant."""
+        return read_sweep(self.folder)
+
+    def summary(self) -> dict:
+        """Return the summary as plain data (``mtnftc sweep --json``)."""
+        return {
+            "folder": str(self.folder),
+            "status": self.status,
+            "variants": self.total,
+            "done": self.done,
+            "skipped": self.skipped,
+            "statuses": dict(self.statuses),
+            "elapsed_s": round(self.elapsed, 3),
+            "variants_per_s": round(self.rate, 2),
+            "ran_on": self.where,
+        }
+
+
+def read_sweep(folder: str | Path):
+    """Return the finished rows of a sweep folder as a pandas DataFrame, sorted by variant."""
+    import pyarrow.dataset as ds
+
+    manifest = json.loads((Path(folder) / "manifest.json").read_text(encoding="utf-8"))
+    schema = arrow_schema([(c["name"], c["type"]) for c in manifest["columns"]])
+    table = ds.dataset(Path(folder) / "results", format="parquet", schema=schema).to_table()
+    return table.to_pandas().sort_values("variant", ignore_index=True)
+
+
+def _plan(spec) -> SweepPlan:
+    if isinstance(spec, SweepPlan):
+        return spec
+    if isinstance(spec, dict):
+        return plan_from_dict(spec, "<api>", Path.cwd())
+    return load_sweep_spec(spec)
+
+
+def sweep(
+    spec: str | Path | dict | SweepPlan,
+    out: str | Path,
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    resume: bool = False,
+    threads: int | None = None,
+    progress: bool | None = None,
+) -> SweepResult:
+    """Run a sweep and write its Parquet dataset into ``out``.
+
+    Parameters
+    ----------
+    spec
+        A sweep spec file, its parsed content (a dict; a relative scenario path is
+        taken from the working folder), or a :class:`SweepPlan`.
+    out
+        The output folder: new or empty, or (with ``resume``) one this spec started.
+    workers
+        Run on a new Dask LocalCluster of this many single-thread worker processes.
+    scheduler
+        Run on the Dask cluster whose scheduler is at this address (``tcp://host:8786``).
+    resume
+        Continue the sweep in ``out``: the chunks already written are kept.
+    threads
+        Threads of the batch engine when running here (default: every core).
+    progress
+        Draw a live progress line on stderr (default: when stderr is a terminal).
+
+    Returns
+    -------
+    SweepResult
+        ``status`` is ``"interrupted"`` after Ctrl-C (the chunks written are kept).
+
+    Raises
+    ------
+    ScenarioError
+        For a bad spec or key path (nothing is written).
+    OutputFolderError
+        If ``out`` cannot take this sweep (nothing is written).
+    SweepError
+        For a missing optional dependency or an unreachable Dask scheduler.
+    """
+    if workers is not None and scheduler is not None:
+        raise SweepError("give workers or scheduler, not both")
+    if workers is not None and (not isinstance(workers, int) or workers < 1):
+        raise SweepError(f"workers must be a positive integer, got {workers!r}")
+    _pyarrow()
+    plan = _plan(spec)
+    folder = SweepFolder(out, plan, columns(plan))
+    done = folder.check(resume)
+    client = cluster = None
+    if workers is not None or scheduler is not None:
+        client, cluster = open_cluster(workers, scheduler)
+    where = "threads" if client is None else (scheduler or f"LocalCluster({workers} workers)")
+    skipped = sum(plan.bounds(i)[1] - plan.bounds(i)[0] for i in done)
+    todo = [i for i in range(plan.n_chunks) if i not in done]
+    tracker = Progress(plan.total, skipped, progress)
+    statuses: Counter = Counter()
+    try:
+        folder.start(resume)
+        folder.write_manifest(status="running", done=skipped, ran_on=where)
+        logger.info(
+            "sweep: %d variants in %d chunks, %d to run",
+            plan.total,
+            plan.n_chunks,
+            plan.total - skipped,
+        )
+
+        def keep(i: int, cols: dict) -> None:
+            folder.write_part(i, cols)
+            statuses.update(cols["status"].tolist())
+            tracker.update(len(cols["variant"]))
+
+        status = _execute(plan, todo, keep, client, threads)
+    finally:
+        tracker.close()
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+    result = SweepResult(
+        Path(out),
+        status,
+        plan.total,
+        tracker.done,
+        skipped,
+        dict(statuses),
+        tracker.elapsed,
+        tracker.rate,
+        where,
+    )
+    folder.write_manifest(
+        status=status, done=tracker.done, ran_on=where, last_session=result.summary()
+    )
+    logger.info("sweep %s: %s", status, tracker.line())
+    return result
+
+
+def _execute(plan: SweepPlan, todo: list[int], keep, client, threads: int | None) -> str:
+    """Run the chunks; return ``"complete"`` or ``"interrupted"`` (Ctrl-C between chunks)."""
+    try:
+        if client is not None:
+            run_on_dask(client, plan, todo, keep)
+        else:
+            for i in todo:
+                keep(i, run_chunk(plan, i, threads))
+    except (Interrupted, KeyboardInterrupt):
+        return "interrupted"
+    return "complete"
