@@ -222,11 +222,7 @@ def _check_paths(scenario: dict, axes: tuple[Axis, ...], group: tuple[str, ...])
             problem = check_path(resolved, axis.path)
             if problem:
                 when = "; ".join(f"{p} = {one_line(_toml(v), 60)}" for p, v in items)
-                suffix = (
-                    f" (in the variants where {when})"
-                    if items and check_path(base, axis.path) is None
-                    else ""
-                )
+                suffix = f" (in the variants where {when})" if items else ""
                 raise ScenarioError(problem[1] + suffix, key=problem[0])
 
 
