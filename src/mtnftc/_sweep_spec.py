@@ -221,8 +221,9 @@ def _check_paths(scenario: dict, axes: tuple[Axis, ...], group: tuple[str, ...])
                 continue
             problem = check_path(resolved, axis.path)
             if problem:
-                when = "; ".join(f"{p} = {one_line(_toml(v), 60)}" for p, v in items)
-                suffix = f" (in the variants where {when})" if items else ""
+                related = [(p, v) for p, v in items if axis.path.startswith(p)]
+                when = "; ".join(f"{p} = {one_line(_toml(v), 60)}" for p, v in related)
+                suffix = f" (in the variants where {when})" if related else ""
                 raise ScenarioError(problem[1] + suffix, key=problem[0])
 
 
