@@ -303,13 +303,19 @@ def run(
 @_engine_option
 @click.pass_obj
 def reproduce(obj: dict, out: Path, force: bool, fmt: str, engine: str | None) -> int:
-    """Run the paper's two examples (paper-example-1 and paper-example-2)."""
+    """Run the paper's two examples (paper-example-1 and paper-example-2).
+
+    A folder that holds an earlier run of the same example (its run.json, no other
+    files) is replaced without --force; any other non-empty folder is refused.
+    """
     jobs = [(load_scenario(name), out / folder_name(name)) for name in PAPER_SCENARIOS]
-    for _, folder in jobs:
-        check_output_folder(folder, force=force)
+    for sc, folder in jobs:
+        check_output_folder(folder, force=force, own_run=sc.name)
     results = []
     for sc, folder in jobs:
-        result = _simulate_and_write(sc, folder, obj, (), force=force, fmt=fmt, engine=engine)
+        result = _simulate_and_write(
+            sc, folder, obj, (), force=force, fmt=fmt, engine=engine, own_run=sc.name
+        )
         results.append(result)
         if result.status == "interrupted":
             break
@@ -325,12 +331,21 @@ def _simulate_and_write(
     force: bool,
     fmt: str,
     engine: str | None,
+    own_run: str | None = None,
 ) -> SimulationResult:
     """Simulate, write the run folder, print the summary; return the result."""
     result = _simulate(sc, engine)
     command = ["mtnftc", *obj.get("argv", [])] if obj else None
     try:
-        write_run(result, folder, fmt=fmt, force=force, command=command, overrides=overrides)
+        write_run(
+            result,
+            folder,
+            fmt=fmt,
+            force=force,
+            command=command,
+            overrides=overrides,
+            own_run=own_run,
+        )
     except KeyboardInterrupt:
         raise _Interrupted(
             f"while writing {folder}: nothing written (the folder is left as it was)"

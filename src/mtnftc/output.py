@@ -58,6 +58,7 @@ __all__ = [
     "OutputFolderError",
     "OutputWriteError",
     "check_output_folder",
+    "is_run_record",
     "run_info",
     "save_figure",
     "summary_text",
@@ -100,7 +101,9 @@ class OutputWriteError(OSError):
         return self.strerror
 
 
-def check_output_folder(folder: str | Path, *, force: bool = False) -> Path:
+def check_output_folder(
+    folder: str | Path, *, force: bool = False, own_run: str | None = None
+) -> Path:
     """Check that a run may be written to ``folder``, without creating anything.
 
     Parameters
@@ -109,6 +112,10 @@ def check_output_folder(folder: str | Path, *, force: bool = False) -> Path:
         The run folder. It may not exist yet.
     force
         Accept an existing non-empty folder (its files of the same names are replaced).
+    own_run
+        A scenario name: accept, without ``force``, a folder that holds only an earlier
+        run record of this scenario (see :func:`is_run_record`), which is then replaced
+        as a whole. ``mtnftc reproduce`` uses this to replace its own output.
 
     Returns
     -------
@@ -130,6 +137,8 @@ def check_output_folder(folder: str | Path, *, force: bool = False) -> Path:
         if not path.is_dir():
             raise OutputFolderError(f"{path}: exists and is not a folder")
         entries = sorted(p.name for p in path.iterdir())
+        if own_run is not None and not force:
+            force = is_run_record(path, own_run)
         if entries and not force:
             raise OutputFolderError(
                 f"{path}: output folder exists and is not empty (use --force to overwrite)"
@@ -149,6 +158,26 @@ def check_output_folder(folder: str | Path, *, force: bool = False) -> Path:
         raise OutputFolderError(f"{path}: cannot create the folder ({parent} is not a folder)")
     _check_writable(parent)
     return path
+
+
+def is_run_record(folder: str | Path, scenario: str | None = None) -> bool:
+    """Return whether ``folder`` holds only a run folder that mtnftc wrote.
+
+    That is: a ``run.json`` that parses as mtnftc's provenance record (of ``scenario``,
+    if given), and no file that a run does not write. Anything else (a folder a user
+    filled, a half-written or foreign ``run.json``) is not a run record.
+    """
+    path = Path(folder)
+    try:
+        names = [p.name for p in path.iterdir()]
+        info = json.loads((path / "run.json").read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError):
+        return False
+    if not isinstance(info, dict) or not isinstance(info.get("mtnftc_version"), str):
+        return False
+    if scenario is not None and info.get("scenario") != scenario:
+        return False
+    return all(_is_run_file(name) for name in names)
 
 
 def _is_run_file(name: str) -> bool:
@@ -301,6 +330,7 @@ def write_run(
     command: Sequence[str] | None = None,
     overrides: Sequence[str] = (),
     figures: bool = True,
+    own_run: str | None = None,
 ) -> Path:
     """Write a run folder (see the module documentation) and return its path.
 
@@ -324,6 +354,9 @@ def write_run(
         Recorded in ``run.json``.
     figures
         Write the figures too.
+    own_run
+        Replace, even without ``force``, an earlier run record of this scenario
+        (see :func:`check_output_folder`).
 
     Raises
     ------
@@ -338,7 +371,7 @@ def write_run(
         raise ValueError(f"figure format must be one of {', '.join(FORMATS)}, got {fmt!r}")
     from .scenario_file import scenario_to_toml
 
-    path = check_output_folder(folder, force=force)
+    path = check_output_folder(folder, force=force, own_run=own_run)
     with _staged_folder(path) as write:
         write("scenario.toml", scenario_to_toml(result.scenario).encode("utf-8"))
         write("timeseries.csv", lambda fh: write_csv(result, fh))
