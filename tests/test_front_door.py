@@ -7,6 +7,7 @@ import json
 import pytest
 from click.testing import CliRunner
 
+import mtnftc
 from mtnftc import cli as cli_module
 from mtnftc.cli import cli
 from mtnftc.output import check_output_folder, is_run_record
@@ -90,3 +91,72 @@ def test_is_run_record(tmp_path):
     assert check_output_folder(tmp_path, own_run="a") == tmp_path
     (tmp_path / "data.bin").write_text("")
     assert not is_run_record(tmp_path, "a")
+
+
+# -- 2. init ------------------------------------------------------------------------------
+
+
+def _leaf_keys(data, prefix=""):
+    """Yield the (table, key) of every plain value in a scenario dict."""
+    for key, value in data.items():
+        if isinstance(value, dict):
+            yield from _leaf_keys(value, f"{prefix}{key}.")
+        elif isinstance(value, list) and value and all(isinstance(v, dict) for v in value):
+            for item in value:
+                yield from _leaf_keys(item, f"{prefix}{key}.")
+        else:
+            yield prefix.rstrip("."), key
+
+
+def test_init_writes_a_file_that_validates(tmp_path):
+    path = tmp_path / "my-system.toml"
+    res = invoke("init", str(path))
+    assert res.exit_code == 0, res.output
+    assert invoke("validate", str(path)).stdout.startswith("OK: my-system (n=2, p=2, s=2)")
+    text = path.read_text()
+    lines = text.splitlines()
+    for table, key in _leaf_keys(mtnftc.scenario_to_dict(mtnftc.load_scenario(path))):
+        # every key is written after a comment that gives a default or says it is required
+        at = next(i for i, ln in enumerate(lines) if ln.startswith(f"{key} = "))
+        assert lines[at - 1].startswith("# "), (table, key)
+        assert "(default " in lines[at - 1] or "(required)" in lines[at - 1], (table, key)
+    for optional in ("# settle_time = ", "# dt = ", '# or kind = "periodic"'):
+        assert optional in text
+
+
+@pytest.mark.parametrize("name", sorted(mtnftc.builtin_scenarios()))
+def test_init_like_reads_back_the_same_scenario(tmp_path, name):
+    path = tmp_path / "s.toml"
+    assert invoke("init", str(path), "--like", name).exit_code == 0
+    original = mtnftc.scenario_to_dict(mtnftc.load_scenario(name))
+    assert mtnftc.scenario_to_dict(mtnftc.load_scenario(path)) == original
+    assert f"like {name}" in path.read_text().splitlines()[0]
+
+
+def test_init_shows_absent_optional_tables_commented_out(tmp_path):
+    path = tmp_path / "s.toml"
+    sc = mtnftc.load_scenario("paper-example-2", ["actuators.faults=[]"])
+    from mtnftc.starter import starter_toml
+
+    path.write_text(starter_toml(sc))
+    text = path.read_text()
+    assert "# [[actuators.faults]]" in text and "\n[[actuators.faults]]" not in text
+    assert mtnftc.scenario_to_dict(mtnftc.load_scenario(path)) == mtnftc.scenario_to_dict(sc)
+
+
+def test_init_refuses_to_overwrite(tmp_path):
+    path = tmp_path / "mine.toml"
+    path.write_text("keep")
+    res = invoke("init", str(path))
+    assert res.exit_code == 2 and "exists" in res.stderr and "--force" in res.stderr
+    assert path.read_text() == "keep"
+    assert invoke("init", str(path), "--force").exit_code == 0
+    assert mtnftc.load_scenario(path).name == "my-system"
+    res = invoke("init", str(tmp_path))
+    assert res.exit_code == 2 and "is a folder" in res.stderr
+
+
+def test_init_like_a_bad_scenario_writes_nothing(tmp_path):
+    res = invoke("init", str(tmp_path / "s.toml"), "--like", "no-such-thing")
+    assert res.exit_code == 2 and "no such file or built-in scenario" in res.stderr
+    assert not (tmp_path / "s.toml").exists()

@@ -10,6 +10,7 @@ status 6; the folder is then left as it was. See :data:`EPILOG` for the exit sta
 
 from __future__ import annotations
 
+import os
 import re
 import sys
 import warnings
@@ -255,6 +256,33 @@ def validate(scenario: str, overrides: tuple[str, ...]) -> int:
     """Check SCENARIO (with any --set overrides) without simulating it."""
     sc = load_scenario(scenario, overrides)
     click.echo(f"OK: {sc.name} (n={sc.n}, p={sc.p}, s={sc.s})")
+    return 0
+
+
+@cli.command()
+@click.argument("file", type=click.Path(path_type=Path))
+@click.option(
+    "--like",
+    metavar="SCENARIO",
+    default=None,
+    help="Start from this scenario (a built-in name or a file) [default: a small "
+    "2-state system with two actuator faults and an external fault].",
+)
+@click.option("--force", is_flag=True, help="Overwrite FILE if it exists.")
+def init(file: Path, like: str | None, force: bool) -> int:
+    """Write a commented starter scenario to FILE: every key, its meaning and default.
+
+    The file loads as written (`mtnftc validate FILE`); edit it, then `mtnftc run FILE`.
+    """
+    from .starter import default_starter, write_starter
+
+    if file.is_dir():
+        raise OutputFolderError(f"{file}: is a folder, expected a file name")
+    if os.path.lexists(file) and not force:
+        raise OutputFolderError(f"{file}: exists (use --force to overwrite)")
+    sc = default_starter() if like is None else load_scenario(like)
+    write_starter(file, sc, like=like)
+    click.echo(f"wrote {file} (scenario {sc.name!r}): check it with `mtnftc validate {file}`")
     return 0
 
 
