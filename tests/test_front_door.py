@@ -160,3 +160,90 @@ def test_init_like_a_bad_scenario_writes_nothing(tmp_path):
     res = invoke("init", str(tmp_path / "s.toml"), "--like", "no-such-thing")
     assert res.exit_code == 2 and "no such file or built-in scenario" in res.stderr
     assert not (tmp_path / "s.toml").exists()
+
+
+# -- 3. --set of a whole table, --unset, one key-path grammar ----------------------------
+
+
+def test_set_replaces_a_whole_table():
+    table = '{kind="random", min_dwell=0.5, max_dwell=2, seed=1}'
+    res = invoke("show", "paper-example-1", "--set", f"switching={table}")
+    assert res.exit_code == 0, res.output
+    sw = mtnftc.load_scenario("paper-example-1", [f"switching={table}"]).switching
+    assert isinstance(sw, mtnftc.RandomSwitching)
+    assert (sw.min_dwell, sw.max_dwell, sw.seed, sw.initial_mode) == (0.5, 2.0, 1, 1)
+    assert "dwell = 4" not in res.stdout  # the periodic table's keys are gone
+
+
+def test_set_a_table_with_a_bad_key_names_it():
+    res = invoke("validate", "paper-example-1", "--set", 'switching={kind="random", seed=1}')
+    assert res.exit_code == 2
+    assert "(with --set): switching.min_dwell: missing required key" in res.stderr
+
+
+def test_unset_removes_tables_values_and_elements():
+    sc = mtnftc.load_scenario(
+        "paper-example-1", unset=["plant.external_fault", "actuators.faults[1]"]
+    )
+    assert sc.plant.external_fault is None
+    assert [f.actuator for f in sc.actuators.faults] == [1]
+    sc = mtnftc.load_scenario("paper-example-1", ["simulation.max_step=0.5"])
+    assert sc.simulation.max_step == 0.5
+    res = invoke("show", "paper-example-1", "--unset", "plant.external_fault")
+    assert res.exit_code == 0 and "external_fault" not in res.stdout
+
+
+def test_unset_then_set():
+    sc = mtnftc.load_scenario(
+        "paper-example-1", ["controller.mtn.order=3"], unset=["controller.mtn"]
+    )
+    assert sc.controller.basis.order == 3 and sc.controller.inputs == "errors"
+
+
+@pytest.mark.parametrize(
+    ("key", "reason"),
+    [
+        ("plant.nothing", "no such key to unset"),
+        ("actuators.faults[7]", "no such key to unset"),
+        ("controller.mu[0].x", "no such key to unset"),
+        ("funnel..a", "not a valid key path"),
+        ("[0]", "not a valid key path"),
+    ],
+)
+def test_unset_errors_are_one_line(key, reason):
+    res = invoke("validate", "paper-example-1", "--unset", key)
+    assert res.exit_code == 2
+    lines = res.stderr.splitlines()
+    assert len(lines) == 1 and f"(with --unset): {key}: {reason}" in lines[0], lines
+
+
+def test_unset_a_required_key_is_reported_as_missing():
+    res = invoke("validate", "paper-example-1", "--unset", "funnel.a")
+    assert res.exit_code == 2 and "funnel.a: missing required key" in res.stderr
+
+
+@pytest.mark.parametrize(
+    ("path", "parts"),
+    [
+        ("switching", ("switching",)),
+        ("controller.mu[0]", ("controller", "mu", 0)),
+        ("actuators.faults[1].time", ("actuators", "faults", 1, "time")),
+        ("a[0][2].b_2", ("a", 0, 2, "b_2")),
+    ],
+)
+def test_key_path_grammar(path, parts):
+    from mtnftc._keypath import format_key_path, parse_key_path
+
+    assert parse_key_path(path) == parts
+    assert format_key_path(parts) == path
+
+
+@pytest.mark.parametrize(
+    "path", ["", ".a", "a.", "a..b", "[0]", "a[x]", "a[-1]", "a[0", "1a", "a b", "a-b", "a.[0]"]
+)
+def test_key_path_grammar_refuses(path):
+    from mtnftc._keypath import parse_key_path
+    from mtnftc.errors import ScenarioError
+
+    with pytest.raises(ScenarioError, match="not a valid key path"):
+        parse_key_path(path)

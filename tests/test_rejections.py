@@ -656,7 +656,7 @@ SET_CASES = [
     ("funnel=3", "funnel", "expected a table"),
     ("funnel.a.b=1", "funnel.a.b", "not a table"),
     ("funnel.a[0]=1", "funnel.a[0]", "index out of range"),
-    ("funnel..a=1", "", "xi_0"),
+    ("funnel..a=1", "funnel..a", "not a valid key path"),  # one grammar (_keypath.py)
     ("no-equals-sign", "", "KEY=VALUE"),
     ("=1", "", "KEY=VALUE"),
     ("[0]=1", "[0]", "not a valid key path"),
@@ -670,10 +670,6 @@ SET_CASES = [
 def test_set_case(override, key, word, tmp_path, example1_text):
     path = tmp_path / "base.toml"
     path.write_text(example1_text, encoding="utf-8")
-    if override == "funnel..a=1":
-        # an empty piece of the path is skipped: this sets funnel.a
-        assert mtnftc.apply_overrides({"funnel": {}}, [override]) == {"funnel": {"a": 1}}
-        return
     with pytest.raises(ScenarioError) as info:
         load_scenario(path, [override])
     message = assert_one_line_error(info, path.name, key, word)

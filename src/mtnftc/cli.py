@@ -168,6 +168,14 @@ _set_option = click.option(
     help="Override one scenario value (TOML syntax; repeatable), e.g. "
     "--set simulation.t_final=10 --set controller.mu=[15,8,5].",
 )
+_unset_option = click.option(
+    "--unset",
+    "unset",
+    multiple=True,
+    metavar="KEY",
+    help="Remove one key or table, so that its default applies (repeatable; applied "
+    "before --set), e.g. --unset plant.external_fault --unset simulation.max_step.",
+)
 _force_option = click.option(
     "--force", is_flag=True, help="Write into an existing non-empty output folder."
 )
@@ -217,12 +225,13 @@ def list_command() -> int:
 @cli.command()
 @click.argument("scenario")
 @_set_option
-def show(scenario: str, overrides: tuple[str, ...]) -> int:
+@_unset_option
+def show(scenario: str, overrides: tuple[str, ...], unset: tuple[str, ...]) -> int:
     """Print the resolved SCENARIO as TOML, its derived h'_{n,k} and breakpoints.
 
     The derived values are printed as TOML comments, so the output loads back.
     """
-    sc = load_scenario(scenario, overrides)
+    sc = load_scenario(scenario, overrides, unset)
     click.echo(scenario_to_toml(sc), nl=False)
     click.echo("\n".join(derived_lines(sc)))
     return 0
@@ -252,9 +261,10 @@ def derived_lines(sc: Scenario) -> list[str]:
 @cli.command()
 @click.argument("scenario")
 @_set_option
-def validate(scenario: str, overrides: tuple[str, ...]) -> int:
-    """Check SCENARIO (with any --set overrides) without simulating it."""
-    sc = load_scenario(scenario, overrides)
+@_unset_option
+def validate(scenario: str, overrides: tuple[str, ...], unset: tuple[str, ...]) -> int:
+    """Check SCENARIO (with any --set and --unset) without simulating it."""
+    sc = load_scenario(scenario, overrides, unset)
     click.echo(f"OK: {sc.name} (n={sc.n}, p={sc.p}, s={sc.s})")
     return 0
 
@@ -296,6 +306,7 @@ def init(file: Path, like: str | None, force: bool) -> int:
     help=f"Run folder [default: {DEFAULT_OUT}/<scenario name>].",
 )
 @_set_option
+@_unset_option
 @_force_option
 @_format_option
 @_engine_option
@@ -305,12 +316,13 @@ def run(
     scenario: str,
     out: Path | None,
     overrides: tuple[str, ...],
+    unset: tuple[str, ...],
     force: bool,
     fmt: str,
     engine: str | None,
 ) -> int:
     """Simulate SCENARIO and write its run folder (data, metrics, figures, summary)."""
-    sc = load_scenario(scenario, overrides)
+    sc = load_scenario(scenario, overrides, unset)
     folder = out if out is not None else DEFAULT_OUT / folder_name(sc.name)
     check_output_folder(folder, force=force)
     result = _simulate_and_write(sc, folder, obj, overrides, force=force, fmt=fmt, engine=engine)

@@ -18,6 +18,7 @@ from pathlib import Path
 import sympy as sp
 from sympy.printing.str import StrPrinter
 
+from ._keypath import parse_key_path
 from .controller import Controller
 from .errors import ScenarioError, one_line
 from .faults import ActuatorFaults, LockInPlace, LossOfEffectiveness
@@ -37,6 +38,7 @@ __all__ = [
     "apply_overrides",
     "builtin_scenarios",
     "load_scenario",
+    "remove_keys",
     "scenario_from_dict",
     "scenario_to_dict",
     "scenario_to_toml",
@@ -355,21 +357,6 @@ def _parse_value(text: str, key: str, source: str):
         return text  # a bare string, such as an expression
 
 
-def _split_key(key: str) -> list:
-    parts: list = []
-    for piece in key.split("."):
-        name, *indices = piece.split("[")
-        if not name and not parts:
-            raise ValueError
-        if name:
-            parts.append(name)
-        for idx in indices:
-            if not idx.endswith("]") or not idx[:-1].isdigit():
-                raise ValueError
-            parts.append(int(idx[:-1]))
-    return parts
-
-
 def _split_override(item: object, source: str) -> tuple[str, list, str]:
     """Return the key, its parsed path and the value text of one ``KEY=VALUE``."""
     if not isinstance(item, str):
@@ -380,18 +367,58 @@ def _split_override(item: object, source: str) -> tuple[str, list, str]:
     if not sep or not key:
         raise ScenarioError(f"expected KEY=VALUE, got {one_line(repr(item))}", source=source)
     try:
-        if one_line(key) != key:
-            raise ValueError
-        return key, _split_key(key), text
-    except ValueError:
-        raise ScenarioError("not a valid key path", key=one_line(key), source=source) from None
+        return key, list(parse_key_path(key)), text
+    except ScenarioError as exc:
+        raise exc.in_source(source) from None
+
+
+def remove_keys(data: dict, keys: Iterable[str], source: str = "--unset") -> dict:
+    """Return a copy of ``data`` without the values at ``keys`` (``mtnftc --unset``).
+
+    Each key is a key path (:mod:`mtnftc._keypath`): ``plant.external_fault`` removes a
+    table, ``simulation.max_step`` a value (its default applies again),
+    ``actuators.faults[1]`` one element of an array.
+
+    Raises
+    ------
+    ScenarioError
+        If a key path is invalid or names nothing.
+    """
+    data = copy.deepcopy(data)
+    for key in keys:
+        try:
+            parts = parse_key_path(key)
+        except ScenarioError as exc:
+            raise exc.in_source(source) from None
+        node = data
+        for part in parts[:-1]:
+            node = _child(node, part)
+            if node is None:
+                break
+        last = parts[-1]
+        if isinstance(last, int) and isinstance(node, list) and last < len(node):
+            del node[last]
+        elif isinstance(last, str) and isinstance(node, dict) and last in node:
+            del node[last]
+        else:
+            raise ScenarioError("no such key to unset", key=key, source=source)
+    return data
+
+
+def _child(node, part):
+    """Return ``node[part]`` if there is one, else None."""
+    if isinstance(part, int):
+        return node[part] if isinstance(node, list) and part < len(node) else None
+    return node.get(part) if isinstance(node, dict) else None
 
 
 def apply_overrides(data: dict, overrides: Iterable[str], source: str = "--set") -> dict:
     """Return a copy of ``data`` with ``KEY=VALUE`` overrides applied.
 
-    ``KEY`` is a dotted path with ``[i]`` indices (``controller.mu``,
-    ``actuators.faults[0].time``); ``VALUE`` is a TOML value, or else a string.
+    ``KEY`` is a key path (:mod:`mtnftc._keypath`: dotted names with ``[i]`` indices,
+    ``controller.mu``, ``actuators.faults[0].time``); ``VALUE`` is a TOML value, or else
+    a string. A TOML inline table replaces a whole table: ``switching={kind="random",
+    min_dwell=0.5, max_dwell=2, seed=1}`` (the keys of the old table are gone).
     """
     data = copy.deepcopy(data)
     for item in overrides:
@@ -420,7 +447,9 @@ def apply_overrides(data: dict, overrides: Iterable[str], source: str = "--set")
     return data
 
 
-def load_scenario(name_or_path: str | Path, overrides: Iterable[str] = ()) -> Scenario:
+def load_scenario(
+    name_or_path: str | Path, overrides: Iterable[str] = (), unset: Iterable[str] = ()
+) -> Scenario:
     """Load a scenario from a built-in name (``"paper-example-1"``) or a TOML file.
 
     Parameters
@@ -429,6 +458,8 @@ def load_scenario(name_or_path: str | Path, overrides: Iterable[str] = ()) -> Sc
         A name listed by :func:`builtin_scenarios`, or a path.
     overrides
         ``"KEY=VALUE"`` strings applied before validation (as ``mtnftc run --set``).
+    unset
+        Key paths removed before the overrides are applied (as ``mtnftc run --unset``).
 
     Raises
     ------
@@ -436,9 +467,13 @@ def load_scenario(name_or_path: str | Path, overrides: Iterable[str] = ()) -> Sc
         With a one-line message naming the file, the key path and the reason.
     """
     data, source = read_scenario_dict(name_or_path)
-    overrides = list(overrides)
+    overrides, unset = list(overrides), list(unset)
+    if unset:
+        data = remove_keys(data, unset, f"{source} (with --unset)")
+    if overrides or unset:
+        used = " and ".join(o for o, given in (("--unset", unset), ("--set", overrides)) if given)
+        source = f"{source} (with {used})"
     if overrides:
-        source = f"{source} (with --set)"
         data = apply_overrides(data, overrides, source)
     return scenario_from_dict(data, source)
 
