@@ -25,7 +25,12 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 SHORT = ["--set", "simulation.t_final=3"]
-LEAVES_FUNNEL = ["--set", "controller.mu=[0.01,0.01,0.01]", "--set", "controller.q_m=100"]
+# Small gains and an initial error near the funnel's edge: the error leaves the funnel at
+# about 1.45 s (q_m = 100 did it before; Assumption 1, q_m <= h, now refuses that).
+LEAVES_FUNNEL = [
+    *("--set", "controller.mu=[0.01,0.01,0.01]"),
+    *("--set", "plant.x0=[0.5,0.1,0.1]", "--set", "funnel.xi_0=0.6"),
+]
 
 
 @pytest.fixture

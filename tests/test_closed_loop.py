@@ -218,7 +218,7 @@ def test_full_horizon(name, full_runs):
     # tracking: small error once the funnel has settled
     assert res.metrics["max_abs_tracking_error"] < sc.funnel.s_min * sc.funnel.xi_inf
     claims = res.claims()
-    assert len(claims) == 4
+    assert len(claims) == 5  # the funnel, boundedness, two faults, Assumption 1
     assert all(held for _, held, _ in claims), claims
     assert res.metrics["funnel_kept"] is True
 

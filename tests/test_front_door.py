@@ -247,3 +247,85 @@ def test_key_path_grammar_refuses(path):
 
     with pytest.raises(ScenarioError, match="not a valid key path"):
         parse_key_path(path)
+
+
+# -- 4. Assumption 1, claims text and heading --------------------------------------------
+
+
+def test_q_m_above_a_constant_h_is_an_error():
+    res = invoke("validate", "paper-example-2", "--set", "controller.q_m=2")
+    assert res.exit_code == 2
+    assert res.stderr.strip().endswith(
+        "controller.q_m: 2 exceeds h_{1,1} = 1 (Assumption 1: 0 < q_m <= h_{i,k})"
+    )
+    from mtnftc.errors import ScenarioError
+
+    with pytest.raises(ScenarioError, match=r"controller.q_m: 1.1 exceeds h_\{2,1\} = 1 "):
+        mtnftc.load_scenario("paper-example-1", ["controller.q_m=1.1"])  # h_2 = 1 in both modes
+    # equality is allowed: 0 < q_m <= h
+    assert mtnftc.load_scenario("paper-example-2", ["controller.q_m=1"]).controller.q_m == 1
+
+
+def test_q_m_above_h_at_x0_is_a_warning():
+    # h_{1,1} = 0.1 cos(x1) + 0.8 is 0.8999950... at x1(0) = 0.01
+    with pytest.warns(UserWarning, match=r"0.95 exceeds h_\{1,1\}\(x\(0\)\) = 0.899995 "):
+        mtnftc.load_scenario("paper-example-1", ["controller.q_m=0.95"])
+    res = invoke("validate", "paper-example-1", "--set", "controller.q_m=0.95")
+    assert res.exit_code == 0
+    assert res.stderr.splitlines() == [
+        "mtnftc: warning: controller.q_m: 0.95 exceeds h_{1,1}(x(0)) = 0.899995 "
+        "(Assumption 1: 0 < q_m <= h_{i,k})"
+    ]
+
+
+@pytest.fixture(scope="module")
+def starter_runs():
+    """The init starter system with q_m = 1.005: above h_{1,1} = 1 + 0.1 sin(x1) once x1 < 0."""
+    import dataclasses
+
+    from mtnftc.starter import default_starter
+
+    sc = default_starter()
+    sc = dataclasses.replace(
+        sc,
+        controller=dataclasses.replace(sc.controller, q_m=1.005),
+        simulation=dataclasses.replace(sc.simulation, t_final=5.0),
+    )
+    return mtnftc.simulate(sc), mtnftc.simulate(default_starter().with_options(t_final=5.0))
+
+
+def test_assumption_1_along_the_trajectory(starter_runs):
+    import numpy as np
+
+    bad, good = starter_runs
+    claim, held, detail = bad.claims()[-1]
+    assert claim.startswith("Assumption 1 along the trajectory") and held is False
+    in_mode_1 = bad["sigma"] == 1
+    expected = np.min(1 + 0.1 * np.sin(bad["x1"][in_mode_1]))  # independent of the code
+    assert expected < 1.005
+    assert f"smallest h {expected:.4g} (h_{{1,1}} at t = " in detail and "q_m 1.005" in detail
+    claim, held, detail = good.claims()[-1]
+    assert held is True and "q_m 0.8" in detail
+
+
+LEAVES_EARLY = ["controller.mu=[0.01,0.01,0.01]", "plant.x0=[0.5,0.1,0.1]", "funnel.xi_0=0.6"]
+
+
+def test_fault_not_reached_is_said_so():
+    res = mtnftc.simulate(mtnftc.load_scenario("paper-example-1", LEAVES_EARLY))
+    assert res.status == "funnel_violated" and res.t_end < 15
+    faults = [c for c in res.claims() if c[0].startswith("tracking through the fault")]
+    assert len(faults) == 2
+    for _, held, detail in faults:
+        assert held is False
+        assert detail == f"not reached: the run stopped at t = {res.t_end:.4g} s"
+        assert "nan" not in detail
+
+
+def test_claims_heading(starter_runs):
+    from mtnftc.output import summary_text
+
+    text = summary_text(starter_runs[1])
+    assert "claims of Theorem 1:" in text and "of the paper" not in text
+    paper = mtnftc.simulate(mtnftc.load_scenario("paper-example-2", ["simulation.t_final=1"]))
+    assert "claims of the paper (Theorem 1):" in summary_text(paper)

@@ -30,7 +30,8 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 SHORT = ["simulation.t_final=3"]
-LEAVES_FUNNEL = ["controller.mu=[0.01,0.01,0.01]", "controller.q_m=100"]
+# Small gains and an initial error near the funnel's edge: it leaves at about 1.45 s.
+LEAVES_FUNNEL = ["controller.mu=[0.01,0.01,0.01]", "plant.x0=[0.5,0.1,0.1]", "funnel.xi_0=0.6"]
 DATA_FILES = ("scenario.toml", "timeseries.csv", "metrics.json", "run.json", "summary.txt")
 
 

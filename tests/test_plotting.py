@@ -22,7 +22,8 @@ EARLY_FAULTS = [
     "actuators.faults[1].time=1",
     "plant.external_fault.time=2",
 ]
-LEAVES_FUNNEL = ["controller.mu=[0.01,0.01,0.01]", "controller.q_m=100"]
+# Small gains and an initial error near the funnel's edge: it leaves at about 1.45 s.
+LEAVES_FUNNEL = ["controller.mu=[0.01,0.01,0.01]", "plant.x0=[0.5,0.1,0.1]", "funnel.xi_0=0.6"]
 
 
 @pytest.fixture(scope="module")

@@ -231,7 +231,7 @@ def show(scenario: str, overrides: tuple[str, ...], unset: tuple[str, ...]) -> i
 
     The derived values are printed as TOML comments, so the output loads back.
     """
-    sc = load_scenario(scenario, overrides, unset)
+    sc = _load(scenario, overrides, unset)
     click.echo(scenario_to_toml(sc), nl=False)
     click.echo("\n".join(derived_lines(sc)))
     return 0
@@ -264,7 +264,7 @@ def derived_lines(sc: Scenario) -> list[str]:
 @_unset_option
 def validate(scenario: str, overrides: tuple[str, ...], unset: tuple[str, ...]) -> int:
     """Check SCENARIO (with any --set and --unset) without simulating it."""
-    sc = load_scenario(scenario, overrides, unset)
+    sc = _load(scenario, overrides, unset)
     click.echo(f"OK: {sc.name} (n={sc.n}, p={sc.p}, s={sc.s})")
     return 0
 
@@ -290,7 +290,7 @@ def init(file: Path, like: str | None, force: bool) -> int:
         raise OutputFolderError(f"{file}: is a folder, expected a file name")
     if os.path.lexists(file) and not force:
         raise OutputFolderError(f"{file}: exists (use --force to overwrite)")
-    sc = default_starter() if like is None else load_scenario(like)
+    sc = default_starter() if like is None else _load(like)
     write_starter(file, sc, like=like)
     click.echo(f"wrote {file} (scenario {sc.name!r}): check it with `mtnftc validate {file}`")
     return 0
@@ -322,7 +322,7 @@ def run(
     engine: str | None,
 ) -> int:
     """Simulate SCENARIO and write its run folder (data, metrics, figures, summary)."""
-    sc = load_scenario(scenario, overrides, unset)
+    sc = _load(scenario, overrides, unset)
     folder = out if out is not None else DEFAULT_OUT / folder_name(sc.name)
     check_output_folder(folder, force=force)
     result = _simulate_and_write(sc, folder, obj, overrides, force=force, fmt=fmt, engine=engine)
@@ -348,7 +348,7 @@ def reproduce(obj: dict, out: Path, force: bool, fmt: str, engine: str | None) -
     A folder that holds an earlier run of the same example (its run.json, no other
     files) is replaced without --force; any other non-empty folder is refused.
     """
-    jobs = [(load_scenario(name), out / folder_name(name)) for name in PAPER_SCENARIOS]
+    jobs = [(_load(name), out / folder_name(name)) for name in PAPER_SCENARIOS]
     for sc, folder in jobs:
         check_output_folder(folder, force=force, own_run=sc.name)
     results = []
@@ -395,6 +395,20 @@ def _simulate_and_write(
     return result
 
 
+def _load(*args) -> Scenario:
+    """Load a scenario (:func:`load_scenario`'s arguments); print each warning on one line."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        sc = load_scenario(*args)
+    _print_warnings(caught)
+    return sc
+
+
+def _print_warnings(caught: Sequence[warnings.WarningMessage]) -> None:
+    for message in dict.fromkeys(" ".join(str(w.message).split()) for w in caught):
+        click.echo(f"mtnftc: warning: {message}", err=True)
+
+
 def _simulate(sc: Scenario, engine: str | None) -> SimulationResult:
     """Simulate (passing ``engine`` only if given); print each warning once, on one line."""
     kwargs = {} if engine is None else {"engine": engine}
@@ -406,8 +420,7 @@ def _simulate(sc: Scenario, engine: str | None) -> SimulationResult:
     except KeyboardInterrupt:
         message = f"{sc.name}: before the run produced any result (nothing written)"
         raise _Interrupted(message) from None
-    for message in dict.fromkeys(" ".join(str(w.message).split()) for w in caught):
-        click.echo(f"mtnftc: warning: {message}", err=True)
+    _print_warnings(caught)
     return result
 
 

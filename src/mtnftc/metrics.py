@@ -13,9 +13,10 @@ if TYPE_CHECKING:
     from .result import SimulationResult
     from .scenario import Scenario
 
-__all__ = ["claims", "compute_metrics", "metrics_dict"]
+__all__ = ["assumption_1", "claims", "claims_heading", "compute_metrics", "metrics_dict"]
 
 _TRANSFORM_TERMS = ("xi", "zeta", "eta", "margin")
+PAPER_EXAMPLES = ("paper-example-1", "paper-example-2")
 FAULT_WINDOW = _layout.FAULT_WINDOW  # seconds after a fault over which the peak error is reported
 
 
@@ -173,11 +174,55 @@ def claims(result: SimulationResult) -> list[tuple[str, bool, str]]:
         reached = result.status == "completed" or result.t_end > tf + FAULT_WINDOW
         kept = m["funnel_kept"] or result.event.get("time", np.inf) > tf + FAULT_WINDOW
         peak_tf = m["max_abs_tracking_error_after_fault"].get(f"{tf:g}", float("nan"))
-        out.append(
-            (
-                f"tracking through the fault at t = {tf:g} s",
-                bool(reached and kept),
-                f"max |gamma| {peak_tf:.3g} over the {FAULT_WINDOW:g} s after it",
-            )
-        )
+        if result.t_end <= tf or not math.isfinite(peak_tf):
+            detail = f"not reached: the run stopped at t = {result.t_end:.4g} s"
+        else:
+            detail = f"max |gamma| {peak_tf:.3g} over the {FAULT_WINDOW:g} s after it"
+            if not reached:
+                detail += f" (the run stopped {result.t_end - tf:.3g} s after it)"
+        out.append((f"tracking through the fault at t = {tf:g} s", bool(reached and kept), detail))
+    out.append(assumption_1(result))
     return out
+
+
+def claims_heading(result: SimulationResult) -> str:
+    """Return the heading of the claims check: the paper's only for the paper's examples."""
+    if result.scenario.name in PAPER_EXAMPLES:
+        return "claims of the paper (Theorem 1)"
+    return "claims of Theorem 1"
+
+
+def assumption_1(result: SimulationResult) -> tuple[str, bool, str]:
+    """Check Assumption 1, ``q_m <= h_{i,sigma(t)}(x(t))``, at every output point of a run.
+
+    The scenario checks it where ``h`` is constant and at ``x(0)``; along the computed
+    trajectory it is one more line of the claims check (a hypothesis of Theorem 1,
+    not one of its conclusions).
+
+    Returns
+    -------
+    (claim, held, detail)
+    """
+    from ._codegen import broadcast_rows, numpy_function
+    from .plant import state_names
+
+    sc = result.scenario
+    q_m, names = sc.controller.q_m, state_names(sc.n)
+    x = [np.asarray(result[name]) for name in names]
+    sigma = np.asarray(result["sigma"])
+    lowest, where = math.inf, ""
+    for k, mode in enumerate(sc.plant.modes, start=1):
+        active = sigma == k
+        if not active.any():
+            continue
+        with np.errstate(all="ignore"):
+            h = broadcast_rows(numpy_function(mode.h, names)(*x), x[0])[:, active]
+        h = np.where(np.isfinite(h), h, np.inf)
+        i, j = np.unravel_index(np.argmin(h), h.shape)
+        if h[i, j] < lowest:
+            lowest = float(h[i, j])
+            where = f"h_{{{i + 1},{k}}} at t = {result.t[active][j]:.4g} s"
+    claim = "Assumption 1 along the trajectory: q_m <= h_{i,sigma(t)}(x(t))"
+    if not math.isfinite(lowest):
+        return claim, False, "no finite state to evaluate h at"
+    return claim, lowest >= q_m, f"smallest h {lowest:.4g} ({where}), q_m {q_m:g}"

@@ -297,6 +297,8 @@ def _settled(m: dict) -> str:
 
 def summary_text(result: SimulationResult) -> str:
     """Return a short summary of a run: what ran, key metrics, the claims check, the status."""
+    from .metrics import claims_heading
+
     m, sc = result.metrics, result.scenario
     inputs = ", ".join(f"{x:.4g}" for x in m["max_abs_input"])
     lines = [
@@ -307,7 +309,7 @@ def summary_text(result: SimulationResult) -> str:
         + _settled(m),
         f"  max |u_j| {inputs}; control energy {m['control_energy']:.4g}",
         *_stop_lines(result),
-        "claims of the paper (Theorem 1):",
+        f"{claims_heading(result)}:",
         *_claims_lines(result),
         _status_line(result),
     ]

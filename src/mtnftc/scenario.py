@@ -7,6 +7,7 @@ cross-reference between the parts, so an invalid scenario cannot exist.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -25,6 +26,7 @@ __all__ = ["METHODS", "Scenario", "SimulationOptions"]
 
 # SciPy's methods (the reference engine) and the compiled engine's (RK45, DOP853, RK4).
 METHODS = ("RK45", "DOP853", "RK23", "Radau", "BDF", "LSODA", "RK4")
+ASSUMPTION_1 = "(Assumption 1: 0 < q_m <= h_{i,k})"
 MAX_OUTPUT_POINTS = 1_000_000
 """Most output-grid points a run may ask for (``t_final / output_dt``): a run keeps some
 30 series of this length, plus its integrator steps, and writes them as CSV."""
@@ -151,6 +153,7 @@ class Scenario:
         self._check_dimensions()
         self._check_faults()
         self._check_initial_error()
+        self._check_assumption_1()
         try:  # the derivatives of y_d the controller needs, bounded in size (reference.py)
             self.reference.derivatives(self.n)
         except ScenarioError as exc:
@@ -203,6 +206,32 @@ class Scenario:
                         " the input cannot act on the plant",
                         key="actuators.faults" if q else f"plant.modes[{k - 1}].hbar",
                     )
+
+    def _check_assumption_1(self) -> None:
+        """Check Assumption 1, ``0 < q_m <= h_{i,k}``: where h is constant, and at x(0).
+
+        A constant ``h_{i,k} < q_m`` is an error; a non-constant one below ``q_m`` at
+        ``x(0)`` a warning (the claims check tests it along the computed trajectory).
+        """
+        from ._expr import is_finite_real, numeric_value, symbols_for
+        from .plant import state_names
+
+        q_m = self.controller.q_m
+        x0 = dict(zip(symbols_for(state_names(self.n)).values(), self.plant.x0, strict=True))
+        below = []  # warned only if no constant h is below q_m (that is an error)
+        for k, mode in enumerate(self.plant.modes, start=1):
+            for i, h in enumerate(mode.h, start=1):
+                constant = not h.free_symbols
+                number = numeric_value(h if constant else h.subs(x0))
+                if not is_finite_real(number) or q_m <= number.real:
+                    continue
+                where = f"h_{{{i},{k}}}" + ("" if constant else "(x(0))")
+                text = f"{q_m:g} exceeds {where} = {number.real:g} " + ASSUMPTION_1
+                if constant:
+                    raise ScenarioError(text, key="controller.q_m")
+                below.append(f"controller.q_m: {text}")
+        for text in below:
+            warnings.warn(text, UserWarning, stacklevel=4)
 
     def _check_initial_error(self) -> None:
         gamma0 = self.plant.x0[0] - float(self.reference.evaluate(0.0))
