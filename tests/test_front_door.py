@@ -329,3 +329,58 @@ def test_claims_heading(starter_runs):
     assert "claims of Theorem 1:" in text and "of the paper" not in text
     paper = mtnftc.simulate(mtnftc.load_scenario("paper-example-2", ["simulation.t_final=1"]))
     assert "claims of the paper (Theorem 1):" in summary_text(paper)
+
+
+# -- 5. startup: lazy imports -------------------------------------------------------------
+
+
+@pytest.mark.parametrize("args", [["--help"], ["list"], ["init", "{tmp}/s.toml"]])
+def test_light_commands_import_neither_sympy_nor_numpy(args, tmp_path):
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\nfrom mtnftc.cli import main\n"
+        f"status = main({[a.format(tmp=tmp_path) for a in args]!r})\n"
+        "heavy = [m for m in ('numpy', 'scipy', 'numba', 'matplotlib') if m in sys.modules]\n"
+        "print(status, heavy, 'sympy' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    status, rest = out.stdout.strip().splitlines()[-1].split(" ", 1)
+    assert status == "0", out
+    if args[0] == "init":  # init builds the starter scenario: SymPy, but no engine
+        assert rest.startswith("[]") or rest.startswith("['numpy']"), rest
+    else:
+        assert rest == "[] False", rest
+
+
+def test_public_names_are_importable_and_listed():
+    import mtnftc as m
+
+    assert set(m.__all__) == {"__version__", *m._LAZY}
+    for name in m.__all__:
+        assert getattr(m, name) is not None
+    import mtnftc.simulate
+
+    assert callable(m.simulate) and m.simulate.__name__ == "simulate"
+
+
+@pytest.mark.parametrize(
+    ("which", "expected"),
+    [("none", set()), ("summary", {"overview.png"}), ("all", None)],
+)
+def test_run_figures_option(tmp_path, which, expected):
+    from mtnftc.plotting import FIGURES
+
+    out = tmp_path / "r"
+    args = ["run", "paper-example-2", "--out", str(out), "--set", "simulation.t_final=2"]
+    res = invoke(*args, "--figures", which)
+    assert res.exit_code == 0, res.output
+    pngs = {p.name for p in out.glob("*.png")}
+    assert pngs == (expected if expected is not None else {f"{n}.png" for n in FIGURES})
+    assert (out / "metrics.json").exists() and (out / "run.json").exists()
+
+
+def test_run_figures_option_refuses_others():
+    res = invoke("run", "paper-example-2", "--figures", "some")
+    assert res.exit_code == 2 and "--figures" in res.stderr

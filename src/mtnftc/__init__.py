@@ -3,32 +3,77 @@
 mtnftc implements the multi-dimensional Taylor network (MTN) controller of He, Zhu,
 Lu and Han for any switched strict-feedback system of the paper's class, simulates
 it in closed loop and checks the paper's claims on every run.
+
+The public names are imported on first use (PEP 562), so that ``import mtnftc`` and
+the command line's ``--help``, ``list`` and ``init`` do not pay for SymPy, SciPy and
+numba until a scenario is built or simulated.
 """
 
-from .batch import simulate_many
-from .controller import Controller
-from .errors import ExpressionError, ScenarioError, SimulationError
-from .faults import ActuatorFaults, LockInPlace, LossOfEffectiveness
-from .funnel import Funnel
-from .plant import ExternalFault, Mode, Plant
-from .reference import Reference
-from .result import SimulationResult
-from .scenario import Scenario, SimulationOptions
-from .scenario_file import (
-    apply_overrides,
-    builtin_scenarios,
-    load_scenario,
-    scenario_from_dict,
-    scenario_to_dict,
-    scenario_to_toml,
-)
-from .simulate import simulate
-from .switching import PeriodicSwitching, RandomSwitching, ScheduledSwitching
-from .taylor import MTNBasis
+from __future__ import annotations
 
-__version__ = "0.1.0"
+import importlib
+import sys
+import types
+from typing import TYPE_CHECKING
 
-__all__ = [
+from ._version import __version__
+
+if TYPE_CHECKING:  # pragma: no cover - what the lazy names are, for type checkers
+    from .batch import simulate_many
+    from .controller import Controller
+    from .errors import ExpressionError, ScenarioError, SimulationError
+    from .faults import ActuatorFaults, LockInPlace, LossOfEffectiveness
+    from .funnel import Funnel
+    from .plant import ExternalFault, Mode, Plant
+    from .reference import Reference
+    from .result import SimulationResult
+    from .scenario import Scenario, SimulationOptions
+    from .scenario_file import (
+        apply_overrides,
+        builtin_scenarios,
+        load_scenario,
+        remove_keys,
+        scenario_from_dict,
+        scenario_to_dict,
+        scenario_to_toml,
+    )
+    from .simulate import simulate
+    from .switching import PeriodicSwitching, RandomSwitching, ScheduledSwitching
+    from .taylor import MTNBasis
+
+# public name -> the module that defines it
+_LAZY = {
+    "simulate_many": "batch",
+    "Controller": "controller",
+    "ExpressionError": "errors",
+    "ScenarioError": "errors",
+    "SimulationError": "errors",
+    "ActuatorFaults": "faults",
+    "LockInPlace": "faults",
+    "LossOfEffectiveness": "faults",
+    "Funnel": "funnel",
+    "ExternalFault": "plant",
+    "Mode": "plant",
+    "Plant": "plant",
+    "Reference": "reference",
+    "SimulationResult": "result",
+    "Scenario": "scenario",
+    "SimulationOptions": "scenario",
+    "apply_overrides": "scenario_file",
+    "builtin_scenarios": "scenario_file",
+    "load_scenario": "scenario_file",
+    "remove_keys": "scenario_file",
+    "scenario_from_dict": "scenario_file",
+    "scenario_to_dict": "scenario_file",
+    "scenario_to_toml": "scenario_file",
+    "simulate": "simulate",
+    "PeriodicSwitching": "switching",
+    "RandomSwitching": "switching",
+    "ScheduledSwitching": "switching",
+    "MTNBasis": "taylor",
+}
+
+__all__ = [  # static, for type checkers and linters; the same names as _LAZY (tested)
     "ActuatorFaults",
     "Controller",
     "ExpressionError",
@@ -52,9 +97,41 @@ __all__ = [
     "apply_overrides",
     "builtin_scenarios",
     "load_scenario",
+    "remove_keys",
     "scenario_from_dict",
     "scenario_to_dict",
     "scenario_to_toml",
     "simulate",
     "simulate_many",
 ]
+
+
+def __getattr__(name: str):
+    """Import a public name on first use."""
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'mtnftc' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_LAZY})
+
+
+class _Package(types.ModuleType):
+    """The package module: ``mtnftc.simulate`` stays the function.
+
+    Importing the submodule ``mtnftc.simulate`` (which any ``from .simulate import``
+    does) sets the package attribute of that name to the module, which would hide the
+    function :func:`simulate` once it is imported lazily; keep the function instead.
+    """
+
+    def __setattr__(self, name: str, value) -> None:
+        if name == "simulate" and isinstance(value, types.ModuleType):
+            value = value.simulate
+        super().__setattr__(name, value)
+
+
+sys.modules[__name__].__class__ = _Package

@@ -16,10 +16,11 @@ import sys
 import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
-from . import __version__
+from ._version import __version__
 from .errors import ScenarioError, SimulationError
 from .output import (
     FORMATS,
@@ -29,10 +30,45 @@ from .output import (
     summary_text,
     write_run,
 )
-from .result import SimulationResult
-from .scenario import Scenario
-from .scenario_file import builtin_scenarios, load_scenario, scenario_to_toml
-from .simulate import ENGINES, simulate
+
+if TYPE_CHECKING:
+    from .result import SimulationResult
+    from .scenario import Scenario
+
+# SymPy, SciPy and numba are imported by the commands that need them (not by --help,
+# list or init): the functions below stand in for the library's, which they call.
+
+
+def load_scenario(*args, **kwargs) -> Scenario:
+    """Call :func:`mtnftc.load_scenario` (imported on first use)."""
+    from .scenario_file import load_scenario as load
+
+    return load(*args, **kwargs)
+
+
+def simulate(*args, **kwargs) -> SimulationResult:
+    """Call :func:`mtnftc.simulate` (imported on first use)."""
+    from .simulate import simulate as run
+
+    return run(*args, **kwargs)
+
+
+class _EngineChoice(click.Choice):
+    """The engines of :data:`mtnftc.simulate.ENGINES`, read when first needed."""
+
+    def __init__(self) -> None:
+        super().__init__(())
+
+    @property
+    def choices(self) -> tuple[str, ...]:
+        from .simulate import ENGINES
+
+        return ENGINES
+
+    @choices.setter
+    def choices(self, value) -> None:
+        pass  # click.Choice.__init__ sets it; the engines come from mtnftc.simulate
+
 
 __all__ = ["EXIT_STATUS", "cli", "exit_status", "folder_name", "main"]
 
@@ -188,9 +224,17 @@ _format_option = click.option(
     help="Figure file format.",
 )
 
+_figures_option = click.option(
+    "--figures",
+    type=click.Choice(("all", "summary", "none")),
+    default="all",
+    show_default=True,
+    help="Which figures to write: every figure, the overview only, or none "
+    "(the fastest: the data, metrics and claims only).",
+)
 _engine_option = click.option(
     "--engine",
-    type=click.Choice(ENGINES),
+    type=_EngineChoice(),
     default=None,
     help="Integration engine [default: chosen by mtnftc.simulate].",
 )
@@ -211,13 +255,12 @@ def cli() -> None:
 @cli.command("list")
 def list_command() -> int:
     """List the built-in scenarios with their descriptions."""
+    from ._reading import builtin_scenarios, read_scenario_dict
+
     names = sorted(builtin_scenarios())
     width = max((len(n) for n in names), default=0)
     for name in names:
-        try:
-            description = load_scenario(name).description
-        except ScenarioError as exc:
-            description = f"<invalid: {exc}>"
+        description = read_scenario_dict(name)[0].get("description", "")  # no SymPy needed
         click.echo(f"{name:<{width}}  {description}".rstrip())
     return 0
 
@@ -231,6 +274,8 @@ def show(scenario: str, overrides: tuple[str, ...], unset: tuple[str, ...]) -> i
 
     The derived values are printed as TOML comments, so the output loads back.
     """
+    from .scenario_file import scenario_to_toml
+
     sc = _load(scenario, overrides, unset)
     click.echo(scenario_to_toml(sc), nl=False)
     click.echo("\n".join(derived_lines(sc)))
@@ -309,6 +354,7 @@ def init(file: Path, like: str | None, force: bool) -> int:
 @_unset_option
 @_force_option
 @_format_option
+@_figures_option
 @_engine_option
 @click.pass_obj
 def run(
@@ -319,13 +365,16 @@ def run(
     unset: tuple[str, ...],
     force: bool,
     fmt: str,
+    figures: str,
     engine: str | None,
 ) -> int:
     """Simulate SCENARIO and write its run folder (data, metrics, figures, summary)."""
     sc = _load(scenario, overrides, unset)
     folder = out if out is not None else DEFAULT_OUT / folder_name(sc.name)
     check_output_folder(folder, force=force)
-    result = _simulate_and_write(sc, folder, obj, overrides, force=force, fmt=fmt, engine=engine)
+    result = _simulate_and_write(
+        sc, folder, obj, overrides, force=force, fmt=fmt, engine=engine, figures=figures
+    )
     return exit_status([result])
 
 
@@ -372,6 +421,7 @@ def _simulate_and_write(
     fmt: str,
     engine: str | None,
     own_run: str | None = None,
+    figures: str = "all",
 ) -> SimulationResult:
     """Simulate, write the run folder, print the summary; return the result."""
     result = _simulate(sc, engine)
@@ -385,6 +435,7 @@ def _simulate_and_write(
             command=command,
             overrides=overrides,
             own_run=own_run,
+            figures=figures,
         )
     except KeyboardInterrupt:
         raise _Interrupted(

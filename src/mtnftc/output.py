@@ -44,8 +44,6 @@ from importlib import metadata
 from pathlib import Path
 from typing import TYPE_CHECKING, BinaryIO
 
-import numpy as np
-
 from ._io import atomic_write_bytes
 
 if TYPE_CHECKING:
@@ -331,7 +329,7 @@ def write_run(
     force: bool = False,
     command: Sequence[str] | None = None,
     overrides: Sequence[str] = (),
-    figures: bool = True,
+    figures: bool | str = True,
     own_run: str | None = None,
 ) -> Path:
     """Write a run folder (see the module documentation) and return its path.
@@ -355,7 +353,8 @@ def write_run(
     command, overrides
         Recorded in ``run.json``.
     figures
-        Write the figures too.
+        Which figures to write: ``"all"`` (or ``True``) the whole set, ``"summary"`` the
+        overview only, ``"none"`` (or ``False``) none.
     own_run
         Replace, even without ``force``, an earlier run record of this scenario
         (see :func:`check_output_folder`).
@@ -373,13 +372,14 @@ def write_run(
         raise ValueError(f"figure format must be one of {', '.join(FORMATS)}, got {fmt!r}")
     from .scenario_file import scenario_to_toml
 
+    names = _figure_names(figures)
     path = check_output_folder(folder, force=force, own_run=own_run)
     with _staged_folder(path) as write:
         write("scenario.toml", scenario_to_toml(result.scenario).encode("utf-8"))
         write("timeseries.csv", lambda fh: write_csv(result, fh))
         write("metrics.json", result.metrics_json().encode("utf-8"))
-        if figures:
-            _write_figures(result, write, fmt)
+        if names:
+            _write_figures(result, write, fmt, names)
         write("summary.txt", summary_text(result).encode("utf-8"))
         info = run_info(result, command=command, overrides=overrides)
         write("run.json", (json.dumps(info, indent=2) + "\n").encode("utf-8"))  # last
@@ -392,6 +392,8 @@ def write_csv(result: SimulationResult, fh: BinaryIO) -> None:
     The text is that of :meth:`SimulationResult.to_csv` (``%.10g`` numbers), without
     ever holding more than :data:`CSV_CHUNK` formatted rows in memory.
     """
+    import numpy as np
+
     cols = ["t", *result.names]
     series = [result[c] for c in cols]
     fh.write((",".join(cols) + "\n").encode("ascii"))
@@ -547,10 +549,28 @@ def _umask() -> int:
     return mask
 
 
-def _write_figures(result: SimulationResult, write: Writer, fmt: str) -> None:
+FIGURE_SETS = ("all", "summary", "none")
+
+
+def _figure_names(figures: bool | str) -> tuple[str, ...]:
+    """Return the figures of a set (:data:`FIGURE_SETS`, or True / False)."""
+    if figures is True or figures == "all":
+        from .plotting import FIGURES
+
+        return FIGURES
+    if figures is False or figures == "none":
+        return ()
+    if figures == "summary":
+        return ("overview",)
+    raise ValueError(f"figures must be one of {', '.join(FIGURE_SETS)}, got {figures!r}")
+
+
+def _write_figures(
+    result: SimulationResult, write: Writer, fmt: str, names: Sequence[str] | None = None
+) -> None:
     from .plotting import FIGURES, plot_figure
 
-    for name in FIGURES:
+    for name in FIGURES if names is None else names:
         fig = plot_figure(result, name)
         buf = io.BytesIO()
         fig.savefig(buf, format=fmt, dpi=DPI)

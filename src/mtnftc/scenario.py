@@ -234,7 +234,13 @@ class Scenario:
             warnings.warn(text, UserWarning, stacklevel=4)
 
     def _check_initial_error(self) -> None:
-        gamma0 = self.plant.x0[0] - float(self.reference.evaluate(0.0))
+        from ._expr import numeric_value
+        from .reference import T
+
+        # The safe evaluator, not the generated NumPy code: lambdify's first call imports
+        # NumPy's whole namespace (about 0.17 s of every `mtnftc validate`).
+        y_d0 = numeric_value(self.reference.y_d.subs(T, 0))
+        gamma0 = self.plant.x0[0] - (y_d0.real if y_d0.imag == 0 else float("nan"))
         if not np.isfinite(gamma0):
             raise ScenarioError("y_d(0) is not finite", key="reference.y_d")
         lo, hi = float(self.funnel.lower(0.0)), float(self.funnel.upper(0.0))
