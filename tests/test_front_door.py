@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import pytest
 from click.testing import CliRunner
@@ -384,3 +385,149 @@ def test_run_figures_option(tmp_path, which, expected):
 def test_run_figures_option_refuses_others():
     res = invoke("run", "paper-example-2", "--figures", "some")
     assert res.exit_code == 2 and "--figures" in res.stderr
+
+
+# -- 6. results where scientists work ------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def short_run():
+    return mtnftc.simulate(mtnftc.load_scenario("paper-example-2", ["simulation.t_final=2"]))
+
+
+def test_result_to_pandas(short_run):
+    import numpy as np
+
+    pd = pytest.importorskip("pandas")
+    frame = short_run.to_pandas()
+    assert isinstance(frame, pd.DataFrame)
+    assert frame.index.name == "t" and list(frame.columns) == short_run.names
+    np.testing.assert_array_equal(frame.index.to_numpy(), short_run.t)
+    for name in ("gamma", "u1", "betahat", "sigma"):
+        np.testing.assert_array_equal(frame[name].to_numpy(), short_run[name])
+
+
+def test_result_to_xarray(short_run):
+    import numpy as np
+
+    xr = pytest.importorskip("xarray")
+    ds = short_run.to_xarray()
+    assert isinstance(ds, xr.Dataset) and set(ds.data_vars) == set(short_run.names)
+    np.testing.assert_array_equal(ds["t"].to_numpy(), short_run.t)
+    np.testing.assert_array_equal(ds["y"].to_numpy(), short_run["y"])
+    assert ds.attrs["status"] == "completed" and ds.attrs["scenario"] == "paper-example-2"
+
+
+def test_missing_pandas_is_one_clear_line(short_run, monkeypatch):
+    import builtins
+
+    real = builtins.__import__
+
+    def no_pandas(name, *args, **kwargs):
+        if name == "pandas":
+            raise ImportError("No module named 'pandas'")
+        return real(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_pandas)
+    with pytest.raises(ImportError, match=r"needs pandas.*pip install 'mtnftc\[frames\]'"):
+        short_run.to_pandas()
+
+
+def test_batch_to_pandas_has_flat_columns():
+    import numpy as np
+
+    pytest.importorskip("pandas")
+    from mtnftc._frames import batch_to_pandas
+    from mtnftc.batch import BatchResult
+
+    batch = BatchResult(
+        metrics={
+            "status": np.array(["completed", "invalid"]),
+            "max_abs_input": np.array([[1.0, 2.0], [3.0, 4.0]]),
+            "rms_tracking_error": np.array([0.1, np.nan]),
+        },
+        params={"switching.seed": np.array([1, 2])},
+        engine="compiled (RK45)",
+    )
+    frame = batch_to_pandas(batch)
+    assert list(frame.columns) == [
+        "switching.seed",
+        "status",
+        "max_abs_input_1",
+        "max_abs_input_2",
+        "rms_tracking_error",
+    ]
+    assert frame["max_abs_input_2"].tolist() == [2.0, 4.0]
+    assert frame["status"].tolist() == ["completed", "invalid"]
+    if hasattr(BatchResult, "to_pandas"):  # once batch.py has the hook
+        assert BatchResult.to_pandas(batch).equals(frame)
+
+
+def test_html_and_repr(short_run):
+    text = short_run._repr_html_()
+    assert "paper-example-2" in text and "completed" in text and "claims of the paper" in text
+    assert text.count("held: ") == len(short_run.claims())
+    sc = mtnftc.load_scenario("paper-example-1")
+    lines = repr(sc).splitlines()
+    assert lines[0] == "Scenario('paper-example-1': n=3, p=2, s=2" and len(lines) > 5
+    assert "q_m=0.8, mu=[15.0, 8.0, 5.0]" in repr(sc)
+    assert "<pre>" in sc._repr_html_() and "[funnel]" in sc._repr_html_()
+    weird = mtnftc.load_scenario("paper-example-1", ['name="<b>&"'])
+    assert "&lt;b&gt;&amp;" in weird._repr_html_()
+
+
+# -- 7. step_info ------------------------------------------------------------------------
+
+
+class _FakeRun:
+    """Just what step_info reads: t, the series, the funnel, the status."""
+
+    def __init__(self, t, gamma, y_d, status="completed"):
+        import types
+
+        import numpy as np
+
+        self.t = np.asarray(t, dtype=float)
+        self._s = {"gamma": np.asarray(gamma, float), "y_d": np.asarray(y_d, float)}
+        self._s["y"] = self._s["gamma"] + self._s["y_d"]
+        funnel = types.SimpleNamespace(s_min=1.0, s_max=2.0, xi_inf=0.1)
+        self.scenario = types.SimpleNamespace(funnel=funnel)
+        self.status = status
+
+    def __getitem__(self, name):
+        return self._s[name]
+
+
+def test_step_info_by_hand():
+    from mtnftc.metrics import step_info
+
+    # band: -0.1 <= gamma <= 0.2; outside until index 2 (gamma = -0.3), inside from t = 3
+    run = _FakeRun([0, 1, 2, 3, 4], [1.0, 0.5, -0.3, 0.15, 0.0], [0.0, 1.0, 2.0, 1.0, 0.0])
+    info = step_info(run)
+    err, out = info["tracking_error"], info["output"]
+    assert err["SettlingTime"] == 3.0 and err["SettlingBand"] == [-0.1, 0.2]
+    assert err["Overshoot"] == pytest.approx(30.0)  # swings 0.3 past 0 from gamma(0) = 1
+    assert (err["Peak"], err["PeakTime"]) == (1.0, 0.0)
+    # y = [1, 1.5, 1.7, 1.15, 0]: max 1.7 against max y_d 2: no overshoot; peak 1.7 at t = 2
+    assert out["Overshoot"] == 0.0 and (out["Peak"], out["PeakTime"]) == (1.7, 2.0)
+    above = step_info(_FakeRun([0, 1, 2], [0.5, 0.5, 0.0], [0.0, 2.0, 2.0]))["output"]
+    assert above["Overshoot"] == pytest.approx(25.0)  # y peaks at 2.5 against 2
+
+
+def test_step_info_unsettled_and_partial():
+    from mtnftc.metrics import step_info
+
+    assert math.isnan(step_info(_FakeRun([0, 1], [0.5, 0.5], [0, 0]))["output"]["SettlingTime"])
+    never_left = step_info(_FakeRun([0, 1], [0.05, -0.05], [0, 0]))["tracking_error"]
+    assert never_left["SettlingTime"] == 0.0 and never_left["Overshoot"] == 100.0
+    partial = _FakeRun([0, 1], [0.5, 0.0], [0, 0], status="funnel_violated")
+    assert math.isnan(step_info(partial)["tracking_error"]["SettlingTime"])
+
+
+def test_step_info_in_the_metrics(short_run):
+    import numpy as np
+
+    info = short_run.metrics["step_info"]["tracking_error"]
+    gamma = np.abs(short_run["gamma"])
+    assert info["Peak"] == gamma.max() and info["PeakTime"] == short_run.t[np.argmax(gamma)]
+    assert json.loads(short_run.metrics_json())["step_info"]["output"]["Peak"] > 0

@@ -368,6 +368,7 @@ def test_toml_round_trip_is_exact(a, b, c, d, x0, mu, dwell):
         plant__modes__0__l__0=f"{c!r}*x1*sin({b!r}*x1) - {a!r}*x1**3",
         plant__x0__0=x0,
         controller__mu=mu,
+        controller__q_m=min(d, 0.8),  # Assumption 1: q_m <= h_{1,1} = d + |c| x1^2
         switching__dwell=dwell,
     )
     sc = scenario_from_dict(data)

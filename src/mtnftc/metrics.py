@@ -13,7 +13,14 @@ if TYPE_CHECKING:
     from .result import SimulationResult
     from .scenario import Scenario
 
-__all__ = ["assumption_1", "claims", "claims_heading", "compute_metrics", "metrics_dict"]
+__all__ = [
+    "assumption_1",
+    "claims",
+    "claims_heading",
+    "compute_metrics",
+    "metrics_dict",
+    "step_info",
+]
 
 _TRANSFORM_TERMS = ("xi", "zeta", "eta", "margin")
 PAPER_EXAMPLES = ("paper-example-1", "paper-example-2")
@@ -136,7 +143,68 @@ def compute_metrics(result: SimulationResult, acc: np.ndarray | None = None) -> 
         counts=(result.n_steps, result.n_rejected, result.n_rhs),
     )
     out["event"] = result.event
+    out["step_info"] = step_info(result)
     return out
+
+
+def step_info(result: SimulationResult) -> dict:
+    """Return step-response figures of the tracking error and the output (python-control's names).
+
+    ``tracking_error`` (gamma = y - y_d, which starts at gamma(0) and should go to 0):
+
+    * ``SettlingTime``: the first time from which gamma stays inside the steady funnel
+      band ``-s_min xi_inf <= gamma <= s_max xi_inf`` (``SettlingBand``) to the end of
+      the run; 0 if it never leaves it, NaN if it is outside at the end or the run
+      stopped early (a partial run cannot show that it settled);
+    * ``Overshoot``: how far gamma swings past 0, against the side it started on, in
+      percent of ``|gamma(0)|`` (0 if it never crosses; NaN if ``gamma(0) = 0``);
+    * ``Peak``, ``PeakTime``: the largest ``|gamma|`` and its first time.
+
+    ``output`` (y): ``SettlingTime`` as above (y inside the band around y_d), ``Peak`` and
+    ``PeakTime`` of ``|y|``, and ``Overshoot``: how far y's maximum exceeds y_d's, in
+    percent of ``max |y_d|`` (NaN if y_d is 0 throughout).
+    """
+    sc, t = result.scenario, np.asarray(result.t)
+    gamma, y, y_d = (np.asarray(result[k]) for k in ("gamma", "y", "y_d"))
+    lo, hi = -sc.funnel.s_min * sc.funnel.xi_inf, sc.funnel.s_max * sc.funnel.xi_inf
+    settling = _settling_time(t, gamma, lo, hi, result.status == "completed")
+    g0 = float(gamma[0])
+    with np.errstate(all="ignore"):
+        swing = float(np.max(-np.sign(g0) * gamma)) if g0 != 0 else math.nan
+        overshoot = 100.0 * max(swing, 0.0) / abs(g0) if g0 != 0 else math.nan
+        ref_peak = float(np.max(np.abs(y_d)))
+        excess = float(np.max(y)) - float(np.max(y_d))
+        y_over = 100.0 * excess / ref_peak if ref_peak > 0 else math.nan
+    return {
+        "tracking_error": {
+            "SettlingTime": settling,
+            "SettlingBand": [lo, hi],
+            "Overshoot": overshoot,
+            **_peak(t, gamma),
+        },
+        "output": {
+            "SettlingTime": settling,
+            "Overshoot": max(y_over, 0.0) if ref_peak > 0 else math.nan,
+            **_peak(t, y),
+        },
+    }
+
+
+def _settling_time(t: np.ndarray, x: np.ndarray, lo: float, hi: float, complete: bool) -> float:
+    outside = ~((x >= lo) & (x <= hi))  # NaN counts as outside
+    if not complete or outside[-1]:
+        return math.nan
+    if not outside.any():
+        return 0.0
+    return float(t[np.flatnonzero(outside)[-1] + 1])
+
+
+def _peak(t: np.ndarray, x: np.ndarray) -> dict:
+    magnitude = np.abs(x)
+    if not np.isfinite(magnitude).all():
+        return {"Peak": math.nan, "PeakTime": math.nan}
+    i = int(np.argmax(magnitude))
+    return {"Peak": float(magnitude[i]), "PeakTime": float(t[i])}
 
 
 def claims(result: SimulationResult) -> list[tuple[str, bool, str]]:

@@ -117,6 +117,26 @@ class SimulationResult:
 
         return claims(self)
 
+    def to_pandas(self):
+        """Return every series as a :class:`pandas.DataFrame` indexed by ``t`` (needs pandas).
+
+        One column per series, in CSV order; a breakpoint's time appears twice.
+        """
+        from ._frames import result_to_pandas
+
+        return result_to_pandas(self)
+
+    def to_xarray(self):
+        """Return every series as an :class:`xarray.Dataset` over ``t`` (needs xarray)."""
+        from ._frames import result_to_xarray
+
+        return result_to_xarray(self)
+
+    def _repr_html_(self) -> str:
+        from ._frames import result_html
+
+        return result_html(self)
+
     def plot(self, which: str | None = None, **kwargs):
         """Plot the paper's figure set (see :func:`mtnftc.plotting.plot_result`)."""
         from .plotting import plot_result

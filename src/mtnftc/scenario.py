@@ -294,6 +294,16 @@ class Scenario:
                 )
         return rows
 
+    def __repr__(self) -> str:
+        from ._frames import scenario_repr
+
+        return scenario_repr(self)
+
+    def _repr_html_(self) -> str:
+        from ._frames import scenario_html
+
+        return scenario_html(self)
+
     def with_options(self, **changes) -> Scenario:
         """Return a copy with some :class:`SimulationOptions` changed."""
         return replace(self, simulation=replace(self.simulation, **changes))
