@@ -10,8 +10,8 @@ exist for random switching``.
 
 from __future__ import annotations
 
+from ._keypath import parse_key_path
 from .scenario import SimulationOptions
-from .scenario_file import _split_key
 
 __all__ = ["check_path", "split_path"]
 
@@ -28,7 +28,7 @@ _FAULT_KEYS = {"w": "loss_of_effectiveness", "value": "lock_in_place"}
 
 def split_path(path: str) -> list:
     """Return the parts of a key path (names and int indices); raise ValueError if malformed."""
-    return _split_key(path)
+    return list(parse_key_path(path))
 
 
 def _count(n: int, noun: str) -> str:

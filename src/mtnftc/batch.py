@@ -23,11 +23,11 @@ A variant that cannot be built (its numbers fail validation) gets the status
 from __future__ import annotations
 
 import dataclasses
-import re
 from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from ._keypath import parse_key_path
 from .engines._kernels import driver
 from .engines._kernels import structure as _structure
 from .engines._layout import Counter, Info, Status, message_for, metric_size
@@ -40,7 +40,6 @@ from .scenario import Scenario
 __all__ = ["BatchResult", "simulate_many"]
 
 CHUNK = 256  # variants per compiled call: Ctrl-C is honoured between chunks
-_PART = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)")
 
 
 @dataclasses.dataclass
@@ -68,6 +67,12 @@ class BatchResult:
     def __getitem__(self, name: str) -> np.ndarray:
         return self.metrics[name]
 
+    def to_pandas(self):
+        """Return one row per variant, flat columns (``max_abs_input_1``, ...); needs pandas."""
+        from ._frames import batch_to_pandas
+
+        return batch_to_pandas(self)
+
     def records(self) -> list[dict]:
         """Return one plain dict per variant (parameters and metrics)."""
         out = []
@@ -85,14 +90,7 @@ def _plain(value):
 
 
 def _split_path(path: str) -> list:
-    parts: list = []
-    for piece in path.split("."):
-        match = _PART.fullmatch(piece)
-        if not match:
-            raise ScenarioError("not a valid parameter path", key=path)
-        parts.append(match.group(1))
-        parts.extend(int(i) for i in re.findall(r"\[(\d+)\]", match.group(2)))
-    return parts
+    return list(parse_key_path(path, what="parameter path"))
 
 
 def _set(obj, parts: list, value, path: str, where: str = ""):

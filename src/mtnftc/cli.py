@@ -10,6 +10,7 @@ status 6; the folder is then left as it was. See :data:`EPILOG` for the exit sta
 
 from __future__ import annotations
 
+import os
 import re
 import sys
 import threading
@@ -17,10 +18,11 @@ import time
 import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
-from . import __version__
+from ._version import __version__
 from .errors import ScenarioError, SimulationError
 from .output import (
     FORMATS,
@@ -30,10 +32,45 @@ from .output import (
     summary_text,
     write_run,
 )
-from .result import SimulationResult
-from .scenario import Scenario
-from .scenario_file import builtin_scenarios, load_scenario, scenario_to_toml
-from .simulate import ENGINES, simulate
+
+if TYPE_CHECKING:
+    from .result import SimulationResult
+    from .scenario import Scenario
+
+# SymPy, SciPy and numba are imported by the commands that need them (not by --help,
+# list or init): the functions below stand in for the library's, which they call.
+
+
+def load_scenario(*args, **kwargs) -> Scenario:
+    """Call :func:`mtnftc.load_scenario` (imported on first use)."""
+    from .scenario_file import load_scenario as load
+
+    return load(*args, **kwargs)
+
+
+def simulate(*args, **kwargs) -> SimulationResult:
+    """Call :func:`mtnftc.simulate` (imported on first use)."""
+    from .simulate import simulate as run
+
+    return run(*args, **kwargs)
+
+
+class _EngineChoice(click.Choice):
+    """The engines of :data:`mtnftc.simulate.ENGINES`, read when first needed."""
+
+    def __init__(self) -> None:
+        super().__init__(())
+
+    @property
+    def choices(self) -> tuple[str, ...]:
+        from .simulate import ENGINES
+
+        return ENGINES
+
+    @choices.setter
+    def choices(self, value) -> None:
+        pass  # click.Choice.__init__ sets it; the engines come from mtnftc.simulate
+
 
 __all__ = ["EXIT_STATUS", "cli", "exit_status", "folder_name", "main"]
 
@@ -169,6 +206,14 @@ _set_option = click.option(
     help="Override one scenario value (TOML syntax; repeatable), e.g. "
     "--set simulation.t_final=10 --set controller.mu=[15,8,5].",
 )
+_unset_option = click.option(
+    "--unset",
+    "unset",
+    multiple=True,
+    metavar="KEY",
+    help="Remove one key or table, so that its default applies (repeatable; applied "
+    "before --set), e.g. --unset plant.external_fault --unset simulation.max_step.",
+)
 _force_option = click.option(
     "--force", is_flag=True, help="Write into an existing non-empty output folder."
 )
@@ -181,9 +226,17 @@ _format_option = click.option(
     help="Figure file format.",
 )
 
+_figures_option = click.option(
+    "--figures",
+    type=click.Choice(("all", "summary", "none")),
+    default="all",
+    show_default=True,
+    help="Which figures to write: every figure, the overview only, or none "
+    "(the fastest: the data, metrics and claims only).",
+)
 _engine_option = click.option(
     "--engine",
-    type=click.Choice(ENGINES),
+    type=_EngineChoice(),
     default=None,
     help="Integration engine [default: chosen by mtnftc.simulate].",
 )
@@ -204,13 +257,12 @@ def cli() -> None:
 @cli.command("list")
 def list_command() -> int:
     """List the built-in scenarios with their descriptions."""
+    from ._reading import builtin_scenarios, read_scenario_dict
+
     names = sorted(builtin_scenarios())
     width = max((len(n) for n in names), default=0)
     for name in names:
-        try:
-            description = load_scenario(name).description
-        except ScenarioError as exc:
-            description = f"<invalid: {exc}>"
+        description = read_scenario_dict(name)[0].get("description", "")  # no SymPy needed
         click.echo(f"{name:<{width}}  {description}".rstrip())
     return 0
 
@@ -218,12 +270,15 @@ def list_command() -> int:
 @cli.command()
 @click.argument("scenario")
 @_set_option
-def show(scenario: str, overrides: tuple[str, ...]) -> int:
+@_unset_option
+def show(scenario: str, overrides: tuple[str, ...], unset: tuple[str, ...]) -> int:
     """Print the resolved SCENARIO as TOML, its derived h'_{n,k} and breakpoints.
 
     The derived values are printed as TOML comments, so the output loads back.
     """
-    sc = load_scenario(scenario, overrides)
+    from .scenario_file import scenario_to_toml
+
+    sc = _load(scenario, overrides, unset)
     click.echo(scenario_to_toml(sc), nl=False)
     click.echo("\n".join(derived_lines(sc)))
     return 0
@@ -253,10 +308,38 @@ def derived_lines(sc: Scenario) -> list[str]:
 @cli.command()
 @click.argument("scenario")
 @_set_option
-def validate(scenario: str, overrides: tuple[str, ...]) -> int:
-    """Check SCENARIO (with any --set overrides) without simulating it."""
-    sc = load_scenario(scenario, overrides)
+@_unset_option
+def validate(scenario: str, overrides: tuple[str, ...], unset: tuple[str, ...]) -> int:
+    """Check SCENARIO (with any --set and --unset) without simulating it."""
+    sc = _load(scenario, overrides, unset)
     click.echo(f"OK: {sc.name} (n={sc.n}, p={sc.p}, s={sc.s})")
+    return 0
+
+
+@cli.command()
+@click.argument("file", type=click.Path(path_type=Path))
+@click.option(
+    "--like",
+    metavar="SCENARIO",
+    default=None,
+    help="Start from this scenario (a built-in name or a file) [default: a small "
+    "2-state system with two actuator faults and an external fault].",
+)
+@click.option("--force", is_flag=True, help="Overwrite FILE if it exists.")
+def init(file: Path, like: str | None, force: bool) -> int:
+    """Write a commented starter scenario to FILE: every key, its meaning and default.
+
+    The file loads as written (`mtnftc validate FILE`); edit it, then `mtnftc run FILE`.
+    """
+    from .starter import default_starter, write_starter
+
+    if file.is_dir():
+        raise OutputFolderError(f"{file}: is a folder, expected a file name")
+    if os.path.lexists(file) and not force:
+        raise OutputFolderError(f"{file}: exists (use --force to overwrite)")
+    sc = default_starter() if like is None else _load(like)
+    write_starter(file, sc, like=like)
+    click.echo(f"wrote {file} (scenario {sc.name!r}): check it with `mtnftc validate {file}`")
     return 0
 
 
@@ -270,8 +353,10 @@ def validate(scenario: str, overrides: tuple[str, ...]) -> int:
     help=f"Run folder [default: {DEFAULT_OUT}/<scenario name>].",
 )
 @_set_option
+@_unset_option
 @_force_option
 @_format_option
+@_figures_option
 @_engine_option
 @click.pass_obj
 def run(
@@ -279,15 +364,19 @@ def run(
     scenario: str,
     out: Path | None,
     overrides: tuple[str, ...],
+    unset: tuple[str, ...],
     force: bool,
     fmt: str,
+    figures: str,
     engine: str | None,
 ) -> int:
     """Simulate SCENARIO and write its run folder (data, metrics, figures, summary)."""
-    sc = load_scenario(scenario, overrides)
+    sc = _load(scenario, overrides, unset)
     folder = out if out is not None else DEFAULT_OUT / folder_name(sc.name)
     check_output_folder(folder, force=force)
-    result = _simulate_and_write(sc, folder, obj, overrides, force=force, fmt=fmt, engine=engine)
+    result = _simulate_and_write(
+        sc, folder, obj, overrides, force=force, fmt=fmt, engine=engine, figures=figures
+    )
     return exit_status([result])
 
 
@@ -305,13 +394,19 @@ def run(
 @_engine_option
 @click.pass_obj
 def reproduce(obj: dict, out: Path, force: bool, fmt: str, engine: str | None) -> int:
-    """Run the paper's two examples (paper-example-1 and paper-example-2)."""
-    jobs = [(load_scenario(name), out / folder_name(name)) for name in PAPER_SCENARIOS]
-    for _, folder in jobs:
-        check_output_folder(folder, force=force)
+    """Run the paper's two examples (paper-example-1 and paper-example-2).
+
+    A folder that holds an earlier run of the same example (its run.json, no other
+    files) is replaced without --force; any other non-empty folder is refused.
+    """
+    jobs = [(_load(name), out / folder_name(name)) for name in PAPER_SCENARIOS]
+    for sc, folder in jobs:
+        check_output_folder(folder, force=force, own_run=sc.name)
     results = []
     for sc, folder in jobs:
-        result = _simulate_and_write(sc, folder, obj, (), force=force, fmt=fmt, engine=engine)
+        result = _simulate_and_write(
+            sc, folder, obj, (), force=force, fmt=fmt, engine=engine, own_run=sc.name
+        )
         results.append(result)
         if result.status == "interrupted":
             break
@@ -327,12 +422,23 @@ def _simulate_and_write(
     force: bool,
     fmt: str,
     engine: str | None,
+    own_run: str | None = None,
+    figures: str = "all",
 ) -> SimulationResult:
     """Simulate, write the run folder, print the summary; return the result."""
     result = _simulate(sc, engine)
     command = ["mtnftc", *obj.get("argv", [])] if obj else None
     try:
-        write_run(result, folder, fmt=fmt, force=force, command=command, overrides=overrides)
+        write_run(
+            result,
+            folder,
+            fmt=fmt,
+            force=force,
+            command=command,
+            overrides=overrides,
+            own_run=own_run,
+            figures=figures,
+        )
     except KeyboardInterrupt:
         raise _Interrupted(
             f"while writing {folder}: nothing written (the folder is left as it was)"
@@ -340,6 +446,20 @@ def _simulate_and_write(
     click.echo(summary_text(result), nl=False)
     click.echo(f"output: {folder}\n")
     return result
+
+
+def _load(*args) -> Scenario:
+    """Load a scenario (:func:`load_scenario`'s arguments); print each warning on one line."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        sc = load_scenario(*args)
+    _print_warnings(caught)
+    return sc
+
+
+def _print_warnings(caught: Sequence[warnings.WarningMessage]) -> None:
+    for message in dict.fromkeys(" ".join(str(w.message).split()) for w in caught):
+        click.echo(f"mtnftc: warning: {message}", err=True)
 
 
 def _simulate(sc: Scenario, engine: str | None) -> SimulationResult:
@@ -353,8 +473,7 @@ def _simulate(sc: Scenario, engine: str | None) -> SimulationResult:
     except KeyboardInterrupt:
         message = f"{sc.name}: before the run produced any result (nothing written)"
         raise _Interrupted(message) from None
-    for message in dict.fromkeys(" ".join(str(w.message).split()) for w in caught):
-        click.echo(f"mtnftc: warning: {message}", err=True)
+    _print_warnings(caught)
     return result
 
 

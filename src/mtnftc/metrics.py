@@ -13,9 +13,17 @@ if TYPE_CHECKING:
     from .result import SimulationResult
     from .scenario import Scenario
 
-__all__ = ["claims", "compute_metrics", "metrics_dict"]
+__all__ = [
+    "assumption_1",
+    "claims",
+    "claims_heading",
+    "compute_metrics",
+    "metrics_dict",
+    "step_info",
+]
 
 _TRANSFORM_TERMS = ("xi", "zeta", "eta", "margin")
+PAPER_EXAMPLES = ("paper-example-1", "paper-example-2")
 FAULT_WINDOW = _layout.FAULT_WINDOW  # seconds after a fault over which the peak error is reported
 
 
@@ -135,7 +143,68 @@ def compute_metrics(result: SimulationResult, acc: np.ndarray | None = None) -> 
         counts=(result.n_steps, result.n_rejected, result.n_rhs),
     )
     out["event"] = result.event
+    out["step_info"] = step_info(result)
     return out
+
+
+def step_info(result: SimulationResult) -> dict:
+    """Return step-response figures of the tracking error and the output (python-control's names).
+
+    ``tracking_error`` (gamma = y - y_d, which starts at gamma(0) and should go to 0):
+
+    * ``SettlingTime``: the first time from which gamma stays inside the steady funnel
+      band ``-s_min xi_inf <= gamma <= s_max xi_inf`` (``SettlingBand``) to the end of
+      the run; 0 if it never leaves it, NaN if it is outside at the end or the run
+      stopped early (a partial run cannot show that it settled);
+    * ``Overshoot``: how far gamma swings past 0, against the side it started on, in
+      percent of ``|gamma(0)|`` (0 if it never crosses; NaN if ``gamma(0) = 0``);
+    * ``Peak``, ``PeakTime``: the largest ``|gamma|`` and its first time.
+
+    ``output`` (y): ``SettlingTime`` as above (y inside the band around y_d), ``Peak`` and
+    ``PeakTime`` of ``|y|``, and ``Overshoot``: how far y's maximum exceeds y_d's, in
+    percent of ``max |y_d|`` (NaN if y_d is 0 throughout).
+    """
+    sc, t = result.scenario, np.asarray(result.t)
+    gamma, y, y_d = (np.asarray(result[k]) for k in ("gamma", "y", "y_d"))
+    lo, hi = -sc.funnel.s_min * sc.funnel.xi_inf, sc.funnel.s_max * sc.funnel.xi_inf
+    settling = _settling_time(t, gamma, lo, hi, result.status == "completed")
+    g0 = float(gamma[0])
+    with np.errstate(all="ignore"):
+        swing = float(np.max(-np.sign(g0) * gamma)) if g0 != 0 else math.nan
+        overshoot = 100.0 * max(swing, 0.0) / abs(g0) if g0 != 0 else math.nan
+        ref_peak = float(np.max(np.abs(y_d)))
+        excess = float(np.max(y)) - float(np.max(y_d))
+        y_over = 100.0 * excess / ref_peak if ref_peak > 0 else math.nan
+    return {
+        "tracking_error": {
+            "SettlingTime": settling,
+            "SettlingBand": [lo, hi],
+            "Overshoot": overshoot,
+            **_peak(t, gamma),
+        },
+        "output": {
+            "SettlingTime": settling,
+            "Overshoot": max(y_over, 0.0) if ref_peak > 0 else math.nan,
+            **_peak(t, y),
+        },
+    }
+
+
+def _settling_time(t: np.ndarray, x: np.ndarray, lo: float, hi: float, complete: bool) -> float:
+    outside = ~((x >= lo) & (x <= hi))  # NaN counts as outside
+    if not complete or outside[-1]:
+        return math.nan
+    if not outside.any():
+        return 0.0
+    return float(t[np.flatnonzero(outside)[-1] + 1])
+
+
+def _peak(t: np.ndarray, x: np.ndarray) -> dict:
+    magnitude = np.abs(x)
+    if not np.isfinite(magnitude).all():
+        return {"Peak": math.nan, "PeakTime": math.nan}
+    i = int(np.argmax(magnitude))
+    return {"Peak": float(magnitude[i]), "PeakTime": float(t[i])}
 
 
 def claims(result: SimulationResult) -> list[tuple[str, bool, str]]:
@@ -173,11 +242,55 @@ def claims(result: SimulationResult) -> list[tuple[str, bool, str]]:
         reached = result.status == "completed" or result.t_end > tf + FAULT_WINDOW
         kept = m["funnel_kept"] or result.event.get("time", np.inf) > tf + FAULT_WINDOW
         peak_tf = m["max_abs_tracking_error_after_fault"].get(f"{tf:g}", float("nan"))
-        out.append(
-            (
-                f"tracking through the fault at t = {tf:g} s",
-                bool(reached and kept),
-                f"max |gamma| {peak_tf:.3g} over the {FAULT_WINDOW:g} s after it",
-            )
-        )
+        if result.t_end <= tf or not math.isfinite(peak_tf):
+            detail = f"not reached: the run stopped at t = {result.t_end:.4g} s"
+        else:
+            detail = f"max |gamma| {peak_tf:.3g} over the {FAULT_WINDOW:g} s after it"
+            if not reached:
+                detail += f" (the run stopped {result.t_end - tf:.3g} s after it)"
+        out.append((f"tracking through the fault at t = {tf:g} s", bool(reached and kept), detail))
+    out.append(assumption_1(result))
     return out
+
+
+def claims_heading(result: SimulationResult) -> str:
+    """Return the heading of the claims check: the paper's only for the paper's examples."""
+    if result.scenario.name in PAPER_EXAMPLES:
+        return "claims of the paper (Theorem 1)"
+    return "claims of Theorem 1"
+
+
+def assumption_1(result: SimulationResult) -> tuple[str, bool, str]:
+    """Check Assumption 1, ``q_m <= h_{i,sigma(t)}(x(t))``, at every output point of a run.
+
+    The scenario checks it where ``h`` is constant and at ``x(0)``; along the computed
+    trajectory it is one more line of the claims check (a hypothesis of Theorem 1,
+    not one of its conclusions).
+
+    Returns
+    -------
+    (claim, held, detail)
+    """
+    from ._codegen import broadcast_rows, numpy_function
+    from .plant import state_names
+
+    sc = result.scenario
+    q_m, names = sc.controller.q_m, state_names(sc.n)
+    x = [np.asarray(result[name]) for name in names]
+    sigma = np.asarray(result["sigma"])
+    lowest, where = math.inf, ""
+    for k, mode in enumerate(sc.plant.modes, start=1):
+        active = sigma == k
+        if not active.any():
+            continue
+        with np.errstate(all="ignore"):
+            h = broadcast_rows(numpy_function(mode.h, names)(*x), x[0])[:, active]
+        h = np.where(np.isfinite(h), h, np.inf)
+        i, j = np.unravel_index(np.argmin(h), h.shape)
+        if h[i, j] < lowest:
+            lowest = float(h[i, j])
+            where = f"h_{{{i + 1},{k}}} at t = {result.t[active][j]:.4g} s"
+    claim = "Assumption 1 along the trajectory: q_m <= h_{i,sigma(t)}(x(t))"
+    if not math.isfinite(lowest):
+        return claim, False, "no finite state to evaluate h at"
+    return claim, lowest >= q_m, f"smallest h {lowest:.4g} ({where}), q_m {q_m:g}"

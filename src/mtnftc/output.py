@@ -44,8 +44,6 @@ from importlib import metadata
 from pathlib import Path
 from typing import TYPE_CHECKING, BinaryIO
 
-import numpy as np
-
 from ._io import atomic_write_bytes
 
 if TYPE_CHECKING:
@@ -58,6 +56,7 @@ __all__ = [
     "OutputFolderError",
     "OutputWriteError",
     "check_output_folder",
+    "is_run_record",
     "run_info",
     "save_figure",
     "summary_text",
@@ -100,7 +99,9 @@ class OutputWriteError(OSError):
         return self.strerror
 
 
-def check_output_folder(folder: str | Path, *, force: bool = False) -> Path:
+def check_output_folder(
+    folder: str | Path, *, force: bool = False, own_run: str | None = None
+) -> Path:
     """Check that a run may be written to ``folder``, without creating anything.
 
     Parameters
@@ -109,6 +110,10 @@ def check_output_folder(folder: str | Path, *, force: bool = False) -> Path:
         The run folder. It may not exist yet.
     force
         Accept an existing non-empty folder (its files of the same names are replaced).
+    own_run
+        A scenario name: accept, without ``force``, a folder that holds only an earlier
+        run record of this scenario (see :func:`is_run_record`), which is then replaced
+        as a whole. ``mtnftc reproduce`` uses this to replace its own output.
 
     Returns
     -------
@@ -130,6 +135,8 @@ def check_output_folder(folder: str | Path, *, force: bool = False) -> Path:
         if not path.is_dir():
             raise OutputFolderError(f"{path}: exists and is not a folder")
         entries = sorted(p.name for p in path.iterdir())
+        if own_run is not None and not force:
+            force = is_run_record(path, own_run)
         if entries and not force:
             raise OutputFolderError(
                 f"{path}: output folder exists and is not empty (use --force to overwrite)"
@@ -149,6 +156,26 @@ def check_output_folder(folder: str | Path, *, force: bool = False) -> Path:
         raise OutputFolderError(f"{path}: cannot create the folder ({parent} is not a folder)")
     _check_writable(parent)
     return path
+
+
+def is_run_record(folder: str | Path, scenario: str | None = None) -> bool:
+    """Return whether ``folder`` holds only a run folder that mtnftc wrote.
+
+    That is: a ``run.json`` that parses as mtnftc's provenance record (of ``scenario``,
+    if given), and no file that a run does not write. Anything else (a folder a user
+    filled, a half-written or foreign ``run.json``) is not a run record.
+    """
+    path = Path(folder)
+    try:
+        names = [p.name for p in path.iterdir()]
+        info = json.loads((path / "run.json").read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError):
+        return False
+    if not isinstance(info, dict) or not isinstance(info.get("mtnftc_version"), str):
+        return False
+    if scenario is not None and info.get("scenario") != scenario:
+        return False
+    return all(_is_run_file(name) for name in names)
 
 
 def _is_run_file(name: str) -> bool:
@@ -268,6 +295,8 @@ def _settled(m: dict) -> str:
 
 def summary_text(result: SimulationResult) -> str:
     """Return a short summary of a run: what ran, key metrics, the claims check, the status."""
+    from .metrics import claims_heading
+
     m, sc = result.metrics, result.scenario
     inputs = ", ".join(f"{x:.4g}" for x in m["max_abs_input"])
     lines = [
@@ -278,7 +307,7 @@ def summary_text(result: SimulationResult) -> str:
         + _settled(m),
         f"  max |u_j| {inputs}; control energy {m['control_energy']:.4g}",
         *_stop_lines(result),
-        "claims of the paper (Theorem 1):",
+        f"{claims_heading(result)}:",
         *_claims_lines(result),
         _status_line(result),
     ]
@@ -300,7 +329,8 @@ def write_run(
     force: bool = False,
     command: Sequence[str] | None = None,
     overrides: Sequence[str] = (),
-    figures: bool = True,
+    figures: bool | str = True,
+    own_run: str | None = None,
 ) -> Path:
     """Write a run folder (see the module documentation) and return its path.
 
@@ -323,7 +353,11 @@ def write_run(
     command, overrides
         Recorded in ``run.json``.
     figures
-        Write the figures too.
+        Which figures to write: ``"all"`` (or ``True``) the whole set, ``"summary"`` the
+        overview only, ``"none"`` (or ``False``) none.
+    own_run
+        Replace, even without ``force``, an earlier run record of this scenario
+        (see :func:`check_output_folder`).
 
     Raises
     ------
@@ -338,13 +372,14 @@ def write_run(
         raise ValueError(f"figure format must be one of {', '.join(FORMATS)}, got {fmt!r}")
     from .scenario_file import scenario_to_toml
 
-    path = check_output_folder(folder, force=force)
+    names = _figure_names(figures)
+    path = check_output_folder(folder, force=force, own_run=own_run)
     with _staged_folder(path) as write:
         write("scenario.toml", scenario_to_toml(result.scenario).encode("utf-8"))
         write("timeseries.csv", lambda fh: write_csv(result, fh))
         write("metrics.json", result.metrics_json().encode("utf-8"))
-        if figures:
-            _write_figures(result, write, fmt)
+        if names:
+            _write_figures(result, write, fmt, names)
         write("summary.txt", summary_text(result).encode("utf-8"))
         info = run_info(result, command=command, overrides=overrides)
         write("run.json", (json.dumps(info, indent=2) + "\n").encode("utf-8"))  # last
@@ -357,6 +392,8 @@ def write_csv(result: SimulationResult, fh: BinaryIO) -> None:
     The text is that of :meth:`SimulationResult.to_csv` (``%.10g`` numbers), without
     ever holding more than :data:`CSV_CHUNK` formatted rows in memory.
     """
+    import numpy as np
+
     cols = ["t", *result.names]
     series = [result[c] for c in cols]
     fh.write((",".join(cols) + "\n").encode("ascii"))
@@ -512,10 +549,28 @@ def _umask() -> int:
     return mask
 
 
-def _write_figures(result: SimulationResult, write: Writer, fmt: str) -> None:
+FIGURE_SETS = ("all", "summary", "none")
+
+
+def _figure_names(figures: bool | str) -> tuple[str, ...]:
+    """Return the figures of a set (:data:`FIGURE_SETS`, or True / False)."""
+    if figures is True or figures == "all":
+        from .plotting import FIGURES
+
+        return FIGURES
+    if figures is False or figures == "none":
+        return ()
+    if figures == "summary":
+        return ("overview",)
+    raise ValueError(f"figures must be one of {', '.join(FIGURE_SETS)}, got {figures!r}")
+
+
+def _write_figures(
+    result: SimulationResult, write: Writer, fmt: str, names: Sequence[str] | None = None
+) -> None:
     from .plotting import FIGURES, plot_figure
 
-    for name in FIGURES:
+    for name in FIGURES if names is None else names:
         fig = plot_figure(result, name)
         buf = io.BytesIO()
         fig.savefig(buf, format=fmt, dpi=DPI)

@@ -12,12 +12,19 @@ import math
 import re
 import sys
 from collections.abc import Iterable, Mapping
-from importlib import resources
 from pathlib import Path
 
 import sympy as sp
 from sympy.printing.str import StrPrinter
 
+from ._keypath import parse_key_path
+from ._reading import (  # re-exported: read_scenario_dict and the limits lived here
+    MAX_FILE_BYTES,  # noqa: F401
+    MAX_NESTING,
+    _nesting,
+    builtin_scenarios,
+    read_scenario_dict,
+)
 from .controller import Controller
 from .errors import ScenarioError, one_line
 from .faults import ActuatorFaults, LockInPlace, LossOfEffectiveness
@@ -37,13 +44,12 @@ __all__ = [
     "apply_overrides",
     "builtin_scenarios",
     "load_scenario",
+    "remove_keys",
     "scenario_from_dict",
     "scenario_to_dict",
     "scenario_to_toml",
 ]
 
-MAX_FILE_BYTES = 1_000_000
-MAX_NESTING = 100  # arrays and inline tables; tomllib recurses (RecursionError past ~1000)
 _REQUIRED = object()
 
 
@@ -259,92 +265,6 @@ def _one_line_error(exc: ScenarioError) -> ScenarioError:
     return type(exc)(clean(exc.reason), key=clean(exc.key), source=clean(exc.source))
 
 
-def builtin_scenarios() -> dict[str, Path]:
-    """Return the built-in scenario names and their files."""
-    folder = resources.files("mtnftc") / "scenarios"
-    return {Path(p.name).stem: Path(str(p)) for p in folder.iterdir() if p.name.endswith(".toml")}
-
-
-def read_scenario_dict(name_or_path: str | Path) -> tuple[dict, str]:
-    """Read a scenario file (or a built-in name) into a dict; return it with its source."""
-    builtins = builtin_scenarios()
-    if isinstance(name_or_path, str) and name_or_path in builtins:
-        path = builtins[name_or_path]
-    else:
-        path = Path(name_or_path)
-    source = one_line(path)
-    try:
-        exists, regular = path.exists(), path.is_file()
-    except (OSError, ValueError) as exc:  # a name too long, a NUL byte...
-        reason = one_line(getattr(exc, "strerror", None) or exc)
-        raise ScenarioError(f"cannot read: {reason}", source=source) from None
-    if not exists:
-        known = ", ".join(sorted(builtins))
-        raise ScenarioError(
-            f"no such file or built-in scenario (built-in: {known})", source=source
-        )
-    if not regular:
-        raise ScenarioError("not a regular file", source=source)
-    try:
-        with path.open("rb") as fh:
-            raw = fh.read(MAX_FILE_BYTES + 1)
-    except OSError as exc:
-        reason = one_line(exc.strerror or exc)
-        raise ScenarioError(f"cannot read: {reason}", source=source) from None
-    if len(raw) > MAX_FILE_BYTES:
-        raise ScenarioError(f"file larger than {MAX_FILE_BYTES} bytes", source=source)
-    if not raw.strip():
-        raise ScenarioError("file is empty", source=source)
-    if b"\x00" in raw:
-        raise ScenarioError("binary file (contains NUL bytes), expected TOML text", source=source)
-    try:
-        text = raw.decode("utf-8").removeprefix("\ufeff")
-    except UnicodeDecodeError as exc:
-        raise ScenarioError(f"not UTF-8 text (byte {exc.start})", source=source) from None
-    if _nesting(text) > MAX_NESTING:
-        reason = f"arrays or inline tables nested deeper than {MAX_NESTING} levels"
-        raise ScenarioError(f"invalid TOML: {reason}", source=source)
-    try:
-        return tomllib.loads(text), source
-    except (tomllib.TOMLDecodeError, RecursionError) as exc:
-        reason = one_line(str(exc).strip().split("\n")[0] or "syntax error")
-        raise ScenarioError(f"invalid TOML: {reason}", source=source) from None
-
-
-# What _nesting jumps over: each kind of string, and comments.
-_SKIP = {
-    '"""': re.compile(r'(?:[^"\\]|\\.|"(?!""))*""""{0,2}', re.DOTALL),
-    "'''": re.compile(r"(?:[^']|'(?!''))*''''{0,2}", re.DOTALL),
-    '"': re.compile(r'(?:[^"\\\n]|\\.)*"'),
-    "'": re.compile(r"[^'\n]*'"),
-    "#": re.compile(r"[^\n]*"),
-}
-_NEXT = re.compile(r"\"\"\"|'''|[\"'#\[\]{}]")
-
-
-def _nesting(text: str) -> int:
-    """Return the deepest nesting of ``[ ]`` and ``{ }`` outside strings and comments.
-
-    A cheap scan (regular expressions jump over strings and comments), so that text
-    nested thousands of levels deep is refused before tomllib's recursion meets it.
-    """
-    if text.count("[") + text.count("{") <= MAX_NESTING:
-        return 0
-    depth = deepest = pos = 0
-    while (match := _NEXT.search(text, pos)) is not None:
-        token = match.group()
-        if token in _SKIP:
-            rest = _SKIP[token].match(text, match.end())
-            if rest is None:  # an unterminated string: tomllib reports it
-                return deepest
-            pos = rest.end()
-            continue
-        depth += 1 if token in "[{" else -1
-        deepest = max(deepest, depth)
-        pos = match.end()
-    return deepest
-
-
 def _parse_value(text: str, key: str, source: str):
     if _nesting(f"v = {text}") > MAX_NESTING:
         reason = f"value nested deeper than {MAX_NESTING} levels"
@@ -353,21 +273,6 @@ def _parse_value(text: str, key: str, source: str):
         return tomllib.loads(f"v = {text}")["v"]
     except (tomllib.TOMLDecodeError, RecursionError):
         return text  # a bare string, such as an expression
-
-
-def _split_key(key: str) -> list:
-    parts: list = []
-    for piece in key.split("."):
-        name, *indices = piece.split("[")
-        if not name and not parts:
-            raise ValueError
-        if name:
-            parts.append(name)
-        for idx in indices:
-            if not idx.endswith("]") or not idx[:-1].isdigit():
-                raise ValueError
-            parts.append(int(idx[:-1]))
-    return parts
 
 
 def _split_override(item: object, source: str) -> tuple[str, list, str]:
@@ -380,18 +285,58 @@ def _split_override(item: object, source: str) -> tuple[str, list, str]:
     if not sep or not key:
         raise ScenarioError(f"expected KEY=VALUE, got {one_line(repr(item))}", source=source)
     try:
-        if one_line(key) != key:
-            raise ValueError
-        return key, _split_key(key), text
-    except ValueError:
-        raise ScenarioError("not a valid key path", key=one_line(key), source=source) from None
+        return key, list(parse_key_path(key)), text
+    except ScenarioError as exc:
+        raise exc.in_source(source) from None
+
+
+def remove_keys(data: dict, keys: Iterable[str], source: str = "--unset") -> dict:
+    """Return a copy of ``data`` without the values at ``keys`` (``mtnftc --unset``).
+
+    Each key is a key path (:mod:`mtnftc._keypath`): ``plant.external_fault`` removes a
+    table, ``simulation.max_step`` a value (its default applies again),
+    ``actuators.faults[1]`` one element of an array.
+
+    Raises
+    ------
+    ScenarioError
+        If a key path is invalid or names nothing.
+    """
+    data = copy.deepcopy(data)
+    for key in keys:
+        try:
+            parts = parse_key_path(key)
+        except ScenarioError as exc:
+            raise exc.in_source(source) from None
+        node = data
+        for part in parts[:-1]:
+            node = _child(node, part)
+            if node is None:
+                break
+        last = parts[-1]
+        if isinstance(last, int) and isinstance(node, list) and last < len(node):
+            del node[last]
+        elif isinstance(last, str) and isinstance(node, dict) and last in node:
+            del node[last]
+        else:
+            raise ScenarioError("no such key to unset", key=key, source=source)
+    return data
+
+
+def _child(node, part):
+    """Return ``node[part]`` if there is one, else None."""
+    if isinstance(part, int):
+        return node[part] if isinstance(node, list) and part < len(node) else None
+    return node.get(part) if isinstance(node, dict) else None
 
 
 def apply_overrides(data: dict, overrides: Iterable[str], source: str = "--set") -> dict:
     """Return a copy of ``data`` with ``KEY=VALUE`` overrides applied.
 
-    ``KEY`` is a dotted path with ``[i]`` indices (``controller.mu``,
-    ``actuators.faults[0].time``); ``VALUE`` is a TOML value, or else a string.
+    ``KEY`` is a key path (:mod:`mtnftc._keypath`: dotted names with ``[i]`` indices,
+    ``controller.mu``, ``actuators.faults[0].time``); ``VALUE`` is a TOML value, or else
+    a string. A TOML inline table replaces a whole table: ``switching={kind="random",
+    min_dwell=0.5, max_dwell=2, seed=1}`` (the keys of the old table are gone).
     """
     data = copy.deepcopy(data)
     for item in overrides:
@@ -420,7 +365,9 @@ def apply_overrides(data: dict, overrides: Iterable[str], source: str = "--set")
     return data
 
 
-def load_scenario(name_or_path: str | Path, overrides: Iterable[str] = ()) -> Scenario:
+def load_scenario(
+    name_or_path: str | Path, overrides: Iterable[str] = (), unset: Iterable[str] = ()
+) -> Scenario:
     """Load a scenario from a built-in name (``"paper-example-1"``) or a TOML file.
 
     Parameters
@@ -429,6 +376,8 @@ def load_scenario(name_or_path: str | Path, overrides: Iterable[str] = ()) -> Sc
         A name listed by :func:`builtin_scenarios`, or a path.
     overrides
         ``"KEY=VALUE"`` strings applied before validation (as ``mtnftc run --set``).
+    unset
+        Key paths removed before the overrides are applied (as ``mtnftc run --unset``).
 
     Raises
     ------
@@ -436,9 +385,13 @@ def load_scenario(name_or_path: str | Path, overrides: Iterable[str] = ()) -> Sc
         With a one-line message naming the file, the key path and the reason.
     """
     data, source = read_scenario_dict(name_or_path)
-    overrides = list(overrides)
+    overrides, unset = list(overrides), list(unset)
+    if unset:
+        data = remove_keys(data, unset, f"{source} (with --unset)")
+    if overrides or unset:
+        used = " and ".join(o for o, given in (("--unset", unset), ("--set", overrides)) if given)
+        source = f"{source} (with {used})"
     if overrides:
-        source = f"{source} (with --set)"
         data = apply_overrides(data, overrides, source)
     return scenario_from_dict(data, source)
 
