@@ -7,6 +7,7 @@ resumed, on a LocalCluster, or on a `dask scheduler` with two `dask worker` proc
 
 from __future__ import annotations
 
+import importlib
 import json
 import os
 import shutil
@@ -26,7 +27,7 @@ pytest.importorskip("pyarrow")
 import mtnftc  # noqa: E402
 from mtnftc.cli import main  # noqa: E402
 
-SWEEP_MODULE = sys.modules["mtnftc.sweep"]
+SWEEP_MODULE = importlib.import_module("mtnftc.sweep")
 SPEC = """\
 scenario = "paper-example-1"
 set = ["simulation.t_final=4.0"]

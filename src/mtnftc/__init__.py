@@ -137,7 +137,7 @@ def __dir__() -> list[str]:
 
 
 class _Package(types.ModuleType):
-    """The package module: ``mtnftc.simulate`` stays the function.
+    """The package module: ``mtnftc.simulate`` and ``mtnftc.sweep`` stay the functions.
 
     Importing the submodule ``mtnftc.simulate`` (which any ``from .simulate import``
     does) sets the package attribute of that name to the module, which would hide the
@@ -145,9 +145,12 @@ class _Package(types.ModuleType):
     """
 
     def __setattr__(self, name: str, value) -> None:
-        if name == "simulate" and isinstance(value, types.ModuleType):
-            value = value.simulate
+        if name in _SHADOWED and isinstance(value, types.ModuleType):
+            value = getattr(value, name)
         super().__setattr__(name, value)
+
+
+_SHADOWED = ("simulate", "sweep")  # submodules named as the function they define
 
 
 sys.modules[__name__].__class__ = _Package
