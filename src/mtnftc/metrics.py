@@ -165,7 +165,7 @@ def step_info(result: SimulationResult) -> dict:
     percent of ``max |y_d|`` (NaN if y_d is 0 throughout).
     """
     sc, t = result.scenario, np.asarray(result.t)
-    gamma, y, y_d = (np.asarray(result[k]) for k in ("gamma", "y", "y_d"))
+    y, y_d, gamma = result.tracking_signals()
     lo, hi = -sc.funnel.s_min * sc.funnel.xi_inf, sc.funnel.s_max * sc.funnel.xi_inf
     settling = _settling_time(t, gamma, lo, hi, result.status == "completed")
     g0 = float(gamma[0])

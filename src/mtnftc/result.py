@@ -55,7 +55,9 @@ class SimulationResult:
                 "values": {k: float(x[-1]) for k, x in values.items()},
             }
         self.step_t = np.asarray(traj.step_t, dtype=float)
-        self._step_x1 = np.asarray([y[0] for y in traj.step_y], dtype=float)
+        steps = traj.step_y
+        x1 = steps[:, 0] if isinstance(steps, np.ndarray) else [y[0] for y in steps]
+        self._step_x1 = np.asarray(x1, dtype=float)
         from .metrics import compute_metrics
 
         self.metrics = compute_metrics(self, traj.metrics)
@@ -66,6 +68,14 @@ class SimulationResult:
         loop = self._loop
         pieces = [loop.signals(pc.t, pc.y, pc.segment) for pc in self._pieces]
         return {k: np.concatenate([pc[k] for pc in pieces]) for k in pieces[0]}
+
+    def tracking_signals(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return ``y``, ``y_d`` and ``gamma = y - y_d`` without computing every series."""
+        if "_series" in self.__dict__:
+            return self["y"], self["y_d"], self["gamma"]
+        y = np.concatenate([pc.y[0] for pc in self._pieces])
+        y_d = self.scenario.reference.evaluate(self.t)
+        return y, y_d, y - y_d
 
     @cached_property
     def step_margin(self) -> np.ndarray:

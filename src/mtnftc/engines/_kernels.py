@@ -95,6 +95,7 @@ def _jit_all(namespace, inline, parallel):
 '''
 
 
+@functools.cache
 def _version() -> str:
     try:
         return metadata.version("mtnftc")
@@ -287,8 +288,13 @@ def model_source(model: Model) -> str:
     return head + _MODEL_HEAD + model.source + _MODEL_FOOT
 
 
+@functools.lru_cache(maxsize=1024)
+def _name_of(source: str) -> str:
+    return f"mtnftc_model_{hashlib.sha256(source.encode()).hexdigest()[:24]}"
+
+
 def _model_name(model: Model) -> str:
-    return f"mtnftc_model_{hashlib.sha256(model_source(model).encode()).hexdigest()[:24]}"
+    return _name_of(model_source(model))
 
 
 @dataclass
