@@ -497,6 +497,9 @@ class _FakeRun:
     def __getitem__(self, name):
         return self._s[name]
 
+    def tracking_signals(self):
+        return self._s["y"], self._s["y_d"], self._s["gamma"]
+
 
 def test_step_info_by_hand():
     from mtnftc.metrics import step_info
