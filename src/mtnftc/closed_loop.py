@@ -95,25 +95,22 @@ class ClosedLoop:
         modes = np.asarray(sc.switching.mode_at(starts, t_final)).reshape(-1)
         fault_times = np.array([t for t in sc.actuators.times if t > 0.0])
         phase_of = np.searchsorted(fault_times, starts, side="right")
+        terms: dict[tuple[int, int], tuple] = {}  # (mode, phase) -> h' and sums, once each
         out = []
         for (start, end), mode, q in zip(itertools.pairwise(edges), modes, phase_of, strict=True):
             mode, q = int(mode), int(q)
-            phase, hbar = self.phases[q], self._hbar[mode - 1]
-            known = phase if sc.controller.fault_aware else healthy
-            known_sum = known.locked_sum(hbar) if sc.controller.fault_aware else 0.0
-            out.append(
-                Segment(
-                    start,
-                    end,
-                    mode,
-                    q,
-                    ext is not None and start >= ext.time,
+            if (mode, q) not in terms:
+                phase, hbar = self.phases[q], self._hbar[mode - 1]
+                known = phase if sc.controller.fault_aware else healthy
+                known_sum = known.locked_sum(hbar) if sc.controller.fault_aware else 0.0
+                terms[mode, q] = (
                     phase.h_prime(hbar, self._rho),
                     phase.locked_sum(hbar),
                     known.h_prime(hbar, self._rho),
                     known_sum,
                 )
-            )
+            external = ext is not None and start >= ext.time
+            out.append(Segment(start, end, mode, q, external, *terms[mode, q]))
         return out
 
     def reference(self, t) -> list[np.ndarray]:

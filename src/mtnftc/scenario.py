@@ -7,6 +7,7 @@ cross-reference between the parts, so an invalid scenario cannot exist.
 
 from __future__ import annotations
 
+import functools
 import warnings
 from dataclasses import dataclass, field, replace
 
@@ -108,6 +109,23 @@ class SimulationOptions:
             set_("dt", v.positive(self.dt, "dt"))
         elif self.method == "RK4":
             raise ScenarioError("RK4 takes fixed steps: give simulation.dt too", key="method")
+
+
+@functools.lru_cache(maxsize=4096)
+def _value_at(expr, point: tuple, names: tuple | None = None) -> complex:
+    """Return ``expr`` at ``point`` (states x1.. or ``names``), with the safe evaluator.
+
+    Memoised: a batch builds thousands of variants of one scenario, and SymPy's ``subs``
+    costs a millisecond.
+    """
+    from ._expr import numeric_value, symbols_for
+    from .plant import state_names
+
+    if not expr.free_symbols:
+        return numeric_value(expr)
+    names = names or tuple(state_names(len(point)))
+    values = dict(zip(symbols_for(names).values(), point, strict=True))
+    return numeric_value(expr.subs(values))
 
 
 @dataclass(frozen=True)
@@ -213,16 +231,14 @@ class Scenario:
         A constant ``h_{i,k} < q_m`` is an error; a non-constant one below ``q_m`` at
         ``x(0)`` a warning (the claims check tests it along the computed trajectory).
         """
-        from ._expr import is_finite_real, numeric_value, symbols_for
-        from .plant import state_names
+        from ._expr import is_finite_real
 
         q_m = self.controller.q_m
-        x0 = dict(zip(symbols_for(state_names(self.n)).values(), self.plant.x0, strict=True))
         below = []  # warned only if no constant h is below q_m (that is an error)
         for k, mode in enumerate(self.plant.modes, start=1):
             for i, h in enumerate(mode.h, start=1):
                 constant = not h.free_symbols
-                number = numeric_value(h if constant else h.subs(x0))
+                number = _value_at(h, self.plant.x0)
                 if not is_finite_real(number) or q_m <= number.real:
                     continue
                 where = f"h_{{{i},{k}}}" + ("" if constant else "(x(0))")
@@ -234,12 +250,9 @@ class Scenario:
             warnings.warn(text, UserWarning, stacklevel=4)
 
     def _check_initial_error(self) -> None:
-        from ._expr import numeric_value
-        from .reference import T
-
         # The safe evaluator, not the generated NumPy code: lambdify's first call imports
         # NumPy's whole namespace (about 0.17 s of every `mtnftc validate`).
-        y_d0 = numeric_value(self.reference.y_d.subs(T, 0))
+        y_d0 = _value_at(self.reference.y_d, (0.0,), ("t",))
         gamma0 = self.plant.x0[0] - (y_d0.real if y_d0.imag == 0 else float("nan"))
         if not np.isfinite(gamma0):
             raise ScenarioError("y_d(0) is not finite", key="reference.y_d")

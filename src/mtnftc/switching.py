@@ -8,7 +8,7 @@ start to the next start (sigma is right-continuous).
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
@@ -128,6 +128,7 @@ class RandomSwitching(AbstractSwitching):
     seed: int
     s: int = 2
     initial_mode: int = 1
+    _drawn: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         lo = v.positive(self.min_dwell, "min_dwell")
@@ -148,6 +149,12 @@ class RandomSwitching(AbstractSwitching):
             )
 
     def segments(self, t_final: float) -> list[tuple[float, int]]:  # noqa: D102
+        # Drawn once per horizon: a scenario asks for its segments several times.
+        if t_final not in self._drawn:
+            self._drawn[t_final] = self._draw(t_final)
+        return list(self._drawn[t_final])
+
+    def _draw(self, t_final: float) -> list[tuple[float, int]]:
         if t_final / self.min_dwell > MAX_SWITCHES:
             raise ScenarioError(
                 f"more than {MAX_SWITCHES} switches up to t_final", key="min_dwell"
