@@ -23,7 +23,7 @@ files, no more.
 Concurrency: each entry is built under an exclusive lock (``<name>.lock``), so two
 processes compiling the same new structure both succeed and leave one valid entry.
 The ``models`` folder is kept under a size limit (``$MTNFTC_CACHE_MB``, default 256)
-by removing the least recently used entries.
+by removing the least recently used entries; ``driver`` keeps the three drivers used last.
 """
 
 from __future__ import annotations
@@ -49,6 +49,7 @@ log = logging.getLogger("mtnftc")
 _LOCK = threading.Lock()
 _FALLBACK: Path | None = None
 DEFAULT_LIMIT_MB = 256
+DRIVERS_KEPT = 3  # driver entries (one per mtnftc and numba version) kept in the cache
 
 
 class CacheWarning(UserWarning):
@@ -233,7 +234,9 @@ def load_module(kind: str, name: str, source: str, build=None) -> tuple[ModuleTy
             valid = False
         _write_manifest(folder, name)
     if kind == "models":
-        _prune(folder, keep=name)
+        _prune(folder, keep=name, limit=_limit())
+    else:  # drivers of other versions: keep the few used last
+        _prune(folder, keep=name, limit=None, entries=DRIVERS_KEPT)
     return module, valid
 
 
@@ -268,19 +271,23 @@ def _last_used(files: list[Path]) -> float:
     return 0.0
 
 
-def _prune(folder: Path, keep: str) -> None:
-    """Remove the least recently used model entries beyond the size limit."""
+def _prune(folder: Path, keep: str, limit: int | None, entries: int | None = None) -> None:
+    """Remove the least recently used entries beyond ``limit`` bytes or ``entries`` entries."""
     with contextlib.suppress(OSError):
         os.utime(folder / f"{keep}.sha256")
-    entries = _entries(folder)
-    total, limit = sum(_size(f) for f in entries.values()), _limit()
-    for name in sorted(entries, key=lambda k: _last_used(entries[k])):
-        if total <= limit:
+    found = _entries(folder)
+    total = sum(_size(f) for f in found.values())
+    count = len(found)
+    for name in sorted(found, key=lambda k: _last_used(found[k])):
+        over_size = limit is not None and total > limit
+        over_count = entries is not None and count > entries
+        if not (over_size or over_count):
             break
         if name == keep:
             continue
-        total -= _size(entries[name])
-        for f in [*entries[name], folder / f"{name}.lock"]:
+        total -= _size(found[name])
+        count -= 1
+        for f in [*found[name], folder / f"{name}.lock"]:
             f.unlink(missing_ok=True)
 
 

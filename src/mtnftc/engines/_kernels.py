@@ -55,6 +55,8 @@ INLINE = (
     "control_law",
     "closed_loop_rhs",
     "rk_step",
+    "stage_input",
+    "store_row",
     "error_norm",
     "dense_eval",
     "dense_coefficients",

@@ -66,6 +66,15 @@ def initial_step(t0, y0, f0, t_bound, max_step, rtol, atol, order, tmp, f1, bund
     return py_min(py_min(py_min(100 * h0, h1), length), max_step)
 
 
+def stage_input(y, K, A, s, h, tmp):
+    """Set ``tmp[0] = y + h sum_{j<s} A[s, j] K[j]``, the state of stage ``s`` (SciPy's order)."""
+    for i in range(y.size):
+        acc = 0.0
+        for j in range(s):
+            acc += K[j, i] * A[s, j]
+        tmp[0, i] = y[i] + acc * h
+
+
 def rk_step(t, y, h, K, tmp, y_new, A, B, C, stages, bundle):
     """One step from ``(t, y)`` with ``K[0] = f(t, y)``: stages, ``y_new``, FSAL; return lambda.
 
@@ -75,11 +84,7 @@ def rk_step(t, y, h, K, tmp, y_new, A, B, C, stages, bundle):
     n, law, sg, fpar, gains, mpar, mo, hd, model = bundle
     dim = y.size
     for s in range(1, stages):
-        for i in range(dim):
-            acc = 0.0
-            for j in range(s):
-                acc += K[j, i] * A[s, j]
-            tmp[0, i] = y[i] + acc * h
+        stage_input(y, K, A, s, h, tmp)
         closed_loop_rhs(t + C[s] * h, tmp[0], K, s, n, law, sg, fpar, gains, mpar, mo, hd, model)
     for i in range(dim):
         acc = 0.0
@@ -131,11 +136,7 @@ def dense_coefficients(dense_kind, t, y, y_new, h, K, A, C, P, stages, extra, tm
                 Q[i, k] = acc
         return 0
     for s in range(stages + 1, stages + 1 + extra):
-        for i in range(dim):
-            acc = 0.0
-            for j in range(s):
-                acc += K[j, i] * A[s, j]
-            tmp[0, i] = y[i] + acc * h
+        stage_input(y, K, A, s, h, tmp)
         closed_loop_rhs(t + C[s] * h, tmp[0], K, s, n, law, sg, fpar, gains, mpar, mo, hd, model)
     for i in range(dim):
         delta = y_new[i] - y[i]

@@ -73,31 +73,32 @@ def grid_time(k, opt):
     return k * (t_final / count)
 
 
+def store_row(tt, y, s, buf, owner, counters, slot):
+    """Append ``(tt, y)`` of segment ``s`` to ``buf`` (its count in ``counters[slot]``).
+
+    Returns False, with the status ``Status.FULL``, if the buffer is full.
+    """
+    k = counters[slot]
+    if k >= buf.shape[0]:
+        counters[Counter.STATUS] = Status.FULL
+        return False
+    buf[k, 0] = tt
+    for i in range(y.size):
+        buf[k, 1 + i] = y[i]
+    owner[k] = s
+    counters[slot] = k + 1
+    return True
+
+
 def emit_point(tt, y, s, out_buf, out_seg, counters, info):
     """Store one output point (a piece's start, a grid point, a segment end, the event)."""
-    k = counters[Counter.OUT]
-    if k >= out_buf.shape[0]:
-        counters[Counter.STATUS] = Status.FULL
-        return
-    out_buf[k, 0] = tt
-    for i in range(y.size):
-        out_buf[k, 1 + i] = y[i]
-    out_seg[k] = s
-    counters[Counter.OUT] = k + 1
-    info[Info.T_END] = tt
+    if store_row(tt, y, s, out_buf, out_seg, counters, Counter.OUT):
+        info[Info.T_END] = tt
 
 
 def record_step(tt, y, s, step_buf, step_seg, counters):
     """Store one accepted step (or the located event)."""
-    k = counters[Counter.STORED]
-    if k >= step_buf.shape[0]:
-        counters[Counter.STATUS] = Status.FULL
-        return
-    step_buf[k, 0] = tt
-    for i in range(y.size):
-        step_buf[k, 1 + i] = y[i]
-    step_seg[k] = s
-    counters[Counter.STORED] = k + 1
+    store_row(tt, y, s, step_buf, step_seg, counters, Counter.STORED)
 
 
 def segment_scalars(segs, s):
