@@ -81,5 +81,7 @@ def test_compiled_rhs_is_the_numpy_rhs(
         expected = loop.rhs(t, y, seg)
         got = f(t, y, s)
         scale = np.maximum(np.abs(expected), 1.0)
-        bound = 64 * np.finfo(float).eps * scale
+        # Rounding only: at states where the MTN terms reach 1e27 (high powers of large
+        # z_i) the two operation orders differ by ~100 ulp; a formula error is of order 1.
+        bound = 1e-12 * scale
         assert np.all(np.abs(got - expected) <= bound), (s, got, expected)
