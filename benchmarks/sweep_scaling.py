@@ -2,16 +2,21 @@
 
 Example 1 (t_final 50 s unless --t-final), its fault time and LoE severity swept:
 
-    python benchmarks/sweep_scaling.py --variants 2000 [--workers 2] [--t-final 50]
+    python benchmarks/sweep_scaling.py --variants 10000 [--workers 2] [--t-final 50]
+    python benchmarks/sweep_scaling.py --memory 10000,100000 --memory-t-final 0.5
 
-Each number is measured once, after a warm-up run that loads the compiled structure
-(and, for the cluster, after the workers have started and loaded it).
+Each throughput is measured once, after a warm-up run that loads the compiled structure
+(the cluster's includes starting it and the workers' first load of the structure).
+``--memory`` runs each sweep size in a fresh process and reports its peak resident
+memory (``ru_maxrss``), and the line through the two largest extrapolated to 1,000,000.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -61,13 +66,47 @@ def swept(variants: int, t_final: float, chunk: int, workers: int | None) -> flo
         return res.total / elapsed
 
 
+def peak_rss_mib(variants: int, t_final: float, chunk: int) -> float:
+    """Run one sweep in a fresh process; return its peak resident memory in MiB."""
+    code = (
+        "import json, resource, sys, tempfile; import mtnftc; "
+        "sys.path.insert(0, sys.argv[1]); from sweep_scaling import spec; "
+        "d = tempfile.mkdtemp(); "
+        "mtnftc.sweep(spec(int(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4])), d, "
+        "progress=False); "
+        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)"
+    )
+    args = [str(Path(__file__).parent), str(variants), str(t_final), str(chunk)]
+    out = subprocess.run([sys.executable, "-c", code, *args], check=True, capture_output=True)
+    return int(out.stdout.split()[-1]) / 1024  # Linux: KiB
+
+
+def memory(sizes: list[int], t_final: float, chunk: int) -> dict:
+    """Peak RSS of sweeps of each size, and its linear extrapolation to 1,000,000 variants."""
+    rows = {n: peak_rss_mib(n, t_final, chunk) for n in sizes}
+    (n1, m1), (n2, m2) = sorted(rows.items())[-2:]
+    slope = max((m2 - m1) / (n2 - n1), 0.0)  # flat (or noise below zero): no growth
+    return {
+        "memory_t_final": t_final,
+        "peak_rss_mib": {str(n): round(m, 1) for n, m in rows.items()},
+        "mib_per_1000_variants": round(1000 * slope, 3),
+        "peak_rss_mib_1e6_extrapolated": round(m2 + slope * (1_000_000 - n2), 1),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--variants", type=int, default=2000)
     parser.add_argument("--t-final", type=float, default=50.0)
     parser.add_argument("--chunk", type=int, default=256)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--memory", default="", help="sweep sizes, e.g. 10000,100000")
+    parser.add_argument("--memory-t-final", type=float, default=0.5)
     args = parser.parse_args()
+    if args.memory:
+        sizes = [int(n) for n in args.memory.split(",")]
+        print(json.dumps(memory(sizes, args.memory_t_final, args.chunk), indent=2))
+        return
     out = {"variants": int(np.ceil(np.sqrt(args.variants))) ** 2, "t_final": args.t_final}
     out["bare_simulate_many_per_s"] = round(bare(args.variants, args.t_final), 1)
     out["sweep_threads_per_s"] = round(swept(args.variants, args.t_final, args.chunk, None), 1)

@@ -17,6 +17,7 @@ a range is uniform (or log-uniform) between its ends, a list of values a choice.
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass
 from numbers import Integral, Real
@@ -123,9 +124,37 @@ class Axis:
             return float(math.exp(math.log(low) + u * (math.log(high) - math.log(low))))
         return float(low + u * (high - low))
 
+    def to_unit(self, values) -> np.ndarray:
+        """Return the quantiles in [0, 1] of ``values`` (the inverse of :meth:`from_unit`)."""
+        from scipy.stats import norm
+
+        a, v = self.args, np.asarray(values)
+        if self.kind in ("values", "choice"):
+            index = {json_key(x): i for i, x in enumerate(a)}
+            return (np.asarray([index[json_key(x)] for x in v.tolist()]) + 0.5) / len(a)
+        v = v.astype(float)
+        if self.kind == "integers":
+            return (v - a[0] + 0.5) / (a[1] - a[0] + 1)
+        if self.kind == "normal":
+            return norm.cdf((v - a[0]) / a[1])
+        low, high = a[:2]
+        if self.kind == "loguniform" or (self.kind == "range" and a[3]):
+            return (np.log(v) - math.log(low)) / (math.log(high) - math.log(low))
+        return (v - low) / (high - low) if high != low else np.full(v.shape, 0.5)
+
     def describe(self) -> dict:
         """Return the axis as plain data (for the manifest and the spec's digest)."""
         return {"path": self.path, "kind": self.kind, "args": list(self.args)}
+
+
+def json_key(value) -> str:
+    """Return ``value`` as canonical JSON text (to compare tables and lists)."""
+    if isinstance(value, str):
+        try:
+            value = json.loads(value)  # a JSON column's text
+        except ValueError:
+            pass
+    return json.dumps(value, sort_keys=True)
 
 
 def _number(value: object, key: str) -> float:

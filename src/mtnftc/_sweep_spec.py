@@ -37,9 +37,10 @@ __all__ = [
     "sample_groups",
 ]
 
-COMBINE = ("product", "zip", "lhs", "sobol")
+COMBINE = ("product", "zip", "lhs", "sobol", "saltelli")
 DEFAULT_CHUNK = 256
 MAX_VARIANTS = 100_000_000
+_SAMPLED = ("lhs", "sobol", "saltelli")
 MAX_CHECKED_GROUPS = 256  # structure combinations whose paths are checked one by one
 _TOP_KEYS = ("scenario", "set", "axis", "combine", "samples", "monte_carlo", "seed", "chunk")
 # Paths that change what one batch call can hold (its method, step or MTN): one group each.
@@ -85,13 +86,15 @@ class SweepPlan:
     @property
     def grid_axes(self) -> list[Axis]:
         """The axes that span the points (all of them under lhs and sobol)."""
-        if self.combine in ("lhs", "sobol"):
+        if self.combine in _SAMPLED:
             return list(self.axes)
         return [a for a in self.axes if not a.random]
 
     @property
     def points(self) -> int:
         """Number of points of the axes (each run ``monte_carlo`` times)."""
+        if self.combine == "saltelli":  # Saltelli's design: N (d + 2) points
+            return self.samples * (len(self.axes) + 2)
         if self.samples is not None:
             return self.samples
         sizes = [len(a.grid()) if a.kind == "values" else a.args[2] for a in self.grid_axes]
@@ -281,14 +284,16 @@ def _plan(data: dict, folder: Path | None, text: str, source: str) -> SweepPlan:
     if combine not in COMBINE:
         raise ScenarioError(f"must be one of {', '.join(COMBINE)}, got {combine!r}", key="combine")
     samples = data.get("samples")
-    if combine in ("lhs", "sobol"):
+    if combine in _SAMPLED:
         samples = _int(samples, "samples", 1, MAX_VARIANTS) if samples is not None else None
         if samples is None:
             raise ScenarioError(f"combine = {combine!r} needs samples = N", key="samples")
         if not axes:
             raise ScenarioError(f"combine = {combine!r} needs at least one axis", key="axis")
     elif samples is not None:
-        raise ScenarioError(f"only for combine = lhs or sobol (here {combine})", key="samples")
+        raise ScenarioError(
+            f"only for combine = lhs, sobol or saltelli (here {combine})", key="samples"
+        )
     _sizes(list(axes), combine)
     resolved = _resolved(scenario)
     group = tuple(a.path for a in axes if _is_group(a, resolved))

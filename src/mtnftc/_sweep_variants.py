@@ -50,6 +50,8 @@ def _unit_points(plan: SweepPlan) -> np.ndarray:
     d, rng = len(plan.axes), np.random.default_rng(plan.seed)
     if plan.combine == "lhs":
         points = qmc.LatinHypercube(d=d, rng=rng).random(plan.samples)
+    elif plan.combine == "saltelli":
+        points = _saltelli(plan)
     else:
         with warnings.catch_warnings():  # "balance properties": documented for non-2^m
             warnings.simplefilter("ignore", UserWarning)
@@ -61,9 +63,25 @@ def _unit_points(plan: SweepPlan) -> np.ndarray:
     return points
 
 
+def _saltelli(plan: SweepPlan) -> np.ndarray:
+    try:
+        from SALib.sample import sobol
+    except ImportError:
+        from ._sweep_dask import SweepError
+
+        raise SweepError(
+            "combine = \"saltelli\" needs SALib: python -m pip install 'mtnftc[sweep]'"
+        ) from None
+    names = [a.path for a in plan.axes]
+    problem = {"num_vars": len(names), "names": names, "bounds": [[0.0, 1.0]] * len(names)}
+    with warnings.catch_warnings():  # "convergence properties": documented for non-2^m
+        warnings.simplefilter("ignore", UserWarning)
+        return sobol.sample(problem, plan.samples, calc_second_order=False, seed=plan.seed)
+
+
 def _grid_values(plan: SweepPlan, point: np.ndarray) -> dict[str, list]:
     axes = plan.grid_axes
-    if plan.combine in ("lhs", "sobol"):
+    if plan.combine in ("lhs", "sobol", "saltelli"):
         unit = _unit_points(plan)[point]
         return {a.path: [a.from_unit(u) for u in unit[:, j]] for j, a in enumerate(axes)}
     grids = [a.grid() for a in axes]

@@ -601,8 +601,21 @@ def cache_clear_command(everything: bool) -> int:
 )
 @click.option("--resume", is_flag=True, help="Continue the sweep in --out: keep finished chunks.")
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON summary on stdout.")
+@click.option(
+    "--boundary",
+    metavar="PATH",
+    default=None,
+    help="Instead of the sweep, bisect axis PATH for where the funnel is first lost, "
+    "for each value of the other axes (writes --out/boundary.csv).",
+)
 def sweep_command(
-    spec: Path, out: Path, workers: int | None, scheduler: str | None, resume: bool, as_json: bool
+    spec: Path,
+    out: Path,
+    workers: int | None,
+    scheduler: str | None,
+    resume: bool,
+    as_json: bool,
+    boundary: str | None,
 ) -> int:
     """Run the sweep or Monte-Carlo study of SPEC (TOML) into a Parquet dataset in --out.
 
@@ -619,6 +632,8 @@ def sweep_command(
     if workers is not None and scheduler is not None:
         raise click.UsageError("give --workers or --scheduler, not both")
     plan = load_sweep_spec(spec)
+    if boundary is not None:
+        return _boundary(plan, boundary, out, as_json)
     log = logging.getLogger("mtnftc.sweep")
     handler = None
     if not sys.stderr.isatty():  # plain one-line updates instead of the live line
@@ -637,6 +652,38 @@ def sweep_command(
         counts = ", ".join(f"{n} {s}" for s, n in sorted(result.statuses.items())) or "none run"
         click.echo(f"{result.status}: {result.done}/{result.total} variants ({counts}) in {out}")
     return EXIT_INTERRUPTED if result.status == "interrupted" else 0
+
+
+def _boundary(plan, path: str, out: Path, as_json: bool) -> int:
+    from ._io import atomic_write_text
+    from ._sweep_boundary import find_boundary
+
+    table = find_boundary(plan, path)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(out / "boundary.csv", table.to_csv(index=False, float_format="%.9g"))
+    except OSError as exc:
+        raise OutputWriteError("cannot write", out / "boundary.csv", exc) from None
+    if as_json:
+        click.echo(table.to_json(orient="records"))
+    else:
+        click.echo(
+            f"{int(table['found'].sum())}/{len(table)} boundaries found: {out}/boundary.csv"
+        )
+    return 0
+
+
+@cli.command("sweep-plot")
+@click.argument("folder", type=click.Path(path_type=Path, file_okay=False))
+def sweep_plot_command(folder: Path) -> int:
+    """Draw the figures of the sweep in FOLDER (and its Sobol indices, for random draws)."""
+    from .sweep import write_outputs
+
+    if not (folder / "manifest.json").is_file():
+        raise OutputFolderError(f"{folder}: not a sweep folder (no manifest.json)")
+    for path in write_outputs(folder):
+        click.echo(str(path))
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -117,6 +117,7 @@ def sweep(
     resume: bool = False,
     threads: int | None = None,
     progress: bool | None = None,
+    figures: bool = True,
 ) -> SweepResult:
     """Run a sweep and write its Parquet dataset into ``out``.
 
@@ -137,6 +138,9 @@ def sweep(
         Threads of the batch engine when running here (default: every core).
     progress
         Draw a live progress line on stderr (default: when stderr is a terminal).
+    figures
+        When the sweep completes, draw its figures into ``out/figures`` and, if its points
+        are random draws or a Saltelli design, write ``out/sensitivity.csv`` (Sobol indices).
 
     Returns
     -------
@@ -205,7 +209,19 @@ def sweep(
         status=status, done=tracker.done, ran_on=where, last_session=result.summary()
     )
     logger.info("sweep %s: %s", status, tracker.line())
+    if figures and status == "complete":
+        write_outputs(out)
     return result
+
+
+def write_outputs(folder: str | Path) -> list[Path]:
+    """Draw the figures of a finished sweep, and its Sobol indices where they apply; list them."""
+    from ._sweep_figures import write_sweep_figures
+    from ._sweep_sensitivity import write_sensitivity
+
+    written = write_sweep_figures(folder)
+    table = write_sensitivity(folder)
+    return written + ([table] if table is not None else [])
 
 
 def _execute(plan: SweepPlan, todo: list[int], keep, client, threads: int | None) -> str:
