@@ -243,7 +243,7 @@ def quick_figures(monkeypatch):
     """Replace the figures by a tiny one (the files are still written, one per figure)."""
     from matplotlib.figure import Figure
 
-    def tiny(result, name):
+    def tiny(result, name, **options):
         fig = Figure(figsize=(1, 1))
         fig.add_subplot().set_title(name)
         return fig

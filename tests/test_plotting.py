@@ -172,3 +172,119 @@ def test_figures_render(result, fmt):
     buf = io.BytesIO()
     plot_figure(result, "overview").savefig(buf, format=fmt, dpi=50)
     assert buf.getvalue()
+
+
+# -- issue 11, item 7: zoomed overview, one events legend, switching, labels, style, clipping
+
+
+@pytest.fixture(scope="module")
+def switched():
+    # Example 1 switches every 4 s (dwell 4, sequence [1, 2]): instants 4 and 8 in 9 s.
+    return mtnftc.simulate(mtnftc.load_scenario("paper-example-1", ["simulation.t_final=9"]))
+
+
+def test_overview_funnel_panel_is_zoomed(switched):
+    funnel = plot_figure(switched, "overview").axes[1]
+    assert "tracking error" in funnel.get_ylabel()
+    (inset,) = funnel.child_axes
+    lo, hi = inset.get_ylim()
+    steady = switched.t >= inset.get_xlim()[0]
+    # the inset spans the settled band, far narrower than the initial funnel
+    assert hi - lo < 0.5 * (switched["funnel_upper"][0] - switched["funnel_lower"][0])
+    assert (
+        lo <= switched["funnel_lower"][steady].min()
+        and hi >= switched["funnel_upper"][steady].max()
+    )
+
+
+def test_overview_has_one_legend_for_the_event_lines(result):
+    fig = plot_figure(result, "overview")
+    (legend,) = fig.legends
+    labels = [t.get_text() for t in legend.get_texts()]
+    assert labels == ["actuator fault (t = 1 s)", "external fault (t = 2 s)"]
+    for ax in fig.axes[:6]:
+        assert not [lab for lab in _labels(ax) if "fault" in lab]
+
+
+def test_switching_instants_are_marked(switched):
+    from mtnftc.plotting import switching_times
+
+    assert list(switching_times(switched)) == [4.0, 8.0]
+    for name in ("tracking", "inputs", "switching"):
+        ax = plot_figure(switched, name).axes[0]
+        assert {4.0, 8.0} <= set(_vertical_lines(ax)), name
+        assert "switching instants (2)" in _labels(ax)
+    fig = plot_figure(switched, "overview")
+    assert "switching instants (2)" in [t.get_text() for t in fig.legends[0].get_texts()]
+
+
+def test_y_labels_name_the_signal(result):
+    expected = {
+        "tracking": "output $y$, reference $y_d$",
+        "funnel": r"tracking error $\gamma$",
+        "inputs": "actuator output $v_j$",
+        "v_F": "compensation $v_F$",
+        "states": "states $x_2$, $x_3$",
+        "switching": r"mode $\sigma(t)$",
+    }
+    for name, label in expected.items():
+        assert plot_figure(result, name).axes[0].get_ylabel() == label
+
+
+def test_paper_style_size_fonts_and_no_title(result):
+    fig = plot_figure(result, "tracking", style="paper")
+    assert fig.get_size_inches()[0] == pytest.approx(3.5)
+    ax = fig.axes[0]
+    assert ax.get_title() == ""  # the caption is the paper's
+    assert ax.xaxis.label.get_fontsize() == 8
+    assert all(t.get_fontsize() <= 6 for t in ax.get_legend().get_texts())
+    assert ax.get_legend().get_bbox_to_anchor().bounds == ax.bbox.bounds  # inside the axes
+    with pytest.raises(ValueError, match="style must be one of screen, paper"):
+        plot_figure(result, "tracking", style="poster")
+
+
+def test_paper_figure_numbers_in_file_names():
+    from mtnftc._plot_style import figure_stem
+
+    ex1 = [figure_stem("paper-example-1", n, "paper") for n in FIGURES]
+    ex2 = [figure_stem("paper-example-2", n, "paper") for n in FIGURES]
+    assert ex1 == [
+        "fig2-tracking", "fig3-funnel", "fig4-inputs", "fig5-v_F", "fig6-states",
+        "fig7-switching", "overview",
+    ]  # fmt: skip
+    assert ex2[0] == "fig8-tracking" and ex2[5] == "fig13-switching"
+    assert figure_stem("paper-example-1", "funnel") == "funnel"  # screen style
+    assert figure_stem("my-system", "funnel", "paper") == "funnel"
+
+
+def test_failed_run_axes_show_the_part_before_the_blow_up(partial):
+    from mtnftc.plotting import blow_up_time
+
+    t_blow = blow_up_time(partial)
+    assert 1.3 < t_blow <= partial.t_end
+    before = partial.t <= t_blow
+    for name in ("inputs", "v_F"):
+        ax = plot_figure(partial, name).axes[0]
+        series = partial["v1"] if name == "inputs" else partial["v_F"]
+        assert np.max(np.abs(series)) > 1e6  # the blow-up itself
+        hi = ax.get_ylim()[1]
+        assert hi < 10 * np.max(np.abs(series[before])) + 10
+        assert any("clipped" in t.get_text() for t in ax.texts)
+    # a completed run is never clipped
+    assert (
+        blow_up_time(mtnftc.simulate(mtnftc.load_scenario("paper-example-1", EARLY_FAULTS))) == 3.0
+    )
+
+
+def test_write_run_paper_style_names_and_run_record(result, tmp_path):
+    from PIL import Image
+
+    from mtnftc.output import is_run_record, write_run
+
+    folder = write_run(result, tmp_path / "ex1", style="paper")
+    names = sorted(p.name for p in folder.glob("*.png"))
+    expected = "fig2-tracking fig3-funnel fig4-inputs fig5-v_F fig6-states fig7-switching overview"
+    assert names == sorted(f"{stem}.png" for stem in expected.split())
+    with Image.open(folder / "fig3-funnel.png") as im:
+        assert im.size[0] == pytest.approx(3.5 * 150, abs=2)  # 3.5 in at the run's 150 dpi
+    assert is_run_record(folder, "paper-example-1")  # reproduce may replace it

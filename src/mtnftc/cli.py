@@ -234,6 +234,14 @@ _figures_option = click.option(
     help="Which figures to write: every figure, the overview only, or none "
     "(the fastest: the data, metrics and claims only).",
 )
+_style_option = click.option(
+    "--style",
+    type=click.Choice(("screen", "paper")),
+    default="screen",
+    show_default=True,
+    help="Figure style: screen, or paper (single-column 3.5 in, print font sizes, the "
+    "paper's figure numbers in the file names: fig2-tracking.png ...).",
+)
 _engine_option = click.option(
     "--engine",
     type=_EngineChoice(),
@@ -357,6 +365,7 @@ def init(file: Path, like: str | None, force: bool) -> int:
 @_force_option
 @_format_option
 @_figures_option
+@_style_option
 @_engine_option
 @click.pass_obj
 def run(
@@ -368,6 +377,7 @@ def run(
     force: bool,
     fmt: str,
     figures: str,
+    style: str,
     engine: str | None,
 ) -> int:
     """Simulate SCENARIO and write its run folder (data, metrics, figures, summary)."""
@@ -375,7 +385,15 @@ def run(
     folder = out if out is not None else DEFAULT_OUT / folder_name(sc.name)
     check_output_folder(folder, force=force)
     result = _simulate_and_write(
-        sc, folder, obj, overrides, force=force, fmt=fmt, engine=engine, figures=figures
+        sc,
+        folder,
+        obj,
+        overrides,
+        force=force,
+        fmt=fmt,
+        engine=engine,
+        figures=figures,
+        style=style,
     )
     return exit_status([result])
 
@@ -391,9 +409,10 @@ def run(
 )
 @_force_option
 @_format_option
+@_style_option
 @_engine_option
 @click.pass_obj
-def reproduce(obj: dict, out: Path, force: bool, fmt: str, engine: str | None) -> int:
+def reproduce(obj: dict, out: Path, force: bool, fmt: str, style: str, engine: str | None) -> int:
     """Run the paper's two examples (paper-example-1 and paper-example-2).
 
     A folder that holds an earlier run of the same example (its run.json, no other
@@ -405,7 +424,7 @@ def reproduce(obj: dict, out: Path, force: bool, fmt: str, engine: str | None) -
     results = []
     for sc, folder in jobs:
         result = _simulate_and_write(
-            sc, folder, obj, (), force=force, fmt=fmt, engine=engine, own_run=sc.name
+            sc, folder, obj, (), force=force, fmt=fmt, engine=engine, own_run=sc.name, style=style
         )
         results.append(result)
         if result.status == "interrupted":
@@ -424,6 +443,7 @@ def _simulate_and_write(
     engine: str | None,
     own_run: str | None = None,
     figures: str = "all",
+    style: str = "screen",
 ) -> SimulationResult:
     """Simulate, write the run folder, print the summary; return the result."""
     result = _simulate(sc, engine)
@@ -438,6 +458,7 @@ def _simulate_and_write(
             overrides=overrides,
             own_run=own_run,
             figures=figures,
+            style=style,
         )
     except KeyboardInterrupt:
         raise _Interrupted(

@@ -10,7 +10,9 @@ timeseries.csv   every series (:meth:`SimulationResult.to_csv`)
 metrics.json     the metrics; ``status`` says whether the run is partial
 run.json         provenance: versions, engine, command line, seed, time
 summary.txt      the summary the CLI prints, with the paper's claims check
-<figure>.<fmt>   the figure set of :mod:`mtnftc.plotting` (``png`` by default)
+<figure>.<fmt>   the figure set of :mod:`mtnftc.plotting` (``png`` by default); in the
+                 ``paper`` style the paper's examples name them by figure number
+                 (``fig2-tracking.png`` ... ``fig13-switching.png``)
 ================ ===========================================================
 
 The whole folder is built in a hidden temporary folder beside it (same parent) and
@@ -180,10 +182,16 @@ def is_run_record(folder: str | Path, scenario: str | None = None) -> bool:
 
 def _is_run_file(name: str) -> bool:
     """Return whether ``name`` is a file that a run writes (or an older run's temporary)."""
+    from ._plot_style import figure_stem
     from .plotting import FIGURES
 
-    figures = {f"{figure}.{fmt}" for figure in FIGURES for fmt in FORMATS}
+    stems = {figure_stem(sc, figure, style) for figure in FIGURES for sc, style in _NUMBERINGS}
+    figures = {f"{stem}.{fmt}" for stem in stems for fmt in FORMATS}
     return name in DATA_FILES or name in figures or (name[:1] == "." and name[-4:] == ".tmp")
+
+
+# The scenario names whose paper-style figures carry the paper's numbers (and the rest).
+_NUMBERINGS = (("", "screen"), ("paper-example-1", "paper"), ("paper-example-2", "paper"))
 
 
 def _target(path: Path) -> Path:
@@ -331,6 +339,7 @@ def write_run(
     overrides: Sequence[str] = (),
     figures: bool | str = True,
     own_run: str | None = None,
+    style: str = "screen",
 ) -> Path:
     """Write a run folder (see the module documentation) and return its path.
 
@@ -358,6 +367,9 @@ def write_run(
     own_run
         Replace, even without ``force``, an earlier run record of this scenario
         (see :func:`check_output_folder`).
+    style
+        Figure style, ``"screen"`` or ``"paper"`` (single-column figures named after the
+        paper's figure numbers for its examples: ``fig2-tracking.png`` ...).
 
     Raises
     ------
@@ -373,13 +385,16 @@ def write_run(
     from .scenario_file import scenario_to_toml
 
     names = _figure_names(figures)
+    from ._plot_style import get_style
+
+    get_style(style)  # a bad style fails before anything is written
     path = check_output_folder(folder, force=force, own_run=own_run)
     with _staged_folder(path) as write:
         write("scenario.toml", scenario_to_toml(result.scenario).encode("utf-8"))
         write("timeseries.csv", lambda fh: write_csv(result, fh))
         write("metrics.json", result.metrics_json().encode("utf-8"))
         if names:
-            _write_figures(result, write, fmt, names)
+            _write_figures(result, write, fmt, names, style)
         write("summary.txt", summary_text(result).encode("utf-8"))
         info = run_info(result, command=command, overrides=overrides)
         write("run.json", (json.dumps(info, indent=2) + "\n").encode("utf-8"))  # last
@@ -566,13 +581,20 @@ def _figure_names(figures: bool | str) -> tuple[str, ...]:
 
 
 def _write_figures(
-    result: SimulationResult, write: Writer, fmt: str, names: Sequence[str] | None = None
+    result: SimulationResult,
+    write: Writer,
+    fmt: str,
+    names: Sequence[str] | None = None,
+    style: str = "screen",
 ) -> None:
+    from ._plot_style import figure_stem, get_style
     from .plotting import FIGURES, plot_figure
 
+    st = get_style(style)
     for name in FIGURES if names is None else names:
-        fig = plot_figure(result, name)
-        buf = io.BytesIO()
-        fig.savefig(buf, format=fmt, dpi=DPI)
+        with st.context():
+            fig = plot_figure(result, name, style=st)
+            buf = io.BytesIO()
+            fig.savefig(buf, format=fmt, dpi=DPI)
         fig.clear()
-        write(f"{name}.{fmt}", buf.getvalue())
+        write(f"{figure_stem(result.scenario.name, name, style)}.{fmt}", buf.getvalue())

@@ -16,8 +16,10 @@ switching  the switching signal sigma(t) (Figs. 7, 13)
 overview   all of the above in one grid
 ========== ==================================================================
 
-Actuator-fault and external-fault times are marked by vertical dashed lines; a run
-that ended early is marked in every title and by a red line where it stopped.
+Switching instants, actuator-fault and external-fault times are marked by vertical lines
+(the overview has one legend for them); a run that ended early is marked in every title
+and by a red line where it stopped, and its y axes show the part before the blow-up
+(:func:`blow_up_time`). Two styles: ``screen`` and ``paper`` (:mod:`mtnftc._plot_style`).
 """
 
 from __future__ import annotations
@@ -30,14 +32,23 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from ._plot_style import FigureStyle, get_style
+
 if TYPE_CHECKING:
     from .result import SimulationResult
 
-__all__ = ["FIGURES", "figure_title", "plot_figure", "plot_overview", "plot_result", "status_note"]
+__all__ = [
+    "FIGURES",
+    "blow_up_time",
+    "figure_title",
+    "plot_figure",
+    "plot_overview",
+    "plot_result",
+    "status_note",
+    "switching_times",
+]
 
 FIGURES = ("tracking", "funnel", "inputs", "v_F", "states", "switching", "overview")
-SINGLE_SIZE = (8.0, 4.5)
-OVERVIEW_SIZE = (13.0, 11.0)
 TIME_LABEL = "time t [s]"
 
 
@@ -47,7 +58,7 @@ TIME_LABEL = "time t [s]"
 def _tracking(ax: Axes, r: SimulationResult) -> None:
     ax.plot(r.t, r["y_d"], color="black", lw=1.2, ls="--", label="reference $y_d$")
     ax.plot(r.t, r["y"], color="C0", lw=1.4, label="output $y = x_1$")
-    ax.set_ylabel("$y$, $y_d$")
+    ax.set_ylabel("output $y$, reference $y_d$")
     ax.set_title("output tracking")
 
 
@@ -75,7 +86,7 @@ def _funnel(ax: Axes, r: SimulationResult) -> None:
     )
     ax.plot(r.t, r["gamma"], color="C0", lw=1.4, label=r"tracking error $\gamma = y - y_d$")
     ax.axhline(0.0, color="0.6", lw=0.6)
-    ax.set_ylabel(r"$\gamma$")
+    ax.set_ylabel(r"tracking error $\gamma$")
     ax.set_title("tracking error inside the prescribed funnel")
 
 
@@ -89,13 +100,13 @@ def _inputs(ax: Axes, r: SimulationResult) -> None:
             ls=styles[(j - 1) % len(styles)],
             label=f"$v_{j}$ (actuator {j} output)",
         )
-    ax.set_ylabel("$v_j$")
+    ax.set_ylabel("actuator output $v_j$")
     ax.set_title("actuator outputs")
 
 
 def _v_f(ax: Axes, r: SimulationResult) -> None:
     ax.plot(r.t, r["v_F"], color="C4", lw=1.2, label="$v_F$")
-    ax.set_ylabel("$v_F$")
+    ax.set_ylabel("compensation $v_F$")
     ax.set_title("fault-compensation term $v_F$")
 
 
@@ -103,8 +114,8 @@ def _states(ax: Axes, r: SimulationResult) -> None:
     n = r.scenario.n
     for i in range(2, n + 1):  # x2 on top: it is often the smallest
         ax.plot(r.t, r[f"x{i}"], lw=1.2, label=f"$x_{i}$", zorder=2 + n - i)
-    ax.set_ylabel("states")
     names = ", ".join(f"$x_{i}$" for i in range(2, n + 1)) if n <= 5 else f"$x_2$..$x_{n}$"
+    ax.set_ylabel(f"state {names}" if n == 2 else f"states {names}")
     ax.set_title(f"states {names}" if n > 2 else "state $x_2$")
 
 
@@ -147,8 +158,8 @@ def _funnel_zoom(ax: Axes, r: SimulationResult) -> None:
             if tf >= start:
                 inset.axvline(tf, alpha=0.85, **style)
     inset.set_xlim(t[0], t[-1])
-    inset.tick_params(labelsize=7)
-    inset.set_title(f"zoom: t >= {start:.3g} s", fontsize=8, pad=3)
+    inset.tick_params(labelsize="x-small")
+    inset.set_title(f"zoom: t >= {start:.3g} s", fontsize="small", pad=3)
     inset.grid(True, alpha=0.3)
 
 
@@ -183,13 +194,25 @@ def figure_title(result: SimulationResult, what: str = "") -> str:
 
 ACTUATOR_FAULT_STYLE = {"color": "0.25", "ls": "--", "lw": 0.9}
 EXTERNAL_FAULT_STYLE = {"color": "C5", "ls": (0, (7, 3)), "lw": 1.1}
+SWITCH_STYLE = {"color": "C1", "ls": ":", "lw": 0.7}
 STOP_STYLE = {"color": "red", "ls": "-", "lw": 1.5}
+MAX_SWITCH_LINES = 200  # past this many switching instants, lines would hide the data
+BLOW_UP_FACTOR = 10.0  # a signal past 10 times its size over the first 90 % has blown up
+
+
+def switching_times(r: SimulationResult) -> np.ndarray:
+    """Return the instants at which sigma(t) changes (each once)."""
+    sigma = np.asarray(r["sigma"])
+    return np.unique(r.t[1:][np.diff(sigma) != 0])
 
 
 def _event_lines(r: SimulationResult) -> list[tuple[list[float], dict, str]]:
-    """Return (times, style, label) of the fault times reached and of a partial run's end."""
+    """Return (times, style, label) of the switching instants, faults reached and the end."""
     sc = r.scenario
     out = []
+    switches = switching_times(r)
+    if 0 < switches.size <= MAX_SWITCH_LINES:
+        out.append((list(switches), SWITCH_STYLE, f"switching instants ({switches.size})"))
     act = [tf for tf in sc.actuators.times if tf <= r.t_end]
     if act:
         times = ", ".join(f"{tf:g}" for tf in act)
@@ -209,7 +232,7 @@ def _mark_events(ax: Axes, r: SimulationResult) -> list:
     handles = []
     for times, style, label in _event_lines(r):
         for tf in times:
-            ax.axvline(tf, alpha=0.85, **style)
+            ax.axvline(tf, alpha=0.85, zorder=1, **style)
         handles.append(Line2D([], [], label=label, **style))
     return handles
 
@@ -221,20 +244,88 @@ def _time_limits(r: SimulationResult) -> tuple[float, float]:
     return 0.0, min(r.scenario.simulation.t_final, 1.04 * r.t_end)
 
 
-def _finish_axes(ax: Axes, r: SimulationResult, *, fault_lines: bool, outside: bool) -> None:
-    """Add time axis, grid, event lines and the legend (outside, or above the data)."""
+def blow_up_time(r: SimulationResult) -> float:
+    """Return when a run that failed began to blow up (its end if it never did).
+
+    That is the first time at which a plotted signal (``y``, ``gamma``, ``v_j``, ``v_F``,
+    ``x_i``) exceeds :data:`BLOW_UP_FACTOR` times (plus one) its largest magnitude over
+    the first 90 % of the run. A completed run never blows up: its end is returned.
+    """
+    if r.status == "completed" or r.t.size < 3:
+        return float(r.t_end)
+    head = r.t <= 0.9 * r.t_end
+    names = ["y", "gamma", "v_F"]
+    names += [f"v{j}" for j in range(1, r.scenario.p + 1)]
+    names += [f"x{i}" for i in range(2, r.scenario.n + 1)]
+    first = float(r.t_end)
+    for name in names:
+        mag = np.abs(np.asarray(r[name], dtype=float))
+        mag[~np.isfinite(mag)] = np.inf
+        limit = BLOW_UP_FACTOR * np.max(mag[head], initial=0.0) + 1.0
+        past = np.flatnonzero(mag > limit)
+        if past.size:
+            first = min(first, float(r.t[past[0]]))
+    return first
+
+
+def _clip_to_before_blow_up(ax: Axes, r: SimulationResult, t_clip: float) -> None:
+    """Set the y axis to the data before ``t_clip``; say so on the axes if data go past it."""
+    kept, every = [], []
+    for line in ax.get_lines():
+        x = np.asarray(line.get_xdata(), dtype=float)
+        y = np.asarray(line.get_ydata(), dtype=float)
+        if x.size < 3 or x.shape != y.shape:
+            continue  # an event line, not data
+        every.append(y[np.isfinite(y)])
+        y = y[(x <= t_clip) & np.isfinite(y)]
+        kept.append(y)
+    kept = [y for y in kept if y.size]
+    if not kept:
+        return
+    lo, hi = min(float(y.min()) for y in kept), max(float(y.max()) for y in kept)
+    pad = 0.05 * (hi - lo) if hi > lo else max(abs(hi), 1.0) * 0.05
+    lo, hi = lo - pad, hi + pad
+    if all(y.size == 0 or (y.min() >= lo and y.max() <= hi) for y in every):
+        return
+    ax.set_ylim(lo, hi)
+    ax.text(
+        0.01,
+        0.02,
+        f"y axis clipped: blow-up after t = {t_clip:.4g} s",
+        transform=ax.transAxes,
+        fontsize="x-small",
+        color="firebrick",
+        va="bottom",
+    )
+
+
+def _finish_axes(
+    ax: Axes, r: SimulationResult, *, fault_lines: bool, legend: str, events_in_legend: bool
+) -> list:
+    """Add time axis, grid, event lines, clipping and the legend; return the event handles.
+
+    ``legend`` is ``"outside"`` (right of the axes), ``"inside"`` (upper right, above the
+    data) or ``"lower"`` (lower right, where the funnel settles).
+    """
     handles, _ = ax.get_legend_handles_labels()
-    if fault_lines:
-        handles += _mark_events(ax, r)
+    events = _mark_events(ax, r) if fault_lines else []
+    if events_in_legend:
+        handles += events
     ax.set_xlim(*_time_limits(r))
     ax.set_xlabel(TIME_LABEL)
     ax.grid(True, alpha=0.3)
-    if outside:
-        ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=9)
-        return
+    if r.status != "completed":
+        _clip_to_before_blow_up(ax, r, blow_up_time(r))
+    if legend == "outside":
+        ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+        return events
     ncols = 1 if len(handles) <= 5 else 2
+    if legend == "lower":
+        ax.legend(handles=handles, loc="lower right", framealpha=0.85, ncols=ncols)
+        return events
     _pad_for_legend(ax, -(-len(handles) // ncols))
-    ax.legend(handles=handles, loc="upper right", fontsize=7.5, framealpha=0.85, ncols=ncols)
+    ax.legend(handles=handles, loc="upper right", framealpha=0.85, ncols=ncols)
+    return events
 
 
 def _pad_for_legend(ax: Axes, rows: int) -> None:
@@ -253,7 +344,13 @@ def _new_figure(size: tuple[float, float]) -> Figure:
 # -- public API ----------------------------------------------------------------------------
 
 
-def plot_figure(result: SimulationResult, name: str, *, fault_lines: bool = True) -> Figure:
+def plot_figure(
+    result: SimulationResult,
+    name: str,
+    *,
+    fault_lines: bool = True,
+    style: str | FigureStyle = "screen",
+) -> Figure:
     """Return one figure of the set.
 
     Parameters
@@ -261,38 +358,74 @@ def plot_figure(result: SimulationResult, name: str, *, fault_lines: bool = True
     result
         A run (complete or partial).
     name
-        One of :data:`FIGURES` except ``"overview"``.
+        One of :data:`FIGURES`.
     fault_lines
-        Mark the fault times (and a partial run's end) by vertical lines.
+        Mark the switching instants, the fault times (and a partial run's end) by vertical
+        lines.
+    style
+        ``"screen"`` or ``"paper"`` (single-column width, print font sizes, no title but a
+        partial run's note); see :mod:`mtnftc._plot_style`. Save a paper figure inside
+        ``get_style("paper").context()`` for its tick sizes to apply.
     """
-    if name == "overview":
-        return plot_overview(result, fault_lines=fault_lines)
+    st = get_style(style)
+    with st.context():
+        if name == "overview":
+            return _overview(result, fault_lines, st)
+        return _single(result, name, fault_lines, st)
+
+
+def _single(result: SimulationResult, name: str, fault_lines: bool, st: FigureStyle) -> Figure:
     panel = _panel(name)
-    fig = _new_figure(SINGLE_SIZE)
+    fig = _new_figure(st.single_size)
     ax = fig.add_subplot()
     panel(ax, result)
-    _finish_axes(ax, result, fault_lines=fault_lines, outside=True)
+    if st.legend_outside:
+        legend = "outside"
+    else:
+        legend = "lower" if name == "funnel" else "inside"
+    _finish_axes(ax, result, fault_lines=fault_lines, legend=legend, events_in_legend=True)
     if name == "funnel":
         _funnel_zoom(ax, result)
-    ax.set_title(figure_title(result, ax.get_title()), color=_title_color(result))
+    if st.titles:
+        ax.set_title(figure_title(result, ax.get_title()), color=_title_color(result))
+    else:
+        ax.set_title(status_note(result), color=_title_color(result))
     return fig
 
 
-def plot_overview(result: SimulationResult, *, fault_lines: bool = True) -> Figure:
-    """Return every panel in one 3 x 2 grid, titled by the scenario."""
-    fig = _new_figure(OVERVIEW_SIZE)
+def plot_overview(
+    result: SimulationResult, *, fault_lines: bool = True, style: str | FigureStyle = "screen"
+) -> Figure:
+    """Return every panel in one 3 x 2 grid, titled by the scenario, one events legend."""
+    return plot_figure(result, "overview", fault_lines=fault_lines, style=style)
+
+
+def _overview(result: SimulationResult, fault_lines: bool, st: FigureStyle) -> Figure:
+    fig = _new_figure(st.overview_size)
     axes = fig.subplots(3, 2, sharex=True)
-    for ax, panel in zip(axes.flat, PANELS.values(), strict=True):
+    events: list = []
+    for ax, (name, panel) in zip(axes.flat, PANELS.items(), strict=True):
         panel(ax, result)
-        _finish_axes(ax, result, fault_lines=fault_lines, outside=False)
+        legend = "lower" if name == "funnel" else "inside"
+        events = _finish_axes(
+            ax, result, fault_lines=fault_lines, legend=legend, events_in_legend=False
+        )
+        if name == "funnel":
+            _funnel_zoom(ax, result)
     for ax in axes[:-1].flat:
         ax.set_xlabel("")
+    if events:
+        fig.legend(handles=events, loc="outside lower center", ncols=min(4, len(events)))
     fig.suptitle(figure_title(result, "overview"), color=_title_color(result))
     return fig
 
 
 def plot_result(
-    result: SimulationResult, which: str | None = None, *, fault_lines: bool = True
+    result: SimulationResult,
+    which: str | None = None,
+    *,
+    fault_lines: bool = True,
+    style: str | FigureStyle = "screen",
 ) -> dict[str, Figure] | Figure:
     """Plot the paper's figure set for a run.
 
@@ -303,7 +436,10 @@ def plot_result(
     which
         A name of :data:`FIGURES` for that figure only; ``None`` for all of them.
     fault_lines
-        Mark the fault times (and a partial run's end) by vertical dashed lines.
+        Mark the switching instants, fault times (and a partial run's end) by vertical
+        lines.
+    style
+        ``"screen"`` or ``"paper"`` (see :func:`plot_figure`).
 
     Returns
     -------
@@ -311,8 +447,10 @@ def plot_result(
         Every figure by name (in :data:`FIGURES` order), or the one asked for.
     """
     if which is not None:
-        return plot_figure(result, which, fault_lines=fault_lines)
-    return {name: plot_figure(result, name, fault_lines=fault_lines) for name in FIGURES}
+        return plot_figure(result, which, fault_lines=fault_lines, style=style)
+    return {
+        name: plot_figure(result, name, fault_lines=fault_lines, style=style) for name in FIGURES
+    }
 
 
 def _panel(name: str) -> Callable[[Axes, SimulationResult], None]:
