@@ -605,6 +605,28 @@ def cache_clear_command(everything: bool) -> int:
     return 0
 
 
+@cli.command("report", epilog=EPILOG)
+@click.argument("folder", type=click.Path(path_type=Path))
+@click.option(
+    "--out",
+    "-o",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="HTML file to write [default: FOLDER/report.html].",
+)
+def report_command(folder: Path, out: Path | None) -> int:
+    """Write one self-contained HTML page for a run folder (or a folder of run folders).
+
+    Figures embedded, metrics and claims tables, the resolved scenario: usable offline
+    and on a phone. Nothing is simulated again.
+    """
+    from .report import write_report
+
+    path = write_report(folder, out)
+    click.echo(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB)")
+    return 0
+
+
 @cli.command("sweep")
 @click.argument("spec", type=click.Path(path_type=Path))
 @click.option("--out", "-o", type=click.Path(path_type=Path), required=True, help="Sweep folder.")

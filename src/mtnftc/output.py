@@ -187,7 +187,9 @@ def _is_run_file(name: str) -> bool:
 
     stems = {figure_stem(sc, figure, style) for figure in FIGURES for sc, style in _NUMBERINGS}
     figures = {f"{stem}.{fmt}" for stem in stems for fmt in FORMATS}
-    return name in DATA_FILES or name in figures or (name[:1] == "." and name[-4:] == ".tmp")
+    if name in DATA_FILES or name in figures or name == "report.html":  # mtnftc report
+        return True
+    return name[:1] == "." and name[-4:] == ".tmp"
 
 
 # The scenario names whose paper-style figures carry the paper's numbers (and the rest).

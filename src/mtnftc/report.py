@@ -1,0 +1,271 @@
+"""One self-contained HTML page for a run folder, or for a folder of run folders.
+
+The page is read from the files a run wrote (nothing is simulated again): the figures
+(PNG and SVG, embedded as base64 ``data:`` URIs; PDF figures are listed, not shown), the
+metrics (``metrics.json``), the claims check (``summary.txt``), the resolved scenario
+(``scenario.toml``) and the provenance (``run.json``). It has no external asset (no
+script, font, style sheet or image from anywhere), so it works offline, and its CSS is
+responsive: figures shrink to a phone's width, wide tables scroll on their own.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+from pathlib import Path
+
+from ._io import atomic_write_text
+from .output import OutputFolderError
+
+__all__ = ["REPORT_NAME", "is_run_folder", "report_html", "write_report"]
+
+REPORT_NAME = "report.html"
+IMAGE_TYPES = {".png": "image/png", ".svg": "image/svg+xml"}
+
+CSS = """
+:root { color-scheme: light; --line: #d0d4da; --muted: #5b6470; }
+* { box-sizing: border-box; }
+body { margin: 0 auto; max-width: 72rem; padding: 0.75rem; line-height: 1.45;
+  font: 16px/1.45 system-ui, -apple-system, "Segoe UI", Roboto, sans-serif; color: #1d232b; }
+h1 { font-size: 1.5rem; margin: 0.4rem 0 0.8rem; }
+h2 { font-size: 1.25rem; border-bottom: 1px solid var(--line); padding-bottom: 0.2rem; }
+h3 { font-size: 1.05rem; margin-top: 1.2rem; }
+.status { display: inline-block; padding: 0.05rem 0.5rem; border-radius: 0.8rem;
+  font-size: 0.85rem; color: #fff; background: #2f7d32; }
+.status.partial, .status.failed { background: #b3261e; }
+.muted { color: var(--muted); font-size: 0.9rem; }
+.figures { display: grid; gap: 0.75rem;
+  grid-template-columns: repeat(auto-fit, minmax(min(100%, 26rem), 1fr)); }
+figure { margin: 0; border: 1px solid var(--line); border-radius: 0.3rem; padding: 0.4rem; }
+figure img { display: block; width: 100%; height: auto; }
+figcaption { font-size: 0.85rem; color: var(--muted); margin-top: 0.2rem; }
+.scroll { overflow-x: auto; -webkit-overflow-scrolling: touch; }
+table { border-collapse: collapse; font-size: 0.9rem; }
+th, td { border: 1px solid var(--line); padding: 0.25rem 0.5rem; text-align: left;
+  vertical-align: top; }
+td.num { font-variant-numeric: tabular-nums; white-space: nowrap; }
+td.held { color: #2f7d32; font-weight: 600; } td.FAILED { color: #b3261e; font-weight: 600; }
+pre { background: #f5f6f8; padding: 0.6rem; border-radius: 0.3rem; font-size: 0.82rem;
+  white-space: pre-wrap; overflow-wrap: anywhere; }
+nav ul { padding-left: 1.2rem; }
+@media (max-width: 40rem) { body { font-size: 15px; padding: 0.5rem; } h1 { font-size: 1.25rem; } }
+"""
+
+
+def is_run_folder(folder: str | Path) -> bool:
+    """Return whether ``folder`` holds a run (its ``run.json`` and ``metrics.json``)."""
+    path = Path(folder)
+    return (path / "run.json").is_file() and (path / "metrics.json").is_file()
+
+
+def report_html(folder: str | Path) -> str:
+    """Return the report page of a run folder, or of every run folder directly inside it.
+
+    Raises
+    ------
+    OutputFolderError
+        If ``folder`` is neither a run folder nor a folder holding run folders.
+    """
+    path = Path(folder)
+    if is_run_folder(path):
+        run = _load_run(path)
+        return _page(run["scenario"], [run])
+    if not path.is_dir():
+        raise OutputFolderError(f"{path}: no such folder")
+    runs = [_load_run(p) for p in sorted(path.iterdir()) if p.is_dir() and is_run_folder(p)]
+    if not runs:
+        raise OutputFolderError(
+            f"{path}: not a run folder (no run.json and metrics.json), and no run folder in it"
+        )
+    count = "1 run" if len(runs) == 1 else f"{len(runs)} runs"
+    return _page(f"{count} in {path.name or path}", runs)
+
+
+def write_report(folder: str | Path, out: str | Path | None = None) -> Path:
+    """Write :func:`report_html` of ``folder`` to ``out`` (default ``folder/report.html``)."""
+    target = Path(out) if out is not None else Path(folder) / REPORT_NAME
+    return atomic_write_text(target, report_html(folder))
+
+
+# -- reading a run folder ------------------------------------------------------------------
+
+
+def _load_run(path: Path) -> dict:
+    info = _json(path / "run.json")
+    metrics = _json(path / "metrics.json")
+    return {
+        "path": path,
+        "info": info,
+        "metrics": metrics,
+        "scenario": str(info.get("scenario") or path.name),
+        "summary": _text(path / "summary.txt"),
+        "toml": _text(path / "scenario.toml"),
+        "figures": _figure_files(path),
+    }
+
+
+def _json(path: Path) -> dict:
+    try:
+        value = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise OutputFolderError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(value, dict):
+        raise OutputFolderError(f"{path}: not a JSON object")
+    return value
+
+
+def _text(path: Path) -> str:
+    return path.read_text(encoding="utf-8", errors="replace") if path.is_file() else ""
+
+
+def _figure_files(path: Path) -> list[Path]:
+    """Return the figure files in the figure set's order (overview first), then the rest."""
+    from .plotting import FIGURES
+
+    order = {name: i for i, name in enumerate(("overview", *FIGURES[:-1]))}
+
+    def key(p: Path) -> tuple[int, str]:
+        stem = p.stem.split("-", 1)[1] if p.stem.startswith("fig") and "-" in p.stem else p.stem
+        return order.get(stem, len(order)), p.name
+
+    files = [p for p in path.iterdir() if p.suffix in (*IMAGE_TYPES, ".pdf") and p.is_file()]
+    return sorted(files, key=key)
+
+
+# -- writing the page ----------------------------------------------------------------------
+
+
+def _page(title: str, runs: list[dict]) -> str:
+    parts = [
+        "<!DOCTYPE html>",
+        '<html lang="en"><head><meta charset="utf-8">',
+        '<meta name="viewport" content="width=device-width, initial-scale=1">',
+        f"<title>{_e(title)} - mtnftc report</title>",
+        f"<style>{CSS}</style></head><body>",
+        f"<h1>{_e(title)}</h1>",
+    ]
+    if len(runs) > 1:
+        parts.append(_contents(runs))
+    parts += [_run_section(run, i) for i, run in enumerate(runs)]
+    parts.append('<p class="muted">written by mtnftc report</p></body></html>')
+    return "\n".join(parts) + "\n"
+
+
+def _contents(runs: list[dict]) -> str:
+    rows = ["<nav><ul>"]
+    for i, run in enumerate(runs):
+        m = run["metrics"]
+        rows.append(
+            f'<li><a href="#run-{i}">{_e(run["path"].name)}</a> ({_e(run["scenario"])}): '
+            f"{_status_badge(m)} {_e(_claims_line(run['summary']))}</li>"
+        )
+    return "\n".join([*rows, "</ul></nav>"])
+
+
+def _run_section(run: dict, index: int) -> str:
+    m, info = run["metrics"], run["info"]
+    head = (
+        f'<section id="run-{index}"><h2>{_e(run["path"].name)} {_status_badge(m)}</h2>'
+        f'<p class="muted">scenario {_e(run["scenario"])}; {_e(m.get("message", ""))}; '
+        f"t = 0..{_num(m.get('t_end'))} s of {_num(m.get('t_final'))} s; "
+        f"engine {_e(m.get('engine', info.get('engine', '')))}; "
+        f"mtnftc {_e(info.get('mtnftc_version', '?'))}</p>"
+    )
+    return "\n".join(
+        [
+            head,
+            _figures(run["figures"]),
+            "<h3>Claims</h3>",
+            _claims_table(run["summary"]),
+            "<h3>Metrics</h3>",
+            _metrics_table(m),
+            "<h3>Summary</h3>",
+            f"<pre>{_e(run['summary'])}</pre>",
+            "<details><summary>Resolved scenario (scenario.toml)</summary>",
+            f"<pre>{_e(run['toml'])}</pre></details>",
+            "<details><summary>Provenance (run.json)</summary>",
+            f"<pre>{_e(json.dumps(info, indent=2))}</pre></details>",
+            "</section>",
+        ]
+    )
+
+
+def _figures(files: list[Path]) -> str:
+    shown = [p for p in files if p.suffix in IMAGE_TYPES]
+    other = [p for p in files if p.suffix not in IMAGE_TYPES]
+    out = ["<h3>Figures</h3>"] if files else []
+    if shown:
+        out.append('<div class="figures">')
+        for p in shown:
+            data = base64.b64encode(p.read_bytes()).decode("ascii")
+            out.append(
+                f'<figure><img src="data:{IMAGE_TYPES[p.suffix]};base64,{data}" '
+                f'alt="{_e(p.stem)}" loading="eager"><figcaption>{_e(p.name)}</figcaption>'
+                "</figure>"
+            )
+        out.append("</div>")
+    if other:
+        names = ", ".join(p.name for p in other)
+        out.append(f'<p class="muted">not embedded (PDF): {_e(names)}</p>')
+    return "\n".join(out)
+
+
+def _claims_table(summary: str) -> str:
+    rows = []
+    for line in summary.splitlines():
+        text = line.strip()
+        for tag in ("held", "FAILED"):
+            if text.startswith(f"[{tag}] "):
+                claim = _e(text[len(tag) + 3 :])
+                rows.append(f'<tr><td class="{tag}">{tag}</td><td>{claim}</td></tr>')
+    if not rows:
+        return '<p class="muted">no claims check recorded</p>'
+    body = "\n".join(rows)
+    return f'<div class="scroll"><table><tr><th>result</th><th>claim</th></tr>{body}</table></div>'
+
+
+def _claims_line(summary: str) -> str:
+    lines = [ln for ln in summary.splitlines() if ln.startswith("status:")]
+    return lines[-1] if lines else ""
+
+
+def _metrics_table(metrics: dict) -> str:
+    rows = [
+        f'<tr><td>{_e(key)}</td><td class="num">{_e(_value(value))}</td></tr>'
+        for key, value in _flatten(metrics)
+    ]
+    body = "\n".join(rows)
+    return f'<div class="scroll"><table><tr><th>metric</th><th>value</th></tr>{body}</table></div>'
+
+
+def _flatten(value: object, prefix: str = "") -> list[tuple[str, object]]:
+    """Return (dotted key, leaf) pairs of nested dicts; an empty dict is one ``-`` leaf."""
+    if isinstance(value, dict) and value:
+        out = []
+        for key, item in value.items():
+            out += _flatten(item, f"{prefix}.{key}" if prefix else str(key))
+        return out
+    return [(prefix, "-" if value == {} else value)]
+
+
+def _value(value: object) -> str:
+    if isinstance(value, list):
+        return ", ".join(_value(v) for v in value)
+    if value is None:
+        return "-"
+    return _num(value) if isinstance(value, float) else str(value)
+
+
+def _num(value: object) -> str:
+    return f"{value:.6g}" if isinstance(value, (int, float)) else str(value)
+
+
+def _status_badge(metrics: dict) -> str:
+    status = str(metrics.get("status", "unknown"))
+    kind = "" if status == "completed" else " partial"
+    return f'<span class="status{kind}">{_e(status)}</span>'
+
+
+def _e(text: object) -> str:
+    return html.escape(str(text), quote=True)

@@ -1,0 +1,129 @@
+"""mtnftc report: one self-contained HTML page, checked as text and in a headless Chromium."""
+
+from __future__ import annotations
+
+import base64
+import json
+import re
+import shutil
+import subprocess
+
+import pytest
+
+import mtnftc
+from mtnftc.cli import main
+from mtnftc.output import OutputFolderError, is_run_record, write_run
+from mtnftc.report import report_html, write_report
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """A folder of two runs: one with PNG figures, one with the SVG overview only."""
+    root = tmp_path_factory.mktemp("runs")
+    sc = mtnftc.load_scenario("paper-example-2", ["simulation.t_final=2"])
+    res = mtnftc.simulate(sc)
+    write_run(res, root / "png-run", figures="all")
+    write_run(res, root / "svg-run", fmt="svg", figures="summary")
+    return root
+
+
+def _images(page: str) -> list[tuple[str, bytes]]:
+    found = re.findall(r'<img src="data:(image/[a-z+]+);base64,([A-Za-z0-9+/=]+)"', page)
+    return [(mime, base64.b64decode(data)) for mime, data in found]
+
+
+def test_run_page_embeds_every_figure_byte_for_byte(runs):
+    folder = runs / "png-run"
+    page = report_html(folder)
+    pngs = sorted(folder.glob("*.png"))
+    assert len(pngs) == 7
+    embedded = {data for mime, data in _images(page) if mime == "image/png"}
+    assert embedded == {p.read_bytes() for p in pngs}
+    assert page.index("overview.png") < page.index("tracking.png")  # the overview first
+
+
+def test_run_page_tables_and_scenario(runs):
+    folder = runs / "png-run"
+    page = report_html(folder)
+    metrics = json.loads((folder / "metrics.json").read_text())
+    margin = f"{metrics['min_funnel_margin']:.6g}"
+    assert f'<td>min_funnel_margin</td><td class="num">{margin}</td>' in page
+    assert "<td>step_info.tracking_error.PeakTime</td>" in page
+    held = (folder / "summary.txt").read_text().count("[held] ")
+    assert held >= 3 and page.count('<td class="held">held</td>') == held
+    # the resolved scenario, escaped (its TOML has quotes, which must not break the page)
+    toml = (folder / "scenario.toml").read_text()
+    assert "name = &quot;paper-example-2&quot;" in page and len(toml) > 500
+
+
+def test_page_is_self_contained(runs):
+    page = report_html(runs)
+    assert not re.search(r"""(src|href)\s*=\s*["']?(https?:|//)""", page)
+    assert "@import" not in page and "url(" not in page
+    assert '<meta name="viewport" content="width=device-width, initial-scale=1">' in page
+
+
+def test_folder_of_runs_lists_each(runs):
+    page = report_html(runs)
+    assert "2 runs in" in page
+    assert '<a href="#run-0">png-run</a>' in page and '<a href="#run-1">svg-run</a>' in page
+    mimes = [mime for mime, _ in _images(page)]
+    assert mimes.count("image/png") == 7 and mimes.count("image/svg+xml") == 1
+
+
+def test_cli_report_and_run_record_kept(runs, tmp_path, capsys):
+    folder = runs / "png-run"
+    assert main(["report", str(folder)]) == 0
+    assert (folder / "report.html").read_text().startswith("<!DOCTYPE html>")
+    assert is_run_record(folder, "paper-example-2")  # reproduce may still replace it
+    assert main(["report", str(runs), "--out", str(tmp_path / "all.html")]) == 0
+    assert "wrote" in capsys.readouterr().out
+    (tmp_path / "empty").mkdir()
+    assert main(["report", str(tmp_path / "empty")]) == 2
+    assert "not a run folder" in capsys.readouterr().err
+    with pytest.raises(OutputFolderError, match="no such folder"):
+        write_report(tmp_path / "missing")
+
+
+CHECK = """<script>
+window.addEventListener("load", () => {
+  const imgs = Array.from(document.images);
+  const ok = imgs.filter((i) => i.complete && i.naturalWidth > 0).length;
+  const d = document.createElement("div");
+  d.id = "mtnftc-check";
+  d.textContent = `images=${imgs.length} rendered=${ok} ` +
+    `overflow=${document.documentElement.scrollWidth > window.innerWidth}`;
+  document.body.appendChild(d);
+});
+</script>"""
+
+
+def _chromium(tmp_path, *args: str) -> subprocess.CompletedProcess:
+    profile = tmp_path / f"profile-{len(list(tmp_path.iterdir()))}"
+    command = [
+        CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+        "--no-first-run", "--disable-background-networking", "--disable-component-update",
+        "--disable-sync", f"--user-data-dir={profile}", "--window-size=390,844",
+        "--enable-logging=stderr", "--v=0", "--virtual-time-budget=5000", *args,
+    ]  # fmt: skip
+    return subprocess.run(command, capture_output=True, text=True, timeout=120, check=False)
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed")
+def test_page_in_headless_chromium(runs, tmp_path):
+    page = report_html(runs).replace("</body>", CHECK + "</body>")
+    html_file = tmp_path / "report.html"
+    html_file.write_text(page, encoding="utf-8")
+    dom = _chromium(tmp_path, "--dump-dom", html_file.as_uri())
+    assert dom.returncode == 0, dom.stderr[-2000:]
+    console = [ln for ln in dom.stderr.splitlines() if ":CONSOLE" in ln]
+    assert not console, console  # no errors (nor any message) in the console
+    marker = re.search(r'<div id="mtnftc-check">([^<]*)</div>', dom.stdout)
+    assert marker, dom.stdout[-2000:]
+    assert marker.group(1) == "images=8 rendered=8 overflow=false"  # narrow: no side scroll
+    shot = tmp_path / "phone.png"
+    res = _chromium(tmp_path, "--hide-scrollbars", f"--screenshot={shot}", html_file.as_uri())
+    assert res.returncode == 0 and shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert shot.stat().st_size > 10_000  # figures, not a blank page
