@@ -288,3 +288,25 @@ def test_write_run_paper_style_names_and_run_record(result, tmp_path):
     with Image.open(folder / "fig3-funnel.png") as im:
         assert im.size[0] == pytest.approx(3.5 * 150, abs=2)  # 3.5 in at the run's 150 dpi
     assert is_run_record(folder, "paper-example-1")  # reproduce may replace it
+
+
+def test_cli_style_paper_names_example_2_figures(tmp_path, capsys):
+    from mtnftc.cli import main
+
+    out = tmp_path / "ex2"
+    args = ["run", "paper-example-2", "--set", "simulation.t_final=1", "--out", str(out)]
+    assert main([*args, "--style", "paper"]) == 0
+    stems = sorted(p.stem for p in out.glob("*.png"))
+    assert stems == sorted(
+        [
+            "fig8-tracking",
+            "fig9-funnel",
+            "fig10-inputs",
+            "fig11-v_F",
+            "fig12-states",
+            "fig13-switching",
+            "overview",
+        ]
+    )
+    assert main(["reproduce", "--style", "poster"]) == 2
+    assert "'poster' is not one of 'screen', 'paper'" in capsys.readouterr().err
