@@ -78,6 +78,8 @@ def _outcome(data: dict, seconds: float = 10.0) -> str:
     start = time.perf_counter()
     with time_limit(seconds), warnings.catch_warnings():
         warnings.simplefilter("error")  # no RuntimeWarning may leak from validation
+        # ... but Assumption 1 below q_m at x(0) is a warning by design (one line)
+        warnings.filterwarnings("ignore", message=r"controller\.q_m: .*Assumption 1")
         try:
             scenario_from_dict(data)
             result = "ok"
