@@ -80,8 +80,7 @@ def test_compiled_rhs_is_the_numpy_rhs(
         y[0] = float(sc.reference.evaluate(t)) + 0.3 * sc.funnel.xi(t) * rng.uniform(-1, 1)
         expected = loop.rhs(t, y, seg)
         got = f(t, y, s)
-        scale = np.maximum(np.abs(expected), 1.0)
-        # Rounding only: at states where the MTN terms reach 1e27 (high powers of large
-        # z_i) the two operation orders differ by ~100 ulp; a formula error is of order 1.
-        bound = 1e-12 * scale
-        assert np.all(np.abs(got - expected) <= bound), (s, got, expected)
+        # Rounding only: at states where the MTN terms reach 1e27 and beyond (high powers
+        # of large z_i) the two operation orders differ by ~100 ulp, and both overflow to
+        # the same infinities; a formula error is of order one.
+        np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12, err_msg=f"segment {s}")
