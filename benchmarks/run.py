@@ -141,7 +141,7 @@ def rhs_cost_ns(sc) -> float:
     loaded = load_compiled(sc)
     p = pack(sc, *resolve_method(sc), loaded.model)
 
-    @numba.njit
+    @numba.njit(error_model="numpy")  # as the driver: no division checks
     def loop(count, y, fpar, gains, ipar, segs, mpar, model):
         n = ipar[0]
         mo, hd, dy = np.empty(3 * n + 1), np.empty(ipar[3] + 1), np.empty((1, y.size))
@@ -209,7 +209,8 @@ def cold_starts(names: list[str]) -> dict:
             start = time.perf_counter()
             text = subprocess.run([sys.executable, "-c", COLD, name], env=env, check=True,
                                   capture_output=True, text=True).stdout  # fmt: skip
-            out[Path(name).stem] = (time.perf_counter() - start, float(text.split()[0]))
+            label = name if name in SCENARIOS else "a new 4-state file"
+            out[label] = (time.perf_counter() - start, float(text.split()[0]))
     return out
 
 
@@ -413,7 +414,11 @@ def main() -> int:
     calls = indirect_call()
     batch = batch_rate(200 if args.quick else 1000)
     text = report(rows, cold, driver_s, calls, batch, header)
-    args.out.write_text(text + "\n", encoding="utf-8")
+    # Other scripts' sections (benchmarks/sweep_scaling.py's "## Sweeps") are kept.
+    old = args.out.read_text(encoding="utf-8") if args.out.exists() else ""
+    if "\n## " in old:
+        text += "\n" + old[old.index("\n## ") + 1 :]
+    args.out.write_text(text.rstrip("\n") + "\n", encoding="utf-8")
     print(text)
     return 0
 

@@ -26,6 +26,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.ticker import NullFormatter
 
 import mtnftc
 
@@ -86,7 +87,8 @@ def plot(results: dict, path: Path) -> None:
         axes[row, 0].set_xlabel("wall time of simulate() [ms]")
         axes[row, 1].set_xlabel("right-hand-side evaluations")
         for ax in axes[row]:
-            ax.grid(True, which="both", alpha=0.3)
+            ax.grid(True, which="major", alpha=0.3)
+            ax.xaxis.set_minor_formatter(NullFormatter())  # no overlapping minor labels
     axes[0, 1].legend()
     fig.suptitle("Work-precision of the compiled engine (error against DOP853 at rtol 1e-13)")
     fig.tight_layout()
