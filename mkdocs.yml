@@ -2,6 +2,8 @@
 site_name: mtnftc
 site_description: Adaptive fault-tolerant control of switched nonlinear systems with MTN approximators
 docs_dir: docs
+exclude_docs: |
+  griffe_rst_roles.py
 strict: true
 theme:
   name: material
@@ -49,6 +51,8 @@ plugins:
         python:
           paths: [src]
           options:
+            extensions:
+              - docs/griffe_rst_roles.py:SphinxRolesAsCode
             docstring_style: numpy
             show_source: false
             show_root_heading: true
