@@ -127,3 +127,39 @@ def test_page_in_headless_chromium(runs, tmp_path):
     res = _chromium(tmp_path, "--hide-scrollbars", f"--screenshot={shot}", html_file.as_uri())
     assert res.returncode == 0 and shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert shot.stat().st_size > 10_000  # figures, not a blank page
+
+
+SWEEP_SPEC = """\
+scenario = "paper-example-2"
+set = ["simulation.t_final=2.0"]
+chunk = 4
+
+[[axis]]
+path = "actuators.faults[0].time"
+values = [0.5, 1.5]
+
+[[axis]]
+path = "controller.mu[0]"
+values = [5.0, 25.0]
+"""
+
+
+def test_sweep_folder_page(tmp_path):
+    pytest.importorskip("pyarrow")
+    spec = tmp_path / "sweep.toml"
+    spec.write_text(SWEEP_SPEC, encoding="utf-8")
+    result = mtnftc.sweep(spec, tmp_path / "sweep")
+    table = result.to_pandas()
+    page = report_html(tmp_path / "sweep")
+    assert f"{len(table)} of 4 variants finished" in page
+    kept = int(table["funnel_kept"].sum())
+    assert f"funnel kept in {kept} ({100.0 * kept / len(table):.1f} %)" in page
+    for status, count in table["status"].value_counts().items():
+        assert f"<td>{status}</td><td class='num'>{count}</td>" in page
+    low = float(table["min_funnel_margin"].min())
+    assert f'<td class="num">{low:.6g}</td>' in page
+    for figure in sorted((tmp_path / "sweep" / "figures").glob("*.png")):
+        assert base64.b64encode(figure.read_bytes()).decode("ascii") in page
+    assert "controller.mu[0]" in page  # the spec, shown as written
+    assert main(["report", str(tmp_path / "sweep")]) == 0
+    assert (tmp_path / "sweep" / "report.html").is_file()

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import io
 import json
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -221,12 +222,16 @@ def write_sweep_figures(folder: str | Path) -> list[Path]:
     out.mkdir(exist_ok=True)
     written = []
     for kind in figure_kinds(plan):
-        if kind == "metrics":
-            fig = metrics_figure(df, grid[0])
-        elif kind == "heatmaps":
-            fig = heatmaps_figure(df, grid[0], grid[1])
-        else:
-            fig = distributions_figure(df)
+        # A metric that is NaN throughout (no steady state before t_final) is drawn empty,
+        # without NumPy's "mean of empty slice" warnings on the terminal.
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            if kind == "metrics":
+                fig = metrics_figure(df, grid[0])
+            elif kind == "heatmaps":
+                fig = heatmaps_figure(df, grid[0], grid[1])
+            else:
+                fig = distributions_figure(df)
         buffer = io.BytesIO()
         fig.savefig(buffer, format="png", dpi=110)
         atomic_write_bytes(out / f"{kind}.png", buffer.getvalue())

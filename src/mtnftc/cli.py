@@ -615,10 +615,11 @@ def cache_clear_command(everything: bool) -> int:
     help="HTML file to write [default: FOLDER/report.html].",
 )
 def report_command(folder: Path, out: Path | None) -> int:
-    """Write one self-contained HTML page for a run folder (or a folder of run folders).
+    """Write one self-contained HTML page for a run folder, a sweep folder or a folder of runs.
 
-    Figures embedded, metrics and claims tables, the resolved scenario: usable offline
-    and on a phone. Nothing is simulated again.
+    Figures embedded, metrics and claims tables (a sweep: its status counts, metric
+    ranges, sensitivity and boundary tables), the resolved scenario: usable offline and
+    on a phone. Nothing is simulated again.
     """
     from .report import write_report
 

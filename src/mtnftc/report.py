@@ -59,8 +59,14 @@ def is_run_folder(folder: str | Path) -> bool:
     return (path / "run.json").is_file() and (path / "metrics.json").is_file()
 
 
+def is_sweep_folder(folder: str | Path) -> bool:
+    """Return whether ``folder`` holds a sweep (``manifest.json`` and ``spec.toml``)."""
+    path = Path(folder)
+    return (path / "manifest.json").is_file() and (path / "spec.toml").is_file()
+
+
 def report_html(folder: str | Path) -> str:
-    """Return the report page of a run folder, or of every run folder directly inside it.
+    """Return the report page of a run folder, a sweep folder, or every run folder inside.
 
     Raises
     ------
@@ -71,6 +77,8 @@ def report_html(folder: str | Path) -> str:
     if is_run_folder(path):
         run = _load_run(path)
         return _page(run["scenario"], [run])
+    if is_sweep_folder(path):
+        return _sweep_page(path)
     if not path.is_dir():
         raise OutputFolderError(f"{path}: no such folder")
     runs = [_load_run(p) for p in sorted(path.iterdir()) if p.is_dir() and is_run_folder(p)]
@@ -131,6 +139,91 @@ def _figure_files(path: Path) -> list[Path]:
 
     files = [p for p in path.iterdir() if p.suffix in (*IMAGE_TYPES, ".pdf") and p.is_file()]
     return sorted(files, key=key)
+
+
+# -- a sweep folder ------------------------------------------------------------------------
+
+# The metrics a sweep page summarises (min, median, max over the finished variants).
+SWEEP_METRICS = (
+    "min_funnel_margin",
+    "rms_tracking_error",
+    "max_abs_tracking_error",
+    "control_energy",
+    "max_abs_state",
+    "n_steps",
+)
+
+
+def _sweep_page(path: Path) -> str:
+    """Return the page of a sweep: counts, metric ranges, figures, sensitivity, spec."""
+    from .sweep import read_sweep
+
+    manifest = _json(path / "manifest.json")
+    table = read_sweep(path)
+    state = manifest.get("state", {}) if isinstance(manifest.get("state"), dict) else {}
+    total = state.get("total", manifest.get("variants", len(table)))
+    kept = int(table["funnel_kept"].fillna(False).astype(bool).sum()) if len(table) else 0
+    counts = table["status"].value_counts().to_dict() if len(table) else {}
+    rows = [f"<tr><td>{_e(k)}</td><td class='num'>{v}</td></tr>" for k, v in counts.items()]
+    summary = (
+        f'<p class="muted">{len(table)} of {_e(total)} variants finished; funnel kept in '
+        f"{kept} ({100.0 * kept / max(len(table), 1):.1f} %)</p>"
+        f'<div class="scroll"><table><tr><th>status</th><th>variants</th></tr>'
+        f"{''.join(rows)}</table></div>"
+    )
+    stats = []
+    for name in SWEEP_METRICS:
+        if name in table and len(table):
+            col = table[name].astype(float)
+            cells = "".join(f'<td class="num">{_num(float(v))}</td>'
+                            for v in (col.min(), col.median(), col.max()))  # fmt: skip
+            stats.append(f"<tr><td>{_e(name)}</td>{cells}</tr>")
+    ranges = (
+        '<div class="scroll"><table><tr><th>metric</th><th>min</th><th>median</th>'
+        f"<th>max</th></tr>{''.join(stats)}</table></div>"
+    )
+    figures = sorted((path / "figures").glob("*")) if (path / "figures").is_dir() else []
+    parts = [
+        "<!DOCTYPE html>",
+        '<html lang="en"><head><meta charset="utf-8">',
+        '<meta name="viewport" content="width=device-width, initial-scale=1">',
+        f"<title>sweep {_e(path.name)} - mtnftc report</title>",
+        f"<style>{CSS}</style></head><body>",
+        f"<h1>sweep {_e(path.name)}</h1>",
+        "<h2>Variants</h2>",
+        summary,
+        "<h2>Metrics over the variants</h2>",
+        ranges,
+        _figures(figures),
+        *_csv_section(path / "sensitivity.csv", "Sensitivity (Sobol indices)"),
+        *_csv_section(path / "boundary.csv", "Funnel boundary"),
+        "<details><summary>Sweep spec (spec.toml)</summary>",
+        f"<pre>{_e(_text(path / 'spec.toml'))}</pre></details>",
+        "<details><summary>Resolved base scenario (scenario.toml)</summary>",
+        f"<pre>{_e(_text(path / 'scenario.toml'))}</pre></details>",
+        '<p class="muted">written by mtnftc report</p></body></html>',
+    ]
+    return "\n".join(parts) + "\n"
+
+
+def _csv_section(path: Path, title: str) -> list[str]:
+    """Return a CSV file of the sweep as a table (nothing if it is not there)."""
+    import csv
+
+    if not path.is_file():
+        return []
+    with path.open(encoding="utf-8", newline="") as fh:
+        rows = list(csv.reader(fh))
+    if not rows:
+        return []
+    head = "".join(f"<th>{_e(c)}</th>" for c in rows[0])
+    body = "".join(
+        "<tr>" + "".join(f"<td>{_e(c)}</td>" for c in row) + "</tr>" for row in rows[1:]
+    )
+    return [
+        f"<h3>{_e(title)}</h3>",
+        f'<div class="scroll"><table><tr>{head}</tr>{body}</table></div>',
+    ]
 
 
 # -- writing the page ----------------------------------------------------------------------
