@@ -300,3 +300,30 @@ def test_rejected_steps_count_toward_max_steps(example1):
         assert res.status == "solver_failed", engine
         assert "step attempts" in res.message
         assert res.n_steps + res.n_rejected <= budget + 1
+
+
+@pytest.mark.parametrize(
+    ("source", "word"),
+    [
+        ("import os\ndef model(t, x, p, group, offset, flags, out):\n    pass", "one function"),
+        (
+            "def model(t, x, p, group, offset, flags, out):\n    out[0] = __import__('os')",
+            "__import__",
+        ),
+        ("def model(t, x, p, group, offset, flags, out):\n    out[0] = math.__class__", "attr"),
+        ("def model(t, x, p, group, offset, flags, out):\n    out[0] = [t][0]", "List"),
+        ("def model(t, x, p, group, offset, flags, out):\n    out[0] = open", "open"),
+    ],
+)
+def test_generated_model_text_is_checked_before_it_runs(source, word):
+    from mtnftc.engines._model import _check_printed
+
+    with pytest.raises(ValueError, match=word):
+        _check_printed(source)
+
+
+def test_model_takes_sympy_objects_only():
+    from mtnftc.engines._model import _lift
+
+    with pytest.raises(TypeError, match="SymPy expression"):
+        _lift(["__import__('os').system('true')"], "_m")

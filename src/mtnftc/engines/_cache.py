@@ -192,6 +192,12 @@ def _locked(folder: Path, name: str):
 
 
 def _exec(path: Path, name: str, source: str, build) -> ModuleType:
+    """Execute generated ``source`` as module ``name``; never user text.
+
+    The only sources are mtnftc's own: the driver (the text of its package modules
+    :mod:`mtnftc.engines.kernel`) and a model (printed from validated SymPy objects and
+    refused unless it passes :func:`mtnftc.engines._model._check_printed`'s allow-list).
+    """
     module = ModuleType(name)
     module.__file__ = str(path)
     sys.modules[name] = module

@@ -20,6 +20,8 @@ text is ever evaluated: the printed code comes from validated SymPy objects.
 
 from __future__ import annotations
 
+import ast
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -89,7 +91,10 @@ class _Lifter:
 
 def _lift(exprs, prefix: str) -> tuple[tuple, list[float], list[sp.Symbol]]:
     lifter = _Lifter(prefix)
-    shapes = tuple(lifter.lift(sp.sympify(e)) for e in exprs)
+    for e in exprs:  # validated SymPy objects only: nothing here is ever parsed
+        if not isinstance(e, sp.Basic):
+            raise TypeError(f"expected a SymPy expression, got {type(e).__name__}")
+    shapes = tuple(lifter.lift(e) for e in exprs)
     return shapes, lifter.values, lifter.symbols
 
 
@@ -137,7 +142,7 @@ def model_of(sc: Scenario) -> Model:
     orders = [sc.reference.expression(k) for k in range(n + 1)]
     ref_shapes, ref_values, ref_syms = _lift(orders, "_r")
     ext = sc.plant.external_fault
-    ext_shapes, ext_values, ext_syms = _lift([ext.E if ext is not None else 0.0], "_e")
+    ext_shapes, ext_values, ext_syms = _lift([ext.E if ext is not None else sp.Float(0)], "_e")
     names = {s: f"p[{j}]" for j, s in enumerate(ref_syms)}
     names.update({s: f"p[{len(ref_values) + j}]" for j, s in enumerate(ext_syms)})
     names.update({s: s.name for s in symbols_for(state_names(n)).values()})
@@ -179,8 +184,42 @@ def model_of(sc: Scenario) -> Model:
     return Model(source, np.array(values, dtype=float), tuple(groups), tuple(offsets))
 
 
+# What the generated model may contain: the printer's output for the parser's functions
+# (and their derivatives), nothing else. Checked before the text is ever executed.
+_MATH = frozenset(
+    ("sin", "cos", "tan", "exp", "log", "sqrt", "tanh", "sinh", "cosh", "atan", "copysign")
+)
+_NAMES = frozenset(("math", "float", "abs", "t", "x", "p", "group", "offset", "flags", "out"))
+_LOCAL = re.compile(r"(x[1-9][0-9]*|_c[0-9]+)")
+_NODES = (
+    ast.Module, ast.FunctionDef, ast.arguments, ast.arg, ast.Expr, ast.Assign, ast.If,
+    ast.IfExp, ast.Compare, ast.Eq, ast.BinOp, ast.UnaryOp, ast.Add, ast.Sub, ast.Mult,
+    ast.Div, ast.Pow, ast.USub, ast.UAdd, ast.BitAnd, ast.Call, ast.Attribute, ast.Name,
+    ast.Subscript, ast.Constant, ast.Load, ast.Store,
+)  # fmt: skip
+
+
 def _check_printed(source: str) -> None:
+    """Refuse generated text that is anything but arithmetic on the allowed names.
+
+    The model's source is executed (and compiled by numba): it comes from validated SymPy
+    objects, and this allow-list over its syntax tree makes sure that it can only be
+    the one function ``model`` of arithmetic, comparisons, ``math`` calls and indexing.
+    """
     # SymPy prints what it cannot translate as a comment block ("# Not supported in Python").
     if "Not supported" in source:
         raise NotImplementedError("an expression (or a derivative of y_d) has no compiled form")
-    compile(source, "<model>", "exec")  # SyntaxError: a printer bug, refused before numba sees it
+    tree = ast.parse(source)  # SyntaxError: a printer bug, refused before anything runs
+    if len(tree.body) != 1 or getattr(tree.body[0], "name", None) != "model":
+        raise ValueError("the generated model must be the one function 'model'")
+    for node in ast.walk(tree):
+        if not isinstance(node, _NODES):
+            raise ValueError(f"the generated model contains {type(node).__name__}")
+        if isinstance(node, ast.Name) and not (node.id in _NAMES or _LOCAL.fullmatch(node.id)):
+            raise ValueError(f"the generated model uses the name {node.id!r}")
+        if isinstance(node, ast.Attribute) and not (
+            isinstance(node.value, ast.Name) and node.value.id == "math" and node.attr in _MATH
+        ):
+            raise ValueError(f"the generated model uses the attribute {node.attr!r}")
+        if isinstance(node, ast.Constant) and not isinstance(node.value, (int, float, str)):
+            raise ValueError("the generated model holds a constant of another kind")
