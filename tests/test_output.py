@@ -11,6 +11,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import mtnftc
@@ -344,7 +345,12 @@ def test_csv_streamed_in_chunks_is_to_csv(result, tmp_path, monkeypatch):
     monkeypatch.setattr(output, "CSV_CHUNK", 7)
     buf = io.BytesIO()
     output.write_csv(result, buf)
-    assert buf.getvalue() == result.to_csv(tmp_path / "whole.csv").read_bytes()
+    # the same text built whole, row by row, independently of the writer
+    cols = ["t", *result.names]
+    rows = np.column_stack([result[c] for c in cols])
+    whole = "\n".join([",".join(cols), *(",".join(f"{x:.10g}" for x in r) for r in rows)])
+    assert buf.getvalue() == (whole + "\n").encode("ascii")
+    assert result.to_csv(tmp_path / "whole.csv").read_bytes() == buf.getvalue()
 
 
 def test_dangling_symlink_refused(tmp_path):

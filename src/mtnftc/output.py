@@ -406,8 +406,8 @@ def write_run(
 def write_csv(result: SimulationResult, fh: BinaryIO) -> None:
     """Write every series of ``result`` as CSV to the binary file ``fh``, in chunks of rows.
 
-    The text is that of :meth:`SimulationResult.to_csv` (``%.10g`` numbers), without
-    ever holding more than :data:`CSV_CHUNK` formatted rows in memory.
+    ``%.10g`` numbers, never more than :data:`CSV_CHUNK` formatted rows in memory; the
+    one CSV writer of mtnftc (:meth:`SimulationResult.to_csv` calls it too).
     """
     import numpy as np
 

@@ -108,14 +108,11 @@ class SimulationResult:
         return self.status == "completed"
 
     def to_csv(self, path: str | Path) -> Path:
-        """Write every series as CSV (atomically) and return the path."""
-        from ._io import atomic_write_text
+        """Write every series as CSV (atomically, streamed in chunks) and return the path."""
+        from ._io import atomic_write_bytes
+        from .output import write_csv
 
-        cols = ["t", *self.names]
-        data = np.column_stack([self[c] for c in cols])
-        lines = [",".join(cols)]
-        lines.extend(",".join(f"{x:.10g}" for x in row) for row in data)
-        return atomic_write_text(Path(path), "\n".join(lines) + "\n")
+        return atomic_write_bytes(Path(path), lambda fh: write_csv(self, fh))
 
     def metrics_json(self) -> str:
         """Return the metrics as JSON text (non-finite numbers become ``null``)."""
