@@ -239,44 +239,39 @@ def indirect_call() -> dict:
     plain = numba.njit(inline="always", error_model="numpy")(namespace["model"])
     sg = (0.0, float(loaded.model.offsets[0]), 1.0, 1.0, 0.0, 1.0, 0.0)
 
-    call_model = drv.call_model
+    call_model, pointer, offset = drv.call_model, drv.data_pointer, int(sg[1])
 
-    @numba.njit
-    def by_address(count, x, p, out, model):
-        acc = 0.0
-        xp, pp, op = drv.data_pointer(x), drv.data_pointer(p), drv.data_pointer(out)
-        for k in range(count):
-            x[0] = 0.01 + 1e-9 * k
-            call_model(model, 1e-6 * k, xp, pp, 0, int(sg[1]), 6, op)
-            acc += out[0] + out[4]
-        return acc
+    def timing_loop(call):
+        """A compiled loop of model calls made by ``call(model, t, x, p, out)``."""
 
-    @numba.njit
-    def first_class(count, x, p, out, model):
-        acc = 0.0
-        xp, pp, op = drv.data_pointer(x), drv.data_pointer(p), drv.data_pointer(out)
-        for k in range(count):
-            x[0] = 0.01 + 1e-9 * k
-            model(1e-6 * k, xp, pp, 0, int(sg[1]), 6, op)
-            acc += out[0] + out[4]
-        return acc
+        @numba.njit
+        def loop(count, x, p, out, model):
+            acc = 0.0
+            xp, pp, op = pointer(x), pointer(p), pointer(out)
+            for k in range(count):
+                x[0] = 0.01 + 1e-9 * k
+                call(model, 1e-6 * k, xp, pp, op)
+                acc += out[0] + out[4]
+            return acc
 
-    @numba.njit
-    def inlined(count, x, p, out):
-        acc = 0.0
-        xp, pp, op = drv.data_pointer(x), drv.data_pointer(p), drv.data_pointer(out)
-        for k in range(count):
-            x[0] = 0.01 + 1e-9 * k
-            plain(1e-6 * k, xp, pp, 0, int(sg[1]), 6, op)
-            acc += out[0] + out[4]
-        return acc
+        return loop
+
+    by_address = timing_loop(
+        numba.njit(lambda model, t, x, p, out: call_model(model, t, x, p, 0, offset, 6, out))
+    )
+    first_class = timing_loop(
+        numba.njit(lambda model, t, x, p, out: model(t, x, p, 0, offset, 6, out))
+    )
+    inlined = timing_loop(
+        numba.njit(lambda model, t, x, p, out: plain(t, x, p, 0, offset, 6, out))
+    )
 
     x, p, out = np.array([0.01, 0.1, 0.1]), loaded.model.constants.copy(), np.zeros(10)
     result = {}
     for label, call in (
         ("address (chosen)", lambda c: by_address(c, x, p, out, loaded.address)),
         ("first-class function", lambda c: first_class(c, x, p, out, cf)),
-        ("inlined njit", lambda c: inlined(c, x, p, out)),
+        ("inlined njit", lambda c: inlined(c, x, p, out, 0)),
     ):
         start = time.perf_counter()
         call(10)

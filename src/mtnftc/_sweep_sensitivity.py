@@ -82,19 +82,7 @@ def sensitivity(df, plan: dict, metrics=METRICS, seed: int = 0):
             if not np.all(np.isfinite(y)) or np.ptp(y) == 0:
                 continue
             res = sobol.analyze(problem, y, calc_second_order=False, seed=seed)
-            for j, name in enumerate(names):
-                rows.append(
-                    (
-                        metric,
-                        name,
-                        res["S1"][j],
-                        res["S1_conf"][j],
-                        res["ST"][j],
-                        res["ST_conf"][j],
-                        "sobol",
-                        y.size,
-                    )
-                )
+            rows += _index_rows(metric, names, res, "sobol", y.size)
             continue
         from SALib.analyze import rbd_fast
 
@@ -102,19 +90,7 @@ def sensitivity(df, plan: dict, metrics=METRICS, seed: int = 0):
         if ok.sum() < 2 * len(names) + 10 or np.ptp(y[ok]) == 0:
             continue
         res = rbd_fast.analyze(problem, _unit(df, plan)[ok], y[ok], seed=seed)
-        for j, name in enumerate(names):
-            rows.append(
-                (
-                    metric,
-                    name,
-                    res["S1"][j],
-                    res["S1_conf"][j],
-                    np.nan,
-                    np.nan,
-                    "rbd_fast",
-                    int(ok.sum()),
-                )
-            )
+        rows += _index_rows(metric, names, res, "rbd_fast", int(ok.sum()))
     cols = ["metric", "axis", "S1", "S1_conf", "ST", "ST_conf", "method", "n"]
     return pd.DataFrame(rows, columns=cols)
 
@@ -135,3 +111,13 @@ def write_sensitivity(folder: str | Path) -> Path | None:
     table = sensitivity(df, plan, seed=plan["seed"])
     atomic_write_text(folder / "sensitivity.csv", table.to_csv(index=False, float_format="%.6g"))
     return folder / "sensitivity.csv"
+
+
+def _index_rows(metric: str, names: list, res, method: str, count: int) -> list[tuple]:
+    """Rows (metric, axis, S1, S1_conf, ST, ST_conf, method, n) of one SALib analysis."""
+    total = res["ST"] if "ST" in res else [np.nan] * len(names)
+    total_conf = res["ST_conf"] if "ST_conf" in res else [np.nan] * len(names)
+    return [
+        (metric, name, res["S1"][j], res["S1_conf"][j], total[j], total_conf[j], method, count)
+        for j, name in enumerate(names)
+    ]

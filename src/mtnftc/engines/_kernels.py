@@ -138,56 +138,25 @@ def _example(shape, dtype=float):
     return np.zeros(shape, dtype=dtype)
 
 
+def _stacked(value) -> np.ndarray:
+    """One variant's argument as the batch's: a leading variant axis (a scalar: 1-D)."""
+    return np.expand_dims(value, 0) if isinstance(value, np.ndarray) else np.array([value])
+
+
 def _signatures():
     """Return the argument types of the driver's entry points (contiguous arrays)."""
     import numba
 
     f1, f2, f3, i1 = _example(1), _example((1, 1)), _example((1, 1, 1)), _example(1, np.int64)
-    one = (
-        f1,
-        f1,
-        f2,
-        i1,
-        f2,
-        np.int64(1),
-        f3,
-        f1,
-        f1,
-        f1,
-        f2,
-        f1,
-        f1,
-        f1,
-        f1,
-        f2,
-        np.int64(0),
-        i1,
-        f1,
-        f1,
-        np.int64(1),
-    )
-    many = (
-        f2,
-        f2,
-        f3,
-        _example((1, 1), np.int64),
-        f3,
-        i1,
-        _example((1, 1, 1, 1)),
-        f2,
-        f2,
-        f2,
-        f2,
-        f1,
-        f1,
-        f1,
-        f1,
-        f2,
-        np.int64(0),
-        _example((1, 1), np.int64),
-        f2,
-        f2,
-    )
+    # run_one: the variant's arrays (y0, fpar, gains, ipar, segs, nseg, act, mpar, opt,
+    # windows), the method's tableau (A, B, C, E, E3, P) and the model's address, its
+    # records (counters, info, metrics) and the first step-buffer size.
+    variant = (f1, f1, f2, i1, f2, np.int64(1), f3, f1, f1, f1)
+    shared = (f2, f1, f1, f1, f1, f2, np.int64(0))
+    records = (i1, f1, f1)
+    one = (*variant, *shared, *records, np.int64(1))
+    # run_many: the same, one row per variant, without the buffer size.
+    many = (*map(_stacked, variant), *shared, *map(_stacked, records))
     fold = (f1, f1, f1, f2, f2, f2, f1, np.int64(1), 0.0, f1, 0.0, f1)
     rhs = (0.0, f1, f1, f2, i1, f2, np.int64(0), f1, np.int64(0), f2)
     return {
