@@ -5,15 +5,10 @@ plant, external-fault and reference expressions) or one scenario with arrays of
 parameter values, runs every variant in the compiled engine's kernel with numba's
 ``prange`` over the machine's cores, and returns the metrics of each variant.
 
-The metrics are computed inside the compiled code, on the same points as
-:func:`mtnftc.metrics.compute_metrics` (the output grid plus both ends of every
-segment, and the accepted steps for the funnel margin), with these differences:
-
-* ``max_abs_input[j]`` is ``rho_j max |v0|`` and ``control_energy`` integrates
-  ``v0^2 sum_j rho_j^2`` (both exact rewritings of ``u_j = rho_j v0``, equal up to
-  rounding);
-* ``max_abs_actuator_output`` and ``max_abs_tracking_error_after_fault`` are not
-  computed (run :func:`mtnftc.simulate` on a variant for those and for the series).
+The metrics are computed inside the compiled driver with the one rule set of every
+path (:mod:`mtnftc.engines.kernel.metrics`), on the same points as a single run (the
+output grid plus both ends of every segment, and the accepted steps for the funnel
+margin), under the same names; run :func:`mtnftc.simulate` on a variant for its series.
 
 A variant that cannot be built (its numbers fail validation) gets the status
 ``invalid`` and its message; one that fails numerically gets its status, like
@@ -36,6 +31,7 @@ from .engines.compiled import engine_label, load_compiled
 from .errors import ScenarioError
 from .metrics import metrics_dict
 from .scenario import Scenario
+from .simulate import option_changes
 
 __all__ = ["BatchResult", "simulate_many"]
 
@@ -332,7 +328,7 @@ def _row(sc: Scenario, counters, info, acc, label: str) -> dict:
         message=message,
         engine=label,
         t_end=float(info[Info.T_END]),
-        counts=counters,
+        counts=(counters[Counter.STEPS], counters[Counter.REJECTED], counters[Counter.RHS]),
     )
     out = {k: named[k] for k in _COLUMNS if k in named}
     out["event_time"] = float(info[Info.EVENT])
@@ -380,10 +376,7 @@ def simulate_many(
         If the kernel cannot be built here.
     """
     variants, arrays = _variants(scenarios, params)
-    if method is not None:
-        options["method"] = {"DOPRI5": "RK45"}.get(method, method)
-    if dt is not None:
-        options["dt"] = dt
+    options = option_changes(options, method, dt)
     if options:
         variants = [_with_options(v, options) for v in variants]
     if threads is not None and (not isinstance(threads, int) or threads < 1):

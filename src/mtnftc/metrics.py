@@ -46,18 +46,12 @@ def metrics_dict(
 ) -> dict:
     """Return the named metrics of a folded run (``acc``: layout :class:`~._layout.Metric`).
 
-    ``counts`` is ``(n_steps, n_rejected, n_rhs)`` or the driver's counters.
+    ``counts`` is ``(n_steps, n_rejected, n_rhs)``.
     ``min_funnel_margin`` is the smallest distance to the nearer funnel edge over the
     funnel width, over the output points and every accepted integrator step; NaN if
     any of them is not finite.
     """
     M, p = _layout.Metric, sc.p
-    if len(counts) > 3:
-        counts = (
-            counts[_layout.Counter.STEPS],
-            counts[_layout.Counter.REJECTED],
-            counts[_layout.Counter.RHS],
-        )
     finite = acc[M.NONFINITE] == 0.0 and math.isfinite(acc[M.MIN_MARGIN])
     margin = float(acc[M.MIN_MARGIN]) if finite else math.nan
     settled = acc[M.SETTLED]

@@ -29,6 +29,22 @@ ENGINES = ("auto", "compiled", "reference")
 _ALIASES = {"DOPRI5": "RK45"}  # the compiled engine's former name for SciPy's RK45 pair
 
 
+def option_changes(options: dict, method: str | None = None, dt: float | None = None) -> dict:
+    """Return the :class:`SimulationOptions` changes of a call.
+
+    ``options`` with the method (its former names mapped) and a fixed step ``dt``
+    folded in; :func:`simulate` and :func:`mtnftc.simulate_many` share it.
+    """
+    changes = dict(options)
+    if method is not None:
+        changes["method"] = method
+    if "method" in changes:
+        changes["method"] = _ALIASES.get(changes["method"], changes["method"])
+    if dt is not None:
+        changes["dt"] = dt
+    return changes
+
+
 def _compiled(loop: ClosedLoop):
     from .engines.compiled import integrate_compiled
 
@@ -89,16 +105,13 @@ def simulate(
     >>> sc = mtnftc.load_scenario("paper-example-1")
     >>> res = mtnftc.simulate(sc, t_final=1.0)  # doctest: +SKIP
     >>> res.engine  # doctest: +SKIP
-    'compiled (DOPRI5)'
+    'compiled (RK45)'
     """
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario must be a Scenario, got {type(scenario).__name__}")
     if engine not in ENGINES:
         raise ScenarioError(f"must be one of {', '.join(ENGINES)}, got {engine!r}", key="engine")
-    if "method" in options:
-        options["method"] = _ALIASES.get(options["method"], options["method"])
-    if dt is not None:
-        options["dt"] = dt
+    options = option_changes(options, dt=dt)
     if options:
         scenario = scenario.with_options(**options)
     loop = ClosedLoop(scenario)

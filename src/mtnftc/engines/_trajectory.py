@@ -12,10 +12,6 @@ __all__ = ["STATUSES", "Piece", "Trajectory"]
 
 STATUSES = ("completed", "funnel_violated", "diverged", "solver_failed", "interrupted")
 
-# The run stops as funnel_violated when the margin (distance to the nearer edge over
-# the width) falls to this value: the transform is undefined at the edge itself.
-FUNNEL_EVENT_MARGIN = 1e-9
-
 
 @dataclass
 class Piece:

@@ -149,9 +149,10 @@ def _trajectory(loop: ClosedLoop, segments: list, rec: tuple, label: str) -> Tra
     if code != Status.COMPLETED:
         opts, t = loop.scenario.simulation, float(info[Info.EVENT])
         bad = int(info[Info.BAD_SIGNAL])
-        signal = f"d{loop.state_names[bad]}/dt" if bad >= 0 else ""
-        if code == Status.NONFINITE and bad >= 0:
-            signal = loop.state_names[bad]
+        # the state that went non-finite, or at a segment's start its derivative
+        signal = "" if bad < 0 else loop.state_names[bad]
+        if signal and code == Status.NONFINITE_START:
+            signal = f"d{signal}/dt"
         status, message = message_for(
             code, t=t, bound=opts.divergence_bound, max_steps=opts.max_steps, signal=signal
         )

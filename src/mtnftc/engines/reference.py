@@ -60,10 +60,10 @@ class _SegmentRun:
         """Stop the run if the right-hand side is not finite at the segment's start."""
         with np.errstate(all="ignore"):
             f0 = self.loop.rhs(seg.start, y0, seg)
-        self.traj.n_rhs += 1
         bad = np.flatnonzero(~np.isfinite(f0))
         if not bad.size:
-            return False
+            return False  # not counted: the solver evaluates f(t0) itself
+        self.traj.n_rhs += 1
         name = self.loop.state_names[int(bad[0])]
         self.stop(Status.NONFINITE_START, seg.start, f"d{name}/dt")
         self.traj.pieces.append(Piece(seg, np.array([seg.start]), y0.reshape(-1, 1)))
@@ -74,7 +74,6 @@ class _SegmentRun:
         opts, traj = self.opts, self.traj
         if self._bad_start(seg, y0):
             return None
-        traj.n_rhs -= 1  # the solver evaluates f(t0) again itself
         solver_cls = getattr(si, opts.method)
         fun = lambda t, y: self.loop.rhs(t, y, seg)  # noqa: E731
         with np.errstate(all="ignore"):
