@@ -64,6 +64,31 @@ def test_parameter_arrays_match_single_runs(example1):
         _check_against_simulate(batch, i, sc)
 
 
+def test_fields_of_one_object_change_together(example1):
+    # Both fields of fault 1 and a controller gain: each object is copied once per variant.
+    params = {
+        "actuators.faults[0].time": [2.25, 3.75],
+        "controller.mu[1]": [6.5, 9.5],
+        "actuators.faults[0].w": [0.35, 0.65],
+    }
+    batch = mtnftc.simulate_many(example1, params)
+    for i in range(2):
+        fault = mtnftc.LossOfEffectiveness(
+            1, params["actuators.faults[0].time"][i], params["actuators.faults[0].w"][i]
+        )
+        mu = (example1.controller.mu[0], params["controller.mu[1]"][i], example1.controller.mu[2])
+        sc = replace(
+            example1,
+            actuators=replace(example1.actuators, faults=(fault, example1.actuators.faults[1])),
+            controller=replace(example1.controller, mu=mu),
+        )
+        _check_against_simulate(batch, i, sc)
+    bad = mtnftc.simulate_many(
+        example1, {"actuators.faults[0].time": [2.25], "actuators.faults[0].w": [1.5]}
+    )
+    assert bad["status"][0] == "invalid" and "actuators.faults[0].w" in bad["message"][0]
+
+
 def test_list_of_scenarios_and_a_bad_variant(example1):
     violating = replace(
         example1,

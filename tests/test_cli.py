@@ -185,6 +185,20 @@ def test_output_folder_is_a_file(tmp_path):
     assert_one_line_error(res, "not a folder")
 
 
+def test_python_dash_m_runs_the_cli():
+    ok = subprocess.run(
+        [sys.executable, "-m", "mtnftc", "list"], capture_output=True, text=True, timeout=120
+    )
+    assert ok.returncode == 0 and "paper-example-2" in ok.stdout
+    bad = subprocess.run(
+        [sys.executable, "-m", "mtnftc", "validate", "no-such.toml"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert bad.returncode == 2 and "no-such.toml" in bad.stderr
+
+
 def test_subprocess_error_is_one_line(tmp_path):
     proc = subprocess.run(
         [

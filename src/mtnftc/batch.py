@@ -89,27 +89,50 @@ def _split_path(path: str) -> list:
     return list(parse_key_path(path, what="parameter path"))
 
 
-def _set(obj, parts: list, value, path: str, where: str = ""):
-    """Return a copy of ``obj`` (found at ``where``) with the field at ``parts`` replaced.
+def _set(obj, changes: list, where: str = ""):
+    """Return a copy of ``obj`` (found at ``where``) with each change made.
 
-    The copy is validated anew; its errors name the full key path.
+    ``changes`` holds ``(parts, value, path)``: the field at ``parts`` (relative to
+    ``obj``) becomes ``value``. The changes under one field are made together, so each
+    object on the way is copied and validated once, however many of its fields change
+    (a scenario's cross-checks run once per variant, not once per parameter). Errors
+    name the full key path.
     """
-    head, rest = parts[0], parts[1:]
-    if isinstance(head, int):
-        if not isinstance(obj, tuple) or head >= len(obj):
-            raise ScenarioError("index out of range", key=path)
+    by_head: dict = {}
+    for parts, value, path in changes:
+        by_head.setdefault(parts[0], []).append((parts[1:], value, path))
+    if isinstance(obj, tuple):
         items = list(obj)
-        here = f"{where}[{head}]"
-        items[head] = _set(obj[head], rest, value, path, here) if rest else value
+        for head, subs in by_head.items():
+            if not isinstance(head, int) or head >= len(obj):
+                raise ScenarioError("index out of range", key=subs[0][2])
+            items[head] = _changed(obj[head], subs, f"{where}[{head}]")
         return tuple(items)
-    if not dataclasses.is_dataclass(obj) or head not in {f.name for f in dataclasses.fields(obj)}:
-        raise ScenarioError("no such parameter", key=path)
-    here = f"{where}.{head}" if where else head
-    inner = _set(getattr(obj, head), rest, value, path, here) if rest else value
+    names = {f.name for f in dataclasses.fields(obj)} if dataclasses.is_dataclass(obj) else ()
+    updates = {}
+    for head, subs in by_head.items():
+        if isinstance(head, int) or head not in names:
+            raise ScenarioError("no such parameter", key=subs[0][2])
+        updates[head] = _changed(getattr(obj, head), subs, f"{where}.{head}" if where else head)
     try:
-        return dataclasses.replace(obj, **{head: inner})
+        return dataclasses.replace(obj, **updates)
     except ScenarioError as exc:
         raise (exc.at(where) if where else exc) from None
+
+
+def _changed(obj, subs: list, here: str):
+    """Return ``obj`` (at ``here``) after the changes below it, or the value replacing it."""
+    if len(subs) == 1 and not subs[0][0]:
+        return subs[0][1]
+    return _set(obj, subs, here)
+
+
+def _nested(paths: dict) -> bool:
+    """Return whether a parameter path lies inside (or is) another (``a.b`` and ``a.b.c``)."""
+    split = list(paths.values())
+    return any(
+        i != j and q[: len(p)] == p for i, p in enumerate(split) for j, q in enumerate(split)
+    )
 
 
 def _lookup(obj, parts: list, path: str):
@@ -161,13 +184,19 @@ def _variants_of(base: Scenario, params: Mapping | None) -> tuple[list, dict]:
     paths = {k: _split_path(k) for k in arrays}
     for key, parts in paths.items():
         _lookup(base, parts, key)  # a wrong path is an error of the call, not a variant
+    # Paths inside one another are applied one after the other, in the order given.
+    nested = _nested(paths)
     out = []
     for i in range(sizes.pop()):
         sc = base
         try:
+            changes = []
             for key, parts in paths.items():
                 value = _checked(arrays[key][i], _lookup(sc, parts, key), key)
-                sc = _set(sc, parts, value, key)
+                changes.append((parts, value, key))
+                if nested:
+                    sc, changes = _set(sc, changes), []
+            sc = _set(sc, changes) if changes else sc
         except ScenarioError as exc:
             sc = exc
         except (TypeError, ValueError, OverflowError) as exc:  # a value of no use there

@@ -22,7 +22,7 @@ The "bundle" of a right-hand side is ``(n, law, sg, fpar, gains, mpar, mo, hd, m
 import math
 
 from llvmlite import ir
-from numba import types
+from numba import carray, types
 from numba.extending import intrinsic
 
 from mtnftc.engines._layout import Fpar, Gain, ModelFlag
@@ -38,6 +38,22 @@ def data_pointer(typingctx, arr):
         return context.make_array(signature.args[0])(context, builder, args[0]).data
 
     return types.CPointer(arr.dtype)(arr), codegen
+
+
+def bare(a):
+    """Return a view of ``a`` that carries no reference count (numba's ``carray``).
+
+    numba counts the references to an array with an atomic (``lock``-prefixed)
+    instruction at every assignment and at every argument of an inlined call; in the
+    step loop those instructions took a third of a run's time, and in a batch the
+    threads fight over the counts of the arrays they share. A view built from the data
+    pointer has no count to keep, so each of those operations is a test for NULL.
+
+    The view must not outlive its owner: take it only of a parameter of a function
+    that is not inlined (its caller holds the owner for the whole call), and never
+    return it.
+    """
+    return carray(data_pointer(a), a.shape)
 
 
 @intrinsic

@@ -39,6 +39,7 @@ from mtnftc.engines._layout import (
     Status,
 )
 from mtnftc.engines.kernel.law import (
+    bare,
     closed_loop_rhs,
     control_law,
     evaluate_model,
@@ -257,21 +258,56 @@ def limits(y, t, opt, counters, info):
     return True
 
 
+def work_arrays(ipar, A, dim):
+    """Return a run's work arrays ``(mo, hd, K, Q, tmp, y_new, y_old)``.
+
+    ``mo`` the model output, ``hd`` the MTN sums, ``K`` the stages, ``Q`` the step's
+    interpolant, ``tmp`` a ``(1, dim)`` stage state, ``y_new`` and ``y_old`` the step's ends.
+    """
+    rows = max(ipar[Ipar.STAGES] + 1 + ipar[Ipar.DENSE_STAGES], A.shape[0])
+    return (
+        np.empty(model_size(ipar[Ipar.N])),
+        np.empty(ipar[Ipar.ORDER] + 1),
+        np.empty((rows, dim)),
+        np.empty((dim, 7)),
+        np.empty((1, dim)),
+        np.empty(dim),
+        np.empty(dim),
+    )
+
+
+def bare_record(rec):
+    """Return the record ``rec`` as views without reference counts (see ``bare``)."""
+    return (bare(rec[0]), bare(rec[1]), bare(rec[2]), bare(rec[3]), bare(rec[4]), bare(rec[5]))
+
+
 def run_segment(  # noqa: C901 - SciPy's step loop with our checks, read top to bottom
-    y, s, gk, segs, fpar, gains, ipar, mpar, opt, A, B, C, E, E3, P, model, rec
+    y, s, gk, segs, fpar, gains, ipar, mpar, opt, A, B, C, E, E3, P, model, rec, work
 ):
-    """Integrate segment ``s`` from state ``y`` (updated in place); return the grid index."""
-    step_buf, step_seg, out_buf, out_seg, counters, info = rec
+    """Integrate segment ``s`` from state ``y`` (updated in place); return the grid index.
+
+    Every array is used through a view without reference counts (``bare``): the
+    owners are held by the caller for the whole call.
+    """
+    step_buf, step_seg, out_buf, out_seg, counters, info = bare_record(rec)
+    y, segs, fpar, gains, ipar, mpar, opt = (
+        bare(y),
+        bare(segs),
+        bare(fpar),
+        bare(gains),
+        bare(ipar),
+        bare(mpar),
+        bare(opt),
+    )
+    A, B, C, E, E3, P = bare(A), bare(B), bare(C), bare(E), bare(E3), bare(P)
+    mo, hd, K, Q = bare(work[0]), bare(work[1]), bare(work[2]), bare(work[3])
+    tmp, y_new, y_old = bare(work[4]), bare(work[5]), bare(work[6])
     n, dim = ipar[Ipar.N], y.size
     law, sg = law_of(ipar), segment_scalars(segs, s)
     start, end = segs[s, Seg.START], segs[s, Seg.END]
     stages, extra = ipar[Ipar.STAGES], ipar[Ipar.DENSE_STAGES]
     dense_kind, fixed = ipar[Ipar.DENSE_KIND], ipar[Ipar.FIXED]
-    mo, hd = np.empty(model_size(n)), np.empty(ipar[Ipar.ORDER] + 1)
     bundle = (n, law, sg, fpar, gains, mpar, mo, hd, model)
-    K = np.empty((max(stages + 1 + extra, A.shape[0]), dim))
-    Q = np.empty((dim, 7))
-    tmp, y_new, y_old = np.empty((1, dim)), np.empty(dim), np.empty(dim)
     closed_loop_rhs(start, y, K, 0, n, law, sg, fpar, gains, mpar, mo, hd, model)
     counters[Counter.RHS] += 1
     bad = first_bad(K[0])
@@ -365,10 +401,11 @@ def run_segment(  # noqa: C901 - SciPy's step loop with our checks, read top to 
         t = t_new
 
 
-def integrate(y0, fpar, gains, ipar, segs, nseg, mpar, opt, A, B, C, E, E3, P, model, rec):
+def integrate(y0, fpar, gains, ipar, segs, nseg, mpar, opt, A, B, C, E, E3, P, model, rec, work):
     """Integrate one closed loop over its first ``nseg`` segments into the record ``rec``.
 
-    ``rec = (step_buf, step_seg, out_buf, out_seg, counters, info)``, filled in place.
+    ``rec = (step_buf, step_seg, out_buf, out_seg, counters, info)``, filled in place;
+    ``work`` is :func:`work_arrays`.
     """
     counters, info = rec[4], rec[5]
     for k in range(counters.size):
@@ -382,19 +419,26 @@ def integrate(y0, fpar, gains, ipar, segs, nseg, mpar, opt, A, B, C, E, E3, P, m
         while gk <= count and grid_time(gk, opt) <= segs[s, Seg.START]:
             gk += 1
         gk = run_segment(
-            y, s, gk, segs, fpar, gains, ipar, mpar, opt, A, B, C, E, E3, P, model, rec
+            y, s, gk, segs, fpar, gains, ipar, mpar, opt, A, B, C, E, E3, P, model, rec, work
         )
         if counters[Counter.STATUS] != Status.COMPLETED:
             break
 
 
-def output_signals(out_buf, out_seg, npts, fpar, gains, ipar, segs, act, mpar, model):
-    """Return ``gamma, margin, u, v`` on the stored output points (each with its segment)."""
-    n, p, dim = ipar[Ipar.N], ipar[Ipar.P], out_buf.shape[1] - 1
+def output_signals(out_buf, out_seg, npts, fpar, gains, ipar, segs, act, mpar, model, work, sig):
+    """Fill ``sig = (gamma, margin, u, v)`` on the stored output points (each with its segment)."""
+    out_buf, out_seg, fpar, gains, ipar = (
+        bare(out_buf),
+        bare(out_seg),
+        bare(fpar),
+        bare(gains),
+        bare(ipar),
+    )
+    segs, act, mpar = bare(segs), bare(act), bare(mpar)
+    mo, hd, scratch = bare(work[0]), bare(work[1]), bare(work[4])
+    gamma, margin, u, v = bare(sig[0]), bare(sig[1]), bare(sig[2]), bare(sig[3])
+    n, p = ipar[Ipar.N], ipar[Ipar.P]
     law = law_of(ipar)
-    mo, hd, scratch = np.empty(model_size(n)), np.empty(ipar[Ipar.ORDER] + 1), np.empty((1, dim))
-    gamma, margin = np.empty(npts), np.empty(npts)
-    u, v = np.empty((p, npts)), np.empty((p, npts))
     for k in range(npts):
         s = out_seg[k]
         sg = segment_scalars(segs, s)
@@ -406,45 +450,50 @@ def output_signals(out_buf, out_seg, npts, fpar, gains, ipar, segs, act, mpar, m
         for j in range(p):
             u[j, k] = act[phase, j, Act.RHO] * v0  # (6)
             v[j, k] = act[phase, j, Act.W] * u[j, k] + act[phase, j, Act.LOCK]  # (5)
-    return gamma, margin, u, v
 
 
-def step_margins(step_buf, step_seg, nsteps, fpar, ipar, segs, mpar, model):
-    """Return the funnel margin at every stored accepted step (NaN stays NaN)."""
+def step_margins(step_buf, step_seg, nsteps, fpar, ipar, segs, mpar, model, work, out):
+    """Fill ``out`` with the funnel margin at every stored accepted step (NaN stays NaN)."""
+    step_buf, step_seg, fpar, ipar = bare(step_buf), bare(step_seg), bare(fpar), bare(ipar)
+    segs, mpar, mo, out = bare(segs), bare(mpar), bare(work[0]), bare(out)
     n, law = ipar[Ipar.N], law_of(ipar)
-    mo = np.empty(model_size(n))
-    out = np.empty(nsteps)
     for k in range(nsteps):
         t = step_buf[k, 0]
         sg = segment_scalars(segs, step_seg[k])
         evaluate_model(t, step_buf[k, 1:], n, law, sg, mpar, mo, model, False)
         out[k] = margin_of((step_buf[k, 1] - mo[0]) / xi_of(t, fpar), fpar)
-    return out
 
 
-def run_metrics(fpar, gains, ipar, segs, act, mpar, opt, windows, model, rec, metrics):
-    """Fold a stored run into ``metrics`` with the one rule set (``metrics.fold_run``)."""
-    step_buf, step_seg, out_buf, out_seg, counters, info = rec
-    npts, nsteps = counters[Counter.OUT], counters[Counter.STORED]
-    gamma, margin, u, v = output_signals(
-        out_buf, out_seg, npts, fpar, gains, ipar, segs, act, mpar, model
-    )
-    states = out_buf[:npts, 1:].T
-    margins = step_margins(step_buf, step_seg, nsteps, fpar, ipar, segs, mpar, model)
+def fold_signals(rec, sig, margins, n, settle, windows, metrics):
+    """Fold the signals ``sig`` and step ``margins`` of record ``rec`` (``metrics.fold_run``)."""
+    out_buf, counters, info = bare(rec[2]), bare(rec[4]), bare(rec[5])
+    npts = counters[Counter.OUT]
     fold_run(
         out_buf[:npts, 0],
-        gamma,
-        margin,
-        u,
-        v,
-        states,
-        margins,
-        ipar[Ipar.N],
-        opt[Opt.SETTLE_TIME],
-        windows,
+        bare(sig[0]),
+        bare(sig[1]),
+        bare(sig[2]),
+        bare(sig[3]),
+        out_buf[:npts, 1:].T,
+        bare(margins),
+        n,
+        settle,
+        bare(windows),
         info[Info.T_END],
-        metrics,
+        bare(metrics),
     )
+
+
+def run_metrics(fpar, gains, ipar, segs, act, mpar, opt, windows, model, rec, work, metrics):
+    """Fold a stored run into ``metrics`` with the one rule set (``metrics.fold_run``)."""
+    step_buf, step_seg, out_buf, out_seg, counters, _ = rec
+    npts, nsteps = counters[Counter.OUT], counters[Counter.STORED]
+    p = ipar[Ipar.P]
+    sig = (np.empty(npts), np.empty(npts), np.empty((p, npts)), np.empty((p, npts)))
+    output_signals(out_buf, out_seg, npts, fpar, gains, ipar, segs, act, mpar, model, work, sig)
+    margins = np.empty(nsteps)
+    step_margins(step_buf, step_seg, nsteps, fpar, ipar, segs, mpar, model, work, margins)
+    fold_signals(rec, sig, margins, ipar[Ipar.N], opt[Opt.SETTLE_TIME], windows, metrics)
 
 
 def new_record(steps, outs, dim, counters, info):
@@ -491,13 +540,16 @@ def run_one(
     outs = int(opt[Opt.GRID_COUNT]) + 2 * nseg + 4  # grid + both ends of each piece
     max_steps = int(opt[Opt.MAX_STEPS])
     steps = min(max_steps + 1, steps)
+    work = work_arrays(ipar, A, dim)
     while True:
         rec = new_record(steps, outs, dim, counters, info)
-        integrate(y0, fpar, gains, ipar, segs, nseg, mpar, opt, A, B, C, E, E3, P, model, rec)
+        integrate(
+            y0, fpar, gains, ipar, segs, nseg, mpar, opt, A, B, C, E, E3, P, model, rec, work
+        )
         if counters[Counter.STATUS] != Status.FULL:
             break
         steps = min(max_steps + 2, 4 * steps)
-    run_metrics(fpar, gains, ipar, segs, act, mpar, opt, windows, model, rec, metrics)
+    run_metrics(fpar, gains, ipar, segs, act, mpar, opt, windows, model, rec, work, metrics)
     return rec
 
 
