@@ -1,8 +1,11 @@
-r"""The switched strict-feedback plant class, (1).
+"""The switched strict-feedback plant class, (1).
 
-.. math::
-    \dot x_i = h_{i,k}(\bar x_i) x_{i+1} + l_{i,k}(\bar x_i),\quad i < n, \qquad
-    \dot x_n = \sum_j \bar h_{n_j,k} v_j + l_{n,k}(x) + K(t-T) E(x)
+In mode k:
+
+    x_i' = h_{i,k}(x_1, .., x_i) x_{i+1} + l_{i,k}(x_1, .., x_i),   i < n,
+    x_n' = sum_j hbar_{n_j,k} v_j + l_{n,k}(x) + K(t - T) E(x),
+
+with ``K(t - T)`` the step that switches the external fault ``E`` on at ``T``.
 
 Model functions are SymPy expressions; they are parsed from text by the safe
 parser of :mod:`mtnftc._expr` when given as strings.
