@@ -42,6 +42,7 @@ if TYPE_CHECKING:  # pragma: no cover - what the lazy names are, for type checke
     from .sweep import SweepResult, load_sweep_spec, read_sweep, sweep
     from .switching import PeriodicSwitching, RandomSwitching, ScheduledSwitching
     from .taylor import MTNBasis
+    from .tune import TuneResult, load_tune_spec, tune
 
 # public name -> the module that defines it
 _LAZY = {
@@ -80,6 +81,9 @@ _LAZY = {
     "SweepResult": "sweep",
     "load_sweep_spec": "sweep",
     "read_sweep": "sweep",
+    "tune": "tune",
+    "TuneResult": "tune",
+    "load_tune_spec": "tune",
 }
 
 __all__ = [  # static, for type checkers and linters; the same names as _LAZY (tested)
@@ -103,6 +107,7 @@ __all__ = [  # static, for type checkers and linters; the same names as _LAZY (t
     "SimulationOptions",
     "SimulationResult",
     "SweepResult",
+    "TuneResult",
     "__version__",
     "apply_overrides",
     "builtin_scenarios",
@@ -110,6 +115,7 @@ __all__ = [  # static, for type checkers and linters; the same names as _LAZY (t
     "cache_info",
     "load_scenario",
     "load_sweep_spec",
+    "load_tune_spec",
     "precompile",
     "read_sweep",
     "remove_keys",
@@ -119,6 +125,7 @@ __all__ = [  # static, for type checkers and linters; the same names as _LAZY (t
     "simulate",
     "simulate_many",
     "sweep",
+    "tune",
 ]
 
 
@@ -137,7 +144,7 @@ def __dir__() -> list[str]:
 
 
 class _Package(types.ModuleType):
-    """The package module: ``mtnftc.simulate`` and ``mtnftc.sweep`` stay the functions.
+    """The package module: ``mtnftc.simulate``, ``.sweep`` and ``.tune`` stay the functions.
 
     Importing the submodule ``mtnftc.simulate`` (which any ``from .simulate import``
     does) sets the package attribute of that name to the module, which would hide the
@@ -150,7 +157,7 @@ class _Package(types.ModuleType):
         super().__setattr__(name, value)
 
 
-_SHADOWED = ("simulate", "sweep")  # submodules named as the function they define
+_SHADOWED = ("simulate", "sweep", "tune")  # submodules named as the function they define
 
 
 sys.modules[__name__].__class__ = _Package

@@ -717,6 +717,66 @@ def _boundary(plan, path: str, out: Path, as_json: bool) -> int:
     return 0
 
 
+@cli.command("tune")
+@click.argument("spec", type=click.Path(path_type=Path))
+@click.option("--out", "-o", type=click.Path(path_type=Path), required=True, help="Tune folder.")
+@click.option("--seed", type=click.IntRange(min=0), default=None, help="Override the spec's seed.")
+@click.option(
+    "--maxiter", type=click.IntRange(min=0), default=None, help="Override the generations."
+)
+@click.option(
+    "--popsize", type=click.IntRange(min=1), default=None, help="Override SciPy's popsize."
+)
+@click.option("--json", "as_json", is_flag=True, help="Print a JSON summary on stdout.")
+def tune_command(
+    spec: Path,
+    out: Path,
+    seed: int | None,
+    maxiter: int | None,
+    popsize: int | None,
+    as_json: bool,
+) -> int:
+    """Search SPEC's bounds (TOML) for the best objective under its constraints, into --out.
+
+    Differential evolution over the batch engine, one batch call per generation; writes
+    best.toml (a scenario file for `mtnftc run`), history.csv, convergence.png and
+    summary.json. See docs/tuning.md. Exit status: 0 a feasible best was found, 1 no
+    candidate met every constraint, 2 bad input (nothing written), 6 the folder could
+    not be written, 130 interrupted (the generations run are written).
+    """
+    import json
+    import logging
+
+    from .tune import load_tune_spec, tune
+
+    plan = load_tune_spec(spec)
+    log = logging.getLogger("mtnftc.tune")
+    handler = None
+    if not sys.stderr.isatty():  # plain one-line updates instead of the live line
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("mtnftc: %(message)s"))
+        log.addHandler(handler)
+        log.setLevel(logging.INFO)
+    try:
+        result = tune(plan, out, seed=seed, maxiter=maxiter, popsize=popsize)
+    finally:
+        if handler is not None:
+            log.removeHandler(handler)
+    if as_json:
+        click.echo(json.dumps(result.summary(), indent=2))
+    else:
+        values = ", ".join(f"{p} = {v:.6g}" for p, v in result.best_values.items())
+        state = "feasible" if result.feasible else "infeasible"
+        click.echo(
+            f"{result.status}: best {result.objective} {result.best_objective:.6g} ({state}) "
+            f"at {values}; {result.evaluations} runs in {result.generations + 1} generations: "
+            f"{out}/best.toml"
+        )
+    if result.status == "interrupted":
+        return EXIT_INTERRUPTED
+    return 0 if result.feasible else EXIT_CLAIM_FAILED
+
+
 @cli.command("sweep-plot")
 @click.argument("folder", type=click.Path(path_type=Path, file_okay=False))
 def sweep_plot_command(folder: Path) -> int:

@@ -1,0 +1,155 @@
+"""A tune's output folder: the best scenario, the history, the convergence figure, a summary.
+
+::
+
+    DIR/best.toml         the best scenario (a scenario file: ``mtnftc run DIR/best.toml``)
+    DIR/history.csv       one row per candidate of every generation
+    DIR/convergence.png   the best objective against the generation, feasible marked
+    DIR/summary.json      what ran and what it found (``mtnftc tune --json`` prints it)
+    DIR/spec.toml         the spec as given
+
+The folder is written as a whole (staged beside it, then renamed into place), so it
+holds every file or none.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ._sweep_spec import apply_values
+from ._tune_eval import Evaluator
+from ._tune_spec import TunePlan
+from .output import DPI, _staged_folder
+from .scenario_file import scenario_from_dict, scenario_to_toml
+
+__all__ = ["best_scenario_text", "convergence_figure", "history_csv", "write_outputs"]
+
+FEASIBLE_COLOUR = "#2ca02c"
+INFEASIBLE_COLOUR = "#d62728"
+
+
+def best_scenario_text(plan: TunePlan, values: dict, header: list[str]) -> str:
+    """Return the base scenario with ``values`` set, as scenario-file text with a header."""
+    data = apply_values(plan.scenario, list(values.items()), "<tune>")
+    data["name"] = f"{data.get('name', 'scenario')}-tuned"
+    body = scenario_to_toml(scenario_from_dict(data, "<tune>"))
+    return "".join(f"# {line}\n" for line in header) + body
+
+
+def _cell(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value) if math.isfinite(value) else ("nan" if value != value else str(value))
+    return str(value)
+
+
+def history_csv(ev: Evaluator) -> str:
+    """Return the history as CSV text: generation, candidate, values, objective, feasible..."""
+    names = ["generation", "candidate", *(a.path for a in ev.plan.axes)]
+    names += ["objective", "feasible", "status", *ev.metrics]
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(names)
+    for row in ev.rows:
+        writer.writerow([_cell(row[n]) for n in names])
+    return buffer.getvalue()
+
+
+def convergence_figure(ev: Evaluator):
+    """Return the convergence figure: every candidate's objective, the best so far.
+
+    Feasible candidates are green dots, infeasible ones red crosses; the line is the
+    best feasible objective up to each generation. Below, the share of feasible
+    candidates per generation.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(7.0, 5.0), layout="constrained")
+    FigureCanvasAgg(fig)
+    top, bottom = fig.subplots(2, 1, sharex=True, height_ratios=(3, 1))
+    gen = np.array([r["generation"] for r in ev.rows])
+    obj = np.array([r["objective"] for r in ev.rows], dtype=float)
+    ok = np.array([r["feasible"] for r in ev.rows], dtype=bool)
+    shown = np.isfinite(obj)
+    top.scatter(
+        gen[ok & shown],
+        obj[ok & shown],
+        s=8,
+        c=FEASIBLE_COLOUR,
+        alpha=0.5,
+        label="feasible candidate",
+    )
+    top.scatter(
+        gen[~ok & shown],
+        obj[~ok & shown],
+        s=12,
+        c=INFEASIBLE_COLOUR,
+        marker="x",
+        alpha=0.5,
+        label="infeasible candidate",
+    )
+    generations = np.arange(gen.max() + 1) if gen.size else np.arange(0)
+    best = []
+    for g in generations:
+        values = obj[(gen <= g) & ok]
+        best.append((values.min() if ev.sign > 0 else values.max()) if values.size else np.nan)
+    top.step(generations, best, where="post", color="black", lw=1.5, label="best feasible so far")
+    positive = obj[shown & ok]
+    if positive.size and positive.min() > 0 and positive.max() / positive.min() > 20:
+        top.set_yscale("log")
+    what = "minimised" if ev.sign > 0 else "maximised"
+    top.set_ylabel(ev.plan.objective)
+    top.set_title(f"{ev.plan.objective} ({what}): {len(ev.rows)} candidates")
+    top.legend(loc="best", fontsize="small")
+    share = [ok[gen == g].mean() if np.any(gen == g) else np.nan for g in generations]
+    bottom.plot(generations, share, color=FEASIBLE_COLOUR, marker=".")
+    bottom.set_ylim(-0.05, 1.05)
+    bottom.set_ylabel("feasible share")
+    bottom.set_xlabel("generation")
+    return fig
+
+
+def _figure_bytes(fig) -> bytes:
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=DPI)
+    return buffer.getvalue()
+
+
+def _header(plan: TunePlan, res) -> list[str]:
+    state = "feasible" if res.feasible else "INFEASIBLE: no candidate met every constraint"
+    lines = [
+        f"Tuned by mtnftc tune ({plan.source}): {plan.objective} {plan.direction}d "
+        f"= {res.best_objective!r} ({state}).",
+        f"Constraints: {', '.join(c.text for c in plan.constraints) or 'none'}; "
+        f"seed {plan.seed}, {res.generations} generations, {res.evaluations} runs.",
+    ]
+    lines += [f"  {path} = {value!r}" for path, value in res.best_values.items()]
+    return lines
+
+
+def write_outputs(plan: TunePlan, ev: Evaluator, res, out: Path) -> list[Path]:
+    """Write the tune's folder (see the module docstring); return the files written."""
+    names = ["spec.toml", "history.csv", "convergence.png", "summary.json"]
+    if res.best_values:
+        names.insert(0, "best.toml")
+    files = [out / n for n in names]
+    res.files = files
+    with _staged_folder(out) as write:
+        if res.best_values:
+            text = best_scenario_text(plan, res.best_values, _header(plan, res))
+            write("best.toml", text.encode("utf-8"))
+        spec = plan.text or "# this tune was started from Python; summary.json holds its plan\n"
+        write("spec.toml", spec.encode("utf-8"))
+        write("history.csv", history_csv(ev).encode("utf-8"))
+        write("convergence.png", _figure_bytes(convergence_figure(ev)))
+        summary = {**res.summary(), "plan": plan.describe()}
+        write("summary.json", (json.dumps(summary, indent=2) + "\n").encode("utf-8"))
+    return files
