@@ -85,6 +85,7 @@ class Evaluator:
         self.store: dict[bytes, dict] = {}
         self.rows: list[dict] = []
         self.generation = 0
+        self._pending: list[np.ndarray] = []  # this generation's population calls
         self.calls = self.variants = 0
 
     @property
@@ -151,8 +152,28 @@ class Evaluator:
             return self.lookup(x)["slack"]
         coords = np.ascontiguousarray(x.T)
         self._run(coords)
-        self._record(coords)  # one population call per generation
+        self._pending.append(coords)
         return np.stack([self.store[c.tobytes()]["slack"] for c in coords], axis=1)
+
+    def generation_done(self, *_) -> None:
+        """SciPy's callback, after each generation: record its candidates in the history.
+
+        A generation's last population call is its trial population; SciPy evaluates
+        the current population again first while none of it is feasible (all its
+        energies are infinite), which is not recorded. The first population is the
+        first call of all.
+        """
+        pending, self._pending = self._pending, []
+        if self.generation == 0 and pending:
+            self._record(pending.pop(0))
+        if pending:
+            self._record(pending[-1])
+
+    def finish(self) -> None:
+        """Record the first population if no generation followed it (``maxiter = 0``, Ctrl-C)."""
+        if self.generation == 0 and self._pending:
+            self._record(self._pending[0])
+        self._pending.clear()
 
     def objective(self, x: np.ndarray) -> np.ndarray:
         """SciPy's objective: ``(N, S) -> (S,)``, the metric (negated to maximise)."""

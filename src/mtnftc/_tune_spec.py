@@ -71,7 +71,7 @@ BOOLEAN_METRICS = ("funnel_kept",)
 # Paths that change the compiled structure, method or step: one batch call cannot vary them.
 _STRUCTURAL = ("controller.mtn", "simulation.dt", "simulation.method", "switching.kind")
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
-_CONSTRAINT = re.compile(r"\s*([A-Za-z_][A-Za-z0-9_]*)\s*(?:(<=|>=|==|!=|<|>|=)\s*(\S.*?))?\s*")
+_CONSTRAINT = re.compile(r"\s*([A-Za-z_][A-Za-z0-9_]*)\s*(?:([<>=!]+)\s*(\S.*?))?\s*")
 _FULL_NUMBER = re.compile(rf"{_NUMBER}")
 
 

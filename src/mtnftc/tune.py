@@ -200,6 +200,7 @@ def _search(plan: TunePlan, ev: Evaluator):
         updating="deferred",
         vectorized=True,
         constraints=(NonlinearConstraint(ev.constraints, 0.0, np.inf),),
+        callback=ev.generation_done,
         x0=x0,
         integrality=integer if any(integer) else None,
         **{_seed_keyword(): plan.seed},
@@ -262,6 +263,7 @@ def tune(
     except KeyboardInterrupt:
         status = "interrupted"
     finally:
+        ev.finish()
         tracker.close()
     elapsed = time.monotonic() - start
     res = _result(plan, ev, result, status, out, elapsed)
