@@ -331,3 +331,26 @@ def test_ctrl_c_keeps_the_generations_run(tmp_path, monkeypatch):
     assert len(rows) == 1 + 2 * 8
     best = mtnftc.simulate(mtnftc.load_scenario(tmp_path / "out" / "best.toml")).metrics
     assert best["control_energy"] == result.best_objective
+
+
+def test_a_run_that_does_not_complete_is_infeasible_without_constraints():
+    plan = tune_plan_from_dict(
+        _spec(constraints=[], axis=[{"path": "funnel.xi_inf", "bounds": [-1.0, 0.5]}])
+    )
+    ev = _tune_eval.Evaluator(plan, mtnftc.load_scenario(EX1, SHORT))
+    slack = ev.constraints(np.array([[-0.5, 0.2]]))  # SciPy's (N, S): 1 axis, 2 candidates
+    assert slack.shape == (1, 2) and slack.tolist() == [[-1.0, 0.0]]
+    assert [e["status"] for e in ev.store.values()] == ["invalid", "completed"]
+    assert ev.objective(np.array([[0.2]]))[0] == ev.store[np.array([0.2]).tobytes()]["objective"]
+    assert ev.calls == 1  # the objective came from the store
+
+
+def test_include_base_runs_the_base_values_exactly(tmp_path):
+    spec = _spec(include_base=True, maxiter=0, popsize=5)
+    spec["axis"] = [{"path": "controller.mu[0]", "bounds": [1.2, 30.0], "scale": "log"}]
+    result = mtnftc.tune(spec, tmp_path / "out", progress=False)
+    assert result.generations == 0 and result.evaluations == 5
+    base = mtnftc.simulate(mtnftc.load_scenario(EX1, SHORT)).metrics
+    assert result.base["objective"] == base["control_energy"]
+    first = (tmp_path / "out" / "history.csv").read_text(encoding="utf-8").splitlines()[1]
+    assert first.startswith(f"0,0,15.0,{base['control_energy']!r},")

@@ -16,6 +16,8 @@ then one per spec constraint (:meth:`~mtnftc._tune_spec.Constraint.slack`).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ._tune_spec import BOOLEAN_METRICS, PER_ACTUATOR, TunePlan
@@ -84,6 +86,10 @@ class Evaluator:
         self.sign = 1.0 if plan.direction == "minimize" else -1.0
         self.store: dict[bytes, dict] = {}
         self.rows: list[dict] = []
+        self._anchors = {}
+        if plan.include_base:
+            for j, (a, v) in enumerate(zip(plan.axes, plan.base_values(), strict=True)):
+                self._anchors[j] = (math.log(v) if a.log else float(v), v)
         self.generation = 0
         self._pending: list[np.ndarray] = []  # this generation's population calls
         self.calls = self.variants = 0
@@ -94,8 +100,21 @@ class Evaluator:
         return 1 + len(self.plan.constraints)
 
     def values(self, coords: np.ndarray) -> dict:
-        """Return path -> scenario values for candidates ``coords`` (shape ``(S, N)``)."""
-        return {a.path: a.value(coords[:, j]) for j, a in enumerate(self.plan.axes)}
+        """Return path -> scenario values for candidates ``coords`` (shape ``(S, N)``).
+
+        With ``include_base``, a coordinate within 1e-12 of the search span of the base
+        value's is the base value itself: SciPy's scaling to [0, 1] and back, and a log
+        axis's ``exp(log(v))``, may change its last bits.
+        """
+        out = {}
+        for j, a in enumerate(self.plan.axes):
+            values = a.value(coords[:, j])
+            if j in self._anchors:
+                at, value = self._anchors[j]
+                low, high = a.search_bounds()
+                values = np.where(np.abs(coords[:, j] - at) <= 1e-12 * (high - low), value, values)
+            out[a.path] = values
+        return out
 
     def _run(self, coords: np.ndarray) -> None:
         """Run the candidates not in the store (one batch call) and store them."""

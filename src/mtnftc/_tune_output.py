@@ -78,23 +78,25 @@ def convergence_figure(ev: Evaluator):
     gen = np.array([r["generation"] for r in ev.rows])
     obj = np.array([r["objective"] for r in ev.rows], dtype=float)
     ok = np.array([r["feasible"] for r in ev.rows], dtype=bool)
-    shown = np.isfinite(obj)
+    finite = np.isfinite(obj)
+    lo, hi, log = _limits(obj[ok & finite] if np.any(ok & finite) else obj[finite])
+    shown = np.clip(obj, lo, hi)  # infeasible far-off values (a diverging run) on the edge
     top.scatter(
-        gen[ok & shown],
-        obj[ok & shown],
+        gen[ok & finite],
+        shown[ok & finite],
         s=8,
         c=FEASIBLE_COLOUR,
         alpha=0.5,
         label="feasible candidate",
     )
     top.scatter(
-        gen[~ok & shown],
-        obj[~ok & shown],
+        gen[~ok & finite],
+        shown[~ok & finite],
         s=12,
         c=INFEASIBLE_COLOUR,
         marker="x",
         alpha=0.5,
-        label="infeasible candidate",
+        label="infeasible candidate (clipped to the axes)",
     )
     generations = np.arange(gen.max() + 1) if gen.size else np.arange(0)
     best = []
@@ -102,9 +104,10 @@ def convergence_figure(ev: Evaluator):
         values = obj[(gen <= g) & ok]
         best.append((values.min() if ev.sign > 0 else values.max()) if values.size else np.nan)
     top.step(generations, best, where="post", color="black", lw=1.5, label="best feasible so far")
-    positive = obj[shown & ok]
-    if positive.size and positive.min() > 0 and positive.max() / positive.min() > 20:
+    if log:
         top.set_yscale("log")
+    if np.isfinite(lo):
+        top.set_ylim(lo, hi)
     what = "minimised" if ev.sign > 0 else "maximised"
     top.set_ylabel(ev.plan.objective)
     top.set_title(f"{ev.plan.objective} ({what}): {len(ev.rows)} candidates")
@@ -115,6 +118,17 @@ def convergence_figure(ev: Evaluator):
     bottom.set_ylabel("feasible share")
     bottom.set_xlabel("generation")
     return fig
+
+
+def _limits(feasible: np.ndarray) -> tuple[float, float, bool]:
+    """Return the objective axis's limits (the feasible values' span, padded) and log or not."""
+    if not feasible.size:
+        return -np.inf, np.inf, False
+    lo, hi = float(feasible.min()), float(feasible.max())
+    if lo > 0 and hi / lo > 20:
+        return lo / 1.5, hi * 1.5, True
+    pad = 0.1 * (hi - lo) or 0.1 * abs(hi) or 1.0
+    return lo - pad, hi + pad, False
 
 
 def _figure_bytes(fig) -> bytes:
