@@ -18,6 +18,7 @@ nav:
   - The paper and its errata: paper.md
   - Engines: engines.md
   - Sweeps: sweeps.md
+  - Tuning: tuning.md
   - MTN choices: mtn-choices.md
   - Command line: cli.md
   - Gallery: gallery.md
