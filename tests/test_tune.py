@@ -311,6 +311,11 @@ def test_cli_json_and_an_infeasible_tune_exit_1(tmp_path):
     assert "INFEASIBLE" in (tmp_path / "o" / "best.toml").read_text(encoding="utf-8")
     res = CliRunner().invoke(cli, ["tune", str(spec), "--out", str(tmp_path / "o")])
     assert res.exit_code == 2 and "not empty" in res.stderr
+    res = CliRunner().invoke(
+        cli, ["tune", str(spec), "--out", str(tmp_path / "p"), "--popsize", "4"]
+    )
+    assert res.exit_code == 2 and "tune.toml: popsize: popsize x axes = 4" in res.stderr
+    assert not (tmp_path / "p").exists()
 
 
 def test_ctrl_c_keeps_the_generations_run(tmp_path, monkeypatch):

@@ -41,6 +41,7 @@ import numpy as np
 
 from ._tune_eval import Evaluator
 from ._tune_spec import TunePlan, load_tune_spec, tune_plan_from_dict
+from .errors import ScenarioError
 from .output import OutputFolderError
 from .scenario_file import scenario_from_dict
 
@@ -251,6 +252,13 @@ def tune(
     plan = _plan(spec)
     changes = {"seed": seed, "maxiter": maxiter, "popsize": popsize}
     plan = replace(plan, **{k: v for k, v in changes.items() if v is not None})
+    if plan.population < 5:
+        raise ScenarioError(
+            f"popsize x axes = {plan.population} candidates; differential evolution needs "
+            "at least 5",
+            key="popsize",
+            source=plan.source,
+        )
     out = Path(out)
     _check_folder(out)
     base = scenario_from_dict(plan.scenario, plan.source)
