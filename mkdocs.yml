@@ -17,6 +17,7 @@ nav:
   - Scenario files: scenario-files.md
   - The paper and its errata: paper.md
   - Engines: engines.md
+  - Controllers: controllers.md
   - Sweeps: sweeps.md
   - Tuning: tuning.md
   - MTN choices: mtn-choices.md

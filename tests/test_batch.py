@@ -188,6 +188,16 @@ def test_huge_integer_is_an_invalid_variant(example1):
     assert "too large" in batch["message"][1]
 
 
+def test_a_seed_past_2_53_is_a_seed(example1):
+    # A sweep's variant seeds are 63-bit: an integer field takes them as they are.
+    sc = replace(example1, switching=mtnftc.RandomSwitching(0.5, 2.0, seed=3))
+    seed = 2**62 + 12345
+    batch = mtnftc.simulate_many(sc.with_options(t_final=2.0), {"switching.seed": [seed]})
+    assert batch["status"][0] == "completed"
+    single = replace(sc, switching=mtnftc.RandomSwitching(0.5, 2.0, seed=seed))
+    _check_against_simulate(batch, 0, single.with_options(t_final=2.0))
+
+
 def test_nan_right_hand_side_at_a_segment_start_is_diverged(example1):
     # E = sqrt(x1) is NaN once x1 < 0 when the external fault starts: no hang, a status.
     sc = mtnftc.load_scenario("paper-example-1", ["plant.external_fault.E=sqrt(x1)"])

@@ -125,9 +125,16 @@ def scenario_repr(sc: Scenario) -> str:
         f"  funnel     xi_0={sc.funnel.xi_0:g}, xi_inf={sc.funnel.xi_inf:g}, a={sc.funnel.a:g}, "
         f"s_min={sc.funnel.s_min:g}, s_max={sc.funnel.s_max:g}",
         f"  controller q_m={sc.controller.q_m:g}, mu={list(sc.controller.mu)}, "
-        f"MTN {sc.controller.basis.kind} m={sc.controller.basis.order} "
-        f"on {sc.controller.inputs}",
+        f"{_approximator(sc.controller.basis)} on {sc.controller.inputs}",
         f"  switching  {sw}",
         f"  simulation t_final={sc.simulation.t_final:g}, {sc.simulation.method})",
     ]
     return "\n".join(lines)
+
+
+def _approximator(basis) -> str:
+    """Return the approximator in a few words: ``MTN pure m=2``, ``RBF 9 centres, w=1.5``."""
+    if basis.kind in ("pure", "full"):
+        return f"MTN {basis.kind} m={basis.order}"
+    name = "RBF" if basis.kind == "rbf" else "fuzzy"
+    return f"{name} {basis.order} centres, w={basis.width:g},"

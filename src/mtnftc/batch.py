@@ -165,7 +165,9 @@ def _checked(value, current, key: str):
     if isinstance(current, bool) or not isinstance(value, bool):
         if value is None:
             raise ScenarioError("expected a value, got None", key=key)
-        if isinstance(value, int) and not isinstance(value, bool) and abs(value) > 2**53:
+        # An integer past 2^53 cannot be a float exactly; an integer field (a seed) takes it.
+        is_int_field = isinstance(current, int) and not isinstance(current, bool)
+        if isinstance(value, int) and abs(value) > 2**53 and not is_int_field:
             raise ScenarioError(f"{value} is too large to be exact as a float", key=key)
         if isinstance(current, (int, float)) and not isinstance(value, (int, float)):
             raise ScenarioError(f"expected a number, got {type(value).__name__}", key=key)
@@ -250,7 +252,7 @@ def _stack(packs: list) -> tuple:
     """Return the driver's per-variant arrays, one row per variant."""
     return (
         np.stack([p.y0 for p in packs]),
-        np.stack([p.fpar for p in packs]),
+        _pad([p.fpar for p in packs]),  # a grid network's centres make fpar longer
         np.stack([p.gains for p in packs]),
         np.stack([p.ipar for p in packs]),
         _pad([p.segs for p in packs]),

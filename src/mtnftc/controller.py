@@ -22,6 +22,7 @@ from typing import NamedTuple
 import numpy as np
 
 from . import _validate as v
+from .approximators import FuzzyBasis, RBFNetwork
 from .errors import ScenarioError
 from .funnel import Funnel
 from .taylor import MTNBasis
@@ -44,9 +45,11 @@ class Controller:
     c_F, Lambda_F
         The external-fault estimator's ``c`` and ``Lambda`` of (46) and (48).
     basis
-        The MTN middle layer.
+        The approximator: an MTN middle layer (:class:`~mtnftc.taylor.MTNBasis`, the
+        paper's), or a grid network (:class:`~mtnftc.approximators.RBFNetwork`,
+        :class:`~mtnftc.approximators.FuzzyBasis`); only ``S_i^T S_i`` changes.
     inputs
-        What feeds step i's MTN: ``"errors"`` (z_1..z_i), ``"states"`` (x_1..x_i),
+        What feeds step i's approximator: ``"errors"`` (z_1..z_i), ``"states"`` (x_1..x_i),
         or either with the reference y_d, y_d', ..., y_d^(i) appended.
     fault_aware
         ``True`` (the paper's setting): the controller knows the mode's ``h'`` and the
@@ -62,7 +65,7 @@ class Controller:
     Lambda: tuple
     c_F: float = 1.0
     Lambda_F: float = 1.0
-    basis: MTNBasis = field(default_factory=MTNBasis)
+    basis: MTNBasis | RBFNetwork | FuzzyBasis = field(default_factory=MTNBasis)
     inputs: str = "errors"
     fault_aware: bool = True
     betahat0: tuple | None = None
@@ -80,8 +83,10 @@ class Controller:
         set_("Lambda", v.vector(self.Lambda, "Lambda", n, check=v.positive, broadcast=True))
         set_("c_F", v.positive(self.c_F, "c_F"))
         set_("Lambda_F", v.positive(self.Lambda_F, "Lambda_F"))
-        if not isinstance(self.basis, MTNBasis):
-            raise ScenarioError("expected an MTNBasis", key="mtn")
+        if not isinstance(self.basis, (MTNBasis, RBFNetwork, FuzzyBasis)):
+            raise ScenarioError(
+                "expected an MTNBasis, RBFNetwork or FuzzyBasis", key="approximator"
+            )
         if self.inputs not in INPUTS:
             raise ScenarioError(
                 f"must be one of {', '.join(INPUTS)}, got {self.inputs!r}", key="mtn.inputs"

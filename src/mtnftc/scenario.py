@@ -21,7 +21,7 @@ from .funnel import Funnel
 from .plant import Plant
 from .reference import Reference
 from .switching import AbstractSwitching, RandomSwitching
-from .taylor import MAX_TERMS
+from .taylor import MAX_TERMS, MTNBasis
 
 __all__ = ["METHODS", "Scenario", "SimulationOptions"]
 
@@ -201,7 +201,8 @@ class Scenario:
             raise exc.at("switching") from None
         ctrl = self.controller
         q = n + (n + 1 if ctrl.reference_orders() else 0)  # inputs of the last MTN
-        if ctrl.basis.size(q) > MAX_TERMS:
+        # A grid network's norm factorises (approximators): only the MTN's terms are formed.
+        if isinstance(ctrl.basis, MTNBasis) and ctrl.basis.size(q) > MAX_TERMS:
             raise ScenarioError(
                 f"the MTN of step {n} would have {ctrl.basis.size(q)} terms ({q} inputs), "
                 f"more than {MAX_TERMS}",

@@ -25,6 +25,7 @@ from ._reading import (  # re-exported: read_scenario_dict and the limits lived 
     builtin_scenarios,
     read_scenario_dict,
 )
+from .approximators import APPROXIMATORS, FuzzyBasis, RBFNetwork, grid_centres
 from .controller import Controller
 from .errors import ScenarioError, one_line
 from .faults import ActuatorFaults, LockInPlace, LossOfEffectiveness
@@ -150,10 +151,7 @@ def _controller(root: _Table, n: int) -> Controller:
         raise ScenarioError(
             f"expected {n} gains (one per state), got {len(mu)}", key=tab.key("mu")
         )
-    mt = tab.table("mtn", required=False) or _Table({}, "controller.mtn")
-    basis = mt.build(MTNBasis, kind=mt.string("basis", "pure"), order=mt.get("order", 2))
-    inputs = mt.string("inputs", "errors")
-    mt.done()
+    basis, inputs = _approximator(tab)
     names = (
         "q_m",
         "mu",
@@ -178,6 +176,46 @@ def _controller(root: _Table, n: int) -> Controller:
     out = tab.build(Controller, basis=basis, inputs=inputs, **kwargs)
     tab.done()
     return out
+
+
+def _centres(tab: _Table) -> tuple:
+    """Return a grid network's centres: a list, or ``{low, high, num}`` evenly spaced."""
+    value = tab.get("centres")
+    if isinstance(value, dict):
+        grid = _Table(value, tab.key("centres"))
+        low, high, num = grid.get("low"), grid.get("high"), grid.get("num")
+        grid.done()
+        return tab.build(grid_centres, low=low, high=high, num=num)
+    return value
+
+
+def _approximator(tab: _Table):
+    """Return ``(basis, inputs)`` of ``[controller.approximator]`` or ``[controller.mtn]``."""
+    if "approximator" in tab.data and "mtn" in tab.data:
+        raise ScenarioError(
+            "give [controller.approximator] or [controller.mtn], not both",
+            key=tab.key("approximator"),
+        )
+    ap = tab.table("approximator", required=False)
+    if ap is None:  # [controller.mtn], the table of the paper's MTN (as before)
+        mt = tab.table("mtn", required=False) or _Table({}, "controller.mtn")
+        basis = mt.build(MTNBasis, kind=mt.string("basis", "pure"), order=mt.get("order", 2))
+        inputs = mt.string("inputs", "errors")
+        mt.done()
+        return basis, inputs
+    kind = ap.string("kind", "mtn")
+    if kind not in APPROXIMATORS:
+        raise ScenarioError(
+            f"must be one of {', '.join(APPROXIMATORS)}, got {kind!r}", key=ap.key("kind")
+        )
+    if kind == "mtn":
+        basis = ap.build(MTNBasis, kind=ap.string("basis", "pure"), order=ap.get("order", 2))
+    else:
+        network = RBFNetwork if kind == "rbf" else FuzzyBasis
+        basis = ap.build(network, centres=_centres(ap), width=ap.get("width", None))
+    inputs = ap.string("inputs", "errors")
+    ap.done()
+    return basis, inputs
 
 
 def _switching(root: _Table, s: int):
@@ -474,11 +512,19 @@ def scenario_to_dict(sc: Scenario) -> dict:
             "fault_aware": c.fault_aware,
             "betahat0": list(c.betahat0),
             "betahat_F0": c.betahat_F0,
-            "mtn": {"basis": c.basis.kind, "order": c.basis.order, "inputs": c.inputs},
+            **_approximator_dict(c),
         },
         "switching": switching,
         "simulation": sim,
     }
+
+
+def _approximator_dict(c: Controller) -> dict:
+    """Return the approximator's table: ``mtn`` for the MTN (as before), else ``approximator``."""
+    if isinstance(c.basis, MTNBasis):
+        return {"mtn": {"basis": c.basis.kind, "order": c.basis.order, "inputs": c.inputs}}
+    table = {"kind": c.basis.kind, "centres": list(c.basis.centres), "width": c.basis.width}
+    return {"approximator": {**table, "inputs": c.inputs}}
 
 
 def _toml_value(value) -> str:

@@ -79,6 +79,17 @@ KEYS: dict[str, list[tuple[str, str, str]]] = {
             '"errors"',
         ),
     ],
+    "controller.approximator": [
+        ("kind", '"rbf" (Gaussian RBF network) or "fuzzy" (fuzzy basis functions)', ""),
+        ("centres", "the centres on every input: a list, or {low, high, num}", ""),
+        ("width", "the common width w > 0 of the Gaussians", "the centres' mean spacing"),
+        (
+            "inputs",
+            'step i\'s inputs: "errors" (z_1..z_i), "states" (x_1..x_i), '
+            '"errors+reference", "states+reference"',
+            '"errors"',
+        ),
+    ],
     "switching": [
         ("kind", '"periodic", "schedule" or "random"; the other keys depend on it', ""),
         ("dwell", "seconds in each mode (periodic)", ""),
@@ -205,8 +216,14 @@ def starter_toml(sc: Scenario, like: str | None = None) -> str:
     _keys(lines, "funnel", data["funnel"])
     _header(lines, "controller", "the controller (20)-(49)")
     _keys(lines, "controller", data["controller"])
-    _header(lines, "controller.mtn", "the MTN middle layer (13)")
-    _keys(lines, "controller.mtn", data["controller"]["mtn"])
+    if "mtn" in data["controller"]:
+        note = "the MTN middle layer (13); or [controller.approximator], docs/controllers.md"
+        _header(lines, "controller.mtn", note)
+        _keys(lines, "controller.mtn", data["controller"]["mtn"])
+    else:
+        note = "the approximator in place of the MTN (docs/controllers.md)"
+        _header(lines, "controller.approximator", note)
+        _keys(lines, "controller.approximator", data["controller"]["approximator"])
     _switching(lines, data["switching"])
     _header(lines, "simulation", "how to integrate (all optional)")
     _keys(lines, "simulation", data["simulation"])

@@ -46,6 +46,8 @@ INLINE = (
     "sticky_max",
     "fold_margin",
     "mtn_add",
+    "grid_add",
+    "basis_add",
     "xi_of",
     "margin_of",
     "event_margin",

@@ -62,6 +62,8 @@ class Fpar(IntEnum):
     C_F = 6
     LAMBDA_F = 7
     Z_OFFSET = 8  # ln(s_min / s_max) / 2, (14)
+    WIDTH = 9  # a grid network's common width w (RBF, fuzzy)
+    CENTRES = 10  # its M centres from here on: fpar is len(Fpar) - 1 + M long
 
 
 class Gain(IntEnum):
@@ -77,8 +79,8 @@ class Ipar(IntEnum):
 
     N = 0  # plant states
     P = 1  # actuators
-    BASIS = 2  # 0 pure powers, 1 full multinomial
-    ORDER = 3  # MTN order m
+    BASIS = 2  # 0 MTN pure powers, 1 MTN full multinomial, 2 RBF grid, 3 fuzzy grid
+    ORDER = 3  # MTN order m; a grid network's number of centres M
     ON_STATES = 4  # 1: MTN inputs are states, 0: error coordinates
     WITH_REF = 5  # 1: y_d and its derivatives appended to the MTN inputs
     METHOD = 6  # the method's kind (see _tableau.Kind)

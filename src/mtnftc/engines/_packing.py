@@ -19,12 +19,15 @@ import numpy as np
 from ..closed_loop import ClosedLoop, Segment, initial_state
 from ..errors import ScenarioError
 from ..scenario import Scenario
-from ..taylor import BASES
 from ._layout import Act, Fpar, Gain, Ipar, Opt, Seg
 from ._model import Model
 from ._tableau import Kind, Tableau, tableau
 
 __all__ = ["Packed", "pack", "resolve_method", "segment_table", "settle_time", "windows_of"]
+
+
+# The approximator's kind as the driver's Ipar.BASIS: the MTN's two bases, then the grid networks.
+BASIS_CODES = {"pure": 0, "full": 1, "rbf": 2, "fuzzy": 3}
 
 
 def resolve_method(sc: Scenario) -> tuple[Tableau, float]:
@@ -100,7 +103,7 @@ def _ipar(sc: Scenario, tab: Tableau, dt: float) -> np.ndarray:
     c = sc.controller
     ipar = np.zeros(len(Ipar), dtype=np.int64)
     ipar[Ipar.N], ipar[Ipar.P] = sc.n, sc.p
-    ipar[Ipar.BASIS], ipar[Ipar.ORDER] = BASES.index(c.basis.kind), c.basis.order
+    ipar[Ipar.BASIS], ipar[Ipar.ORDER] = BASIS_CODES[c.basis.kind], c.basis.order
     ipar[Ipar.ON_STATES] = int(c.inputs.startswith("states"))
     ipar[Ipar.WITH_REF] = int(c.inputs.endswith("+reference"))
     ipar[Ipar.METHOD], ipar[Ipar.STAGES] = tab.kind, tab.stages
@@ -132,11 +135,15 @@ def pack(
     ``segments`` are the loop's segments if the caller has them already.
     """
     c, f = sc.controller, sc.funnel
-    fpar = np.zeros(len(Fpar))
+    grid = c.basis.kind in ("rbf", "fuzzy")
+    fpar = np.zeros(Fpar.CENTRES + (len(c.basis.centres) if grid else 0))
     fpar[Fpar.XI_0], fpar[Fpar.XI_INF], fpar[Fpar.A] = f.xi_0, f.xi_inf, f.a
     fpar[Fpar.S_MIN], fpar[Fpar.S_MAX] = f.s_min, f.s_max
     fpar[Fpar.Q_M], fpar[Fpar.C_F], fpar[Fpar.LAMBDA_F] = c.q_m, c.c_F, c.Lambda_F
     fpar[Fpar.Z_OFFSET] = f.z_offset
+    if grid:
+        fpar[Fpar.WIDTH] = c.basis.width
+        fpar[Fpar.CENTRES :] = c.basis.centres
     gains = np.zeros((sc.n, len(Gain)))
     gains[:, Gain.MU], gains[:, Gain.C], gains[:, Gain.LAMBDA] = c.mu, c.c, c.Lambda
     if segments is None:

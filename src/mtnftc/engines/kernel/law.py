@@ -148,6 +148,44 @@ def mtn_add(chi, order, kind, acc, hd):
     return total
 
 
+def grid_add(chi, kind, m, fpar, hd):
+    """Add input ``chi`` to the ``S^T S`` of an RBF (``kind`` 2) or fuzzy (3) grid network.
+
+    ``m`` centres ``fpar[CENTRES:]``, width ``fpar[WIDTH]``; the norm is a product over the
+    inputs (:mod:`mtnftc.approximators`), kept in ``hd[0]`` (and the fuzzy denominator's
+    product in ``hd[1]``). Returns the new ``S^T S``.
+    """
+    w = fpar[Fpar.WIDTH]
+    w2 = w * w
+    if kind == 2:
+        total = 0.0
+        for k in range(m):
+            d = chi - fpar[Fpar.CENTRES + k]
+            total += math.exp(-2.0 * (d * d / w2))
+        hd[0] *= total
+        return hd[0]
+    nearest = math.inf
+    for k in range(m):
+        d = chi - fpar[Fpar.CENTRES + k]
+        nearest = min(nearest, d * d / w2)
+    num, den = 0.0, 0.0
+    for k in range(m):
+        d = chi - fpar[Fpar.CENTRES + k]
+        mu = math.exp(-(d * d / w2 - nearest))
+        num += mu * mu
+        den += mu
+    hd[0] *= num
+    hd[1] *= den
+    return hd[0] / (hd[1] * hd[1])
+
+
+def basis_add(chi, law, fpar, acc, hd):
+    """Add input ``chi`` to step i's running ``S^T S``: the MTN (kinds 0, 1) or a grid network."""
+    if law[0] <= 1:
+        return mtn_add(chi, law[1], law[0], acc, hd)
+    return grid_add(chi, law[0], law[1], fpar, hd)
+
+
 def control_law(t, y, n, law, chp, cls, fpar, gains, mo, hd, dy, row):
     """Evaluate the control law and the adaptive laws (48), (49) into ``dy[row, n:]``.
 
@@ -168,14 +206,16 @@ def control_law(t, y, n, law, chp, cls, fpar, gains, mo, hd, dy, row):
         hd[0] = 1.0
         for d in range(1, order + 1):
             hd[d] = 0.0
+    elif kind >= 2:  # the products of a grid network
+        hd[0], hd[1] = 1.0, 1.0
     acc = 0.0
     if with_ref:
-        acc = mtn_add(y_d, order, kind, acc, hd)
+        acc = basis_add(y_d, law, fpar, acc, hd)
     v_n = 0.0
     for i in range(n):
-        acc = mtn_add(y[i] if on_states else z, order, kind, acc, hd)
+        acc = basis_add(y[i] if on_states else z, law, fpar, acc, hd)
         if with_ref:
-            acc = mtn_add(mo[i + 1], order, kind, acc, hd)
+            acc = basis_add(mo[i + 1], law, fpar, acc, hd)
         c = gains[i, Gain.C]
         g = gains[i, Gain.MU] * z + z * y[n + i] * acc / (2.0 * c * c)
         dy[row, n + i] = -gains[i, Gain.LAMBDA] * y[n + i] + z * z * acc / (2.0 * c * c)  # (49)
