@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = [
+    "colour_scale",
     "distributions_figure",
     "figure_kinds",
     "heatmaps_figure",
@@ -41,6 +42,7 @@ LINE_METRICS = (
 )
 MAP_METRICS = ("min_funnel_margin", "rms_tracking_error", "peak_input")
 KEPT_COLOUR = "#2ca02c"
+CONSTANT_SPREAD = 1e-6  # relative spread below which a heatmap is drawn as one value
 
 
 def _figure(rows: int, cols: int, size: tuple[float, float]):
@@ -143,34 +145,69 @@ def grid_of(df, x: str, y: str, name: str):
     return table.columns.to_numpy(float), table.index.to_numpy(float), table.to_numpy(float)
 
 
+def colour_scale(z: np.ndarray) -> tuple[object, str]:
+    """Return ``(norm, note)`` for a heatmap of ``z``.
+
+    Log colours when the positive values span more than 100x (the peak inputs of lost
+    runs). A map whose spread is below ``CONSTANT_SPREAD`` of its size (the integrator's
+    default relative tolerance: the spread is integration noise, not data) gets one flat
+    colour and the note ``" = value everywhere (spread s)"`` for its title, where colour
+    limits of its own would paint that noise across the whole scale; a spread below 1 %
+    is stated in the note (``" (spread 0.04 %)"``), since the colours stretch it.
+    """
+    from matplotlib.colors import LogNorm, Normalize
+
+    finite = z[np.isfinite(z)]
+    spread = float(np.ptp(finite)) if finite.size else 0.0
+    if finite.size and spread <= CONSTANT_SPREAD * np.abs(finite).max():
+        centre = float(np.mean(finite))
+        half = max(0.01 * abs(centre), 1e-12)
+        note = f" = {centre:.4g} everywhere (spread {spread:.1g})"
+        return Normalize(centre - half, centre + half), note
+    positive = finite[finite > 0]
+    if positive.size and positive.max() > 100 * positive.min():
+        return LogNorm(positive.min(), positive.max()), ""
+    size = np.abs(finite).max() if finite.size else 0.0
+    if spread < 0.01 * size:  # the colours stretch a small spread: say how small
+        return None, f" (spread {100 * spread / size:.2g} %)"
+    return None, ""
+
+
+def _map_title(kept) -> str:
+    rate, n = float(kept.mean()), len(kept)
+    if rate == 1.0:
+        return f"funnel kept in every variant (all {n})"
+    if rate == 0.0:
+        return f"funnel lost in every variant (all {n}); x: lost"
+    return f"black line: funnel lost beyond it; x: lost (funnel kept in {rate:.0%} of variants)"
+
+
 def heatmaps_figure(df, x: str, y: str):
     """Heatmaps over ``x`` and ``y``; the black line is where the funnel is lost."""
+    from matplotlib.colors import LogNorm
+    from matplotlib.ticker import ScalarFormatter
+
     df = with_peak_input(df).assign(_kept=lambda d: d["funnel_kept"].astype(float))
     xs, ys, kept = grid_of(df, x, y, "_kept")
     fig, axes = _figure(1, len(MAP_METRICS), (4.6 * len(MAP_METRICS), 4.0))
     for ax, name in zip(axes, MAP_METRICS, strict=True):
         _, _, z = grid_of(df, x, y, name)
-        positive = z[np.isfinite(z) & (z > 0)]
-        norm = None
-        if positive.size and positive.max() > 100 * positive.min():  # peak inputs of lost runs
-            from matplotlib.colors import LogNorm
-
-            norm = LogNorm(positive.min(), positive.max())
+        norm, note = colour_scale(z)
         mesh = ax.pcolormesh(_edges(xs), _edges(ys), z, shading="flat", cmap="viridis", norm=norm)
-        fig.colorbar(mesh, ax=ax, shrink=0.85)
+        bar = fig.colorbar(mesh, ax=ax, shrink=0.85)
+        if not isinstance(norm, LogNorm):  # full tick values, never "1e-10 + 0.35"
+            bar.formatter = ScalarFormatter(useOffset=False)
+            bar.update_ticks()
         if xs.size > 1 and ys.size > 1 and np.nanmin(kept) < 0.5 < np.nanmax(kept):
             ax.contour(xs, ys, kept, levels=[0.5], colors="k", linewidths=2)
         lost = kept < 0.5
         if lost.any():
             gx, gy = np.meshgrid(xs, ys)
             ax.plot(gx[lost], gy[lost], "x", color="w", ms=4, alpha=0.8)
-        ax.set_title(name.replace("_", " "), fontsize=10)
+        ax.set_title(name.replace("_", " ") + note, fontsize=10)
         ax.set_xlabel(x)
         ax.set_ylabel(y)
-    rate = df["funnel_kept"].mean()
-    fig.suptitle(
-        f"black line: funnel lost beyond it; x: lost (funnel kept in {rate:.0%} of variants)"
-    )
+    fig.suptitle(_map_title(df["funnel_kept"]))
     return fig
 
 
@@ -197,7 +234,7 @@ def distributions_figure(df):
         xs, cdf = ecdf(values)
         axes[len(MAP_METRICS) + j].step(xs, cdf, where="post", color="C0")
         axes[j].set_title(name.replace("_", " "), fontsize=10)
-        axes[len(MAP_METRICS) + j].set_xlabel(name)
+        axes[len(MAP_METRICS) + j].set_xlabel(name.replace("_", " "))
         axes[len(MAP_METRICS) + j].set_ylim(0, 1)
         axes[len(MAP_METRICS) + j].grid(alpha=0.3)
     axes[0].legend(title="funnel", fontsize=8)
