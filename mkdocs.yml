@@ -4,6 +4,7 @@ site_description: Adaptive fault-tolerant control of switched nonlinear systems 
 docs_dir: docs
 exclude_docs: |
   griffe_rst_roles.py
+  studies/tables/
 strict: true
 theme:
   name: material
@@ -18,6 +19,7 @@ nav:
   - The paper and its errata: paper.md
   - Engines: engines.md
   - Sweeps: sweeps.md
+  - Studies: studies.md
   - MTN choices: mtn-choices.md
   - Command line: cli.md
   - Gallery: gallery.md

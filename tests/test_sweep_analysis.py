@@ -168,3 +168,29 @@ def test_cli_boundary_writes_a_table(tmp_path):
     table = pd.read_csv(out / "boundary.csv")
     assert list(table["controller.mu[0]"]) == [15.0, 20.0] and table["found"].all()
     assert main(["sweep", str(spec), "--out", str(out), "--boundary", "funnel.a"]) == 2
+
+
+def test_heatmap_colours_of_a_constant_and_of_a_narrow_map():
+    from matplotlib.colors import LogNorm
+
+    from mtnftc._sweep_figures import colour_scale
+
+    norm, note = colour_scale(np.array([[0.35, 0.35 + 3e-8], [0.35, np.nan]]))
+    assert (norm.vmin, norm.vmax) == pytest.approx((0.3465, 0.3535))  # 1 % either side
+    assert note == " = 0.35 everywhere (spread 3e-08)"
+    norm, note = colour_scale(np.array([2.0, 2.002, 2.004]))
+    assert norm is None and note == " (spread 0.2 %)"  # 0.004 of 2.004
+    norm, note = colour_scale(np.array([0.5, 80.0]))
+    assert isinstance(norm, LogNorm) and note == ""
+    assert colour_scale(np.array([1.0, 3.0])) == (None, "")
+
+
+def test_heatmap_titles_say_when_every_variant_kept_the_funnel():
+    x, y = np.meshgrid(np.arange(3.0), np.arange(2.0), indexing="ij")
+    df = _rows(a=x.ravel(), b=y.ravel(), funnel_kept=[True] * 6)
+    df["min_funnel_margin"] = 0.25
+    fig = heatmaps_figure(df, "a", "b")
+    assert fig.get_suptitle() == "funnel kept in every variant (all 6)"
+    assert fig.axes[0].get_title().startswith("min funnel margin = 0.25 everywhere")
+    lost = heatmaps_figure(df.assign(funnel_kept=[True, False] * 3), "a", "b")
+    assert "funnel kept in 50% of variants" in lost.get_suptitle()

@@ -28,8 +28,6 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from mtnftc._sweep_figures import CONSTANT_SPREAD
-
 HERE = Path(__file__).resolve().parent
 DOCS = HERE.parent
 FIGURES = DOCS / "figures" / "studies"
@@ -134,14 +132,10 @@ def extremes(df: pd.DataFrame, x: str, y: str) -> str:
     """Return one Markdown line per controller: where the margin is least, the input largest."""
     low = df.loc[df["min_funnel_margin"].idxmin()]
     high = df.loc[df["peak_input"].idxmax()]
-    margin = df["min_funnel_margin"]
-    where = (
-        f"the same in every variant (spread {_g(np.ptp(margin))})"
-        if np.ptp(margin) <= CONSTANT_SPREAD * margin.abs().max()
-        else f"at {x} = {_g(low[x])}, {y} = {_g(low[y])}"
-    )
+    spread = np.ptp(df["min_funnel_margin"])
     return (
-        f"least margin {_g(low['min_funnel_margin'])} {where}; "
+        f"least margin {_g(low['min_funnel_margin'])} (spread over the map {_g(spread)}) "
+        f"at {x} = {_g(low[x])}, {y} = {_g(low[y])}; "
         f"largest peak input {_g(high['peak_input'])} at {x} = {_g(high[x])}, "
         f"{y} = {_g(high[y])}"
     )
@@ -177,7 +171,8 @@ def sensitivity(out: Path, name: str) -> str:
     lines = ["| S1 (RBD-FAST) | " + " | ".join(wide.columns) + " |"]
     lines.append("|---" * (len(wide.columns) + 1) + "|")
     for metric, row in wide.iterrows():
-        lines.append(f"| {metric} | " + " | ".join(f"{v:.2f}" for v in row) + " |")
+        cells = (f"{v:.2f}".replace("-0.00", "0.00") for v in row)  # estimates may dip below 0
+        lines.append(f"| {metric} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
