@@ -219,6 +219,8 @@ def ecdf(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def distributions_figure(df):
     """Histograms and empirical CDFs of the metrics, split by whether the funnel was kept."""
+    from matplotlib.ticker import MaxNLocator
+
     df = with_peak_input(df)
     kept = df["funnel_kept"].to_numpy(bool)
     fig, axes = _figure(2, len(MAP_METRICS), (4.4 * len(MAP_METRICS), 6.0))
@@ -237,6 +239,8 @@ def distributions_figure(df):
         axes[len(MAP_METRICS) + j].set_xlabel(name.replace("_", " "))
         axes[len(MAP_METRICS) + j].set_ylim(0, 1)
         axes[len(MAP_METRICS) + j].grid(alpha=0.3)
+        for ax in (axes[j], axes[len(MAP_METRICS) + j]):  # long tick labels must not touch
+            ax.xaxis.set_major_locator(MaxNLocator(5))
     axes[0].legend(title="funnel", fontsize=8)
     axes[0].set_ylabel("variants")
     axes[len(MAP_METRICS)].set_ylabel("empirical CDF")
