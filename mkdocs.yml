@@ -4,6 +4,7 @@ site_description: Adaptive fault-tolerant control of switched nonlinear systems 
 docs_dir: docs
 exclude_docs: |
   griffe_rst_roles.py
+  studies/tables/
 strict: true
 theme:
   name: material
@@ -19,6 +20,7 @@ nav:
   - Engines: engines.md
   - Controllers: controllers.md
   - Sweeps: sweeps.md
+  - Studies: studies.md
   - Tuning: tuning.md
   - MTN choices: mtn-choices.md
   - Command line: cli.md
