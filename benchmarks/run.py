@@ -38,6 +38,7 @@ import scipy.integrate as si
 
 import mtnftc
 from mtnftc.closed_loop import ClosedLoop
+from mtnftc.compare import rhs_nanoseconds
 from mtnftc.engines import _kernels
 from mtnftc.engines._cache import cache_dir
 from mtnftc.engines._packing import pack, resolve_method
@@ -133,29 +134,8 @@ def max_diff(t, y, tight) -> float:
 
 
 def rhs_cost_ns(sc) -> float:
-    """Nanoseconds per compiled closed-loop right-hand side, in a compiled loop."""
-    import numba
-
-    drv = _kernels.driver().module
-    rhs, law_of, scalars = drv.closed_loop_rhs, drv.law_of, drv.segment_scalars
-    loaded = load_compiled(sc)
-    p = pack(sc, *resolve_method(sc), loaded.model)
-
-    @numba.njit(error_model="numpy")  # as the driver: no division checks
-    def loop(count, y, fpar, gains, ipar, segs, mpar, model):
-        n = ipar[0]
-        mo, hd, dy = np.empty(3 * n + 1), np.empty(ipar[3] + 1), np.empty((1, y.size))
-        law, sg = law_of(ipar), scalars(segs, segs.shape[0] - 1)
-        acc = 0.0
-        for k in range(count):
-            y[0] = 0.01 + 1e-9 * k
-            acc += rhs(0.5 + 1e-7 * k, y, dy, 0, n, law, sg, fpar, gains, mpar, mo, hd, model)
-        return acc
-
-    args = (p.y0 + 0.01, p.fpar, p.gains, p.ipar, p.segs, p.mpar, loaded.address)
-    loop(10, *args)
-    seconds, _ = timed(lambda: loop(1_000_000, *args), 5)
-    return seconds * 1e3  # 1e6 calls: s -> ns per call
+    """Nanoseconds per compiled closed-loop right-hand side, in the driver's timing loop."""
+    return rhs_nanoseconds(sc, count=1_000_000, repeat=5)
 
 
 def scenario_row(name: str, repeat: int) -> dict:

@@ -165,7 +165,7 @@ def test_vectorised_matches_pointwise():
         ({"c_F": 0.0}, "c_F"),
         ({"Lambda_F": float("nan")}, "Lambda_F"),
         ({"inputs": "zs"}, "mtn.inputs"),
-        ({"basis": "pure"}, "mtn"),
+        ({"basis": "pure"}, "approximator"),
         ({"fault_aware": "yes"}, "fault_aware"),
         ({"betahat0": (-1.0, 0.0)}, "betahat0[0]"),
         ({"betahat_F0": -1.0}, "betahat_F0"),

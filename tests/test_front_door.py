@@ -191,7 +191,8 @@ def test_unset_removes_tables_values_and_elements():
     sc = mtnftc.load_scenario("paper-example-1", ["simulation.max_step=0.5"])
     assert sc.simulation.max_step == 0.5
     res = invoke("show", "paper-example-1", "--unset", "plant.external_fault")
-    assert res.exit_code == 0 and "external_fault" not in res.stdout
+    assert res.exit_code == 0 and "[plant.external_fault]" not in res.stdout
+    assert "E = " not in res.stdout
 
 
 def test_unset_then_set():

@@ -29,8 +29,20 @@ else:  # pragma: no cover
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDIES = ROOT / "docs" / "studies"
-SPECS = sorted(STUDIES.glob("*.toml"))
+# The sweep studies; the tune spec beside them (tune-*.toml) is docs/tuning.md's.
+SPECS = sorted(p for p in STUDIES.glob("*.toml") if not p.name.startswith("tune-"))
+TUNE_SPECS = sorted(STUDIES.glob("tune-*.toml"))
 PAGE = ROOT / "docs" / "studies.md"
+
+
+def test_the_committed_tune_spec_and_its_best_scenario_load():
+    from mtnftc.tune import load_tune_spec
+
+    assert [p.name for p in TUNE_SPECS] == ["tune-example-1-best.toml", "tune-example-1.toml"]
+    plan = load_tune_spec(STUDIES / "tune-example-1.toml")
+    assert [a.path for a in plan.axes] == [f"controller.mu[{i}]" for i in range(3)]
+    best = mtnftc.load_scenario(STUDIES / "tune-example-1-best.toml")
+    assert best.controller.mu != mtnftc.load_scenario("paper-example-1").controller.mu
 
 
 def test_there_are_the_twelve_studies():

@@ -19,7 +19,9 @@ from typing import TYPE_CHECKING
 from ._version import __version__
 
 if TYPE_CHECKING:  # pragma: no cover - what the lazy names are, for type checkers
+    from .approximators import FuzzyBasis, RBFNetwork
     from .batch import simulate_many
+    from .compare import Comparison, compare
     from .controller import Controller
     from .engines import cache_clear, cache_info, precompile
     from .errors import ExpressionError, ScenarioError, SimulationError
@@ -74,6 +76,10 @@ _LAZY = {
     "RandomSwitching": "switching",
     "ScheduledSwitching": "switching",
     "MTNBasis": "taylor",
+    "RBFNetwork": "approximators",
+    "FuzzyBasis": "approximators",
+    "compare": "compare",
+    "Comparison": "compare",
     "cache_clear": "engines",
     "cache_info": "engines",
     "precompile": "engines",
@@ -88,16 +94,19 @@ _LAZY = {
 
 __all__ = [  # static, for type checkers and linters; the same names as _LAZY (tested)
     "ActuatorFaults",
+    "Comparison",
     "Controller",
     "ExpressionError",
     "ExternalFault",
     "Funnel",
+    "FuzzyBasis",
     "LockInPlace",
     "LossOfEffectiveness",
     "MTNBasis",
     "Mode",
     "PeriodicSwitching",
     "Plant",
+    "RBFNetwork",
     "RandomSwitching",
     "Reference",
     "Scenario",
@@ -113,6 +122,7 @@ __all__ = [  # static, for type checkers and linters; the same names as _LAZY (t
     "builtin_scenarios",
     "cache_clear",
     "cache_info",
+    "compare",
     "load_scenario",
     "load_sweep_spec",
     "load_tune_spec",
@@ -144,7 +154,7 @@ def __dir__() -> list[str]:
 
 
 class _Package(types.ModuleType):
-    """The package module: ``mtnftc.simulate``, ``.sweep`` and ``.tune`` stay the functions.
+    """The package module: ``mtnftc.simulate``, ``.sweep``, ``.tune``, ``.compare`` stay functions.
 
     Importing the submodule ``mtnftc.simulate`` (which any ``from .simulate import``
     does) sets the package attribute of that name to the module, which would hide the
@@ -157,7 +167,7 @@ class _Package(types.ModuleType):
         super().__setattr__(name, value)
 
 
-_SHADOWED = ("simulate", "sweep", "tune")  # submodules named as the function they define
+_SHADOWED = ("simulate", "sweep", "tune", "compare")  # submodules named as their function
 
 
 sys.modules[__name__].__class__ = _Package

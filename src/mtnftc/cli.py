@@ -777,6 +777,73 @@ def tune_command(
     return 0 if result.feasible else EXIT_CLAIM_FAILED
 
 
+@cli.command("compare")
+@click.argument("scenario")
+@click.option("--out", "-o", type=click.Path(path_type=Path), required=True, help="Folder.")
+@click.option(
+    "--controllers",
+    default=",".join(("mtn-ftc", "unaware", "no-vF", "no-lock", "rbf", "fuzzy")),
+    show_default=True,
+    help="Controllers to compare, comma-separated (docs/controllers.md).",
+)
+@click.option(
+    "--variant",
+    "variants",
+    multiple=True,
+    metavar="LABEL:KEY=VALUE",
+    help="A controller of your own: the scenario with KEY=VALUE (as --set); repeatable.",
+)
+@_set_option
+@_unset_option
+@_force_option
+@_engine_option
+@click.option("--json", "as_json", is_flag=True, help="Print the table as JSON on stdout.")
+def compare_command(
+    scenario: str,
+    out: Path,
+    controllers: str,
+    variants: tuple[str, ...],
+    overrides: tuple[str, ...],
+    unset: tuple[str, ...],
+    force: bool,
+    engine: str | None,
+    as_json: bool,
+) -> int:
+    """Run SCENARIO under each controller; write a table and overlaid figures to --out.
+
+    The table (table.md, table.csv, compare.json): funnel kept, min margin, rms error
+    between the faults, peak |u|, control energy, total variation of u, adaptive
+    parameters, basis terms, compiled ns per evaluation. Figures: y, gamma in the funnel,
+    u_1, one colour per controller. A controller whose run fails is a row with its status.
+    """
+    import json
+
+    from .compare import check_folder, compare, write_comparison
+
+    sc = _load(scenario, overrides, unset)
+    names = [c.strip() for c in controllers.split(",") if c.strip()]
+    custom: dict[str, list[str]] = {}
+    for item in variants:
+        label, sep, override = item.partition(":")
+        if not sep or "=" not in override:
+            raise ScenarioError(f"{item!r}: expected LABEL:KEY=VALUE", key="--variant")
+        custom.setdefault(label.strip(), []).append(override)
+    check_folder(out, force=force)
+    kwargs = {} if engine is None else {"engine": engine}
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        comparison = compare(sc, names, variants=custom, **kwargs)
+    _print_warnings(caught)
+    info = {"scenario": sc.name, "controllers": [*names, *custom], "variants": custom}
+    write_comparison(comparison, out, info)
+    if as_json:
+        click.echo(json.dumps(comparison.rows, indent=2, default=float))
+    else:
+        click.echo(comparison.markdown(), nl=False)
+        click.echo(f"wrote {out}: table.md, table.csv, tracking.png, funnel.png, inputs.png")
+    return 0
+
+
 @cli.command("sweep-plot")
 @click.argument("folder", type=click.Path(path_type=Path, file_okay=False))
 def sweep_plot_command(folder: Path) -> int:

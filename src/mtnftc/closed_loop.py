@@ -102,7 +102,9 @@ class ClosedLoop:
             if (mode, q) not in terms:
                 phase, hbar = self.phases[q], self._hbar[mode - 1]
                 known = phase if sc.controller.fault_aware else healthy
-                known_sum = known.locked_sum(hbar) if sc.controller.fault_aware else 0.0
+                ctrl = sc.controller
+                compensates = ctrl.fault_aware and ctrl.locked_compensation
+                known_sum = known.locked_sum(hbar) if compensates else 0.0
                 terms[mode, q] = (
                     phase.h_prime(hbar, self._rho),
                     phase.locked_sum(hbar),

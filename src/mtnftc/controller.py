@@ -55,6 +55,12 @@ class Controller:
         ``True`` (the paper's setting): the controller knows the mode's ``h'`` and the
         locked sum of the fault phase in force. ``False``: it keeps the healthy
         ``h'`` and assumes nothing is locked.
+    external_fault_term
+        ``True`` (the paper's): the external-fault term ``v_F`` (46) and its estimate's
+        law (48). ``False`` (an ablation): ``v_F = 0`` and ``betahat`` stays at ``betahat_F0``.
+    locked_compensation
+        ``True`` (the paper's): (45) cancels the locked actuators' sum. ``False`` (an
+        ablation): the controller knows ``h'`` of the fault phase but leaves the sum out.
     betahat0, betahat_F0
         Initial estimates (the paper does not give them; zero by default).
     """
@@ -70,6 +76,8 @@ class Controller:
     fault_aware: bool = True
     betahat0: tuple | None = None
     betahat_F0: float = 0.0
+    external_fault_term: bool = True
+    locked_compensation: bool = True
 
     def __post_init__(self) -> None:
         set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
@@ -91,8 +99,9 @@ class Controller:
             raise ScenarioError(
                 f"must be one of {', '.join(INPUTS)}, got {self.inputs!r}", key="mtn.inputs"
             )
-        if not isinstance(self.fault_aware, bool):
-            raise ScenarioError("expected true or false", key="fault_aware")
+        for name in ("fault_aware", "external_fault_term", "locked_compensation"):
+            if not isinstance(getattr(self, name), bool):
+                raise ScenarioError("expected true or false", key=name)
         b0 = (0.0,) * n if self.betahat0 is None else self.betahat0
         set_("betahat0", v.vector(b0, "betahat0", n, check=v.nonnegative, broadcast=True))
         set_("betahat_F0", v.nonnegative(self.betahat_F0, "betahat_F0"))
@@ -181,11 +190,13 @@ def control_law(
             z.append(x[i + 1] - a_i)  # (14)
     z_n, ss_n = z[-1], norm_sq[-1]
     v_F = -(z_n + z_n * betahat_F * ss_n / ctrl.c_F**2) / (2.0 * h_prime)  # (46)
+    betahat_F_dot = -ctrl.Lambda_F * betahat_F + z_n**2 * ss_n / (2.0 * ctrl.c_F**2)  # (48)
+    if not ctrl.external_fault_term:  # the ablation without (46) and (48)
+        v_F, betahat_F_dot = 0.0 * v_F, 0.0 * betahat_F_dot
     z_arr, ss_arr = np.asarray(z), np.asarray(norm_sq)
     lam = np.asarray(ctrl.Lambda).reshape((-1,) + (1,) * (z_arr.ndim - 1))
     c = np.asarray(ctrl.c).reshape(lam.shape)
     betahat_dot = -lam * np.asarray(betahat) + z_arr**2 * ss_arr / (2.0 * c**2)  # (49)
-    betahat_F_dot = -ctrl.Lambda_F * betahat_F + z_n**2 * ss_n / (2.0 * ctrl.c_F**2)  # (48)
     return ControlSignals(
         gamma,
         zeta,

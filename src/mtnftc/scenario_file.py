@@ -162,8 +162,12 @@ def _controller(root: _Table, n: int) -> Controller:
         "fault_aware",
         "betahat0",
         "betahat_F0",
+        "external_fault_term",
+        "locked_compensation",
     )
     defaults = {
+        "external_fault_term": True,
+        "locked_compensation": True,
         "c": 1.0,
         "Lambda": 1.0,
         "c_F": 1.0,
@@ -512,6 +516,8 @@ def scenario_to_dict(sc: Scenario) -> dict:
             "fault_aware": c.fault_aware,
             "betahat0": list(c.betahat0),
             "betahat_F0": c.betahat_F0,
+            "external_fault_term": c.external_fault_term,
+            "locked_compensation": c.locked_compensation,
             **_approximator_dict(c),
         },
         "switching": switching,

@@ -68,6 +68,16 @@ KEYS: dict[str, list[tuple[str, str, str]]] = {
         ("fault_aware", "the controller knows the fault phase's h' and locked sum", "true"),
         ("betahat0", "betahat_j(0) >= 0 (a number or n numbers)", "0"),
         ("betahat_F0", "betahat(0) >= 0", "0"),
+        (
+            "external_fault_term",
+            "the term v_F (46) and its estimator (48); false: neither",
+            "true",
+        ),
+        (
+            "locked_compensation",
+            "(45) cancels the locked actuators' sum; false: it does not",
+            "true",
+        ),
     ],
     "controller.mtn": [
         ("basis", '"pure" (the paper\'s pure powers) or "full" (every monomial)', '"pure"'),

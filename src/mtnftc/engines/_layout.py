@@ -90,6 +90,7 @@ class Ipar(IntEnum):
     DENSE_STAGES = 10  # extra evaluations the dense output needs (DOP853: 3)
     DENSE_ORDER = 11  # columns of P (polynomial) or rows of F (DOP853)
     FIXED = 12  # 1: fixed steps of opt[DT]
+    EXTERNAL_TERM = 13  # 1: the external-fault term v_F (46) and its estimator (48)
 
 
 class Opt(IntEnum):

@@ -112,6 +112,7 @@ def _ipar(sc: Scenario, tab: Tableau, dt: float) -> np.ndarray:
     ipar[Ipar.DENSE_STAGES] = tab.dense_stages
     ipar[Ipar.DENSE_ORDER] = tab.P.shape[0] + 3 if tab.kind == Kind.DOP853 else tab.P.shape[1]
     ipar[Ipar.FIXED] = int(dt > 0.0)
+    ipar[Ipar.EXTERNAL_TERM] = int(c.external_fault_term)
     return ipar
 
 

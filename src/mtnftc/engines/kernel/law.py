@@ -14,7 +14,7 @@ Everything else (funnel, MTN layer, backstepping, adaptive laws) is here, writte
 operation for operation as :mod:`mtnftc.controller`, so both engines round alike.
 
 The "bundle" of a right-hand side is ``(n, law, sg, fpar, gains, mpar, mo, hd, model)``:
-``law = (basis kind, order, on states, with reference)``, ``sg`` the segment's
+``law = (basis kind, order, on states, with reference, external-fault term)``, ``sg`` the segment's
 ``(group, offset, external, h', locked sum, controller h', controller locked sum)``,
 ``mpar`` the model's constants, ``mo`` and ``hd`` work arrays, ``model`` the address.
 """
@@ -193,7 +193,7 @@ def control_law(t, y, n, law, chp, cls, fpar, gains, mo, hd, dy, row):
     ``(gamma, lambda, v0)``. ``z_i`` and ``S_i^T S_i`` stay scalars: each step needs
     only its own, and the MTN sum grows input by input.
     """
-    kind, order, on_states, with_ref = law
+    kind, order, on_states, with_ref, external = law
     y_d = mo[0]
     gamma = y[0] - y_d
     xi = xi_of(t, fpar)
@@ -225,9 +225,12 @@ def control_law(t, y, n, law, chp, cls, fpar, gains, mo, hd, dy, row):
             q_m = fpar[Fpar.Q_M]
             alpha = -g / (q_m * eta) if i == 0 else -g / q_m  # (20), (28), (36)
             z = y[i + 1] - alpha  # (14)
-    c_f, b_f = fpar[Fpar.C_F], y[2 * n]
-    v_f = -(z + z * b_f * acc / (c_f * c_f)) / (2.0 * chp)  # (46)
-    dy[row, 2 * n] = -fpar[Fpar.LAMBDA_F] * b_f + z * z * acc / (2.0 * c_f * c_f)  # (48)
+    v_f = 0.0  # without the external-fault term (an ablation): no (46), no (48)
+    dy[row, 2 * n] = 0.0
+    if external:
+        c_f, b_f = fpar[Fpar.C_F], y[2 * n]
+        v_f = -(z + z * b_f * acc / (c_f * c_f)) / (2.0 * chp)  # (46)
+        dy[row, 2 * n] = -fpar[Fpar.LAMBDA_F] * b_f + z * z * acc / (2.0 * c_f * c_f)  # (48)
     return gamma, lam, v_n + v_f
 
 

@@ -116,8 +116,14 @@ def segment_scalars(segs, s):
 
 
 def law_of(ipar):
-    """Return the control law's integer settings ``(kind, order, on states, with ref)``."""
-    return ipar[Ipar.BASIS], ipar[Ipar.ORDER], ipar[Ipar.ON_STATES], ipar[Ipar.WITH_REF]
+    """Return the control law's integer settings ``(kind, order, on states, with ref, v_F)``."""
+    return (
+        ipar[Ipar.BASIS],
+        ipar[Ipar.ORDER],
+        ipar[Ipar.ON_STATES],
+        ipar[Ipar.WITH_REF],
+        ipar[Ipar.EXTERNAL_TERM],
+    )
 
 
 def margin_at(t, y, n, law, sg, fpar, mpar, mo, model):
@@ -609,3 +615,18 @@ def rhs_at(t, y, fpar, gains, ipar, segs, s, mpar, model, dy):
     closed_loop_rhs(
         t, y, dy, 0, n, law_of(ipar), segment_scalars(segs, s), fpar, gains, mpar, mo, hd, model
     )
+
+
+def rhs_loop(count, t, y, fpar, gains, ipar, segs, s, mpar, model, dy):
+    """Evaluate the right-hand side ``count`` times at times ``t + 1e-9 k`` (for timing).
+
+    Returns the sum of the first derivatives, so that no evaluation can be left out.
+    """
+    n = ipar[Ipar.N]
+    mo, hd = np.empty(model_size(n)), np.empty(ipar[Ipar.ORDER] + 1)
+    law, sg = law_of(ipar), segment_scalars(segs, s)
+    total = 0.0
+    for k in range(count):
+        closed_loop_rhs(t + 1e-9 * k, y, dy, 0, n, law, sg, fpar, gains, mpar, mo, hd, model)
+        total += dy[0, 0]
+    return total

@@ -1,0 +1,459 @@
+"""Controllers side by side on one scenario: ``mtnftc compare`` and :func:`compare`.
+
+Each controller is the scenario with its controller changed: the paper's (as given),
+its ablations, other approximators, or a variant of the user's own (``--variant``). All
+run on the same plant, faults, switching, reference and funnel, and one table compares
+them:
+
+====================== ==========================================================
+column                 meaning
+====================== ==========================================================
+status, funnel kept    how the run ended, and whether the error stayed in the funnel
+min margin             the smallest funnel margin (share of the funnel's width)
+rms error [a, b)       the rms tracking error over each window between the faults,
+                       from the settle time on (faults before it join the first window)
+peak abs(u)            the largest command of any actuator
+control energy         the integral of sum_j u_j^2
+TV(u) per s            the total variation of the commands on the output grid, summed
+                       over the actuators, per second of the run (chattering)
+adaptive parameters    estimates the controller adapts (betahat_1..n, betahat)
+basis terms            nodes of the approximators, summed over the n steps
+ns per evaluation      the compiled closed-loop right-hand side (control law, adaptive
+                       laws and plant), median of timed loops on this machine
+====================== ==========================================================
+
+The folder (written as a whole, staged beside it and renamed into place)::
+
+    DIR/table.md, table.csv   the table
+    DIR/compare.json          the table and what ran (``mtnftc compare --json`` prints it)
+    DIR/tracking.png          y of each controller, and y_d
+    DIR/funnel.png            the tracking error of each controller in the funnel
+    DIR/inputs.png            the command u_1 of each controller
+    DIR/scenario-NAME.toml    each controller's scenario (``mtnftc run`` takes it)
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import itertools
+import json
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from .approximators import FuzzyBasis, RBFNetwork, grid_centres
+from .errors import ScenarioError
+from .scenario import Scenario
+
+__all__ = ["CONTROLLERS", "Comparison", "check_folder", "compare", "figures", "write_comparison"]
+
+PLANNED = ("ppc", "pid")  # issue 9's baselines, not built yet
+
+
+def _rbf(sc: Scenario) -> Scenario:
+    return replace(sc, controller=replace(sc.controller, basis=RBFNetwork(_GRID, 1.5)))
+
+
+def _fuzzy(sc: Scenario) -> Scenario:
+    return replace(sc, controller=replace(sc.controller, basis=FuzzyBasis(_GRID, 1.5)))
+
+
+_GRID = grid_centres(-6.0, 6.0, 9)
+
+
+def _flag(name: str) -> Callable[[Scenario], Scenario]:
+    return lambda sc: replace(sc, controller=replace(sc.controller, **{name: False}))
+
+
+@dataclass(frozen=True)
+class Controller:
+    """A named change of a scenario's controller."""
+
+    name: str
+    description: str
+    make: Callable[[Scenario], Scenario]
+
+
+CONTROLLERS = {
+    c.name: c
+    for c in (
+        Controller("mtn-ftc", "the scenario's controller as given (the paper's)", lambda s: s),
+        Controller(
+            "unaware", "fault_aware = false: healthy h', no locked sum", _flag("fault_aware")
+        ),
+        Controller(
+            "no-vF", "without v_F (46) and its estimator (48)", _flag("external_fault_term")
+        ),
+        Controller(
+            "no-lock", "without the locked actuators' sum in (45)", _flag("locked_compensation")
+        ),
+        Controller("rbf", "Gaussian RBF network, 9 centres on [-6, 6], w = 1.5", _rbf),
+        Controller("fuzzy", "fuzzy basis functions, 9 centres on [-6, 6], w = 1.5", _fuzzy),
+    )
+}
+DEFAULT = tuple(CONTROLLERS)
+
+
+def _custom(base: Scenario, label: str, overrides: Sequence[str]) -> Scenario:
+    """Return ``base`` with ``overrides`` (``KEY=VALUE``, as ``--set``) applied.
+
+    Setting ``controller.approximator`` drops ``controller.mtn`` and the other way round,
+    so that a variant can change the approximator's kind with one override.
+    """
+    from .scenario_file import apply_overrides, scenario_from_dict, scenario_to_dict
+
+    data = scenario_to_dict(base)
+    keys = [o.split("=", 1)[0].strip() for o in overrides]
+    for mine, other in (("approximator", "mtn"), ("mtn", "approximator")):
+        if any(k.startswith(f"controller.{mine}") for k in keys):
+            data["controller"].pop(other, None)
+    try:
+        data = apply_overrides(data, overrides, f"--variant {label}")
+        return scenario_from_dict(data, f"--variant {label}")
+    except ScenarioError as exc:
+        raise ScenarioError(str(exc), key=None) from None
+
+
+def _label_ok(label: str) -> bool:
+    return bool(label) and all(ch.isalnum() or ch in "-_." for ch in label)
+
+
+def controllers_of(
+    base: Scenario, names: Sequence[str], variants: dict[str, Sequence[str]] | None
+) -> dict[str, Scenario]:
+    """Return label -> scenario for the named controllers and the custom variants.
+
+    Raises
+    ------
+    ScenarioError
+        For an unknown or repeated name, a bad label, or a variant that does not build.
+    """
+    out: dict[str, Scenario] = {}
+    for name in names:
+        if name in PLANNED:
+            raise ScenarioError(
+                f"{name!r} is not built yet (planned: {', '.join(PLANNED)}); available: "
+                f"{', '.join(CONTROLLERS)}",
+                key="controllers",
+            )
+        if name not in CONTROLLERS:
+            raise ScenarioError(
+                f"unknown controller {name!r} (available: {', '.join(CONTROLLERS)})",
+                key="controllers",
+            )
+        if name in out:
+            raise ScenarioError(f"{name!r} is given twice", key="controllers")
+        out[name] = CONTROLLERS[name].make(base)
+    for label, overrides in (variants or {}).items():
+        if not _label_ok(label):
+            raise ScenarioError(
+                f"{label!r}: a label is letters, digits, '-', '_' and '.'", key="variant"
+            )
+        if label in out:
+            raise ScenarioError(f"{label!r} is given twice", key="variant")
+        out[label] = _custom(base, label, overrides)
+    if not out:
+        raise ScenarioError("no controllers to compare", key="controllers")
+    return out
+
+
+# -- the table ---------------------------------------------------------------------------
+
+
+def windows(result) -> list[tuple[float, float]]:
+    """Return the rms windows: from the settle time to the end, cut at each fault time."""
+    from .engines._packing import settle_time, windows_of
+
+    sc = result.scenario
+    start, end = settle_time(sc), float(result.t_end)
+    cuts = [t for t in windows_of(sc) if start < t < end]
+    edges = [start, *cuts, max(end, start)]
+    return list(itertools.pairwise(edges))
+
+
+def _rms(t: np.ndarray, g: np.ndarray, lo: float, hi: float, last: bool) -> float:
+    inside = (t >= lo) & ((t <= hi) if last else (t < hi))
+    return float(np.sqrt(np.mean(g[inside] ** 2))) if np.any(inside) else math.nan
+
+
+def adaptive_parameters(sc: Scenario) -> int:
+    """Return how many estimates the controller adapts: betahat_1..n, and betahat."""
+    return sc.n + (1 if sc.controller.external_fault_term else 0)
+
+
+def basis_terms(sc: Scenario) -> int:
+    """Return the approximators' nodes summed over the n steps (step i has q_i inputs)."""
+    c = sc.controller
+    extra = 1 if c.reference_orders() else 0
+    return sum(c.basis.size((i + 1) * (1 + extra) + extra) for i in range(sc.n))
+
+
+def rhs_nanoseconds(sc: Scenario, count: int = 200_000, repeat: int = 5) -> float:
+    """Return the compiled closed-loop right-hand side's cost, ns per evaluation (median)."""
+    from .closed_loop import ClosedLoop
+    from .engines import _kernels
+    from .engines._packing import pack, resolve_method
+
+    loaded = _kernels.load_model(sc)
+    loop = ClosedLoop(sc)
+    segments = loop.segments()
+    p = pack(sc, *resolve_method(sc), loaded.model, segments)
+    s = len(segments) - 1
+    rhs_loop = _kernels.driver().module.rhs_loop
+    y, dy = loop.initial_state() + 0.01, np.empty((1, loop.dim))
+    args = (0.5, y, p.fpar, p.gains, p.ipar, p.segs, s, p.mpar, loaded.address, dy)
+    rhs_loop(10, *args)
+    times = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        rhs_loop(count, *args)
+        times.append(time.perf_counter() - start)
+    return float(np.median(times)) / count * 1e9
+
+
+def row_of(label: str, result, cost_ns: float) -> dict:
+    """Return one controller's row of the table."""
+    sc, m = result.scenario, result.metrics
+    t = np.asarray(result.t)
+    row = {
+        "controller": label,
+        "status": result.status,
+        "funnel kept": bool(m["funnel_kept"]),
+        "min margin": float(m["min_funnel_margin"]),
+    }
+    spans = windows(result)
+    g = np.asarray(result["gamma"])
+    for k, (lo, hi) in enumerate(spans):
+        row[f"rms error [{lo:.4g}, {hi:.4g}) s"] = _rms(t, g, lo, hi, k == len(spans) - 1)
+    u = np.vstack([np.asarray(result[f"u{j}"]) for j in range(1, sc.p + 1)])
+    duration = float(t[-1] - t[0]) if t.size > 1 else math.nan
+    row["peak abs(u)"] = float(np.max(m["max_abs_input"]))
+    row["control energy"] = float(m["control_energy"])
+    row["TV(u) per s"] = float(np.sum(np.abs(np.diff(u, axis=1)))) / duration
+    row["adaptive parameters"] = adaptive_parameters(sc)
+    row["basis terms"] = basis_terms(sc)
+    row["ns per evaluation"] = cost_ns
+    return row
+
+
+@dataclass
+class Comparison:
+    """The controllers' results and their table.
+
+    Attributes
+    ----------
+    results
+        Label -> :class:`~mtnftc.result.SimulationResult`.
+    rows
+        The table, one dict per controller (columns as in the module docstring).
+    """
+
+    results: dict
+    rows: list[dict]
+
+    def to_pandas(self):
+        """Return the table as a DataFrame indexed by controller; needs pandas."""
+        from ._frames import _require
+
+        pd = _require("pandas")
+        return pd.DataFrame(self.rows).set_index("controller")
+
+    def markdown(self) -> str:
+        """Return the table as Markdown."""
+        cols = list(self.rows[0])
+        lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+        lines += ["| " + " | ".join(_cell(r.get(c)) for c in cols) + " |" for r in self.rows]
+        return "\n".join(lines) + "\n"
+
+    def csv(self) -> str:
+        """Return the table as CSV."""
+        buf = io.StringIO()
+        cols = list(dict.fromkeys(c for r in self.rows for c in r))
+        writer = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(self.rows)
+        return buf.getvalue()
+
+
+def _cell(value) -> str:
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        return "-" if math.isnan(value) else f"{value:.4g}"
+    return "-" if value is None else str(value)
+
+
+def compare(
+    scenario: Scenario,
+    controllers: Sequence[str] = DEFAULT,
+    *,
+    variants: dict[str, Sequence[str]] | None = None,
+    engine: str = "auto",
+    timing: bool = True,
+) -> Comparison:
+    """Run the scenario under each controller and tabulate what each achieves.
+
+    Parameters
+    ----------
+    scenario
+        The plant, faults, switching, reference and funnel every controller faces.
+    controllers
+        Names from :data:`CONTROLLERS`: ``mtn-ftc`` (the scenario's own), ``unaware``,
+        ``no-vF``, ``no-lock``, ``rbf``, ``fuzzy``.
+    variants
+        More controllers of the user's own: label -> overrides (``KEY=VALUE``, the
+        grammar of ``mtnftc run --set``), e.g. ``{"wide-rbf":
+        ['controller.approximator={kind="rbf", centres={low=-8, high=8, num=11}}']}``.
+    engine
+        As :func:`mtnftc.simulate`.
+    timing
+        Measure each controller's compiled cost per evaluation (a few tenths of a second
+        each); ``False`` leaves the column NaN.
+
+    Returns
+    -------
+    Comparison
+
+    Raises
+    ------
+    ScenarioError
+        For an unknown controller or a variant that does not build. A run that fails
+        numerically is a row with its status.
+    """
+    from .simulate import simulate
+
+    scenarios = controllers_of(scenario, controllers, variants)
+    results, rows = {}, []
+    for label, sc in scenarios.items():
+        result = simulate(sc, engine=engine)
+        cost = math.nan
+        if timing and result.engine.startswith("compiled"):
+            cost = rhs_nanoseconds(sc)
+        results[label] = result
+        rows.append(row_of(label, result, cost))
+    return Comparison(results, rows)
+
+
+# -- the figures and the folder ------------------------------------------------------------
+
+
+def _figure(comparison: Comparison, draw, ylabel: str, size=(8.0, 3.4)):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=size, layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    first = next(iter(comparison.results.values()))
+    for k, (label, r) in enumerate(comparison.results.items()):
+        note = "" if r.status == "completed" else f" ({r.status} at {r.t_end:.3g} s)"
+        draw(ax, r, f"C{k % 10}", label + note)
+    ax.set_xlim(0.0, first.scenario.simulation.t_final)
+    ax.set_xlabel("time t [s]")
+    ax.set_ylabel(ylabel)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small")
+    ax.set_title(f"{first.scenario.name}: {len(comparison.results)} controllers")
+    return fig, ax, first
+
+
+def _limits(ax, series: list[np.ndarray]) -> None:
+    """Keep the y axis on the completed runs' range (a diverged run would flatten it)."""
+    finite = [s[np.isfinite(s)] for s in series if s.size]
+    finite = [s for s in finite if s.size]
+    if finite:
+        lo, hi = min(s.min() for s in finite), max(s.max() for s in finite)
+        pad = 0.08 * (hi - lo) if hi > lo else 1.0
+        ax.set_ylim(lo - pad, hi + pad)
+
+
+def figures(comparison: Comparison) -> dict:
+    """Return the overlaid figures: ``tracking``, ``funnel`` and ``inputs``."""
+    done = [r for r in comparison.results.values() if r.status == "completed"]
+
+    def tracking(ax, r, colour, label):
+        ax.plot(r.t, r["y"], color=colour, lw=1.1, label=label)
+
+    fig_t, ax, first = _figure(comparison, tracking, "output y")
+    ax.plot(first.t, first["y_d"], color="black", ls="--", lw=1.0, label="reference $y_d$")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small")
+    _limits(ax, [np.asarray(r["y"]) for r in done] + [np.asarray(first["y_d"])])
+
+    def funnel(ax, r, colour, label):
+        ax.plot(r.t, r["gamma"], color=colour, lw=1.0, label=label)
+
+    fig_f, ax, first = _figure(comparison, funnel, "tracking error gamma")
+    ax.fill_between(first.t, first["funnel_lower"], first["funnel_upper"], color="0.85", zorder=0)
+    settle = windows(first)[0][0]
+    band = first.t >= settle
+    if np.any(band):  # zoom on the steady funnel, as the single-run funnel figure does
+        hi = 1.6 * float(np.max(first["funnel_upper"][band]))
+        lo = 1.6 * float(np.min(first["funnel_lower"][band]))
+        ax.set_ylim(lo, hi)
+
+    def inputs(ax, r, colour, label):
+        ax.plot(r.t, r["u1"], color=colour, lw=0.9, label=label)
+
+    fig_u, ax, _ = _figure(comparison, inputs, "command $u_1$")
+    _limits(ax, [np.asarray(r["u1"]) for r in done])
+    return {"tracking": fig_t, "funnel": fig_f, "inputs": fig_u}
+
+
+def check_folder(folder: str | Path, force: bool = False) -> Path:
+    """Check that a comparison may be written to ``folder`` (nothing is created).
+
+    A non-empty folder is refused unless ``force`` is given and it holds an earlier
+    comparison (its ``compare.json``), which is then replaced as a whole.
+
+    Raises
+    ------
+    OutputFolderError
+        If ``folder`` is a file, or a non-empty folder that may not be replaced.
+    """
+    from .output import OutputFolderError, check_output_folder
+
+    path = Path(folder)
+    if path.is_dir() and any(path.iterdir()):
+        if not force:
+            raise OutputFolderError(
+                f"{path}: output folder exists and is not empty (use --force to overwrite)"
+            )
+        if not (path / "compare.json").is_file():
+            raise OutputFolderError(
+                f"{path}: --force replaces an earlier comparison, and this folder holds none "
+                "(no compare.json): choose another folder"
+            )
+        return path
+    return check_output_folder(path)
+
+
+def write_comparison(comparison: Comparison, folder: str | Path, info: dict) -> Path:
+    """Write the comparison folder (see the module docstring) as a whole."""
+    from .output import DPI, _staged_folder
+    from .scenario_file import scenario_to_toml
+
+    figs = figures(comparison)
+    summary = {**info, "rows": comparison.rows}
+    path = Path(folder)
+    with _staged_folder(path) as write:
+        write("table.md", comparison.markdown().encode())
+        write("table.csv", comparison.csv().encode())
+        for name, fig in figs.items():
+            buf = io.BytesIO()
+            fig.savefig(buf, format="png", dpi=DPI)
+            write(f"{name}.png", buf.getvalue())
+        for label, r in comparison.results.items():
+            write(f"scenario-{label}.toml", scenario_to_toml(r.scenario).encode())
+        write("compare.json", (json.dumps(summary, indent=2, default=_json) + "\n").encode())
+    return path
+
+
+def _json(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"not JSON: {type(value).__name__}")
