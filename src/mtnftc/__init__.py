@@ -23,6 +23,7 @@ if TYPE_CHECKING:  # pragma: no cover - what the lazy names are, for type checke
     from .controller import Controller
     from .engines import cache_clear, cache_info, precompile
     from .errors import ExpressionError, ScenarioError, SimulationError
+    from .export import export
     from .faults import ActuatorFaults, LockInPlace, LossOfEffectiveness
     from .funnel import Funnel
     from .plant import ExternalFault, Mode, Plant
@@ -51,6 +52,7 @@ _LAZY = {
     "ExpressionError": "errors",
     "ScenarioError": "errors",
     "SimulationError": "errors",
+    "export": "export",
     "ActuatorFaults": "faults",
     "LockInPlace": "faults",
     "LossOfEffectiveness": "faults",
@@ -113,6 +115,7 @@ __all__ = [  # static, for type checkers and linters; the same names as _LAZY (t
     "builtin_scenarios",
     "cache_clear",
     "cache_info",
+    "export",
     "load_scenario",
     "load_sweep_spec",
     "load_tune_spec",
@@ -157,7 +160,7 @@ class _Package(types.ModuleType):
         super().__setattr__(name, value)
 
 
-_SHADOWED = ("simulate", "sweep", "tune")  # submodules named as the function they define
+_SHADOWED = ("export", "simulate", "sweep", "tune")  # submodules named as their function
 
 
 sys.modules[__name__].__class__ = _Package

@@ -777,6 +777,54 @@ def tune_command(
     return 0 if result.feasible else EXIT_CLAIM_FAILED
 
 
+@cli.command("export")
+@click.argument("scenario")
+@click.option(
+    "--lang", type=click.Choice(("c", "python")), required=True, help="C99 or pure Python."
+)
+@click.option("--out", "-o", type=click.Path(path_type=Path), required=True, help="Folder.")
+@click.option(
+    "--sample-time",
+    type=float,
+    default=None,
+    metavar="T",
+    help="Sample time of the estimates' update in step [default: simulation.output_dt].",
+)
+@click.option(
+    "--prefix",
+    default=None,
+    metavar="NAME",
+    help="File names and C prefix [default: the scenario's name as an identifier].",
+)
+@_set_option
+@_unset_option
+@_force_option
+def export_command(
+    scenario: str,
+    lang: str,
+    out: Path,
+    sample_time: float | None,
+    prefix: str | None,
+    overrides: tuple[str, ...],
+    unset: tuple[str, ...],
+    force: bool,
+) -> int:
+    """Write SCENARIO's controller as dependency-free C99 or Python code into --out.
+
+    C: NAME.h, NAME.c, NAME_example.c and a Makefile (a static library and a tiny
+    example program); Python: NAME.py (only math). Both offer init, step (the commands,
+    then the estimates' zero-order-hold update over the sample time) and control (the
+    continuous-time law). See docs/export.md. Exit status: 0 written, 2 bad input
+    (nothing written), 6 the folder could not be written.
+    """
+    from .export import export
+
+    sc = _load(scenario, overrides, unset)
+    folder = export(sc, lang, out, sample_time=sample_time, prefix=prefix, force=force)
+    click.echo(f"wrote {folder} ({lang}, scenario {sc.name!r})")
+    return 0
+
+
 @cli.command("sweep-plot")
 @click.argument("folder", type=click.Path(path_type=Path, file_okay=False))
 def sweep_plot_command(folder: Path) -> int:

@@ -1,0 +1,207 @@
+"""The Python export: one module ``NAME.py`` that imports only :mod:`math`.
+
+The same functions as the C export: ``init()``, ``step(t, x_measured, mode,
+fault_phase, state)`` and ``control(t, x, betahat, betahat_F, mode, phase)``. Numbers
+are printed with ``repr`` (they read back as the same doubles).
+"""
+
+from __future__ import annotations
+
+import sympy as sp
+from sympy.printing.pycode import PythonCodePrinter
+
+from . import __version__
+from ._export_basis import norm_sq_code
+from .export import ControllerData
+
+__all__ = ["python_files"]
+
+
+def _num(x: float) -> str:
+    return repr(float(x))
+
+
+def _tuple(values) -> str:
+    items = [_num(x) for x in values]
+    return "(" + ", ".join(items) + ("," if len(items) == 1 else "") + ")"
+
+
+def _table(rows) -> str:
+    items = [_tuple(row) for row in rows]
+    return "(" + ", ".join(items) + ("," if len(items) == 1 else "") + ")"
+
+
+def _reference_code(data: ControllerData) -> str:
+    printer = PythonCodePrinter()
+    temps, exprs = sp.cse(list(data.reference), symbols=sp.numbered_symbols("r"))
+    lines = [
+        "def _reference(t):",
+        '    """Return [y_d(t), y_d\'(t), ...]: as many as the MTN inputs need (Assumption 2)."""',
+    ]
+    lines += [f"    {s} = {printer.doprint(e)}" for s, e in temps]
+    values = ", ".join(printer.doprint(e) for e in exprs)
+    return "\n".join([*lines, f"    return [{values}]", ""])
+
+
+def _inputs_code(data: ControllerData) -> str:
+    base = "z" if data.inputs.startswith("errors") else "x"
+    ref = " + list(yd[: i + 2])" if data.inputs.endswith("+reference") else ""
+    return f'''\
+def _mtn_inputs(i, x, z, yd):
+    """Return step i's MTN inputs ({data.inputs})."""
+    return list({base}[: i + 1]){ref}
+'''
+
+
+def _header(data: ControllerData, prefix: str) -> str:
+    xi_0, xi_inf, a, s_min, s_max = data.funnel
+    phases = "\n".join(
+        f"    phase {q}: from t = {start:g} s" for q, start in enumerate(data.phase_starts)
+    )
+    knows = (
+        "each phase's h' and locked sum (fault_aware = true)"
+        if data.fault_aware
+        else "the healthy h' and no locked actuator in every phase (fault_aware = false)"
+    )
+    return f'''\
+"""The MTN fault-tolerant controller of scenario "{data.name}", exported by mtnftc {__version__}.
+
+Generated code (regenerate rather than edit); it imports only math. Equations are
+numbered as in the paper (mtnftc's docs/paper.md).
+
+States n = {data.n}, actuators p = {data.p}, modes s = {data.s}, fault phases {data.phases}
+(0 = healthy, as mtnftc's faults.phases() numbers them):
+{phases}
+The controller uses {knows}.
+
+    state = {prefix}.init()
+    u = {prefix}.step(t, x_measured, mode, fault_phase, state)  # every SAMPLE_TIME s
+    u, dbetahat = {prefix}.control(t, x, betahat, betahat_F, mode, phase)
+
+mode is 1-based (1..{data.s}), fault_phase 0-based (0..{data.phases - 1}). ``step`` advances
+the estimates over SAMPLE_TIME by the exact zero-order-hold solution of (48), (49):
+b <- e^(-Lambda T) b + (1 - e^(-Lambda T)) / Lambda * z^2 S^T S / (2 c^2).
+A bad mode or phase, an error outside the funnel or a non-finite result raise
+ValueError, and the state is kept.
+"""
+
+import math
+
+N = {data.n}
+P = {data.p}
+MODES = {data.s}
+PHASES = {data.phases}
+SAMPLE_TIME = {_num(data.sample_time)}
+
+# The funnel (9)-(11) and the offset of z_1 (14).
+_XI_0, _XI_INF, _A = {_num(xi_0)}, {_num(xi_inf)}, {_num(a)}
+_S_MIN, _S_MAX = {_num(s_min)}, {_num(s_max)}
+_Z_OFFSET = {_num(data.z_offset)}
+# Gains: q_m, mu_i, 2 c_i^2, Lambda_i, c_F^2, 2 c_F^2, Lambda_F, rho_j.
+_Q_M = {_num(data.q_m)}
+_MU = {_tuple(data.mu)}
+_TWO_C2 = {_tuple(2.0 * c**2 for c in data.c)}
+_LAMBDA = {_tuple(data.Lambda)}
+_C_F2, _TWO_C_F2 = {_num(data.c_F**2)}, {_num(2.0 * data.c_F**2)}
+_LAMBDA_F = {_num(data.Lambda_F)}
+_RHO = {_tuple(data.rho)}
+# What the controller knows (8): h'_(n,k) and the locked sum, [mode - 1][fault phase].
+H_PRIME = {_table(data.h_prime)}
+LOCKED_SUM = {_table(data.locked_sum)}
+# The update over T = SAMPLE_TIME: e^(-Lambda T) and (1 - e^(-Lambda T)) / Lambda,
+# for betahat_1..n then betahat_F.
+_DECAY = {_tuple(data.decay)}
+_GAIN = {_tuple(data.gain)}
+_BETAHAT0 = {_tuple(data.betahat0)}
+_BETAHAT_F0 = {_num(data.betahat_F0)}
+'''
+
+
+_BODY = '''
+class State:
+    """The controller's state: the estimates betahat_1..n (49) and betahat_F (48)."""
+
+    __slots__ = ("betahat", "betahat_F")
+
+    def __init__(self, betahat, betahat_F):
+        self.betahat = [float(b) for b in betahat]
+        self.betahat_F = float(betahat_F)
+
+    def __repr__(self):
+        return f"State(betahat={self.betahat!r}, betahat_F={self.betahat_F!r})"
+
+
+def init():
+    """Return the initial state."""
+    return State(_BETAHAT0, _BETAHAT_F0)
+
+
+def _evaluate(t, x, betahat, betahat_F, mode, phase):
+    """The law (14), (20), (28), (36), (45), (46), (6): the commands and the forcing terms."""
+    if not 1 <= mode <= MODES:
+        raise ValueError(f"mode {mode} outside 1..{MODES}")
+    if not 0 <= phase < PHASES:
+        raise ValueError(f"fault phase {phase} outside 0..{PHASES - 1}")
+    yd = _reference(t)
+    xi = (_XI_0 - _XI_INF) * math.exp(-_A * t) + _XI_INF  # (9)
+    lam = (x[0] - yd[0]) / xi
+    lo, hi = lam + _S_MIN, _S_MAX - lam
+    if not (lo > 0.0 and hi > 0.0):
+        raise ValueError(f"t = {t!r}: tracking error {x[0] - yd[0]!r} outside the funnel")
+    zeta = 0.5 * math.log(lo / hi)  # (11)
+    eta = 0.5 / xi * (1.0 / lo + 1.0 / hi)  # (12)
+    hp = H_PRIME[mode - 1][phase]
+    z = [zeta - _Z_OFFSET]  # (14)
+    ss = []
+    v_n = 0.0
+    for i in range(N):
+        ss.append(_norm_sq(_mtn_inputs(i, x, z, yd)))
+        g = _MU[i] * z[i] + z[i] * betahat[i] * ss[i] / _TWO_C2[i]
+        if i == N - 1:
+            v_n = -(g + LOCKED_SUM[mode - 1][phase]) / hp  # (45)
+        else:
+            alpha = -g / (_Q_M * eta) if i == 0 else -g / _Q_M  # (20), (28), (36)
+            z.append(x[i + 1] - alpha)  # (14)
+    zn, ssn = z[N - 1], ss[N - 1]
+    v_F = -(zn + zn * betahat_F * ssn / _C_F2) / (2.0 * hp)  # (46)
+    v0 = v_n + v_F
+    u = [rho * v0 for rho in _RHO]  # (6)
+    forcing = [z[i] * z[i] * ss[i] / _TWO_C2[i] for i in range(N)]
+    forcing.append(zn * zn * ssn / _TWO_C_F2)
+    if not all(math.isfinite(value) for value in (*u, *forcing)):
+        raise ValueError(f"t = {t!r}: a command or an estimate's rate is not finite")
+    return u, forcing
+
+
+def control(t, x, betahat, betahat_F, mode, phase):
+    """Return the commands u_1..p and the rates of betahat_1..n (49) and betahat_F (48)."""
+    u, forcing = _evaluate(t, x, betahat, betahat_F, mode, phase)
+    dbetahat = [-_LAMBDA[i] * betahat[i] + forcing[i] for i in range(N)]  # (49)
+    dbetahat.append(-_LAMBDA_F * betahat_F + forcing[N])  # (48)
+    return u, dbetahat
+
+
+def step(t, x_measured, mode, fault_phase, state):
+    """Return the commands at t, then advance state's estimates over SAMPLE_TIME."""
+    u, forcing = _evaluate(t, x_measured, state.betahat, state.betahat_F, mode, fault_phase)
+    state.betahat = [
+        _DECAY[i] * state.betahat[i] + _GAIN[i] * forcing[i] for i in range(N)
+    ]  # (49), the forcing held over the sample
+    state.betahat_F = _DECAY[N] * state.betahat_F + _GAIN[N] * forcing[N]  # (48)
+    return u
+'''
+
+
+def python_files(data: ControllerData, prefix: str) -> dict[str, str]:
+    """Return the Python export's file, name -> text."""
+    parts = [
+        _header(data, prefix),
+        "",
+        _reference_code(data),
+        "",
+        _inputs_code(data),
+        "",
+        norm_sq_code(data.basis, "python", data.order),
+        _BODY,
+    ]
+    return {f"{prefix}.py": "\n".join(parts)}

@@ -1,0 +1,391 @@
+"""Export a scenario's controller as stand-alone code: :func:`export`.
+
+The controller of (14), (20), (28), (36), (45)-(49) is taken out of the simulator as
+dependency-free source: C99 (``NAME.h``, ``NAME.c``, a ``Makefile`` and a tiny example
+program) or one pure-Python module (``NAME.py``, only :mod:`math`). Both offer
+
+``init``
+    the initial estimates ``betahat_1..n(0)`` and ``betahat_F(0)``;
+``control(t, x, betahat, betahat_F, mode, phase)``
+    the continuous-time law: the commands ``u_j = rho_j v0`` (6) and the estimates'
+    derivatives (49), (48), without any update;
+``step(t, x_measured, mode, fault_phase, state)``
+    the commands at ``t``, then the estimates advanced over one sample time ``T`` by the
+    exact zero-order-hold solution of (48), (49) with the forcing held over the sample:
+    ``b(k+1) = e^{-Lambda T} b(k) + (1 - e^{-Lambda T}) / Lambda * z^2 S^T S / (2 c^2)``.
+
+Everything the law needs is generated from the validated scenario: the funnel, the
+gains, the MTN basis, inputs and order, ``y_d`` and its derivatives (SymPy's code
+printers on the parsed expressions, never the user's text), the controller's ``h'`` and
+locked sum (8) per mode and fault phase (what it knows: ``fault_aware``), and ``rho``.
+The output folder is written as :func:`mtnftc.output.write_run` writes a run: staged
+beside the target and renamed into place once complete. See docs/export.md.
+"""
+
+from __future__ import annotations
+
+import json
+import keyword
+import math
+import os
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import sympy as sp
+
+from . import _validate as v
+from .errors import ScenarioError
+from .output import (
+    OutputFolderError,
+    _check_writable,
+    _existing_ancestor,
+    _staged_folder,
+    _target,
+)
+from .scenario import Scenario
+
+__all__ = ["LANGUAGES", "ControllerData", "controller_data", "export", "export_files"]
+
+LANGUAGES = ("c", "python")
+MAX_PREFIX = 40
+_IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
+# C99's keywords (6.4.1) and the names the generated code defines or includes.
+_C_RESERVED = frozenset(
+    "auto break case char const continue default do double else enum extern float for goto "
+    "if inline int long register restrict return short signed sizeof static struct switch "
+    "typedef union unsigned void volatile while _Bool _Complex _Imaginary "
+    "main math errno".split()
+)
+
+
+@dataclass(frozen=True)
+class ControllerData:
+    """Everything the exported controller holds, read from a scenario.
+
+    Attributes
+    ----------
+    name
+        The scenario's name.
+    n, p, s, phases
+        States, actuators, modes, fault phases (phase 0 is the healthy one).
+    funnel
+        ``xi_0, xi_inf, a, s_min, s_max`` of (9)-(11).
+    z_offset
+        ``1/2 ln(s_min / s_max)`` (14).
+    q_m, mu, c, Lambda, c_F, Lambda_F, betahat0, betahat_F0
+        The controller's gains and initial estimates.
+    basis, order, inputs
+        The MTN middle layer (13) and what feeds it.
+    reference
+        ``y_d, y_d', ...``: as many derivatives as the MTN inputs need (SymPy).
+    h_prime, locked_sum
+        The controller's ``h'`` and locked sum (8), ``[mode - 1][phase]``.
+    phase_starts
+        When each fault phase begins.
+    rho
+        The command gains (6).
+    x0
+        The scenario's initial state (the C example program's fixed state).
+    fault_aware
+        Whether the tables hold each phase's values (``True``) or the healthy ones.
+    sample_time
+        ``T`` of the zero-order-hold update.
+    decay, gain
+        ``e^{-Lambda T}`` and ``(1 - e^{-Lambda T}) / Lambda`` for ``betahat_1..n`` and,
+        last, ``betahat_F``.
+    """
+
+    name: str
+    n: int
+    p: int
+    s: int
+    phases: int
+    funnel: tuple[float, float, float, float, float]
+    z_offset: float
+    q_m: float
+    mu: tuple[float, ...]
+    c: tuple[float, ...]
+    Lambda: tuple[float, ...]
+    c_F: float
+    Lambda_F: float
+    betahat0: tuple[float, ...]
+    betahat_F0: float
+    basis: str
+    order: int
+    inputs: str
+    reference: tuple[sp.Expr, ...]
+    h_prime: tuple[tuple[float, ...], ...]
+    locked_sum: tuple[tuple[float, ...], ...]
+    phase_starts: tuple[float, ...]
+    rho: tuple[float, ...]
+    x0: tuple[float, ...]
+    fault_aware: bool
+    sample_time: float
+    decay: tuple[float, ...]
+    gain: tuple[float, ...]
+
+    @property
+    def max_inputs(self) -> int:
+        """Inputs of the last step's MTN (the most of any step)."""
+        return self.n + (self.n + 1 if self.inputs.endswith("+reference") else 0)
+
+
+def _zoh(lam: float, T: float) -> tuple[float, float]:
+    """Return ``e^{-lam T}`` and ``(1 - e^{-lam T}) / lam`` (expm1: no cancellation)."""
+    return math.exp(-lam * T), -math.expm1(-lam * T) / lam
+
+
+def _check_sample_time(sample_time: object, t_final: float) -> float:
+    T = v.positive(sample_time, "sample_time")
+    if T > t_final:
+        raise ScenarioError(
+            f"{T:g} s is longer than the scenario's horizon t_final = {t_final:g} s",
+            key="sample_time",
+        )
+    return T
+
+
+def controller_data(sc: Scenario, sample_time: float | None = None) -> ControllerData:
+    """Return what the exported controller of ``sc`` holds.
+
+    Parameters
+    ----------
+    sc
+        The scenario.
+    sample_time
+        ``T`` of the estimates' update; default the scenario's ``simulation.output_dt``
+        (the scenario has no sample time of its own).
+
+    Raises
+    ------
+    ScenarioError
+        With key ``sample_time`` if it is not a finite number in ``(0, t_final]``.
+    """
+    if not isinstance(sc, Scenario):
+        raise TypeError(f"scenario must be a Scenario, got {type(sc).__name__}")
+    ctrl, f = sc.controller, sc.funnel
+    T = sc.simulation.output_dt if sample_time is None else sample_time
+    T = _check_sample_time(T, sc.simulation.t_final)
+    phases = sc.actuators.phases()
+    rho = sc.actuators.rho
+    healthy = phases[0]
+    h_prime, locked = [], []
+    for mode in sc.plant.modes:
+        # as ClosedLoop.segments computes ctrl_h_prime and ctrl_locked_sum
+        known = phases if ctrl.fault_aware else [healthy] * len(phases)
+        h_prime.append(tuple(ph.h_prime(mode.hbar, rho) for ph in known))
+        locked.append(tuple(ph.locked_sum(mode.hbar) if ctrl.fault_aware else 0.0 for ph in known))
+    zoh = [_zoh(lam, T) for lam in (*ctrl.Lambda, ctrl.Lambda_F)]
+    return ControllerData(
+        name=sc.name,
+        n=sc.n,
+        p=sc.p,
+        s=sc.s,
+        phases=len(phases),
+        funnel=(f.xi_0, f.xi_inf, f.a, f.s_min, f.s_max),
+        z_offset=f.z_offset,
+        q_m=ctrl.q_m,
+        mu=tuple(ctrl.mu),
+        c=tuple(ctrl.c),
+        Lambda=tuple(ctrl.Lambda),
+        c_F=ctrl.c_F,
+        Lambda_F=ctrl.Lambda_F,
+        betahat0=tuple(ctrl.betahat0),
+        betahat_F0=ctrl.betahat_F0,
+        basis=ctrl.basis.kind,
+        order=ctrl.basis.order,
+        inputs=ctrl.inputs,
+        reference=sc.reference.derivatives(ctrl.reference_orders()),
+        h_prime=tuple(h_prime),
+        locked_sum=tuple(locked),
+        phase_starts=tuple(ph.start for ph in phases),
+        rho=tuple(rho),
+        x0=tuple(sc.plant.x0),
+        fault_aware=ctrl.fault_aware,
+        sample_time=T,
+        decay=tuple(d for d, _ in zoh),
+        gain=tuple(g for _, g in zoh),
+    )
+
+
+def default_prefix(name: str) -> str:
+    """Return a C and Python identifier made from a scenario name (``paper_example_1``)."""
+    text = re.sub(r"[^A-Za-z0-9_]+", "_", name).strip("_").lower()[:MAX_PREFIX]
+    if not text or text[0].isdigit() or text in _C_RESERVED or keyword.iskeyword(text):
+        text = f"mtn_{text}"[:MAX_PREFIX].rstrip("_")
+    return text
+
+
+def check_prefix(prefix: object) -> str:
+    """Return ``prefix`` if it names a C and a Python identifier, else raise.
+
+    A prefix is ASCII letters, digits and ``_``, not starting with a digit, at most
+    :data:`MAX_PREFIX` characters, neither a C99 nor a Python keyword and not starting
+    with ``_`` (names the C standard reserves start with ``_`` and a capital or ``__``).
+    """
+    if not isinstance(prefix, str):
+        raise ScenarioError(f"expected a string, got {type(prefix).__name__}", key="prefix")
+    shown = repr(prefix) if len(prefix) <= 60 else repr(prefix[:57] + "...")
+    if not _IDENTIFIER.match(prefix):
+        raise ScenarioError(
+            f"{shown} is not a C identifier (letters, digits and _, not starting with a digit)",
+            key="prefix",
+        )
+    if prefix.startswith("_"):
+        raise ScenarioError(f"{shown} starts with _ (reserved in C)", key="prefix")
+    if len(prefix) > MAX_PREFIX:
+        raise ScenarioError(f"has {len(prefix)} characters, at most {MAX_PREFIX}", key="prefix")
+    if prefix in _C_RESERVED or keyword.iskeyword(prefix):
+        raise ScenarioError(f"{shown} is a reserved word of C or Python", key="prefix")
+    return prefix
+
+
+def export_files(data: ControllerData, lang: str, prefix: str) -> dict[str, str]:
+    """Return the files of an export, name -> text (nothing is written)."""
+    if lang == "c":
+        from ._export_c import c_files
+
+        return c_files(data, prefix)
+    if lang == "python":
+        from ._export_python import python_files
+
+        return python_files(data, prefix)
+    raise ScenarioError(f"must be one of {', '.join(LANGUAGES)}, got {lang!r}", key="lang")
+
+
+def _owned_names(prefix: str) -> set[str]:
+    """Names an export (either language) or its Makefile may leave in the folder."""
+    return {
+        f"{prefix}.h",
+        f"{prefix}.c",
+        f"{prefix}.py",
+        f"{prefix}_example.c",
+        "Makefile",
+        "export.json",
+        "scenario.toml",
+        f"{prefix}.o",
+        f"{prefix}_example.o",
+        f"lib{prefix}.a",
+        f"{prefix}_example",
+        "__pycache__",
+    }
+
+
+def check_export_folder(folder: str | Path, prefix: str, *, force: bool = False) -> Path:
+    """Check that an export may be written to ``folder``, creating nothing.
+
+    As :func:`mtnftc.output.check_output_folder` checks a run folder: a new or empty
+    folder is fine; an existing non-empty one needs ``force``, and then may hold only
+    the files an export of ``prefix`` writes (and its Makefile builds), all replaced.
+
+    Raises
+    ------
+    OutputFolderError
+        If the folder cannot be used.
+    """
+    path = Path(folder)
+    if path.is_symlink() and not path.exists():
+        raise OutputFolderError(
+            f"{path}: is a symbolic link to {os.readlink(path)}, which does not exist"
+        )
+    if not path.exists():
+        parent = _existing_ancestor(path)
+        if not parent.is_dir():
+            raise OutputFolderError(f"{path}: cannot create the folder ({parent} is not a folder)")
+        _check_writable(parent)
+        return path
+    if not path.is_dir():
+        raise OutputFolderError(f"{path}: exists and is not a folder")
+    entries = sorted(p.name for p in path.iterdir())
+    if entries and not force:
+        raise OutputFolderError(
+            f"{path}: output folder exists and is not empty (use --force to overwrite)"
+        )
+    foreign = [name for name in entries if name not in _owned_names(prefix)]
+    if foreign:
+        shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
+        raise OutputFolderError(
+            f"{path}: --force replaces a whole export folder, and this one holds files "
+            f"that are not an export's of prefix {prefix!r} ({shown}): move them or choose "
+            "another folder"
+        )
+    _check_writable(path)
+    _check_writable(_target(path).parent)
+    return path
+
+
+def export(
+    scenario: Scenario | str | Path,
+    lang: str,
+    out: str | Path,
+    *,
+    sample_time: float | None = None,
+    prefix: str | None = None,
+    force: bool = False,
+) -> Path:
+    """Write the controller of ``scenario`` as stand-alone C99 or Python code into ``out``.
+
+    Parameters
+    ----------
+    scenario
+        A :class:`~mtnftc.scenario.Scenario`, or a built-in name or file to load.
+    lang
+        ``"c"`` (``NAME.h``, ``NAME.c``, ``NAME_example.c``, ``Makefile``) or
+        ``"python"`` (``NAME.py``, only :mod:`math`). Both folders also hold
+        ``scenario.toml`` (the resolved scenario) and ``export.json`` (provenance).
+    out
+        The folder; refused if it exists and is not empty, unless ``force``.
+    sample_time
+        ``T`` of the estimates' zero-order-hold update [default: the scenario's
+        ``simulation.output_dt``], recorded in the code.
+    prefix
+        The name of the files and the prefix of every public C name [default: the
+        scenario's name made an identifier, e.g. ``paper_example_1``].
+    force
+        Replace an existing export folder as a whole.
+
+    Returns
+    -------
+    Path
+        The folder.
+
+    Raises
+    ------
+    ScenarioError
+        For a bad ``lang``, ``prefix`` or ``sample_time`` (or scenario file).
+    OutputFolderError
+        If the folder cannot be used (checked before anything is written).
+    OutputWriteError
+        If writing fails; nothing is left behind.
+
+    Examples
+    --------
+    >>> import mtnftc
+    >>> mtnftc.export("paper-example-1", "c", "ctrl-ex1")  # doctest: +SKIP
+    PosixPath('ctrl-ex1')
+    """
+    from . import __version__
+    from .scenario_file import load_scenario, scenario_to_toml
+
+    if lang not in LANGUAGES:
+        raise ScenarioError(f"must be one of {', '.join(LANGUAGES)}, got {lang!r}", key="lang")
+    sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    prefix = check_prefix(default_prefix(sc.name) if prefix is None else prefix)
+    data = controller_data(sc, sample_time)
+    path = check_export_folder(out, prefix, force=force)
+    files = export_files(data, lang, prefix)
+    info = {
+        "mtnftc_version": __version__,
+        "scenario": sc.name,
+        "lang": lang,
+        "prefix": prefix,
+        "sample_time": data.sample_time,
+        "files": sorted(files),
+    }
+    files["scenario.toml"] = scenario_to_toml(sc)
+    files["export.json"] = json.dumps(info, indent=2) + "\n"
+    with _staged_folder(path) as write:
+        for name, text in files.items():
+            write(name, text.encode("utf-8"))
+    return path
