@@ -19,6 +19,7 @@ nav:
   - Engines: engines.md
   - Sweeps: sweeps.md
   - Tuning: tuning.md
+  - Export: export.md
   - MTN choices: mtn-choices.md
   - Command line: cli.md
   - Gallery: gallery.md
