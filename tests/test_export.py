@@ -525,3 +525,45 @@ def test_default_prefix_and_deterministic_output(example1, tmp_path):
     for name in ("paper_example_1.c", "paper_example_1.h", "Makefile", "export.json"):
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
     assert not list(itertools.islice((tmp_path).glob(".*partial"), 1))
+
+
+def test_reference_derivatives_and_the_two_printers(tmp_path):
+    """A y_d with most functions, on states+reference: both printers, the simulator's y_d."""
+    y_d = "0.1*sin(t) + exp(-t)*atan(t)/sqrt(2 + t) + 0.1*tanh(t)*cosh(t)*log(3 + t) + pi/40"
+    sc = mtnftc.load_scenario(
+        "paper-example-2",
+        [f"reference.y_d='{y_d}'", "controller.mtn.inputs='states+reference'"],
+    )
+    export(sc, "python", tmp_path / "py", prefix="ref")
+    module = _load_python(tmp_path / "py", "ref")
+    times = np.array([0.0, 0.37, 1.9, 4.25])
+    for k in range(3):  # y_d, y_d', y_d'' (n = 2)
+        want = sc.reference.evaluate(times, k)
+        got = [module._reference(float(t))[k] for t in times]
+        np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-15)
+    if CC is None:
+        return
+    export(sc, "c", tmp_path / "c", prefix="ref")
+    lib = CController(tmp_path / "c", "ref", 2, 2)
+    for t in times:
+        x = [float(sc.reference.evaluate(t)) + 0.05, -0.3]
+        args = (float(t), x, [0.2, 0.7], 0.4, 2, 1)
+        status, cu, crates = lib.control(*args)
+        u, rates = module.control(*args)
+        assert status == 0
+        np.testing.assert_allclose(cu, u, rtol=1e-13)
+        np.testing.assert_allclose(crates, rates, rtol=1e-13)
+
+
+def test_scenario_name_never_reaches_the_code_as_text(tmp_path, example1_dict):
+    """A name that would close a C comment or a docstring is printed made safe."""
+    example1_dict["name"] = 'evil */ int x; /* """ import os'
+    sc = mtnftc.scenario_from_dict(example1_dict)
+    export(sc, "python", tmp_path / "py", prefix="evil")
+    text = (tmp_path / "py" / "evil.py").read_text(encoding="utf-8")
+    assert "import os" not in text and text.count('"""') % 2 == 0
+    _load_python(tmp_path / "py", "evil")
+    export(sc, "c", tmp_path / "c", prefix="evil")
+    assert "*/ int x" not in (tmp_path / "c" / "evil.c").read_text(encoding="utf-8")
+    if CC is not None:
+        CController(tmp_path / "c", "evil", 3, 2)  # compiles without a warning

@@ -82,7 +82,8 @@ def _inputs_code(data: ControllerData) -> str:
 def _header(data: ControllerData, prefix: str) -> str:
     P = prefix.upper()
     phases = "\n".join(
-        f" *   phase {q}: from t = {start:g} s" for q, start in enumerate(data.phase_starts)
+        f" *   phase {q}: from t = {start:g} s, {note}"
+        for q, (start, note) in enumerate(zip(data.phase_starts, data.phase_notes, strict=True))
     )
     knows = (
         "each phase's h' and locked sum (fault_aware = true)"
@@ -99,8 +100,9 @@ def _header(data: ControllerData, prefix: str) -> str:
  * The controller uses {knows}.
  * Sample time of {prefix}_step (the estimates' update): T = {data.sample_time!r} s.
  *
- * mode is 1-based (1..{data.s}), fault_phase 0-based (0..{data.phases - 1}). Each function
- * returns {P}_OK or an error status; on an error nothing is written and the state is kept.
+ * mode is 1-based (1..{data.s}), fault_phase 0-based (0..{data.phases - 1}).
+ * Each function returns {P}_OK or an error status; on an error nothing is written
+ * and the state is kept.
  */
 #ifndef {P}_H
 #define {P}_H

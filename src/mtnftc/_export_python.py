@@ -56,7 +56,8 @@ def _mtn_inputs(i, x, z, yd):
 def _header(data: ControllerData, prefix: str) -> str:
     xi_0, xi_inf, a, s_min, s_max = data.funnel
     phases = "\n".join(
-        f"    phase {q}: from t = {start:g} s" for q, start in enumerate(data.phase_starts)
+        f"    phase {q}: from t = {start:g} s, {note}"
+        for q, (start, note) in enumerate(zip(data.phase_starts, data.phase_notes, strict=True))
     )
     knows = (
         "each phase's h' and locked sum (fault_aware = true)"

@@ -66,7 +66,8 @@ class ControllerData:
     Attributes
     ----------
     name
-        The scenario's name.
+        The scenario's name, made safe to print in a comment (letters, digits and
+        ``._+-`` kept, anything else ``_``): no user text reaches the code as it is.
     n, p, s, phases
         States, actuators, modes, fault phases (phase 0 is the healthy one).
     funnel
@@ -81,8 +82,8 @@ class ControllerData:
         ``y_d, y_d', ...``: as many derivatives as the MTN inputs need (SymPy).
     h_prime, locked_sum
         The controller's ``h'`` and locked sum (8), ``[mode - 1][phase]``.
-    phase_starts
-        When each fault phase begins.
+    phase_starts, phase_notes
+        When each fault phase begins, and what the actuators do in it.
     rho
         The command gains (6).
     x0
@@ -118,6 +119,7 @@ class ControllerData:
     h_prime: tuple[tuple[float, ...], ...]
     locked_sum: tuple[tuple[float, ...], ...]
     phase_starts: tuple[float, ...]
+    phase_notes: tuple[str, ...]
     rho: tuple[float, ...]
     x0: tuple[float, ...]
     fault_aware: bool
@@ -134,6 +136,17 @@ class ControllerData:
 def _zoh(lam: float, T: float) -> tuple[float, float]:
     """Return ``e^{-lam T}`` and ``(1 - e^{-lam T}) / lam`` (expm1: no cancellation)."""
     return math.exp(-lam * T), -math.expm1(-lam * T) / lam
+
+
+def _phase_note(phase) -> str:
+    """Return what the actuators do in a fault phase, e.g. ``actuator 2 locked at 10``."""
+    notes = []
+    for j, (w, locked, vbar) in enumerate(zip(phase.w, phase.locked, phase.vbar, strict=True)):
+        if locked:
+            notes.append(f"actuator {j + 1} locked at {vbar:g}")
+        elif w != 1.0:
+            notes.append(f"actuator {j + 1} at w = {w:g}")
+    return ", ".join(notes) or "healthy"
 
 
 def _check_sample_time(sample_time: object, t_final: float) -> float:
@@ -178,7 +191,7 @@ def controller_data(sc: Scenario, sample_time: float | None = None) -> Controlle
         locked.append(tuple(ph.locked_sum(mode.hbar) if ctrl.fault_aware else 0.0 for ph in known))
     zoh = [_zoh(lam, T) for lam in (*ctrl.Lambda, ctrl.Lambda_F)]
     return ControllerData(
-        name=sc.name,
+        name=re.sub(r"[^A-Za-z0-9._+-]", "_", sc.name)[:80],
         n=sc.n,
         p=sc.p,
         s=sc.s,
@@ -200,6 +213,7 @@ def controller_data(sc: Scenario, sample_time: float | None = None) -> Controlle
         h_prime=tuple(h_prime),
         locked_sum=tuple(locked),
         phase_starts=tuple(ph.start for ph in phases),
+        phase_notes=tuple(_phase_note(ph) for ph in phases),
         rho=tuple(rho),
         x0=tuple(sc.plant.x0),
         fault_aware=ctrl.fault_aware,
