@@ -147,7 +147,7 @@ def __dir__() -> list[str]:
 
 
 class _Package(types.ModuleType):
-    """The package module: ``mtnftc.simulate``, ``.sweep`` and ``.tune`` stay the functions.
+    """The package module: ``mtnftc.simulate``, ``.sweep``, ``.tune``, ``.export`` stay functions.
 
     Importing the submodule ``mtnftc.simulate`` (which any ``from .simulate import``
     does) sets the package attribute of that name to the module, which would hide the
