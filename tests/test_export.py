@@ -415,7 +415,10 @@ def test_c_rejects_bad_mode_phase_and_funnel(recorded, tmp_path):
     assert lib.control(0.0, [float("nan"), 0.1, 0.1], b, 0.4, 1, 0)[0] == 3
     state = lib.init()
     status, _ = lib.step(0.0, [3.5, 0.1, 0.1], 1, 0, state)
-    assert status == 3 and list(state.betahat) == b  # kept
+    assert status == 3 and list(state.betahat) == b  # kept (the initial estimates)
+    message = lib.lib.bad_status_message
+    message.restype = ctypes.c_char_p
+    assert message(3) == b"tracking error outside the funnel"
 
 
 def _cli(*args):
@@ -567,3 +570,17 @@ def test_scenario_name_never_reaches_the_code_as_text(tmp_path, example1_dict):
     assert "*/ int x" not in (tmp_path / "c" / "evil.c").read_text(encoding="utf-8")
     if CC is not None:
         CController(tmp_path / "c", "evil", 3, 2)  # compiles without a warning
+
+
+def test_python_rejects_bad_mode_phase_and_funnel(example1, tmp_path):
+    export(example1, "python", tmp_path, prefix="badpy")
+    m = _load_python(tmp_path, "badpy")
+    x, b = [0.01, 0.1, 0.1], [0.3, 0.2, 0.1]
+    m.control(0.0, x, b, 0.4, 2, 1)
+    for mode, phase, word in ((3, 0, "mode 3 outside 1..2"), (1, 2, "phase 2 outside 0..1")):
+        with pytest.raises(ValueError, match=word):
+            m.control(0.0, x, b, 0.4, mode, phase)
+    state = m.init()
+    with pytest.raises(ValueError, match="outside the funnel"):
+        m.step(0.0, [-2.5, 0.1, 0.1], 1, 0, state)  # lower edge -0.8 * 3 = -2.4 at t = 0
+    assert state.betahat == [0.0, 0.0, 0.0] and state.betahat_F == 0.0
