@@ -50,12 +50,12 @@ __all__ = ["LANGUAGES", "ControllerData", "controller_data", "export", "export_f
 LANGUAGES = ("c", "python")
 MAX_PREFIX = 40
 _IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
-# C99's keywords (6.4.1) and the names the generated code defines or includes.
+# C99's keywords (6.4.1), and names that would shadow the headers or module the code includes.
 _C_RESERVED = frozenset(
     "auto break case char const continue default do double else enum extern float for goto "
     "if inline int long register restrict return short signed sizeof static struct switch "
     "typedef union unsigned void volatile while _Bool _Complex _Imaginary "
-    "main math errno".split()
+    "main math stdio errno".split()
 )
 
 
@@ -251,7 +251,10 @@ def check_prefix(prefix: object) -> str:
     if len(prefix) > MAX_PREFIX:
         raise ScenarioError(f"has {len(prefix)} characters, at most {MAX_PREFIX}", key="prefix")
     if prefix in _C_RESERVED or keyword.iskeyword(prefix):
-        raise ScenarioError(f"{shown} is a reserved word of C or Python", key="prefix")
+        raise ScenarioError(
+            f"{shown} is reserved (a C or Python keyword, or a header the code includes)",
+            key="prefix",
+        )
     return prefix
 
 
