@@ -22,6 +22,7 @@ nav:
   - Sweeps: sweeps.md
   - Studies: studies.md
   - Tuning: tuning.md
+  - Export: export.md
   - MTN choices: mtn-choices.md
   - Command line: cli.md
   - Gallery: gallery.md

@@ -25,6 +25,7 @@ if TYPE_CHECKING:  # pragma: no cover - what the lazy names are, for type checke
     from .controller import Controller
     from .engines import cache_clear, cache_info, precompile
     from .errors import ExpressionError, ScenarioError, SimulationError
+    from .export import export
     from .faults import ActuatorFaults, LockInPlace, LossOfEffectiveness
     from .funnel import Funnel
     from .plant import ExternalFault, Mode, Plant
@@ -53,6 +54,7 @@ _LAZY = {
     "ExpressionError": "errors",
     "ScenarioError": "errors",
     "SimulationError": "errors",
+    "export": "export",
     "ActuatorFaults": "faults",
     "LockInPlace": "faults",
     "LossOfEffectiveness": "faults",
@@ -123,6 +125,7 @@ __all__ = [  # static, for type checkers and linters; the same names as _LAZY (t
     "cache_clear",
     "cache_info",
     "compare",
+    "export",
     "load_scenario",
     "load_sweep_spec",
     "load_tune_spec",
@@ -154,7 +157,7 @@ def __dir__() -> list[str]:
 
 
 class _Package(types.ModuleType):
-    """The package module: ``mtnftc.simulate``, ``.sweep``, ``.tune``, ``.compare`` stay functions.
+    """The package module: ``mtnftc.simulate`` (and the like) stays the function.
 
     Importing the submodule ``mtnftc.simulate`` (which any ``from .simulate import``
     does) sets the package attribute of that name to the module, which would hide the
@@ -167,7 +170,8 @@ class _Package(types.ModuleType):
         super().__setattr__(name, value)
 
 
-_SHADOWED = ("simulate", "sweep", "tune", "compare")  # submodules named as their function
+# submodules named as the function they define
+_SHADOWED = ("compare", "export", "simulate", "sweep", "tune")
 
 
 sys.modules[__name__].__class__ = _Package
