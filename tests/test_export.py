@@ -98,7 +98,41 @@ SCENARIOS = {
             "simulation.t_final=0.8",
         ],
     ),
+    # a Gaussian RBF network and no external-fault term: Example 1
+    "rbf": (
+        "paper-example-1",
+        [
+            *GAINS,
+            "controller.c=[1.2, 0.9, 1.1]",
+            "controller.Lambda=[0.7, 1.4, 2.1]",
+            "controller.external_fault_term=false",
+            'controller.approximator={kind="rbf", centres=[-2.5, -0.75, 0.4, 2.0], '
+            'width=1.3, inputs="states"}',
+            "actuators.faults[0].time=0.5",
+            "actuators.faults[1].time=0.5",
+            "plant.external_fault.time=0.8",
+            "switching.dwell=0.3",
+            "simulation.t_final=1.2",
+        ],
+    ),
+    # fuzzy basis functions with the reference, no locked-actuator sum: Example 2
+    "fuzzy": (
+        "paper-example-2",
+        [
+            *GAINS,
+            "controller.c=[1.2, 0.8]",
+            "controller.Lambda=[0.7, 1.9]",
+            "controller.locked_compensation=false",
+            'controller.approximator={kind="fuzzy", centres={low=-2, high=2.5, num=4}, '
+            'width=0.9, inputs="errors+reference"}',
+            "actuators.faults[0].time=0.4",
+            "actuators.faults[1].time=0.6",
+            "switching.dwell=0.35",
+            "simulation.t_final=1.0",
+        ],
+    ),
 }
+GRID = ("rbf", "fuzzy")  # scenarios whose approximator replaces the MTN's table
 
 
 class Recorded:
@@ -139,7 +173,8 @@ class Recorded:
 def recorded():
     out = {}
     for key, (name, overrides) in SCENARIOS.items():
-        sc = mtnftc.load_scenario(name, overrides)
+        unset = ["controller.mtn"] if key in GRID else []
+        sc = mtnftc.load_scenario(name, overrides, unset)
         result = mtnftc.simulate(sc)
         assert result.success, (key, result.status, result.message)
         out[key] = Recorded(sc, result)
@@ -200,9 +235,14 @@ class CController:
 
 
 def _assert_close(got, want, what):
-    """Equal to RTOL relative to the series' peak (the commands cross zero)."""
+    """Equal to RTOL relative to the series' peak (the commands cross zero).
+
+    A series that is 0 throughout (betahat_F's rate without the external-fault term)
+    must be exactly 0.
+    """
     got, want = np.asarray(got), np.asarray(want)
     scale = np.max(np.abs(want), axis=-1, keepdims=True)
+    scale = np.where(scale == 0.0, 1.0, scale)
     err = np.max(np.abs(got - want) / scale)
     assert err <= RTOL, f"{what}: max error {err:.3g} of the peak"
 

@@ -1,4 +1,4 @@
-"""The MTN middle layer's ``S^T S`` (13) as exported code, one emitter per basis.
+"""The approximator's ``S^T S`` as exported code, one emitter per basis.
 
 An emitter takes the target language (``"c"`` or ``"python"``) and the order ``m`` and
 returns the source of one function, ``norm_sq``: in C ``static double norm_sq(const
@@ -95,14 +95,130 @@ def _norm_sq(chi):
 '''
 
 
-#: basis kind (:data:`mtnftc.taylor.BASES`) -> emitter ``(lang, order) -> source``
-EMITTERS: dict[str, Callable[[str, int], str]] = {"pure": _pure, "full": _full}
+def _grid_constants(lang: str, network) -> str:
+    centres, width = network
+    values = ", ".join(repr(float(c)) for c in centres)
+    if lang == "c":
+        return (
+            f"static const double NET_CENTRES[{len(centres)}] = {{{values}}};\n"
+            f"static const double NET_WIDTH = {float(width)!r};\n"
+        )
+    return f"_NET_CENTRES = ({values},)\n_NET_WIDTH = {float(width)!r}\n"
 
 
-def norm_sq_code(kind: str, lang: str, order: int) -> str:
-    """Return the ``norm_sq`` function of basis ``kind`` in ``lang``."""
+def _rbf(lang: str, order: int, network) -> str:
+    """Emit a Gaussian RBF network on a grid: ``prod_d sum_m exp(-2 (chi_d - c_m)^2 / w^2)``."""
+    head = _grid_constants(lang, network)
+    if lang == "c":
+        return head + (
+            f"/* S^T S of the Gaussian RBF network with {order} centres per input on a\n"
+            " * grid (mtnftc.approximators): prod_d sum_m exp(-2 (chi_d - c_m)^2 / w^2). */\n"
+            "static double norm_sq(const double *chi, int q)\n"
+            "{\n"
+            "    const double w2 = NET_WIDTH * NET_WIDTH;\n"
+            "    double total = 1.0;\n"
+            "    int i, m;\n"
+            "    for (i = 0; i < q; ++i) {\n"
+            "        double sum = 0.0;\n"
+            f"        for (m = 0; m < {order}; ++m) {{\n"
+            "            const double d = chi[i] - NET_CENTRES[m];\n"
+            "            sum += exp(-2.0 * (d * d / w2));\n"
+            "        }\n"
+            "        total *= sum;\n"
+            "    }\n"
+            "    return total;\n"
+            "}\n"
+        )
+    return head + (
+        "\n\ndef _norm_sq(chi):\n"
+        f'    """S^T S of the Gaussian RBF network with {order} centres per input on a grid.\n'
+        "\n"
+        "    prod_d sum_m exp(-2 (chi_d - c_m)^2 / w^2) (mtnftc.approximators).\n"
+        '    """\n'
+        "    w2 = _NET_WIDTH * _NET_WIDTH\n"
+        "    total = 1.0\n"
+        "    for value in chi:\n"
+        "        part = 0.0\n"
+        "        for centre in _NET_CENTRES:\n"
+        "            d = value - centre\n"
+        "            part += math.exp(-2.0 * (d * d / w2))\n"
+        "        total *= part\n"
+        "    return total\n"
+    )
+
+
+def _fuzzy(lang: str, order: int, network) -> str:
+    """Emit fuzzy basis functions on a grid: ``prod_d sum mu^2 / (prod_d sum mu)^2``.
+
+    Each input's memberships relative to its nearest centre, as mtnftc computes them.
+    """
+    head = _grid_constants(lang, network)
+    if lang == "c":
+        return head + (
+            f"/* S^T S of the fuzzy basis functions with {order} Gaussian memberships per\n"
+            " * input on a grid (mtnftc.approximators): prod_d sum_m mu_m^2 /\n"
+            " * (prod_d sum_m mu_m)^2, each input's memberships relative to its nearest\n"
+            " * centre (the ratio does not change). */\n"
+            "static double norm_sq(const double *chi, int q)\n"
+            "{\n"
+            "    const double w2 = NET_WIDTH * NET_WIDTH;\n"
+            "    double num = 1.0, den = 1.0;\n"
+            "    int i, m;\n"
+            "    for (i = 0; i < q; ++i) {\n"
+            "        double nearest = HUGE_VAL, sum2 = 0.0, sum = 0.0;\n"
+            f"        for (m = 0; m < {order}; ++m) {{\n"
+            "            const double d = chi[i] - NET_CENTRES[m];\n"
+            "            if (d * d / w2 < nearest) nearest = d * d / w2;\n"
+            "        }\n"
+            f"        for (m = 0; m < {order}; ++m) {{\n"
+            "            const double d = chi[i] - NET_CENTRES[m];\n"
+            "            const double mu = exp(-(d * d / w2 - nearest));\n"
+            "            sum2 += mu * mu;\n"
+            "            sum += mu;\n"
+            "        }\n"
+            "        num *= sum2;\n"
+            "        den *= sum;\n"
+            "    }\n"
+            "    return num / (den * den);\n"
+            "}\n"
+        )
+    return head + (
+        "\n\ndef _norm_sq(chi):\n"
+        f'    """S^T S of the fuzzy basis functions, {order} memberships per input on a grid.\n'
+        "\n"
+        "    prod_d sum_m mu_m^2 / (prod_d sum_m mu_m)^2, each input's memberships relative\n"
+        "    to its nearest centre (mtnftc.approximators).\n"
+        '    """\n'
+        "    w2 = _NET_WIDTH * _NET_WIDTH\n"
+        "    num, den = 1.0, 1.0\n"
+        "    for value in chi:\n"
+        "        nearest = min((value - c) * (value - c) / w2 for c in _NET_CENTRES)\n"
+        "        part2, part = 0.0, 0.0\n"
+        "        for centre in _NET_CENTRES:\n"
+        "            d = value - centre\n"
+        "            mu = math.exp(-(d * d / w2 - nearest))\n"
+        "            part2 += mu * mu\n"
+        "            part += mu\n"
+        "        num *= part2\n"
+        "        den *= part\n"
+        "    return num / (den * den)\n"
+    )
+
+
+#: approximator kind -> emitter ``(lang, order, network) -> source``: ``order`` is the
+#: MTN's order or a grid network's number of centres, ``network`` its (centres, width).
+EMITTERS: dict[str, Callable[[str, int, object], str]] = {
+    "pure": lambda lang, order, _: _pure(lang, order),
+    "full": lambda lang, order, _: _full(lang, order),
+    "rbf": _rbf,
+    "fuzzy": _fuzzy,
+}
+
+
+def norm_sq_code(kind: str, lang: str, order: int, network=None) -> str:
+    """Return the ``norm_sq`` function of approximator ``kind`` in ``lang``."""
     try:
         emit = EMITTERS[kind]
     except KeyError:
         raise NotImplementedError(f"no exported code for the {kind!r} basis") from None
-    return emit(lang, order)
+    return emit(lang, order, network)

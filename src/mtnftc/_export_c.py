@@ -172,6 +172,9 @@ static const double TWO_C2[N] = {_array(2.0 * c**2 for c in data.c)};
 static const double LAMBDA[N] = {_array(data.Lambda)};
 static const double C_F2 = {_num(data.c_F**2)}, TWO_C_F2 = {_num(2.0 * data.c_F**2)};
 static const double LAMBDA_F = {_num(data.Lambda_F)};
+/* 1: the external-fault term v_F (46) and its estimate's law (48); 0: neither (then
+ * LAMBDA_F is 0 and betahat_F keeps its value: controller.external_fault_term = false). */
+static const int EXTERNAL_TERM = {int(data.external_fault_term)};
 static const double RHO[P] = {_array(data.rho)};
 /* What the controller knows (8): h'_(n,k) and the locked sum, [mode - 1][fault phase]. */
 static const double H_PRIME[MODES][PHASES] = {_table(data.h_prime)};
@@ -219,7 +222,7 @@ static int evaluate(double t, const double *x, const double *betahat, double bet
     }}
     zn = z[N - 1];
     ssn = ss[N - 1];
-    v_F = -(zn + zn * betahat_F * ssn / C_F2) / (2.0 * hp); /* (46) */
+    v_F = EXTERNAL_TERM ? -(zn + zn * betahat_F * ssn / C_F2) / (2.0 * hp) : 0.0; /* (46) */
     v0 = v_n + v_F;
     for (j = 0; j < P; ++j) {{
         u[j] = RHO[j] * v0; /* (6) */
@@ -228,7 +231,7 @@ static int evaluate(double t, const double *x, const double *betahat, double bet
     for (i = 0; i < N; ++i) {{
         forcing[i] = z[i] * z[i] * ss[i] / TWO_C2[i];
     }}
-    forcing[N] = zn * zn * ssn / TWO_C_F2;
+    forcing[N] = EXTERNAL_TERM ? zn * zn * ssn / TWO_C_F2 : 0.0;
     for (i = 0; i <= N; ++i) {{
         if (!isfinite(forcing[i])) return {P}_NOT_FINITE;
     }}
@@ -309,7 +312,7 @@ def _source(data: ControllerData, prefix: str) -> str:
         _constants(data),
         _reference_code(data),
         _inputs_code(data),
-        norm_sq_code(data.basis, "c", data.order),
+        norm_sq_code(data.basis, "c", data.order, data.network),
         _law(prefix.upper()),
         _public(prefix),
     ]

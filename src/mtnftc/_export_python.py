@@ -105,6 +105,9 @@ _TWO_C2 = {_tuple(2.0 * c**2 for c in data.c)}
 _LAMBDA = {_tuple(data.Lambda)}
 _C_F2, _TWO_C_F2 = {_num(data.c_F**2)}, {_num(2.0 * data.c_F**2)}
 _LAMBDA_F = {_num(data.Lambda_F)}
+# True: the external-fault term v_F (46) and its estimate's law (48); False: neither (then
+# _LAMBDA_F is 0 and betahat_F keeps its value: controller.external_fault_term = false).
+_EXTERNAL_TERM = {data.external_fault_term}
 _RHO = {_tuple(data.rho)}
 # What the controller knows (8): h'_(n,k) and the locked sum, [mode - 1][fault phase].
 H_PRIME = {_table(data.h_prime)}
@@ -164,11 +167,11 @@ def _evaluate(t, x, betahat, betahat_F, mode, phase):
             alpha = -g / (_Q_M * eta) if i == 0 else -g / _Q_M  # (20), (28), (36)
             z.append(x[i + 1] - alpha)  # (14)
     zn, ssn = z[N - 1], ss[N - 1]
-    v_F = -(zn + zn * betahat_F * ssn / _C_F2) / (2.0 * hp)  # (46)
+    v_F = -(zn + zn * betahat_F * ssn / _C_F2) / (2.0 * hp) if _EXTERNAL_TERM else 0.0  # (46)
     v0 = v_n + v_F
     u = [rho * v0 for rho in _RHO]  # (6)
     forcing = [z[i] * z[i] * ss[i] / _TWO_C2[i] for i in range(N)]
-    forcing.append(zn * zn * ssn / _TWO_C_F2)
+    forcing.append(zn * zn * ssn / _TWO_C_F2 if _EXTERNAL_TERM else 0.0)
     if not all(math.isfinite(value) for value in (*u, *forcing)):
         raise ValueError(f"t = {t!r}: a command or an estimate's rate is not finite")
     return u, forcing
@@ -202,7 +205,7 @@ def python_files(data: ControllerData, prefix: str) -> dict[str, str]:
         "",
         _inputs_code(data),
         "",
-        norm_sq_code(data.basis, "python", data.order),
+        norm_sq_code(data.basis, "python", data.order, data.network),
         _BODY,
     ]
     return {f"{prefix}.py": "\n".join(parts)}

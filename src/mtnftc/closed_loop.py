@@ -44,6 +44,17 @@ class Segment:
     ctrl_locked_sum: float
 
 
+def controller_terms(ctrl, phase, healthy, hbar, rho) -> tuple[float, float]:
+    """Return the ``h'`` and locked sum (8) the controller uses in a fault ``phase``.
+
+    Fault aware (the paper's): the phase's own; unaware: the healthy ``h'`` and no
+    locked actuator; without ``locked_compensation`` the phase's ``h'`` and no sum.
+    """
+    known = phase if ctrl.fault_aware else healthy
+    compensates = ctrl.fault_aware and ctrl.locked_compensation
+    return known.h_prime(hbar, rho), (known.locked_sum(hbar) if compensates else 0.0)
+
+
 class ClosedLoop:
     """Numerical closed loop of a :class:`~mtnftc.scenario.Scenario`."""
 
@@ -101,15 +112,10 @@ class ClosedLoop:
             mode, q = int(mode), int(q)
             if (mode, q) not in terms:
                 phase, hbar = self.phases[q], self._hbar[mode - 1]
-                known = phase if sc.controller.fault_aware else healthy
-                ctrl = sc.controller
-                compensates = ctrl.fault_aware and ctrl.locked_compensation
-                known_sum = known.locked_sum(hbar) if compensates else 0.0
                 terms[mode, q] = (
                     phase.h_prime(hbar, self._rho),
                     phase.locked_sum(hbar),
-                    known.h_prime(hbar, self._rho),
-                    known_sum,
+                    *controller_terms(sc.controller, phase, healthy, hbar, self._rho),
                 )
             external = ext is not None and start >= ext.time
             out.append(Segment(start, end, mode, q, external, *terms[mode, q]))

@@ -35,6 +35,7 @@ from pathlib import Path
 import sympy as sp
 
 from . import _validate as v
+from .closed_loop import controller_terms
 from .errors import ScenarioError
 from .output import (
     OutputFolderError,
@@ -75,9 +76,16 @@ class ControllerData:
     z_offset
         ``1/2 ln(s_min / s_max)`` (14).
     q_m, mu, c, Lambda, c_F, Lambda_F, betahat0, betahat_F0
-        The controller's gains and initial estimates.
+        The controller's gains and initial estimates (``Lambda_F`` 0 without the
+        external-fault term).
+    external_fault_term
+        Whether ``v_F`` (46) and the estimate's law (48) are in the law (the ablation
+        ``controller.external_fault_term = false``: ``v_F = 0``, ``betahat`` constant).
     basis, order, inputs
-        The MTN middle layer (13) and what feeds it.
+        The approximator (the MTN's basis and order (13), or ``"rbf"``/``"fuzzy"`` and
+        its number of centres) and what feeds it.
+    network
+        A grid network's centres and width (``None`` for the MTN).
     reference
         ``y_d, y_d', ...``: as many derivatives as the MTN inputs need (SymPy).
     h_prime, locked_sum
@@ -110,10 +118,12 @@ class ControllerData:
     Lambda: tuple[float, ...]
     c_F: float
     Lambda_F: float
+    external_fault_term: bool
     betahat0: tuple[float, ...]
     betahat_F0: float
     basis: str
     order: int
+    network: tuple[tuple[float, ...], float] | None
     inputs: str
     reference: tuple[sp.Expr, ...]
     h_prime: tuple[tuple[float, ...], ...]
@@ -184,12 +194,14 @@ def controller_data(sc: Scenario, sample_time: float | None = None) -> Controlle
     rho = sc.actuators.rho
     healthy = phases[0]
     h_prime, locked = [], []
-    for mode in sc.plant.modes:
-        # as ClosedLoop.segments computes ctrl_h_prime and ctrl_locked_sum
-        known = phases if ctrl.fault_aware else [healthy] * len(phases)
-        h_prime.append(tuple(ph.h_prime(mode.hbar, rho) for ph in known))
-        locked.append(tuple(ph.locked_sum(mode.hbar) if ctrl.fault_aware else 0.0 for ph in known))
-    zoh = [_zoh(lam, T) for lam in (*ctrl.Lambda, ctrl.Lambda_F)]
+    for mode in sc.plant.modes:  # as ClosedLoop.segments: ctrl_h_prime, ctrl_locked_sum
+        known = [controller_terms(ctrl, ph, healthy, mode.hbar, rho) for ph in phases]
+        h_prime.append(tuple(h for h, _ in known))
+        locked.append(tuple(ls for _, ls in known))
+    external = ctrl.external_fault_term
+    zoh = [_zoh(lam, T) for lam in ctrl.Lambda]
+    zoh.append(_zoh(ctrl.Lambda_F, T) if external else (1.0, 0.0))  # no (48): betahat stays
+    grid = ctrl.basis.kind in ("rbf", "fuzzy")
     return ControllerData(
         name=re.sub(r"[^A-Za-z0-9._+-]", "_", sc.name)[:80],
         n=sc.n,
@@ -203,11 +215,13 @@ def controller_data(sc: Scenario, sample_time: float | None = None) -> Controlle
         c=tuple(ctrl.c),
         Lambda=tuple(ctrl.Lambda),
         c_F=ctrl.c_F,
-        Lambda_F=ctrl.Lambda_F,
+        Lambda_F=ctrl.Lambda_F if external else 0.0,
+        external_fault_term=external,
         betahat0=tuple(ctrl.betahat0),
         betahat_F0=ctrl.betahat_F0,
         basis=ctrl.basis.kind,
         order=ctrl.basis.order,
+        network=(tuple(ctrl.basis.centres), ctrl.basis.width) if grid else None,
         inputs=ctrl.inputs,
         reference=sc.reference.derivatives(ctrl.reference_orders()),
         h_prime=tuple(h_prime),
