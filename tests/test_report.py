@@ -163,3 +163,22 @@ def test_sweep_folder_page(tmp_path):
     assert "controller.mu[0]" in page  # the spec, shown as written
     assert main(["report", str(tmp_path / "sweep")]) == 0
     assert (tmp_path / "sweep" / "report.html").is_file()
+
+
+def test_compare_folder_page(tmp_path):
+    sc = mtnftc.load_scenario("paper-example-1").with_options(t_final=3.0)
+    from mtnftc.compare import compare, write_comparison
+
+    cmp = compare(sc, ["mtn-ftc", "no-lock"], timing=False)
+    info = {"scenario": sc.name, "controllers": ["mtn-ftc", "no-lock"]}
+    folder = write_comparison(cmp, tmp_path / "cmp", info)
+    page = report_html(folder)
+    assert "paper-example-1: controllers side by side" in page
+    for row in cmp.rows:
+        assert f"<td>{row['controller']}</td><td>{row['status']}</td>" in page
+    for name in ("tracking", "funnel", "inputs"):
+        data = (folder / f"{name}.png").read_bytes()
+        assert base64.b64encode(data).decode("ascii") in page
+    assert page.count("<details>") == 2 and "scenario-no-lock.toml" in page
+    assert main(["report", str(folder)]) == 0
+    assert (folder / "report.html").is_file()

@@ -65,8 +65,14 @@ def is_sweep_folder(folder: str | Path) -> bool:
     return (path / "manifest.json").is_file() and (path / "spec.toml").is_file()
 
 
+def is_compare_folder(folder: str | Path) -> bool:
+    """Return whether ``folder`` holds a comparison (``compare.json`` and ``table.csv``)."""
+    path = Path(folder)
+    return (path / "compare.json").is_file() and (path / "table.csv").is_file()
+
+
 def report_html(folder: str | Path) -> str:
-    """Return the report page of a run folder, a sweep folder, or every run folder inside.
+    """Return the report page of a run, sweep or compare folder, or every run folder inside.
 
     Raises
     ------
@@ -79,6 +85,8 @@ def report_html(folder: str | Path) -> str:
         return _page(run["scenario"], [run])
     if is_sweep_folder(path):
         return _sweep_page(path)
+    if is_compare_folder(path):
+        return _compare_page(path)
     if not path.is_dir():
         raise OutputFolderError(f"{path}: no such folder")
     runs = [_load_run(p) for p in sorted(path.iterdir()) if p.is_dir() and is_run_folder(p)]
@@ -201,6 +209,33 @@ def _sweep_page(path: Path) -> str:
         f"<pre>{_e(_text(path / 'spec.toml'))}</pre></details>",
         "<details><summary>Resolved base scenario (scenario.toml)</summary>",
         f"<pre>{_e(_text(path / 'scenario.toml'))}</pre></details>",
+        '<p class="muted">written by mtnftc report</p></body></html>',
+    ]
+    return "\n".join(parts) + "\n"
+
+
+def _compare_page(path: Path) -> str:
+    """Return the page of a comparison: the table, the overlaid figures, each scenario."""
+    info = _json(path / "compare.json")
+    name = _e(info.get("scenario", path.name))
+    figures = [path / f"{n}.png" for n in ("tracking", "funnel", "inputs")]
+    scenarios = [
+        f"<details><summary>{_e(p.stem.removeprefix('scenario-'))} ({_e(p.name)})</summary>"
+        f"<pre>{_e(_text(p))}</pre></details>"
+        for p in sorted(path.glob("scenario-*.toml"))
+    ]
+    parts = [
+        "<!DOCTYPE html>",
+        '<html lang="en"><head><meta charset="utf-8">',
+        '<meta name="viewport" content="width=device-width, initial-scale=1">',
+        f"<title>compare {name} - mtnftc report</title>",
+        f"<style>{CSS}</style></head><body>",
+        f"<h1>{name}: controllers side by side</h1>",
+        f'<p class="muted">{_e(", ".join(info.get("controllers", [])))}</p>',
+        *_csv_section(path / "table.csv", "The table"),
+        _figures([p for p in figures if p.is_file()]),
+        "<h3>Scenarios</h3>",
+        *scenarios,
         '<p class="muted">written by mtnftc report</p></body></html>',
     ]
     return "\n".join(parts) + "\n"
