@@ -10,9 +10,9 @@ engine and one scenario:
 * the tracking error it buys (rms after the settle time) and the funnel margin,
 
 for the MTN (orders 1-4, pure and full bases) and for RBF and fuzzy grid networks of
-growing size. The grid networks use centres evenly spaced over ``[-3, 3]`` with the width
-equal to their spacing; the first size whose rms error is within 10 % of the paper's MTN
-(pure, m = 2) is marked as the match ("sized to give a similar tracking error").
+growing size (:data:`NETWORKS`: a fixed range and width, more centres). The first size
+whose rms error is within 10 % of the paper's MTN (pure, m = 2) is marked as the match
+("sized to give a similar tracking error").
 
 Usage::
 
@@ -38,7 +38,12 @@ from mtnftc.compare import basis_terms, rhs_nanoseconds
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_OUT = ROOT / "docs" / "studies" / "tables" / "approximator-cost.md"
-SIZES = (3, 5, 7, 9, 11, 15)
+# (name, class, centre range, width, sizes): the widths and ranges for which some sizes
+# complete Example 1 at the paper's gains (a scan of ranges 1-6 and widths 0.3-3)
+NETWORKS = (
+    ("RBF", RBFNetwork, (-3.0, 3.0), 1.5, (3, 5, 7, 9, 11, 15)),
+    ("fuzzy", FuzzyBasis, (-4.0, 4.0), 0.6, (2, 3, 5, 7, 9)),
+)
 MATCH = 0.10  # rms error within 10 % of the paper's MTN
 
 
@@ -46,46 +51,60 @@ def _with(sc, basis):
     return replace(sc, controller=replace(sc.controller, basis=basis))
 
 
-def measure(label: str, sc, repeat: int = 5) -> dict:
-    """Time one controller: ns per evaluation, ms per simulated second; its accuracy."""
-    mtnftc.simulate(sc, engine="compiled")  # compile and warm
-    walls = []
-    for _ in range(repeat):
-        start = time.perf_counter()
-        result = mtnftc.simulate(sc, engine="compiled")
-        walls.append(time.perf_counter() - start)
+def run_row(label: str, sc) -> dict:
+    """Run one controller once (compiling its model): its accuracy and terms."""
+    result = mtnftc.simulate(sc, engine="compiled")
     m = result.metrics
     return {
         "approximator": label,
+        "scenario": sc,
         "terms": basis_terms(sc),
         "status": result.status,
-        "ns": rhs_nanoseconds(sc),
-        "ms_per_s": 1e3 * statistics.median(walls) / sc.simulation.t_final,
         "evals": result.n_rhs,
         "rms": m["rms_tracking_error"] if result.status == "completed" else math.nan,
         "margin": m["min_funnel_margin"],
     }
 
 
+def time_rows(rows: list[dict], rounds: int = 9) -> None:
+    """Add ``ns`` (per evaluation) and ``ms_per_s`` (a whole simulate()): medians of rounds.
+
+    Each round times every row once, the rows in turn, so that the other load of a
+    shared machine falls on all rows alike.
+    """
+    ns: list[list[float]] = [[] for _ in rows]
+    walls: list[list[float]] = [[] for _ in rows]
+    for _ in range(rounds):
+        for k, row in enumerate(rows):
+            sc = row["scenario"]
+            ns[k].append(rhs_nanoseconds(sc, count=100_000, repeat=1))
+            start = time.perf_counter()
+            mtnftc.simulate(sc, engine="compiled")
+            walls[k].append((time.perf_counter() - start) / sc.simulation.t_final)
+    for row, a, b in zip(rows, ns, walls, strict=True):
+        row["ns"], row["ms_per_s"] = statistics.median(a), 1e3 * statistics.median(b)
+
+
 def rows_for(sc) -> list[dict]:
     """Every approximator of the study on ``sc``, the paper's MTN first."""
-    rows = [measure("MTN pure, m = 2 (the paper's)", sc)]
+    rows = [run_row("MTN pure, m = 2 (the paper's)", sc)]
     for kind in ("pure", "full"):
         for order in (1, 2, 3, 4):
             if (kind, order) != ("pure", 2):
-                rows.append(
-                    measure(f"MTN {kind}, m = {order}", _with(sc, mtnftc.MTNBasis(kind, order)))
-                )
+                basis = mtnftc.MTNBasis(kind, order)
+                rows.append(run_row(f"MTN {kind}, m = {order}", _with(sc, basis)))
     paper_rms = rows[0]["rms"]
-    for name, network in (("RBF", RBFNetwork), ("fuzzy", FuzzyBasis)):
+    for name, network, (low, high), width, sizes in NETWORKS:
         matched = False
-        for size in SIZES:
-            centres = grid_centres(-3.0, 3.0, size)
-            row = measure(f"{name}, {size} centres", _with(sc, network(centres)))
+        for size in sizes:
+            basis = network(grid_centres(low, high, size), width)
+            label = f"{name}, {size} centres on [{low:g}, {high:g}], w = {width:g}"
+            row = run_row(label, _with(sc, basis))
             close = row["status"] == "completed" and abs(row["rms"] / paper_rms - 1) <= MATCH
             row["match"] = close and not matched
             matched = matched or close
             rows.append(row)
+    time_rows(rows)
     return rows
 
 
