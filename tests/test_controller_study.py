@@ -1,0 +1,108 @@
+"""The committed controller study (docs/studies/controllers/*.toml) stays valid and runs.
+
+Each spec is loaded and planned as `mtnftc sweep` would (every key path checked), its size
+checked against the count its header states, its controller axis checked against the
+five controllers the page names, and each is run for real on 4 variants with a 2 s
+horizon: every variant must run (none `invalid`).
+"""
+
+from __future__ import annotations
+
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pandas")
+pytest.importorskip("pyarrow")
+
+import mtnftc
+from mtnftc.sweep import load_sweep_spec
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+ROOT = Path(__file__).resolve().parents[1]
+STUDY = ROOT / "docs" / "studies" / "controllers"
+SPECS = sorted(STUDY.glob("*.toml"))
+PAGE = ROOT / "docs" / "controller-study.md"
+RBF = {"kind": "rbf", "centres": {"low": -3.0, "high": 3.0, "num": 7}, "width": 1.5}
+
+
+def test_there_are_five_questions_on_three_systems():
+    names = {p.stem for p in SPECS}
+    questions = ("severity", "lock", "ext-scale", "fault-time", "mc")
+    assert names == {f"{s}-{q}" for s in ("ex1", "ex2", "demo") for q in questions}
+
+
+@pytest.mark.parametrize("spec", SPECS, ids=[p.stem for p in SPECS])
+def test_spec_plans_with_the_size_and_controllers_its_header_states(spec):
+    plan = load_sweep_spec(spec)
+    stated = re.search(r"([\d x]+) = (\d+) variants\.", spec.read_text(encoding="utf-8"))
+    assert stated, "the header comment states the number of variants"
+    factors = [int(f) for f in stated.group(1).split(" x ")]
+    assert plan.total == int(stated.group(2)) == int(np.prod(factors))
+    tables = tomllib.loads(spec.read_text(encoding="utf-8"))["axis"][0]["values"]
+    base = tables[0]
+    # mtn-ftc, unaware, no-vF, no-lock: the same table but for one switch; rbf: the MTN
+    # replaced by the RBF network of the page.
+    switches = ("fault_aware", "external_fault_term", "locked_compensation")
+    for table, key in zip(tables[1:4], switches, strict=True):
+        assert table == {**base, key: False}
+    assert tables[4] == {**{k: v for k, v in base.items() if k != "mtn"}, "approximator": RBF}
+    if spec.stem.endswith("-mc"):
+        switching = plan.scenario["switching"]
+        assert (switching["kind"], switching["min_dwell"], switching["max_dwell"]) == (
+            "random",
+            0.5,
+            4.0,
+        )
+    elif spec.stem.startswith("demo-"):  # the same switching in every variant
+        assert plan.scenario["switching"]["seed"] == 7
+
+
+def _tiny(spec: Path) -> dict:
+    """The spec with a 2 s horizon and 4 variants: 2 controllers x 2 values (or 2 draws)."""
+    data = tomllib.loads(spec.read_text(encoding="utf-8"))
+    data["set"] = [*data.get("set", []), "simulation.t_final=2.0"]
+    controllers = data["axis"][0]
+    controllers["values"] = controllers["values"][3:]  # no-lock and rbf
+    grid = [a for a in data["axis"][1:] if "values" in a or "range" in a]
+    for axis in data["axis"][1:]:
+        if "range" in axis:
+            axis["range"]["num"] = 2
+        elif "values" in axis:
+            axis["values"] = axis["values"][-2:]
+    if len(grid) == 2:  # the fault-time grid: 2 times of the first fault, 1 of the second
+        grid[1]["range"].update(start=1.0, stop=1.0, num=1)
+    if data.get("monte_carlo", 1) > 1:
+        data["monte_carlo"] = 2
+    return data
+
+
+@pytest.mark.parametrize("spec", SPECS, ids=[p.stem for p in SPECS])
+def test_spec_runs_every_variant(spec, tmp_path):
+    data = _tiny(spec)
+    res = mtnftc.sweep(data, tmp_path / "out", threads=1, progress=False, figures=False)
+    df = res.to_pandas()
+    assert res.status == "complete" and len(df) == 4
+    assert set(df["status"]) == {"completed"}, df["message"].tolist()
+    assert np.all(df["t_end"] == 2.0)
+    assert df["controller"].nunique() == 2
+
+
+def test_the_page_shows_every_spec_table_and_figure():
+    page = PAGE.read_text(encoding="utf-8")
+    for spec in SPECS:
+        assert f"studies/controllers/{spec.name}" in page, spec.name
+    figures = re.findall(r"\]\((figures/controller-study/[^)]+\.png)\)", page)
+    assert len(figures) == 5
+    for figure in figures:
+        assert (ROOT / "docs" / figure).is_file(), figure
+    for table in re.findall(r'--8<-- "(docs/studies/tables/ctl-[^"]+\.md)"', page):
+        assert (ROOT / table).is_file(), table
+    assert "docs/studies/controllers/run_all.py" in page
