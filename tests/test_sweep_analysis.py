@@ -155,6 +155,21 @@ def test_boundary_bisection_brackets_the_first_lost_value(tmp_path):
     np.testing.assert_array_equal(check.metrics["funnel_kept"], [False, True])
 
 
+def test_a_run_that_stops_early_is_not_kept_by_the_boundary_search():
+    # A small divergence bound stops the run (diverged) with the error still in the
+    # funnel: such a run has not held, so the bracket [1, 1e3] has a crossing.
+    axis = {"path": "simulation.divergence_bound", "values": [1.5, 1.0e3]}
+    plan = plan_from_dict({**BASE, "axis": [axis, {"path": "controller.mu[0]", "values": [15.0]}]})
+    row = find_boundary(plan, "simulation.divergence_bound", steps=10).iloc[0]
+    assert row["found"] and not row["kept_at_start"] and row["kept_at_stop"]
+    sc = mtnftc.load_scenario("paper-example-1").with_options(t_final=20)
+    check = mtnftc.simulate_many(
+        sc, {"simulation.divergence_bound": np.array([row["lower"], row["upper"]])}
+    )
+    assert list(check["status"]) == ["diverged", "completed"]
+    assert bool(check["funnel_kept"][0])  # kept while it ran: not what the search asks
+
+
 def test_cli_boundary_writes_a_table(tmp_path):
     spec = tmp_path / "b.toml"
     spec.write_text(

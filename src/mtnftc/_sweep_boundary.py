@@ -1,5 +1,8 @@
 """Boundary search: where along one axis the funnel is first lost, for each value of the others.
 
+A variant *holds* when its run completes with the error inside the funnel throughout; a
+run that leaves the funnel, diverges or fails before the end does not.
+
 The searched axis gives the bracket (a ``range`` or ``values``: from its first to its
 last value; ``uniform``/``loguniform``: its ends). The other axes must be numeric grids
 (``values``, ``range``), run in the product of their values. For each combination the
@@ -37,8 +40,14 @@ def _bracket(axis) -> tuple[float, float]:
 
 
 def _kept(base, params: dict) -> np.ndarray:
+    """Return whether each variant holds: it completes with its error in the funnel.
+
+    A run that diverges or fails before the end counts as lost: its ``funnel_kept``
+    says only that the error stayed in the funnel while the run lasted.
+    """
     metrics = simulate_many(base, params).metrics
-    return np.asarray(metrics["funnel_kept"], bool)
+    completed = np.asarray(metrics["status"]) == "completed"
+    return completed & np.asarray(metrics["funnel_kept"], bool)
 
 
 def find_boundary(plan, path: str, steps: int = 12):
