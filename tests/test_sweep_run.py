@@ -104,20 +104,20 @@ def test_rows_match_single_runs(reference):
 
 def test_ctrl_c_between_chunks_then_resume(spec, reference, tmp_path, monkeypatch):
     out = tmp_path / "out"
-    real = SWEEP_MODULE.run_chunk
+    real = SWEEP_MODULE.finish_chunk
 
-    def stop_at_second(plan, index, threads=None):
-        if index == 1:
+    def stop_at_second(chunk, threads=None):
+        if chunk.index == 1:
             raise KeyboardInterrupt
-        return real(plan, index, threads)
+        return real(chunk, threads)
 
-    monkeypatch.setattr(SWEEP_MODULE, "run_chunk", stop_at_second)
+    monkeypatch.setattr(SWEEP_MODULE, "finish_chunk", stop_at_second)
     first = mtnftc.sweep(spec, out)
     assert (first.status, first.done) == ("interrupted", 5)
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["status"] == "interrupted" and manifest["done"] == 5
     assert len(mtnftc.read_sweep(out)) == 5  # a valid partial dataset
-    monkeypatch.setattr(SWEEP_MODULE, "run_chunk", real)
+    monkeypatch.setattr(SWEEP_MODULE, "finish_chunk", real)
     second = mtnftc.sweep(spec, out, resume=True)
     assert (second.status, second.skipped, second.done) == ("complete", 5, 12)
     _same(second.to_pandas(), reference)

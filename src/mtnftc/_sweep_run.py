@@ -14,21 +14,24 @@ import math
 import threading
 import time
 from collections import OrderedDict
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from ._sweep_spec import SweepPlan, apply_values, sample_groups
 from ._sweep_variants import variants
-from .batch import simulate_many
+from .batch import PreparedBatch, prepare_many, run_prepared
 from .errors import ScenarioError
 from .scenario import Scenario
 from .scenario_file import scenario_from_dict
 from .switching import RandomSwitching
 
-__all__ = ["Interrupted", "columns", "run_chunk"]
+__all__ = ["Interrupted", "PreparedChunk", "columns", "finish_chunk", "prepare_chunk", "run_chunk"]
 
 _GROUPS: OrderedDict = OrderedDict()  # (digest, group key) -> Scenario | ScenarioError
-_LOCK = threading.Lock()  # one batch call at a time per process (it uses every thread)
+_LOCK = threading.Lock()  # guards the caches
+_RUN_LOCK = threading.Lock()  # one batch run at a time per process (it uses every thread)
+_COLUMNS: OrderedDict = OrderedDict()  # plan digest -> its columns
 _FLOATS = (
     "t_end",
     "t_final",
@@ -71,6 +74,18 @@ def _axis_type(axis) -> str:
 
 def columns(plan: SweepPlan) -> list[tuple[str, str]]:
     """Return the result table's columns and their types (``float64``, ``string``...)."""
+    with _LOCK:
+        if plan.digest in _COLUMNS:
+            return list(_COLUMNS[plan.digest])
+    cols = _columns(plan)
+    with _LOCK:
+        _COLUMNS[plan.digest] = cols
+        while len(_COLUMNS) > 8:
+            _COLUMNS.popitem(last=False)
+    return list(cols)
+
+
+def _columns(plan: SweepPlan) -> list[tuple[str, str]]:
     p, faults, external = _shape(plan)
     cols = [("variant", "int64"), ("point", "int64"), ("repeat", "int64"), ("seed", "int64")]
     cols += [(a.path, _axis_type(a)) for a in plan.axes]
@@ -103,29 +118,41 @@ def _group_scenario(plan: SweepPlan, items: list) -> Scenario | ScenarioError:
     return out
 
 
-def _batch(base: Scenario, params: dict, count: int, threads: int | None):
-    """Run one group's variants; return (metrics dict, seconds per variant)."""
-    start = time.perf_counter()
-    with _LOCK:
-        try:
-            result = _many(base, params, count, threads)
-        except ScenarioError:  # values that change the structure or method: one at a time
-            parts = [
-                _single(base, {k: v[i : i + 1] for k, v in params.items()}, threads)
-                for i in range(count)
-            ]
-            result = _concatenate(parts)
-    return result, (time.perf_counter() - start) / count
-
-
-def _many(base: Scenario, params: dict, count: int, threads: int | None) -> dict:
+def _prepare(base: Scenario, params: dict, count: int) -> PreparedBatch:
     if params:
-        batch = simulate_many(base, params, threads=threads)
-    else:  # nothing numeric varies (repetitions of one scenario)
-        batch = simulate_many([base] * count, threads=threads)
-    metrics = dict(batch.metrics)
-    metrics["engine"] = np.full(len(batch), batch.engine, dtype=object)
-    return metrics
+        return prepare_many(base, params)
+    return prepare_many([base] * count)  # nothing numeric varies (repetitions of one scenario)
+
+
+def _prepare_group(base: Scenario, params: dict, count: int) -> list:
+    """Build and pack one group's variants: one batch, or (structure changes) one each."""
+    try:
+        return [_prepare(base, params, count)]
+    except ScenarioError:  # values that change the structure or method: one at a time
+        jobs: list = []
+        for i in range(count):
+            try:
+                jobs.append(_prepare(base, {k: v[i : i + 1] for k, v in params.items()}, 1))
+            except ScenarioError as exc:
+                jobs.append(exc)
+        return jobs
+
+
+def _run_group(jobs: list, threads: int | None) -> dict:
+    """Run a group's prepared batches (one at a time per process); return its metrics."""
+    parts = []
+    for job in jobs:
+        if isinstance(job, ScenarioError):
+            parts.append(
+                {"status": np.array(["invalid"], object), "message": np.array([str(job)], object)}
+            )
+            continue
+        with _RUN_LOCK:
+            batch = run_prepared(job, threads)
+        metrics = dict(batch.metrics)
+        metrics["engine"] = np.full(len(batch), batch.engine, dtype=object)
+        parts.append(metrics)
+    return parts[0] if len(parts) == 1 else _concatenate(parts)
 
 
 def _concatenate(parts: list[dict]) -> dict:
@@ -142,13 +169,6 @@ def _concatenate(parts: list[dict]) -> dict:
             pieces.append(np.full((1, *template.shape[1:]), fill, dtype=template.dtype))
         out[key] = np.concatenate(pieces)
     return out
-
-
-def _single(base: Scenario, params: dict, threads: int | None) -> dict:
-    try:
-        return _many(base, params, 1, threads)
-    except ScenarioError as exc:
-        return {"status": np.array(["invalid"], object), "message": np.array([str(exc)], object)}
 
 
 def _fault_times(base: Scenario, params: dict, i: int) -> tuple[list[float], float | None]:
@@ -215,13 +235,25 @@ def _params(plan: SweepPlan, v: dict, rows: np.ndarray, base: Scenario) -> dict:
     return params
 
 
-def run_chunk(plan: SweepPlan, index: int, threads: int | None = None) -> dict:
-    """Run chunk ``index`` of ``plan``; return its columns (name -> array), in :func:`columns`.
+@dataclass
+class PreparedChunk:
+    """A chunk's columns with its identifiers and swept values filled, its groups packed.
 
-    Raises
-    ------
-    Interrupted
-        If Ctrl-C stopped the batch engine: the chunk has no rows to keep.
+    ``groups`` holds ``(rows, base, params, jobs, seconds)`` per group that can run, where
+    ``jobs`` are :class:`~mtnftc.batch.PreparedBatch` objects (or the ScenarioError of a
+    variant) and ``seconds`` the time taken to build them.
+    """
+
+    index: int
+    out: dict
+    groups: list = field(default_factory=list)
+
+
+def prepare_chunk(plan: SweepPlan, index: int) -> PreparedChunk:
+    """Build and pack the variants of chunk ``index`` without running them.
+
+    Python and NumPy only, so one thread may prepare the next chunk while the compiled
+    driver (which releases the GIL) runs this one: :func:`finish_chunk` runs it.
     """
     lo, hi = plan.bounds(index)
     cols = columns(plan)
@@ -239,6 +271,7 @@ def run_chunk(plan: SweepPlan, index: int, threads: int | None = None) -> dict:
     for i in range(hi - lo):
         items = [(p, v["values"][p][i]) for p in plan.group_paths]
         groups.setdefault(json.dumps(items, sort_keys=True, default=repr), []).append(i)
+    chunk = PreparedChunk(index, out)
     for key, members in groups.items():
         rows = np.asarray(members)
         items = [(p, val) for p, val in json.loads(key)]
@@ -246,9 +279,40 @@ def run_chunk(plan: SweepPlan, index: int, threads: int | None = None) -> dict:
         if isinstance(base, ScenarioError):
             out["status"][rows], out["message"][rows] = "invalid", str(base)
             continue
+        start = time.perf_counter()
         params = _params(plan, v, rows, base)
-        metrics, sec = _batch(base, params, rows.size, threads)
+        jobs = _prepare_group(base, params, rows.size)
+        chunk.groups.append((rows, base, params, jobs, time.perf_counter() - start))
+    return chunk
+
+
+def finish_chunk(chunk: PreparedChunk, threads: int | None = None) -> dict:
+    """Run a :func:`prepare_chunk` chunk; return its columns (name -> array), in :func:`columns`.
+
+    Raises
+    ------
+    Interrupted
+        If Ctrl-C stopped the batch engine: the chunk has no rows to keep.
+    """
+    out = chunk.out
+    for rows, base, params, jobs, seconds in chunk.groups:
+        start = time.perf_counter()
+        metrics = _run_group(jobs, threads)
         if np.any(metrics["status"] == "interrupted"):
-            raise Interrupted(f"chunk {index}")
-        _fill(out, rows, metrics, base, params, sec)
+            raise Interrupted(f"chunk {chunk.index}")
+        seconds += time.perf_counter() - start
+        _fill(out, rows, metrics, base, params, seconds / rows.size)
     return out
+
+
+def run_chunk(plan: SweepPlan, index: int, threads: int | None = None) -> dict:
+    """Run chunk ``index`` of ``plan``; return its columns (name -> array), in :func:`columns`.
+
+    The same as :func:`finish_chunk` of :func:`prepare_chunk`.
+
+    Raises
+    ------
+    Interrupted
+        If Ctrl-C stopped the batch engine: the chunk has no rows to keep.
+    """
+    return finish_chunk(prepare_chunk(plan, index), threads)

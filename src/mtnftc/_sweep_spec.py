@@ -13,6 +13,7 @@ import json
 import math
 import re
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 from ._sweep_axes import Axis, parse_axis
@@ -131,7 +132,7 @@ class SweepPlan:
             "seed_switching": self.seed_switching,
         }
 
-    @property
+    @cached_property
     def digest(self) -> str:
         """A hash of everything that decides the variants and their chunks."""
         text = json.dumps(self.describe(), sort_keys=True, default=repr)

@@ -33,7 +33,7 @@ from .metrics import metrics_dict
 from .scenario import Scenario
 from .simulate import option_changes
 
-__all__ = ["BatchResult", "simulate_many"]
+__all__ = ["BatchResult", "PreparedBatch", "prepare_many", "run_prepared", "simulate_many"]
 
 CHUNK = 256  # variants per compiled call: Ctrl-C is honoured between chunks
 
@@ -375,6 +375,41 @@ def simulate_many(
     CompiledEngineUnavailable
         If the kernel cannot be built here.
     """
+    return run_prepared(
+        prepare_many(scenarios, params, threads=threads, method=method, dt=dt, **options),
+        threads,
+    )
+
+
+@dataclasses.dataclass
+class PreparedBatch:
+    """A batch built and packed for the driver, not run yet (see :func:`prepare_many`)."""
+
+    variants: list
+    valid: list
+    arrays: dict
+    packed: tuple | None = None
+    tab: object = None
+    address: int = 0
+    p: int = 0
+    label: str = ""
+
+
+def prepare_many(
+    scenarios: Scenario | Sequence[Scenario],
+    params: Mapping[str, Sequence] | None = None,
+    *,
+    threads: int | None = None,
+    method: str | None = None,
+    dt: float | None = None,
+    **options,
+) -> PreparedBatch:
+    """Build, check and pack the variants of :func:`simulate_many` without running them.
+
+    Pure Python and NumPy (no numba parallel region), so one thread may prepare the next
+    batch while another runs this one; :func:`run_prepared` runs it. Takes and raises as
+    :func:`simulate_many`.
+    """
     variants, arrays = _variants(scenarios, params)
     options = option_changes(options, method, dt)
     if options:
@@ -383,7 +418,7 @@ def simulate_many(
         raise ScenarioError(f"must be a positive integer, got {threads!r}", key="threads")
     valid = [i for i, v in enumerate(variants) if isinstance(v, Scenario)]
     if not valid:
-        return BatchResult(_metrics(variants, [], None, None, None, 0, ""), arrays, "compiled")
+        return PreparedBatch(variants, valid, arrays)
     first = variants[valid[0]]
     shape = (_structure(first), first.p)  # p sets the metrics' columns
     for i in valid:
@@ -403,8 +438,16 @@ def simulate_many(
                 key="params",
             )
     loaded = load_compiled(first)
-    packed = [pack(variants[i], tab, step, loaded.model) for i in valid]
-    counters, infos, acc = _run(_stack(packed), tab, loaded.address, threads, first.p)
+    packed = _stack([pack(variants[i], tab, step, loaded.model) for i in valid])
     label = engine_label(tab, step)
-    m = _metrics(variants, valid, counters, infos, acc, first.p, label)
-    return BatchResult(m, arrays, label)
+    return PreparedBatch(variants, valid, arrays, packed, tab, loaded.address, first.p, label)
+
+
+def run_prepared(prepared: PreparedBatch, threads: int | None = None) -> BatchResult:
+    """Run a :func:`prepare_many` batch in the compiled driver; return its metrics."""
+    b = prepared
+    if not b.valid:
+        return BatchResult(_metrics(b.variants, [], None, None, None, 0, ""), b.arrays, "compiled")
+    counters, infos, acc = _run(b.packed, b.tab, b.address, threads, b.p)
+    m = _metrics(b.variants, b.valid, counters, infos, acc, b.p, b.label)
+    return BatchResult(m, b.arrays, b.label)

@@ -21,12 +21,13 @@ from __future__ import annotations
 
 import json
 from collections import Counter
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from ._sweep_dask import SweepError, open_cluster, run_on_dask
 from ._sweep_progress import Progress, logger
-from ._sweep_run import Interrupted, columns, run_chunk
+from ._sweep_run import Interrupted, columns, finish_chunk, prepare_chunk
 from ._sweep_spec import SweepPlan, load_sweep_spec, plan_from_dict
 from ._sweep_store import SweepFolder, arrow_schema
 
@@ -230,8 +231,28 @@ def _execute(plan: SweepPlan, todo: list[int], keep, client, threads: int | None
         if client is not None:
             run_on_dask(client, plan, todo, keep)
         else:
-            for i in todo:
-                keep(i, run_chunk(plan, i, threads))
+            _run_here(plan, todo, keep, threads)
     except (Interrupted, KeyboardInterrupt):
         return "interrupted"
     return "complete"
+
+
+def _run_here(plan: SweepPlan, todo: list[int], keep, threads: int | None) -> None:
+    """Run the chunks in this process, building each next chunk while the engine runs one.
+
+    The compiled driver releases the GIL, so a helper thread's Python work (building
+    and packing the next chunk's variants) fills the cores the driver leaves idle while
+    this thread runs, then turns the metrics into rows and writes them.
+    """
+    if not todo:
+        return
+    pool = ThreadPoolExecutor(1, thread_name_prefix="mtnftc-sweep-prepare")
+    try:
+        following = pool.submit(prepare_chunk, plan, todo[0])
+        for k, i in enumerate(todo):
+            chunk = following.result()
+            if k + 1 < len(todo):
+                following = pool.submit(prepare_chunk, plan, todo[k + 1])
+            keep(i, finish_chunk(chunk, threads))
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
