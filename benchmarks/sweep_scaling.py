@@ -2,13 +2,19 @@
 
 Example 1 (t_final 50 s unless --t-final), its fault time and LoE severity swept:
 
-    python benchmarks/sweep_scaling.py --variants 10000 [--workers 2] [--t-final 50]
-    python benchmarks/sweep_scaling.py --memory 10000,100000 --memory-t-final 0.5
+    python benchmarks/sweep_scaling.py --variants 10000 [--workers 2] [--t-final 50] [--repeat 3]
+    python benchmarks/sweep_scaling.py --memory 10000,100000,1000000 --memory-t-final 0.5
 
-Each throughput is measured once, after a warm-up run that loads the compiled structure
-(the cluster's includes starting it and the workers' first load of the structure).
-``--memory`` runs each sweep size in a fresh process and reports its peak resident
-memory (``ru_maxrss``), and the line through the two largest extrapolated to 1,000,000.
+Each throughput is measured after a warm-up run that loads the compiled structure (the
+cluster's includes starting it and the workers' first load of the structure). With
+``--repeat R`` the three runs are taken in turn R times (bare, threads, cluster, bare,
+...), so that load from other processes falls on all three alike, and the medians and
+the median of each round's ratios are reported. The sweeps draw no figures
+(``figures=False``): the throughput is of running and writing the variants, and
+``figures_s`` reports the figures' time apart. ``--memory`` runs each sweep size in a
+fresh process, as ``mtnftc sweep`` does (figures included), and reports its peak
+resident memory (``ru_maxrss``), and the line through the two largest extrapolated to
+1,000,000 (the measured value when 1,000,000 is among the sizes).
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 import mtnftc
+from mtnftc.sweep import write_outputs
 
 
 def spec(variants: int, t_final: float, chunk: int) -> dict:
@@ -53,17 +60,24 @@ def bare(variants: int, t_final: float) -> float:
     return tf.size / (time.perf_counter() - start)
 
 
-def swept(variants: int, t_final: float, chunk: int, workers: int | None) -> float:
+def swept(variants: int, t_final: float, chunk: int, workers: int | None) -> tuple[float, float]:
+    """Return the sweep's variants/s (no figures) and the seconds its figures then take."""
     with tempfile.TemporaryDirectory() as tmp:
         warm = spec(4, t_final, chunk)
-        mtnftc.sweep(warm, Path(tmp) / "warm", progress=False)
+        mtnftc.sweep(warm, Path(tmp) / "warm", progress=False, figures=False)
         start = time.perf_counter()
         res = mtnftc.sweep(
-            spec(variants, t_final, chunk), Path(tmp) / "run", workers=workers, progress=False
+            spec(variants, t_final, chunk),
+            Path(tmp) / "run",
+            workers=workers,
+            progress=False,
+            figures=False,
         )
         elapsed = time.perf_counter() - start
         assert res.status == "complete"
-        return res.total / elapsed
+        start = time.perf_counter()
+        write_outputs(Path(tmp) / "run")
+        return res.total / elapsed, time.perf_counter() - start
 
 
 def peak_rss_mib(variants: int, t_final: float, chunk: int) -> float:
@@ -83,15 +97,43 @@ def peak_rss_mib(variants: int, t_final: float, chunk: int) -> float:
 
 def memory(sizes: list[int], t_final: float, chunk: int) -> dict:
     """Peak RSS of sweeps of each size, and its linear extrapolation to 1,000,000 variants."""
-    rows = {n: peak_rss_mib(n, t_final, chunk) for n in sizes}
+    rows = {}
+    for n in sizes:
+        rows[n] = peak_rss_mib(n, t_final, chunk)
+        print(f"{n} variants: {rows[n]:.1f} MiB", file=sys.stderr, flush=True)
     (n1, m1), (n2, m2) = sorted(rows.items())[-2:]
     slope = max((m2 - m1) / (n2 - n1), 0.0)  # flat (or noise below zero): no growth
-    return {
+    out = {
         "memory_t_final": t_final,
         "peak_rss_mib": {str(n): round(m, 1) for n, m in rows.items()},
         "mib_per_1000_variants": round(1000 * slope, 3),
-        "peak_rss_mib_1e6_extrapolated": round(m2 + slope * (1_000_000 - n2), 1),
     }
+    if 1_000_000 not in rows:
+        out["peak_rss_mib_1e6_extrapolated"] = round(m2 + slope * (1_000_000 - n2), 1)
+    return out
+
+
+def throughput(variants: int, t_final: float, chunk: int, workers: int, repeat: int) -> dict:
+    """Bare, threads and cluster in turn, ``repeat`` rounds; medians and median ratios."""
+    cluster = f"sweep_localcluster_{workers}_per_s"
+    runs: dict[str, list[float]] = {"bare_simulate_many_per_s": [], "sweep_threads_per_s": []}
+    runs[cluster] = []
+    figures = []
+    for _ in range(repeat):
+        runs["bare_simulate_many_per_s"].append(bare(variants, t_final))
+        rate, seconds = swept(variants, t_final, chunk, None)
+        runs["sweep_threads_per_s"].append(rate)
+        figures.append(seconds)
+        # includes starting the cluster and the workers' first load of the structure
+        runs[cluster].append(swept(variants, t_final, chunk, workers)[0])
+    bare_, threads, dask = (np.asarray(v) for v in runs.values())
+    out: dict = {"variants": int(np.ceil(np.sqrt(variants))) ** 2, "t_final": t_final}
+    out["rounds"] = {k: [round(x, 1) for x in v] for k, v in runs.items()}
+    out.update({k: round(float(np.median(v)), 1) for k, v in runs.items()})
+    out["threads_vs_bare"] = round(float(np.median(threads / bare_)), 3)
+    out["cluster_vs_threads"] = round(float(np.median(dask / threads)), 3)
+    out["figures_s"] = round(float(np.median(figures)), 2)
+    return out
 
 
 def main() -> None:
@@ -102,22 +144,13 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--memory", default="", help="sweep sizes, e.g. 10000,100000")
     parser.add_argument("--memory-t-final", type=float, default=0.5)
+    parser.add_argument("--repeat", type=int, default=1, help="rounds of the three runs")
     args = parser.parse_args()
     if args.memory:
         sizes = [int(n) for n in args.memory.split(",")]
         print(json.dumps(memory(sizes, args.memory_t_final, args.chunk), indent=2))
         return
-    out = {"variants": int(np.ceil(np.sqrt(args.variants))) ** 2, "t_final": args.t_final}
-    out["bare_simulate_many_per_s"] = round(bare(args.variants, args.t_final), 1)
-    out["sweep_threads_per_s"] = round(swept(args.variants, args.t_final, args.chunk, None), 1)
-    # includes starting the cluster and the workers' first load of the structure
-    out[f"sweep_localcluster_{args.workers}_per_s"] = round(
-        swept(args.variants, args.t_final, args.chunk, args.workers), 1
-    )
-    out["threads_vs_bare"] = round(out["sweep_threads_per_s"] / out["bare_simulate_many_per_s"], 3)
-    out["cluster_vs_threads"] = round(
-        out[f"sweep_localcluster_{args.workers}_per_s"] / out["sweep_threads_per_s"], 3
-    )
+    out = throughput(args.variants, args.t_final, args.chunk, args.workers, args.repeat)
     print(json.dumps(out, indent=2))
 
 

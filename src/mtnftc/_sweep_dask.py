@@ -14,7 +14,7 @@ import itertools
 import uuid
 from collections.abc import Callable, Iterable
 
-from ._sweep_run import run_chunk
+from ._sweep_run import finish_chunk, prepare_chunk, series_chunk
 from ._sweep_spec import SweepPlan
 from .errors import SimulationError
 
@@ -61,21 +61,29 @@ def open_cluster(workers: int | None = None, scheduler: str | None = None):
     return distributed.Client(cluster), cluster
 
 
-def _task(plan: SweepPlan, index: int) -> dict:
-    """Run one chunk on a worker, with the worker's threads."""
+def _task(plan: SweepPlan, index: int, points: int | None) -> tuple[dict, dict | None]:
+    """Run one chunk on a worker, with the worker's threads; return its rows and series."""
     from distributed import get_worker
 
     try:
         threads = get_worker().state.nthreads
     except (AttributeError, ValueError):
         threads = None
-    return run_chunk(plan, index, threads=threads)
+    chunk = prepare_chunk(plan, index)
+    series = None if points is None else series_chunk(plan, chunk, points)
+    return finish_chunk(chunk, threads), series
 
 
 def run_on_dask(
-    client, plan: SweepPlan, todo: Iterable[int], on_chunk: Callable[[int, dict], None]
+    client,
+    plan: SweepPlan,
+    todo: Iterable[int],
+    on_chunk: Callable[[int, dict, dict | None], None],
+    points: int | None = None,
 ) -> None:
-    """Run the chunks ``todo`` on ``client``'s cluster; call ``on_chunk(i, columns)`` for each.
+    """Run the chunks ``todo`` on ``client``'s cluster; call ``on_chunk(i, columns, series)``.
+
+    ``series`` is None unless ``points`` (the ``--save-series`` sample count) is given.
 
     ``on_chunk`` runs in this process, in the order the chunks finish. On any error or
     Ctrl-C the chunks still running are cancelled and the exception propagates.
@@ -90,7 +98,12 @@ def run_on_dask(
 
     def submit(i: int) -> None:
         future = client.submit(
-            _task, shared, i, key=f"mtnftc-sweep-{plan.digest}-{token}-{i}", retries=RETRIES
+            _task,
+            shared,
+            i,
+            points,
+            key=f"mtnftc-sweep-{plan.digest}-{token}-{i}",
+            retries=RETRIES,
         )
         index_of[future] = i
         done.add(future)
@@ -100,9 +113,9 @@ def run_on_dask(
     try:
         for future in done:
             i = index_of.pop(future)
-            columns = future.result()
+            columns, series = future.result()
             future.release()
-            on_chunk(i, columns)
+            on_chunk(i, columns, series)
             following = next(pending, None)
             if following is not None:
                 submit(following)

@@ -213,8 +213,12 @@ def write_sweep_figures(folder: str | Path) -> list[Path]:
     from .sweep import read_sweep
 
     folder = Path(folder)
-    plan = json.loads((folder / "manifest.json").read_text(encoding="utf-8"))["plan"]
-    df = read_sweep(folder)
+    manifest = json.loads((folder / "manifest.json").read_text(encoding="utf-8"))
+    plan = manifest["plan"]
+    drawn = {*LINE_METRICS, *MAP_METRICS, "funnel_kept", *(a["path"] for a in plan["axes"])}
+    # only the columns drawn: memory stays small however many variants the sweep has
+    names = [c["name"] for c in manifest["columns"]]
+    df = read_sweep(folder, [n for n in names if n in drawn or n.startswith("max_abs_input_")])
     if df.empty:
         return []
     grid = _numeric_grid_axes(plan)

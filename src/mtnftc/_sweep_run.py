@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ._sweep_series import chunk_series
 from ._sweep_spec import SweepPlan, apply_values, sample_groups
 from ._sweep_variants import variants
 from .batch import PreparedBatch, prepare_many, run_prepared
@@ -26,7 +27,16 @@ from .scenario import Scenario
 from .scenario_file import scenario_from_dict
 from .switching import RandomSwitching
 
-__all__ = ["Interrupted", "PreparedChunk", "columns", "finish_chunk", "prepare_chunk", "run_chunk"]
+__all__ = [
+    "Interrupted",
+    "PreparedChunk",
+    "actuators",
+    "columns",
+    "finish_chunk",
+    "prepare_chunk",
+    "run_chunk",
+    "series_chunk",
+]
 
 _GROUPS: OrderedDict = OrderedDict()  # (digest, group key) -> Scenario | ScenarioError
 _LOCK = threading.Lock()  # guards the caches
@@ -316,3 +326,22 @@ def run_chunk(plan: SweepPlan, index: int, threads: int | None = None) -> dict:
         If Ctrl-C stopped the batch engine: the chunk has no rows to keep.
     """
     return finish_chunk(prepare_chunk(plan, index), threads)
+
+
+def actuators(plan: SweepPlan) -> int:
+    """Return the most actuators of any variant of ``plan`` (its per-actuator columns)."""
+    return sum(1 for name, _ in columns(plan) if name.startswith("max_abs_input_"))
+
+
+def series_chunk(plan: SweepPlan, chunk: PreparedChunk, points: int) -> dict:
+    """Return the time series rows of a prepared chunk's variants (``--save-series``)."""
+    scenarios: list = [None] * chunk.out["variant"].size
+    for rows, _, _, jobs, _ in chunk.groups:
+        built = (
+            jobs[0].variants
+            if len(jobs) == 1 and isinstance(jobs[0], PreparedBatch)
+            else [job.variants[0] if isinstance(job, PreparedBatch) else job for job in jobs]
+        )
+        for row, scenario in zip(rows.tolist(), built, strict=True):
+            scenarios[row] = scenario
+    return chunk_series(scenarios, chunk.out["variant"], points, actuators(plan))

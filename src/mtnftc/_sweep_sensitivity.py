@@ -105,7 +105,7 @@ def write_sensitivity(folder: str | Path) -> Path | None:
     plan = manifest["plan"]
     if not sensitivity_applies(plan) or manifest.get("status") not in ("complete", None):
         return None
-    df = read_sweep(folder)
+    df = read_sweep(folder, [*(a["path"] for a in plan["axes"]), *METRICS])
     if len(df) != manifest["variants"]:
         return None
     table = sensitivity(df, plan, seed=plan["seed"])

@@ -6,11 +6,13 @@
     DIR/scenario.toml               the base scenario, resolved (``set`` applied)
     DIR/manifest.json               plan, columns, progress and status of the sweep
     DIR/results/part-000000.parquet one file per finished chunk
+    DIR/series/part-000000.parquet  its time series (``--save-series``), written first
 
 Each file is written to a hidden temporary file beside it and renamed into place, so
 the folder always holds whole chunks only: ``pandas.read_parquet(DIR / "results")``
 reads what is finished (hidden files are skipped) however the sweep was stopped, and
-``--resume`` redoes only the chunks that have no part file.
+``--resume`` redoes only the chunks that have no part file. A chunk's series part is
+written before its results part, so a chunk with a results part has both.
 """
 
 from __future__ import annotations
@@ -47,7 +49,33 @@ class SweepFolder:
     def __init__(self, path: str | Path, plan: SweepPlan, cols: list[tuple[str, str]]):
         self.path, self.plan, self.cols = Path(path), plan, cols
         self.results = self.path / "results"
+        self.series = self.path / "series"
         self.schema = arrow_schema(cols)
+        self.series_points: int | None = None
+        self.series_cols: list[tuple[str, str]] = []
+        self._old: dict = {}
+
+    def use_series(self, requested: int | None, cols: list[tuple[str, str]], done: set) -> None:
+        """Set the series to save: as asked, or on resume as the sweep in the folder saves.
+
+        Raises
+        ------
+        OutputFolderError
+            If the sweep in the folder saves other series (or none, with chunks done).
+        """
+        old = (self._old.get("series") or {}).get("points")
+        if self._old and requested is not None and old not in (None, requested):
+            raise OutputFolderError(
+                f"{self.path}: this sweep saves series of {old} points: resume it with "
+                f"--save-series {old} or without the option"
+            )
+        if self._old and requested is not None and old is None and done:
+            raise OutputFolderError(
+                f"{self.path}: this sweep was started without --save-series and its finished "
+                "chunks have no series: resume it without the option, or use another folder"
+            )
+        self.series_points = requested if requested is not None else old
+        self.series_cols = cols if self.series_points is not None else []
 
     def check(self, resume: bool) -> set[int]:
         """Check the folder may take this sweep (nothing written); return the chunks done."""
@@ -72,21 +100,28 @@ class SweepFolder:
                 f"{path}: holds another sweep (its spec, base scenario or chunk size differ "
                 "from this one): resume it with its own spec.toml, or use another folder"
             )
-        return self.done_chunks()
+        self._old = old
+        done = self.done_chunks()
+        if (old.get("series") or {}).get("points") is not None:
+            done &= self.done_chunks(self.series)
+        return done
 
-    def done_chunks(self) -> set[int]:
-        """Return the chunks that have a part file."""
-        if not self.results.is_dir():
+    def done_chunks(self, folder: Path | None = None) -> set[int]:
+        """Return the chunks that have a part file (in ``results/``, or in ``folder``)."""
+        folder = self.results if folder is None else folder
+        if not folder.is_dir():
             return set()
-        found = (_PART.fullmatch(p.name) for p in self.results.iterdir())
+        found = (_PART.fullmatch(p.name) for p in folder.iterdir())
         return {int(m.group(1)) for m in found if m}
 
     def start(self, resume: bool) -> None:
         """Create the folder, write the spec, the base scenario and the manifest."""
         try:
-            self.results.mkdir(parents=True, exist_ok=True)
-            for stale in self.results.glob(".part-*.tmp"):  # left by a killed writer
-                stale.unlink(missing_ok=True)
+            folders = [self.results] + ([self.series] if self.series_points else [])
+            for folder in folders:
+                folder.mkdir(parents=True, exist_ok=True)
+                for stale in folder.glob(".part-*.tmp"):  # left by a killed writer
+                    stale.unlink(missing_ok=True)
             if not resume or not (self.path / "spec.toml").exists():
                 atomic_write_text(self.path / "spec.toml", self.plan.text or _spec_note())
                 base = scenario_to_toml(scenario_from_dict(self.plan.scenario))
@@ -94,15 +129,23 @@ class SweepFolder:
         except OSError as exc:
             raise OutputWriteError("cannot write", self.path, exc) from None
 
-    def write_part(self, index: int, columns: dict) -> None:
-        """Write one chunk's rows as ``results/part-NNNNNN.parquet``, atomically."""
+    def write_part(self, index: int, columns: dict, series: dict | None = None) -> None:
+        """Write one chunk's rows as ``results/part-NNNNNN.parquet``, atomically.
+
+        With ``series``, its rows go to ``series/part-NNNNNN.parquet`` first.
+        """
+        if series is not None:
+            self._write(self.series, index, series, arrow_schema(self.series_cols))
+        self._write(self.results, index, columns, self.schema)
+
+    def _write(self, folder: Path, index: int, columns: dict, schema) -> None:
         import pyarrow as pa
         import pyarrow.parquet as pq
 
-        table = pa.table({n: columns[n] for n in self.schema.names}, schema=self.schema)
+        table = pa.table({n: columns[n] for n in schema.names}, schema=schema)
         buffer = io.BytesIO()
         pq.write_table(table, buffer, compression="zstd")
-        target = self.results / f"part-{index:06d}.parquet"
+        target = folder / f"part-{index:06d}.parquet"
         try:
             atomic_write_bytes(target, buffer.getvalue())
         except OSError as exc:
@@ -118,6 +161,8 @@ class SweepFolder:
             "chunks": self.plan.n_chunks,
             "chunk_size": self.plan.chunk,
             "columns": [{"name": n, "type": k} for n, k in self.cols],
+            "series": None if self.series_points is None else {"points": self.series_points},
+            "series_columns": [{"name": n, "type": k} for n, k in self.series_cols],
             "plan": self.plan.describe(),
             "updated": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             "host": os.uname().nodename if hasattr(os, "uname") else "",

@@ -652,6 +652,16 @@ def report_command(folder: Path, out: Path | None) -> int:
     help="Instead of the sweep, bisect axis PATH for where the funnel is first lost, "
     "for each value of the other axes (writes --out/boundary.csv).",
 )
+@click.option(
+    "--save-series",
+    "save_series",
+    type=click.IntRange(2, 10_000),
+    is_flag=False,
+    flag_value=200,
+    default=None,
+    metavar="[N]",
+    help="Also save each variant's series at N uniform times (default 200) in --out/series.",
+)
 def sweep_command(
     spec: Path,
     out: Path,
@@ -660,6 +670,7 @@ def sweep_command(
     resume: bool,
     as_json: bool,
     boundary: str | None,
+    save_series: int | None,
 ) -> int:
     """Run the sweep or Monte-Carlo study of SPEC (TOML) into a Parquet dataset in --out.
 
@@ -686,7 +697,9 @@ def sweep_command(
         log.addHandler(handler)
         log.setLevel(logging.INFO)
     try:
-        result = sweep(plan, out, workers=workers, scheduler=scheduler, resume=resume)
+        result = sweep(
+            plan, out, workers=workers, scheduler=scheduler, resume=resume, save_series=save_series
+        )
     finally:
         if handler is not None:
             log.removeHandler(handler)

@@ -27,7 +27,15 @@ from pathlib import Path
 
 from ._sweep_dask import SweepError, open_cluster, run_on_dask
 from ._sweep_progress import Progress, logger
-from ._sweep_run import Interrupted, columns, finish_chunk, prepare_chunk
+from ._sweep_run import (
+    Interrupted,
+    actuators,
+    columns,
+    finish_chunk,
+    prepare_chunk,
+    series_chunk,
+)
+from ._sweep_series import check_points, series_columns
 from ._sweep_spec import SweepPlan, load_sweep_spec, plan_from_dict
 from ._sweep_store import SweepFolder, arrow_schema
 
@@ -91,14 +99,54 @@ class SweepResult:
         }
 
 
-def read_sweep(folder: str | Path):
-    """Return the finished rows of a sweep folder as a pandas DataFrame, sorted by variant."""
-    import pyarrow.dataset as ds
+def read_sweep(folder: str | Path, columns: list[str] | None = None, *, series: bool = False):
+    """Return the finished rows of a sweep folder as a pandas DataFrame, sorted by variant.
 
-    manifest = json.loads((Path(folder) / "manifest.json").read_text(encoding="utf-8"))
-    schema = arrow_schema([(c["name"], c["type"]) for c in manifest["columns"]])
-    table = ds.dataset(Path(folder) / "results", format="parquet", schema=schema).to_table()
-    return table.to_pandas().sort_values("variant", ignore_index=True)
+    Parameters
+    ----------
+    folder
+        The sweep folder.
+    columns
+        Read only these columns (and ``variant``): a table of a million variants needs
+        a few MB per numeric column, and far more for all of them with the messages.
+    series
+        Read the time series dataset (``--save-series``) instead: one row per variant and
+        sample time, sorted by variant and time.
+
+    Raises
+    ------
+    SweepError
+        For a column the table does not have, or series a sweep did not save.
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    folder = Path(folder)
+    manifest = json.loads((folder / "manifest.json").read_text(encoding="utf-8"))
+    key, where = ("series_columns", "series") if series else ("columns", "results")
+    if series and not manifest.get("series"):
+        raise SweepError(f"{folder}: this sweep saved no time series (run it with --save-series)")
+    cols = [(c["name"], c["type"]) for c in manifest[key]]
+    names = None
+    if columns is not None:
+        known = {n for n, _ in cols}
+        unknown = [c for c in columns if c not in known]
+        if unknown:
+            raise SweepError(f"{folder}: the {where} table has no column {unknown[0]!r}")
+        names = ["variant", *dict.fromkeys(c for c in columns if c != "variant")]
+    schema = arrow_schema(cols)
+    if names is not None:
+        schema = pa.schema([schema.field(n) for n in names])
+    # file by file: pyarrow's dataset scanner holds several times the data in its buffers
+    parts = sorted(p for p in (folder / where).glob("part-*.parquet"))
+    tables = [pq.read_table(p, columns=schema.names, schema=schema) for p in parts]
+    table = pa.concat_tables(tables) if tables else schema.empty_table()
+    del tables
+    frame = table.to_pandas(self_destruct=True, split_blocks=True)
+    if frame["variant"].is_monotonic_increasing:  # chunks in order: no sorted copy needed
+        return frame
+    # stable: a variant's series rows stay in time order
+    return frame.sort_values("variant", kind="stable", ignore_index=True)
 
 
 def _plan(spec) -> SweepPlan:
@@ -119,6 +167,7 @@ def sweep(
     threads: int | None = None,
     progress: bool | None = None,
     figures: bool = True,
+    save_series: int | None = None,
 ) -> SweepResult:
     """Run a sweep and write its Parquet dataset into ``out``.
 
@@ -142,6 +191,11 @@ def sweep(
     figures
         When the sweep completes, draw its figures into ``out/figures`` and, if its points
         are random draws or a Saltelli design, write ``out/sensitivity.csv`` (Sobol indices).
+    save_series
+        Also save every variant's time series at this many uniform sample times from 0
+        to ``t_final`` (2..10000), as the dataset ``out/series`` (see
+        :mod:`mtnftc._sweep_series`); read it with ``read_sweep(out, series=True)``. On
+        resume, the default is what the sweep in ``out`` was started with.
 
     Returns
     -------
@@ -161,10 +215,14 @@ def sweep(
         raise SweepError("give workers or scheduler, not both")
     if workers is not None and (not isinstance(workers, int) or workers < 1):
         raise SweepError(f"workers must be a positive integer, got {workers!r}")
+    if save_series is not None:
+        check_points(save_series)
     _pyarrow()
     plan = _plan(spec)
     folder = SweepFolder(out, plan, columns(plan))
     done = folder.check(resume)
+    folder.use_series(save_series, series_columns(actuators(plan)), done)
+    points = folder.series_points
     client = cluster = None
     if workers is not None or scheduler is not None:
         client, cluster = open_cluster(workers, scheduler)
@@ -183,12 +241,12 @@ def sweep(
             plan.total - skipped,
         )
 
-        def keep(i: int, cols: dict) -> None:
-            folder.write_part(i, cols)
+        def keep(i: int, cols: dict, series: dict | None) -> None:
+            folder.write_part(i, cols, series)
             statuses.update(cols["status"].tolist())
             tracker.update(len(cols["variant"]))
 
-        status = _execute(plan, todo, keep, client, threads)
+        status = _execute(plan, todo, keep, client, threads, points)
     finally:
         tracker.close()
         if client is not None:
@@ -225,34 +283,40 @@ def write_outputs(folder: str | Path) -> list[Path]:
     return written + ([table] if table is not None else [])
 
 
-def _execute(plan: SweepPlan, todo: list[int], keep, client, threads: int | None) -> str:
+def _execute(plan: SweepPlan, todo: list[int], keep, client, threads, points) -> str:
     """Run the chunks; return ``"complete"`` or ``"interrupted"`` (Ctrl-C between chunks)."""
     try:
         if client is not None:
-            run_on_dask(client, plan, todo, keep)
+            run_on_dask(client, plan, todo, keep, points)
         else:
-            _run_here(plan, todo, keep, threads)
+            _run_here(plan, todo, keep, threads, points)
     except (Interrupted, KeyboardInterrupt):
         return "interrupted"
     return "complete"
 
 
-def _run_here(plan: SweepPlan, todo: list[int], keep, threads: int | None) -> None:
+def _prepared(plan: SweepPlan, index: int, points: int | None) -> tuple:
+    chunk = prepare_chunk(plan, index)
+    return chunk, (None if points is None else series_chunk(plan, chunk, points))
+
+
+def _run_here(plan: SweepPlan, todo: list[int], keep, threads, points: int | None) -> None:
     """Run the chunks in this process, building each next chunk while the engine runs one.
 
     The compiled driver releases the GIL, so a helper thread's Python work (building
-    and packing the next chunk's variants) fills the cores the driver leaves idle while
-    this thread runs, then turns the metrics into rows and writes them.
+    and packing the next chunk's variants, and running them one by one for their series)
+    fills the cores the driver leaves idle while this thread runs, then turns the
+    metrics into rows and writes them.
     """
     if not todo:
         return
     pool = ThreadPoolExecutor(1, thread_name_prefix="mtnftc-sweep-prepare")
     try:
-        following = pool.submit(prepare_chunk, plan, todo[0])
+        following = pool.submit(_prepared, plan, todo[0], points)
         for k, i in enumerate(todo):
-            chunk = following.result()
+            chunk, series = following.result()
             if k + 1 < len(todo):
-                following = pool.submit(prepare_chunk, plan, todo[k + 1])
-            keep(i, finish_chunk(chunk, threads))
+                following = pool.submit(_prepared, plan, todo[k + 1], points)
+            keep(i, finish_chunk(chunk, threads), series)
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
