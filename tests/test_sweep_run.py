@@ -8,6 +8,7 @@ resumed, on a LocalCluster, or on a `dask scheduler` with two `dask worker` proc
 from __future__ import annotations
 
 import importlib
+import io
 import json
 import os
 import shutil
@@ -258,3 +259,45 @@ def test_cli_json_refuses_a_used_folder_and_resumes_only_its_own_sweep(
     _same(mtnftc.read_sweep(out), reference)
     assert (out / "spec.toml").read_text() == SPEC
     assert mtnftc.load_scenario(out / "scenario.toml").simulation.t_final == 4.0
+
+
+def test_rich_progress_bar_on_a_terminal():
+    console = pytest.importorskip("rich.console")
+    from mtnftc._sweep_progress import Progress
+
+    buffer = io.StringIO()
+    term = console.Console(file=buffer, force_terminal=True, width=120)
+    tracker = Progress(40, 8, live=True, console=term)  # a resumed sweep: 8 already done
+    tracker.update(12)
+    tracker.close()
+    text = buffer.getvalue()
+    assert "\x1b[" in text  # drawn as on a terminal
+    assert "20/40" in text and "variants/s" in text and "ETA" in text
+    # the rate counts this session's variants only: 12, not 20
+    assert tracker.rate == pytest.approx(12 / tracker.elapsed, rel=0.2)
+
+
+def test_plain_progress_lines_when_not_a_terminal(caplog, capsys):
+    from mtnftc._sweep_progress import Progress
+
+    caplog.set_level("INFO", logger="mtnftc.sweep")
+    tracker = Progress(30, 0, live=False)
+    tracker.update(7)  # before LOG_EVERY seconds: no record
+    tracker.update(23)  # the last: a record
+    tracker.close()
+    lines = [r.getMessage() for r in caplog.records]
+    assert len(lines) == 1 and lines[0].startswith("sweep: 30/30 variants (100.0 %), ")
+    assert lines[0].endswith("ETA 0m00s")
+    assert capsys.readouterr().err == ""  # nothing drawn
+
+
+def test_rich_is_imported_only_for_a_live_bar():
+    code = (
+        "import sys; from mtnftc.cli import main; import mtnftc.sweep; "
+        "main(['sweep', '--help']); print('rich' in sys.modules)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=_env(), capture_output=True, text=True, timeout=WAIT
+    )
+    assert out.stdout.strip().splitlines()[-1] == "False", out.stderr
+    assert "--save-series" in out.stdout

@@ -108,9 +108,8 @@ def test_resumed_series_equal_one_go_series(spec, whole, tmp_path, monkeypatch):
     monkeypatch.setattr(SWEEP_MODULE, "finish_chunk", real)
     second = mtnftc.sweep(spec, out, resume=True, figures=False)  # series as it was started
     assert (second.status, second.skipped) == ("complete", 3)
-    pd.testing.assert_frame_equal(
-        mtnftc.read_sweep(out, series=True), mtnftc.read_sweep(whole, series=True)
-    )
+    pd.testing.assert_frame_equal(second.series(), mtnftc.read_sweep(whole, series=True))
+    assert list(second.series(["t", "y"]).columns) == ["variant", "t", "y"]
 
 
 def test_local_cluster_series_equal_local_series(spec, whole, tmp_path):

@@ -80,9 +80,13 @@ class SweepResult:
     rate: float = 0.0
     where: str = "threads"
 
-    def to_pandas(self):
-        """Return the finished rows as a DataFrame, sorted by variant."""
-        return read_sweep(self.folder)
+    def to_pandas(self, columns: list[str] | None = None):
+        """Return the finished rows as a DataFrame, sorted by variant (see :func:`read_sweep`)."""
+        return read_sweep(self.folder, columns)
+
+    def series(self, columns: list[str] | None = None):
+        """Return the saved time series (``save_series``), sorted by variant and time."""
+        return read_sweep(self.folder, columns, series=True)
 
     def summary(self) -> dict:
         """Return the summary as plain data (``mtnftc sweep --json``)."""
