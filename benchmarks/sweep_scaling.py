@@ -4,6 +4,7 @@ Example 1 (t_final 50 s unless --t-final), its fault time and LoE severity swept
 
     python benchmarks/sweep_scaling.py --variants 10000 [--workers 2] [--t-final 50] [--repeat 3]
     python benchmarks/sweep_scaling.py --memory 10000,100000,1000000 --memory-t-final 0.5
+    python benchmarks/sweep_scaling.py --series 200 --variants 1024 --t-final 50
 
 Each throughput is measured after a warm-up run that loads the compiled structure (the
 cluster's includes starting it and the workers' first load of the structure). With
@@ -80,6 +81,33 @@ def swept(variants: int, t_final: float, chunk: int, workers: int | None) -> tup
         return res.total / elapsed, time.perf_counter() - start
 
 
+def series_cost(variants: int, t_final: float, chunk: int, points: int) -> dict:
+    """Variants/s of a sweep on threads without and with ``save_series=points``, in turn."""
+    with tempfile.TemporaryDirectory() as tmp:
+        mtnftc.sweep(spec(4, t_final, chunk), Path(tmp) / "warm", progress=False, figures=False)
+        rates = {}
+        for name, series in (("without", None), ("with", points)):
+            start = time.perf_counter()
+            res = mtnftc.sweep(
+                spec(variants, t_final, chunk),
+                Path(tmp) / name,
+                progress=False,
+                figures=False,
+                save_series=series,
+            )
+            rates[name] = res.total / (time.perf_counter() - start)
+        size = sum(f.stat().st_size for f in (Path(tmp) / "with" / "series").iterdir())
+    return {
+        "variants": res.total,
+        "t_final": t_final,
+        "series_points": points,
+        "sweep_per_s": round(rates["without"], 1),
+        "sweep_with_series_per_s": round(rates["with"], 1),
+        "with_vs_without": round(rates["with"] / rates["without"], 3),
+        "series_mib": round(size / 2**20, 2),
+    }
+
+
 def peak_rss_mib(variants: int, t_final: float, chunk: int) -> float:
     """Run one sweep in a fresh process; return its peak resident memory in MiB."""
     code = (
@@ -145,7 +173,12 @@ def main() -> None:
     parser.add_argument("--memory", default="", help="sweep sizes, e.g. 10000,100000")
     parser.add_argument("--memory-t-final", type=float, default=0.5)
     parser.add_argument("--repeat", type=int, default=1, help="rounds of the three runs")
+    parser.add_argument("--series", type=int, default=0, help="series cost with N points")
     args = parser.parse_args()
+    if args.series:
+        out = series_cost(args.variants, args.t_final, args.chunk, args.series)
+        print(json.dumps(out, indent=2))
+        return
     if args.memory:
         sizes = [int(n) for n in args.memory.split(",")]
         print(json.dumps(memory(sizes, args.memory_t_final, args.chunk), indent=2))

@@ -25,6 +25,8 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from ._sweep_dask import SweepError, open_cluster, run_on_dask
 from ._sweep_progress import Progress, logger
 from ._sweep_run import (
@@ -123,7 +125,6 @@ def read_sweep(folder: str | Path, columns: list[str] | None = None, *, series: 
         For a column the table does not have, or series a sweep did not save.
     """
     import pyarrow as pa
-    import pyarrow.parquet as pq
 
     folder = Path(folder)
     manifest = json.loads((folder / "manifest.json").read_text(encoding="utf-8"))
@@ -142,15 +143,37 @@ def read_sweep(folder: str | Path, columns: list[str] | None = None, *, series: 
     if names is not None:
         schema = pa.schema([schema.field(n) for n in names])
     # file by file: pyarrow's dataset scanner holds several times the data in its buffers
-    parts = sorted(p for p in (folder / where).glob("part-*.parquet"))
-    tables = [pq.read_table(p, columns=schema.names, schema=schema) for p in parts]
-    table = pa.concat_tables(tables) if tables else schema.empty_table()
-    del tables
-    frame = table.to_pandas(self_destruct=True, split_blocks=True)
+    parts = sorted((folder / where).glob("part-*.parquet"))
+    if series:  # the chunks that are finished: a series part is written before its results
+        parts = [p for p in parts if (folder / "results" / p.name).is_file()]
+    frame = _frame(parts, schema)
     if frame["variant"].is_monotonic_increasing:  # chunks in order: no sorted copy needed
         return frame
     # stable: a variant's series rows stay in time order
     return frame.sort_values("variant", kind="stable", ignore_index=True)
+
+
+def _frame(parts: list[Path], schema):
+    """Read the part files into one DataFrame, filling arrays allocated once.
+
+    The row counts come from the files' footers first, so the columns are allocated at
+    their final size and each file is decoded into them and dropped: memory is the data
+    plus one file (pyarrow's dataset scanner, or a list of per-file tables joined, keeps
+    several times the data).
+    """
+    import pandas as pd
+    import pyarrow.parquet as pq
+
+    counts = [pq.read_metadata(path).num_rows for path in parts]
+    total = sum(counts)
+    data = {f.name: np.empty(total, dtype=f.type.to_pandas_dtype()) for f in schema}
+    start = 0
+    for path, count in zip(parts, counts, strict=True):
+        table = pq.read_table(path, columns=schema.names, schema=schema, use_threads=False)
+        for name, column in data.items():
+            column[start : start + count] = table.column(name).to_numpy(zero_copy_only=False)
+        start += count
+    return pd.DataFrame(data, copy=False)
 
 
 def _plan(spec) -> SweepPlan:
