@@ -92,6 +92,14 @@ def test_series_are_single_runs_at_the_sample_times(whole):
     assert at3["v1"].to_numpy() == pytest.approx(np.array([0.4, 0.9]) * at3["u1"].to_numpy())
 
 
+def test_reading_some_columns_gives_those_of_the_whole_table(whole):
+    full = mtnftc.read_sweep(whole)
+    some = mtnftc.read_sweep(whole, ["rms_tracking_error", "status", "funnel_kept"])
+    assert list(some.columns) == ["variant", "rms_tracking_error", "status", "funnel_kept"]
+    pd.testing.assert_frame_equal(some, full[list(some.columns)])
+    assert full["variant"].tolist() == list(range(6))
+
+
 def test_resumed_series_equal_one_go_series(spec, whole, tmp_path, monkeypatch):
     out = tmp_path / "out"
     real = SWEEP_MODULE.finish_chunk
