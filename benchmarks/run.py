@@ -105,6 +105,21 @@ def timed(fn, repeat: int) -> tuple[float, object]:
     return statistics.median(times), out
 
 
+def in_rounds(paths: dict, rounds: int) -> dict:
+    """Time every path once per round, the paths in turn; return each one's median.
+
+    ``paths`` maps a name to ``(call, calls per round)``: a round times each path's calls
+    (their median), and the result is the median over the rounds. Taking the paths in
+    turn, rather than each path's repeats together, spreads the other load of a shared
+    machine over all of them alike, so that their ratios are measured side by side.
+    """
+    samples: dict[str, list[float]] = {name: [] for name in paths}
+    for _ in range(rounds):
+        for name, (call, count) in paths.items():
+            samples[name].append(timed(call, count)[0])
+    return {name: statistics.median(values) for name, values in samples.items()}
+
+
 def generic_solve_ivp(loop: ClosedLoop) -> tuple[np.ndarray, np.ndarray, int]:
     """solve_ivp segment by segment over the NumPy closed-loop right-hand side."""
     o = loop.scenario.simulation
@@ -146,14 +161,19 @@ def scenario_row(name: str, repeat: int) -> dict:
     tab, step = resolve_method(sc)
     packed = pack(sc, tab, step, loaded.model, loop.segments())
     row = {"name": name, "t_final": sc.simulation.t_final, "n": sc.n, "p": sc.p, "s": sc.s}
-    row["kernel_s"], _ = timed(lambda: run_packed(packed, tab, loaded.address), 10 * repeat)
-    row["simulate_s"], com = timed(lambda: mtnftc.simulate(sc, engine="compiled"), 5 * repeat)
-    row["reference_s"], ref = timed(lambda: mtnftc.simulate(sc, engine="reference"), repeat)
-    row["generic_s"], (gt, gy, _) = timed(lambda: generic_solve_ivp(loop), repeat)
-    row["hand_s"] = float("nan")
+    paths = {
+        "kernel_s": (lambda: run_packed(packed, tab, loaded.address), 10),
+        "simulate_s": (lambda: mtnftc.simulate(sc, engine="compiled"), 5),
+        "reference_s": (lambda: mtnftc.simulate(sc, engine="reference"), 1),
+        "generic_s": (lambda: generic_solve_ivp(loop), 1),
+    }
     if name == "paper-example-1":
-        row["hand_s"], _ = timed(lambda: handwritten_ex1._run(sc.simulation.t_final),
-                                              3 * repeat)  # fmt: skip
+        paths["hand_s"] = (lambda: handwritten_ex1._run(sc.simulation.t_final), 1)
+    row.update(in_rounds(paths, 3 * repeat))
+    row.setdefault("hand_s", float("nan"))
+    com = mtnftc.simulate(sc, engine="compiled")
+    ref = mtnftc.simulate(sc, engine="reference")
+    gt, gy, _ = generic_solve_ivp(loop)
     tight = mtnftc.simulate(sc, engine="reference", **TIGHT)
     row["err_compiled"] = max_diff(com.t, com["y"], tight)
     row["err_reference"] = max_diff(ref.t, ref["y"], tight)
