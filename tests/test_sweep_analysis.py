@@ -78,6 +78,29 @@ def test_ecdf_and_which_figures_a_plan_gets():
     assert figure_kinds({**plan, "axes": [axis, axis]}) == ["heatmaps"]
     assert figure_kinds({**plan, "axes": [draw]}) == ["distributions"]
     assert figure_kinds({**plan, "monte_carlo": 5}) == ["metrics", "distributions"]
+    three = {**plan, "axes": [axis, axis, axis]}
+    assert figure_kinds(three) == ["scatter"]
+    assert figure_kinds({**plan, "axes": [axis, draw, draw]}) == ["metrics", "scatter",
+                                                                  "distributions"]  # fmt: skip
+    word = {"path": "c", "kind": "values", "args": ["a", "b"]}
+    assert "scatter" not in figure_kinds({**plan, "axes": [axis, axis, word]})
+
+
+def test_scatter_matrix_marks_the_lost_variants():
+    from mtnftc._sweep_figures import scatter_figure
+
+    rng = np.random.default_rng(5)
+    df = pd.DataFrame({p: rng.uniform(0.5, 2.5, 40) for p in ("a", "b", "c")})
+    df["min_funnel_margin"] = 0.4 - 0.1 * df["a"]
+    df["funnel_kept"] = df["a"] < 1.7
+    fig = scatter_figure(df, ["a", "b", "c"])
+    panels = fig.axes[:9]
+    assert f"funnel lost in {int((~df.funnel_kept).sum())}" in fig._suptitle.get_text()
+    crosses = [ln for ln in panels[1].get_lines() if ln.get_marker() == "x"]
+    np.testing.assert_array_equal(crosses[0].get_xdata(), df["b"][~df.funnel_kept])
+    np.testing.assert_array_equal(crosses[0].get_ydata(), df["a"][~df.funnel_kept])
+    diagonal = next(ln for ln in panels[4].get_lines() if ln.get_marker() == ".")
+    np.testing.assert_array_equal(diagonal.get_ydata(), df["min_funnel_margin"][df.funnel_kept])
 
 
 def test_sobol_indices_of_a_known_function():

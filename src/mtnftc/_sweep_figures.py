@@ -7,6 +7,9 @@ Which figures a sweep gets follows from its axes (:func:`figure_kinds`):
 * two numeric grid axes: heatmaps of the minimum funnel margin, the rms tracking error
   and the peak input, with the line where the funnel is lost drawn (the 0.5 level of
   the fraction of variants that kept it);
+* three or more numeric axes (grids or draws): a scatter matrix of the axes, every
+  variant a point coloured by its minimum funnel margin, the variants that lost the
+  funnel marked with a red cross, and on the diagonal the margin against each axis;
 * random draws (random axes, Latin hypercube, Sobol, Saltelli, or repetitions):
   histograms and empirical CDFs of the metrics, with the funnel-kept rate.
 
@@ -78,14 +81,28 @@ def _is_number(v) -> bool:
     return isinstance(v, int | float) and not isinstance(v, bool)
 
 
+def numeric_axes(plan: dict) -> list[str]:
+    """Return the axes whose values are numbers: numeric grids and numeric draws."""
+    out = []
+    for a in plan["axes"]:
+        if a["kind"] == "choice" or (a["kind"] == "values"):
+            if all(_is_number(v) for v in a["args"]):
+                out.append(a["path"])
+        else:  # range, uniform, loguniform, normal, integers
+            out.append(a["path"])
+    return out
+
+
 def figure_kinds(plan: dict) -> list[str]:
-    """Return the figures a sweep plan gets: ``"metrics"``, ``"heatmaps"``, ``"distributions"``."""
+    """Return the figures a plan gets: metrics, heatmaps, scatter (matrix), distributions."""
     grid = _numeric_grid_axes(plan)
     kinds = []
     if len(grid) == 1:
         kinds.append("metrics")
     elif len(grid) == 2:
         kinds.append("heatmaps")
+    if len(numeric_axes(plan)) >= 3:
+        kinds.append("scatter")
     random = any(a["kind"] not in ("values", "range") for a in plan["axes"])
     if random or plan["monte_carlo"] > 1 or plan["combine"] not in ("product", "zip"):
         kinds.append("distributions")
@@ -211,6 +228,48 @@ def heatmaps_figure(df, x: str, y: str):
     return fig
 
 
+SCATTER_AXES = 6  # at most this many axes in the scatter matrix (the first ones)
+
+
+def scatter_figure(df, paths: list[str]):
+    """Return a scatter matrix of the axes ``paths``, coloured by the minimum funnel margin.
+
+    Off the diagonal, axis ``j`` against axis ``i``, a point per variant; on the
+    diagonal, the margin against axis ``i``. Variants that lost the funnel are red crosses.
+    """
+    paths = paths[:SCATTER_AXES]
+    k = len(paths)
+    margin = df["min_funnel_margin"].to_numpy(float)
+    lost = ~df["funnel_kept"].to_numpy(bool)
+    finite = margin[np.isfinite(margin)]
+    lo, hi = (finite.min(), finite.max()) if finite.size else (0.0, 1.0)
+    fig, axes = _figure(k, k, (2.6 * k + 1.2, 2.4 * k))
+    mesh = None
+    for i, yname in enumerate(paths):
+        for j, xname in enumerate(paths):
+            ax = axes[i * k + j]
+            x = df[xname].to_numpy(float)
+            y = margin if i == j else df[yname].to_numpy(float)
+            if i == j:
+                ax.plot(x[~lost], y[~lost], ".", color=KEPT_COLOUR, ms=3, alpha=0.6)
+            else:
+                mesh = ax.scatter(
+                    x[~lost], y[~lost], c=margin[~lost], s=6, cmap="viridis", vmin=lo, vmax=hi
+                )
+            ax.plot(x[lost], y[lost], "x", color="C3", ms=4)
+            if i == k - 1:
+                ax.set_xlabel(xname, fontsize=8)
+            if i == j:
+                ax.set_ylabel("min margin", fontsize=8)
+            elif j == (1 if i == 0 else 0):  # the row's first panel that shows axis i
+                ax.set_ylabel(yname, fontsize=8)
+            ax.tick_params(labelsize=7)
+    if mesh is not None:
+        fig.colorbar(mesh, ax=axes, shrink=0.6, label="min funnel margin")
+    fig.suptitle(f"{len(df)} variants; funnel lost in {int(lost.sum())} (red crosses)")
+    return fig
+
+
 def ecdf(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Return the empirical CDF of the finite ``values``: sorted values and ``(i + 1) / n``."""
     v = np.sort(np.asarray(values, float)[np.isfinite(values)])
@@ -275,6 +334,8 @@ def write_sweep_figures(folder: str | Path) -> list[Path]:
                 fig = metrics_figure(df, grid[0])
             elif kind == "heatmaps":
                 fig = heatmaps_figure(df, grid[0], grid[1])
+            elif kind == "scatter":
+                fig = scatter_figure(df, numeric_axes(plan))
             else:
                 fig = distributions_figure(df)
         buffer = io.BytesIO()
