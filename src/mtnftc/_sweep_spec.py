@@ -19,6 +19,7 @@ from pathlib import Path
 from ._sweep_axes import Axis, parse_axis
 from ._sweep_paths import check_path, split_path
 from .errors import ScenarioError, one_line
+from .scenario import Scenario
 from .scenario_file import (
     _toml_string,
     _toml_value,
@@ -269,17 +270,29 @@ def plan_from_dict(
         raise exc.in_source(source) from None
 
 
-def _plan(data: dict, folder: Path | None, text: str, source: str) -> SweepPlan:
+def spec_base(
+    data: object, keys: tuple[str, ...], folder: Path | None, source: str
+) -> tuple[dict, Scenario]:
+    """Check a spec's top level (a table of ``keys``); return its base scenario, dict and built.
+
+    Shared by sweep and tune specs: ``scenario`` (a built-in name or a path relative to
+    the spec's ``folder``) with ``set`` overrides, validated as a scenario file is.
+    """
     if not isinstance(data, dict):
         raise ScenarioError("expected a table")
-    unknown = [k for k in data if k not in _TOP_KEYS]
+    unknown = [k for k in data if k not in keys]
     if unknown:
-        raise ScenarioError(f"unknown key {unknown[0]!r} (allowed: {', '.join(_TOP_KEYS)})")
+        raise ScenarioError(f"unknown key {unknown[0]!r} (allowed: {', '.join(keys)})")
     scenario, where = _base(data, folder, source)
     try:
-        scenario_from_dict(scenario, where)
+        sc = scenario_from_dict(scenario, where)
     except ScenarioError as exc:
         raise ScenarioError(f"the base scenario is invalid: {exc}", key="scenario") from None
+    return scenario, sc
+
+
+def _plan(data: dict, folder: Path | None, text: str, source: str) -> SweepPlan:
+    scenario, _ = spec_base(data, _TOP_KEYS, folder, source)
     axes = _axes(data)
     combine = data.get("combine", "product")
     if combine not in COMBINE:
@@ -328,11 +341,19 @@ def load_sweep_spec(path: str | Path) -> SweepPlan:
     ScenarioError
         With a one-line message naming the file, the key and the reason.
     """
+    return plan_from_dict(*read_spec_file(path))
+
+
+def read_spec_file(path: str | Path) -> tuple[dict, str, Path, str]:
+    """Read a spec file (sweep or tune) with a scenario file's limits.
+
+    Returns ``(data, source, folder, text)``: the parsed table, the file's name for
+    messages, its folder (relative scenario paths) and its text (kept with the results).
+    """
     path = Path(path)
     source = one_line(path)
     if not path.is_file():
         reason = "not a regular file" if path.exists() else "no such file"
         raise ScenarioError(reason, source=source)
     data, _ = read_scenario_dict(path)  # the same limits as a scenario file
-    text = path.read_text(encoding="utf-8")
-    return plan_from_dict(data, source, path.parent, text)
+    return data, source, path.parent, path.read_text(encoding="utf-8")

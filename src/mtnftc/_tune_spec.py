@@ -17,10 +17,9 @@ from pathlib import Path
 
 from ._sweep_axes import _number, _pair
 from ._sweep_paths import check_path, split_path
-from ._sweep_spec import _base, _resolved
+from ._sweep_spec import _int, _resolved, read_spec_file, spec_base
 from .errors import ScenarioError, one_line
 from .scenario import Scenario
-from .scenario_file import read_scenario_dict, scenario_from_dict
 
 __all__ = [
     "Constraint",
@@ -276,12 +275,6 @@ class TunePlan:
         }
 
 
-def _int(value, key: str, low: int, high: int) -> int:
-    if not isinstance(value, int) or isinstance(value, bool) or not low <= value <= high:
-        raise ScenarioError(f"expected an integer in {low}..{high}, got {value!r}", key=key)
-    return value
-
-
 def _float(value, key: str, low: float, high: float) -> float:
     number = _number(value, key)
     if not low <= number <= high:
@@ -455,16 +448,7 @@ def tune_plan_from_dict(
 
 
 def _plan(data: dict, folder: Path | None, text: str, source: str) -> TunePlan:
-    if not isinstance(data, dict):
-        raise ScenarioError("expected a table")
-    unknown = [k for k in data if k not in _TOP_KEYS]
-    if unknown:
-        raise ScenarioError(f"unknown key {unknown[0]!r} (allowed: {', '.join(_TOP_KEYS)})")
-    scenario, where = _base(data, folder, source)
-    try:
-        sc = scenario_from_dict(scenario, where)
-    except ScenarioError as exc:
-        raise ScenarioError(f"the base scenario is invalid: {exc}", key="scenario") from None
+    scenario, sc = spec_base(data, _TOP_KEYS, folder, source)
     axes = _axes(data, _resolved(scenario))
     objective, direction = _objective(data, sc)
     items = data.get("constraints", [])
@@ -510,11 +494,4 @@ def load_tune_spec(path: str | Path) -> TunePlan:
     ScenarioError
         With a one-line message naming the file, the key and the reason.
     """
-    path = Path(path)
-    source = one_line(path)
-    if not path.is_file():
-        reason = "not a regular file" if path.exists() else "no such file"
-        raise ScenarioError(reason, source=source)
-    data, _ = read_scenario_dict(path)  # the same limits as a scenario file
-    text = path.read_text(encoding="utf-8")
-    return tune_plan_from_dict(data, source, path.parent, text)
+    return tune_plan_from_dict(*read_spec_file(path))
