@@ -10,6 +10,7 @@ status 6; the folder is then left as it was. See :data:`EPILOG` for the exit sta
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import sys
@@ -680,7 +681,6 @@ def sweep_command(
     (finished chunks are kept: --resume continues).
     """
     import json
-    import logging
 
     from .sweep import load_sweep_spec, sweep
 
@@ -689,26 +689,38 @@ def sweep_command(
     plan = load_sweep_spec(spec)
     if boundary is not None:
         return _boundary(plan, boundary, out, as_json)
-    log = logging.getLogger("mtnftc.sweep")
-    handler = None
-    if not sys.stderr.isatty():  # plain one-line updates instead of the live line
-        handler = logging.StreamHandler(sys.stderr)
-        handler.setFormatter(logging.Formatter("mtnftc: %(message)s"))
-        log.addHandler(handler)
-        log.setLevel(logging.INFO)
-    try:
+    with _plain_progress("mtnftc.sweep"):
         result = sweep(
             plan, out, workers=workers, scheduler=scheduler, resume=resume, save_series=save_series
         )
-    finally:
-        if handler is not None:
-            log.removeHandler(handler)
     if as_json:
         click.echo(json.dumps(result.summary(), indent=2))
     else:
         counts = ", ".join(f"{n} {s}" for s, n in sorted(result.statuses.items())) or "none run"
         click.echo(f"{result.status}: {result.done}/{result.total} variants ({counts}) in {out}")
     return EXIT_INTERRUPTED if result.status == "interrupted" else 0
+
+
+@contextlib.contextmanager
+def _plain_progress(logger: str):
+    """Off a terminal, print the ``logger``'s progress records as plain lines on stderr.
+
+    On a terminal the command draws its own live line, and nothing is added.
+    """
+    import logging
+
+    log = logging.getLogger(logger)
+    handler = None
+    if not sys.stderr.isatty():
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("mtnftc: %(message)s"))
+        log.addHandler(handler)
+        log.setLevel(logging.INFO)
+    try:
+        yield
+    finally:
+        if handler is not None:
+            log.removeHandler(handler)
 
 
 def _boundary(plan, path: str, out: Path, as_json: bool) -> int:
@@ -758,23 +770,12 @@ def tune_command(
     not be written, 130 interrupted (the generations run are written).
     """
     import json
-    import logging
 
     from .tune import load_tune_spec, tune
 
     plan = load_tune_spec(spec)
-    log = logging.getLogger("mtnftc.tune")
-    handler = None
-    if not sys.stderr.isatty():  # plain one-line updates instead of the live line
-        handler = logging.StreamHandler(sys.stderr)
-        handler.setFormatter(logging.Formatter("mtnftc: %(message)s"))
-        log.addHandler(handler)
-        log.setLevel(logging.INFO)
-    try:
+    with _plain_progress("mtnftc.tune"):
         result = tune(plan, out, seed=seed, maxiter=maxiter, popsize=popsize)
-    finally:
-        if handler is not None:
-            log.removeHandler(handler)
     if as_json:
         click.echo(json.dumps(result.summary(), indent=2))
     else:
