@@ -59,11 +59,7 @@ def _header(data: ControllerData, prefix: str) -> str:
         f"    phase {q}: from t = {start:g} s, {note}"
         for q, (start, note) in enumerate(zip(data.phase_starts, data.phase_notes, strict=True))
     )
-    knows = (
-        "each phase's h' and locked sum (fault_aware = true)"
-        if data.fault_aware
-        else "the healthy h' and no locked actuator in every phase (fault_aware = false)"
-    )
+    knows = data.knowledge
     return f'''\
 """The MTN fault-tolerant controller of scenario "{data.name}", exported by mtnftc {__version__}.
 

@@ -96,8 +96,9 @@ class ControllerData:
         The command gains (6).
     x0
         The scenario's initial state (the C example program's fixed state).
-    fault_aware
-        Whether the tables hold each phase's values (``True``) or the healthy ones.
+    fault_aware, locked_compensation
+        Whether the tables hold each phase's values (``True``) or the healthy ones, and
+        whether the locked sums are in them.
     sample_time
         ``T`` of the zero-order-hold update.
     decay, gain
@@ -133,9 +134,19 @@ class ControllerData:
     rho: tuple[float, ...]
     x0: tuple[float, ...]
     fault_aware: bool
+    locked_compensation: bool
     sample_time: float
     decay: tuple[float, ...]
     gain: tuple[float, ...]
+
+    @property
+    def knowledge(self) -> str:
+        """Say in words what the tables hold (the controller's knowledge of the faults)."""
+        if not self.fault_aware:
+            return "the healthy h' and no locked actuator in every phase (fault_aware = false)"
+        if not self.locked_compensation:
+            return "each phase's h' and no locked sum (locked_compensation = false)"
+        return "each phase's h' and locked sum (fault_aware = true)"
 
     @property
     def max_inputs(self) -> int:
@@ -231,6 +242,7 @@ def controller_data(sc: Scenario, sample_time: float | None = None) -> Controlle
         rho=tuple(rho),
         x0=tuple(sc.plant.x0),
         fault_aware=ctrl.fault_aware,
+        locked_compensation=ctrl.locked_compensation,
         sample_time=T,
         decay=tuple(d for d, _ in zoh),
         gain=tuple(g for _, g in zoh),
