@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from test_kernel_rhs import _compiled_rhs
+from test_kernel_rhs import check_random_states
 
 import mtnftc
 from mtnftc.approximators import FuzzyBasis, RBFNetwork, grid_centres
@@ -158,14 +158,7 @@ def test_compiled_rhs_is_the_numpy_rhs(name, kind, centres, width, mu, c, inputs
             inputs=inputs,
         ),
     )
-    loop, segments, f = _compiled_rhs(sc)
-    rng = np.random.default_rng(seed)
-    for s, seg in enumerate(segments):
-        t = rng.uniform(seg.start, seg.end)
-        y = loop.initial_state() + rng.normal(scale=0.3, size=loop.dim)
-        y[n:] = np.abs(y[n:]) + rng.uniform(0.1, 2.0, size=n + 1)
-        y[0] = float(sc.reference.evaluate(t)) + 0.3 * sc.funnel.xi(t) * rng.uniform(-1, 1)
-        np.testing.assert_allclose(f(t, y, s), loop.rhs(t, y, seg), rtol=1e-12, atol=1e-12)
+    check_random_states(sc, seed, scale=0.3)
 
 
 @pytest.mark.parametrize(

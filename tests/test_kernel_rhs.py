@@ -71,16 +71,25 @@ def test_compiled_rhs_is_the_numpy_rhs(
             fault_aware=aware,
         ),
     )
+    check_random_states(sc, seed, scale=0.05)
+
+
+def check_random_states(sc, seed: int, scale: float) -> None:
+    """Compare the compiled and NumPy right-hand sides at a random state on every segment.
+
+    The states spread by ``scale`` around x(0), estimates > 0, the output inside the
+    funnel. Rounding only: where MTN terms reach 1e27 and beyond (high powers of large
+    z_i) the two operation orders differ by ~100 ulp, and both overflow to the same
+    infinities; a formula error is of order one.
+    """
+    n = sc.n
     loop, segments, f = _compiled_rhs(sc)
     rng = np.random.default_rng(seed)
     for s, seg in enumerate(segments):
         t = rng.uniform(seg.start, seg.end)
-        y = loop.initial_state() + rng.normal(scale=0.05, size=loop.dim)
+        y = loop.initial_state() + rng.normal(scale=scale, size=loop.dim)
         y[n:] = np.abs(y[n:]) + rng.uniform(0.1, 2.0, size=n + 1)  # estimates > 0
         y[0] = float(sc.reference.evaluate(t)) + 0.3 * sc.funnel.xi(t) * rng.uniform(-1, 1)
         expected = loop.rhs(t, y, seg)
         got = f(t, y, s)
-        # Rounding only: at states where the MTN terms reach 1e27 and beyond (high powers
-        # of large z_i) the two operation orders differ by ~100 ulp, and both overflow to
-        # the same infinities; a formula error is of order one.
         np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12, err_msg=f"segment {s}")
