@@ -112,11 +112,8 @@ def _custom(base: Scenario, label: str, overrides: Sequence[str]) -> Scenario:
     for mine, other in (("approximator", "mtn"), ("mtn", "approximator")):
         if any(k.startswith(f"controller.{mine}") for k in keys):
             data["controller"].pop(other, None)
-    try:
-        data = apply_overrides(data, overrides, f"--variant {label}")
-        return scenario_from_dict(data, f"--variant {label}")
-    except ScenarioError as exc:
-        raise ScenarioError(str(exc), key=None) from None
+    data = apply_overrides(data, overrides, f"--variant {label}")
+    return scenario_from_dict(data, f"--variant {label}")
 
 
 def _label_ok(label: str) -> bool:
