@@ -138,9 +138,11 @@ def test_segment_table_matches_closed_loop(name):
     segs = ClosedLoop(sc).segments()
     hbar = tuple(m.hbar for m in sc.plant.modes)
     table = segment_table(segs, model, hbar)
-    assert table.shape == (len(segs), Seg.HBAR + sc.p)  # each mode's hbar_j from Seg.HBAR on
+    # each mode's hbar_j from Seg.HBAR on, then the controller's stuck slots (none: -1)
+    assert table.shape == (len(segs), Seg.HBAR + 2 * sc.p)
     for row, seg in zip(table, segs, strict=True):
-        assert list(row[Seg.HBAR :]) == list(hbar[seg.mode - 1])
+        assert list(row[Seg.HBAR : Seg.HBAR + sc.p]) == list(hbar[seg.mode - 1])
+        assert list(row[Seg.HBAR + sc.p :]) == [-1.0] * sc.p
         expected = {
             Seg.START: seg.start,
             Seg.END: seg.end,
@@ -153,6 +155,9 @@ def test_segment_table_matches_closed_loop(name):
             Seg.CTRL_H_PRIME: seg.ctrl_h_prime,
             Seg.CTRL_LOCKED_SUM: seg.ctrl_locked_sum,
             Seg.PHASE: seg.phase,
+            Seg.H_PRIME_RATE: 0.0,
+            Seg.CTRL_H_PRIME_RATE: 0.0,
+            Seg.STUCK_AT: 0.0,
         }
         assert [row[k] for k in expected] == list(expected.values())
 

@@ -187,7 +187,7 @@ def test_round_trip(tmp_path):
         ({"kind": "bias", "time": 2.0}, "value", "missing required key"),
         ({"kind": "bias", "time": 2.0, "value": 1.0, "w": 1.5}, "w", "(0, 1]"),
         ({"kind": "float", "time": 2.0, "value": 1.0}, "", "unknown key 'value'"),
-        ({"kind": "stuck", "time": 2.0}, "kind", "float, bias, got 'stuck'"),
+        ({"kind": "jammed", "time": 2.0}, "kind", "stuck, float, bias, got 'jammed'"),
     ],
 )
 def test_file_rejects(fault, key, words):

@@ -35,6 +35,7 @@ def compiled_rhs(sc, segment: int):
             p.gains,
             p.ipar,
             p.segs,
+            p.act,
             segment,
             p.mpar,
             loaded.address,

@@ -30,7 +30,7 @@ def _compiled_rhs(sc):
 
     def f(t, y, s):
         dy = np.empty((1, y.size))
-        rhs_at(t, y, p.fpar, p.gains, p.ipar, p.segs, s, p.mpar, loaded.address, dy)
+        rhs_at(t, y, p.fpar, p.gains, p.ipar, p.segs, p.act, s, p.mpar, loaded.address, dy)
         return dy[0]
 
     return loop, segments, f

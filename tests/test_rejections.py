@@ -276,7 +276,7 @@ FILE_CASES = [
     ),
     (
         "fault-kind-unknown",
-        sub('kind = "lock_in_place"', 'kind = "stuck"'),
+        sub('kind = "lock_in_place"', 'kind = "jammed"'),
         "actuators.faults[1].kind",
         "lock_in_place",
     ),

@@ -29,7 +29,14 @@ if TYPE_CHECKING:  # pragma: no cover - what the lazy names are, for type checke
     from .engines import cache_clear, cache_info, precompile
     from .errors import ExpressionError, ScenarioError, SimulationError
     from .export import export
-    from .faults import ActuatorFaults, Bias, Floating, LockInPlace, LossOfEffectiveness
+    from .faults import (
+        ActuatorFaults,
+        Bias,
+        Floating,
+        LockInPlace,
+        LossOfEffectiveness,
+        Stuck,
+    )
     from .funnel import Funnel
     from .implementation import Implementation
     from .plant import ExternalFault, Mode, Plant
@@ -61,6 +68,7 @@ _LAZY = {
     "Bias": "faults",
     "Floating": "faults",
     "LockInPlace": "faults",
+    "Stuck": "faults",
     "LossOfEffectiveness": "faults",
     "Funnel": "funnel",
     "Implementation": "implementation",
@@ -131,6 +139,7 @@ __all__ = [  # static, for type checkers and linters; the same names as _LAZY (t
     "SimulationOptions",
     "SimulationResult",
     "StateSwitching",
+    "Stuck",
     "SweepResult",
     "TuneResult",
     "__version__",

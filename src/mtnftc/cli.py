@@ -304,7 +304,8 @@ def derived_lines(sc: Checked) -> list[str]:
         "# ---- derived (not read back) ----",
         "# h'_{n,k} = sum over unlocked j of w_j hbar_{n_j,k} rho_j, and the locked-actuator",
         "# sum over locked j of hbar_{n_j,k} vbar_j (8) (plus hbar_{n_j,k} b_j over biased j),",
-        "# for every fault phase and mode:",
+        "# for every fault phase and mode, at the phase's start (a ramp moves h' linearly; a",
+        "# stuck actuator's value is known at run time, so it is not in the sum):",
         header,
     ]
     for row in sc.derived:

@@ -11,6 +11,12 @@ With a sample time (``implementation.sample_time``) the controller runs in discr
 time and the state ends with what the zero-order hold keeps, ``[v0_held, u1_held ..
 up_held]``: the command of the last sample and each actuator's held (rate-limited)
 command. Between samples those and the controller's states have zero derivative.
+
+With stuck faults (:class:`~mtnftc.faults.Stuck`) the state ends with one entry per
+stuck fault, ``v<j>_stuck``: the value the actuator delivered just before the fault's
+onset, set at that instant (:meth:`ClosedLoop.capture`) and constant otherwise. A
+loss of effectiveness with a ramp makes ``h'`` affine in ``t`` on a segment: a
+:class:`Segment` holds its value at the start and its slope.
 """
 
 from __future__ import annotations
@@ -39,10 +45,12 @@ def initial_state(sc: Scenario) -> np.ndarray:
 
     The paper's: ``betahat_1..n(0), betahat(0)``; the PID: ``I(0) = 0, f(0) = gamma(0)``.
     Sampled, followed by the held command and actuator commands, 0 before the first
-    sample (the actuators start at rest).
+    sample (the actuators start at rest); then the stuck faults' values (0 until each
+    is captured).
     """
     c, x0 = sc.controller, sc.plant.x0
     held = [0.0] * (1 + sc.p) if sc.implementation.sampled else []
+    held += [0.0] * len(sc.actuators.stuck_faults)
     own: list[float] = []
     if isinstance(c, Controller):
         own = [*c.betahat0, c.betahat_F0]
@@ -71,20 +79,32 @@ class Segment:
     ctrl_h_prime: float  # what the controller uses
     ctrl_locked_sum: float
     known: int = 0  # the fault phase the controller knows of (detection delay)
+    # A ramp: h'(t) = h_prime + h_prime_rate (t - start), and the controller's alike.
+    h_prime_rate: float = 0.0
+    ctrl_h_prime_rate: float = 0.0
+    # Stuck actuators: the slot per actuator whose value (a state) adds hbar_j v_j to the
+    # plant's locked sum, and to the controller's where it compensates (-1: none).
+    stuck: tuple = ()
+    ctrl_stuck: tuple = ()
 
 
-def controller_terms(ctrl, phase, healthy, hbar, rho) -> tuple[float, float]:
-    """Return the ``h'`` and locked sum (8) the controller uses in a fault ``phase``.
+def known_phase(ctrl, phase: PhaseInputs, healthy: PhaseInputs) -> tuple[PhaseInputs, bool]:
+    """Return the phase the controller uses in fault ``phase``, and if it uses its locked sum.
 
-    Fault aware (the paper's): the phase's own; unaware: the healthy ``h'`` and no
-    locked actuator; without ``locked_compensation`` the phase's ``h'`` and no sum.
-    The baselines use neither: they get the phase's own (unused).
+    Fault aware (the paper's): the phase itself; unaware: the healthy one;
+    ``locked_compensation = false``: the phase without its locked sum. The baselines
+    use neither: they get the phase's own (unused).
     """
     if not isinstance(ctrl, Controller):
-        return phase.h_prime(hbar, rho), phase.locked_sum(hbar)
+        return phase, True
     known = phase if ctrl.fault_aware else healthy
-    compensates = ctrl.fault_aware and ctrl.locked_compensation
-    return known.h_prime(hbar, rho), (known.locked_sum(hbar) if compensates else 0.0)
+    return known, ctrl.fault_aware and ctrl.locked_compensation
+
+
+def controller_terms(ctrl, phase, healthy, hbar, rho, t=None) -> tuple[float, float]:
+    """Return the ``h'`` (at ``t``; default the phase's start) and locked sum (8) it uses."""
+    known, compensates = known_phase(ctrl, phase, healthy)
+    return known.h_prime(hbar, rho, t), (known.locked_sum(hbar) if compensates else 0.0)
 
 
 class ClosedLoop:
@@ -99,7 +119,8 @@ class ClosedLoop:
         self.phases: list[PhaseInputs] = sc.actuators.phases()
         self._ref_orders = max(1, sc.controller.reference_orders() + 1)
         self._rho0 = ppc_rho0(sc) if isinstance(sc.controller, PPCController) else ()
-        self._term_cache: dict[tuple[int, int, int], tuple] = {}
+        self._term_cache: dict[tuple, dict] = {}
+        self.stuck_count = len(sc.actuators.stuck_faults)
         # -- sampling and actuator limits --
         self._saturation, self._rate_limit = sc.implementation.limits(self.p)
         self._saturated = sc.implementation.saturation is not None
@@ -120,7 +141,17 @@ class ClosedLoop:
     @property
     def dim(self) -> int:
         """Dimension of the closed-loop state."""
-        return self.n + len(self.scenario.controller.state_names()) + self.held_count
+        return self.held_start + self.held_count + self.stuck_count
+
+    @property
+    def held_start(self) -> int:
+        """Where the held entries start: after ``x`` and the controller's states."""
+        return self.n + len(self.scenario.controller.state_names())
+
+    @property
+    def stuck_start(self) -> int:
+        """Where the stuck faults' values start (the state's last ``stuck_count`` entries)."""
+        return self.held_start + self.held_count
 
     @property
     def held_count(self) -> int:
@@ -131,6 +162,7 @@ class ClosedLoop:
     def state_names(self) -> list[str]:
         """Names of the closed-loop state's entries."""
         held = ["v0_held", *(f"u{j + 1}_held" for j in range(self.p))] if self.sampled else []
+        held += self.scenario.actuators.stuck_names()
         return [*state_names(self.n), *self.scenario.controller.state_names(), *held]
 
     def initial_state(self) -> np.ndarray:
@@ -161,29 +193,42 @@ class ClosedLoop:
         for (start, end), mode, q, known in rows:
             mode, q, known = int(mode), int(q), int(known)
             external = ext is not None and start >= ext.time
-            out.append(Segment(start, end, mode, q, external, *self._terms(mode, q, known), known))
+            terms = self._terms(mode, q, known, start)
+            out.append(Segment(start, end, mode, q, external, known=known, **terms))
         return out
 
-    def _terms(self, mode: int, q: int, known: int) -> tuple:
-        """Return the plant's and the controller's ``h'`` and locked sums (8), cached."""
-        key = mode, q, known
+    def _terms(self, mode: int, q: int, known: int, start: float) -> dict:
+        """Return the plant's and the controller's ``h'`` and locked sums (8), cached.
+
+        ``h'`` at ``start`` and its slope (a ramp), and the stuck slots in force.
+        """
+        key = mode, q, known, start
         if key not in self._term_cache:
             sc = self.scenario
             errors = sc.implementation.lock_errors(self.p)
-            phase, hbar = self.phases[q], self._hbar[mode - 1]
+            phase, hbar, rho = self.phases[q], self._hbar[mode - 1], self._rho
             believed = self.phases[known].with_lock_error(errors)
-            self._term_cache[key] = (
-                phase.h_prime(hbar, self._rho),
-                phase.locked_sum(hbar),
-                *controller_terms(sc.controller, believed, self.phases[0], hbar, self._rho),
-            )
+            ctrl, compensates = known_phase(sc.controller, believed, self.phases[0])
+            self._term_cache[key] = {
+                "h_prime": phase.h_prime(hbar, rho, start),
+                "locked_sum": phase.locked_sum(hbar),
+                "ctrl_h_prime": ctrl.h_prime(hbar, rho, start),
+                "ctrl_locked_sum": ctrl.locked_sum(hbar) if compensates else 0.0,
+                "h_prime_rate": phase.h_prime_rate(hbar, rho, start),
+                "ctrl_h_prime_rate": ctrl.h_prime_rate(hbar, rho, start),
+                "stuck": tuple(int(k) for k in phase.stuck),
+                "ctrl_stuck": tuple(int(k) if compensates else -1 for k in ctrl.stuck),
+            }
         return self._term_cache[key]
 
     def with_mode(self, seg: Segment, mode: int, start: float | None = None) -> Segment:
-        """Return ``seg`` in ``mode`` (state-dependent switching), from ``start`` if given."""
-        terms = self._terms(mode, seg.phase, seg.known)
+        """Return ``seg`` in ``mode`` (state-dependent switching), from ``start`` if given.
+
+        A ramp's ``h'`` terms are taken at the segment's own start (so at ``start``).
+        """
         begin = seg.start if start is None else start
-        return Segment(begin, seg.end, mode, seg.phase, seg.external, *terms, seg.known)
+        terms = self._terms(mode, seg.phase, seg.known, begin)
+        return Segment(begin, seg.end, mode, seg.phase, seg.external, known=seg.known, **terms)
 
     # -- state-dependent switching (StateSwitching) --
 
@@ -214,6 +259,10 @@ class ClosedLoop:
     def control(self, t, y, seg: Segment) -> ControlSignals:
         """Return the paper's controller's signals at ``t`` for closed-loop states ``y`` (rows)."""
         n, sc = self.n, self.scenario
+        h_prime, locked = seg.ctrl_h_prime, seg.ctrl_locked_sum
+        if seg.ctrl_h_prime_rate != 0.0:  # a ramp the controller knows of
+            h_prime = h_prime + seg.ctrl_h_prime_rate * (np.asarray(t, dtype=float) - seg.start)
+        locked = locked + self._stuck_sum(y, seg.ctrl_stuck, seg)
         return control_law(
             sc.controller,
             sc.funnel,
@@ -222,9 +271,19 @@ class ClosedLoop:
             y[n : 2 * n],
             y[2 * n],
             self.reference(t),
-            seg.ctrl_h_prime,
-            seg.ctrl_locked_sum,
+            h_prime,
+            locked,
         )
+
+    def _stuck_sum(self, y, slots: tuple, seg: Segment):
+        """Return ``sum_j hbar_j v_j`` over the stuck actuators ``slots`` (their states)."""
+        total = 0.0
+        if self.stuck_count:
+            hbar = self._hbar[seg.mode - 1]
+            for j, k in enumerate(slots):
+                if k >= 0:
+                    total = total + hbar[j] * y[self.stuck_start + k]
+        return total
 
     def law(self, t, y, seg: Segment) -> tuple:
         """Return ``(gamma, v0, rates, named)`` of the scenario's controller at ``t``.
@@ -245,15 +304,18 @@ class ClosedLoop:
         named = {"v_F": np.zeros_like(np.asarray(out.v0, dtype=float)), **out.named}
         return out.gamma, out.v0, out.rates, named
 
-    def actuator_outputs(self, v0, seg: Segment) -> tuple[np.ndarray, np.ndarray]:
-        """Return the commands ``u_j = rho_j v0`` (6) and the delivered ``v_j`` (5)."""
+    def actuator_outputs(self, v0, seg: Segment, t, y) -> tuple[np.ndarray, np.ndarray]:
+        """Return the commands ``u_j = rho_j v0`` (6) and the delivered ``v_j`` (5) at ``t``."""
         v0 = np.asarray(v0, dtype=float)
         u = self._rho.reshape((-1,) + (1,) * v0.ndim) * v0
-        return u, self.delivered(u, seg)
+        return u, self.delivered(u, seg, t, y)
 
-    def delivered(self, u, seg: Segment) -> np.ndarray:
-        """Return what the actuators deliver, ``v_j`` of (5), clipped at their saturation."""
-        v = self.phases[seg.phase].outputs(u)
+    def delivered(self, u, seg: Segment, t, y) -> np.ndarray:
+        """Return what the actuators deliver at ``t``, ``v_j`` of (5), clipped at saturation.
+
+        ``y`` (the closed-loop state, or states as columns) holds the stuck values.
+        """
+        v = self.phases[seg.phase].outputs(u, t, y[self.stuck_start :])
         if not self._saturated:
             return v
         level = self._saturation.reshape((-1,) + (1,) * (v.ndim - 1))
@@ -278,7 +340,7 @@ class ClosedLoop:
         n = self.n
         x = y[:n]
         _, v0, rates, _ = self.law(t, y, seg)
-        _, v = self.actuator_outputs(v0, seg)
+        _, v = self.actuator_outputs(v0, seg, t, y)
         dx = self._plant_rates(x, seg, self._hbar[seg.mode - 1] @ v, self.dim)
         dx[n : n + len(rates)] = rates
         return dx
@@ -317,7 +379,7 @@ class ClosedLoop:
         gains = np.array([g for _, g in estimate_updates(sc.controller, self._sample_time)])
         out = y.copy()
         out[n : n + rates.size] = y[n : n + rates.size] + gains * rates
-        h = self.dim - self.held_count
+        h = self.held_start
         v0 = float(v0)
         out[h] = v0
         for j in range(p):
@@ -348,25 +410,60 @@ class ClosedLoop:
     def _sample_time(self) -> float:
         return float(self.scenario.implementation.sample_time)
 
-    def held_input(self, y: np.ndarray, seg: Segment) -> float:
-        """Return ``sum_j hbar_{n_j,k} v_j`` of the held commands on ``seg`` (5), (8)."""
-        h = self.dim - self.held_count
-        v = self.delivered(y[h + 1 : h + 1 + self.p], seg)
+    def held_input(self, t: float, y: np.ndarray, seg: Segment) -> float:
+        """Return ``sum_j hbar_{n_j,k} v_j`` of the held commands on ``seg`` at ``t`` (5), (8)."""
+        h = self.held_start
+        v = self.delivered(y[h + 1 : h + 1 + self.p], seg, t, y)
         return float(self._hbar[seg.mode - 1] @ v)
 
-    def held_rhs(self, t: float, y: np.ndarray, seg: Segment, held: float) -> np.ndarray:
-        """Return ``dy/dt`` between samples: the plant (1) with the held input ``held``."""
+    def held_rhs(
+        self, t: float, y: np.ndarray, seg: Segment, held: float | None = None
+    ) -> np.ndarray:
+        """Return ``dy/dt`` between samples: the plant (1) with the held input.
+
+        ``held`` is :meth:`held_input`, if the caller has it (constant on ``seg`` unless a
+        ramp is in force); None: computed at ``t``.
+        """
+        if held is None:
+            held = self.held_input(t, y, seg)
         return self._plant_rates(y[: self.n], seg, held, y.size)
+
+    def held_constant(self, seg: Segment) -> bool:
+        """Whether :meth:`held_input` is constant between samples on ``seg`` (no ramp)."""
+        return not self.phases[seg.phase].ramping
+
+    # -- stuck faults --
+    def capture(self, t: float, y: np.ndarray, before: Segment, seg: Segment) -> np.ndarray:
+        """Return ``y`` with the stuck slots that capture at ``seg``'s start set (t = start).
+
+        Each takes what its actuator delivered at ``t^-``: on ``before`` (the segment
+        before), with the law's command there, or the held command if sampled.
+        """
+        if not self.stuck_count or before.phase == seg.phase:
+            return y
+        capture = self.phases[seg.phase].capture
+        if not (capture >= 0).any():
+            return y
+        if self.sampled:
+            h = self.held_start
+            u = y[h + 1 : h + 1 + self.p]
+        else:
+            u, _ = self.actuator_outputs(self.law(t, y, before)[1], before, t, y)
+        v = self.delivered(u, before, t, y)
+        out = y.copy()
+        for j in np.flatnonzero(capture >= 0):
+            out[self.stuck_start + capture[j]] = float(v[j])
+        return out
 
     def signals(self, t: np.ndarray, y: np.ndarray, seg: Segment) -> dict[str, np.ndarray]:
         """Return every named signal along states ``y`` (shape ``(dim, len(t))``) on ``seg``."""
         n, p, sc = self.n, self.p, self.scenario
         gamma, v0, _, named = self.law(t, y, seg)
-        u, v = self.actuator_outputs(v0, seg)
+        u, v = self.actuator_outputs(v0, seg, t, y)
         if self.sampled:  # the held command and actuator commands, not the law's now
-            h = self.dim - self.held_count
+            h = self.held_start
             v0, u = y[h], y[h + 1 : h + 1 + p]
-            v = self.delivered(u, seg)
+            v = self.delivered(u, seg, t, y)
         funnel = sc.funnel
         out = {
             "y": y[0],
@@ -382,6 +479,8 @@ class ClosedLoop:
         out["v0"] = v0
         out.update(named)
         out.update({name: y[n + i] for i, name in enumerate(sc.controller.state_names())})
+        stuck = sc.actuators.stuck_names()
+        out.update({name: y[self.stuck_start + k] for k, name in enumerate(stuck)})
         with np.errstate(invalid="ignore", divide="ignore"):
             zeta, eta = funnel.zeta(gamma, t), funnel.eta(gamma, t)
         out.update(

@@ -302,7 +302,7 @@ def rhs_nanoseconds(sc: Scenario, count: int = 200_000, repeat: int = 5) -> floa
     s = len(segments) - 1
     rhs_loop = _kernels.driver().module.rhs_loop
     y, dy = loop.initial_state() + 0.01, np.empty((1, loop.dim))
-    args = (0.5, y, p.fpar, p.gains, p.ipar, p.segs, s, p.mpar, loaded.address, dy)
+    args = (0.5, y, p.fpar, p.gains, p.ipar, p.segs, p.act, s, p.mpar, loaded.address, dy)
     rhs_loop(10, *args)
     times = []
     for _ in range(repeat):

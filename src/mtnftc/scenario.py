@@ -242,21 +242,25 @@ class Scenario:
             self.implementation.lock_errors(self.p)
         except ScenarioError as exc:
             raise exc.at("implementation") from None
-        for q, phase in enumerate(self.actuators.phases()):
+        phases = self.actuators.phases()
+        for q, phase in enumerate(phases):
             if (phase.gain == 0.0).all():
                 raise ScenarioError(
                     f"every actuator is locked or floating from t = {phase.start:g}: the plant "
                     "is not controllable",
                     key="actuators.faults",
                 )
+            # h' is affine in t on a phase (a ramp): its ends bound it
+            ends = [phase.start] + ([phases[q + 1].start] if phase.ramping else [])
             for k, mode in enumerate(self.plant.modes, start=1):
-                hp = phase.h_prime(mode.hbar, self.actuators.rho)
-                if hp <= 0:
-                    raise ScenarioError(
-                        f"h'_(n,{k}) = {hp:g} <= 0 in fault phase {q} (from t = {phase.start:g}):"
-                        " the input cannot act on the plant",
-                        key="actuators.faults" if q else f"plant.modes[{k - 1}].hbar",
-                    )
+                for t in ends:
+                    hp = phase.h_prime(mode.hbar, self.actuators.rho, t)
+                    if hp <= 0:
+                        raise ScenarioError(
+                            f"h'_(n,{k}) = {hp:g} <= 0 in fault phase {q} (from t = "
+                            f"{phase.start:g}, at t = {t:g}): the input cannot act on the plant",
+                            key="actuators.faults" if q else f"plant.modes[{k - 1}].hbar",
+                        )
 
     def _check_assumption_1(self) -> None:
         """Check Assumption 1, ``0 < q_m <= h_{i,k}``: where h is constant, and at x(0).

@@ -121,8 +121,9 @@ def _plant(root: _Table) -> Plant:
 
 # Each fault kind's own keys (besides actuator, time, until) and their defaults.
 _FAULT_KEYS = {
-    "loss_of_effectiveness": {"w": _REQUIRED},
+    "loss_of_effectiveness": {"w": _REQUIRED, "ramp": None},
     "lock_in_place": {"value": _REQUIRED},
+    "stuck": {},
     "float": {},
     "bias": {"value": _REQUIRED, "w": 1.0},
 }
@@ -507,7 +508,7 @@ def _fault_dict(fault) -> dict:
     out = {"actuator": fault.actuator, "kind": fault.kind, "time": fault.time}
     for key in _FAULT_KEYS[fault.kind]:
         value = getattr(fault, key)
-        if not (fault.kind == "bias" and key == "w" and value == 1.0):
+        if value is not None and not (fault.kind == "bias" and key == "w" and value == 1.0):
             out[key] = value
     if fault.until is not None:
         out["until"] = fault.until

@@ -171,7 +171,7 @@ def _signatures():
     # run_many: the same, one row per variant, without the buffer size.
     many = (*map(_stacked, variant), *shared, *map(_stacked, records))
     fold = (f1, f1, f1, f2, f2, f2, f1, np.int64(1), 0.0, f1, 0.0, f1)
-    rhs = (0.0, f1, f1, f2, i1, f2, np.int64(0), f1, np.int64(0), f2)
+    rhs = (0.0, f1, f1, f2, i1, f2, f3, np.int64(0), f1, np.int64(0), f2)
     timing = (np.int64(1), *rhs)  # rhs_loop: a count, then rhs_at's arguments
     return {
         name: tuple(numba.typeof(a) for a in args)

@@ -110,7 +110,8 @@ class Ipar(IntEnum):
     MODES = 17  # segment-table rows per time segment: s with state switching, else 1
     MAX_SWITCHES = 18
     INITIAL_REGION = 19  # the region in force at x(0)
-    REGION_MODE = 20  # the R + 1 regions' modes from here on: ipar is len(Ipar) + R long
+    STUCK = 20  # the stuck faults' slots: the state's last STUCK entries (faults.Stuck)
+    REGION_MODE = 21  # the R + 1 regions' modes from here on: ipar is len(Ipar) + R long
 
 
 # Ipar.CONTROLLER of each controller kind.
@@ -160,17 +161,30 @@ class Seg(IntEnum):
     CTRL_H_PRIME = 8  # what the controller uses
     CTRL_LOCKED_SUM = 9
     PHASE = 10  # actuator-fault phase index
-    HBAR = 11  # the mode's hbar_{n_j,k}, j = 1..p, from here on: segs is HBAR + p wide
+    H_PRIME_RATE = 11  # a ramp: h'(t) = H_PRIME + H_PRIME_RATE (t - START)
+    CTRL_H_PRIME_RATE = 12  # and the controller's
+    STUCK_AT = 13  # where the stuck slots' values start in the state (0: no stuck fault)
+    # From here on the mode's hbar_{n_j,k}, j = 1..p, then the stuck slot (-1: none) whose
+    # value the controller adds to its locked sum for actuator j: segs is HBAR + 2 p wide.
+    HBAR = 14
 
 
 class Act(IntEnum):
-    """Columns of the actuator table ``act[phase, j, ...]``: ``u = rho v0``, ``v = w u + lock``."""
+    """Columns of the actuator table ``act[phase, j, ...]``: ``u = rho v0``, ``v = w u + lock``.
+
+    ``w(t) = W + W_RATE (t - T0)`` (a ramp); a stuck actuator's lock adds the value of
+    its slot ``SLOT`` (the state's entry ``Seg.STUCK_AT + SLOT``).
+    """
 
     RHO = 0
-    W = 1  # effectiveness (0 where locked)
-    LOCK = 2  # lock value (0 where not locked)
+    W = 1  # effectiveness at T0 (0 where locked)
+    LOCK = 2  # lock value (0 where not locked, and where stuck)
     SAT = 3  # saturation level of v (inf: none)
     RATE = 4  # rate limit of the held command u, per second (inf: none)
+    W_RATE = 5  # dw/dt on the phase (a ramp; 0: none)
+    T0 = 6  # the phase's start
+    SLOT = 7  # the stuck slot whose value the actuator delivers (-1: not stuck)
+    CAPTURE = 8  # the slot that takes v(start^-) at the phase's start (-1: none)
 
 
 class Drive(IntEnum):
@@ -178,7 +192,7 @@ class Drive(IntEnum):
 
     PLAIN = 0  # (8): h' v0 + the locked sum, v0 from the control law
     SATURATED = 1  # sum_j hbar_j sat(w_j rho_j v0 + lock_j), v0 from the control law
-    HELD = 2  # sampled: the held input sg[8]; the controller's states are held
+    HELD = 2  # sampled: sum_j hbar_j sat(w_j u_j + lock_j) of the held commands u_j
 
 
 class ModelFlag(IntEnum):

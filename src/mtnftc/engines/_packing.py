@@ -75,14 +75,18 @@ def segment_rows(loop: ClosedLoop, segments: list[Segment]) -> list[Segment]:
     return [loop.with_mode(seg, mode) for seg in segments for mode in modes]
 
 
-def segment_table(segments: list[Segment], model: Model, hbar: tuple = ()) -> np.ndarray:
+def segment_table(
+    segments: list[Segment], model: Model, hbar: tuple = (), stuck_at: int = 0
+) -> np.ndarray:
     """Return the segment table (columns :class:`~._layout.Seg`) of ``segments``.
 
     ``hbar`` holds each mode's ``hbar_{n_j,k}`` (the columns from ``Seg.HBAR`` on, which
-    saturation and sampling read); without it the table ends at ``Seg.HBAR``.
+    saturation, sampling and stuck faults read), then the controller's stuck slots;
+    without it the table ends at ``Seg.HBAR``. ``stuck_at`` is where the stuck values
+    start in the state (0: no stuck fault).
     """
     p = len(hbar[0]) if hbar else 0
-    table = np.zeros((len(segments), Seg.HBAR + p))
+    table = np.zeros((len(segments), Seg.HBAR + 2 * p))
     for s, g in enumerate(segments):
         row = table[s]
         row[Seg.START], row[Seg.END], row[Seg.MODE] = g.start, g.end, g.mode
@@ -91,25 +95,32 @@ def segment_table(segments: list[Segment], model: Model, hbar: tuple = ()) -> np
         row[Seg.H_PRIME], row[Seg.LOCKED_SUM] = g.h_prime, g.locked_sum
         row[Seg.CTRL_H_PRIME], row[Seg.CTRL_LOCKED_SUM] = g.ctrl_h_prime, g.ctrl_locked_sum
         row[Seg.PHASE] = g.phase
+        row[Seg.H_PRIME_RATE], row[Seg.CTRL_H_PRIME_RATE] = g.h_prime_rate, g.ctrl_h_prime_rate
+        row[Seg.STUCK_AT] = stuck_at
         if p:
-            row[Seg.HBAR :] = hbar[g.mode - 1]
+            row[Seg.HBAR : Seg.HBAR + p] = hbar[g.mode - 1]
+            row[Seg.HBAR + p :] = g.ctrl_stuck if g.ctrl_stuck else -1.0
     return table
 
 
 def actuator_table(sc: Scenario) -> np.ndarray:
-    """Return ``act[phase, j]``: ``rho_j``, ``W_j`` (0 if locked or floating), ``V_j``.
+    """Return ``act[phase, j]``: ``rho_j``, ``W_j`` (0 if locked or floating), ``V_j``, ...
 
     ``V_j`` is the lock value where locked, else the bias (0 if none): ``v = W u + V``.
-    Then the saturation level and rate limit (``inf``: none) of each actuator.
+    Then the saturation level and rate limit (``inf``: none) of each actuator, a ramp's
+    ``dW_j/dt`` from the phase's start ``T0`` (``W_j`` is the value there), and the
+    stuck slots delivered and captured (-1: none).
     """
     phases = sc.actuators.phases()
     act = np.zeros((len(phases), sc.p, len(Act)))
     saturation, rate_limit = sc.implementation.limits(sc.p)
     for q, ph in enumerate(phases):
         act[q, :, Act.RHO] = sc.actuators.rho
-        act[q, :, Act.W] = ph.gain
+        act[q, :, Act.W] = ph.gain_at(ph.start)
         act[q, :, Act.LOCK] = ph.offset
         act[q, :, Act.SAT], act[q, :, Act.RATE] = saturation, rate_limit
+        act[q, :, Act.W_RATE], act[q, :, Act.T0] = ph.gain_rate(ph.start), ph.start
+        act[q, :, Act.SLOT], act[q, :, Act.CAPTURE] = ph.stuck, ph.capture
     return act
 
 
@@ -139,6 +150,7 @@ def _ipar(sc: Scenario, tab: Tableau, dt: float, initial_region: int = 0) -> np.
         ipar[Ipar.ON_STATES] = int(c.inputs.startswith("states"))
         ipar[Ipar.WITH_REF] = int(c.inputs.endswith("+reference"))
         ipar[Ipar.EXTERNAL_TERM] = int(c.external_fault_term)
+    ipar[Ipar.STUCK] = len(sc.actuators.stuck_faults)
     ipar[Ipar.METHOD], ipar[Ipar.STAGES] = tab.kind, tab.stages
     ipar[Ipar.ERROR_KIND] = 0 if not tab.adaptive else (2 if tab.kind == Kind.DOP853 else 1)
     ipar[Ipar.DENSE_KIND] = 1 if tab.kind == Kind.DOP853 else 0
@@ -233,7 +245,12 @@ def pack(
         fpar,
         gains,
         _ipar(sc, tab, dt, loop.initial_region() if state else 0),
-        segment_table(segment_rows(loop, segments), model, tuple(m.hbar for m in sc.plant.modes)),
+        segment_table(
+            segment_rows(loop, segments),
+            model,
+            tuple(m.hbar for m in sc.plant.modes),
+            loop.stuck_start if loop.stuck_count else 0,
+        ),
         actuator_table(sc),
         np.ascontiguousarray(model.constants, dtype=float),
         _opt(sc, tab, dt),

@@ -198,7 +198,7 @@ class _SegmentRun:
 
     def _limits(self, t: float, y: np.ndarray) -> bool:
         opts = self.opts
-        bounded = y[: self.loop.dim - self.loop.held_count]  # not the held commands
+        bounded = y[: self.loop.held_start]  # not the held commands nor the stuck values
         if np.max(np.abs(bounded)) > opts.divergence_bound:
             self.stop(Status.BOUND, t)
             return True
@@ -276,7 +276,7 @@ class _SampledSegmentRun(_SegmentRun):
                 self.stop(Status.NONFINITE, t0, loop.state_names[int(bad[0])])
                 return None
             stop = next_stop(t0, seg.end, T)
-            held = loop.held_input(y, seg)
+            held = loop.held_input(t0, y, seg) if loop.held_constant(seg) else None
             fun = lambda t, x, held=held: loop.held_rhs(t, x, seg, held)  # noqa: E731
             with np.errstate(all="ignore"):
                 bad = np.flatnonzero(~np.isfinite(fun(t0, y)))
@@ -382,7 +382,14 @@ def integrate_reference(loop: ClosedLoop) -> Trajectory:
     y = loop.initial_state()
     switching = _Switching(loop) if isinstance(loop.scenario.switching, StateSwitching) else None
     readings: dict = {}
+    before = None
     for index, seg in enumerate(loop.segments()):
+        if before is not None and loop.stuck_count:  # stuck faults take v_j(t^-)
+            if switching is not None:  # the pieces run in the region's mode
+                mode = loop.region_mode(switching.region)
+                before, seg = loop.with_mode(before, mode), loop.with_mode(seg, mode)
+            y = loop.capture(seg.start, y, before, seg)
+        before = seg
         if loop.sampled:
             y = _SampledSegmentRun(loop, opts, traj, index, readings).run(seg, y, grid)
         elif switching is None:

@@ -18,10 +18,12 @@ The "bundle" of a right-hand side is ``(n, law, sg, fpar, gains, mpar, mo, hd, m
 ``law = (basis kind, order, on states, with reference, external-fault term, controller)``,
 ``sg`` the segment's
 ``(group, offset, external, h', locked sum, controller h', controller locked sum, drive,
-held input, segment row, actuators)``: ``drive`` (:class:`~mtnftc.engines._layout.Drive`)
-says how the plant's input is formed, the held input is ``sum_j hbar_j v_j`` of a
-sampled run's held commands, the row is ``segs[s]`` (its ``hbar`` tail) and the
-actuators ``act[phase]``,
+held start, segment row, actuators)``: ``drive`` (:class:`~mtnftc.engines._layout.Drive`)
+says how the plant's input is formed, the held start is where a sampled run's held
+command and actuator commands start in the state, the row is ``segs[s]`` (a ramp's
+slopes, the stuck slots, the ``hbar`` tail) and the actuators ``act[phase]``. The
+``h'`` and locked sums in ``sg`` are those at the segment's start without the stuck
+values: :func:`plant_terms` and :func:`controller_terms` give them at ``(t, y)``,
 ``mpar`` the model's constants, ``mo`` and ``hd`` work arrays, ``model`` the address.
 """
 
@@ -306,16 +308,59 @@ def control_law(t, y, n, law, chp, cls, fpar, gains, mo, hd, dy, row):
     return gamma, lam, v_n + v_f
 
 
-def delivered(u, act_q, j):
-    """Return what actuator ``j`` delivers for command ``u``: (5), clipped at ``Act.SAT``."""
-    return saturate(act_q[j, Act.W] * u + act_q[j, Act.LOCK], act_q[j, Act.SAT])
+def delivered(u, act_q, j, t, y, base):
+    """Return what actuator ``j`` delivers at ``t`` for command ``u``: (5), clipped at ``Act.SAT``.
+
+    ``w(t) = W + W_RATE (t - T0)``; a stuck actuator's lock is its slot's value in ``y``
+    (the slots start at ``base``).
+    """
+    w = act_q[j, Act.W] + act_q[j, Act.W_RATE] * (t - act_q[j, Act.T0])
+    lock = act_q[j, Act.LOCK]
+    slot = act_q[j, Act.SLOT]
+    if slot >= 0.0:
+        lock += y[base + int(slot)]
+    return saturate(w * u + lock, act_q[j, Act.SAT])
 
 
-def actuator_sum(v0, seg_row, act_q):
-    """Return ``sum_j hbar_{n_j,k} v_j`` for commands ``u_j = rho_j v0``, each ``v_j`` clipped."""
+def plant_terms(t, y, sg):
+    """Return the plant's ``h'`` and locked sum (8) at ``(t, y)``: a ramp, the stuck values."""
+    row, act_q = sg[9], sg[10]
+    h_prime = sg[3] + row[Seg.H_PRIME_RATE] * (t - row[Seg.START])
+    locked = sg[4]
+    base = int(row[Seg.STUCK_AT])
+    if base > 0:
+        for j in range(act_q.shape[0]):
+            if act_q[j, Act.SLOT] >= 0.0:
+                locked += row[Seg.HBAR + j] * y[base + int(act_q[j, Act.SLOT])]
+    return h_prime, locked
+
+
+def controller_terms(t, y, sg):
+    """Return the controller's ``h'`` and locked sum (8) at ``(t, y)`` (``plant_terms``'s)."""
+    row = sg[9]
+    h_prime = sg[5] + row[Seg.CTRL_H_PRIME_RATE] * (t - row[Seg.START])
+    locked = sg[6]
+    base = int(row[Seg.STUCK_AT])
+    if base > 0:
+        p = sg[10].shape[0]
+        for j in range(p):
+            slot = row[Seg.HBAR + p + j]
+            if slot >= 0.0:
+                locked += row[Seg.HBAR + j] * y[base + int(slot)]
+    return h_prime, locked
+
+
+def actuator_sum(t, y, sg, v0, held):
+    """Return ``sum_j hbar_{n_j,k} v_j``, each ``v_j`` clipped at its saturation.
+
+    The commands are ``u_j = rho_j v0``, or (``held >= 0``) the held ones ``y[held + 1 + j]``.
+    """
+    row, act_q = sg[9], sg[10]
+    base = int(row[Seg.STUCK_AT])
     total = 0.0
     for j in range(act_q.shape[0]):
-        total += seg_row[Seg.HBAR + j] * delivered(act_q[j, Act.RHO] * v0, act_q, j)
+        u = y[held + 1 + j] if held >= 0 else act_q[j, Act.RHO] * v0
+        total += row[Seg.HBAR + j] * delivered(u, act_q, j, t, y, base)
     return total
 
 
@@ -325,20 +370,27 @@ def closed_loop_rhs(t, y, dy, row, n, law, sg, fpar, gains, mpar, mo, hd, model)
     The plant (1): ``x_i' = h_i x_{i+1} + l_i``, ``x_n' = (h' v0 + locked sum) + l_n``
     (+ ``E(x)`` once the external fault is on), with ``sum_j hbar_j v_j`` written as (8);
     with saturation that sum actuator by actuator; sampled (``Drive.HELD``) the held
-    input, no control law, and zero rates for the controller's and held states.
+    commands' sum, no control law, and zero rates for the controller's and held states.
+    The stuck slots' values (from ``Seg.STUCK_AT`` on) have zero rates.
     """
     evaluate_model(t, y, n, law, sg, mpar, mo, model, True)
     if sg[7] == Drive.HELD:
         lam = (y[0] - mo[0]) / xi_of(t, fpar)
         for i in range(n, y.size):
             dy[row, i] = 0.0
-        drive = sg[8]
+        drive = actuator_sum(t, y, sg, 0.0, int(sg[8]))
     else:
-        _, lam, v0 = control_law(t, y, n, law, sg[5], sg[6], fpar, gains, mo, hd, dy, row)
+        chp, cls = controller_terms(t, y, sg)
+        _, lam, v0 = control_law(t, y, n, law, chp, cls, fpar, gains, mo, hd, dy, row)
         if sg[7] == Drive.PLAIN:
-            drive = sg[3] * v0 + sg[4]
+            hp, ls = plant_terms(t, y, sg)
+            drive = hp * v0 + ls
         else:
-            drive = actuator_sum(v0, sg[9], sg[10])
+            drive = actuator_sum(t, y, sg, v0, -1)
+        base = int(sg[9][Seg.STUCK_AT])
+        if base > 0:
+            for i in range(base, y.size):
+                dy[row, i] = 0.0
     o_h, o_l, o_e = model_offsets(n)
     for i in range(n - 1):
         dy[row, i] = mo[o_h + i] * y[i + 1] + mo[o_l + i]

@@ -45,6 +45,7 @@ from mtnftc.engines.kernel.law import (
     bare,
     closed_loop_rhs,
     control_law,
+    controller_terms,
     delivered,
     evaluate_model,
     evaluate_regions,
@@ -111,41 +112,39 @@ def record_step(tt, y, s, step_buf, step_seg, counters):
     store_row(tt, y, s, step_buf, step_seg, counters, Counter.STORED)
 
 
-def segment_scalars(segs, s):
-    """Return segment ``s`` as the right-hand side's ``sg`` tuple (see ``law``)."""
+def segment_scalars(segs, act, s):
+    """Return segment ``s`` as the right-hand side's ``sg`` tuple (see ``law``), drive (8)."""
+    row = segs[s]
     return (
-        segs[s, Seg.GROUP],
-        segs[s, Seg.OFFSET],
-        segs[s, Seg.EXTERNAL],
-        segs[s, Seg.H_PRIME],
-        segs[s, Seg.LOCKED_SUM],
-        segs[s, Seg.CTRL_H_PRIME],
-        segs[s, Seg.CTRL_LOCKED_SUM],
+        row[Seg.GROUP],
+        row[Seg.OFFSET],
+        row[Seg.EXTERNAL],
+        row[Seg.H_PRIME],
+        row[Seg.LOCKED_SUM],
+        row[Seg.CTRL_H_PRIME],
+        row[Seg.CTRL_LOCKED_SUM],
+        Drive.PLAIN,
+        -1.0,
+        row,
+        act[int(row[Seg.PHASE])],
     )
 
 
-def drive_scalars(segs, act, s, y, opt, p):
-    """Return segment ``s`` as the right-hand side's full ``sg`` tuple, with its drive.
+def drive_scalars(segs, act, s, ipar, opt):
+    """Return segment ``s``'s ``sg`` tuple with its drive (:class:`Drive`).
 
-    ``segment_scalars`` followed by the drive kind (:class:`Drive`), the held input
-    ``sum_j hbar_j v_j`` of a sampled run's held commands in ``y``, the row ``segs[s]``
-    and the actuators ``act[phase]``.
+    ``segment_scalars`` with the drive kind and, sampled, where the held commands start.
     """
-    row = segs[s]
-    act_q = act[int(row[Seg.PHASE])]
-    kind, held = Drive.PLAIN, 0.0
+    g = segment_scalars(segs, act, s)
+    kind, held = Drive.PLAIN, -1.0
     if opt[Opt.SAMPLE_TIME] > 0.0:
-        kind = Drive.HELD
-        h = y.size - 1 - p
-        for j in range(p):
-            held += row[Seg.HBAR + j] * delivered(y[h + 1 + j], act_q, j)
+        kind, held = Drive.HELD, float(held_start(ipar))
     elif opt[Opt.SATURATED] != 0.0:
         kind = Drive.SATURATED
-    g = segment_scalars(segs, s)
-    return (g[0], g[1], g[2], g[3], g[4], g[5], g[6], kind, held, row, act_q)
+    return (g[0], g[1], g[2], g[3], g[4], g[5], g[6], kind, held, g[9], g[10])
 
 
-def measured_state(t, y, n, p, opt, ring, out):
+def measured_state(t, y, n, h, opt, ring, out):
     """Fill ``out`` with what the controller sees at sample ``t``: ``y``, ``x`` measured.
 
     The reading of sample ``k`` (:func:`measure`) goes into ``ring[k mod rows]``; the
@@ -155,7 +154,7 @@ def measured_state(t, y, n, p, opt, ring, out):
     for i in range(y.size):
         out[i] = y[i]
     k = math.floor(t / opt[Opt.SAMPLE_TIME] + 0.5)
-    noise = Opt.TAIL + (y.size - n - 1 - p)  # after the zero-order-hold gains
+    noise = Opt.TAIL + (h - n)  # after the zero-order-hold gains (one per controller state)
     seed, rows = int(opt[Opt.NOISE_SEED]), ring.shape[0]
     for i in range(n):
         ring[k % rows, i] = measure(y[i], opt[noise + i], opt[noise + n + i], seed, k, i)
@@ -176,13 +175,14 @@ def sample_update(t, y, n, p, law, sg, fpar, gains, mpar, mo, hd, model, opt, sc
     measured state (:func:`measured_state`, in ``scratch[1]``) if ``opt[MEASURED]``.
     ``scratch`` is a ``(rows, dim)`` work array (its row 0 takes the rates).
     """
+    h = int(sg[8])  # the held entries' start
     seen = y
     if opt[Opt.MEASURED] != 0.0:
         seen = scratch[1]
-        measured_state(t, y, n, p, opt, ring, seen)
+        measured_state(t, y, n, h, opt, ring, seen)
     evaluate_model(t, seen, n, law, sg, mpar, mo, model, False)
-    _, _, v0 = control_law(t, seen, n, law, sg[5], sg[6], fpar, gains, mo, hd, scratch, 0)
-    h = y.size - 1 - p
+    chp, cls = controller_terms(t, seen, sg)
+    _, _, v0 = control_law(t, seen, n, law, chp, cls, fpar, gains, mo, hd, scratch, 0)
     T = opt[Opt.SAMPLE_TIME]
     for i in range(n, h):
         y[i] += opt[Opt.TAIL + i - n] * scratch[0, i]
@@ -204,10 +204,15 @@ def law_of(ipar):
     )
 
 
+def held_start(ipar):
+    """Return where a sampled run's held entries start: after ``x`` and the controller's."""
+    return ipar[Ipar.N] + ipar[Ipar.STATES]
+
+
 def state_size(ipar, opt):
-    """Return the closed loop's state size: ``x``, the controller's states, what is held."""
+    """Return the state size: ``x``, the controller's states, what is held, the stuck values."""
     held = ipar[Ipar.P] + 1 if opt[Opt.SAMPLE_TIME] > 0.0 else 0
-    return ipar[Ipar.N] + ipar[Ipar.STATES] + held
+    return held_start(ipar) + held + ipar[Ipar.STUCK]
 
 
 def estimates_of(ipar):
@@ -505,11 +510,11 @@ def run_segment(  # noqa: C901 - SciPy's step loop with our checks, read top to 
     stages, extra = ipar[Ipar.STAGES], ipar[Ipar.DENSE_STAGES]
     dense_kind, fixed = ipar[Ipar.DENSE_KIND], ipar[Ipar.FIXED]
     T, count = opt[Opt.SAMPLE_TIME], int(opt[Opt.GRID_COUNT])
-    bounded = dim - (p + 1 if T > 0.0 else 0)  # the entries the divergence bound applies to
-    sg = drive_scalars(segs, act, s, y, opt, p)
+    bounded = held_start(ipar)  # the entries the divergence bound applies to
+    sg = drive_scalars(segs, act, s, ipar, opt)
     if T > 0.0 and sample_due(start, T):
         sample_update(start, y, n, p, law, sg, fpar, gains, mpar, mo, hd, model, opt, K, ring)
-        sg = drive_scalars(segs, act, s, y, opt, p)
+        sg = drive_scalars(segs, act, s, ipar, opt)
     emit_point(start, y, s, out_buf, out_seg, counters, info)
     while gk <= count and grid_time(gk, opt) <= start:
         gk += 1
@@ -599,7 +604,7 @@ def run_segment(  # noqa: C901 - SciPy's step loop with our checks, read top to 
             return gk
         if t_new - stop >= 0:  # a sample instant inside the segment
             sample_update(t_new, y, n, p, law, sg, fpar, gains, mpar, mo, hd, model, opt, K, ring)
-            sg = drive_scalars(segs, act, s, y, opt, p)
+            sg = drive_scalars(segs, act, s, ipar, opt)
             bundle = (n, law, sg, fpar, gains, mpar, mo, hd, model)
             while gk <= count and grid_time(gk, opt) <= t_new:  # after the jump
                 emit_point(grid_time(gk, opt), y, s, out_buf, out_seg, counters, info)
@@ -623,6 +628,39 @@ def run_segment(  # noqa: C901 - SciPy's step loop with our checks, read top to 
         t = t_new
 
 
+def capture(t, y, before, row, segs, act, fpar, gains, ipar, mpar, opt, model, work):
+    """Set the stuck slots that capture at row ``row``'s start ``t`` (in ``y``, in place).
+
+    Each takes what its actuator delivered at ``t^-``, on row ``before``: with the
+    control law's command there, or the held command if sampled
+    (:meth:`mtnftc.closed_loop.ClosedLoop.capture`).
+    """
+    q_old, q_new = int(segs[before, Seg.PHASE]), int(segs[row, Seg.PHASE])
+    new, old = act[q_new], act[q_old]
+    p = ipar[Ipar.P]
+    due = False
+    for j in range(p):
+        due = due or (q_old != q_new and new[j, Act.CAPTURE] >= 0.0)
+    if not due:
+        return
+    n, held, v0 = ipar[Ipar.N], -1, 0.0
+    if opt[Opt.SAMPLE_TIME] > 0.0:
+        held = held_start(ipar)
+    else:
+        mo, hd, K = work[0], work[1], work[2]
+        sg = segment_scalars(segs, act, before)
+        law = law_of(ipar)
+        evaluate_model(t, y, n, law, sg, mpar, mo, model, False)
+        chp, cls = controller_terms(t, y, sg)
+        v0 = control_law(t, y, n, law, chp, cls, fpar, gains, mo, hd, K, 0)[2]
+    base = int(segs[row, Seg.STUCK_AT])
+    for j in range(p):
+        slot = new[j, Act.CAPTURE]
+        if slot >= 0.0:
+            u = y[held + 1 + j] if held >= 0 else old[j, Act.RHO] * v0
+            y[base + int(slot)] = delivered(u, old, j, t, y, base)
+
+
 def integrate(
     y0, fpar, gains, ipar, segs, nseg, act, mpar, opt, A, B, C, E, E3, P, model, rec, work
 ):
@@ -642,6 +680,12 @@ def integrate(
     regions, rows = ipar[Ipar.REGIONS], ipar[Ipar.MODES]
     for s in range(nseg):
         t, end = segs[s * rows, Seg.START], segs[s * rows, Seg.END]
+        if ipar[Ipar.STUCK] > 0 and s > 0:  # stuck faults take v_j(t^-)
+            mode = ipar[Ipar.REGION_MODE + counters[Counter.REGION]] - 1 if regions > 0 else 0
+            capture(
+                t, y, (s - 1) * rows + mode, s * rows + mode, segs, act, fpar, gains, ipar,
+                mpar, opt, model, work,
+            )  # fmt: skip
         while True:  # the pieces of time segment s between state-dependent switches
             row = s
             if regions > 0:
@@ -661,7 +705,7 @@ def integrate(
                 t = info[Info.SWITCH_T]
             elif stop < end:  # the dwell time ended: a region left meanwhile switches now
                 t = stop
-                mo, sg = work[0], segment_scalars(segs, row)
+                mo, sg = work[0], segment_scalars(segs, act, row)
                 evaluate_regions(t, y, sg, mpar, mo, model)
                 region, hyst = counters[Counter.REGION], opt[Opt.HYSTERESIS]
                 if stay_of(mo, ipar[Ipar.N], region, regions, hyst)[0] > 0.0:
@@ -699,32 +743,30 @@ def output_signals(
     gamma, margin, u, v = bare(sig[0]), bare(sig[1]), bare(sig[2]), bare(sig[3])
     n, p = ipar[Ipar.N], ipar[Ipar.P]
     law = law_of(ipar)
-    sampled, limited = opt[Opt.SAMPLE_TIME] > 0.0, opt[Opt.SATURATED] != 0.0
-    h = out_buf.shape[1] - 2 - p  # the held entries' start in y (sampled)
+    sampled = opt[Opt.SAMPLE_TIME] > 0.0
+    h = held_start(ipar)  # the held entries' start in y (sampled)
     for k in range(npts):
         s = out_seg[k]
-        sg = segment_scalars(segs, s)
+        sg = segment_scalars(segs, act, s)
         t, y = out_buf[k, 0], out_buf[k, 1:]
         evaluate_model(t, y, n, law, sg, mpar, mo, model, False)
-        g, lam, v0 = control_law(t, y, n, law, sg[5], sg[6], fpar, gains, mo, hd, scratch, 0)
+        chp, cls = controller_terms(t, y, sg)
+        g, lam, v0 = control_law(t, y, n, law, chp, cls, fpar, gains, mo, hd, scratch, 0)
         gamma[k], margin[k] = g, margin_of(lam, fpar)
-        phase = int(segs[s, Seg.PHASE])
+        base = int(segs[s, Seg.STUCK_AT])
         for j in range(p):
-            u[j, k] = y[h + 1 + j] if sampled else act[phase, j, Act.RHO] * v0  # (6)
-            if sampled or limited:
-                v[j, k] = delivered(u[j, k], act[phase], j)  # (5), clipped
-            else:
-                v[j, k] = act[phase, j, Act.W] * u[j, k] + act[phase, j, Act.LOCK]  # (5)
+            u[j, k] = y[h + 1 + j] if sampled else sg[10][j, Act.RHO] * v0  # (6)
+            v[j, k] = delivered(u[j, k], sg[10], j, t, y, base)  # (5), clipped if it saturates
 
 
-def step_margins(step_buf, step_seg, nsteps, fpar, ipar, segs, mpar, model, work, out):
+def step_margins(step_buf, step_seg, nsteps, fpar, ipar, segs, act, mpar, model, work, out):
     """Fill ``out`` with the funnel margin at every stored accepted step (NaN stays NaN)."""
     step_buf, step_seg, fpar, ipar = bare(step_buf), bare(step_seg), bare(fpar), bare(ipar)
-    segs, mpar, mo, out = bare(segs), bare(mpar), bare(work[0]), bare(out)
+    segs, act, mpar, mo, out = bare(segs), bare(act), bare(mpar), bare(work[0]), bare(out)
     n, law = ipar[Ipar.N], law_of(ipar)
     for k in range(nsteps):
         t = step_buf[k, 0]
-        sg = segment_scalars(segs, step_seg[k])
+        sg = segment_scalars(segs, act, step_seg[k])
         evaluate_model(t, step_buf[k, 1:], n, law, sg, mpar, mo, model, False)
         out[k] = margin_of((step_buf[k, 1] - mo[0]) / xi_of(t, fpar), fpar)
 
@@ -762,7 +804,7 @@ def run_metrics(fpar, gains, ipar, segs, act, mpar, opt, windows, model, rec, wo
         out_buf, out_seg, npts, fpar, gains, ipar, segs, act, mpar, opt, model, work, sig
     )
     margins = np.empty(nsteps)
-    step_margins(step_buf, step_seg, nsteps, fpar, ipar, segs, mpar, model, work, margins)
+    step_margins(step_buf, step_seg, nsteps, fpar, ipar, segs, act, mpar, model, work, margins)
     n, estimates = ipar[Ipar.N], estimates_of(ipar)
     fold_signals(rec, sig, margins, n, estimates, opt[Opt.SETTLE_TIME], windows, metrics)
 
@@ -885,33 +927,25 @@ def run_many(
         )
 
 
-def plain_scalars(segs, s):
-    """Return segment ``s``'s full ``sg`` tuple with the plain drive (8) (``rhs_at``)."""
-    g = segment_scalars(segs, s)
-    none = np.zeros((1, 1))
-    return (g[0], g[1], g[2], g[3], g[4], g[5], g[6], Drive.PLAIN, 0.0, segs[s], none)
-
-
-def rhs_at(t, y, fpar, gains, ipar, segs, s, mpar, model, dy):
+def rhs_at(t, y, fpar, gains, ipar, segs, act, s, mpar, model, dy):
     """Write the closed-loop right-hand side on segment ``s`` at ``(t, y)`` into ``dy[0]``.
 
     The continuous-time law with the plain drive (8): no saturation, no sampling.
     """
     n = ipar[Ipar.N]
     mo, hd = np.empty(model_size(n, ipar[Ipar.REGIONS])), np.empty(ipar[Ipar.ORDER] + 1)
-    closed_loop_rhs(
-        t, y, dy, 0, n, law_of(ipar), plain_scalars(segs, s), fpar, gains, mpar, mo, hd, model
-    )
+    sg = segment_scalars(segs, act, s)
+    closed_loop_rhs(t, y, dy, 0, n, law_of(ipar), sg, fpar, gains, mpar, mo, hd, model)
 
 
-def rhs_loop(count, t, y, fpar, gains, ipar, segs, s, mpar, model, dy):
+def rhs_loop(count, t, y, fpar, gains, ipar, segs, act, s, mpar, model, dy):
     """Evaluate the right-hand side ``count`` times at times ``t + 1e-9 k`` (for timing).
 
     Returns the sum of the first derivatives, so that no evaluation can be left out.
     """
     n = ipar[Ipar.N]
     mo, hd = np.empty(model_size(n, ipar[Ipar.REGIONS])), np.empty(ipar[Ipar.ORDER] + 1)
-    law, sg = law_of(ipar), plain_scalars(segs, s)
+    law, sg = law_of(ipar), segment_scalars(segs, act, s)
     total = 0.0
     for k in range(count):
         closed_loop_rhs(t + 1e-9 * k, y, dy, 0, n, law, sg, fpar, gains, mpar, mo, hd, model)
