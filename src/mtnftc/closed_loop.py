@@ -117,6 +117,7 @@ class ClosedLoop:
         self._hbar = [np.asarray(m.hbar) for m in sc.plant.modes]
         self._rho = np.asarray(sc.actuators.rho)
         self.phases: list[PhaseInputs] = sc.actuators.phases()
+        self._ramps = [bool(np.isfinite(ph.ramp_start).any()) for ph in self.phases]
         self._ref_orders = max(1, sc.controller.reference_orders() + 1)
         self._rho0 = ppc_rho0(sc) if isinstance(sc.controller, PPCController) else ()
         self._term_cache: dict[tuple, dict] = {}
@@ -202,7 +203,8 @@ class ClosedLoop:
 
         ``h'`` at ``start`` and its slope (a ramp), and the stuck slots in force.
         """
-        key = mode, q, known, start
+        timed = self._ramps[q] or self._ramps[known]  # h' depends on the time only then
+        key = mode, q, known, start if timed else None
         if key not in self._term_cache:
             sc = self.scenario
             errors = sc.implementation.lock_errors(self.p)

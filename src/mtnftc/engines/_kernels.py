@@ -80,6 +80,8 @@ INLINE = (
     "next_stop",
     "delivered",
     "actuator_sum",
+    "plant_terms",
+    "controller_terms",
     "drive_scalars",
 )
 PARALLEL = ("run_many",)
