@@ -185,12 +185,6 @@ class Scenario:
             self.implementation.check(self)
         except ScenarioError as exc:
             raise exc.at("implementation") from None
-        if self.implementation.sampled and isinstance(self.switching, StateSwitching):
-            raise ScenarioError(
-                "state-dependent switching runs with the continuous-time controller only, "
-                "not yet with a sample time",
-                key="implementation.sample_time",
-            )
         try:  # the derivatives of y_d the controller needs, bounded in size (reference.py)
             self.reference.derivatives(self.n)
         except ScenarioError as exc:

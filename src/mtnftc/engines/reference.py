@@ -10,7 +10,10 @@ Sampled (``implementation.sample_time``), each segment is cut at the sample inst
 and each piece integrated by a fresh SciPy solver, the controller's update between
 them (:meth:`~mtnftc.closed_loop.ClosedLoop.sample`); the first piece of a segment
 selects its first step as SciPy does, a later one starts with the step the solver
-had (``first_step``), as the compiled engine does.
+had (``first_step``), as the compiled engine does. With state-dependent switching the
+pieces watch the region too: a switch between two samples ends the piece, and the
+next one (a fresh solver) drives the new mode's plant with the held command until
+the next sample.
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ from ..scenario import SimulationOptions
 from ..switching import StateSwitching
 from ._layout import FUNNEL_EVENT_MARGIN, STALL_MARGIN, Status, message_for
 from ._trajectory import Piece, Trajectory
-from .kernel.sampling import next_stop, sample_due
+from .kernel.sampling import next_stop, sample_index, take_sample
 
 # The methods only the compiled engine has.
 COMPILED_ONLY = ("RK4",)
@@ -245,17 +248,30 @@ class _SegmentRun:
             out_y.extend(ys.T)
 
 
-class _SampledSegmentRun(_SegmentRun):
-    """Integrate one segment of a sampled run: a SciPy solver per sample interval."""
+class _Clock:
+    """A sampled run's controller clock: its recent readings and its last sample's index."""
 
-    def __init__(self, loop, opts, traj, index, readings: dict):
-        super().__init__(loop, opts, traj, index)
-        self.readings = readings  # the run's recent measurements (a measurement delay)
+    def __init__(self) -> None:
+        self.readings: dict = {}  # the run's recent measurements (a measurement delay)
+        self.last = [-1]  # the index of the last sample taken (the driver's work[8])
+
+
+class _SampledSegmentRun(_SegmentRun):
+    """Integrate one segment of a sampled run: a SciPy solver per sample interval.
+
+    With ``region`` (state-dependent switching) each piece also watches the region and
+    the run ends at a switch (``switched``), the held command kept.
+    """
+
+    def __init__(self, loop, opts, traj, index, clock: _Clock, region: int | None = None):
+        super().__init__(loop, opts, traj, index, region)
+        self.clock = clock
+        self.readings = clock.readings
 
     def run(self, seg: Segment, y0: np.ndarray, grid: np.ndarray) -> np.ndarray | None:
         loop, traj = self.loop, self.traj
         T = loop.scenario.implementation.sample_time
-        due = sample_due(seg.start, T)
+        due = take_sample(seg.start, T, self.clock.last)  # once, if a switch just passed it
         y = loop.sample(seg.start, y0, seg, self.readings) if due else y0
         out_t, out_y = [seg.start], [y]
         try:
@@ -308,11 +324,14 @@ class _SampledSegmentRun(_SegmentRun):
                 self.solver = None
             if not ok:
                 return None
+            if self.switched is not None:  # the switch's state: the held command kept
+                return out_y[-1]
             if self.last_piece:
                 return solver.y.copy()
             carry = getattr(solver, "h_abs", None)
             if carry is not None and not self.step_rejected:
                 carry = max(carry, self.h_req)  # the step asked for was fine
+            self.clock.last[0] = sample_index(stop, T)
             y = loop.sample(stop, solver.y.copy(), seg, self.readings)
             for tg in grid[grid == stop]:  # a grid point at the sample: after the jump
                 out_t.append(float(tg))
@@ -380,25 +399,32 @@ def integrate_reference(loop: ClosedLoop) -> Trajectory:
     traj = Trajectory(engine=f"reference ({opts.method})")
     grid = output_grid(opts.t_final, opts.output_dt)
     y = loop.initial_state()
-    switching = _Switching(loop) if isinstance(loop.scenario.switching, StateSwitching) else None
-    readings: dict = {}
+    clock = _Clock() if loop.sampled else None
+    switching = None
+    if isinstance(loop.scenario.switching, StateSwitching):
+        switching = _Switching(loop, clock)
     for index, seg in enumerate(loop.segments()):
-        if loop.sampled:
-            y = _SampledSegmentRun(loop, opts, traj, index, readings).run(seg, y, grid)
-        elif switching is None:
-            y = _SegmentRun(loop, opts, traj, index).run(seg, y, grid)
-        else:
+        if switching is not None:
             y = switching.run(seg, index, y, opts, traj, grid)
+        elif clock is not None:
+            y = _SampledSegmentRun(loop, opts, traj, index, clock).run(seg, y, grid)
+        else:
+            y = _SegmentRun(loop, opts, traj, index).run(seg, y, grid)
         if y is None:
             break
     return traj
 
 
 class _Switching:
-    """State-dependent switching in the reference engine: sub-pieces between switches."""
+    """State-dependent switching in the reference engine: sub-pieces between switches.
 
-    def __init__(self, loop: ClosedLoop):
-        self.loop = loop
+    Sampled (``clock``), each sub-piece is a :class:`_SampledSegmentRun` sharing the
+    run's clock: the plant switches at the located instant, the controller learns the
+    new mode at its next sample.
+    """
+
+    def __init__(self, loop: ClosedLoop, clock: _Clock | None = None):
+        self.loop, self.clock = loop, clock
         self.sw = loop.scenario.switching
         self.region = loop.initial_region()
         self.count = 0
@@ -413,22 +439,28 @@ class _Switching:
             if free > t:  # within the dwell time: no switch before `free`
                 stop = min(free, seg.end)
                 part = replace(sub, end=stop)
-                y = _SegmentRun(loop, opts, traj, index).run(part, y, grid)
+                y = self._piece(opts, traj, index).run(part, y, grid)
                 if y is None or stop >= seg.end:
                     return y
                 t = stop
-                run = _SegmentRun(loop, opts, traj, index, self.region)
+                run = self._piece(opts, traj, index, self.region)
                 if run.stay(y)[0] <= 0.0:  # met during the dwell time: switch at its end
                     if not self._switch(t, next_region(loop, y, self.region), opts, traj):
                         return None
                 continue
-            run = _SegmentRun(loop, opts, traj, index, self.region)
+            run = self._piece(opts, traj, index, self.region)
             y = run.run(sub, y, grid)
             if y is None or run.switched is None:
                 return y
             t, region = run.switched
             if not self._switch(t, region, opts, traj):
                 return None
+
+    def _piece(self, opts, traj, index: int, region: int | None = None) -> _SegmentRun:
+        """Return the run of one sub-piece (watching ``region`` if given)."""
+        if self.clock is None:
+            return _SegmentRun(self.loop, opts, traj, index, region)
+        return _SampledSegmentRun(self.loop, opts, traj, index, self.clock, region)
 
     def _switch(self, t: float, region: int, opts, traj) -> bool:
         """Switch to ``region`` at ``t``; False (the run stops as zeno) past max_switches."""

@@ -66,7 +66,7 @@ from mtnftc.engines.kernel.rk import (
     rk_step,
     spacing,
 )
-from mtnftc.engines.kernel.sampling import measure, next_stop, sample_due, slew
+from mtnftc.engines.kernel.sampling import measure, next_stop, sample_index, slew, take_sample
 
 
 def set_status(counters, code):
@@ -382,11 +382,12 @@ def limits(y, size, t, opt, counters, info):
 
 
 def work_arrays(ipar, opt, A, dim):
-    """Return a run's work arrays ``(mo, hd, K, Q, tmp, y_new, y_old, ring)``.
+    """Return a run's work arrays ``(mo, hd, K, Q, tmp, y_new, y_old, ring, taken)``.
 
     ``mo`` the model output, ``hd`` the MTN sums, ``K`` the stages, ``Q`` the step's
     interpolant, ``tmp`` a ``(1, dim)`` stage state, ``y_new`` and ``y_old`` the step's
-    ends, ``ring`` the last ``delay + 1`` readings of a sampled run's measured ``x``.
+    ends, ``ring`` the last ``delay + 1`` readings of a sampled run's measured ``x``,
+    ``taken[0]`` the index of its last sample taken (``take_sample``; -1: none yet).
     """
     rows = max(ipar[Ipar.STAGES] + 1 + ipar[Ipar.DENSE_STAGES], A.shape[0])
     return (
@@ -398,6 +399,7 @@ def work_arrays(ipar, opt, A, dim):
         np.empty(dim),
         np.empty(dim),
         np.zeros((int(opt[Opt.DELAY]) + 1, ipar[Ipar.N])),
+        np.full(1, -1, np.int64),
     )
 
 
@@ -479,11 +481,14 @@ def run_segment(  # noqa: C901 - SciPy's step loop with our checks, read top to 
     watched: where it is left (``stay_of``), the piece ends at the located switch with
     ``counters[SWITCHED] = 1``, ``counters[NEXT_REGION]`` and ``info[SWITCH_T]``.
     Emits the piece's start point. Sampled (``opt[SAMPLE_TIME] > 0``), the controller
-    samples at the start if one is due and at every sample instant inside: the
-    integrator stops there, the state jumps (:func:`sample_update`), and the next piece
-    starts with the step size carried over, clipped to the piece (no fresh initial
-    step). Every array is used through a view without reference counts (``bare``): the
-    owners are held by the caller for the whole call.
+    samples at the start if one is due and not yet taken (``take_sample``) and at every
+    sample instant inside: the integrator stops there, the state jumps
+    (:func:`sample_update`), and the next piece starts with the step size carried over,
+    clipped to the piece (no fresh initial step). A switch inside a sample interval
+    ends the piece with the command held: the next piece (row of the new mode) drives
+    its plant with the same held commands until its next sample. Every array is used
+    through a view without reference counts (``bare``): the owners are held by the caller
+    for the whole call.
     """
     step_buf, step_seg, out_buf, out_seg, counters, info = bare_record(rec)
     y, segs, act, fpar, gains, ipar, mpar, opt = (
@@ -499,6 +504,7 @@ def run_segment(  # noqa: C901 - SciPy's step loop with our checks, read top to 
     A, B, C, E, E3, P = bare(A), bare(B), bare(C), bare(E), bare(E3), bare(P)
     mo, hd, K, Q = bare(work[0]), bare(work[1]), bare(work[2]), bare(work[3])
     tmp, y_new, y_old, ring = bare(work[4]), bare(work[5]), bare(work[6]), bare(work[7])
+    taken = bare(work[8])
     n, p, dim = ipar[Ipar.N], ipar[Ipar.P], y.size
     law = law_of(ipar)
     region, regions, hyst = counters[Counter.REGION], ipar[Ipar.REGIONS], opt[Opt.HYSTERESIS]
@@ -507,7 +513,7 @@ def run_segment(  # noqa: C901 - SciPy's step loop with our checks, read top to 
     T, count = opt[Opt.SAMPLE_TIME], int(opt[Opt.GRID_COUNT])
     bounded = dim - (p + 1 if T > 0.0 else 0)  # the entries the divergence bound applies to
     sg = drive_scalars(segs, act, s, y, opt, p)
-    if T > 0.0 and sample_due(start, T):
+    if T > 0.0 and take_sample(start, T, taken):  # not again after a switch just past it
         sample_update(start, y, n, p, law, sg, fpar, gains, mpar, mo, hd, model, opt, K, ring)
         sg = drive_scalars(segs, act, s, y, opt, p)
     emit_point(start, y, s, out_buf, out_seg, counters, info)
@@ -598,6 +604,7 @@ def run_segment(  # noqa: C901 - SciPy's step loop with our checks, read top to 
         if counters[Counter.STATUS] == Status.FULL:
             return gk
         if t_new - stop >= 0:  # a sample instant inside the segment
+            taken[0] = sample_index(t_new, T)
             sample_update(t_new, y, n, p, law, sg, fpar, gains, mpar, mo, hd, model, opt, K, ring)
             sg = drive_scalars(segs, act, s, y, opt, p)
             bundle = (n, law, sg, fpar, gains, mpar, mo, hd, model)
@@ -819,6 +826,7 @@ def run_one(
     work = work_arrays(ipar, opt, A, dim)
     while True:
         rec = new_record(steps, outs, dim, counters, info)
+        work[8][0] = -1  # no sample taken yet
         integrate(
             y0, fpar, gains, ipar, segs, nseg, act, mpar, opt, A, B, C, E, E3, P, model, rec, work
         )

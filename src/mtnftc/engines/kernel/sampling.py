@@ -1,8 +1,9 @@
 """Sampled-data control, one rule set for both engines: instants, limits, measurements.
 
 The controller runs at ``t_k = k T`` (the float ``k * T``). A sample instant within
-``SAMPLE_TOL * T`` of a segment boundary is taken *at* the boundary (at the start of
-the later segment), so no integration piece is shorter than that. Plain scalar
+``SAMPLE_TOL * T`` of a segment boundary or of a state-dependent switch is taken *at*
+the boundary (at the start of the later piece, once: :func:`take_sample`), so no
+integration piece is shorter than that. Plain scalar
 Python: numba compiles it inside the driver, and the reference engine calls it as it is.
 
 The measurement noise is counter-based: the normal number of state ``i`` at sample
@@ -21,6 +22,26 @@ def sample_due(t, T):
     """Return whether a sample instant ``k T`` lies within the tolerance of ``t``."""
     k = math.floor(t / T + 0.5)
     return abs(k * T - t) <= SAMPLE_TOL * T
+
+
+def sample_index(t, T):
+    """Return ``k`` of the sample instant ``k T`` nearest ``t``."""
+    return math.floor(t / T + 0.5)
+
+
+def take_sample(t, T, last):
+    """Return whether a piece starting at ``t`` samples there, marking the sample taken.
+
+    It does if a sample instant lies within the tolerance of ``t`` (:func:`sample_due`)
+    and that sample is not taken yet: ``last[0]`` holds the index of the last sample
+    taken (``-1``: none). A state-dependent switch (or a breakpoint) within the
+    tolerance after a sample, or two of them within it, does not sample twice.
+    """
+    k = sample_index(t, T)
+    if k <= last[0] or abs(k * T - t) > SAMPLE_TOL * T:
+        return False
+    last[0] = k
+    return True
 
 
 def next_stop(t, end, T):
