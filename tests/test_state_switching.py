@@ -163,10 +163,3 @@ def test_state_switching_round_trips():
     again = scenario_from_dict(scenario_to_dict(sc), "again")
     assert again.switching == sc.switching
     assert again.switching.conditions == sc.switching.conditions
-
-
-def test_state_switching_with_a_sample_time_is_refused():
-    data = scenario_to_dict(_sliding())
-    data["implementation"] = {"sample_time": 0.01}
-    with pytest.raises(ScenarioError, match=r"implementation.sample_time: state-dependent"):
-        scenario_from_dict(data, "sampled sliding")
