@@ -9,6 +9,7 @@ switch is taken once, at the switch if it comes after it. Runs are short.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -16,6 +17,7 @@ import pytest
 import mtnftc
 from mtnftc.closed_loop import ClosedLoop
 from mtnftc.engines._layout import SAMPLE_TOL
+from mtnftc.implementation import Implementation
 from mtnftc.plotting import switching_times
 from mtnftc.scenario_file import (
     load_scenario,
@@ -229,6 +231,22 @@ def test_a_sample_at_a_switch_is_taken_once_in_the_mode_then_in_force(engine, fr
     v0 = {m: loop.sample(res.t[post], y_pre, loop.with_mode(seg, m))[held] for m in (1, 2)}
     assert res["v0"][post] == pytest.approx(v0[mode], rel=1e-12, abs=1e-14)
     assert abs(v0[1] - v0[2]) > 1e-3  # the mode does make a difference
+
+
+@pytest.mark.parametrize("engine", ["reference", "compiled"])
+def test_two_boundaries_near_one_sample_take_it_once(engine):
+    """A fault at 0.3 s (30 T) and its detection 2e-9 s later: two segment starts within
+    the tolerance (1e-8 s) of one sample, which was taken twice before take_sample."""
+    ex1 = mtnftc.load_scenario("paper-example-1")
+    faults = tuple(replace(f, time=0.3) for f in ex1.actuators.faults)
+    sc = replace(
+        ex1,
+        actuators=replace(ex1.actuators, faults=faults),
+        implementation=Implementation(sample_time=0.01, detection_delay=2e-9),
+    ).with_options(t_final=0.5)
+    res = mtnftc.simulate(sc, engine=engine)
+    assert res.status == "completed"
+    assert np.unique(res["betahat"]).size == np.unique(res["betahat_1"]).size == 50
 
 
 @pytest.mark.parametrize("fraction", [-0.6, 0.6])
