@@ -264,8 +264,11 @@ def test_min_dwell_with_sampling():
     ref, com = _agree(sc)
     assert ref.status == "completed"
     times = switching_times(com)
-    assert times.size > 10 and np.min(np.diff(times)) >= 0.05 - 1e-12
-    assert _inside(times, 0.02).size > 0  # dwell ends between samples too
+    gaps = np.diff(times)
+    assert times.size > 10 and np.min(gaps) >= 0.05 - 1e-12
+    at_dwell_end = times[1:][np.abs(gaps - 0.05) < 1e-12]  # met during the dwell time
+    assert at_dwell_end.size > 10 and _inside(at_dwell_end, 0.02).size == at_dwell_end.size
+    assert np.any(np.abs(gaps - 0.05) > 1e-3)  # and located as events too
 
 
 def test_a_chattering_sampled_switch_ends_as_zeno():
@@ -276,12 +279,22 @@ def test_a_chattering_sampled_switch_ends_as_zeno():
     assert ref["x1"][-1] == pytest.approx(0.5, abs=1e-12) and ref.t[-1] < 0.5
 
 
-def test_noise_does_not_switch_the_plant_but_reaches_the_controller():
+@pytest.mark.parametrize(
+    "settings",
+    [
+        {"sample_time": 0.01},
+        {"sample_time": 0.002, "quantisation": 0.001, "measurement_delay": 0.004},
+    ],
+    ids=["noise", "noise-quantised-delayed"],
+)
+def test_noise_does_not_switch_the_plant_but_reaches_the_controller(settings):
     """The plant switches on the true state, the controller samples the noisy one."""
     h, std = 0.01, 0.02  # noise twice the hysteresis
-    sc = _example1("x2 > 0.3", h, t_final=2.0, noise=[0.001, std, 0.001], noise_seed=7)
+    noise = {"noise": [0.001, std, 0.001], "noise_seed": 7}
+    sc = _example1("x2 > 0.3", h, t_final=2.0, **settings, **noise)
     ref, _ = _agree(sc)
-    plain = mtnftc.simulate(_example1("x2 > 0.3", h, t_final=2.0), engine="reference")
+    T = settings["sample_time"]
+    plain = mtnftc.simulate(_example1("x2 > 0.3", h, t_final=2.0, sample_time=T))
     assert ref.status == plain.status == "completed"
     times = switching_times(ref)
     assert times.size >= 4
