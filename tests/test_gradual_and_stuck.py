@@ -283,3 +283,19 @@ def test_compiled_rhs_is_the_numpy_rhs():
         rhs_at(t, y, p.fpar, p.gains, p.ipar, p.segs, p.act, s, p.mpar, loaded.address, dy)
         np.testing.assert_allclose(dy[0], loop.rhs(t, y, seg), rtol=1e-12, atol=1e-12)
     assert ramping >= 3  # the plant's ramp, and the controller's learnt late
+
+
+@pytest.mark.parametrize("implementation", [{}, {"sample_time": 0.002}])
+def test_with_state_dependent_switching(implementation):
+    # the stuck value is captured in the mode the region puts in force at the onset
+    data = scenario_to_dict(_example1([RAMP, *STUCK], t_final=4.0, **implementation))
+    data["switching"] = {
+        "kind": "state",
+        "regions": [{"mode": 2, "when": "x2 > 0.3"}, {"mode": 1}],
+        "hysteresis": 0.02,
+    }
+    com, ref = _agree(scenario_from_dict(data))
+    assert com.status == "completed" and len(np.unique(ref["sigma"])) == 2
+    np.testing.assert_allclose(com["v2_stuck"][-1], ref["v2_stuck"][-1], rtol=1e-6)
+    value, before = _captured(ref, 2.0)
+    assert value == before != 0.0
