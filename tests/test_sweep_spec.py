@@ -228,3 +228,15 @@ def test_base_scenario_errors_name_the_key():
         plan_from_dict({"axis": []})
     with pytest.raises(ScenarioError, match=r"the base scenario is invalid: .*funnel\.a"):
         plan_from_dict({"scenario": EX1, "set": ["funnel.a=-1"]})
+
+
+def test_a_fault_optional_key_left_unset_may_vary():
+    from mtnftc import load_scenario, scenario_to_dict
+
+    data = scenario_to_dict(load_scenario("paper-example-1"))
+    # the loss of effectiveness has no ramp, no until: both may be swept
+    for key in ("ramp", "until", "period", "repeat"):
+        assert check_path(data, f"actuators.faults[0].{key}") is None
+    assert check_path(data, "actuators.faults[1].until") is None
+    where, why = check_path(data, "actuators.faults[1].ramp")  # a lock has no ramp
+    assert where == "actuators.faults[1].ramp" and why.startswith("no such key")

@@ -56,6 +56,15 @@ def _missing_key(node: dict, name: str, parents: list) -> str:
     return f"no such key (allowed: {allowed})"
 
 
+def _optional_fault_key(node: dict, name: str, walked: list) -> bool:
+    """Return whether ``name`` is an optional key of the fault table ``node`` left unset."""
+    from .scenario_file import _FAULT_KEYS as OWN  # each kind's own keys (lazily: start-up)
+
+    if walked[:2] != ["actuators", "faults"] or len(walked) != 3:
+        return False
+    return name in ("until", "period", "repeat") or name in OWN.get(node.get("kind"), {})
+
+
 def check_path(data: dict, path: str, *, leaf_may_be_new: bool = False) -> tuple[str, str] | None:
     """Return ``(key, reason)`` if ``path`` names nothing in ``data``, else None.
 
@@ -94,6 +103,8 @@ def check_path(data: dict, path: str, *, leaf_may_be_new: bool = False) -> tuple
                 if walked == ["simulation"] and part in SimulationOptions.__dataclass_fields__:
                     return None if last else (text, "not a table: it has no keys")
                 if last and leaf_may_be_new and walked == ["plant"] and part == "external_fault":
+                    return None
+                if last and _optional_fault_key(node, part, walked):
                     return None
                 return text, _missing_key(node, part, walked)
         node = node[part]

@@ -1,16 +1,17 @@
-"""Regenerate the detection-delay study of docs/faults.md: run the sweeps, write its tables.
+"""Regenerate the fault studies of docs/faults.md: run the sweeps, write their tables.
 
 For every spec in this folder it runs, as a user would,
 
     mtnftc sweep docs/studies/faults/NAME.toml --out OUT/NAME
 
 (a folder that holds a finished sweep is kept, an unfinished one is resumed) and writes
-docs/studies/tables/detection-delay.md, which docs/faults.md includes. The Parquet data
-stay in OUT (default /tmp/mtnftc-fault-studies), outside the repository.
+docs/studies/tables/detection-delay.md and docs/studies/tables/gradual-faults.md, which
+docs/faults.md includes. The Parquet data stay in OUT (default
+/tmp/mtnftc-fault-studies), outside the repository.
 
     PYTHONPATH=src python docs/studies/faults/run_all.py [--out DIR] [--no-run]
 
-Four sweeps, 272 variants: about half a minute on 2 cores.
+Eight sweeps, 344 variants: about a minute on 2 cores.
 """
 
 from __future__ import annotations
@@ -28,8 +29,11 @@ from _sweeps import run_sweep  # noqa: E402
 
 ROOT = HERE.parents[2]
 TABLE = HERE.parent / "tables" / "detection-delay.md"
+GRADUAL = HERE.parent / "tables" / "gradual-faults.md"
 DELAY = "implementation.detection_delay"
 LOCK = "actuators.faults[1].value"
+RAMP = "actuators.faults[0].ramp"
+AWARE = "controller.fault_aware"
 
 
 def run(name: str, out: Path) -> None:
@@ -98,6 +102,42 @@ def largest_delay(df: pd.DataFrame) -> str:
     return f"{_g(below.index.max())} s" if len(below) else "none"
 
 
+def ramp_table(lock: pd.DataFrame, stuck: pd.DataFrame, aware: bool) -> str:
+    """Return one Markdown row per ramp: claims, margin and peak command, locked and stuck."""
+    head = (
+        "| ramp, s | locked: claims | locked: min margin | locked: peak command | stuck: claims "
+        "| stuck: min margin | stuck: peak command |\n|---|---|---|---|---|---|---|\n"
+    )
+    pick = [df[df[AWARE] == aware].set_index(RAMP) for df in (lock, stuck)]
+    lines = []
+    for ramp in pick[0].index:
+        cells = []
+        for df in pick:
+            r = df.loc[ramp]
+            cells.append(
+                f"{'yes' if r['claims'] else 'no'} | {r['min_funnel_margin']:.4f} | "
+                f"{_g(r['peak_input'])}"
+            )
+        lines.append(f"| {_g(ramp)} | " + " | ".join(cells) + " |")
+    return head + "\n".join(lines) + "\n"
+
+
+def gradual(out: Path, run_sweeps: bool) -> None:
+    """Run the ramp sweeps (locked and stuck actuator 2) and write their tables."""
+    parts = ["<!-- written by docs/studies/faults/run_all.py; do not edit by hand -->"]
+    for ex in (1, 2):
+        names = (f"ex{ex}-ramp", f"ex{ex}-ramp-stuck")
+        if run_sweeps:
+            for name in names:
+                run(name, out)
+        lock, stuck = (rows(out, name).sort_values(RAMP) for name in names)
+        for aware in (True, False):
+            who = "fault-aware" if aware else "fault-unaware"
+            parts += [f"\n### Example {ex}, the {who} controller\n", ramp_table(lock, stuck, aware)]
+    GRADUAL.write_text("\n".join(parts), encoding="utf-8")
+    print(f"wrote {GRADUAL.relative_to(ROOT)}")
+
+
 def main(argv: list[str] | None = None) -> None:
     """Run the sweeps and write the tables."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -126,6 +166,7 @@ def main(argv: list[str] | None = None) -> None:
     TABLE.parent.mkdir(parents=True, exist_ok=True)
     TABLE.write_text("\n".join(parts), encoding="utf-8")
     print(f"wrote {TABLE.relative_to(ROOT)}")
+    gradual(args.out, not args.no_run)
 
 
 if __name__ == "__main__":
