@@ -39,6 +39,10 @@ def _table(rows) -> str:
     return "{" + ", ".join(_array(row) for row in rows) + "}"
 
 
+def _int_table(rows) -> str:
+    return "{" + ", ".join("{" + ", ".join(str(k) for k in row) + "}" for row in rows) + "}"
+
+
 def _reference_code(data: ControllerData) -> str:
     """``reference(t, yd)``: y_d and its derivatives, with common subexpressions once."""
     printer = _Printer()
@@ -79,6 +83,45 @@ def _inputs_code(data: ControllerData) -> str:
     return "\n".join([*lines, "    return q;", "}", ""])
 
 
+def _stuck_comment(data: ControllerData, prefix: str) -> str:
+    """Return the header's words on the ramps and the stuck slots ("" without either)."""
+    lines = []
+    if data.ramps is not None:
+        lines += [
+            " * On a ramp its h' follows the effectiveness, w_j(t) = 1 + (w_j - 1)",
+            " * clip((t - start) / (end - start), 0, 1): pass the true t.",
+        ]
+    if data.stuck:
+        lines += [
+            " * Stuck actuators: their values are known only at run time, so the host sets each",
+            f" * with {prefix}_set_stuck(state, slot, value) (0 until set); in a phase where",
+            " * actuator j is stuck at slot k the locked sum adds hbar_(n_j,mode) * value[k]:",
+            *(f" *   slot {k}: {note}" for k, note in enumerate(data.stuck_notes)),
+        ]
+    return "".join(line + "\n" for line in lines)
+
+
+def _stuck_declarations(data: ControllerData, prefix: str) -> dict[str, str]:
+    """Return the header's pieces for the stuck slots (all "" without stuck faults)."""
+    if not data.stuck:
+        return dict.fromkeys(("define", "status", "member", "param", "params", "set"), "")
+    P = prefix.upper()
+    return {
+        "define": f"#define {P}_STUCK {data.stuck}\n",
+        "status": f"#define {P}_BAD_SLOT 5          /* a stuck slot outside 0..{P}_STUCK - 1 */\n"
+        f"#define {P}_BAD_VALUE 6         /* a stuck value that is not finite */\n",
+        "member": f"    double stuck[{P}_STUCK]; "
+        f"/* the stuck slots' values: {prefix}_set_stuck */\n",
+        "param": " const double *stuck,",
+        "params": f", and stuck[{P}_STUCK] the stuck slots' values",
+        "set": f"""
+/* Set stuck slot `slot` (0..{P}_STUCK - 1, listed above) to `value`, what its actuator is
+ * stuck at: {P}_BAD_SLOT or {P}_BAD_VALUE (not finite), and nothing set, if bad. */
+int {prefix}_set_stuck({prefix}_state *s, int slot, double value);
+""",
+    }
+
+
 def _header(data: ControllerData, prefix: str) -> str:
     P = prefix.upper()
     phases = "\n".join(
@@ -86,6 +129,10 @@ def _header(data: ControllerData, prefix: str) -> str:
         for q, (start, note) in enumerate(zip(data.phase_starts, data.phase_notes, strict=True))
     )
     knows = data.knowledge
+    stuck, comment = _stuck_declarations(data, prefix), _stuck_comment(data, prefix)
+    init = "the estimates to their initial values" + (
+        ", the stuck values to 0" if data.stuck else ""
+    )
     return f"""\
 /* {prefix}.h: the MTN fault-tolerant controller of scenario "{data.name}",
  * exported by mtnftc {__version__} (generated: regenerate rather than edit).
@@ -94,7 +141,7 @@ def _header(data: ControllerData, prefix: str) -> str:
  * (0 = healthy, as faults.phases() numbers them):
 {phases}
  * The controller uses {knows}.
- * Sample time of {prefix}_step (the estimates' update): T = {data.sample_time!r} s.
+{comment} * Sample time of {prefix}_step (the estimates' update): T = {data.sample_time!r} s.
  *
  * mode is 1-based (1..{data.s}), fault_phase 0-based (0..{data.phases - 1}).
  * Each function returns {P}_OK or an error status; on an error nothing is written
@@ -112,20 +159,20 @@ extern "C" {{
 #define {P}_MODES {data.s}
 #define {P}_PHASES {data.phases}
 #define {P}_SAMPLE_TIME {data.sample_time!r}
-
+{stuck["define"]}
 #define {P}_OK 0
 #define {P}_BAD_MODE 1          /* mode outside 1..{P}_MODES */
 #define {P}_BAD_PHASE 2         /* fault_phase outside 0..{P}_PHASES - 1 */
 #define {P}_OUTSIDE_FUNNEL 3    /* x_1 - y_d(t) not inside the funnel (or not a number) */
 #define {P}_NOT_FINITE 4        /* a command or an estimate's rate is not finite */
-
+{stuck["status"]}
 /* The controller's state: the estimates betahat_1..n (49) and betahat_F (48). */
 typedef struct {{
     double betahat[{P}_N];
     double betahat_F;
-}} {prefix}_state;
+{stuck["member"]}}} {prefix}_state;
 
-/* Set the estimates to their initial values. */
+/* Set {init}. */
 void {prefix}_init({prefix}_state *s);
 
 /* The commands u_j = rho_j v0 at t from x_measured[{P}_N] into u_out[{P}_P], then the
@@ -135,10 +182,10 @@ int {prefix}_step(double t, const double *x_measured, int mode, int fault_phase,
     {prefix}_state *s, double *u_out);
 
 /* The continuous-time law, no update: u_out[{P}_P], and dbetahat_out[{P}_N + 1] the rates of
- * betahat_1..n (49) then of betahat_F (48). */
+ * betahat_1..n (49) then of betahat_F (48){stuck["params"]}. */
 int {prefix}_control(double t, const double *x, const double *betahat, double betahat_F,
-    int mode, int phase, double *u_out, double *dbetahat_out);
-
+    int mode, int phase,{stuck["param"]} double *u_out, double *dbetahat_out);
+{stuck["set"]}
 /* A short text for a status. */
 const char *{prefix}_status_message(int status);
 
@@ -150,8 +197,41 @@ const char *{prefix}_status_message(int status);
 """
 
 
+def _knowledge(data: ControllerData) -> str:
+    """Return the tables of what the controller knows (8), a ramp's and stuck slots' too."""
+    ramps, lines = data.ramps, []
+    if ramps is None:
+        lines += [
+            "/* What the controller knows (8): h'_(n,k) and the locked sum, "
+            "[mode - 1][fault phase]. */",
+            f"static const double H_PRIME[MODES][PHASES] = {_table(data.h_prime)};",
+        ]
+    else:
+        lines += [
+            "/* What the controller knows (8): h'_(n,k)(t) = sum_j w_j(t) HBAR[mode - 1][j]",
+            " * RHO[j] (h_prime) with w_j(t) = W[fault phase][j], or where RAMP_END > RAMP_START",
+            " * (a ramp in force, [fault phase][j]) from 1 at RAMP_START to W at RAMP_END; and",
+            " * the locked sum, [mode - 1][fault phase]. */",
+            f"static const double HBAR[MODES][P] = {_table(data.hbar)};",
+            f"static const double W[PHASES][P] = {_table(ramps.w)};",
+            f"static const double RAMP_START[PHASES][P] = {_table(ramps.start)};",
+            f"static const double RAMP_END[PHASES][P] = {_table(ramps.end)};",
+        ]
+    lines.append(f"static const double LOCKED_SUM[MODES][PHASES] = {_table(data.locked_sum)};")
+    if data.stuck:
+        if ramps is None:
+            lines.append(f"static const double HBAR[MODES][P] = {_table(data.hbar)};")
+        lines += [
+            "/* The stuck slot whose value adds HBAR[mode - 1][j] * stuck[slot] to the locked",
+            " * sum, [fault phase][j] (-1: none). */",
+            f"static const int STUCK_SLOT[PHASES][P] = {_int_table(data.stuck_slot)};",
+        ]
+    return "\n".join(lines)
+
+
 def _constants(data: ControllerData) -> str:
     xi_0, xi_inf, a, s_min, s_max = data.funnel
+    knowledge = _knowledge(data)
     nref = len(data.reference)
     return f"""\
 enum {{ N = {data.n}, P = {data.p}, MODES = {data.s}, PHASES = {data.phases}, NREF = {nref}, \
@@ -172,9 +252,7 @@ static const double LAMBDA_F = {_num(data.Lambda_F)};
  * LAMBDA_F is 0 and betahat_F keeps its value: controller.external_fault_term = false). */
 static const int EXTERNAL_TERM = {int(data.external_fault_term)};
 static const double RHO[P] = {_array(data.rho)};
-/* What the controller knows (8): h'_(n,k) and the locked sum, [mode - 1][fault phase]. */
-static const double H_PRIME[MODES][PHASES] = {_table(data.h_prime)};
-static const double LOCKED_SUM[MODES][PHASES] = {_table(data.locked_sum)};
+{knowledge}
 /* The update over T = {data.sample_time!r} s: e^(-Lambda T), (1 - e^(-Lambda T)) / Lambda,
  * for betahat_1..n then betahat_F. */
 static const double DECAY[N + 1] = {_array(data.decay)};
@@ -184,12 +262,57 @@ static const double BETAHAT_F0 = {_num(data.betahat_F0)};
 """
 
 
-def _law(P: str) -> str:
-    return f"""\
+_H_PRIME = """\
+/* h'_(n,k)(t) (8): each actuator's w_j(t) (a ramp clipped to its ends) hbar_(n_j,k) rho_j. */
+static double h_prime(double t, int mode, int phase)
+{
+    double total = 0.0;
+    int j;
+    for (j = 0; j < P; ++j) {
+        const double a = RAMP_START[phase][j], b = RAMP_END[phase][j];
+        double w = W[phase][j];
+        if (b > a) {
+            double frac = (t - a) / (b - a);
+            frac = frac < 0.0 ? 0.0 : (frac > 1.0 ? 1.0 : frac);
+            w = 1.0 + (w - 1.0) * frac;
+        }
+        total += w * HBAR[mode - 1][j] * RHO[j];
+    }
+    return total;
+}
+"""
+
+_STUCK_SUM = """\
+/* The stuck actuators' part of the locked sum (8): hbar_(n_j,k) times their slots' values. */
+static double stuck_sum(int mode, int phase, const double *stuck)
+{
+    double total = 0.0;
+    int j;
+    for (j = 0; j < P; ++j) {
+        const int slot = STUCK_SLOT[phase][j];
+        if (slot >= 0) total += HBAR[mode - 1][j] * stuck[slot];
+    }
+    return total;
+}
+"""
+
+
+def _law(data: ControllerData, P: str) -> str:
+    param, h_prime, locked = "", "H_PRIME[mode - 1][phase]", "LOCKED_SUM[mode - 1][phase]"
+    helpers = ""
+    if data.ramps is not None:
+        h_prime, helpers = "h_prime(t, mode, phase)", _H_PRIME + "\n"
+    if data.stuck:
+        param = " const double *stuck,"
+        locked = f"({locked} + stuck_sum(mode, phase, stuck))"
+        helpers += _STUCK_SUM + "\n"
+    return (
+        helpers
+        + f"""\
 /* The law (14), (20), (28), (36), (45), (46), (6): the commands u[P] and the forcing terms
  * z_i^2 S_i^T S_i / (2 c_i^2) (49) and z_n^2 S_n^T S_n / (2 c_F^2) (48) into forcing[N + 1]. */
 static int evaluate(double t, const double *x, const double *betahat, double betahat_F,
-    int mode, int phase, double *u, double *forcing)
+    int mode, int phase,{param} double *u, double *forcing)
 {{
     double yd[NREF], z[N], ss[N], chi[QMAX];
     double xi, lam, lo, hi, zeta, eta, hp, g, v_n = 0.0, v_F, v0, zn, ssn;
@@ -204,13 +327,13 @@ static int evaluate(double t, const double *x, const double *betahat, double bet
     if (!(lo > 0.0 && hi > 0.0)) return {P}_OUTSIDE_FUNNEL;
     zeta = 0.5 * log(lo / hi); /* (11) */
     eta = 0.5 / xi * (1.0 / lo + 1.0 / hi); /* (12) */
-    hp = H_PRIME[mode - 1][phase];
+    hp = {h_prime};
     z[0] = zeta - Z_OFFSET; /* (14) */
     for (i = 0; i < N; ++i) {{
         ss[i] = norm_sq(chi, mtn_inputs(i, x, z, yd, chi));
         g = MU[i] * z[i] + z[i] * betahat[i] * ss[i] / TWO_C2[i];
         if (i == N - 1) {{
-            v_n = -(g + LOCKED_SUM[mode - 1][phase]) / hp; /* (45) */
+            v_n = -(g + {locked}) / hp; /* (45) */
         }} else {{
             const double alpha = i == 0 ? -g / (Q_M * eta) : -g / Q_M; /* (20), (28), (36) */
             z[i + 1] = x[i + 1] - alpha; /* (14) */
@@ -234,10 +357,35 @@ static int evaluate(double t, const double *x, const double *betahat, double bet
     return {P}_OK;
 }}
 """
+    )
 
 
-def _public(prefix: str) -> str:
+def _set_stuck(prefix: str) -> str:
     P = prefix.upper()
+    return f"""
+int {prefix}_set_stuck({prefix}_state *s, int slot, double value)
+{{
+    if (slot < 0 || slot >= {P}_STUCK) return {P}_BAD_SLOT;
+    if (!isfinite(value)) return {P}_BAD_VALUE;
+    s->stuck[slot] = value;
+    return {P}_OK;
+}}
+"""
+
+
+def _public(data: ControllerData, prefix: str) -> str:
+    P = prefix.upper()
+    param = arg = given = init = set_stuck = messages = ""
+    if data.stuck:
+        param, arg, given = " const double *stuck,", " s->stuck,", " stuck,"
+        init = f"""    for (i = 0; i < {P}_STUCK; ++i) {{
+        s->stuck[i] = 0.0;
+    }}
+"""
+        set_stuck = _set_stuck(prefix)
+        messages = f"""    case {P}_BAD_SLOT: return "stuck slot outside 0..{P}_STUCK - 1";
+    case {P}_BAD_VALUE: return "stuck value not finite";
+"""
     return f"""\
 void {prefix}_init({prefix}_state *s)
 {{
@@ -246,13 +394,13 @@ void {prefix}_init({prefix}_state *s)
         s->betahat[i] = BETAHAT0[i];
     }}
     s->betahat_F = BETAHAT_F0;
-}}
-
+{init}}}
+{set_stuck}
 int {prefix}_control(double t, const double *x, const double *betahat, double betahat_F,
-    int mode, int phase, double *u_out, double *dbetahat_out)
+    int mode, int phase,{param} double *u_out, double *dbetahat_out)
 {{
     double u[P], forcing[N + 1];
-    int i, status = evaluate(t, x, betahat, betahat_F, mode, phase, u, forcing);
+    int i, status = evaluate(t, x, betahat, betahat_F, mode, phase,{given} u, forcing);
     if (status != {P}_OK) return status;
     for (i = 0; i < P; ++i) {{
         u_out[i] = u[i];
@@ -268,7 +416,7 @@ int {prefix}_step(double t, const double *x_measured, int mode, int fault_phase,
     {prefix}_state *s, double *u_out)
 {{
     double u[P], forcing[N + 1];
-    int i, status = evaluate(t, x_measured, s->betahat, s->betahat_F, mode, fault_phase, u,
+    int i, status = evaluate(t, x_measured, s->betahat, s->betahat_F, mode, fault_phase,{arg} u,
         forcing);
     if (status != {P}_OK) return status;
     for (i = 0; i < N; ++i) {{ /* (49), forcing held over the sample */
@@ -289,7 +437,7 @@ const char *{prefix}_status_message(int status)
     case {P}_BAD_PHASE: return "fault phase outside 0..{P}_PHASES - 1";
     case {P}_OUTSIDE_FUNNEL: return "tracking error outside the funnel";
     case {P}_NOT_FINITE: return "a command or an estimate's rate is not finite";
-    default: return "unknown status";
+{messages}    default: return "unknown status";
     }}
 }}
 """
@@ -309,8 +457,8 @@ def _source(data: ControllerData, prefix: str) -> str:
         _reference_code(data),
         _inputs_code(data),
         norm_sq_code(data.basis, "c", data.order, data.network),
-        _law(prefix.upper()),
-        _public(prefix),
+        _law(data, prefix.upper()),
+        _public(data, prefix),
     ]
     return "\n".join(parts)
 

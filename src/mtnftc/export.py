@@ -18,6 +18,8 @@ Everything the law needs is generated from the validated scenario: the funnel, t
 gains, the MTN basis, inputs and order, ``y_d`` and its derivatives (SymPy's code
 printers on the parsed expressions, never the user's text), the controller's ``h'`` and
 locked sum (8) per mode and fault phase (what it knows: ``fault_aware``), and ``rho``.
+A gradual loss of effectiveness makes ``h'`` a function of ``t`` (:class:`Ramps`); a
+stuck actuator's value is the host's to tell (``set_stuck``, :attr:`ControllerData.stuck_slot`).
 The output folder is written as :func:`mtnftc.output.write_run` writes a run: staged
 beside the target and renamed into place once complete. See docs/export.md.
 """
@@ -26,6 +28,7 @@ from __future__ import annotations
 
 import json
 import keyword
+import math
 import os
 import re
 from dataclasses import dataclass
@@ -34,7 +37,7 @@ from pathlib import Path
 import sympy as sp
 
 from . import _validate as v
-from .closed_loop import controller_terms
+from .closed_loop import controller_terms, known_phase
 from .errors import ScenarioError
 from .implementation import estimate_updates
 from .output import (
@@ -46,7 +49,7 @@ from .output import (
 )
 from .scenario import Scenario
 
-__all__ = ["LANGUAGES", "ControllerData", "controller_data", "export", "export_files"]
+__all__ = ["LANGUAGES", "ControllerData", "Ramps", "controller_data", "export", "export_files"]
 
 LANGUAGES = ("c", "python")
 MAX_PREFIX = 40
@@ -58,6 +61,22 @@ _C_RESERVED = frozenset(
     "typedef union unsigned void volatile while _Bool _Complex _Imaginary "
     "main math stdio errno".split()
 )
+
+
+@dataclass(frozen=True)
+class Ramps:
+    """The effectiveness the controller uses, per fault phase and actuator (``[phase][j]``).
+
+    As :meth:`mtnftc.faults.PhaseInputs.gain_at` of the phase the controller knows of:
+    ``w_j(t) = w[q][j]``, but where ``end[q][j] > start[q][j]`` (a ramp in force in
+    phase q) ``w_j(t) = 1 + (w[q][j] - 1) clip((t - start) / (end - start), 0, 1)``;
+    ``start = end = 0`` where there is none. ``w`` is 0 where the actuator is locked.
+    Then ``h'_{n,k}(t) = sum_j w_j(t) hbar_{n_j,k} rho_j`` (8).
+    """
+
+    w: tuple[tuple[float, ...], ...]
+    start: tuple[tuple[float, ...], ...]
+    end: tuple[tuple[float, ...], ...]
 
 
 @dataclass(frozen=True)
@@ -89,7 +108,8 @@ class ControllerData:
     reference
         ``y_d, y_d', ...``: as many derivatives as the MTN inputs need (SymPy).
     h_prime, locked_sum
-        The controller's ``h'`` and locked sum (8), ``[mode - 1][phase]``.
+        The controller's ``h'`` (at each phase's start) and locked sum (8) without the
+        stuck values, ``[mode - 1][phase]``.
     phase_starts, phase_notes
         When each fault phase begins, and what the actuators do in it.
     rho
@@ -104,6 +124,18 @@ class ControllerData:
     decay, gain
         ``e^{-Lambda T}`` and ``(1 - e^{-Lambda T}) / Lambda`` for ``betahat_1..n`` and,
         last, ``betahat_F``.
+    hbar
+        ``hbar_{n_j,k}``, ``[mode - 1][j]`` (the export holds it with a ramp or a stuck slot).
+    ramps
+        The controller's ``w_j(t)`` per phase, if it uses a ramp in some phase (else
+        ``None``, and ``h_prime`` is exact).
+    stuck_slot
+        ``[phase][j]``: the stuck slot whose value adds ``hbar_{n_j,k} value`` to the
+        controller's locked sum in that phase, ``-1`` for none (``None`` without stuck
+        faults).
+    stuck_notes
+        Each stuck slot's actuator and onsets, in the order of
+        :attr:`~mtnftc.faults.ActuatorFaults.stuck_faults`.
     """
 
     name: str
@@ -138,6 +170,15 @@ class ControllerData:
     sample_time: float
     decay: tuple[float, ...]
     gain: tuple[float, ...]
+    hbar: tuple[tuple[float, ...], ...] = ()
+    ramps: Ramps | None = None
+    stuck_slot: tuple[tuple[int, ...], ...] | None = None
+    stuck_notes: tuple[str, ...] = ()
+
+    @property
+    def stuck(self) -> int:
+        """Number of stuck slots (the host sets their values: ``set_stuck``)."""
+        return len(self.stuck_notes)
 
     @property
     def knowledge(self) -> str:
@@ -158,11 +199,45 @@ def _phase_note(phase) -> str:
     """Return what the actuators do in a fault phase, e.g. ``actuator 2 locked at 10``."""
     notes = []
     for j, (w, locked, vbar) in enumerate(zip(phase.w, phase.locked, phase.vbar, strict=True)):
-        if locked:
+        a, b = phase.ramp_start[j], phase.ramp_end[j]
+        if phase.stuck[j] >= 0:
+            notes.append(f"actuator {j + 1} stuck (slot {phase.stuck[j]})")
+        elif locked:
             notes.append(f"actuator {j + 1} locked at {vbar:g}")
+        elif a <= phase.start < b:
+            notes.append(f"actuator {j + 1} ramping to w = {w:g} ({a:g} to {b:g} s)")
         elif w != 1.0:
             notes.append(f"actuator {j + 1} at w = {w:g}")
     return ", ".join(notes) or "healthy"
+
+
+def _stuck_note(fault, name: str) -> str:
+    """Return a stuck slot's actuator and onsets, e.g. ``actuator 2 (v2_stuck), from t = 15 s``."""
+    text = f"actuator {fault.actuator} ({name}), from t = {fault.time:g} s"
+    if fault.until is not None:
+        text += f" until {fault.until:g} s"
+    if fault.period is not None:
+        text += f", every {fault.period:g} s, {fault.repeat} times"
+    return text
+
+
+def _ramps(knowns: list) -> Ramps | None:
+    """Return the controller's ramps per phase (``knowns``: the phase it uses in each).
+
+    Where a phase's ramp is not in force at its start, ``gain_at`` is constant: no ramp.
+    """
+    if not any(k.ramping for k in knowns):
+        return None
+    w, start, end = [], [], []
+    for k in knowns:
+        on = [
+            k.ramping and not locked and not math.isnan(a)
+            for a, locked in zip(k.ramp_start, k.locked, strict=True)
+        ]
+        w.append(tuple(float(x) for x in k.gain))
+        start.append(tuple(float(a) if r else 0.0 for a, r in zip(k.ramp_start, on, strict=True)))
+        end.append(tuple(float(b) if r else 0.0 for b, r in zip(k.ramp_end, on, strict=True)))
+    return Ramps(tuple(w), tuple(start), tuple(end))
 
 
 def _check_sample_time(sample_time: object, t_final: float) -> float:
@@ -249,7 +324,35 @@ def controller_data(sc: Scenario, sample_time: float | None = None) -> Controlle
         sample_time=T,
         decay=tuple(d for d, _ in zoh),
         gain=tuple(g for _, g in zoh),
+        **_time_varying_terms(sc, phases),
     )
+
+
+def _time_varying_terms(sc: Scenario, phases: list) -> dict:
+    """Return ``hbar``, ``ramps``, ``stuck_slot`` and ``stuck_notes`` of :class:`ControllerData`.
+
+    As :meth:`mtnftc.closed_loop.ClosedLoop.control` adds them: the ramps of the phase the
+    controller uses (:func:`~mtnftc.closed_loop.known_phase`) and, where it compensates,
+    the stuck slots of that phase.
+    """
+    ctrl, act = sc.controller, sc.actuators
+    uses = [known_phase(ctrl, ph, phases[0]) for ph in phases]
+    slots = None
+    if act.stuck_faults:
+        slots = tuple(
+            tuple(int(k) if compensates else -1 for k in known.stuck)
+            for known, compensates in uses
+        )
+    names = act.stuck_names()
+    return {
+        "hbar": tuple(tuple(float(h) for h in mode.hbar) for mode in sc.plant.modes),
+        "ramps": _ramps([known for known, _ in uses]),
+        "stuck_slot": slots,
+        "stuck_notes": tuple(
+            _stuck_note(act.faults[i], name)
+            for i, name in zip(act.stuck_faults, names, strict=True)
+        ),
+    }
 
 
 def default_prefix(name: str) -> str:
