@@ -26,6 +26,7 @@ import mtnftc
 from mtnftc.cli import cli
 from mtnftc.closed_loop import ClosedLoop
 from mtnftc.controller import Controller, control_law
+from mtnftc.engines._layout import SAMPLE_TOL
 from mtnftc.errors import ScenarioError
 from mtnftc.export import controller_data, export
 from mtnftc.output import OutputFolderError, OutputWriteError
@@ -192,36 +193,45 @@ def _load_python(folder, prefix):
 class CController:
     """An exported C controller built as a shared library, called through ctypes."""
 
-    def __init__(self, folder, prefix, n, p):
+    def __init__(self, folder, prefix, n, p, stuck=0):
         lib = folder / f"lib{prefix}.so"
         cmd = [CC, *CFLAGS, "-shared", "-fPIC", str(folder / f"{prefix}.c"), "-o", str(lib)]
         proc = subprocess.run([*cmd, "-lm"], capture_output=True, text=True)
         assert proc.returncode == 0, proc.stderr
         self.lib = ctypes.CDLL(str(lib))
-        self.n, self.p = n, p
+        self.n, self.p, self.stuck = n, p, stuck
 
         class State(ctypes.Structure):
             _fields_ = [("betahat", ctypes.c_double * n), ("betahat_F", ctypes.c_double)]
+            if stuck:  # the stuck slots' values, after the estimates
+                _fields_ = [*_fields_, ("stuck", ctypes.c_double * stuck)]
 
         self.State = State
         dp, d, i = ctypes.POINTER(ctypes.c_double), ctypes.c_double, ctypes.c_int
         self._control = getattr(self.lib, f"{prefix}_control")
-        self._control.argtypes = [d, dp, dp, d, i, i, dp, dp]
+        self._control.argtypes = [d, dp, dp, d, i, i, *([dp] if stuck else []), dp, dp]
         self._step = getattr(self.lib, f"{prefix}_step")
         self._step.argtypes = [d, dp, i, i, ctypes.POINTER(State), dp]
         getattr(self.lib, f"{prefix}_init").argtypes = [ctypes.POINTER(State)]
         self._init = getattr(self.lib, f"{prefix}_init")
+        if stuck:
+            self._set_stuck = getattr(self.lib, f"{prefix}_set_stuck")
+            self._set_stuck.argtypes = [ctypes.POINTER(State), i, d]
 
     @staticmethod
     def _vec(values):
         return (ctypes.c_double * len(values))(*values)
 
-    def control(self, t, x, betahat, betahat_F, mode, phase):
+    def control(self, t, x, betahat, betahat_F, mode, phase, stuck=None):
         u, rates = self._vec([0.0] * self.p), self._vec([0.0] * (self.n + 1))
+        given = [self._vec(stuck)] if self.stuck else []
         status = self._control(
-            t, self._vec(x), self._vec(betahat), betahat_F, mode, phase, u, rates
+            t, self._vec(x), self._vec(betahat), betahat_F, mode, phase, *given, u, rates
         )
         return status, list(u), list(rates)
+
+    def set_stuck(self, state, slot, value):
+        return self._set_stuck(ctypes.byref(state), slot, value)
 
     def init(self):
         state = self.State()
@@ -624,3 +634,359 @@ def test_python_rejects_bad_mode_phase_and_funnel(example1, tmp_path):
     with pytest.raises(ValueError, match="outside the funnel"):
         m.step(0.0, [-2.5, 0.1, 0.1], 1, 0, state)  # lower edge -0.8 * 3 = -2.4 at t = 0
     assert state.betahat == [0.0, 0.0, 0.0] and state.betahat_F == 0.0
+
+
+# -- a gradual loss of effectiveness (ramp) and stuck actuators ---------------------------
+
+_LOE = '{{actuator={}, kind="loss_of_effectiveness", time={}, w={}{}}}'
+TIME_VARYING = {
+    # two overlapping ramps: on [0.45, 0.8) actuator 1's has ended (the clip at 1) while
+    # actuator 2's goes on
+    "ramp": (
+        "paper-example-1",
+        [
+            *GAINS,
+            "controller.c=[1.2, 0.9, 1.1]",
+            "controller.Lambda=[0.7, 1.4, 2.1]",
+            "controller.betahat0=[0.3, 0.2, 0.1]",
+            "actuators.rho=[1.2, 0.8]",
+            "actuators.faults[0]=" + _LOE.format(1, 0.2, 0.5, ", ramp=0.25"),
+            "actuators.faults[1]=" + _LOE.format(2, 0.3, 0.6, ", ramp=0.5"),
+            "plant.external_fault.time=0.8",
+            "switching.dwell=0.3",
+            "simulation.t_final=1.0",
+        ],
+    ),
+    # two stuck slots: actuator 1 (after a loss of effectiveness, so v1 != u1) on
+    # [0.4, 0.5), actuator 2 from 0.55
+    "stuck": (
+        "paper-example-2",
+        [
+            *GAINS,
+            "controller.c=[1.2, 0.8]",
+            "controller.Lambda=[0.7, 1.9]",
+            "actuators.rho=[0.9, 1.1]",
+            "actuators.faults=[" + _LOE.format(1, 0.2, 0.5, "") + ", "
+            '{actuator=1, kind="stuck", time=0.4, until=0.5}, '
+            '{actuator=2, kind="stuck", time=0.55}]',
+            "plant.external_fault.time=0.3",
+            "switching.dwell=0.35",
+            "simulation.t_final=1.0",
+        ],
+    ),
+    # both: actuator 2 sticks at 0.5 while actuator 1's ramp runs (0.3 to 0.7)
+    "both": (
+        "paper-example-1",
+        [
+            *GAINS,
+            "controller.c=[1.2, 0.9, 1.1]",
+            "controller.Lambda=[0.7, 1.4, 2.1]",
+            "actuators.rho=[1.2, 0.8]",
+            "actuators.faults[0]=" + _LOE.format(1, 0.3, 0.5, ", ramp=0.4"),
+            'actuators.faults[1]={actuator=2, kind="stuck", time=0.5}',
+            "plant.external_fault.time=0.8",
+            "switching.dwell=0.3",
+            "simulation.t_final=1.2",
+        ],
+    ),
+}
+
+
+def _segment_of(segments, t, mode, phase):
+    """Return the segment a recorded point lies on (a breakpoint's two points: by phase, mode)."""
+    return next(
+        s for s in segments if s.start <= t <= s.end and (s.mode, s.phase) == (mode, phase)
+    )
+
+
+def _simulator_law(rec):
+    """Return the simulator's u (p, T) and rates (n + 1, T): ClosedLoop.law at each point."""
+    sc, loop = rec.sc, ClosedLoop(rec.sc)
+    segments = loop.segments()
+    u = np.empty((sc.p, rec.t.size))
+    rates = np.empty((sc.n + 1, rec.t.size))
+    for k, t in enumerate(rec.t):
+        seg = _segment_of(segments, t, rec.mode[k], rec.phase[k])
+        _, v0, r, _ = loop.law(t, rec.y[:, k], seg)
+        u[:, k] = np.asarray(sc.actuators.rho) * v0
+        rates[:, k] = r
+    return u, rates
+
+
+@pytest.fixture(scope="module")
+def time_varying():
+    out = {}
+    for key, (name, overrides) in TIME_VARYING.items():
+        sc = mtnftc.load_scenario(name, overrides)
+        result = mtnftc.simulate(sc)
+        assert result.success, (key, result.status, result.message)
+        rec = Recorded(sc, result)
+        loop = ClosedLoop(sc)
+        rec.y = np.array([result[name] for name in loop.state_names])
+        rec.stuck = rec.y[loop.stuck_start :]  # the simulator's v<j>_stuck series
+        rec.want = _simulator_law(rec)
+        _assert_close(rec.want[0], [result[f"u{j + 1}"] for j in range(sc.p)], "simulator u")
+        out[key] = rec
+    return out
+
+
+def _tv_python(module, rec):
+    """The Python export's control and step along ``rec``, the stuck slots set from the run."""
+    stuck = getattr(module, "STUCK", 0)
+    u, rates, u_step = [], [], []
+    for k, t in enumerate(rec.t):
+        args = [float(t), list(rec.x[:, k]), list(rec.b[:, k]), float(rec.bF[k])]
+        extra = [list(rec.stuck[:, k])] if stuck else []
+        uk, rk = module.control(*args, int(rec.mode[k]), int(rec.phase[k]), *extra)
+        state = module.State(rec.b[:, k], rec.bF[k])
+        for slot in range(stuck):
+            module.set_stuck(state, slot, float(rec.stuck[slot, k]))
+        u_step.append(module.step(float(t), args[1], int(rec.mode[k]), int(rec.phase[k]), state))
+        u.append(uk)
+        rates.append(rk)
+    return np.array(u).T, np.array(rates).T, np.array(u_step).T
+
+
+@pytest.mark.parametrize("key", list(TIME_VARYING))
+def test_python_export_of_ramps_and_stuck_actuators(key, time_varying, tmp_path):
+    rec = time_varying[key]
+    export(rec.sc, "python", tmp_path, prefix=f"tv_{key}")
+    module = _load_python(tmp_path, f"tv_{key}")
+    u, rates, u_step = _tv_python(module, rec)
+    u_want, rates_want = rec.want
+    _assert_close(u, u_want, f"{key}: python u")
+    _assert_close(rates, rates_want, f"{key}: python dbetahat")
+    _assert_close(u_step, u_want, f"{key}: python step's u")
+    assert set(rec.phase) == set(range(module.PHASES))
+    assert hasattr(module, "set_stuck") == (key != "ramp")
+    assert hasattr(module, "h_prime") == (key != "stuck")
+    if key != "ramp":  # the stuck values were there to use: nonzero where a slot is in force
+        assert np.all(np.abs(rec.stuck[:, -1]) > 0.1)
+
+
+@needs_cc
+@pytest.mark.parametrize("key", list(TIME_VARYING))
+def test_c_export_of_ramps_and_stuck_actuators(key, time_varying, tmp_path):
+    rec, sc = time_varying[key], time_varying[key].sc
+    export(sc, "c", tmp_path, prefix=f"tv_{key}")
+    slots = len(sc.actuators.stuck_faults)
+    lib = CController(tmp_path, f"tv_{key}", sc.n, sc.p, slots)
+    u, rates, u_step = [], [], []
+    for k, t in enumerate(rec.t):
+        x, b, mode, phase = rec.x[:, k], rec.b[:, k], int(rec.mode[k]), int(rec.phase[k])
+        status, uk, rk = lib.control(
+            float(t), x, b, float(rec.bF[k]), mode, phase, rec.stuck[:, k]
+        )
+        assert status == 0, (k, status)
+        state = lib.State((ctypes.c_double * sc.n)(*b), rec.bF[k])
+        for slot in range(slots):
+            assert lib.set_stuck(state, slot, float(rec.stuck[slot, k])) == 0
+        status, us = lib.step(float(t), x, mode, phase, state)
+        assert status == 0, (k, status)
+        u.append(uk)
+        rates.append(rk)
+        u_step.append(us)
+    u_want, rates_want = rec.want
+    _assert_close(np.array(u).T, u_want, f"{key}: C u")
+    _assert_close(np.array(rates).T, rates_want, f"{key}: C dbetahat")
+    _assert_close(np.array(u_step).T, u_want, f"{key}: C step's u")
+
+
+def test_ramp_and_stuck_tables(time_varying, tmp_path):
+    """The tables by hand, and the exported h'(t) against PhaseInputs.h_prime at any t."""
+    sc = time_varying["ramp"].sc
+    data = controller_data(sc)
+    assert data.stuck_slot is None and data.stuck == 0
+    ramps = data.ramps
+    # actuator 1 ramps to 0.5 on [0.2, 0.45), actuator 2 to 0.6 on [0.3, 0.8); on [0.45, 0.8)
+    # actuator 1's ramp has ended but the phase ramps: its row keeps the ramp (clipped)
+    assert ramps.w == ((1.0, 1.0), (0.5, 1.0), (0.5, 0.6), (0.5, 0.6), (0.5, 0.6))
+    assert ramps.start == ((0.0, 0.0), (0.2, 0.0), (0.2, 0.3), (0.2, 0.3), (0.0, 0.0))
+    assert ramps.end == ((0.0, 0.0), (0.45, 0.0), (0.45, 0.8), (0.45, 0.8), (0.0, 0.0))
+    export(sc, "python", tmp_path / "ramp", prefix="ramp")
+    module = _load_python(tmp_path / "ramp", "ramp")
+    # mode 1 (hbar 4, 2), rho 1.2, 0.8, t = 0.6: w = 0.5 and 1 - 0.4 * 0.3 / 0.5 = 0.76
+    assert module.h_prime(0.6, 1, 3) == pytest.approx(0.5 * 4 * 1.2 + 0.76 * 2 * 0.8, rel=1e-14)
+    # mode 2 (hbar 2, 1), t = 0.25: w_1 = 1 - 0.5 * 0.05 / 0.25 = 0.9
+    assert module.h_prime(0.25, 2, 1) == pytest.approx(0.9 * 2 * 1.2 + 1 * 0.8, rel=1e-14)
+    phases, rho = sc.actuators.phases(), sc.actuators.rho
+    for t in np.linspace(0.0, 1.2, 61):  # before, on and after each phase: the clip both ways
+        for q, phase in enumerate(phases):
+            for mode, m in enumerate(sc.plant.modes, start=1):
+                want = phase.h_prime(m.hbar, rho, t)
+                assert module.h_prime(float(t), mode, q) == pytest.approx(want, rel=1e-14)
+    # unaware of faults, with a ramp from t = 0: phase 0's ramp in every phase
+    unaware = mtnftc.load_scenario(
+        "paper-example-1",
+        ["actuators.faults[0]=" + _LOE.format(1, 0.0, 0.5, ", ramp=0.25"),
+         "controller.fault_aware=false"],
+    )  # fmt: skip
+    ramps = controller_data(unaware).ramps
+    assert ramps.w == ((0.5, 1.0),) * 3 and ramps.end == ((0.25, 0.0),) * 3
+    # the same loss at once: no ramp anywhere
+    assert controller_data(mtnftc.load_scenario("paper-example-1")).ramps is None
+    # stuck: slots per phase as the controller compensates them
+    stuck = controller_data(time_varying["stuck"].sc)
+    assert stuck.ramps is None
+    assert stuck.stuck_slot == ((-1, -1), (-1, -1), (0, -1), (-1, -1), (-1, 1))
+    assert stuck.stuck_notes == (
+        "actuator 1 (v1_stuck), from t = 0.4 s until 0.5 s",
+        "actuator 2 (v2_stuck), from t = 0.55 s",
+    )
+    assert stuck.locked_sum == ((0.0,) * 5,) * 2  # the values are the host's
+    name, overrides = TIME_VARYING["stuck"]
+    quiet = mtnftc.load_scenario(name, [*overrides, "controller.locked_compensation=false"])
+    assert controller_data(quiet).stuck_slot == ((-1, -1),) * 5
+
+
+def test_exports_without_ramps_or_stuck_are_unchanged(recorded, tmp_path):
+    """No ramp and no stuck fault: the constant tables, no h'(t), no stuck slots."""
+    for key, rec in recorded.items():
+        data = controller_data(rec.sc)
+        assert (data.ramps, data.stuck_slot, data.stuck) == (None, None, 0), key
+        export(rec.sc, "c", tmp_path / key / "c", prefix="same")
+        export(rec.sc, "python", tmp_path / key / "py", prefix="same")
+        c = (tmp_path / key / "c" / "same.c").read_text(encoding="utf-8")
+        c += (tmp_path / key / "c" / "same.h").read_text(encoding="utf-8")
+        py = (tmp_path / key / "py" / "same.py").read_text(encoding="utf-8")
+        assert "static const double H_PRIME[MODES][PHASES] = {{" in c
+        assert "hp = H_PRIME[mode - 1][phase];" in c and "H_PRIME = ((" in py
+        for word in ("stuck", "STUCK", "HBAR", "RAMP_", "h_prime(", "ramp"):
+            assert word not in c and word not in py, (key, word)
+        assert "int same_control(double t, const double *x, const double *betahat, double " in c
+        assert "def control(t, x, betahat, betahat_F, mode, phase):" in py
+
+
+@needs_cc
+def test_c_set_stuck_rejects_a_bad_slot_or_value(time_varying, tmp_path):
+    sc = time_varying["stuck"].sc
+    export(sc, "c", tmp_path, prefix="bads")
+    lib = CController(tmp_path, "bads", sc.n, sc.p, 2)
+    header = (tmp_path / "bads.h").read_text(encoding="utf-8")
+    assert "#define BADS_STUCK 2" in header
+    assert " *   slot 1: actuator 2 (v2_stuck), from t = 0.55 s" in header
+    state = lib.init()
+    assert list(state.stuck) == [0.0, 0.0]  # 0 until set
+    for slot, value, status in ((2, 1.5, 5), (-1, 1.5, 5), (0, float("nan"), 6)):
+        assert lib.set_stuck(state, slot, value) == status
+    assert lib.set_stuck(state, 1, float("inf")) == 6
+    assert list(state.stuck) == [0.0, 0.0]  # nothing set
+    assert lib.set_stuck(state, 1, -2.75) == 0 and list(state.stuck) == [0.0, -2.75]
+    message = lib.lib.bads_status_message
+    message.restype = ctypes.c_char_p
+    assert message(5) == b"stuck slot outside 0..BADS_STUCK - 1"
+    assert message(6) == b"stuck value not finite"
+
+
+def test_python_set_stuck_rejects_a_bad_slot_or_value(time_varying, tmp_path):
+    export(time_varying["stuck"].sc, "python", tmp_path, prefix="badsp")
+    m = _load_python(tmp_path, "badsp")
+    state = m.init()
+    assert m.STUCK == 2 and state.stuck == [0.0, 0.0]
+    with pytest.raises(ValueError, match=r"stuck slot 2 outside 0\.\.1"):
+        m.set_stuck(state, 2, 1.5)
+    with pytest.raises(ValueError, match=r"stuck slot -1 outside 0\.\.1"):
+        m.set_stuck(state, -1, 1.5)
+    with pytest.raises(TypeError, match="stuck slot must be an int, got float"):
+        m.set_stuck(state, 1.0, 1.5)
+    with pytest.raises(ValueError, match="stuck value nan for slot 0 is not finite"):
+        m.set_stuck(state, 0, float("nan"))
+    assert state.stuck == [0.0, 0.0]
+    m.set_stuck(state, 1, -2.75)
+    assert state.stuck == [0.0, -2.75]
+    with pytest.raises(ValueError, match="1 stuck values, expected STUCK = 2"):
+        m.control(0.0, [0.01, 0.1], [0.2, 0.1], 0.4, 1, 0, [1.0])
+    assert "slot 0: actuator 1 (v1_stuck), from t = 0.4 s until 0.5 s" in m.__doc__
+
+
+_BREAKS = {  # (scenario, line, broken line) per language: the clip, the stuck term
+    ("python", "ramp"): (
+        "frac = min(max((t - a) / (b - a), 0.0), 1.0)",
+        "frac = (t - a) / (b - a)",
+    ),
+    ("python", "stuck"): (
+        "total += HBAR[mode - 1][j] * stuck[slot]",
+        "total += HBAR[mode - 1][j] * 0.0 * stuck[slot]",
+    ),
+    ("c", "ramp"): (
+        "frac = frac < 0.0 ? 0.0 : (frac > 1.0 ? 1.0 : frac);",
+        "frac = frac < 0.0 ? 0.0 : frac;",
+    ),
+    ("c", "stuck"): (
+        "if (slot >= 0) total += HBAR[mode - 1][j] * stuck[slot];",
+        "if (slot >= 0) total += HBAR[mode - 1][j] * 0.0 * stuck[slot];",
+    ),
+}
+
+
+@pytest.mark.parametrize(("lang", "key"), list(_BREAKS))
+def test_a_broken_clip_or_stuck_term_is_caught(lang, key, time_varying, tmp_path):
+    if lang == "c" and CC is None:
+        pytest.skip("no C compiler (cc or gcc) on the PATH")
+    rec = time_varying[key]
+    export(rec.sc, lang, tmp_path, prefix="broken")
+    path = tmp_path / ("broken.py" if lang == "python" else "broken.c")
+    line, broken = _BREAKS[lang, key]
+    text = path.read_text(encoding="utf-8")
+    assert text.count(line) == 1
+    path.write_text(text.replace(line, broken), encoding="utf-8")
+    if lang == "python":
+        u = _tv_python(_load_python(tmp_path, "broken"), rec)[0]
+    else:
+        slots = len(rec.sc.actuators.stuck_faults)
+        lib = CController(tmp_path, "broken", rec.sc.n, rec.sc.p, slots)
+        u = np.array(
+            [
+                lib.control(
+                    float(t), rec.x[:, k], rec.b[:, k], float(rec.bF[k]),
+                    int(rec.mode[k]), int(rec.phase[k]), rec.stuck[:, k],
+                )[1]
+                for k, t in enumerate(rec.t)
+            ]
+        ).T  # fmt: skip
+    with pytest.raises(AssertionError, match="max error"):
+        _assert_close(u, rec.want[0], "broken u")
+
+
+def test_a_sampled_host_sets_the_stuck_value_once(tmp_path):
+    """A host loop: step every sample, set_stuck once at the onset; as the simulator.
+
+    The sampled run of "both" (the ramp, then actuator 2 stuck at 0.5 s): the commands and
+    estimates after each sample equal the simulator's. At a breakpoint the sample is the
+    last record there (after the jump, on the new segment).
+    """
+    T = 0.01
+    name, overrides = TIME_VARYING["both"]
+    sc = mtnftc.load_scenario(
+        name, [*overrides, f"implementation.sample_time={T}", f"simulation.output_dt={T}"]
+    )
+    res = mtnftc.simulate(sc)
+    assert res.success, res.message
+    k = np.floor(res.t / T + 0.5)
+    last = np.flatnonzero((np.diff(k, append=np.inf) != 0) & (res.t < sc.simulation.t_final))
+    assert np.all(np.abs(res.t[last] - k[last] * T) <= SAMPLE_TOL * T)  # each a sample
+    assert last.size == 120
+    export(sc, "python", tmp_path / "py", prefix="host")
+    module = _load_python(tmp_path / "py", "host")
+    libs = [module]
+    if CC is not None:
+        export(sc, "c", tmp_path / "c", prefix="host")
+        libs.append(CController(tmp_path / "c", "host", sc.n, sc.p, 1))
+    for lib in libs:
+        state, told = lib.init(), False
+        for i in last:
+            t, mode, phase = float(res.t[i]), int(res["sigma"][i]), int(res["phase"][i])
+            if not told and t >= 0.5 - SAMPLE_TOL * T:  # the host learns the stuck value
+                assert res["v2_stuck"][i] != 0.0 and res["v2_stuck"][i - 1] == 0.0
+                assert lib.set_stuck(state, 0, float(res["v2_stuck"][i])) in (None, 0)
+                told = True
+            x = [float(res[f"x{j + 1}"][i]) for j in range(sc.n)]
+            u = lib.step(t, x, mode, phase, state)
+            if lib is not module:
+                assert u[0] == 0, (t, u[0])
+                u = u[1]
+            want = [res[f"u{j + 1}"][i] for j in range(sc.p)]
+            np.testing.assert_allclose(u, want, rtol=1e-12, atol=1e-12 * 40)
+            got = [*state.betahat, state.betahat_F]
+            want = [*(res[f"betahat_{j + 1}"][i] for j in range(sc.n)), res["betahat"][i]]
+            np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-15)
