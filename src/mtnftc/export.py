@@ -12,14 +12,18 @@ program) or one pure-Python module (``NAME.py``, only :mod:`math`). Both offer
 ``step(t, x_measured, mode, fault_phase, state)``
     the commands at ``t``, then the estimates advanced over one sample time ``T`` by the
     exact zero-order-hold solution of (48), (49) with the forcing held over the sample:
-    ``b(k+1) = e^{-Lambda T} b(k) + (1 - e^{-Lambda T}) / Lambda * z^2 S^T S / (2 c^2)``.
+    ``b(k+1) = e^{-Lambda T} b(k) + (1 - e^{-Lambda T}) / Lambda * z^2 S^T S / (2 c^2)``;
+``set_stuck(state, slot, value)``
+    only with stuck faults: the value a stuck actuator is locked at, which the host tells
+    the controller (``control`` then takes the slots' values too).
 
 Everything the law needs is generated from the validated scenario: the funnel, the
 gains, the MTN basis, inputs and order, ``y_d`` and its derivatives (SymPy's code
 printers on the parsed expressions, never the user's text), the controller's ``h'`` and
 locked sum (8) per mode and fault phase (what it knows: ``fault_aware``), and ``rho``.
 A gradual loss of effectiveness makes ``h'`` a function of ``t`` (:class:`Ramps`); a
-stuck actuator's value is the host's to tell (``set_stuck``, :attr:`ControllerData.stuck_slot`).
+stuck actuator's value is the host's to tell (:attr:`ControllerData.stuck_slot`). Without
+either, the export is the constant tables alone.
 The output folder is written as :func:`mtnftc.output.write_run` writes a run: staged
 beside the target and renamed into place once complete. See docs/export.md.
 """
