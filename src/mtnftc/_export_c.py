@@ -298,13 +298,14 @@ static double stuck_sum(int mode, int phase, const double *stuck)
 
 
 def _law(data: ControllerData, P: str) -> str:
-    param, h_prime, locked = "", "H_PRIME[mode - 1][phase]", "LOCKED_SUM[mode - 1][phase]"
-    helpers = ""
+    h_prime, locked = "H_PRIME[mode - 1][phase]", "LOCKED_SUM[mode - 1][phase]"
+    param = declare = locked_line = helpers = ""
     if data.ramps is not None:
         h_prime, helpers = "h_prime(t, mode, phase)", _H_PRIME + "\n"
-    if data.stuck:
-        param = " const double *stuck,"
-        locked = f"({locked} + stuck_sum(mode, phase, stuck))"
+    if data.stuck:  # the stuck values join the locked sum (8), once per call
+        param, declare = " const double *stuck,", ", locked"
+        locked_line = f"    locked = {locked} + stuck_sum(mode, phase, stuck); /* (8) */\n"
+        locked = "locked"
         helpers += _STUCK_SUM + "\n"
     return (
         helpers
@@ -315,7 +316,7 @@ static int evaluate(double t, const double *x, const double *betahat, double bet
     int mode, int phase,{param} double *u, double *forcing)
 {{
     double yd[NREF], z[N], ss[N], chi[QMAX];
-    double xi, lam, lo, hi, zeta, eta, hp, g, v_n = 0.0, v_F, v0, zn, ssn;
+    double xi, lam, lo, hi, zeta, eta, hp, g, v_n = 0.0, v_F, v0, zn, ssn{declare};
     int i, j;
     if (mode < 1 || mode > MODES) return {P}_BAD_MODE;
     if (phase < 0 || phase >= PHASES) return {P}_BAD_PHASE;
@@ -328,7 +329,7 @@ static int evaluate(double t, const double *x, const double *betahat, double bet
     zeta = 0.5 * log(lo / hi); /* (11) */
     eta = 0.5 / xi * (1.0 / lo + 1.0 / hi); /* (12) */
     hp = {h_prime};
-    z[0] = zeta - Z_OFFSET; /* (14) */
+{locked_line}    z[0] = zeta - Z_OFFSET; /* (14) */
     for (i = 0; i < N; ++i) {{
         ss[i] = norm_sq(chi, mtn_inputs(i, x, z, yd, chi));
         g = MU[i] * z[i] + z[i] * betahat[i] * ss[i] / TWO_C2[i];
@@ -375,9 +376,14 @@ int {prefix}_set_stuck({prefix}_state *s, int slot, double value)
 
 def _public(data: ControllerData, prefix: str) -> str:
     P = prefix.upper()
-    param = arg = given = init = set_stuck = messages = ""
+    param, given, init, set_stuck, messages = "", "", "", "", ""
+    step_tail = " u,\n        forcing);"
     if data.stuck:
-        param, arg, given = " const double *stuck,", " s->stuck,", " stuck,"
+        param, step_tail, given = (
+            " const double *stuck,",
+            "\n        s->stuck, u, forcing);",
+            " stuck,",
+        )
         init = f"""    for (i = 0; i < {P}_STUCK; ++i) {{
         s->stuck[i] = 0.0;
     }}
@@ -416,8 +422,7 @@ int {prefix}_step(double t, const double *x_measured, int mode, int fault_phase,
     {prefix}_state *s, double *u_out)
 {{
     double u[P], forcing[N + 1];
-    int i, status = evaluate(t, x_measured, s->betahat, s->betahat_F, mode, fault_phase,{arg} u,
-        forcing);
+    int i, status = evaluate(t, x_measured, s->betahat, s->betahat_F, mode, fault_phase,{step_tail}
     if (status != {P}_OK) return status;
     for (i = 0; i < N; ++i) {{ /* (49), forcing held over the sample */
         s->betahat[i] = DECAY[i] * s->betahat[i] + GAIN[i] * forcing[i];
