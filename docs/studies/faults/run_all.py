@@ -133,7 +133,8 @@ def gradual(out: Path, run_sweeps: bool) -> None:
         lock, stuck = (rows(out, name).sort_values(RAMP) for name in names)
         for aware in (True, False):
             who = "fault-aware" if aware else "fault-unaware"
-            parts += [f"\n### Example {ex}, the {who} controller\n", ramp_table(lock, stuck, aware)]
+            parts += [f"\n### Example {ex}, the {who} controller\n"]
+            parts += [ramp_table(lock, stuck, aware)]
     GRADUAL.write_text("\n".join(parts), encoding="utf-8")
     print(f"wrote {GRADUAL.relative_to(ROOT)}")
 
