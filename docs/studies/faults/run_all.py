@@ -41,15 +41,15 @@ def run(name: str, out: Path) -> None:
     run_sweep(HERE / f"{name}.toml", out / name)
 
 
-def rows(out: Path, name: str) -> pd.DataFrame:
-    """Return the rows of sweep ``name`` with ``peak_input`` and ``claims`` columns."""
+def rows(out: Path, name: str, by: str = DELAY) -> pd.DataFrame:
+    """Return the rows of sweep ``name`` with ``peak_input`` and ``claims``, sorted ``by``."""
     from mtnftc import read_sweep
     from mtnftc._sweep_figures import with_peak_input
 
     df = with_peak_input(read_sweep(out / name))
     # Theorem 1's claims on a run: completed (signals bounded) and the funnel kept
     df["claims"] = (df["status"] == "completed") & df["funnel_kept"]
-    return df.sort_values(DELAY)
+    return df.sort_values(by)
 
 
 def _g(x: float) -> str:
@@ -103,10 +103,11 @@ def largest_delay(df: pd.DataFrame) -> str:
 
 
 def ramp_table(lock: pd.DataFrame, stuck: pd.DataFrame, aware: bool) -> str:
-    """Return one Markdown row per ramp: claims, margin and peak command, locked and stuck."""
+    """Return one Markdown row per ramp: claims, error after the fault, peak command."""
     head = (
-        "| ramp, s | locked: claims | locked: min margin | locked: peak command | stuck: claims "
-        "| stuck: min margin | stuck: peak command |\n|---|---|---|---|---|---|---|\n"
+        "| ramp, s | locked: claims | locked: max abs error, 10 s after 15 s | locked: peak "
+        "command | stuck: claims | stuck: max abs error, 10 s after 15 s | stuck: peak command "
+        "|\n|---|---|---|---|---|---|---|\n"
     )
     pick = [df[df[AWARE] == aware].set_index(RAMP) for df in (lock, stuck)]
     lines = []
@@ -115,8 +116,8 @@ def ramp_table(lock: pd.DataFrame, stuck: pd.DataFrame, aware: bool) -> str:
         for df in pick:
             r = df.loc[ramp]
             cells.append(
-                f"{'yes' if r['claims'] else 'no'} | {r['min_funnel_margin']:.4f} | "
-                f"{_g(r['peak_input'])}"
+                f"{'yes' if r['claims'] else 'no'} | "
+                f"{_g(r['max_abs_tracking_error_after_fault_1'])} | {_g(r['peak_input'])}"
             )
         lines.append(f"| {_g(ramp)} | " + " | ".join(cells) + " |")
     return head + "\n".join(lines) + "\n"
@@ -130,7 +131,7 @@ def gradual(out: Path, run_sweeps: bool) -> None:
         if run_sweeps:
             for name in names:
                 run(name, out)
-        lock, stuck = (rows(out, name).sort_values(RAMP) for name in names)
+        lock, stuck = (rows(out, name, RAMP) for name in names)
         for aware in (True, False):
             who = "fault-aware" if aware else "fault-unaware"
             parts += [f"\n### Example {ex}, the {who} controller\n"]
