@@ -13,6 +13,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from test_state_switching import _sliding as continuous_sliding
 
 import mtnftc
 from mtnftc.closed_loop import ClosedLoop
@@ -51,28 +52,10 @@ def _hand(when: str = "x1 > 0.2", T: float = 0.05, t_final: float = 1.0, **setti
 
 
 def _sliding(T: float = 0.02, **switching):
-    """Two modes whose drifts point at x1 = 0.5 from both sides (test_state_switching's)."""
-    data = {
-        "name": "sliding",
-        "plant": {
-            "x0": [0.1, 0.0],
-            "modes": [
-                {"h": ["1.0"], "l": ["4*x1", "0.5*x1"], "hbar": [1.0]},
-                {"h": ["1.0"], "l": ["-4*x1", "-0.5*x1"], "hbar": [1.0]},
-            ],
-        },
-        "actuators": {"rho": [1.0]},
-        "reference": {"y_d": "0.5"},
-        "funnel": {"xi_0": 2.0, "xi_inf": 0.1, "a": 1.0, "s_min": 1.0, "s_max": 1.0},
-        "controller": {"q_m": 0.8, "mu": [3.0, 3.0]},
-        "switching": {
-            "kind": "state",
-            "regions": [{"mode": 2, "when": "x1 > 0.5"}, {"mode": 1}],
-            **switching,
-        },
-        "simulation": {"t_final": 3.0},
-        "implementation": {"sample_time": T},
-    }
+    """test_state_switching's sliding plant (drifts towards x1 = 0.5), 3 s, sampled every T."""
+    data = scenario_to_dict(continuous_sliding(**switching))
+    data["simulation"]["t_final"] = 3.0
+    data["implementation"] = {"sample_time": T}
     return scenario_from_dict(data, "sliding")
 
 
