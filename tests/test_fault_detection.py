@@ -137,7 +137,8 @@ def test_starter_lists_the_new_keys_commented(tmp_path):
 
 
 STUDIES = Path(__file__).resolve().parents[1] / "docs" / "studies" / "faults"
-SPECS = sorted(STUDIES.glob("*.toml"))
+SPECS = sorted(STUDIES.glob("*detection-delay*.toml"))
+RAMPS = sorted(STUDIES.glob("ex*-ramp*.toml"))
 
 
 @pytest.mark.parametrize("spec", SPECS, ids=[p.stem for p in SPECS])
@@ -157,12 +158,34 @@ def test_study_spec_plans_and_runs(spec, tmp_path):
     assert sorted(df["implementation.detection_delay"]) == [35.0, 50.0]
 
 
+@pytest.mark.parametrize("spec", RAMPS, ids=[p.stem for p in RAMPS])
+def test_gradual_study_spec_plans_and_runs(spec, tmp_path):
+    pytest.importorskip("pyarrow")
+    from mtnftc.sweep import load_sweep_spec
+
+    stated = re.search(r"(\d+) variants\.", spec.read_text(encoding="utf-8"))
+    assert load_sweep_spec(spec).total == int(stated.group(1))
+    data = tomllib.loads(spec.read_text(encoding="utf-8"))  # to 17 s: two ramps, aware
+    data["set"] = ["simulation.t_final=17.0"]
+    if data["scenario"].endswith(".toml"):  # relative to the spec file
+        data["scenario"] = str(STUDIES / data["scenario"])
+    for axis in data["axis"]:
+        axis["values"] = axis["values"][-2:] if "ramp" in axis["path"] else axis["values"][:1]
+    res = mtnftc.sweep(data, tmp_path / "out", threads=1, progress=False, figures=False)
+    df = res.to_pandas()
+    assert res.status == "complete" and set(df["status"]) == {"completed"}
+    assert sorted(df["actuators.faults[0].ramp"]) == [20.0, 35.0]
+
+
 def test_study_is_documented():
     page = (STUDIES.parents[1] / "faults.md").read_text(encoding="utf-8")
     assert "docs/studies/faults/run_all.py" in page
     assert '--8<-- "docs/studies/tables/detection-delay.md"' in page
     table = (STUDIES.parent / "tables" / "detection-delay.md").read_text(encoding="utf-8")
     assert table.count("| yes |") == 2 * 17 + 2 * 7  # every delay, every lock value
+    assert '--8<-- "docs/studies/tables/gradual-faults.md"' in page
+    table = (STUDIES.parent / "tables" / "gradual-faults.md").read_text(encoding="utf-8")
+    assert table.count("| yes |") == 72  # every ramp, locked and stuck, aware and unaware
 
 
 IMPLEMENTATION = STUDIES.parent / "implementation"
