@@ -308,6 +308,22 @@ def control_law(t, y, n, law, chp, cls, fpar, gains, mo, hd, dy, row):
     return gamma, lam, v_n + v_f
 
 
+def rhs_call(t, y, dy, row, n, law, sg, fpar, gains, mpar, mo, hd, model):
+    """Return :func:`closed_loop_rhs` as a call of its own (numba does not inline it).
+
+    For what evaluates the right-hand side once per piece or per interpolant (the first
+    step, the initial-step probe, DOP853's extra stages): each inlined copy of the
+    right-hand side is compiled again, and the driver's compile time is part of the
+    test suite's budget. The step's stages inline it.
+    """
+    return closed_loop_rhs(t, y, dy, row, n, law, sg, fpar, gains, mpar, mo, hd, model)
+
+
+def law_call(t, y, n, law, chp, cls, fpar, gains, mo, hd, dy, row):
+    """Return :func:`control_law` as a call of its own (a sample, a capture, the signals)."""
+    return control_law(t, y, n, law, chp, cls, fpar, gains, mo, hd, dy, row)
+
+
 def delivered(u, act_q, j, t, y, base):
     """Return what actuator ``j`` delivers at ``t`` for command ``u``: (5), clipped at ``Act.SAT``.
 

@@ -10,7 +10,7 @@ Stage ``s`` of a step lives in ``K[s]``; ``K[stages]`` is the FSAL evaluation
 
 import math
 
-from mtnftc.engines.kernel.law import closed_loop_rhs
+from mtnftc.engines.kernel.law import closed_loop_rhs, rhs_call
 
 
 def py_max(a, b):
@@ -55,7 +55,7 @@ def initial_step(t0, y0, f0, t_bound, max_step, rtol, atol, order, tmp, f1, bund
     h0 = py_min(h0, length)
     for i in range(dim):
         tmp[0, i] = y0[i] + h0 * f0[i]
-    closed_loop_rhs(t0 + h0, tmp[0], f1, 0, n, law, sg, fpar, gains, mpar, mo, hd, model)
+    rhs_call(t0 + h0, tmp[0], f1, 0, n, law, sg, fpar, gains, mpar, mo, hd, model)
     for i in range(dim):
         tmp[0, i] = (f1[0, i] - f0[i]) / (atol + abs(y0[i]) * rtol)
     d2 = rms_norm(tmp[0]) / h0
@@ -79,19 +79,27 @@ def rk_step(t, y, h, K, tmp, y_new, A, B, C, stages, bundle):
     """One step from ``(t, y)`` with ``K[0] = f(t, y)``: stages, ``y_new``, FSAL; return lambda.
 
     ``tmp`` is a ``(1, dim)`` array; the returned ``lambda = gamma / xi`` is the FSAL
-    evaluation's, i.e. at ``(t + h, y_new)``.
+    evaluation's, i.e. at ``(t + h, y_new)``. The stages and the FSAL evaluation share
+    one inlined copy of the right-hand side (the last pass of the loop evaluates at
+    ``y_new``, copied into ``tmp``): half the driver's compile time of two.
     """
     n, law, sg, fpar, gains, mpar, mo, hd, model = bundle
     dim = y.size
-    for s in range(1, stages):
-        stage_input(y, K, A, s, h, tmp)
-        closed_loop_rhs(t + C[s] * h, tmp[0], K, s, n, law, sg, fpar, gains, mpar, mo, hd, model)
-    for i in range(dim):
-        acc = 0.0
-        for j in range(stages):
-            acc += K[j, i] * B[j]
-        y_new[i] = y[i] + h * acc
-    return closed_loop_rhs(t + h, y_new, K, stages, n, law, sg, fpar, gains, mpar, mo, hd, model)
+    lam = 0.0
+    for s in range(1, stages + 1):
+        ts = t + h
+        if s < stages:
+            stage_input(y, K, A, s, h, tmp)
+            ts = t + C[s] * h
+        else:
+            for i in range(dim):
+                acc = 0.0
+                for j in range(stages):
+                    acc += K[j, i] * B[j]
+                y_new[i] = y[i] + h * acc
+                tmp[0, i] = y_new[i]
+        lam = closed_loop_rhs(ts, tmp[0], K, s, n, law, sg, fpar, gains, mpar, mo, hd, model)
+    return lam
 
 
 def error_norm(kind, y, y_new, h, K, E, E3, rows, rtol, atol, tmp):
@@ -137,7 +145,7 @@ def dense_coefficients(dense_kind, t, y, y_new, h, K, A, C, P, stages, extra, tm
         return 0
     for s in range(stages + 1, stages + 1 + extra):
         stage_input(y, K, A, s, h, tmp)
-        closed_loop_rhs(t + C[s] * h, tmp[0], K, s, n, law, sg, fpar, gains, mpar, mo, hd, model)
+        rhs_call(t + C[s] * h, tmp[0], K, s, n, law, sg, fpar, gains, mpar, mo, hd, model)
     for i in range(dim):
         delta = y_new[i] - y[i]
         f_old, f_new = K[0, i], K[stages, i]

@@ -44,15 +44,16 @@ from mtnftc.engines._layout import (
 from mtnftc.engines.kernel.law import (
     bare,
     closed_loop_rhs,
-    control_law,
     controller_terms,
     delivered,
     evaluate_model,
     evaluate_regions,
     event_margin,
+    law_call,
     margin_of,
     model_size,
     next_region,
+    rhs_call,
     stay_of,
     xi_of,
 )
@@ -182,7 +183,7 @@ def sample_update(t, y, n, p, law, sg, fpar, gains, mpar, mo, hd, model, opt, sc
         measured_state(t, y, n, h, opt, ring, seen)
     evaluate_model(t, seen, n, law, sg, mpar, mo, model, False)
     chp, cls = controller_terms(t, seen, sg)
-    _, _, v0 = control_law(t, seen, n, law, chp, cls, fpar, gains, mo, hd, scratch, 0)
+    _, _, v0 = law_call(t, seen, n, law, chp, cls, fpar, gains, mo, hd, scratch, 0)
     T = opt[Opt.SAMPLE_TIME]
     for i in range(n, h):
         y[i] += opt[Opt.TAIL + i - n] * scratch[0, i]
@@ -421,7 +422,7 @@ def begin_piece(t, y, bundle, stop, K, tmp, opt, counters, info, fixed, h_abs):
     of fixed steps)``; ``h_abs`` is NaN if the right-hand side is not finite.
     """
     n, law, sg, fpar, gains, mpar, mo, hd, model = bundle
-    closed_loop_rhs(t, y, K, 0, n, law, sg, fpar, gains, mpar, mo, hd, model)
+    rhs_call(t, y, K, 0, n, law, sg, fpar, gains, mpar, mo, hd, model)
     counters[Counter.RHS] += 1
     bad = first_bad(K[0])
     if bad >= 0:
@@ -659,7 +660,7 @@ def capture(t, y, before, row, segs, act, fpar, gains, ipar, mpar, opt, model, w
         law = law_of(ipar)
         evaluate_model(t, y, n, law, sg, mpar, mo, model, False)
         chp, cls = controller_terms(t, y, sg)
-        v0 = control_law(t, y, n, law, chp, cls, fpar, gains, mo, hd, K, 0)[2]
+        v0 = law_call(t, y, n, law, chp, cls, fpar, gains, mo, hd, K, 0)[2]
     base = int(segs[row, Seg.STUCK_AT])
     for j in range(p):
         slot = new[j, Act.CAPTURE]
@@ -758,7 +759,7 @@ def output_signals(
         t, y = out_buf[k, 0], out_buf[k, 1:]
         evaluate_model(t, y, n, law, sg, mpar, mo, model, False)
         chp, cls = controller_terms(t, y, sg)
-        g, lam, v0 = control_law(t, y, n, law, chp, cls, fpar, gains, mo, hd, scratch, 0)
+        g, lam, v0 = law_call(t, y, n, law, chp, cls, fpar, gains, mo, hd, scratch, 0)
         gamma[k], margin[k] = g, margin_of(lam, fpar)
         base = int(segs[s, Seg.STUCK_AT])
         for j in range(p):
@@ -943,7 +944,7 @@ def rhs_at(t, y, fpar, gains, ipar, segs, act, s, mpar, model, dy):
     n = ipar[Ipar.N]
     mo, hd = np.empty(model_size(n, ipar[Ipar.REGIONS])), np.empty(ipar[Ipar.ORDER] + 1)
     sg = segment_scalars(segs, act, s)
-    closed_loop_rhs(t, y, dy, 0, n, law_of(ipar), sg, fpar, gains, mpar, mo, hd, model)
+    rhs_call(t, y, dy, 0, n, law_of(ipar), sg, fpar, gains, mpar, mo, hd, model)
 
 
 def rhs_loop(count, t, y, fpar, gains, ipar, segs, act, s, mpar, model, dy):
