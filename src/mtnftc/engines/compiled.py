@@ -60,7 +60,7 @@ def load_compiled(scenario) -> LoadedModel:
 def precompile(scenario) -> dict:
     """Compile (or load from the cache) what running ``scenario`` compiled needs.
 
-    The driver is compiled once per installation (about 3 minutes), a scenario
+    The driver is compiled once per installation (about 2 minutes), a scenario
     structure's model in about a second; both are cached on disk, so a later run, in
     this process or another, starts at once. Progress goes to the ``mtnftc`` logger.
 
