@@ -138,3 +138,12 @@ def test_compare_command(tmp_path):
     assert CliRunner().invoke(cli, [*args, "--force"]).exit_code == 0
     bad = CliRunner().invoke(cli, [*args[:-3], "--variant", "nolabel", "--out", str(tmp_path)])
     assert bad.exit_code == 2 and "LABEL:KEY=VALUE" in bad.output
+
+
+def test_the_cli_default_is_the_library_default():
+    # the CLI repeats the list (importing compare would slow its start-up): keep them equal
+    from mtnftc.cli import cli
+    from mtnftc.compare import DEFAULT
+
+    option = next(p for p in cli.commands["compare"].params if p.name == "controllers")
+    assert option.default.split(",") == list(DEFAULT)

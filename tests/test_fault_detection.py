@@ -213,3 +213,18 @@ def test_implementation_study_is_documented():
     assert '--8<-- "docs/studies/tables/implementation.md"' in page
     table = (STUDIES.parent / "tables" / "implementation.md").read_text(encoding="utf-8")
     assert table.count("### Example") == 6 and "100 Hz**" in table
+
+
+def test_known_phase_series_lags_the_plant_phase():
+    data = scenario_to_dict(mtnftc.load_scenario("paper-example-1"))
+    data["simulation"]["t_final"] = 16.5
+    data["implementation"] = {"detection_delay": 0.75}
+    res = mtnftc.simulate(scenario_from_dict(data), engine="compiled")
+    t, phase, known = res.t, res["phase"], res["known_phase"]
+    late = (t > 15.0) & (t < 15.75)
+    assert np.all(phase[late] == 1.0) and np.all(known[late] == 0.0)
+    assert np.all(known[t > 15.75] == 1.0) and np.all(known[t < 15.0] == 0.0)
+    assert (
+        "known_phase"
+        not in mtnftc.simulate(mtnftc.load_scenario("paper-example-1"), t_final=1.0).names
+    )

@@ -494,5 +494,7 @@ class ClosedLoop:
                 "phase": np.full(t.shape, float(seg.phase)),
             }
         )
+        if sc.implementation.detection_delay > 0.0:  # the phase the controller knows of
+            out["known_phase"] = np.full(t.shape, float(seg.known))
         shape = t.shape
         return {k: np.broadcast_to(np.asarray(x, dtype=float), shape) for k, x in out.items()}
