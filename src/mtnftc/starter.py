@@ -47,8 +47,8 @@ KEYS: dict[str, list[tuple[str, str, str]]] = {
         ("actuator", "which actuator, 1..p", ""),
         (
             "kind",
-            '"loss_of_effectiveness" (3), "lock_in_place" (4), "float" (v_j = 0) or "bias" '
-            "(v_j = w_j u_j + value)",
+            '"loss_of_effectiveness" (3), "lock_in_place" (4), "stuck" (locked at what it '
+            'delivered just before), "float" (v_j = 0) or "bias" (v_j = w_j u_j + value)',
             "",
         ),
         ("time", "onset t_j in s", ""),
@@ -58,6 +58,7 @@ KEYS: dict[str, list[tuple[str, str, str]]] = {
             "",
         ),
         ("value", "the stuck output vbar_j (lock-in-place); the bias b_j (bias)", ""),
+        ("ramp", "loss of effectiveness: w_j goes linearly from 1 to w over ramp s", "at once"),
         ("until", "the fault ends then, s > time: in force on [time, until)", "never"),
         ("period", "it recurs every period s > until - time (needs until)", "once"),
         ("repeat", "occurrences of a periodic fault, 1..1000", "1"),
@@ -234,6 +235,8 @@ def _actuators(lines: list[str], actuators: dict) -> None:
     for fault in actuators["faults"]:
         _header(lines, "actuators.faults", note, array=True)
         _keys(lines, "actuators.faults", fault)
+        if fault.get("kind") == "loss_of_effectiveness" and "ramp" not in fault:  # gradual
+            _keys(lines, "actuators.faults", {"ramp": 2.0}, commented=True)
     if not actuators["faults"]:
         lines.extend(["", f"# {note}:", "# [[actuators.faults]]"])
         _keys(lines, "actuators.faults", EXAMPLES["actuators.faults"], commented=True)
