@@ -11,7 +11,7 @@ docs/faults.md includes. The Parquet data stay in OUT (default
 
     PYTHONPATH=src python docs/studies/faults/run_all.py [--out DIR] [--no-run]
 
-Eight sweeps, 344 variants: about a minute on 2 cores.
+Eight sweeps, 344 variants: about 45 s on 2 cores.
 """
 
 from __future__ import annotations
