@@ -117,7 +117,7 @@ class ClosedLoop:
         self._hbar = [np.asarray(m.hbar) for m in sc.plant.modes]
         self._rho = np.asarray(sc.actuators.rho)
         self.phases: list[PhaseInputs] = sc.actuators.phases()
-        self._ramps = [bool(np.isfinite(ph.ramp_start).any()) for ph in self.phases]
+        self._ramps = [ph.has_ramp for ph in self.phases]
         self._ref_orders = max(1, sc.controller.reference_orders() + 1)
         self._rho0 = ppc_rho0(sc) if isinstance(sc.controller, PPCController) else ()
         self._term_cache: dict[tuple, dict] = {}

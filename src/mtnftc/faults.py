@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 
 import numpy as np
 
@@ -261,14 +262,22 @@ class PhaseInputs:
             if getattr(self, name) is None:
                 object.__setattr__(self, name, np.full(p, -1, dtype=int))
 
-    @property
+    # Cached (the fields are frozen): segments and checks ask them many times per run.
+    @cached_property
     def gain(self) -> np.ndarray:
         """Return ``W_j`` after any ramp: ``w_j``, 0 where locked."""
         return np.where(self.locked, 0.0, self.w)
 
-    @property
+    @cached_property
+    def has_ramp(self) -> bool:
+        """Whether some actuator's fault in this phase has a ramp (in force or ended)."""
+        return bool(np.isfinite(self.ramp_start).any())
+
+    @cached_property
     def ramping(self) -> bool:
         """Whether a ramp is in force on some actuator in this phase."""
+        if not self.has_ramp:
+            return False
         with np.errstate(invalid="ignore"):
             return bool(((self.ramp_start <= self.start) & (self.start < self.ramp_end)).any())
 
@@ -289,6 +298,8 @@ class PhaseInputs:
 
     def gain_rate(self, t: float) -> np.ndarray:
         """Return ``dW_j/dt`` on the open interval right after ``t`` (0 off a ramp)."""
+        if not self.has_ramp:
+            return np.zeros(self.w.shape)
         a, b = self.ramp_start, self.ramp_end
         with np.errstate(invalid="ignore"):
             on = (a <= t) & (t < b) & ~self.locked
@@ -308,6 +319,8 @@ class PhaseInputs:
 
     def h_prime_rate(self, hbar, rho, t: float) -> float:
         """Return ``d h'_{n,k} / dt`` right after ``t`` (nonzero only on a ramp)."""
+        if not self.has_ramp:
+            return 0.0
         hbar = np.asarray(hbar, dtype=float)
         return float(np.sum(self.gain_rate(t) * hbar * np.asarray(rho)))
 
@@ -383,7 +396,8 @@ class ActuatorFaults:
                 )
         object.__setattr__(self, "faults", faults)
         onsets: dict[tuple[int, float], int] = {}
-        for a, _, i in self._occurrences():
+        stuck = any(isinstance(f, Stuck) for f in faults)
+        for a, _, i in self._occurrences() if stuck else ():
             if isinstance(faults[i], Stuck):
                 key = (faults[i].actuator, a)
                 if key in onsets:
@@ -437,6 +451,14 @@ class ActuatorFaults:
     def phases(self) -> list[PhaseInputs]:
         """Return the fault phases in time order; phase 0 starts at 0.
 
+        Computed once per instance (the phases are frozen); each call returns a new list.
+        """
+        return list(self._phases)
+
+    @cached_property
+    def _phases(self) -> tuple[PhaseInputs, ...]:
+        """The fault phases (:meth:`phases`).
+
         A sweep over the change times: the occurrences begun and not yet ended are in
         force; on each actuator the one of the latest start (then list order) wins. A
         stuck fault's slot captures at each of its onsets, in force there or not.
@@ -465,7 +487,7 @@ class ActuatorFaults:
             phases.append(
                 PhaseInputs(t, w, locked, vbar, bias, ramp_start, ramp_end, stuck, capture)
             )
-        return phases
+        return tuple(phases)
 
     def phase_index(self, t: float) -> int:
         """Return the index of the phase in force on the open interval right after ``t``."""

@@ -951,12 +951,17 @@ def rhs_loop(count, t, y, fpar, gains, ipar, segs, act, s, mpar, model, dy):
     """Evaluate the right-hand side ``count`` times at times ``t + 1e-9 k`` (for timing).
 
     Returns the sum of the first derivatives, so that no evaluation can be left out.
+    The arrays are used through views without reference counts (``bare``), as the
+    integrator's step loop uses them, so that the cost is the one a step pays.
     """
     n = ipar[Ipar.N]
-    mo, hd = np.empty(model_size(n, ipar[Ipar.REGIONS])), np.empty(ipar[Ipar.ORDER] + 1)
+    mo = np.empty(model_size(n, ipar[Ipar.REGIONS]))
+    hd = np.empty(ipar[Ipar.ORDER] + 1)
+    y, fpar, gains, ipar, dy = bare(y), bare(fpar), bare(gains), bare(ipar), bare(dy)
+    segs, act, mpar, mo_, hd_ = bare(segs), bare(act), bare(mpar), bare(mo), bare(hd)
     law, sg = law_of(ipar), segment_scalars(segs, act, s)
     total = 0.0
     for k in range(count):
-        closed_loop_rhs(t + 1e-9 * k, y, dy, 0, n, law, sg, fpar, gains, mpar, mo, hd, model)
+        closed_loop_rhs(t + 1e-9 * k, y, dy, 0, n, law, sg, fpar, gains, mpar, mo_, hd_, model)
         total += dy[0, 0]
     return total
