@@ -310,3 +310,17 @@ def test_cli_style_paper_names_example_2_figures(tmp_path, capsys):
     )
     assert main(["reproduce", "--style", "poster"]) == 2
     assert "'poster' is not one of 'screen', 'paper'" in capsys.readouterr().err
+
+
+def test_sampled_outputs_are_drawn_as_held_steps():
+    sc = mtnftc.load_scenario("paper-example-1", ["simulation.t_final=0.3"])
+    sampled = mtnftc.simulate(
+        mtnftc.load_scenario(
+            sc.name, ["simulation.t_final=0.3", "implementation.sample_time=0.05"]
+        )
+    )
+    continuous = mtnftc.simulate(sc)
+    for r, style in ((sampled, "steps-post"), (continuous, "default")):
+        ax = plot_figure(r, "inputs").axes[0]
+        lines = [ln for ln in ax.get_lines() if ln.get_label().startswith("$v_")]
+        assert len(lines) == 2 and all(ln.get_drawstyle() == style for ln in lines)

@@ -92,12 +92,15 @@ def _funnel(ax: Axes, r: SimulationResult) -> None:
 
 def _inputs(ax: Axes, r: SimulationResult) -> None:
     styles = ("-", "--", ":", "-.")
+    # sampled: the commands are held (zero-order hold), drawn as steps
+    steps = "steps-post" if r.scenario.implementation.sampled else "default"
     for j in range(1, r.scenario.p + 1):
         ax.plot(
             r.t,
             r[f"v{j}"],
             lw=1.2,
             ls=styles[(j - 1) % len(styles)],
+            drawstyle=steps,
             label=f"$v_{j}$ (actuator {j} output)",
         )
     ax.set_ylabel("actuator output $v_j$")
