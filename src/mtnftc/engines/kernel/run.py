@@ -521,7 +521,6 @@ def run_segment(  # noqa: C901 - SciPy's step loop with our checks, read top to 
     sg = drive_scalars(segs, act, s, ipar, opt)
     if T > 0.0 and take_sample(start, T, taken):  # not again after a switch just past it
         sample_update(start, y, n, p, law, sg, fpar, gains, mpar, mo, hd, model, opt, K, ring)
-        sg = drive_scalars(segs, act, s, ipar, opt)
     emit_point(start, y, s, out_buf, out_seg, counters, info)
     while gk <= count and grid_time(gk, opt) <= start:
         gk += 1
@@ -612,8 +611,6 @@ def run_segment(  # noqa: C901 - SciPy's step loop with our checks, read top to 
         if t_new - stop >= 0:  # a sample instant inside the segment
             taken[0] = sample_index(t_new, T)
             sample_update(t_new, y, n, p, law, sg, fpar, gains, mpar, mo, hd, model, opt, K, ring)
-            sg = drive_scalars(segs, act, s, ipar, opt)
-            bundle = (n, law, sg, fpar, gains, mpar, mo, hd, model)
             while gk <= count and grid_time(gk, opt) <= t_new:  # after the jump
                 emit_point(grid_time(gk, opt), y, s, out_buf, out_seg, counters, info)
                 gk += 1
@@ -644,11 +641,13 @@ def capture(t, y, before, row, segs, act, fpar, gains, ipar, mpar, opt, model, w
     (:meth:`mtnftc.closed_loop.ClosedLoop.capture`).
     """
     q_old, q_new = int(segs[before, Seg.PHASE]), int(segs[row, Seg.PHASE])
+    if q_old == q_new:
+        return
     new, old = act[q_new], act[q_old]
     p = ipar[Ipar.P]
     due = False
     for j in range(p):
-        due = due or (q_old != q_new and new[j, Act.CAPTURE] >= 0.0)
+        due = due or new[j, Act.CAPTURE] >= 0.0
     if not due:
         return
     n, held, v0 = ipar[Ipar.N], -1, 0.0
