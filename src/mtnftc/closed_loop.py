@@ -83,8 +83,8 @@ class Segment:
     h_prime_rate: float = 0.0
     ctrl_h_prime_rate: float = 0.0
     # Stuck actuators: the slot per actuator whose value (a state) adds hbar_j v_j to the
-    # plant's locked sum, and to the controller's where it compensates (-1: none).
-    stuck: tuple = ()
+    # controller's locked sum where it compensates (-1: none; the plant's come from
+    # its phase, PhaseInputs.stuck).
     ctrl_stuck: tuple = ()
 
 
@@ -99,6 +99,11 @@ def known_phase(ctrl, phase: PhaseInputs, healthy: PhaseInputs) -> tuple[PhaseIn
         return phase, True
     known = phase if ctrl.fault_aware else healthy
     return known, ctrl.fault_aware and ctrl.locked_compensation
+
+
+def controller_slots(known: PhaseInputs, compensates: bool) -> tuple[int, ...]:
+    """Return the stuck slot per actuator the controller adds to its locked sum (-1: none)."""
+    return tuple(int(k) if compensates else -1 for k in known.stuck)
 
 
 def controller_terms(ctrl, phase, healthy, hbar, rho, t=None) -> tuple[float, float]:
@@ -117,7 +122,6 @@ class ClosedLoop:
         self._hbar = [np.asarray(m.hbar) for m in sc.plant.modes]
         self._rho = np.asarray(sc.actuators.rho)
         self.phases: list[PhaseInputs] = sc.actuators.phases()
-        self._ramps = [ph.has_ramp for ph in self.phases]
         self._ref_orders = max(1, sc.controller.reference_orders() + 1)
         self._rho0 = ppc_rho0(sc) if isinstance(sc.controller, PPCController) else ()
         self._term_cache: dict[tuple, dict] = {}
@@ -203,7 +207,7 @@ class ClosedLoop:
 
         ``h'`` at ``start`` and its slope (a ramp), and the stuck slots in force.
         """
-        timed = self._ramps[q] or self._ramps[known]  # h' depends on the time only then
+        timed = self.phases[q].has_ramp or self.phases[known].has_ramp  # h' depends on t
         key = mode, q, known, start if timed else None
         if key not in self._term_cache:
             sc = self.scenario
@@ -218,8 +222,7 @@ class ClosedLoop:
                 "ctrl_locked_sum": ctrl.locked_sum(hbar) if compensates else 0.0,
                 "h_prime_rate": phase.h_prime_rate(hbar, rho, start),
                 "ctrl_h_prime_rate": ctrl.h_prime_rate(hbar, rho, start),
-                "stuck": tuple(int(k) for k in phase.stuck),
-                "ctrl_stuck": tuple(int(k) if compensates else -1 for k in ctrl.stuck),
+                "ctrl_stuck": controller_slots(ctrl, compensates),
             }
         return self._term_cache[key]
 
@@ -378,9 +381,8 @@ class ClosedLoop:
             seen = self.measured(t, y, {} if readings is None else readings)
         _, v0, rates, _ = self.law(t, seen, seg)
         rates = np.asarray(rates, dtype=float)
-        gains = np.array([g for _, g in estimate_updates(sc.controller, self._sample_time)])
         out = y.copy()
-        out[n : n + rates.size] = y[n : n + rates.size] + gains * rates
+        out[n : n + rates.size] = y[n : n + rates.size] + self._zoh_gains * rates
         h = self.held_start
         v0 = float(v0)
         out[h] = v0
@@ -411,6 +413,13 @@ class ClosedLoop:
     @property
     def _sample_time(self) -> float:
         return float(self.scenario.implementation.sample_time)
+
+    @cached_property
+    def _zoh_gains(self) -> np.ndarray:
+        """Each controller state's zero-order-hold gain (:func:`mtnftc.implementation.zoh`)."""
+        return np.array(
+            [g for _, g in estimate_updates(self.scenario.controller, self._sample_time)]
+        )
 
     def held_input(self, t: float, y: np.ndarray, seg: Segment) -> float:
         """Return ``sum_j hbar_{n_j,k} v_j`` of the held commands on ``seg`` at ``t`` (5), (8)."""

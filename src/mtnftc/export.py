@@ -41,7 +41,7 @@ from pathlib import Path
 import sympy as sp
 
 from . import _validate as v
-from .closed_loop import controller_terms, known_phase
+from .closed_loop import controller_slots, controller_terms, known_phase
 from .errors import ScenarioError
 from .implementation import estimate_updates
 from .output import (
@@ -343,10 +343,7 @@ def _time_varying_terms(sc: Scenario, phases: list) -> dict:
     uses = [known_phase(ctrl, ph, phases[0]) for ph in phases]
     slots = None
     if act.stuck_faults:
-        slots = tuple(
-            tuple(int(k) if compensates else -1 for k in known.stuck)
-            for known, compensates in uses
-        )
+        slots = tuple(controller_slots(known, compensates) for known, compensates in uses)
     names = act.stuck_names()
     return {
         "hbar": tuple(tuple(float(h) for h in mode.hbar) for mode in sc.plant.modes),
