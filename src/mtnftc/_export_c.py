@@ -8,7 +8,7 @@ Python's ``repr`` (the shortest text that reads back as the same double).
 from __future__ import annotations
 
 import sympy as sp
-from sympy.printing.c import C99CodePrinter
+from sympy.printing.c import C99CodePrinter, get_math_macros
 
 from . import __version__
 from ._export_basis import norm_sq_code
@@ -18,13 +18,28 @@ __all__ = ["c_files"]
 
 
 class _Printer(C99CodePrinter):
-    """C99 without the POSIX constants ``M_PI`` and ``M_E`` (not in ``-std=c99``)."""
+    """C99 without the POSIX constants of ``<math.h>`` (``M_PI``, ``M_SQRT2``, ``M_LN2``...).
 
-    def _print_Pi(self, expr) -> str:
-        return repr(float(sp.pi))
+    ``-std=c99`` does not define them, so every constant SymPy would print as one of
+    these macros (:func:`sympy.printing.c.get_math_macros`: e, pi, pi/2, sqrt(2),
+    log(2), log(10), ...) is printed as its double, with ``repr``.
+    """
 
-    def _print_Exp1(self, expr) -> str:
-        return repr(float(sp.E))
+    def __init__(self, settings=None) -> None:
+        super().__init__({**(settings or {}), "math_macros": _macro_literals()})
+
+
+def _macro_literals() -> dict:
+    """Map each expression SymPy prints as a ``M_...`` macro to its double's ``repr``."""
+    macros = get_math_macros()
+    values = {}
+    for expr, name in macros.items():
+        # Some keys (codegen's Sqrt(2), log2(E)) do not evaluate; a twin of theirs does.
+        try:
+            values.setdefault(name, float(expr))
+        except TypeError:
+            continue
+    return {expr: repr(values[name]) for expr, name in macros.items()}
 
 
 def _num(x: float) -> str:

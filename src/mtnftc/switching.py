@@ -193,7 +193,8 @@ def parse_condition(text: object, key: str):
     Raises
     ------
     ScenarioError
-        Naming ``key``: not one comparison, or a side that does not parse.
+        Naming ``key``: not one comparison, a side that does not parse, or a condition
+        whose sides differ by a constant (``x1 > x1``, ``0*x1 > 0``): it never switches.
     """
     from ._expr import parse_expression
     from .errors import ExpressionError
@@ -218,7 +219,29 @@ def parse_condition(text: object, key: str):
         left, right = (parse_expression(side, states) for side in sides)
     except ExpressionError as exc:
         raise ScenarioError(f"{text!r}: {exc}", key=key) from None
-    return left - right if isinstance(op, _ABOVE) else right - left
+    g = left - right if isinstance(op, _ABOVE) else right - left
+    constant = _constant_value(g)
+    if constant is not None:
+        # A constant g never crosses zero: the region holds always or never, and at
+        # g = 0 the event test fires at every step (Zeno at t = 0; a dwell time only
+        # spaces the flips out).
+        raise ScenarioError(
+            f"{text!r} does not depend on the state (its two sides differ by the constant "
+            f"{constant}): the region would hold always or never; compare a function of "
+            "the states x1, x2, ... with a threshold",
+            key=key,
+        )
+    return g
+
+
+def _constant_value(g) -> str | None:
+    """Return ``g``'s value if it names no state once SymPy simplifies it, else None."""
+    import sympy as sp
+
+    simple = sp.simplify(g) if g.free_symbols else g
+    if simple.free_symbols:
+        return None
+    return f"{float(simple):g}" if simple.is_real else str(simple)
 
 
 @dataclass(frozen=True)

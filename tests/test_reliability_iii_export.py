@@ -1,0 +1,84 @@
+"""Reliability III: input that was accepted but unusable, and exports that were not checked.
+
+TABLE
+
+Each row's test fails without its fix.
+"""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+from sympy.printing.c import get_math_macros
+from test_export import CController, needs_cc
+
+import mtnftc
+from mtnftc.closed_loop import ClosedLoop
+from mtnftc.errors import ScenarioError
+from mtnftc.export import export
+from mtnftc.scenario_file import scenario_from_dict, scenario_to_dict
+from mtnftc.switching import StateSwitching
+
+
+# -- 1. a state condition that does not depend on the state ------------------------------
+
+
+@pytest.mark.parametrize(
+    "when",
+    ["x1 > x1", "0*x1 > 0", "sin(x2)**2 + cos(x2)**2 >= 1", "2*x1 < x1 + x1 + 0.5", "1 > 0"],
+)
+def test_a_constant_condition_is_refused_naming_its_key(when, example1):
+    data = scenario_to_dict(example1)
+    data["switching"] = {
+        "kind": "state",
+        "regions": [{"mode": 2, "when": "x1 > 0.2"}, {"mode": 1, "when": when}, {"mode": 2}],
+        "min_dwell": 0.1,
+    }
+    with pytest.raises(ScenarioError, match=r"does not depend on the state") as info:
+        scenario_from_dict(data, "constant condition")
+    message = str(info.value)
+    assert "switching.regions[1].when" in message and "\n" not in message
+
+
+def test_a_condition_that_names_the_state_still_parses():
+    sw = StateSwitching(((2, "x1 - x2 > 0.2"), (2, "x2*x1 > x1*0.5"), (1, None)))
+    assert sw.states_named() == {"x1", "x2"}
+
+
+# -- 2. the C export of a y_d holding a constant SymPy prints as a POSIX macro -----------
+
+MACRO_CONSTANTS = (  # one expression per macro of sympy.printing.c.get_math_macros()
+    "pi/2", "pi/4", "1/pi", "2/pi", "2/sqrt(pi)", "sqrt(2)", "sqrt(2)/2",
+    "log(2)", "log(10)", "1/log(2)", "E", "pi",
+)  # fmt: skip
+
+
+@needs_cc
+def test_c_export_of_every_macro_constant_compiles_and_agrees_with_the_law(tmp_path):
+    terms = " + ".join(f"atan(t + {c})" for c in MACRO_CONSTANTS)
+    y_d = f"0.02*sin(t) + 0.001*({terms})"
+    sc = mtnftc.load_scenario(
+        "paper-example-2",
+        [f"reference.y_d='{y_d}'", "controller.mtn.inputs='states+reference'"],
+    )
+    export(sc, "c", tmp_path, prefix="consts")
+    code = (tmp_path / "consts.c").read_text(encoding="utf-8")
+    assert not re.findall(r"\bM_\w+", code)
+    # every macro SymPy knows was in y_d or its derivatives, before the fix
+    from sympy.printing.c import C99CodePrinter
+
+    plain = C99CodePrinter()
+    printed = " ".join(plain.doprint(e) for e in sc.reference.derivatives(3))
+    assert set(re.findall(r"\bM_\w+", printed)) == set(get_math_macros().values())
+    lib = CController(tmp_path, "consts", sc.n, sc.p)  # -std=c99 -Wall -Wextra -Werror
+    loop = ClosedLoop(sc)
+    rho = np.asarray(sc.actuators.rho)
+    for seg, t in zip(loop.segments()[:2], (0.37, 1.9), strict=True):
+        y = np.array([float(sc.reference.evaluate(t)) + 0.03, -0.4, 0.25, 0.6, 0.35])
+        _, v0, rates, _ = loop.law(t, y, seg)
+        status, u, got = lib.control(t, y[:2], y[2:4], y[4], seg.mode, seg.phase)
+        assert status == 0
+        np.testing.assert_allclose(u, rho * v0, rtol=1e-13)
+        np.testing.assert_allclose(got, rates, rtol=1e-13)
