@@ -60,7 +60,7 @@ int main(void)
 
 def c_ns(sc, folder: Path, phase: int = 0) -> float:
     """Median ns per ``bench_step`` call, -O2."""
-    mtnftc.export(sc, "c", folder, prefix="bench")
+    mtnftc.export(sc, "c", folder, prefix="bench", force=True)  # timed, not judged
     x0 = ", ".join(repr(float(v)) for v in sc.plant.x0)
     head = f"static const double X0[] = {{{x0}}};\nenum {{ PHASE = {phase} }};\n"
     (folder / "driver.c").write_text(head + DRIVER)
@@ -74,7 +74,7 @@ def c_ns(sc, folder: Path, phase: int = 0) -> float:
 
 def python_us(sc, folder: Path, phase: int = 0) -> float:
     """Median microseconds per ``step`` call of the Python module."""
-    mtnftc.export(sc, "python", folder, prefix="bench_py")
+    mtnftc.export(sc, "python", folder, prefix="bench_py", force=True)  # timed, not judged
     sys.path.insert(0, str(folder))
     try:
         import bench_py as m

@@ -17,6 +17,7 @@ import itertools
 import shutil
 import subprocess
 import sys
+import warnings
 
 import numpy as np
 import pytest
@@ -322,7 +323,10 @@ def test_other_inputs_on_a_recorded_trajectory(inputs, recorded, tmp_path):
     )  # fmt: skip
     other = Recorded.__new__(Recorded)
     other.__dict__.update(rec.__dict__, sc=sc)
-    export(sc, "python", tmp_path, prefix="other")
+    # the code is compared, not the loop: force past a failing sampled check ("states")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        export(sc, "python", tmp_path, prefix="other", force=True)
     u, rates = _python_outputs(_load_python(tmp_path, "other"), other)
     u_want, rates_want, _ = other.expected()
     _assert_close(u, u_want, f"{inputs}: python u")
@@ -587,7 +591,9 @@ def test_reference_derivatives_and_the_two_printers(tmp_path):
         "paper-example-2",
         [f"reference.y_d='{y_d}'", "controller.mtn.inputs='states+reference'"],
     )
-    export(sc, "python", tmp_path / "py", prefix="ref")
+    # this y_d leaves the funnel sampled at 0.01 s; the printers are what is compared
+    with pytest.warns(UserWarning, match="exported although the sampled simulation"):
+        export(sc, "python", tmp_path / "py", prefix="ref", force=True)
     module = _load_python(tmp_path / "py", "ref")
     times = np.array([0.0, 0.37, 1.9, 4.25])
     for k in range(3):  # y_d, y_d', y_d'' (n = 2)
@@ -596,7 +602,8 @@ def test_reference_derivatives_and_the_two_printers(tmp_path):
         np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-15)
     if CC is None:
         return
-    export(sc, "c", tmp_path / "c", prefix="ref")
+    with pytest.warns(UserWarning, match="exported although"):
+        export(sc, "c", tmp_path / "c", prefix="ref", force=True)
     lib = CController(tmp_path / "c", "ref", 2, 2)
     for t in times:
         x = [float(sc.reference.evaluate(t)) + 0.05, -0.3]

@@ -7,6 +7,7 @@ Each row's test fails without its fix.
 
 from __future__ import annotations
 
+import json
 import re
 
 import numpy as np
@@ -17,10 +18,9 @@ from test_export import CController, needs_cc
 import mtnftc
 from mtnftc.closed_loop import ClosedLoop
 from mtnftc.errors import ScenarioError
-from mtnftc.export import export
+from mtnftc.export import default_prefix, export, sampled_check
 from mtnftc.scenario_file import scenario_from_dict, scenario_to_dict
 from mtnftc.switching import StateSwitching
-
 
 # -- 1. a state condition that does not depend on the state ------------------------------
 
@@ -82,3 +82,82 @@ def test_c_export_of_every_macro_constant_compiles_and_agrees_with_the_law(tmp_p
         assert status == 0
         np.testing.assert_allclose(u, rho * v0, rtol=1e-13)
         np.testing.assert_allclose(got, rates, rtol=1e-13)
+
+
+# -- 3. the export runs the sampled simulation at its sample time ------------------------
+
+# Example 1 with the MTN on the states: continuous time completes, sampled it diverges
+# (at 0.2 s with T = 0.01 s).
+SAMPLED_FAILS = ["--set", "controller.mtn.inputs='states'", "--set", "simulation.t_final=0.5"]
+
+
+def _export_cli(*args):
+    from click.testing import CliRunner
+
+    from mtnftc.cli import cli
+
+    return CliRunner().invoke(cli, ["export", "paper-example-1", *args])
+
+
+def test_export_refuses_a_controller_whose_sampled_loop_fails(tmp_path):
+    out = tmp_path / "out"
+    res = _export_cli("--lang", "c", "--out", str(out), "--sample-time", "0.01", *SAMPLED_FAILS)
+    assert res.exit_code == 2, res.output
+    lines = res.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("mtnftc: error: sample_time: "), res.stderr
+    assert "sampled simulation at T = 0.01 s: diverged" in lines[0] and "--force" in lines[0]
+    assert list(tmp_path.iterdir()) == []  # nothing written
+    # --force writes it, says so, and records the verdict
+    res = _export_cli("--lang", "c", "--out", str(out), "--sample-time", "0.01", "--force",
+                      *SAMPLED_FAILS)  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert "mtnftc: warning: paper-example-1: exported although the sampled" in res.stderr
+    assert "sampled check: FAILED" in res.stdout
+    check = json.loads((out / "export.json").read_text(encoding="utf-8"))["sampled_check"]
+    assert check["passed"] is False and check["status"] == "diverged"
+    assert check["sample_time"] == 0.01 and 0.0 < check["t_end"] < 0.5
+
+
+def test_a_passing_sampled_check_is_recorded(tmp_path):
+    out = tmp_path / "out"
+    res = _export_cli("--lang", "python", "--out", str(out), "--set", "simulation.t_final=0.5")
+    assert res.exit_code == 0 and res.stderr == "", res.output
+    assert "sampled check: passed, the sampled simulation at T = 0.01 s: completed" in res.stdout
+    check = json.loads((out / "export.json").read_text(encoding="utf-8"))["sampled_check"]
+    assert check == {
+        "sample_time": 0.01,
+        "passed": True,
+        "status": "completed",
+        "message": "the run reached t_final",
+        "t_end": 0.5,
+        "engine": check["engine"],
+    }
+
+
+def test_the_sampled_check_uses_the_exports_sample_time(example1):
+    """The scenario's own implementation.sample_time is replaced, its other settings kept."""
+    sc = mtnftc.load_scenario(
+        "paper-example-1",
+        ["simulation.t_final=0.3", "implementation.sample_time=0.002",
+         "implementation.measurement_delay=0.004"],
+    )  # fmt: skip
+    assert sampled_check(sc, 0.001).passed
+    # 0.004 s is not a multiple of 0.003 s: the sampled scenario cannot be built
+    check = sampled_check(sc, 0.003)
+    assert check.status == "not_run" and not check.passed
+    assert "measurement_delay" in check.message and check.t_end is None
+
+
+@pytest.mark.parametrize("prefix", ["json", "random", "os", "typing", "math"])
+def test_a_prefix_naming_a_standard_library_module_is_refused(prefix, tmp_path):
+    res = _export_cli("--lang", "python", "--out", str(tmp_path / "out"), "--prefix", prefix)
+    assert res.exit_code == 2, res.output
+    assert res.stderr.startswith(f"mtnftc: error: prefix: {prefix!r}"), res.stderr
+    assert res.stderr.count("\n") == 1
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_scenario_named_as_a_module_gets_a_safe_default_prefix():
+    assert default_prefix("json") == "mtn_json"
+    assert default_prefix("Random") == "mtn_random"
+    assert default_prefix("my json") == "my_json"

@@ -906,7 +906,12 @@ def compare_command(
 )
 @_set_option
 @_unset_option
-@_force_option
+@click.option(
+    "--force",
+    is_flag=True,
+    help="Replace an existing export folder, and export even if the sampled check fails.",
+)
+@_engine_option
 def export_command(
     scenario: str,
     lang: str,
@@ -916,20 +921,29 @@ def export_command(
     overrides: tuple[str, ...],
     unset: tuple[str, ...],
     force: bool,
+    engine: str | None,
 ) -> int:
     """Write SCENARIO's controller as dependency-free C99 or Python code into --out.
 
     C: NAME.h, NAME.c, NAME_example.c and a Makefile (a static library and a tiny
     example program); Python: NAME.py (only math). Both offer init, step (the commands,
     then the estimates' zero-order-hold update over the sample time) and control (the
-    continuous-time law). See docs/export.md. Exit status: 0 written, 2 bad input
-    (nothing written), 6 the folder could not be written.
+    continuous-time law). Before writing, the scenario is simulated sampled at the
+    export's sample time; if that run fails the export is refused (exit 2) unless
+    --force. See docs/export.md. Exit status: 0 written, 2 bad input or a failed
+    sampled check (nothing written), 6 the folder could not be written.
     """
-    from .export import export
+    from .export import _export
 
     sc = _load(scenario, overrides, unset)
-    folder = export(sc, lang, out, sample_time=sample_time, prefix=prefix, force=force)
+    _compile_notice(sc, engine)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        folder, check = _export(sc, lang, out, sample_time, prefix, force, engine or "auto")
+    _print_warnings(caught)
     click.echo(f"wrote {folder} ({lang}, scenario {sc.name!r})")
+    verdict = "passed" if check.passed else "FAILED"
+    click.echo(f"sampled check: {verdict}, {check.summary()}")
     return 0
 
 

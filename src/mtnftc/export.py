@@ -24,6 +24,8 @@ locked sum (8) per mode and fault phase (what it knows: ``fault_aware``), and ``
 A gradual loss of effectiveness makes ``h'`` a function of ``t`` (:class:`Ramps`); a
 stuck actuator's value is the host's to tell (:attr:`ControllerData.stuck_slot`). Without
 either, the export is the constant tables alone.
+Before writing, the scenario is simulated sampled at the export's sample time
+(:func:`sampled_check`); a run that fails refuses the export unless ``force``.
 The output folder is written as :func:`mtnftc.output.write_run` writes a run: staged
 beside the target and renamed into place once complete. See docs/export.md.
 """
@@ -35,6 +37,8 @@ import keyword
 import math
 import os
 import re
+import sys
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -53,7 +57,16 @@ from .output import (
 )
 from .scenario import Scenario
 
-__all__ = ["LANGUAGES", "ControllerData", "Ramps", "controller_data", "export", "export_files"]
+__all__ = [
+    "LANGUAGES",
+    "ControllerData",
+    "Ramps",
+    "SampledCheck",
+    "controller_data",
+    "export",
+    "export_files",
+    "sampled_check",
+]
 
 LANGUAGES = ("c", "python")
 MAX_PREFIX = 40
@@ -356,10 +369,87 @@ def _time_varying_terms(sc: Scenario, phases: list) -> dict:
     }
 
 
+@dataclass(frozen=True)
+class SampledCheck:
+    """The verdict of the sampled simulation :func:`export` runs before it writes.
+
+    The scenario with ``implementation.sample_time`` set to the export's ``T`` (its
+    other implementation settings kept), simulated to ``t_final``: the closed loop
+    the exported ``step`` makes with the plant, sampled every ``T``.
+
+    Attributes
+    ----------
+    sample_time
+        ``T``.
+    status, message
+        The run's (:class:`~mtnftc.result.SimulationResult`), or ``"not_run"`` and why
+        the sampled scenario could not be built (``implementation`` settings that do not
+        fit ``T``, more samples than ``simulation.max_steps``).
+    t_end
+        Where the run stopped (``None`` if it did not run).
+    engine
+        The engine that ran it.
+    """
+
+    sample_time: float
+    status: str
+    message: str
+    t_end: float | None = None
+    engine: str = ""
+
+    @property
+    def passed(self) -> bool:
+        """Whether the sampled run reached ``t_final`` (inside the funnel, bounded)."""
+        return self.status == "completed"
+
+    def summary(self) -> str:
+        """Return the verdict on one line."""
+        stopped = not (self.t_end is None or self.passed or "t = " in self.message)
+        where = f" at t = {self.t_end:.4g} s" if stopped else ""
+        return (
+            f"the sampled simulation at T = {self.sample_time:g} s: {self.status}{where} "
+            f"({self.message})"
+        )
+
+    def to_json(self) -> dict:
+        """Return the verdict as ``export.json`` records it."""
+        return {
+            "sample_time": self.sample_time,
+            "passed": self.passed,
+            "status": self.status,
+            "message": self.message,
+            "t_end": self.t_end,
+            "engine": self.engine,
+        }
+
+
+def sampled_check(sc: Scenario, sample_time: float, *, engine: str = "auto") -> SampledCheck:
+    """Simulate ``sc`` sampled every ``sample_time`` seconds; return the verdict.
+
+    Raises
+    ------
+    KeyboardInterrupt
+        If the run was interrupted (it has no verdict).
+    """
+    from dataclasses import replace
+
+    from .simulate import simulate
+
+    T = float(sample_time)
+    try:
+        sampled = replace(sc, implementation=replace(sc.implementation, sample_time=T))
+    except ScenarioError as exc:
+        return SampledCheck(T, "not_run", f"the sampled scenario is refused: {exc}")
+    result = simulate(sampled, engine=engine)
+    if result.status == "interrupted":
+        raise KeyboardInterrupt
+    return SampledCheck(T, result.status, result.message, float(result.t_end), result.engine)
+
+
 def default_prefix(name: str) -> str:
     """Return a C and Python identifier made from a scenario name (``paper_example_1``)."""
     text = re.sub(r"[^A-Za-z0-9_]+", "_", name).strip("_").lower()[:MAX_PREFIX]
-    if not text or text[0].isdigit() or text in _C_RESERVED or keyword.iskeyword(text):
+    if not text or text[0].isdigit() or _reserved(text):
         text = f"mtn_{text}"[:MAX_PREFIX].rstrip("_")
     return text
 
@@ -368,8 +458,11 @@ def check_prefix(prefix: object) -> str:
     """Return ``prefix`` if it names a C and a Python identifier, else raise.
 
     A prefix is ASCII letters, digits and ``_``, not starting with a digit, at most
-    :data:`MAX_PREFIX` characters, neither a C99 nor a Python keyword and not starting
-    with ``_`` (names the C standard reserves start with ``_`` and a capital or ``__``).
+    :data:`MAX_PREFIX` characters, neither a C99 nor a Python keyword, not the name of
+    a standard-library module (``sys.stdlib_module_names``: ``json.py`` beside a
+    program shadows ``json``) and not starting with ``_`` (names the C standard
+    reserves start with ``_`` and a capital or ``__``). One rule for both languages,
+    so that a prefix serves either.
     """
     if not isinstance(prefix, str):
         raise ScenarioError(f"expected a string, got {type(prefix).__name__}", key="prefix")
@@ -388,7 +481,22 @@ def check_prefix(prefix: object) -> str:
             f"{shown} is reserved (a C or Python keyword, or a header the code includes)",
             key="prefix",
         )
+    if prefix in sys.stdlib_module_names:
+        raise ScenarioError(
+            f"{shown} names a module of Python's standard library: {prefix}.py would "
+            f"shadow it for every program beside it that imports {prefix}",
+            key="prefix",
+        )
     return prefix
+
+
+def _reserved(name: str) -> bool:
+    """Whether ``name`` is refused by :func:`check_prefix` although an identifier."""
+    return (
+        name in _C_RESERVED
+        or keyword.iskeyword(name)
+        or name in sys.stdlib_module_names
+    )
 
 
 def export_files(data: ControllerData, lang: str, prefix: str) -> dict[str, str]:
@@ -473,6 +581,7 @@ def export(
     sample_time: float | None = None,
     prefix: str | None = None,
     force: bool = False,
+    engine: str = "auto",
 ) -> Path:
     """Write the controller of ``scenario`` as stand-alone C99 or Python code into ``out``.
 
@@ -494,7 +603,16 @@ def export(
         The name of the files and the prefix of every public C name [default: the
         scenario's name made an identifier, e.g. ``paper_example_1``].
     force
-        Replace an existing export folder as a whole.
+        Replace an existing export folder as a whole, and export even when the sampled
+        check fails (with a :class:`UserWarning`).
+    engine
+        The engine of the sampled check (:func:`mtnftc.simulate`'s).
+
+    Before anything is written, the scenario is simulated with
+    ``implementation.sample_time`` set to the export's sample time
+    (:func:`sampled_check`): the loop the exported ``step`` makes. Its verdict is in
+    ``export.json`` (``sampled_check``); a run that does not reach ``t_final`` (it
+    leaves the funnel, diverges, ...) refuses the export unless ``force``.
 
     Returns
     -------
@@ -504,7 +622,8 @@ def export(
     Raises
     ------
     ScenarioError
-        For a bad ``lang``, ``prefix`` or ``sample_time`` (or scenario file).
+        For a bad ``lang``, ``prefix`` or ``sample_time`` (or scenario file); with key
+        ``sample_time`` when the sampled check fails and not ``force``.
     OutputFolderError
         If the folder cannot be used (checked before anything is written).
     OutputWriteError
@@ -516,6 +635,13 @@ def export(
     >>> mtnftc.export("paper-example-1", "c", "ctrl-ex1")  # doctest: +SKIP
     PosixPath('ctrl-ex1')
     """
+    return _export(scenario, lang, out, sample_time, prefix, force, engine)[0]
+
+
+def _export(
+    scenario, lang, out, sample_time, prefix, force, engine
+) -> tuple[Path, SampledCheck]:
+    """Do :func:`export`; return the folder and the sampled check's verdict."""
     from . import __version__
     from .scenario_file import load_scenario, scenario_to_toml
 
@@ -526,12 +652,25 @@ def export(
     data = controller_data(sc, sample_time)
     path = check_export_folder(out, prefix, force=force)
     files = export_files(data, lang, prefix)
+    check = sampled_check(sc, data.sample_time, engine=engine)
+    if not check.passed:
+        if not force:
+            raise ScenarioError(
+                f"{check.summary()}: the exported controller fails at this sample time; "
+                "choose another sample time or other gains, or pass force (--force) to "
+                "export it anyway",
+                key="sample_time",
+            )
+        warnings.warn(
+            f"{sc.name}: exported although {check.summary()}", UserWarning, stacklevel=3
+        )
     info = {
         "mtnftc_version": __version__,
         "scenario": sc.name,
         "lang": lang,
         "prefix": prefix,
         "sample_time": data.sample_time,
+        "sampled_check": check.to_json(),
         "files": sorted(files),
     }
     files["scenario.toml"] = scenario_to_toml(sc)
@@ -539,4 +678,4 @@ def export(
     with _staged_folder(path) as write:
         for name, text in files.items():
             write(name, text.encode("utf-8"))
-    return path
+    return path, check
