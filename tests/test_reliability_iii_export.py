@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import re
+import warnings
 
 import numpy as np
 import pytest
@@ -161,3 +162,61 @@ def test_a_scenario_named_as_a_module_gets_a_safe_default_prefix():
     assert default_prefix("json") == "mtn_json"
     assert default_prefix("Random") == "mtn_random"
     assert default_prefix("my json") == "my_json"
+
+
+# -- 4. numbers a scenario accepted but the formulas cannot use --------------------------
+
+SAMPLED = "implementation.sample_time=0.01"
+UNUSABLE = [
+    # (overrides, the key named, words of the reason)
+    (['actuators.faults[1]={actuator=2, kind="bias", time=15.0, value=1e308}'],
+     "actuators.faults[1].value", "4.494e+307"),
+    (["actuators.faults[1].value=-1e308"], "actuators.faults[1].value", "locked sum (8)"),
+    (["implementation.lock_estimate_error=1.7e308"], "implementation.lock_estimate_error",
+     "vbar_2 + e_2"),
+    (["actuators.rho=[1e308, 1]"], "plant.modes[0].hbar", "overflows"),
+    ([SAMPLED, "implementation.quantisation=1e-320"], "implementation.quantisation",
+     "divergence_bound"),
+    ([SAMPLED, "implementation.quantisation=1e-320", "simulation.divergence_bound=1e-300"],
+     "implementation.quantisation", "subnormal"),
+    ([SAMPLED, "implementation.quantisation=[1e-3, 1e-302, 1e-3]"],
+     "implementation.quantisation[1]", "5.563e-301"),
+    ([SAMPLED, "implementation.noise=1e308"], "implementation.noise", "overflow"),
+    (["controller.c=1e-200"], "controller.c[0]", "2 c^2 = 0"),
+    (["controller.c=[1.2, 1e200, 1]"], "controller.c[1]", "2 c^2 = inf"),
+    (["controller.c_F=1e-160"], "controller.c_F", "[1.492e-154, 4.74e+153]"),
+    (["controller.c_F=1e154"], "controller.c_F", "reciprocal"),
+    (["controller.q_m=1e-320"], "controller.q_m", "smallest normal double"),
+    (["funnel.xi_inf=1e-310"], "funnel.xi_inf", "gamma / xi(t)"),
+    (["implementation.noise_seed=7"], "implementation.noise_seed", "implementation.noise"),
+    (["implementation.noise_seed=0"], "implementation.noise_seed", "there is none"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("overrides", "key", "words"), UNUSABLE)
+def test_an_unusable_number_is_refused_when_the_scenario_is_read(overrides, key, words):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no NumPy overflow warning on the way
+        with pytest.raises(ScenarioError) as info:
+            mtnftc.load_scenario("paper-example-1", overrides)
+    message = str(info.value)
+    assert f": {key}: " in message and words in message, message
+    assert "\n" not in message
+
+
+def test_the_bounds_are_where_the_formulas_need_them():
+    """Just inside each bound the scenario loads (and its numbers are finite)."""
+    sc = mtnftc.load_scenario(
+        "paper-example-1",
+        ["controller.c=[1.06e-154, 4.7e153, 1.3]", "controller.c_F=1.5e-154",
+         "actuators.faults[1].value=4.49e307", SAMPLED, "implementation.quantisation=5.6e-301"],
+    )  # fmt: skip
+    noisy = [SAMPLED, "implementation.noise=2.69e307", "implementation.noise_seed=7"]
+    assert mtnftc.load_scenario("paper-example-1", noisy).implementation.noise_seed == 7
+    assert all(np.isfinite(1.0 / (2.0 * c**2)) and 2.0 * c**2 > 0 for c in sc.controller.c)
+    phase = sc.actuators.phases()[-1]
+    assert all(np.isfinite(phase.locked_sum(mode.hbar)) for mode in sc.plant.modes)
+    from mtnftc.implementation import Implementation
+
+    with pytest.raises(ScenarioError, match="noise_seed: seeds the sensor noise"):
+        Implementation(sample_time=0.01, noise_seed=3)

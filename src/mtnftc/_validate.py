@@ -8,6 +8,7 @@ loader prefixes the key path and the file name).
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Sequence
 from numbers import Integral, Real
 
@@ -32,6 +33,29 @@ def positive(value: object, key: str) -> float:
     out = real(value, key)
     if out <= 0:
         raise ScenarioError(f"must be > 0, got {out:g}", key=key)
+    return out
+
+
+TINY = sys.float_info.min
+"""The smallest normal double (2.2e-308); below it a number loses precision (subnormal)."""
+HUGE = sys.float_info.max
+"""The largest double (1.8e308)."""
+
+
+def divisor(value: object, key: str, formula: str) -> float:
+    """Return ``value`` as a float > 0 that a formula divides by: a normal double.
+
+    A subnormal number (below :data:`TINY`) has lost precision, and its reciprocal
+    overflows for most of them (``1 / 1e-320`` is ``inf``); ``formula`` says where the
+    value divides.
+    """
+    out = positive(value, key)
+    if out < TINY:
+        raise ScenarioError(
+            f"{out:g} is below the smallest normal double ({TINY:.4g}), and {formula} "
+            "divides by it",
+            key=key,
+        )
     return out
 
 

@@ -124,7 +124,7 @@ class PIDController:
         set_("kp", v.positive(self.kp, "kp"))
         set_("ki", v.nonnegative(self.ki, "ki"))
         set_("kd", v.nonnegative(self.kd, "kd"))
-        set_("tf", v.positive(self.tf, "tf"))
+        set_("tf", v.divisor(self.tf, "tf", "the filtered derivative (gamma - filtered) / tf"))
 
     def reference_orders(self) -> int:
         """Return how many derivatives of y_d the law needs: none."""

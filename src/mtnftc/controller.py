@@ -82,15 +82,15 @@ class Controller:
 
     def __post_init__(self) -> None:
         set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
-        set_("q_m", v.positive(self.q_m, "q_m"))
+        set_("q_m", v.divisor(self.q_m, "q_m", "alpha_i = -g_i / q_m (20), (28)"))
         mu = v.vector(self.mu, "mu", check=v.positive)
         if len(mu) < 2:
             raise ScenarioError(f"needs one gain per state (n >= 2), got {len(mu)}", key="mu")
         set_("mu", mu)
         n = len(mu)
-        set_("c", v.vector(self.c, "c", n, check=v.positive, broadcast=True))
+        set_("c", v.vector(self.c, "c", n, check=_check_c, broadcast=True))
         set_("Lambda", v.vector(self.Lambda, "Lambda", n, check=v.positive, broadcast=True))
-        set_("c_F", v.positive(self.c_F, "c_F"))
+        set_("c_F", _check_c_F(self.c_F, "c_F"))
         set_("Lambda_F", v.positive(self.Lambda_F, "Lambda_F"))
         if not isinstance(self.basis, (MTNBasis, RBFNetwork, FuzzyBasis)):
             raise ScenarioError(
@@ -119,6 +119,37 @@ class Controller:
     def state_names(self) -> list[str]:
         """Return the names of the controller's own states: its estimates."""
         return [*(f"betahat_{i + 1}" for i in range(self.n)), "betahat"]
+
+
+def _gain_divisor(value: object, key: str, factors: tuple[float, ...], law: str) -> float:
+    """Return ``c > 0`` if each ``f c^2`` (``f`` in ``factors``) the laws divide by is usable.
+
+    Each ``f c^2`` and its reciprocal must be normal doubles, within ``[TINY, 1 / TINY]``
+    (2.2e-308 to 4.5e307): ``c = 1e-200`` makes ``2 c^2`` underflow to 0, and a
+    ``z^2 S^T S / (2 c^2)`` that divides by 0 is no law.
+    """
+    c = v.positive(value, key)
+    for f in factors:
+        d = f * c * c
+        if not v.TINY <= d <= 1.0 / v.TINY:
+            lo = max(np.sqrt(v.TINY / f) for f in factors)
+            hi = min(np.sqrt(1.0 / (v.TINY * f)) for f in factors)
+            name = "c^2" if f == 1.0 else f"{f:g} c^2"
+            raise ScenarioError(
+                f"{c:g} makes {name} = {d:g}, and {law} divide by it: {name} and its "
+                f"reciprocal must be normal doubles (>= {v.TINY:.3g}), so {key.split('[')[0]} "
+                f"must lie in [{lo:.4g}, {hi:.4g}]",
+                key=key,
+            )
+    return c
+
+
+def _check_c(value: object, key: str) -> float:
+    return _gain_divisor(value, key, (2.0,), "g_i of (20)-(45) and the law (49)")
+
+
+def _check_c_F(value: object, key: str) -> float:
+    return _gain_divisor(value, key, (1.0, 2.0), "v_F (46) and the law (48)")
 
 
 class ControlSignals(NamedTuple):

@@ -492,11 +492,7 @@ def check_prefix(prefix: object) -> str:
 
 def _reserved(name: str) -> bool:
     """Whether ``name`` is refused by :func:`check_prefix` although an identifier."""
-    return (
-        name in _C_RESERVED
-        or keyword.iskeyword(name)
-        or name in sys.stdlib_module_names
-    )
+    return name in _C_RESERVED or keyword.iskeyword(name) or name in sys.stdlib_module_names
 
 
 def export_files(data: ControllerData, lang: str, prefix: str) -> dict[str, str]:
@@ -638,9 +634,7 @@ def export(
     return _export(scenario, lang, out, sample_time, prefix, force, engine)[0]
 
 
-def _export(
-    scenario, lang, out, sample_time, prefix, force, engine
-) -> tuple[Path, SampledCheck]:
+def _export(scenario, lang, out, sample_time, prefix, force, engine) -> tuple[Path, SampledCheck]:
     """Do :func:`export`; return the folder and the sampled check's verdict."""
     from . import __version__
     from .scenario_file import load_scenario, scenario_to_toml
@@ -661,9 +655,7 @@ def _export(
                 "export it anyway",
                 key="sample_time",
             )
-        warnings.warn(
-            f"{sc.name}: exported although {check.summary()}", UserWarning, stacklevel=3
-        )
+        warnings.warn(f"{sc.name}: exported although {check.summary()}", UserWarning, stacklevel=3)
     info = {
         "mtnftc_version": __version__,
         "scenario": sc.name,

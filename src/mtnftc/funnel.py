@@ -35,8 +35,9 @@ class Funnel:
     s_max: float
 
     def __post_init__(self) -> None:
-        for name in ("xi_inf", "a", "s_min", "s_max"):
+        for name in ("a", "s_min", "s_max"):
             object.__setattr__(self, name, v.positive(getattr(self, name), name))
+        object.__setattr__(self, "xi_inf", v.divisor(self.xi_inf, "xi_inf", "gamma / xi(t) (11)"))
         object.__setattr__(self, "xi_0", v.positive(self.xi_0, "xi_0"))
         if self.xi_0 <= self.xi_inf:
             raise ScenarioError(

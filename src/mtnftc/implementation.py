@@ -64,6 +64,9 @@ MAX_SAMPLES = 10_000_000
 """Most controller samples a run may ask for (``t_final / sample_time``)."""
 MAX_DELAY_SAMPLES = 100_000
 """Most samples a measurement may be delayed by (the driver keeps that many readings)."""
+GAUSS_MAX = math.sqrt(-2.0 * math.log(2.0**-32))
+"""The largest ``|N|`` the noise generator draws (Box-Muller on a uniform ``u1 >= 2^-32``)."""
+NO_NOISE = "seeds the sensor noise, and there is none: give implementation.noise too"
 
 
 def zoh(rate: float, T: float) -> tuple[float, float]:
@@ -176,6 +179,8 @@ class Implementation:
         # -- measurement --
         set_("noise", _per_actuator(self.noise, "noise", v.nonnegative, "state"))
         set_("noise_seed", v.integer(self.noise_seed, "noise_seed", low=0, high=2**32 - 1))
+        if self.noise_seed != 0 and self.noise is None:
+            raise ScenarioError(NO_NOISE, key="noise_seed")
         set_("quantisation", _per_actuator(self.quantisation, "quantisation", what="state"))
         if self.measurement_delay is not None:
             set_("measurement_delay", v.nonnegative(self.measurement_delay, "measurement_delay"))
@@ -271,7 +276,7 @@ class Implementation:
             than :data:`MAX_SAMPLES` or than ``simulation.max_steps``.
         """
         sat, _ = self.limits(sc.p)
-        self.measurement(sc.n)
+        self._check_readings(sc.n, sc.simulation.divergence_bound)
         for phase in sc.actuators.phases():
             for j in np.flatnonzero(phase.locked):
                 if abs(phase.vbar[j]) > sat[j]:
@@ -300,6 +305,41 @@ class Implementation:
                 f"and simulation.max_steps = {sc.simulation.max_steps}: raise "
                 "simulation.max_steps",
                 key="sample_time",
+            )
+
+    def _check_readings(self, n: int, bound: float) -> None:
+        """Check that every reading ``q floor((x + std N) / q + 1/2)`` is a finite number.
+
+        For ``|x|`` up to ``simulation.divergence_bound`` (where a run stops): the noisy
+        value ``|x| + std |N|`` (``|N| <= GAUSS_MAX``) must be finite, and divided by the
+        step it must stay finite too; a step must be a normal double (a subnormal one has
+        lost its precision).
+        """
+        noise, step = self.measurement(n)
+        with np.errstate(over="ignore"):
+            reach = bound + GAUSS_MAX * noise
+        for i in np.flatnonzero(~np.isfinite(reach)):
+            key = f"noise[{i}]" if isinstance(self.noise, tuple) else "noise"
+            raise ScenarioError(
+                f"a std of {noise[i]:g} makes the noisy reading x + std N overflow "
+                f"(|N| up to {GAUSS_MAX:.3g}): it must stay below "
+                f"{(v.HUGE - bound) / GAUSS_MAX:.4g}",
+                key=key,
+            )
+        lowest = np.maximum(v.TINY, reach / v.HUGE)
+        for i in np.flatnonzero((step > 0) & (step < lowest)):
+            key = f"quantisation[{i}]" if isinstance(self.quantisation, tuple) else "quantisation"
+            if lowest[i] == v.TINY:
+                why = f"is subnormal (below the smallest normal double, {v.TINY:.4g})"
+            else:
+                why = (
+                    f"is below {lowest[i]:.4g} = {reach[i]:.4g} (simulation.divergence_bound "
+                    "plus the noise's reach) / the largest double, so x / q overflows for "
+                    "a state the run allows"
+                )
+            raise ScenarioError(
+                f"a step of {step[i]:g} {why}: the reading q floor(x / q + 1/2) divides by it",
+                key=key,
             )
 
     def non_default(self) -> dict:

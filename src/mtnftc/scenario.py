@@ -233,9 +233,10 @@ class Scenario:
 
     def _check_faults(self) -> None:
         try:  # one lock error per actuator, if a list
-            self.implementation.lock_errors(self.p)
+            errors = self.implementation.lock_errors(self.p)
         except ScenarioError as exc:
             raise exc.at("implementation") from None
+        self._check_offsets(errors)
         phases = self.actuators.phases()
         for q, phase in enumerate(phases):
             if (phase.gain == 0.0).all():
@@ -248,13 +249,50 @@ class Scenario:
             ends = [phase.start] + ([phases[q + 1].start] if phase.ramping else [])
             for k, mode in enumerate(self.plant.modes, start=1):
                 for t in ends:
-                    hp = phase.h_prime(mode.hbar, self.actuators.rho, t)
+                    with np.errstate(over="ignore"):
+                        hp = phase.h_prime(mode.hbar, self.actuators.rho, t)
+                    if not np.isfinite(hp):
+                        raise ScenarioError(
+                            f"h'_(n,{k}) = sum_j w_j hbar_(n_j,{k}) rho_j (8) overflows in fault "
+                            f"phase {q}: hbar and rho must keep it below the largest double "
+                            f"({v.HUGE:.4g})",
+                            key=f"plant.modes[{k - 1}].hbar",
+                        )
                     if hp <= 0:
                         raise ScenarioError(
                             f"h'_(n,{k}) = {hp:g} <= 0 in fault phase {q} (from t = "
                             f"{phase.start:g}, at t = {t:g}): the input cannot act on the plant",
                             key="actuators.faults" if q else f"plant.modes[{k - 1}].hbar",
                         )
+
+    def _check_offsets(self, errors: np.ndarray) -> None:
+        """Check that the locked sum (8) of every phase and mode is a finite number.
+
+        It sums ``hbar_(n_j,k) V_j`` over the p actuators (``V_j`` a lock value or a
+        bias, and the controller's ``vbar_j + e_j`` with a lock estimate error): each
+        term below the largest double over p keeps every sum finite.
+        """
+        p = self.p
+        for i, fault in enumerate(self.actuators.faults):
+            locked, vbar, _, bias = fault.action()
+            j = fault.actuator - 1
+            largest = max(abs(mode.hbar[j]) for mode in self.plant.modes)
+            if largest == 0.0:
+                continue
+            limit = v.HUGE / (p * largest)
+            where = f"hbar_(n_{j + 1},k) up to {largest:g}, p = {p}"
+            checks = [(vbar if locked else bias, "", f"actuators.faults[{i}].value")]
+            if locked and errors[j] != 0.0:
+                what = f"the controller's lock value vbar_{j + 1} + e_{j + 1} = "
+                checks.append((vbar + errors[j], what, "implementation.lock_estimate_error"))
+            for value, what, key in checks:
+                if not abs(value) <= limit:
+                    raise ScenarioError(
+                        f"{what}{value:g} times hbar, summed over the actuators in the locked "
+                        f"sum (8), would overflow ({where}): |value| must stay below the "
+                        f"largest double / (p max_k hbar) = {limit:.4g}",
+                        key=key,
+                    )
 
     def _check_assumption_1(self) -> None:
         """Check Assumption 1, ``0 < q_m <= h_{i,k}``: where h is constant, and at x(0).

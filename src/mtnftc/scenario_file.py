@@ -30,7 +30,7 @@ from .controller import Controller
 from .errors import ScenarioError, one_line
 from .faults import FAULT_KINDS, ActuatorFaults
 from .funnel import Funnel
-from .implementation import Implementation
+from .implementation import NO_NOISE, Implementation
 from .plant import ExternalFault, Mode, Plant
 from .reference import Reference
 from .scenario import Scenario, SimulationOptions
@@ -162,6 +162,8 @@ def _implementation(root: _Table) -> Implementation:
         if name in tab.data:
             kwargs[name] = tab.get(name)
     tab.asked.extend(names)
+    if "noise_seed" in kwargs and "noise" not in kwargs:  # a seed of 0 too (the default)
+        raise ScenarioError(NO_NOISE, key=tab.key("noise_seed"))
     out = tab.build(Implementation, **kwargs)
     tab.done()
     return out
