@@ -18,8 +18,9 @@ from test_export import CController, needs_cc
 
 import mtnftc
 from mtnftc.closed_loop import ClosedLoop
-from mtnftc.errors import ScenarioError
+from mtnftc.errors import SampleTimeWarning, ScenarioError
 from mtnftc.export import default_prefix, export, sampled_check
+from mtnftc.implementation import FIRST_SAMPLE_FACTOR
 from mtnftc.scenario_file import scenario_from_dict, scenario_to_dict
 from mtnftc.switching import StateSwitching
 
@@ -220,3 +221,69 @@ def test_the_bounds_are_where_the_formulas_need_them():
 
     with pytest.raises(ScenarioError, match="noise_seed: seeds the sensor noise"):
         Implementation(sample_time=0.01, noise_seed=3)
+
+
+# -- 5. a sampled run warns when its first sample jumps beyond what T can hold ------------
+
+# demo-4state with a large initial x4 (so z_4): it completes in continuous time, and
+# sampled it fails at every sample time from 1e-5 s to 1e-2 s (diverged, or the solver
+# fails on the diverging state).
+LARGE_Z_N = ["plant.x0=[0.05, 0.0, 0.0, 10.0]", "simulation.t_final=0.05"]
+
+
+@pytest.mark.parametrize("T", [1e-5, 1e-3])
+def test_a_sampled_run_whose_first_sample_overshoots_warns_before_it_runs(T):
+    sc = mtnftc.load_scenario("demo-4state", [*LARGE_Z_N, f"implementation.sample_time={T}"])
+    v0_0, v0_1, m = ClosedLoop(sc).first_sample_change()
+    assert v0_0 == pytest.approx(-12.3, abs=0.05) and v0_1 < -1e6 and m > FIRST_SAMPLE_FACTOR
+    with pytest.warns(SampleTimeWarning, match=r"implementation.sample_time = .* is likely to"):
+        result = mtnftc.simulate(sc)
+    assert result.status in ("diverged", "solver_failed")  # 1e-5 s: diverged; 1e-3 s: both
+    continuous = mtnftc.load_scenario("demo-4state", LARGE_Z_N)
+    assert mtnftc.simulate(continuous).status == "completed"
+
+
+def test_the_reach_is_the_held_change_over_one_sample_in_units_of_z_n():
+    """m = h' |v0_1 - v0_0| T / |z_n|, v0_1 the command with b_0 + gain b'_0 (by hand)."""
+    T = 1e-3
+    sc = mtnftc.load_scenario("demo-4state", [*LARGE_Z_N, f"implementation.sample_time={T}"])
+    loop = ClosedLoop(sc)
+    seg, y0 = loop.segments()[0], loop.initial_state()
+    ctrl = sc.controller
+    sig = loop.control(0.0, y0, seg)
+    rates = [*sig.betahat_dot, sig.betahat_F_dot]
+    lams = [*ctrl.Lambda, ctrl.Lambda_F]
+    y1 = y0.copy()
+    for k, (rate, lam) in enumerate(zip(rates, lams, strict=True)):
+        y1[4 + k] += (1.0 - np.exp(-lam * T)) / lam * float(rate)
+    v0_1 = float(loop.control(0.0, y1, seg).v0)
+    h_prime = sum(np.asarray(sc.plant.modes[seg.mode - 1].hbar) * sc.actuators.rho)
+    want = h_prime * abs(v0_1 - float(sig.v0)) * T / abs(float(sig.z[-1]))
+    got = loop.first_sample_change()
+    assert got[1] == pytest.approx(v0_1, rel=1e-12)
+    assert got[2] == pytest.approx(want, rel=1e-12)
+
+
+@pytest.mark.parametrize("name", ["paper-example-1", "paper-example-2"])
+def test_the_paper_examples_at_100_hz_do_not_warn(name):
+    sc = mtnftc.load_scenario(name, ["implementation.sample_time=0.01", "simulation.t_final=0.3"])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", SampleTimeWarning)
+        assert mtnftc.simulate(sc).status == "completed"
+    assert ClosedLoop(sc).first_sample_change()[2] < 4.0  # Example 1: 3.4, Example 2: 0
+
+
+def test_mtnftc_run_prints_the_warning_before_the_run(tmp_path):
+    from click.testing import CliRunner
+
+    from mtnftc.cli import cli
+
+    args = ["run", "demo-4state", "--out", str(tmp_path / "run"), "--figures", "none"]
+    for override in [*LARGE_Z_N, "implementation.sample_time=0.001"]:
+        args += ["--set", override]
+    res = CliRunner().invoke(cli, args)
+    assert res.exit_code == 5, res.output  # solver_failed
+    lines = res.stderr.splitlines()
+    warned = [line for line in lines if "first sample's update" in line]
+    assert len(warned) == 1 and warned[0].startswith("mtnftc: warning: demo-4state: at ")
+    assert res.output.index("first sample's update") < res.output.index("demo-4state: n=4")

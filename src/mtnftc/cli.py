@@ -509,11 +509,18 @@ def _print_warnings(caught: Sequence[warnings.WarningMessage | str]) -> None:
 
 def _simulate(sc: Scenario, engine: str | None) -> SimulationResult:
     """Simulate (passing ``engine`` only if given); print each warning once, on one line."""
+    from .errors import SampleTimeWarning
+    from .simulate import first_sample_warning
+
     kwargs = {} if engine is None else {"engine": engine}
+    ahead = first_sample_warning(sc)  # said before the run, not after it
+    if ahead is not None:
+        _print_warnings([ahead])
     _compile_notice(sc, engine)
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
+            warnings.simplefilter("ignore", SampleTimeWarning)
             result = simulate(sc, **kwargs)
     except KeyboardInterrupt:
         message = f"{sc.name}: before the run produced any result (nothing written)"

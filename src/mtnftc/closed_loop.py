@@ -421,6 +421,34 @@ class ClosedLoop:
             [g for _, g in estimate_updates(self.scenario.controller, self._sample_time)]
         )
 
+    def first_sample_change(self) -> tuple[float, float, float]:
+        """Return ``(v0_0, v0_1, m)``: the first sample's command change and its reach.
+
+        The paper's controller at ``t = 0`` and ``x(0)``: ``v0_0`` is its command with the
+        initial estimates ``b_0``; the first sample then updates them to ``b_1 = b_0 +
+        gain b'_0`` (:func:`mtnftc.implementation.zoh`, the law's rates at ``b_0``), and
+        ``v0_1`` is the command with ``b_1`` at the same ``t`` and ``x``. ``m = h' |v0_1 -
+        v0_0| T / |z_n|`` is how far that change alone, held for one sample, drives the
+        last state, in units of ``z_n`` (the error the command acts on): with ``h'
+        |v0_0| ~ k_n |z_n|``, it is the command's relative change times ``k_n T``, the
+        initial loop gain over one sample. 0 if the command does not change, ``inf`` if
+        it does with ``z_n = 0``. Needs a sample time.
+        """
+        seg, y0 = self.segments()[0], self.initial_state()
+        n, T = self.n, self._sample_time
+        with np.errstate(all="ignore"):  # a huge jump may overflow: m is then inf
+            sig = self.control(0.0, y0, seg)
+            rates = np.array([*sig.betahat_dot, sig.betahat_F_dot], dtype=float)
+            y1 = y0.copy()
+            y1[n : n + rates.size] = y0[n : n + rates.size] + self._zoh_gains * rates
+            v0_0, v0_1 = float(sig.v0), float(self.control(0.0, y1, seg).v0)
+            z_n, change = abs(float(sig.z[-1])), abs(v0_1 - v0_0)
+            if change == 0.0:
+                m = 0.0
+            else:
+                m = seg.h_prime * change * T / z_n if z_n > 0.0 else math.inf
+        return v0_0, v0_1, (float(m) if math.isfinite(m) else math.inf)
+
     def held_input(self, t: float, y: np.ndarray, seg: Segment) -> float:
         """Return ``sum_j hbar_{n_j,k} v_j`` of the held commands on ``seg`` at ``t`` (5), (8)."""
         h = self.held_start

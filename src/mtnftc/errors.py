@@ -6,7 +6,13 @@ source (file or API), the key path and the reason, on one line.
 
 from __future__ import annotations
 
-__all__ = ["ExpressionError", "ScenarioError", "SimulationError", "one_line"]
+__all__ = [
+    "ExpressionError",
+    "SampleTimeWarning",
+    "ScenarioError",
+    "SimulationError",
+    "one_line",
+]
 
 
 def one_line(text: object, limit: int = 300) -> str:
@@ -56,6 +62,10 @@ class ScenarioError(ValueError):
 
 class ExpressionError(ScenarioError):
     """An expression string that the safe parser refuses."""
+
+
+class SampleTimeWarning(UserWarning):
+    """A sample time the controller's first sample already jumps far beyond (likely to fail)."""
 
 
 class SimulationError(RuntimeError):

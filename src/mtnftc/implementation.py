@@ -58,12 +58,22 @@ import numpy as np
 from . import _validate as v
 from .errors import ScenarioError
 
-__all__ = ["MAX_SAMPLES", "Implementation", "estimate_updates", "zoh"]
+__all__ = ["FIRST_SAMPLE_FACTOR", "MAX_SAMPLES", "Implementation", "estimate_updates", "zoh"]
 
 MAX_SAMPLES = 10_000_000
 """Most controller samples a run may ask for (``t_final / sample_time``)."""
 MAX_DELAY_SAMPLES = 100_000
 """Most samples a measurement may be delayed by (the driver keeps that many readings)."""
+FIRST_SAMPLE_FACTOR = 10.0
+"""The reach of the first sample's command change above which a sampled run warns.
+
+:meth:`mtnftc.closed_loop.ClosedLoop.first_sample_change`: the change, held for one
+sample, would drive the last state more than 10 times ``|z_n|``, five times the
+stability limit 2 of a held first-order loop (``z_{k+1} = (1 - m) z_k``). Measured
+(docs/implementation.md): Example 1 at 100 Hz reaches 3.4 and completes, at 50 Hz 13
+and diverges; Example 2 starts on ``y_d`` (0); demo-4state reaches 0.26 at 10 kHz and
+completes, 27 at 1 kHz and diverges.
+"""
 GAUSS_MAX = math.sqrt(-2.0 * math.log(2.0**-32))
 """The largest ``|N|`` the noise generator draws (Box-Muller on a uniform ``u1 >= 2^-32``)."""
 NO_NOISE = "seeds the sensor noise, and there is none: give implementation.noise too"

@@ -19,11 +19,12 @@ import warnings
 
 from .closed_loop import ClosedLoop
 from .engines.reference import integrate_reference
-from .errors import ScenarioError, SimulationError
+from .errors import SampleTimeWarning, ScenarioError, SimulationError
+from .implementation import FIRST_SAMPLE_FACTOR
 from .result import SimulationResult
 from .scenario import Scenario
 
-__all__ = ["ENGINES", "simulate"]
+__all__ = ["ENGINES", "first_sample_warning", "simulate"]
 
 ENGINES = ("auto", "compiled", "reference")
 _ALIASES = {"DOPRI5": "RK45"}  # the compiled engine's former name for SciPy's RK45 pair
@@ -67,6 +68,38 @@ def _auto(loop: ClosedLoop, stacklevel: int):
         traj = integrate_reference(loop)
         traj.engine = f"{traj.engine}, fallback: compiled engine unavailable ({exc})"
         return traj
+
+
+def first_sample_warning(loop: ClosedLoop | Scenario) -> str | None:
+    """Return the warning of a sample time the first sample already jumps beyond, or None.
+
+    The paper's controller, sampled (``implementation.sample_time``), whose first held
+    update of the estimates changes the command so much that, held for one sample, the
+    change alone would drive the last state more than
+    :data:`~mtnftc.implementation.FIRST_SAMPLE_FACTOR` times ``|z_n|``
+    (:meth:`~mtnftc.closed_loop.ClosedLoop.first_sample_change`). The zero-order-hold
+    update of (48), (49) is an explicit step, and the continuous law would have crushed
+    ``z_n`` long before the sample ends. Such runs are likely to fail: a warning, not a
+    verdict (the run's status is).
+    """
+    if isinstance(loop, Scenario):
+        loop = ClosedLoop(loop)
+    sc = loop.scenario
+    if not sc.implementation.sampled or sc.controller.kind != "mtn-ftc":
+        return None
+    v0_0, v0_1, m = loop.first_sample_change()
+    if m <= FIRST_SAMPLE_FACTOR:
+        return None
+    T = sc.implementation.sample_time
+    return (
+        f"{sc.name}: at implementation.sample_time = {T:g} s the first sample's update of "
+        f"the estimates changes the command from {v0_0:.3g} to {v0_1:.3g}, which held for "
+        f"one sample drives the last state {m:.3g} times |z_n| (above "
+        f"{FIRST_SAMPLE_FACTOR:g}): the zero-order-hold update is an explicit step on a "
+        "loop the continuous law settles within a fraction of a sample, and the sampled "
+        "run is likely to diverge; a shorter sample time or smaller gains may hold it "
+        "(docs/implementation.md)"
+    )
 
 
 def simulate(
@@ -115,6 +148,9 @@ def simulate(
     if options:
         scenario = scenario.with_options(**options)
     loop = ClosedLoop(scenario)
+    text = first_sample_warning(loop)
+    if text is not None:
+        warnings.warn(text, SampleTimeWarning, stacklevel=2)
     if engine == "reference":
         traj = integrate_reference(loop)
     elif engine == "compiled":
