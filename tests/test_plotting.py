@@ -312,6 +312,7 @@ def test_cli_style_paper_names_example_2_figures(tmp_path, capsys):
     assert "'poster' is not one of 'screen', 'paper'" in capsys.readouterr().err
 
 
+@pytest.mark.filterwarnings("ignore::mtnftc.errors.SampleTimeWarning")  # 20 Hz, on purpose
 def test_sampled_outputs_are_drawn_as_held_steps():
     sc = mtnftc.load_scenario("paper-example-1", ["simulation.t_final=0.3"])
     sampled = mtnftc.simulate(

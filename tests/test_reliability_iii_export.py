@@ -1,9 +1,19 @@
 """Reliability III: input that was accepted but unusable, and exports that were not checked.
 
-TABLE
+| case | before | now | test |
+|---|---|---|---|
+| state condition `x1 > x1`, `0*x1 > 0`, `sin(x2)**2 + cos(x2)**2 >= 1`, `1 > 0` | accepted; both engines end as `zeno` at t = 0 (with `min_dwell = 0.1` the mode flips every 0.1 s) | one line naming `switching.regions[i].when`: its sides differ by a constant (SymPy-simplified), the region would hold always or never | `test_a_constant_condition_is_refused_naming_its_key` |
+| C export of a `y_d` with `sqrt(2)`, `log(2)`, `log(10)`, `pi/2`, `1/pi`, ... | `M_SQRT2`, `M_LN2`, `M_LN10`, `M_PI_2`, ... in the code: no build under `-std=c99` | each constant of SymPy's `get_math_macros()` printed as its double (`repr`): builds with `-Werror`, agrees with `ClosedLoop.law` to 1e-13 | `test_c_export_of_every_macro_constant_compiles_and_agrees_with_the_law` |
+| export of a controller whose sampled loop fails at the export's T | written, exit 0; nothing says the sampled loop diverges | simulated sampled at T first: a failed run refused (exit 2, one line naming `sample_time`, nothing written) unless `--force` (then a warning); the verdict in `export.json` and on stdout | `test_export_refuses_a_controller_whose_sampled_loop_fails`, `test_a_passing_sampled_check_is_recorded`, `test_the_sampled_check_uses_the_exports_sample_time` |
+| export prefix `json`, `random`, `os`, `typing` | accepted: `json.py` shadows the standard library beside it | refused (`prefix: ...`, exit 2); a scenario named so gets `mtn_json` by default | `test_a_prefix_naming_a_standard_library_module_is_refused`, `test_a_scenario_named_as_a_module_gets_a_safe_default_prefix` |
+| bias or lock value `1e308`, `lock_estimate_error = 1.7e308`, `rho = [1e308, 1]` | validated, a NumPy overflow warning leaked, an infinite locked sum (or `h'`) | one line naming the key: `abs(value)` at most the largest double / (p max hbar); `h'` (8) finite | `test_an_unusable_number_is_refused_when_the_scenario_is_read` |
+| `quantisation = 1e-320` or `1e-305`; `noise = 1e308` | accepted; the reading `q floor(x / q + 1/2)` overflows | refused: a step normal and at least (divergence_bound + 6.66 noise) / the largest double; the noisy reading finite | same |
+| `controller.c = 1e-200` or `1e200`; `c_F = 1e-160` or `1e154`; `q_m`, `funnel.xi_inf` subnormal | accepted; `2 c^2` underflows to 0 (or overflows) and the laws divide by it | refused: `2 c^2`, `c_F^2`, `2 c_F^2` and their reciprocals normal doubles (c in [1.055e-154, 4.74e153]); divisors normal | same, and `test_the_bounds_are_where_the_formulas_need_them` |
+| `implementation.noise_seed` without `noise` (also `= 0`) | accepted silently | refused: it seeds nothing | same |
+| sampled run whose first update jumps far beyond T (demo-4state with `x4(0) = 10` fails from 1e-5 to 1e-2 s) | no word before the run | `SampleTimeWarning` from `simulate`, one `mtnftc: warning:` line before `mtnftc run` runs, when the first held update's command change, held one sample, moves the last state more than 10 `abs(z_n)`; none for both paper examples at 100 Hz | `test_a_sampled_run_whose_first_sample_overshoots_warns_before_it_runs`, `test_the_reach_is_the_held_change_over_one_sample_in_units_of_z_n`, `test_the_paper_examples_at_100_hz_do_not_warn`, `test_mtnftc_run_prints_the_warning_before_the_run` |
 
-Each row's test fails without its fix.
-"""
+Each row's test fails without its fix (checked by reverting the fix).
+"""  # noqa: E501 (the table's rows)
 
 from __future__ import annotations
 

@@ -95,6 +95,7 @@ def test_zoh_is_the_exact_solution():
 # -- hand checks on a compiled run -----------------------------------------------------
 
 
+@pytest.mark.filterwarnings("ignore::mtnftc.errors.SampleTimeWarning")  # 20 Hz, on purpose
 def test_one_sample_step_is_the_discrete_update(ex1):
     T = 0.05
     sc = _with(_gains(ex1), sample_time=T).with_options(t_final=0.2, output_dt=T)
@@ -194,6 +195,7 @@ def _agree(sc):
     ],
     ids=["sampled", "sampled-limited", "saturated"],
 )
+@pytest.mark.filterwarnings("ignore::mtnftc.errors.SampleTimeWarning")  # 50 Hz: it diverges
 def test_engines_agree(ex1, settings):
     sc = _with(ex1, **settings).with_options(t_final=1.5)
     com, ref = _agree(sc)

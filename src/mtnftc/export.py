@@ -581,6 +581,12 @@ def export(
 ) -> Path:
     """Write the controller of ``scenario`` as stand-alone C99 or Python code into ``out``.
 
+    Before anything is written, the scenario is simulated with
+    ``implementation.sample_time`` set to the export's sample time
+    (:func:`sampled_check`): the loop the exported ``step`` makes. Its verdict is in
+    ``export.json`` (``sampled_check``); a run that does not reach ``t_final`` (it
+    leaves the funnel, diverges, ...) refuses the export unless ``force``.
+
     Parameters
     ----------
     scenario
@@ -603,12 +609,6 @@ def export(
         check fails (with a :class:`UserWarning`).
     engine
         The engine of the sampled check (:func:`mtnftc.simulate`'s).
-
-    Before anything is written, the scenario is simulated with
-    ``implementation.sample_time`` set to the export's sample time
-    (:func:`sampled_check`): the loop the exported ``step`` makes. Its verdict is in
-    ``export.json`` (``sampled_check``); a run that does not reach ``t_final`` (it
-    leaves the funnel, diverges, ...) refuses the export unless ``force``.
 
     Returns
     -------

@@ -162,9 +162,9 @@ def _implementation(root: _Table) -> Implementation:
         if name in tab.data:
             kwargs[name] = tab.get(name)
     tab.asked.extend(names)
+    out = tab.build(Implementation, **kwargs)
     if "noise_seed" in kwargs and "noise" not in kwargs:  # a seed of 0 too (the default)
         raise ScenarioError(NO_NOISE, key=tab.key("noise_seed"))
-    out = tab.build(Implementation, **kwargs)
     tab.done()
     return out
 
