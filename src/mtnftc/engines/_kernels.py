@@ -17,11 +17,12 @@ import threading
 import time
 from collections import OrderedDict
 from dataclasses import dataclass
-from importlib import metadata, resources
+from importlib import resources
 from types import ModuleType
 
 import numpy as np
 
+from .._version import __version__
 from ..scenario import Scenario
 from ._cache import load_module
 from ._model import Model, model_of, region_conditions
@@ -88,13 +89,17 @@ PARALLEL = ("run_many",)
 
 _FOOTER = '''
 
-def _jit_all(namespace, inline, parallel):
-    """Jit every function this module defines; inline and parallel ones as listed."""
+def _jit_all(namespace, inline, parallel, cache_class):
+    """Jit every function this module defines; inline and parallel ones as listed.
+
+    Each function's numba cache is ``cache_class`` (the portable one, keyed by the
+    generic CPU: :mod:`mtnftc.engines._portable`).
+    """
     import types as _types
 
     import numba as _numba
 
-    options = {"cache": True, "error_model": "numpy", "nogil": True}
+    options = {"error_model": "numpy", "nogil": True}
     names = [
         k
         for k, f in namespace.items()
@@ -108,16 +113,16 @@ def _jit_all(namespace, inline, parallel):
         extra = {"inline": "always"} if name in inline else {}
         if name in parallel:
             extra["parallel"] = True
-        namespace[name] = _numba.njit(**options, **extra)(namespace[name])
+        jitted = _numba.njit(**options, **extra)(namespace[name])
+        jitted._cache = cache_class(jitted.py_func)
+        namespace[name] = jitted
 '''
 
 
-@functools.cache
 def _version() -> str:
-    try:
-        return metadata.version("mtnftc")
-    except metadata.PackageNotFoundError:  # running from a source tree
-        return "0+unknown"
+    # The package's own version (not its installed metadata): a build, before the
+    # package is installed, generates the same driver text as the installed package.
+    return __version__
 
 
 def _without_part_imports(text: str) -> str:
@@ -197,11 +202,46 @@ class Driver:
 
 
 def _build_driver(module: ModuleType) -> None:
-    module._jit_all(vars(module), INLINE, PARALLEL)
+    from ._portable import portable_cache
+
+    module._jit_all(vars(module), INLINE, PARALLEL, portable_cache())
     # Every entry point called from Python, compiled now: numba adds nothing to the
     # cache later, so the digests recorded after this stay valid.
     for name, signature in _signatures().items():
         getattr(module, name).compile(signature)
+
+
+def _ensure_portable() -> None:
+    """Put the portable driver into the cache: from the installed package, else compiled.
+
+    A process whose numba compiles for its own CPU never compiles the driver itself:
+    it copies the entry the wheel was built with (:func:`_portable.prebuilt_folder`)
+    or, without one (a source tree, another numba), builds it in a new process for
+    the generic CPU (:func:`_portable.compile_in_subprocess`). Should that fail, the
+    driver is compiled here for this CPU, used and not stored, with a warning.
+    """
+    from . import _portable
+    from ._cache import _locked, _manifest_ok, cache_dir
+
+    if _portable.is_portable_process():
+        return  # this process builds it (load_module below)
+    root = cache_dir()
+    folder, name = root / "driver", _driver_name()
+    folder.mkdir(mode=0o700, exist_ok=True)
+    with _locked(folder, name):
+        if _manifest_ok(folder, name):
+            return
+        prebuilt = _portable.prebuilt_folder()
+        if prebuilt is not None and _portable.seed_from(prebuilt, folder, name):
+            log.info("mtnftc: driver copied from the installed package")
+            return
+    ok, why = _portable.compile_in_subprocess(root)
+    if not ok:
+        log.warning(
+            "mtnftc: could not build the portable driver (%s); compiling it for this "
+            "machine in this process, not cached",
+            why,
+        )
 
 
 def driver() -> Driver:
@@ -218,6 +258,7 @@ def driver() -> Driver:
             import numba  # noqa: F401 - ImportError here means "no compiled engine"
 
             start = time.perf_counter()
+            _ensure_portable()
             module, valid = load_module("driver", _driver_name(), driver_source(), _build_driver)
             misses = sum(module.run_one.stats.cache_misses.values())
             seconds = time.perf_counter() - start
@@ -316,13 +357,18 @@ def _driver_name() -> str:
 
 
 def driver_is_compiled() -> bool:
-    """Return whether the driver is loaded or valid in the cache (no compile due)."""
+    """Return whether the driver is loaded, valid in the cache or shipped (no compile due)."""
     from ._cache import _manifest_ok, cache_dir
+    from ._portable import prebuilt_folder
 
     with _LOCK:
         if _DRIVER is not None:
             return True
-    return _manifest_ok(cache_dir() / "driver", _driver_name())
+    name = _driver_name()
+    if _manifest_ok(cache_dir() / "driver", name):
+        return True
+    prebuilt = prebuilt_folder()
+    return prebuilt is not None and _manifest_ok(prebuilt, name)
 
 
 def is_compiled(sc: Scenario) -> bool:
