@@ -535,7 +535,8 @@ def _compile_notice(sc: Scenario, engine: str | None) -> None:
             "the scenario's model"
             if driver_is_compiled()
             else (
-                "the engine's driver (once per installation, about 2 minutes on 2 cores)"
+                "the engine's driver (once: the package carries none for this numba and"
+                " driver source; about 2 minutes on 2 cores)"
                 " and the model"
             )
         )

@@ -6,7 +6,8 @@ Two pieces of compiled code run a scenario (:mod:`mtnftc.engines._kernels`):
   stage loop for any tableau (:mod:`mtnftc.engines._tableau`: ``RK45`` and ``DOP853``
   step for step as SciPy's, fixed-step ``RK4``, or any of them with a fixed ``dt``),
   segment restarts, checks, the funnel event, recording and the run metrics. It is
-  compiled once per installation and cached;
+  compiled for the generic CPU when the package is built, carried by it and copied
+  into the cache on first use (:mod:`mtnftc.engines._portable`);
 * the *model* of the scenario's structure (plant, external-fault and reference
   expressions with their numbers lifted out), a small function compiled in about a
   second on first use and called by the driver through its address.
@@ -60,7 +61,8 @@ def load_compiled(scenario) -> LoadedModel:
 def precompile(scenario) -> dict:
     """Compile (or load from the cache) what running ``scenario`` compiled needs.
 
-    The driver is compiled once per installation (about 2 minutes), a scenario
+    The driver comes with the package (compiled when it was built; else once, about
+    2 minutes, in a process of its own), a scenario
     structure's model in about a second; both are cached on disk, so a later run, in
     this process or another, starts at once. Progress goes to the ``mtnftc`` logger.
 
