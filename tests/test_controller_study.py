@@ -94,7 +94,13 @@ def test_pid_gains_are_those_compare_tunes(system):
     # no PID stabilises the 3rd- and 4th-order chains (docs/controllers.md): it says so
     assert bool(caught) == (system != "ex2")
     table = _controllers(STUDY / f"{system}-severity.toml")[6]
-    assert table == {"kind": "pid", "kp": pid.kp, "ki": pid.ki, "kd": pid.kd, "tf": pid.tf}
+    assert table.keys() == {"kind", "kp", "ki", "kd", "tf"} and table["kind"] == "pid"
+    # The same candidate of the seeded search, to the last bits: its gains are 10**x of the
+    # search's point (log scale), and libm's pow rounds the last bit differently on machines
+    # whose CPU it dispatches on (glibc's FMA and SSE2 variants); another candidate would
+    # differ from the third significant digit on.
+    for key in ("kp", "ki", "kd", "tf"):
+        assert table[key] == pytest.approx(getattr(pid, key), rel=1e-13, abs=0.0), key
 
 
 def _tiny(spec: Path) -> dict:

@@ -137,8 +137,14 @@ def test_adaptive_steps_are_scipys(method, name):
     expected = np.array([ref.n_steps, ref.n_rejected, ref.n_rhs])
     if method == "RK45":
         assert counts.tolist() == expected.tolist()
-    else:  # many rejected steps (stages that leave the funnel): rounding drifts a few steps
-        np.testing.assert_allclose(counts, expected, rtol=0.02)
+    else:
+        # DOP853 takes many rejected steps here, each decided by whether a stage left the
+        # funnel (ln of a negative): a discrete test of the last bits, which libm's last bits
+        # move (glibc picks its FMA or SSE2 exp/log by CPU, NumPy its own SIMD loops on
+        # AVX-512 machines). Accepted steps and evaluations agree within 2 % on every machine
+        # tried; the rejections, a fraction of the steps, within 10 % (281 to 293 seen).
+        np.testing.assert_allclose(counts[[0, 2]], expected[[0, 2]], rtol=0.02)
+        np.testing.assert_allclose(counts[1], expected[1], rtol=0.10)
     # The two right-hand sides differ in rounding (the same formulas, other operation
     # orders), which moves the step sizes slightly through the error estimate.
     if method == "RK45":
