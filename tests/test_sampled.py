@@ -336,11 +336,34 @@ def test_export_reproduces_the_sampled_commands(ex1, tmp_path):
 
 @pytest.mark.parametrize("name", ["paper-example-1", "paper-example-2"])
 def test_without_the_table_a_run_is_what_it_was(name):
-    """The committed figures' metrics (docs/paper.md's command), to the last digit."""
+    """The committed figures' metrics (docs/paper.md's command), to libm's last bits.
+
+    Counts, statuses and names exactly; numbers to 1e-11 relative: the figures were made
+    on another machine, whose C math library may round the last bit of an exp or a cos
+    otherwise (glibc picks its variants by CPU), and a 50 s adaptive run carries that to
+    about 1e-13 (seen with GLIBC_TUNABLES=glibc.cpu.hwcaps=-AVX2,-FMA). A change of the
+    model or of the integrator moves them by far more.
+    """
     folder = Path(__file__).resolve().parents[1] / "docs" / "figures" / name
-    committed = json.loads((folder / "metrics.json").read_text(encoding="utf-8"))
-    res = mtnftc.simulate(mtnftc.load_scenario(name), engine="compiled")
-    assert json.loads(res.metrics_json()) == committed
+    committed = _flat(json.loads((folder / "metrics.json").read_text(encoding="utf-8")))
+    res = _flat(json.loads(mtnftc.simulate(mtnftc.load_scenario(name)).metrics_json()))
+    assert res.keys() == committed.keys()
+    for key, value in committed.items():
+        if isinstance(value, float) and not isinstance(res[key], bool):
+            assert res[key] == pytest.approx(value, rel=1e-11, abs=0.0), key
+        else:
+            assert res[key] == value, key
+
+
+def _flat(data, prefix: str = "") -> dict:
+    """Return a JSON document's leaves by their paths (``a.b[0]``)."""
+    if isinstance(data, dict):
+        items = [(f"{prefix}.{k}", v) for k, v in data.items()]
+    elif isinstance(data, list):
+        items = [(f"{prefix}[{i}]", v) for i, v in enumerate(data)]
+    else:
+        return {prefix: data}
+    return {k: v for path, value in items for k, v in _flat(value, path).items()}
 
 
 def test_defaults_change_nothing_and_round_trip(ex1):
