@@ -208,7 +208,9 @@ def _build_driver(module: ModuleType) -> None:
     # Every entry point called from Python, compiled now: numba adds nothing to the
     # cache later, so the digests recorded after this stay valid.
     for name, signature in _signatures().items():
+        start = time.perf_counter()
         getattr(module, name).compile(signature)
+        log.debug("mtnftc: driver entry %s ready in %.1f s", name, time.perf_counter() - start)
 
 
 def _ensure_portable() -> None:
