@@ -104,8 +104,9 @@ def scenario_dict(
     ScenarioError
         With a one-line message naming the file, the key path and the reason.
     """
+    overrides = string_list(overrides, "KEY=VALUE strings", "<api>", "overrides")
+    unset = string_list(unset, "key paths", "<api>", "unset")
     data, source = read_scenario_dict(name_or_path)
-    overrides, unset = list(overrides), list(unset)
     if unset:
         data = remove_keys(data, unset, f"{source} (with --unset)")
     if overrides or unset:
@@ -127,6 +128,18 @@ def _parse_value(text: str, key: str, source: str):
         return tomllib.loads(f"v = {text}")["v"]
     except (tomllib.TOMLDecodeError, RecursionError):
         return text  # a bare string, such as an expression
+
+
+def string_list(value: object, what: str, source: str, key: str | None = None) -> list:
+    """Return ``value`` as a list; refuse a lone string (it would be read letter by letter)."""
+    if isinstance(value, str | bytes):
+        shown = one_line(repr(value), 80)
+        raise ScenarioError(
+            f"expected a list of {what}, got the string {shown} (wrap it in a list)",
+            key=key,
+            source=source,
+        )
+    return list(value)
 
 
 def _split_override(item: object, source: str) -> tuple[str, list, str]:
@@ -156,6 +169,7 @@ def remove_keys(data: dict, keys: Iterable[str], source: str = "--unset") -> dic
     ScenarioError
         If a key path is invalid or names nothing.
     """
+    keys = string_list(keys, "key paths", source)
     data = copy.deepcopy(data)
     for key in keys:
         try:
@@ -192,6 +206,7 @@ def apply_overrides(data: dict, overrides: Iterable[str], source: str = "--set")
     a string. A TOML inline table replaces a whole table: ``switching={kind="random",
     min_dwell=0.5, max_dwell=2, seed=1}`` (the keys of the old table are gone).
     """
+    overrides = string_list(overrides, "KEY=VALUE strings", source)
     data = copy.deepcopy(data)
     for item in overrides:
         key, parts, text = _split_override(item, source)

@@ -32,6 +32,7 @@ GRID = ("values", "range")
 RANDOM = ("uniform", "loguniform", "normal", "integers", "choice")
 KINDS = GRID + RANDOM
 MAX_GRID = 10_000_000  # points of one range
+INT64 = (-(2**63), 2**63 - 1)  # an integer axis's column (and its parameter arrays) is int64
 
 
 def _is_number(x: object) -> bool:
@@ -158,9 +159,27 @@ def json_key(value) -> str:
 
 
 def _number(value: object, key: str) -> float:
-    if not _is_number(value) or not math.isfinite(float(value)):
+    if not _is_number(value):
         raise ScenarioError(f"expected a finite number, got {value!r}", key=key)
-    return float(value)
+    try:
+        number = float(value)
+    except OverflowError:  # an integer beyond the largest float
+        reason = "expected a finite number, got an integer beyond the float range"
+        raise ScenarioError(reason, key=key) from None
+    if not math.isfinite(number):
+        raise ScenarioError(f"expected a finite number, got {value!r}", key=key)
+    return number
+
+
+def _in_int64(values, key: str) -> None:
+    """Refuse an integer outside int64: the axis's column and parameter arrays are int64."""
+    for i, x in enumerate(values):
+        if isinstance(x, int) and not isinstance(x, bool) and not INT64[0] <= x <= INT64[1]:
+            shown = f"{x:.3e}".replace("e+", "e")
+            raise ScenarioError(
+                f"the integer {shown} is outside the 64-bit range (|x| < 2**63)",
+                key=f"{key}[{i}]",
+            )
 
 
 def _pair(value: object, key: str, what: str) -> tuple[float, float]:
@@ -199,6 +218,7 @@ def _args(kind: str, value: object, key: str) -> tuple:
     if kind in ("values", "choice"):
         if not isinstance(value, list) or not value:
             raise ScenarioError("expected a non-empty array", key=key)
+        _in_int64(value, key)
         return tuple(value)
     if kind == "range":
         return _range(value, key)
@@ -216,6 +236,7 @@ def _args(kind: str, value: object, key: str) -> tuple:
             or not all(isinstance(x, int) and not isinstance(x, bool) for x in value)
         ):
             raise ScenarioError(f"expected [low, high] integers, got {value!r}", key=key)
+        _in_int64(value, key)
         if value[0] > value[1]:
             raise ScenarioError(f"expected low <= high, got {value!r}", key=key)
         return tuple(value)

@@ -20,7 +20,6 @@ Every function returns a :class:`matplotlib.figure.Figure` on the Agg canvas;
 from __future__ import annotations
 
 import io
-import json
 import warnings
 from pathlib import Path
 
@@ -310,10 +309,11 @@ def distributions_figure(df):
 def write_sweep_figures(folder: str | Path) -> list[Path]:
     """Draw the figures of the sweep in ``folder``; save them in ``folder/figures``; list them."""
     from ._io import atomic_write_bytes
+    from ._sweep_store import read_manifest
     from .sweep import read_sweep
 
     folder = Path(folder)
-    manifest = json.loads((folder / "manifest.json").read_text(encoding="utf-8"))
+    manifest = read_manifest(folder)
     plan = manifest["plan"]
     drawn = {*LINE_METRICS, *MAP_METRICS, "funnel_kept", *(a["path"] for a in plan["axes"])}
     # only the columns drawn: memory stays small however many variants the sweep has

@@ -16,7 +16,7 @@ from ._keypath import parse_key_path
 from .implementation import Implementation
 from .scenario import SimulationOptions
 
-__all__ = ["check_path", "split_path"]
+__all__ = ["check_path", "split_path", "value_at", "with_defaults"]
 
 _SWITCHING = {
     "periodic": ("periodically", ("dwell", "sequence")),
@@ -32,6 +32,30 @@ _FAULT_KEYS = {"w": ("loss_of_effectiveness", "bias"), "value": ("lock_in_place"
 def split_path(path: str) -> list:
     """Return the parts of a key path (names and int indices); raise ValueError if malformed."""
     return list(parse_key_path(path))
+
+
+def with_defaults(data: dict) -> dict:
+    """Return the resolved scenario dict with the ``[implementation]`` table filled in.
+
+    A scenario file writes ``[implementation]`` back only when it is not the default; a
+    key path into it (``implementation.sample_time``) names a setting all the same, which
+    setting it creates the table as a scenario file would, with the other defaults.
+    """
+    implementation = {**asdict(Implementation()), **data.get("implementation", {})}
+    return {**data, "implementation": implementation}
+
+
+def value_at(data: dict, path: str):
+    """Return the value at ``path`` in ``data`` (:func:`with_defaults`); None if unset."""
+    node = with_defaults(data)
+    for part in split_path(path):
+        if isinstance(node, dict):
+            node = node.get(part)
+        elif isinstance(node, list) and isinstance(part, int) and part < len(node):
+            node = node[part]
+        else:
+            return None
+    return node
 
 
 def _count(n: int, noun: str) -> str:
@@ -82,9 +106,7 @@ def check_path(data: dict, path: str, *, leaf_may_be_new: bool = False) -> tuple
         parts = split_path(path)
     except ValueError:
         return path, "not a valid key path (dotted names with [i] indices, e.g. controller.mu[0])"
-    # [implementation] is written back only when not the default: fill in its defaults
-    implementation = {**asdict(Implementation()), **data.get("implementation", {})}
-    node, walked, text = {**data, "implementation": implementation}, [], ""
+    node, walked, text = with_defaults(data), [], ""
     for depth, part in enumerate(parts):
         last = depth == len(parts) - 1
         if isinstance(part, int):

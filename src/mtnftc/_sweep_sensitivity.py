@@ -15,7 +15,6 @@ skipped with a note (``saltelli``, whose design needs every point).
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -98,10 +97,11 @@ def sensitivity(df, plan: dict, metrics=METRICS, seed: int = 0):
 def write_sensitivity(folder: str | Path) -> Path | None:
     """Write ``folder/sensitivity.csv`` when the sweep's points are draws; return its path."""
     from ._io import atomic_write_text
+    from ._sweep_store import read_manifest
     from .sweep import read_sweep
 
     folder = Path(folder)
-    manifest = json.loads((folder / "manifest.json").read_text(encoding="utf-8"))
+    manifest = read_manifest(folder)
     plan = manifest["plan"]
     if not sensitivity_applies(plan) or manifest.get("status") not in ("complete", None):
         return None

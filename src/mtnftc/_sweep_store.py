@@ -13,26 +13,116 @@ the folder always holds whole chunks only: ``pandas.read_parquet(DIR / "results"
 reads what is finished (hidden files are skipped) however the sweep was stopped, and
 ``--resume`` redoes only the chunks that have no part file. A chunk's series part is
 written before its results part, so a chunk with a results part has both.
+
+A part file damaged afterwards (a truncated copy, a full disk, a file from another
+sweep) is found by :func:`part_problem`: its footer must read, its row count and its
+variant ids must be the chunk's. ``--resume`` runs such a chunk again, keeping the
+damaged file beside it as ``.part-NNNNNN.parquet.damaged`` (hidden, so readers skip it);
+:func:`mtnftc.read_sweep` refuses it with one line naming the file.
 """
 
 from __future__ import annotations
 
 import io
 import json
+import logging
 import os
 import re
 import time
 from pathlib import Path
 
+import numpy as np
+
 from ._io import atomic_write_bytes, atomic_write_text
+from ._sweep_dask import SweepError
 from ._sweep_spec import SweepPlan
+from .errors import one_line
 from .output import OutputFolderError, OutputWriteError
 from .scenario_file import scenario_from_dict, scenario_to_toml
 
-__all__ = ["FORMAT", "SweepFolder", "arrow_schema"]
+__all__ = [
+    "FORMAT",
+    "SweepFolder",
+    "arrow_schema",
+    "chunk_bounds",
+    "ids_problem",
+    "part_index",
+    "part_problem",
+    "read_manifest",
+]
 
 FORMAT = "mtnftc-sweep/1"
 _PART = re.compile(r"part-(\d{6,})\.parquet")
+DAMAGED = ".damaged"  # suffix of a damaged part set aside on resume
+logger = logging.getLogger("mtnftc.sweep")
+
+
+def read_manifest(folder: str | Path) -> dict:
+    """Return the manifest of the sweep folder ``folder``.
+
+    Raises
+    ------
+    SweepError
+        One line naming the folder: no manifest, not JSON, or not a sweep's manifest.
+    """
+    path = Path(folder) / "manifest.json"
+    try:
+        manifest = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise SweepError(f"{one_line(folder)}: not a sweep folder (no manifest.json)") from None
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        reason = one_line(getattr(exc, "strerror", None) or exc, 120)
+        raise SweepError(f"{one_line(path)}: not a readable sweep manifest ({reason})") from None
+    keys = ("columns", "variants", "chunk_size", "plan")
+    if not isinstance(manifest, dict) or any(k not in manifest for k in keys):
+        raise SweepError(f"{one_line(path)}: not a sweep manifest (keys {', '.join(keys)})")
+    return manifest
+
+
+def part_index(path: Path) -> int | None:
+    """Return the chunk index of a part file's name (``part-000012.parquet``), else None."""
+    match = _PART.fullmatch(path.name)
+    return int(match.group(1)) if match else None
+
+
+def chunk_bounds(index: int, chunk: int, total: int) -> tuple[int, int] | None:
+    """Return the variants ``[lo, hi)`` of chunk ``index``; None if the sweep has no such chunk."""
+    lo = index * chunk
+    return (lo, min(lo + chunk, total)) if 0 <= lo < total else None
+
+
+def part_problem(path: Path, bounds: tuple[int, int] | None, *, series: bool = False):
+    """Return why the part file ``path`` is not chunk ``bounds``'s, or None if it is.
+
+    Its footer must read, and its ``variant`` column must be the chunk's ids in order
+    (a results part: one row each; a series part: the chunk's ids, rows of a variant
+    together). Only the footer and that column are read.
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    if bounds is None:
+        return "not a chunk of this sweep (its number is past the last chunk)"
+    lo, hi = bounds
+    try:
+        meta = pq.read_metadata(path)
+        if not series and meta.num_rows != hi - lo:
+            return f"{meta.num_rows} rows where its chunk has {hi - lo}"
+        ids = pq.read_table(path, columns=["variant"], use_threads=False)["variant"]
+        ids = ids.to_numpy()
+    except (pa.ArrowException, OSError, KeyError, ValueError) as exc:
+        return f"unreadable: {one_line(exc, 160)}"
+    return ids_problem(ids, bounds, series=series)
+
+
+def ids_problem(ids: np.ndarray, bounds: tuple[int, int], *, series: bool = False):
+    """Return why the variant ids of a part are not chunk ``bounds``'s, or None if they are."""
+    lo, hi = bounds
+    if series:
+        wrong = ids.size and (ids.min() < lo or ids.max() >= hi or np.any(np.diff(ids) < 0))
+    else:
+        wrong = not np.array_equal(ids, np.arange(lo, hi))
+    return f"its variant ids are not those of its chunk ({lo}..{hi - 1})" if wrong else None
 
 
 def arrow_schema(cols: list[tuple[str, str]]):
@@ -54,6 +144,7 @@ class SweepFolder:
         self.series_points: int | None = None
         self.series_cols: list[tuple[str, str]] = []
         self._old: dict = {}
+        self.damaged: list[tuple[Path, str]] = []  # found by check(): set aside by start()
 
     def use_series(self, requested: int | None, cols: list[tuple[str, str]], done: set) -> None:
         """Set the series to save: as asked, or on resume as the sweep in the folder saves.
@@ -107,12 +198,26 @@ class SweepFolder:
         return done
 
     def done_chunks(self, folder: Path | None = None) -> set[int]:
-        """Return the chunks that have a part file (in ``results/``, or in ``folder``)."""
+        """Return the chunks that have a sound part file (in ``results/``, or in ``folder``).
+
+        A part that :func:`part_problem` finds damaged is not done: it is noted in
+        :attr:`damaged`, and :meth:`start` sets it aside so that its chunk runs again.
+        """
         folder = self.results if folder is None else folder
         if not folder.is_dir():
             return set()
-        found = (_PART.fullmatch(p.name) for p in folder.iterdir())
-        return {int(m.group(1)) for m in found if m}
+        done = set()
+        for path in sorted(folder.iterdir()):
+            index = part_index(path)
+            if index is None:
+                continue
+            bounds = chunk_bounds(index, self.plan.chunk, self.plan.total)
+            problem = part_problem(path, bounds, series=folder == self.series)
+            if problem is None:
+                done.add(index)
+            else:
+                self.damaged.append((path, problem))
+        return done
 
     def start(self, resume: bool) -> None:
         """Create the folder, write the spec, the base scenario and the manifest."""
@@ -122,6 +227,17 @@ class SweepFolder:
                 folder.mkdir(parents=True, exist_ok=True)
                 for stale in folder.glob(".part-*.tmp"):  # left by a killed writer
                     stale.unlink(missing_ok=True)
+            for path, problem in self.damaged:
+                aside = path.with_name(f".{path.name}{DAMAGED}")
+                os.replace(path, aside)
+                where = path.relative_to(self.path)
+                logger.warning(
+                    "sweep: %s is damaged (%s): its chunk runs again (the file is kept as %s)",
+                    where,
+                    problem,
+                    aside.name,
+                )
+            self.damaged.clear()
             if not resume or not (self.path / "spec.toml").exists():
                 atomic_write_text(self.path / "spec.toml", self.plan.text or _spec_note())
                 base = scenario_to_toml(scenario_from_dict(self.plan.scenario))

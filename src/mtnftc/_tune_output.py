@@ -25,6 +25,7 @@ import numpy as np
 from ._sweep_spec import apply_values
 from ._tune_eval import Evaluator
 from ._tune_spec import TunePlan
+from .errors import ScenarioError
 from .output import DPI, _staged_folder
 from .scenario_file import scenario_from_dict, scenario_to_toml
 
@@ -149,6 +150,26 @@ def _header(plan: TunePlan, res) -> list[str]:
     return lines
 
 
+def _best_text(plan: TunePlan, res) -> str:
+    """Return ``best.toml``: the best scenario, or the base one if the best is not valid.
+
+    The best candidate is invalid only when no candidate ran at all (an invalid run is
+    worse than any that ran): ``best.toml`` is then the base scenario, unchanged, its
+    header saying so; ``res.best_invalid`` holds the reason.
+    """
+    try:
+        return best_scenario_text(plan, res.best_values, _header(plan, res))
+    except ScenarioError as exc:
+        res.best_invalid = exc.reason if exc.key is None else f"{exc.key}: {exc.reason}"
+    header = _header(plan, res)
+    header[1:1] = [
+        f"The best values found make no valid scenario ({res.best_invalid}):",
+        "this file is the BASE scenario, unchanged; the values below are not set in it.",
+    ]
+    body = scenario_to_toml(scenario_from_dict(plan.scenario, "<tune>"))
+    return "".join(f"# {line}\n" for line in header) + body
+
+
 def write_outputs(plan: TunePlan, ev: Evaluator, res, out: Path) -> list[Path]:
     """Write the tune's folder (see the module docstring); return the files written."""
     names = ["spec.toml", "history.csv", "convergence.png", "summary.json"]
@@ -156,10 +177,10 @@ def write_outputs(plan: TunePlan, ev: Evaluator, res, out: Path) -> list[Path]:
         names.insert(0, "best.toml")
     files = [out / n for n in names]
     res.files = files
+    best = _best_text(plan, res) if res.best_values else None
     with _staged_folder(out) as write:
-        if res.best_values:
-            text = best_scenario_text(plan, res.best_values, _header(plan, res))
-            write("best.toml", text.encode("utf-8"))
+        if best is not None:
+            write("best.toml", best.encode("utf-8"))
         spec = plan.text or "# this tune was started from Python; summary.json holds its plan\n"
         write("spec.toml", spec.encode("utf-8"))
         write("history.csv", history_csv(ev).encode("utf-8"))

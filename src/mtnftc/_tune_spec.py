@@ -16,17 +16,22 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ._sweep_axes import _number, _pair
-from ._sweep_paths import check_path, split_path
+from ._sweep_paths import check_path, value_at
 from ._sweep_spec import _int, _resolved, read_spec_file, spec_base
 from .errors import ScenarioError, one_line
 from .scenario import Scenario
 
 __all__ = [
+    "COUNT_LIMITS",
+    "MAX_POPULATION",
     "Constraint",
     "TuneAxis",
     "TunePlan",
+    "check_population",
     "load_tune_spec",
     "metric_names",
+    "never_measured",
+    "optimiser_count",
     "parse_constraint",
     "tune_plan_from_dict",
 ]
@@ -72,6 +77,10 @@ _STRUCTURAL = ("controller.mtn", "simulation.dt", "simulation.method", "switchin
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 _CONSTRAINT = re.compile(r"\s*([A-Za-z_][A-Za-z0-9_]*)\s*(?:([<>=!]+)\s*(\S.*?))?\s*")
 _FULL_NUMBER = re.compile(rf"{_NUMBER}")
+MAX_EXACT_INTEGER = 2**53  # the largest integer range an integer axis takes (float64)
+MAX_POPULATION = 100_000  # candidates of one generation (one batch call)
+COUNT_LIMITS = {"seed": (0, 2**63 - 1), "popsize": (1, 10_000), "maxiter": (0, 100_000)}
+_COUNTS = (("seed", 0), ("popsize", 15), ("maxiter", 100))
 
 
 @dataclass(frozen=True)
@@ -249,13 +258,7 @@ class TunePlan:
     def base_values(self) -> list:
         """Return the base scenario's value at each axis's path."""
         resolved = _resolved(self.scenario)
-        out = []
-        for axis in self.axes:
-            node = resolved
-            for part in split_path(axis.path):
-                node = node[part]
-            out.append(node)
-        return out
+        return [value_at(resolved, axis.path) for axis in self.axes]
 
     def describe(self) -> dict:
         """Return the plan as plain data (``summary.json`` holds it)."""
@@ -309,6 +312,12 @@ def _integer_axis(path: str, value: object, scale: object, key: str) -> TuneAxis
     ):
         raise ScenarioError(
             f"expected [low, high] integers, low < high, got {value!r}", key=f"{key}.integers"
+        )
+    if any(abs(x) > MAX_EXACT_INTEGER for x in value):
+        raise ScenarioError(
+            f"expected integers within +-2**53 (the optimiser searches in float64, which "
+            f"holds no larger integer exactly), got {one_line(value, 80)}",
+            key=f"{key}.integers",
         )
     if scale not in (None, "lin"):
         raise ScenarioError("an integer axis is searched on a linear scale", key=f"{key}.scale")
@@ -375,13 +384,11 @@ def _check_axis(axis: TuneAxis, resolved: dict, key: str) -> None:
             "vary: sweep it (mtnftc sweep) and tune each value",
             key=axis.path,
         )
-    node = resolved
-    for part in split_path(axis.path):
-        node = node.get(part) if isinstance(node, dict) else node[part]
+    node = value_at(resolved, axis.path)
     if node is None or isinstance(node, bool) or not isinstance(node, int | float):
         what = "nothing" if node is None else f"a {type(node).__name__}"
-        if node is None and axis.path.startswith("simulation."):
-            return  # an optional simulation option (max_step...): a number when set
+        if node is None and axis.path.startswith(("simulation.", "implementation.")):
+            return  # an optional setting (max_step, sample_time...): a number when set
         raise ScenarioError(f"holds {what}, not a number: only numbers can be tuned", key=key)
 
 
@@ -397,6 +404,48 @@ def _axes(data: dict, resolved: dict) -> tuple[TuneAxis, ...]:
         _check_axis(axis, resolved, axis.path)
         axes.append(axis)
     return tuple(axes)
+
+
+def _span(path: str, value: float, axes: tuple[TuneAxis, ...]) -> tuple[float, float]:
+    """Return the least and the greatest value ``path`` takes: its bounds, or ``value``."""
+    axis = next((a for a in axes if a.path == path), None)
+    return (value, value) if axis is None else (axis.low, axis.high)
+
+
+def never_measured(metric: str, sc: Scenario, axes: tuple[TuneAxis, ...]) -> str | None:
+    """Return why ``metric`` cannot be measured for any candidate, else None.
+
+    A window after a fault exists only for a fault before ``t_final``
+    (:func:`mtnftc.metrics` leaves it NaN past it), and the steady-state metrics
+    (``rms_tracking_error``, ``max_abs_tracking_error``) only when the settle time is
+    at most ``t_final``. Checked on the axes' bounds (the earliest fault or settle
+    time against the latest ``t_final``).
+    """
+    _, t_final = _span("simulation.t_final", sc.simulation.t_final, axes)
+    if metric.startswith("max_abs_tracking_error_after_"):
+        if metric.endswith("external_fault"):
+            path, time = "plant.external_fault.time", sc.plant.external_fault.time
+        else:
+            k = int(metric.rsplit("_", 1)[1]) - 1
+            path, time = f"actuators.faults[{k}].time", sc.actuators.faults[k].time
+        earliest, _ = _span(path, time, axes)
+        if earliest >= t_final:
+            return f"{path} >= {earliest:g} is not before simulation.t_final <= {t_final:g}"
+        return None
+    if metric not in ("rms_tracking_error", "max_abs_tracking_error"):
+        return None
+    if sc.simulation.settle_time is not None or any(
+        a.path == "simulation.settle_time" for a in axes
+    ):
+        path = "simulation.settle_time"
+        earliest, _ = _span(path, sc.simulation.settle_time or 0.0, axes)
+    else:
+        path = "the settle time ln(100) / funnel.a"
+        _, a_high = _span("funnel.a", sc.funnel.a, axes)
+        earliest = math.log(100.0) / a_high
+    if earliest > t_final:
+        return f"its steady state starts after {path} >= {earliest:g}, past t_final <= {t_final:g}"
+    return None
 
 
 def _objective(data: dict, sc: Scenario) -> tuple[str, str]:
@@ -421,14 +470,34 @@ def _optimiser(data: dict) -> dict:
         mutation = (low, high)
     elif not isinstance(mutation, tuple):
         mutation = _float(mutation, "mutation", 0.0, 1.999)
+    counts = {name: optimiser_count(name, data.get(name, default)) for name, default in _COUNTS}
     return {
-        "seed": _int(data.get("seed", 0), "seed", 0, 2**63 - 1),
-        "popsize": _int(data.get("popsize", 15), "popsize", 1, 10_000),
-        "maxiter": _int(data.get("maxiter", 100), "maxiter", 0, 100_000),
+        **counts,
         "tol": _float(data.get("tol", 0.01), "tol", 0.0, 1e6),
         "mutation": mutation,
         "recombination": _float(data.get("recombination", 0.7), "recombination", 0.0, 1.0),
     }
+
+
+def optimiser_count(name: str, value: object) -> int:
+    """Return ``seed``, ``popsize`` or ``maxiter`` checked (the spec's and the options' rule)."""
+    return _int(value, name, *COUNT_LIMITS[name])
+
+
+def check_population(plan: TunePlan) -> None:
+    """Refuse a population (``popsize`` x axes) outside 5..:data:`MAX_POPULATION`."""
+    if plan.population < 5:
+        raise ScenarioError(
+            f"popsize x axes = {plan.population} candidates; differential evolution needs "
+            "at least 5",
+            key="popsize",
+        )
+    if plan.population > MAX_POPULATION:
+        raise ScenarioError(
+            f"popsize x axes = {plan.population} candidates, more than {MAX_POPULATION} "
+            "(one generation is one batch call, some 8 kB per candidate)",
+            key="popsize",
+        )
 
 
 def tune_plan_from_dict(
@@ -455,6 +524,12 @@ def _plan(data: dict, folder: Path | None, text: str, source: str) -> TunePlan:
     if not isinstance(items, list):
         raise ScenarioError("expected an array of strings", key="constraints")
     constraints = tuple(parse_constraint(c, sc, f"constraints[{i}]") for i, c in enumerate(items))
+    used = [("objective", objective)]
+    used += [(f"constraints[{i}]", c.metric) for i, c in enumerate(constraints)]
+    for key, metric in used:
+        reason = never_measured(metric, sc, axes)
+        if reason:
+            raise ScenarioError(f"{metric} is NaN for every candidate: {reason}", key=key)
     include_base = data.get("include_base", False)
     if not isinstance(include_base, bool):
         raise ScenarioError(f"expected true or false, got {include_base!r}", key="include_base")
@@ -469,15 +544,16 @@ def _plan(data: dict, folder: Path | None, text: str, source: str) -> TunePlan:
         source=source,
         **_optimiser(data),
     )
-    if plan.population < 5:
-        raise ScenarioError(
-            f"popsize x axes = {plan.population} candidates; differential evolution needs "
-            "at least 5",
-            key="popsize",
-        )
+    check_population(plan)
     if include_base:
         for i, (axis, value) in enumerate(zip(axes, plan.base_values(), strict=True)):
-            if value is None or not axis.low <= value <= axis.high:
+            if value is None:
+                raise ScenarioError(
+                    f"include_base: {axis.path} is unset in the base scenario: it has no "
+                    "base value to include",
+                    key=f"axis[{i}]",
+                )
+            if not axis.low <= value <= axis.high:
                 raise ScenarioError(
                     f"include_base: the base value {value!r} of {axis.path} is outside "
                     f"[{axis.low:g}, {axis.high:g}]",

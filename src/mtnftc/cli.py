@@ -805,16 +805,26 @@ def tune_command(
     if as_json:
         click.echo(json.dumps(result.summary(), indent=2))
     else:
-        values = ", ".join(f"{p} = {v:.6g}" for p, v in result.best_values.items())
-        state = "feasible" if result.feasible else "infeasible"
-        click.echo(
-            f"{result.status}: best {result.objective} {result.best_objective:.6g} ({state}) "
-            f"at {values}; {result.evaluations} runs in {result.generations + 1} generations: "
-            f"{out}/best.toml"
-        )
+        click.echo(_tune_line(result, out))
     if result.status == "interrupted":
         return EXIT_INTERRUPTED
     return 0 if result.feasible else EXIT_CLAIM_FAILED
+
+
+def _tune_line(result, out: Path) -> str:
+    """Return the line that ends ``mtnftc tune``: what it found, and where ``best.toml`` is."""
+    if not result.best_values:  # interrupted before a candidate finished: no best.toml
+        return f"{result.status}: no candidate finished; {out} holds the history only"
+    values = ", ".join(f"{p} = {v:.6g}" for p, v in result.best_values.items())
+    state = "feasible" if result.feasible else "infeasible"
+    where = f"{out}/best.toml"
+    if result.best_invalid:
+        where += f" (the base scenario: the best values make none, {result.best_invalid})"
+    return (
+        f"{result.status}: best {result.objective} {result.best_objective:.6g} ({state}) "
+        f"at {values}; {result.evaluations} runs in {result.generations + 1} generations: "
+        f"{where}"
+    )
 
 
 @cli.command("compare")

@@ -48,6 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._reading import string_list
 from .approximators import FuzzyBasis, RBFNetwork, grid_centres
 from .baselines import PIDController, PPCController
 from .controller import Controller as MTNController
@@ -231,6 +232,19 @@ def controllers_of(
     ScenarioError
         For an unknown or repeated name, a bad label, or a variant that does not build.
     """
+    if not isinstance(base, Scenario):
+        got = type(base).__name__
+        raise ScenarioError(f"expected a Scenario, got {got}", key="scenario", source="<api>")
+    names = string_list(names, "controller names", "<api>", "controllers")
+    if variants is not None and not isinstance(variants, dict):
+        got = type(variants).__name__
+        raise ScenarioError(
+            f"expected a dict of label -> overrides, got {got}", key="variants", source="<api>"
+        )
+    variants = {
+        label: string_list(o, "KEY=VALUE strings", "<api>", f"variants[{label!r}]")
+        for label, o in (variants or {}).items()
+    }
     out: dict[str, Scenario] = {}
     for name in names:
         if name not in CONTROLLERS:
@@ -241,8 +255,8 @@ def controllers_of(
         if name in out:
             raise ScenarioError(f"{name!r} is given twice", key="controllers")
         out[name] = CONTROLLERS[name].make(base)
-    for label, overrides in (variants or {}).items():
-        if not _label_ok(label):
+    for label, overrides in variants.items():
+        if not isinstance(label, str) or not _label_ok(label):
             raise ScenarioError(
                 f"{label!r}: a label is letters, digits, '-', '_' and '.'", key="variant"
             )

@@ -33,6 +33,10 @@ ASSUMPTION_1 = "(Assumption 1: 0 < q_m <= h_{i,k})"
 MAX_OUTPUT_POINTS = 1_000_000
 """Most output-grid points a run may ask for (``t_final / output_dt``): a run keeps some
 30 series of this length, plus its integrator steps, and writes them as CSV."""
+MAX_STEPS = 10**12
+"""Largest ``simulation.max_steps``: a run of that many step attempts would take days
+(some 100 ns per right-hand side); the engines count attempts in 64-bit integers, and a
+budget at or past 2^63 would wrap."""
 
 
 @dataclass(frozen=True)
@@ -56,7 +60,7 @@ class SimulationOptions:
         Largest step the integrator may take (``inf``: no limit).
     max_steps
         Step attempts (accepted and rejected) after which the run stops as
-        ``solver_failed``.
+        ``solver_failed``; at most :data:`MAX_STEPS`.
     divergence_bound
         ``|state|`` beyond which the run stops as ``diverged``.
     settle_time
@@ -103,7 +107,7 @@ class SimulationOptions:
             )
         if self.max_step != float("inf"):
             set_("max_step", v.positive(self.max_step, "max_step"))
-        set_("max_steps", v.integer(self.max_steps, "max_steps", low=1))
+        set_("max_steps", v.integer(self.max_steps, "max_steps", low=1, high=MAX_STEPS))
         set_("divergence_bound", v.positive(self.divergence_bound, "divergence_bound"))
         if self.settle_time is not None:
             set_("settle_time", v.nonnegative(self.settle_time, "settle_time"))

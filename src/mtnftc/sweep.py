@@ -19,7 +19,6 @@ Examples
 
 from __future__ import annotations
 
-import json
 from collections import Counter
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -39,7 +38,15 @@ from ._sweep_run import (
 )
 from ._sweep_series import check_points, series_columns
 from ._sweep_spec import SweepPlan, load_sweep_spec, plan_from_dict
-from ._sweep_store import SweepFolder, arrow_schema
+from ._sweep_store import (
+    SweepFolder,
+    arrow_schema,
+    chunk_bounds,
+    ids_problem,
+    part_index,
+    read_manifest,
+)
+from .errors import one_line
 
 __all__ = ["SweepError", "SweepPlan", "SweepResult", "load_sweep_spec", "read_sweep", "sweep"]
 
@@ -63,7 +70,8 @@ class SweepResult:
     folder
         The output folder.
     status
-        ``"complete"`` or ``"interrupted"``.
+        ``"complete"`` or ``"interrupted"`` (the manifest says ``"failed"``, with the
+        error, when an exception ended the session).
     total, done, skipped
         Variants in the sweep, finished (in all sessions), and found finished on resume.
     statuses
@@ -122,12 +130,18 @@ def read_sweep(folder: str | Path, columns: list[str] | None = None, *, series: 
     Raises
     ------
     SweepError
-        For a column the table does not have, or series a sweep did not save.
+        For a folder without a readable manifest, a column the table does not have,
+        series a sweep did not save, or a damaged part file (named, with the reason:
+        ``mtnftc sweep SPEC --out FOLDER --resume`` runs its chunk again).
+    TypeError
+        If ``columns`` is a string rather than a list of names.
     """
     import pyarrow as pa
 
+    if isinstance(columns, str):
+        raise TypeError(f"read_sweep: columns must be a list of names, got the string {columns!r}")
     folder = Path(folder)
-    manifest = json.loads((folder / "manifest.json").read_text(encoding="utf-8"))
+    manifest = read_manifest(folder)
     key, where = ("series_columns", "series") if series else ("columns", "results")
     if series and not manifest.get("series"):
         raise SweepError(f"{folder}: this sweep saved no time series (run it with --save-series)")
@@ -146,32 +160,63 @@ def read_sweep(folder: str | Path, columns: list[str] | None = None, *, series: 
     parts = sorted((folder / where).glob("part-*.parquet"))
     if series:  # the chunks that are finished: a series part is written before its results
         parts = [p for p in parts if (folder / "results" / p.name).is_file()]
-    frame = _frame(parts, schema)
+    bounds = [
+        chunk_bounds(part_index(p), manifest["chunk_size"], manifest["variants"])
+        if part_index(p) is not None
+        else None
+        for p in parts
+    ]
+    frame = _frame(parts, schema, bounds, series)
     if frame["variant"].is_monotonic_increasing:  # chunks in order: no sorted copy needed
         return frame
     # stable: a variant's series rows stay in time order
     return frame.sort_values("variant", kind="stable", ignore_index=True)
 
 
-def _frame(parts: list[Path], schema):
+def _damaged(path: Path, reason: str) -> SweepError:
+    folder = one_line(path.parent.parent)
+    return SweepError(
+        f"{one_line(path)}: damaged part file ({reason}): resume the sweep to run its chunk "
+        f"again (mtnftc sweep {folder}/spec.toml --out {folder} --resume)"
+    )
+
+
+def _frame(parts: list[Path], schema, bounds: list, series: bool):
     """Read the part files into one DataFrame, filling arrays allocated once.
 
     The row counts come from the files' footers first, so the columns are allocated at
     their final size and each file is decoded into them and dropped: memory is the data
     plus one file (pyarrow's dataset scanner, or a list of per-file tables joined, keeps
-    several times the data).
+    several times the data). Each file must be its chunk's (:func:`part_problem`'s
+    rules, checked on the footer and on the variant column as it is read).
     """
     import pandas as pd
+    import pyarrow as pa
     import pyarrow.parquet as pq
 
-    counts = [pq.read_metadata(path).num_rows for path in parts]
+    counts = []
+    for path, span in zip(parts, bounds, strict=True):
+        if span is None:
+            raise _damaged(path, "not a chunk of this sweep")
+        try:
+            counts.append(pq.read_metadata(path).num_rows)
+        except (pa.ArrowException, OSError) as exc:
+            raise _damaged(path, f"unreadable: {one_line(exc, 160)}") from None
+        if not series and counts[-1] != span[1] - span[0]:
+            raise _damaged(path, f"{counts[-1]} rows where its chunk has {span[1] - span[0]}")
     total = sum(counts)
     data = {f.name: np.empty(total, dtype=f.type.to_pandas_dtype()) for f in schema}
     start = 0
-    for path, count in zip(parts, counts, strict=True):
-        table = pq.read_table(path, columns=schema.names, schema=schema, use_threads=False)
-        for name, column in data.items():
-            column[start : start + count] = table.column(name).to_numpy(zero_copy_only=False)
+    for path, count, (lo, hi) in zip(parts, counts, bounds, strict=True):
+        try:
+            table = pq.read_table(path, columns=schema.names, schema=schema, use_threads=False)
+            for name, column in data.items():
+                column[start : start + count] = table.column(name).to_numpy(zero_copy_only=False)
+        except (pa.ArrowException, OSError, KeyError, ValueError) as exc:
+            raise _damaged(path, f"unreadable: {one_line(exc, 160)}") from None
+        problem = ids_problem(data["variant"][start : start + count], (lo, hi), series=series)
+        if problem:
+            raise _damaged(path, problem)
         start += count
     return pd.DataFrame(data, copy=False)
 
@@ -238,12 +283,7 @@ def sweep(
     SweepError
         For a missing optional dependency or an unreachable Dask scheduler.
     """
-    if workers is not None and scheduler is not None:
-        raise SweepError("give workers or scheduler, not both")
-    if workers is not None and (not isinstance(workers, int) or workers < 1):
-        raise SweepError(f"workers must be a positive integer, got {workers!r}")
-    if save_series is not None:
-        check_points(save_series)
+    _arguments(workers, scheduler, threads, save_series)
     _pyarrow()
     plan = _plan(spec)
     folder = SweepFolder(out, plan, columns(plan))
@@ -273,7 +313,11 @@ def sweep(
             statuses.update(cols["status"].tolist())
             tracker.update(len(cols["variant"]))
 
-        status = _execute(plan, todo, keep, client, threads, points)
+        try:
+            status = _execute(plan, todo, keep, client, threads, points)
+        except Exception as exc:  # the manifest must not say "running" for ever
+            _record_failure(folder, tracker.done, where, exc)
+            raise
     finally:
         tracker.close()
         if client is not None:
@@ -298,6 +342,31 @@ def sweep(
     if figures and status == "complete":
         write_outputs(out)
     return result
+
+
+def _positive_int(value, name: str) -> None:
+    if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+        raise SweepError(f"{name} must be a positive integer, got {value!r}")
+
+
+def _arguments(workers, scheduler, threads, save_series) -> None:
+    """Check :func:`sweep`'s arguments before anything is read or written."""
+    if workers is not None and scheduler is not None:
+        raise SweepError("give workers or scheduler, not both")
+    _positive_int(workers, "workers")
+    _positive_int(threads, "threads")
+    if scheduler is not None and not isinstance(scheduler, str):
+        raise SweepError(f"scheduler must be an address string, got {scheduler!r}")
+    if save_series is not None:
+        check_points(save_series)
+
+
+def _record_failure(folder: SweepFolder, done: int, where: str, exc: Exception) -> None:
+    """Mark the manifest ``failed`` with the reason (if it can still be written)."""
+    try:
+        folder.write_manifest(status="failed", done=done, ran_on=where, error=one_line(exc))
+    except OSError:
+        pass  # the error being raised says why (a full disk, most likely)
 
 
 def write_outputs(folder: str | Path) -> list[Path]:

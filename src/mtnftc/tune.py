@@ -40,7 +40,13 @@ from pathlib import Path
 import numpy as np
 
 from ._tune_eval import Evaluator
-from ._tune_spec import TunePlan, load_tune_spec, tune_plan_from_dict
+from ._tune_spec import (
+    TunePlan,
+    check_population,
+    load_tune_spec,
+    optimiser_count,
+    tune_plan_from_dict,
+)
 from .errors import ScenarioError
 from .output import OutputFolderError
 from .scenario_file import scenario_from_dict
@@ -70,6 +76,9 @@ class TuneResult:
         Its objective (the metric itself, also when maximised).
     best_metrics
         Its metrics used by the objective and the constraints, and its run status.
+    best_invalid
+        Why the best values make no valid scenario (every candidate was invalid), in
+        which case ``best.toml`` is the base scenario, unchanged; else ``""``.
     generations
         Generations after the first population; ``evaluations`` variants were run in
         ``batch_calls`` calls of :func:`mtnftc.simulate_many`.
@@ -91,6 +100,7 @@ class TuneResult:
     seed: int
     base: dict | None = None
     files: list = field(default_factory=list)
+    best_invalid: str = ""
 
     def summary(self) -> dict:
         """Return the result as plain data (``summary.json``, ``mtnftc tune --json``)."""
@@ -105,6 +115,7 @@ class TuneResult:
                 "values": self.best_values,
                 "objective": _plain(self.best_objective),
                 "metrics": {k: _plain(v) for k, v in self.best_metrics.items()},
+                "invalid": self.best_invalid or None,
             },
             "base": self.base,
             "generations": self.generations,
@@ -228,7 +239,7 @@ def tune(
     out
         The output folder: new or empty.
     seed, maxiter, popsize
-        Override the spec's values.
+        Override the spec's values (within the spec's limits: ``docs/tuning.md``).
     threads
         Threads of the batch engine (default: every core).
     progress
@@ -249,16 +260,17 @@ def tune(
 
     from ._tune_output import write_outputs
 
-    plan = _plan(spec)
+    if threads is not None and (
+        isinstance(threads, bool) or not isinstance(threads, int) or threads < 1
+    ):
+        raise ScenarioError(f"must be a positive integer, got {threads!r}", key="threads")
     changes = {"seed": seed, "maxiter": maxiter, "popsize": popsize}
-    plan = replace(plan, **{k: v for k, v in changes.items() if v is not None})
-    if plan.population < 5:
-        raise ScenarioError(
-            f"popsize x axes = {plan.population} candidates; differential evolution needs "
-            "at least 5",
-            key="popsize",
-            source=plan.source,
-        )
+    changes = {k: optimiser_count(k, v) for k, v in changes.items() if v is not None}
+    plan = replace(_plan(spec), **changes)
+    try:
+        check_population(plan)
+    except ScenarioError as exc:
+        raise exc.in_source(plan.source) from None
     out = Path(out)
     _check_folder(out)
     base = scenario_from_dict(plan.scenario, plan.source)
