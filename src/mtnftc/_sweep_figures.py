@@ -275,6 +275,21 @@ def ecdf(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return v, np.arange(1, v.size + 1) / max(v.size, 1)
 
 
+def _bins(finite: np.ndarray):
+    """Return histogram bin edges for ``finite``: 30 over its span, or one around a constant.
+
+    One bin of width 1 around a constant (NumPy's default) has no width past 2^53, where
+    ``x + 0.5 == x``: the bin is then as wide as a part in 10^9 of the value.
+    """
+    if not finite.size:
+        return 1
+    lo, hi = float(finite.min()), float(finite.max())
+    if hi - lo > 1e-12 * max(1.0, abs(lo), abs(hi)):
+        return np.histogram_bin_edges(finite, bins=30)
+    half = max(0.5, 1e-9 * max(abs(lo), abs(hi)))
+    return np.array([lo - half, hi + half])
+
+
 def distributions_figure(df):
     """Histograms and empirical CDFs of the metrics, split by whether the funnel was kept."""
     from matplotlib.ticker import MaxNLocator
@@ -285,8 +300,7 @@ def distributions_figure(df):
     for j, name in enumerate(MAP_METRICS):
         values = df[name].to_numpy(float)
         finite = values[np.isfinite(values)]
-        spread = finite.size and np.ptp(finite) > 1e-12 * max(1.0, np.abs(finite).max())
-        bins = np.histogram_bin_edges(finite, bins=30) if spread else 1
+        bins = _bins(finite)
         for mask, label, colour in ((kept, "kept", KEPT_COLOUR), (~kept, "lost", "C3")):
             part = values[mask & np.isfinite(values)]
             if part.size:

@@ -32,6 +32,7 @@ from .scenario_file import (
 
 __all__ = [
     "COMBINE",
+    "MAX_DESIGN_VALUES",
     "SweepPlan",
     "apply_values",
     "load_sweep_spec",
@@ -42,9 +43,25 @@ __all__ = [
 COMBINE = ("product", "zip", "lhs", "sobol", "saltelli")
 DEFAULT_CHUNK = 256
 MAX_VARIANTS = 100_000_000
+MAX_DESIGN_VALUES = 2**24
+"""Most numbers of a Latin-hypercube or Saltelli design (points x axes): these designs
+are drawn whole (a Latin hypercube permutes all its points on each axis), some 30 bytes
+per number while SciPy draws them (2**24: about 0.5 GB). Sobol points are drawn chunk
+by chunk and have no such bound."""
 _SAMPLED = ("lhs", "sobol", "saltelli")
 MAX_CHECKED_GROUPS = 256  # structure combinations whose paths are checked one by one
-_TOP_KEYS = ("scenario", "set", "axis", "combine", "samples", "monte_carlo", "seed", "chunk")
+_TOP_KEYS = (
+    "scenario",
+    "set",
+    "axis",
+    "combine",
+    "samples",
+    "monte_carlo",
+    "seed",
+    "chunk",
+    "switching_seeds",
+)
+SWITCHING_SEEDS = ("scenario", "variant")
 # Paths that change what one batch call can hold (its method, step or MTN): one group each.
 _GROUP_PREFIXES = ("controller.mtn", "simulation.dt", "simulation.method", "switching.kind")
 _BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
@@ -68,7 +85,8 @@ class SweepPlan:
         As in the spec.
     seed_switching
         Whether each variant's seed becomes ``switching.seed`` where the scenario
-        switches randomly (not when ``switching.seed`` is set or swept).
+        switches randomly: with ``monte_carlo > 1`` or ``switching_seeds = "variant"``,
+        never when ``switching.seed`` is set or swept (:attr:`seeds` says which).
     text, source
         The spec's text and where it came from.
     """
@@ -118,6 +136,28 @@ class SweepPlan:
         """Return the variants ``[lo, hi)`` of chunk ``index``."""
         lo = index * self.chunk
         return lo, min(lo + self.chunk, self.total)
+
+    @cached_property
+    def seeds(self) -> str:
+        """Return one line saying which switching seeds the variants run with."""
+        random = [
+            data["switching"]
+            for _, data in sample_groups(self.scenario, self.axes, self.group_paths)
+            if data.get("switching", {}).get("kind") == "random"
+        ]
+        if not random:
+            return "switching seeds: none (the scenario does not switch randomly)"
+        if self.seed_switching:
+            return (
+                "switching seeds: each variant's own (its seed column, from the master "
+                f"seed {self.seed})"
+            )
+        swept = [a.path for a in self.axes if a.path in ("switching", "switching.seed")]
+        if swept:
+            return f"switching seeds: as the axis {swept[0]} gives them"
+        values = sorted({table.get("seed", 0) for table in random})
+        which = f"switching.seed = {values[0]}" if len(values) == 1 else "switching.seed"
+        return f"switching seeds: the scenario's {which}, the same for every variant"
 
     def describe(self) -> dict:
         """Return the plan as plain data (the manifest holds it)."""
@@ -241,6 +281,21 @@ def _sizes(plan_axes: list[Axis], combine: str) -> None:
             raise ScenarioError(f"zipped axes need equal lengths: {listed}", key="axis")
 
 
+def _design_fits(combine: str, samples: int | None, d: int) -> None:
+    """Refuse a Latin-hypercube or Saltelli design too large to draw at once."""
+    if combine not in ("lhs", "saltelli"):
+        return
+    # Saltelli: the base Sobol points (N x 2d) and the design built from them (N (d + 2) x d)
+    values = samples * d if combine == "lhs" else samples * (2 * d + (d + 2) * d)
+    if values > MAX_DESIGN_VALUES:
+        raise ScenarioError(
+            f"combine = {combine!r} draws its whole design at once: {samples} samples x "
+            f"{d} axes make {values} numbers, more than {MAX_DESIGN_VALUES} (about 0.5 GB "
+            'while drawn): use fewer samples, or combine = "sobol" (drawn chunk by chunk)',
+            key="samples",
+        )
+
+
 def _axes(data: dict) -> tuple[Axis, ...]:
     tables = data.get("axis", [])
     if not isinstance(tables, list):
@@ -291,6 +346,51 @@ def spec_base(
     return scenario, sc
 
 
+def _seed_given(data: dict, scenario: dict, axes: tuple[Axis, ...]) -> str | None:
+    """Return where the spec gives ``switching.seed`` (``set`` or an axis), else None.
+
+    ``set = ["switching.seed=3"]`` gives it, and so does a whole table with a seed
+    (``switching={kind="random", ..., seed=3}``); an axis over either path sweeps it.
+    """
+    for a in axes:
+        if a.path in ("switching.seed", "switching"):
+            return f"the axis {a.path} sweeps it"
+    for item in data.get("set", []):
+        try:
+            parts = split_path(item.split("=", 1)[0].strip())
+        except (ValueError, ScenarioError):
+            continue  # refused when set was applied; not reached
+        table = scenario.get("switching")
+        if parts == ["switching", "seed"] or (
+            parts == ["switching"] and isinstance(table, dict) and "seed" in table
+        ):
+            return f"set gives it ({one_line(item, 60)})"
+    return None
+
+
+def _seed_switching(data: dict, scenario: dict, axes: tuple[Axis, ...], monte_carlo: int) -> bool:
+    """Return whether each variant's own seed becomes its ``switching.seed`` (see docs/sweeps.md).
+
+    ``switching_seeds = "variant"`` or ``"scenario"`` says so; by default, only when each
+    point runs ``monte_carlo > 1`` times, and never when the spec gives the seed.
+    """
+    asked = data.get("switching_seeds")
+    if asked is not None and asked not in SWITCHING_SEEDS:
+        raise ScenarioError(
+            f"must be {' or '.join(SWITCHING_SEEDS)}, got {one_line(repr(asked), 60)}",
+            key="switching_seeds",
+        )
+    given = _seed_given(data, scenario, axes)
+    if asked == "variant" and given:
+        raise ScenarioError(
+            f'"variant" gives each variant its own switching.seed, but {given}',
+            key="switching_seeds",
+        )
+    if asked is not None:
+        return asked == "variant"
+    return monte_carlo > 1 and given is None
+
+
 def _plan(data: dict, folder: Path | None, text: str, source: str) -> SweepPlan:
     scenario, _ = spec_base(data, _TOP_KEYS, folder, source)
     axes = _axes(data)
@@ -309,22 +409,21 @@ def _plan(data: dict, folder: Path | None, text: str, source: str) -> SweepPlan:
             f"only for combine = lhs, sobol or saltelli (here {combine})", key="samples"
         )
     _sizes(list(axes), combine)
+    _design_fits(combine, samples, len(axes))
     resolved = _resolved(scenario)
     group = tuple(a.path for a in axes if _is_group(a, resolved))
     _check_paths(scenario, axes, group)
-    explicit_seed = any(
-        s.split("=")[0].strip() == "switching.seed" for s in data.get("set", [])
-    ) or any(a.path in ("switching.seed", "switching") for a in axes)
+    monte_carlo = _int(data.get("monte_carlo", 1), "monte_carlo", 1, MAX_VARIANTS)
     plan = SweepPlan(
         scenario=scenario,
         axes=axes,
         group_paths=group,
         combine=combine,
         samples=samples,
-        monte_carlo=_int(data.get("monte_carlo", 1), "monte_carlo", 1, MAX_VARIANTS),
+        monte_carlo=monte_carlo,
         seed=_int(data.get("seed", 0), "seed", 0, 2**63 - 1),
         chunk=_int(data.get("chunk", DEFAULT_CHUNK), "chunk", 1, 1_000_000),
-        seed_switching=not explicit_seed,
+        seed_switching=_seed_switching(data, scenario, axes, monte_carlo),
         text=text,
         source=source,
     )

@@ -10,7 +10,11 @@ master seed and on ``v`` only, never on chunks, workers or the order they ran in
 * ``zip``: the ``k``-th value of every grid axis;
 * ``lhs``, ``sobol``: the ``k``-th of ``samples`` points drawn jointly over all axes
   by :class:`scipy.stats.qmc.LatinHypercube` or :class:`scipy.stats.qmc.Sobol`
-  (scrambled), seeded with ``numpy.random.default_rng(seed)``.
+  (scrambled), seeded with ``numpy.random.default_rng(seed)``. Sobol points are drawn
+  chunk by chunk (``fast_forward`` to the chunk's first point, then ``random``: the
+  same numbers as one draw of all of them); a Latin hypercube is one joint design of
+  all its points (a permutation per axis), drawn whole, which the spec bounds
+  (:data:`~mtnftc._sweep_spec.MAX_DESIGN_VALUES`), as it does Saltelli's design.
 
 The random axes of ``product`` and ``zip`` are drawn for each variant, in the spec's
 order, from ``numpy.random.default_rng(SeedSequence(seed, spawn_key=(v,)))``; the
@@ -32,6 +36,7 @@ from ._sweep_spec import SweepPlan
 __all__ = ["variant_seed", "variants"]
 
 _SAMPLES: OrderedDict = OrderedDict()  # plan digest -> its qmc points in [0, 1)^d
+_SOBOL: OrderedDict = OrderedDict()  # plan digest -> [engine, points drawn so far]
 _LOCK = threading.Lock()
 
 
@@ -41,21 +46,49 @@ def variant_seed(master: int, v: int) -> int:
     return int(state[0] >> np.uint64(1))
 
 
+def _sobol_rows(plan: SweepPlan, first: int, last: int) -> np.ndarray:
+    """Return Sobol points ``first..last - 1`` (one engine per plan, moved forward)."""
+    from scipy.stats import qmc
+
+    with _LOCK, warnings.catch_warnings():  # "balance properties": documented for non-2^m
+        warnings.simplefilter("ignore", UserWarning)
+        state = _SOBOL.get(plan.digest)
+        if state is None or state[1] > first:  # a chunk before the last one: start again
+            rng = np.random.default_rng(plan.seed)
+            state = [qmc.Sobol(d=len(plan.axes), scramble=True, rng=rng), 0]
+        if first > state[1]:
+            state[0].fast_forward(first - state[1])
+        rows = state[0].random(last - first)
+        state[1] = last
+        _SOBOL[plan.digest] = state
+        _SOBOL.move_to_end(plan.digest)
+        while len(_SOBOL) > 4:
+            _SOBOL.popitem(last=False)
+    return rows
+
+
+def _unit_rows(plan: SweepPlan, point: np.ndarray) -> np.ndarray:
+    """Return the quasi-random points of ``point`` (a chunk's points, in [0, 1)^d)."""
+    if plan.combine != "sobol":
+        return _unit_points(plan)[point]
+    if not point.size:
+        return np.empty((0, len(plan.axes)))
+    first, last = int(point.min()), int(point.max()) + 1
+    return _sobol_rows(plan, first, last)[point - first]
+
+
 def _unit_points(plan: SweepPlan) -> np.ndarray:
+    """Return the whole Latin hypercube or Saltelli design (bounded by the spec)."""
     with _LOCK:
         if plan.digest in _SAMPLES:
             return _SAMPLES[plan.digest]
     from scipy.stats import qmc
 
-    d, rng = len(plan.axes), np.random.default_rng(plan.seed)
     if plan.combine == "lhs":
-        points = qmc.LatinHypercube(d=d, rng=rng).random(plan.samples)
-    elif plan.combine == "saltelli":
-        points = _saltelli(plan)
+        rng = np.random.default_rng(plan.seed)
+        points = qmc.LatinHypercube(d=len(plan.axes), rng=rng).random(plan.samples)
     else:
-        with warnings.catch_warnings():  # "balance properties": documented for non-2^m
-            warnings.simplefilter("ignore", UserWarning)
-            points = qmc.Sobol(d=d, scramble=True, rng=rng).random(plan.samples)
+        points = _saltelli(plan)
     with _LOCK:
         _SAMPLES[plan.digest] = points
         while len(_SAMPLES) > 4:
@@ -82,14 +115,23 @@ def _saltelli(plan: SweepPlan) -> np.ndarray:
 def _grid_values(plan: SweepPlan, point: np.ndarray) -> dict[str, list]:
     axes = plan.grid_axes
     if plan.combine in ("lhs", "sobol", "saltelli"):
-        unit = _unit_points(plan)[point]
+        unit = _unit_rows(plan, point)
         return {a.path: [a.from_unit(u) for u in unit[:, j]] for j, a in enumerate(axes)}
-    grids = [a.grid() for a in axes]
+    sizes = [len(a.args) if a.kind == "values" else a.args[2] for a in axes]
     if plan.combine == "zip":
-        index = [point] * len(grids)
+        index = [point] * len(axes)
     else:
-        index = np.unravel_index(point, [len(g) for g in grids]) if grids else []
-    return {a.path: [g[i] for i in idx] for a, g, idx in zip(axes, grids, index, strict=True)}
+        index = np.unravel_index(point, sizes) if axes else []
+    return {a.path: _grid_at(a, idx) for a, idx in zip(axes, index, strict=True)}
+
+
+def _grid_at(axis, index: np.ndarray) -> list:
+    """Return a grid axis's values at ``index`` (a range as one array, not a list)."""
+    if axis.kind == "values":
+        return [axis.args[i] for i in index.tolist()]
+    start, stop, num, log = axis.args
+    pts = np.geomspace(start, stop, num) if log else np.linspace(start, stop, num)
+    return pts[index].tolist()  # the floats of Axis.grid()
 
 
 def variants(plan: SweepPlan, lo: int, hi: int) -> dict[str, object]:

@@ -724,6 +724,7 @@ def sweep_command(
     else:
         counts = ", ".join(f"{n} {s}" for s, n in sorted(result.statuses.items())) or "none run"
         click.echo(f"{result.status}: {result.done}/{result.total} variants ({counts}) in {out}")
+        click.echo(result.seeds)
     return EXIT_INTERRUPTED if result.status == "interrupted" else 0
 
 
@@ -751,8 +752,9 @@ def _plain_progress(logger: str):
 
 def _boundary(plan, path: str, out: Path, as_json: bool) -> int:
     from ._io import atomic_write_text
-    from ._sweep_boundary import find_boundary
+    from ._sweep_boundary import check_boundary_file, find_boundary
 
+    check_boundary_file(out)
     table = find_boundary(plan, path)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -762,8 +764,10 @@ def _boundary(plan, path: str, out: Path, as_json: bool) -> int:
     if as_json:
         click.echo(table.to_json(orient="records"))
     else:
+        invalid = int((table["status"] == "invalid").sum())
+        note = f" ({invalid} brackets meet invalid values: see status)" if invalid else ""
         click.echo(
-            f"{int(table['found'].sum())}/{len(table)} boundaries found: {out}/boundary.csv"
+            f"{int(table['found'].sum())}/{len(table)} boundaries found{note}: {out}/boundary.csv"
         )
     return 0
 

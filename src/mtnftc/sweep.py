@@ -78,6 +78,10 @@ class SweepResult:
         Run status -> number of variants, over this session's chunks.
     elapsed, rate
         Seconds of this session, and variants per second it ran.
+    where
+        Where it ran: ``"threads"`` or the Dask cluster.
+    seeds
+        Which switching seeds the variants ran with (:attr:`SweepPlan.seeds`).
     """
 
     folder: Path
@@ -89,6 +93,7 @@ class SweepResult:
     elapsed: float = 0.0
     rate: float = 0.0
     where: str = "threads"
+    seeds: str = ""
 
     def to_pandas(self, columns: list[str] | None = None):
         """Return the finished rows as a DataFrame, sorted by variant (see :func:`read_sweep`)."""
@@ -110,6 +115,7 @@ class SweepResult:
             "elapsed_s": round(self.elapsed, 3),
             "variants_per_s": round(self.rate, 2),
             "ran_on": self.where,
+            "seeds": self.seeds,
         }
 
 
@@ -300,7 +306,7 @@ def sweep(
     statuses: Counter = Counter()
     try:
         folder.start(resume)
-        folder.write_manifest(status="running", done=skipped, ran_on=where)
+        folder.write_manifest(status="running", done=skipped, ran_on=where, seeds=plan.seeds)
         logger.info(
             "sweep: %d variants in %d chunks, %d to run",
             plan.total,
@@ -334,9 +340,14 @@ def sweep(
         tracker.elapsed,
         tracker.rate,
         where,
+        plan.seeds,
     )
     folder.write_manifest(
-        status=status, done=tracker.done, ran_on=where, last_session=result.summary()
+        status=status,
+        done=tracker.done,
+        ran_on=where,
+        seeds=plan.seeds,
+        last_session=result.summary(),
     )
     logger.info("sweep %s: %s", status, tracker.line())
     if figures and status == "complete":
@@ -364,7 +375,9 @@ def _arguments(workers, scheduler, threads, save_series) -> None:
 def _record_failure(folder: SweepFolder, done: int, where: str, exc: Exception) -> None:
     """Mark the manifest ``failed`` with the reason (if it can still be written)."""
     try:
-        folder.write_manifest(status="failed", done=done, ran_on=where, error=one_line(exc))
+        folder.write_manifest(
+            status="failed", done=done, ran_on=where, seeds=folder.plan.seeds, error=one_line(exc)
+        )
     except OSError:
         pass  # the error being raised says why (a full disk, most likely)
 
