@@ -121,6 +121,7 @@ def test_spec_rejections_name_the_key_and_the_reason(change, key, words):
 def test_spec_accepts_the_documented_forms():
     plan = tune_plan_from_dict(
         _spec(
+            set=["simulation.t_final=20"],  # fault 2 (at 15 s) inside the horizon
             direction="maximize",
             objective="max_abs_input_2",
             constraints=["max_abs_input <= 30", "max_abs_tracking_error_after_fault_2 <= 1e-1"],
