@@ -432,8 +432,9 @@ def compare(
     Raises
     ------
     ScenarioError
-        For an unknown controller or a variant that does not build. A run that fails
-        numerically is a row with its status.
+        For an unknown controller, a variant that does not build, or an argument of the
+        wrong kind (a string where a list is expected, a scenario that is not a
+        :class:`Scenario`). A run that fails numerically is a row with its status.
     """
     from .simulate import simulate
 

@@ -70,8 +70,7 @@ class SweepResult:
     folder
         The output folder.
     status
-        ``"complete"`` or ``"interrupted"`` (the manifest says ``"failed"``, with the
-        error, when an exception ended the session).
+        ``"complete"`` or ``"interrupted"``.
     total, done, skipped
         Variants in the sweep, finished (in all sessions), and found finished on resume.
     statuses
@@ -287,7 +286,11 @@ def sweep(
     OutputFolderError
         If ``out`` cannot take this sweep (nothing is written).
     SweepError
-        For a missing optional dependency or an unreachable Dask scheduler.
+        For a bad argument (``workers``, ``threads``...), a missing optional dependency
+        or an unreachable Dask scheduler (nothing is written).
+
+    Any other error that ends the session leaves the manifest with ``status = "failed"``
+    and the error's text (the chunks written are kept: ``resume`` continues).
     """
     _arguments(workers, scheduler, threads, save_series)
     _pyarrow()

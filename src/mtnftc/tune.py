@@ -252,7 +252,8 @@ def tune(
     Raises
     ------
     ScenarioError
-        For a bad spec (nothing is written).
+        For a bad spec, or a ``seed``, ``maxiter``, ``popsize`` or ``threads`` outside
+        the spec's limits (nothing is written).
     OutputFolderError
         If ``out`` is not new or empty (nothing is written).
     """
