@@ -20,7 +20,6 @@ Every function returns a :class:`matplotlib.figure.Figure` on the Agg canvas;
 from __future__ import annotations
 
 import io
-import json
 import warnings
 from pathlib import Path
 
@@ -276,6 +275,21 @@ def ecdf(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return v, np.arange(1, v.size + 1) / max(v.size, 1)
 
 
+def _bins(finite: np.ndarray):
+    """Return histogram bin edges for ``finite``: 30 over its span, or one around a constant.
+
+    One bin of width 1 around a constant (NumPy's default) has no width past 2^53, where
+    ``x + 0.5 == x``: the bin is then as wide as a part in 10^9 of the value.
+    """
+    if not finite.size:
+        return 1
+    lo, hi = float(finite.min()), float(finite.max())
+    if hi - lo > 1e-12 * max(1.0, abs(lo), abs(hi)):
+        return np.histogram_bin_edges(finite, bins=30)
+    half = max(0.5, 1e-9 * max(abs(lo), abs(hi)))
+    return np.array([lo - half, hi + half])
+
+
 def distributions_figure(df):
     """Histograms and empirical CDFs of the metrics, split by whether the funnel was kept."""
     from matplotlib.ticker import MaxNLocator
@@ -286,8 +300,7 @@ def distributions_figure(df):
     for j, name in enumerate(MAP_METRICS):
         values = df[name].to_numpy(float)
         finite = values[np.isfinite(values)]
-        spread = finite.size and np.ptp(finite) > 1e-12 * max(1.0, np.abs(finite).max())
-        bins = np.histogram_bin_edges(finite, bins=30) if spread else 1
+        bins = _bins(finite)
         for mask, label, colour in ((kept, "kept", KEPT_COLOUR), (~kept, "lost", "C3")):
             part = values[mask & np.isfinite(values)]
             if part.size:
@@ -310,10 +323,11 @@ def distributions_figure(df):
 def write_sweep_figures(folder: str | Path) -> list[Path]:
     """Draw the figures of the sweep in ``folder``; save them in ``folder/figures``; list them."""
     from ._io import atomic_write_bytes
+    from ._sweep_store import read_manifest
     from .sweep import read_sweep
 
     folder = Path(folder)
-    manifest = json.loads((folder / "manifest.json").read_text(encoding="utf-8"))
+    manifest = read_manifest(folder)
     plan = manifest["plan"]
     drawn = {*LINE_METRICS, *MAP_METRICS, "funnel_kept", *(a["path"] for a in plan["axes"])}
     # only the columns drawn: memory stays small however many variants the sweep has

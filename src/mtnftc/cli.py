@@ -732,6 +732,7 @@ def sweep_command(
     else:
         counts = ", ".join(f"{n} {s}" for s, n in sorted(result.statuses.items())) or "none run"
         click.echo(f"{result.status}: {result.done}/{result.total} variants ({counts}) in {out}")
+        click.echo(result.seeds)
     return EXIT_INTERRUPTED if result.status == "interrupted" else 0
 
 
@@ -759,8 +760,9 @@ def _plain_progress(logger: str):
 
 def _boundary(plan, path: str, out: Path, as_json: bool) -> int:
     from ._io import atomic_write_text
-    from ._sweep_boundary import find_boundary
+    from ._sweep_boundary import check_boundary_file, find_boundary
 
+    check_boundary_file(out)
     table = find_boundary(plan, path)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -770,8 +772,10 @@ def _boundary(plan, path: str, out: Path, as_json: bool) -> int:
     if as_json:
         click.echo(table.to_json(orient="records"))
     else:
+        invalid = int((table["status"] == "invalid").sum())
+        note = f" ({invalid} brackets meet invalid values: see status)" if invalid else ""
         click.echo(
-            f"{int(table['found'].sum())}/{len(table)} boundaries found: {out}/boundary.csv"
+            f"{int(table['found'].sum())}/{len(table)} boundaries found{note}: {out}/boundary.csv"
         )
     return 0
 
@@ -813,16 +817,26 @@ def tune_command(
     if as_json:
         click.echo(json.dumps(result.summary(), indent=2))
     else:
-        values = ", ".join(f"{p} = {v:.6g}" for p, v in result.best_values.items())
-        state = "feasible" if result.feasible else "infeasible"
-        click.echo(
-            f"{result.status}: best {result.objective} {result.best_objective:.6g} ({state}) "
-            f"at {values}; {result.evaluations} runs in {result.generations + 1} generations: "
-            f"{out}/best.toml"
-        )
+        click.echo(_tune_line(result, out))
     if result.status == "interrupted":
         return EXIT_INTERRUPTED
     return 0 if result.feasible else EXIT_CLAIM_FAILED
+
+
+def _tune_line(result, out: Path) -> str:
+    """Return the line that ends ``mtnftc tune``: what it found, and where ``best.toml`` is."""
+    if not result.best_values:  # interrupted before a candidate finished: no best.toml
+        return f"{result.status}: no candidate finished; {out} holds the history only"
+    values = ", ".join(f"{p} = {v:.6g}" for p, v in result.best_values.items())
+    state = "feasible" if result.feasible else "infeasible"
+    where = f"{out}/best.toml"
+    if result.best_invalid:
+        where += f" (the base scenario: the best values make none, {result.best_invalid})"
+    return (
+        f"{result.status}: best {result.objective} {result.best_objective:.6g} ({state}) "
+        f"at {values}; {result.evaluations} runs in {result.generations + 1} generations: "
+        f"{where}"
+    )
 
 
 @cli.command("compare")
