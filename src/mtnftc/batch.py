@@ -25,7 +25,7 @@ import numpy as np
 from ._keypath import parse_key_path
 from .engines._kernels import driver
 from .engines._kernels import structure as _structure
-from .engines._layout import Counter, Info, Status, message_for, metric_size
+from .engines._layout import Counter, Info, Ipar, Status, message_for, metric_size
 from .engines._packing import method_arrays, pack, resolve_method
 from .engines.compiled import engine_label, load_compiled
 from .errors import ScenarioError
@@ -271,7 +271,8 @@ def _run(arrays: tuple, tab, address: int, threads: int | None, p: int) -> tuple
     counters = np.zeros((count, len(Counter)), np.int64)
     counters[:, Counter.STATUS] = Status.NOT_RUN
     infos = np.zeros((count, len(Info)))
-    metrics = np.zeros((count, metric_size(p, arrays[-1].shape[1])))
+    n = int(arrays[3][0, Ipar.N])  # one structure: one n
+    metrics = np.zeros((count, metric_size(p, arrays[-1].shape[1], n)))
     run_many = driver().module.run_many
     old = numba.get_num_threads()
     numba.set_num_threads(min(threads or old, numba.config.NUMBA_NUM_THREADS))
@@ -302,6 +303,9 @@ def _metrics(variants: list, valid: list, counters, infos, acc, p: int, label: s
         shape = (len(variants), p) if name in _PER_ACTUATOR else (len(variants),)
         m[name] = np.full(shape, fill, dtype=_dtype(fill))
     m["max_abs_tracking_error_after_fault"] = np.empty(len(variants), dtype=object)
+    inner = [r[INNER] for r in rows if r is not None and INNER in r]
+    if inner:  # the PPC's inner funnels (NaN for the variants of other controllers)
+        m[INNER] = np.full((len(variants), len(inner[0])), np.nan)
     for i, sc in enumerate(variants):
         if isinstance(sc, ScenarioError):
             m["status"][i], m["message"][i] = "invalid", str(sc)
@@ -319,6 +323,7 @@ def _dtype(fill):
 
 
 _PER_ACTUATOR = ("max_abs_input", "max_abs_actuator_output")
+INNER = "min_inner_funnel_margin"  # the PPC's, one per step 2..n (a column only with a PPC)
 _COLUMNS = {
     "status": "invalid",
     "message": "",
@@ -355,6 +360,7 @@ def _row(sc: Scenario, counters, info, acc, label: str) -> dict:
         bound=o.divergence_bound,
         max_steps=o.max_steps,
         switches=getattr(sc.switching, "max_switches", 0),
+        inner=int(info[Info.INNER_STEP]),
     )
     named = metrics_dict(
         acc,
@@ -368,6 +374,8 @@ def _row(sc: Scenario, counters, info, acc, label: str) -> dict:
     out = {k: named[k] for k in _COLUMNS if k in named}
     out["event_time"] = float(info[Info.EVENT])
     out["max_abs_tracking_error_after_fault"] = named["max_abs_tracking_error_after_fault"]
+    if INNER in named:
+        out[INNER] = named[INNER]
     return out
 
 

@@ -129,6 +129,7 @@ class ClosedLoop:
         # -- sampling and actuator limits --
         self._saturation, self._rate_limit = sc.implementation.limits(self.p)
         self._saturated = sc.implementation.saturation is not None
+        self._on_command = sc.implementation.saturation_on == "command"
         self.sampled = sc.implementation.sampled
 
     # The NumPy functions are generated on first use (about 10 ms): an engine that
@@ -309,6 +310,21 @@ class ClosedLoop:
         named = {"v_F": np.zeros_like(np.asarray(out.v0, dtype=float)), **out.named}
         return out.gamma, out.v0, out.rates, named
 
+    def inner_ratios(self, t, y) -> np.ndarray:
+        """Return the PPC's inner ``e_i / rho_i`` (steps 2..n, one row each) along ``y``.
+
+        ``y`` holds closed-loop states as columns at times ``t``; the other controllers
+        have no inner funnels (no rows). The driver's ``ppc_ratios``, in NumPy.
+        """
+        ctrl, n = self.scenario.controller, self.n
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        if not isinstance(ctrl, PPCController):
+            return np.empty((0, t.size))
+        sig = ppc_law(ctrl, self.scenario.funnel, t, y[:n], self.reference(t), self._rho0)
+        with np.errstate(all="ignore"):
+            rows = [sig.named[f"e{i}"] / sig.named[f"rho{i}"] for i in range(2, n + 1)]
+        return np.array(rows, dtype=float).reshape(n - 1, t.size)
+
     def actuator_outputs(self, v0, seg: Segment, t, y) -> tuple[np.ndarray, np.ndarray]:
         """Return the commands ``u_j = rho_j v0`` (6) and the delivered ``v_j`` (5) at ``t``."""
         v0 = np.asarray(v0, dtype=float)
@@ -316,15 +332,39 @@ class ClosedLoop:
         return u, self.delivered(u, seg, t, y)
 
     def delivered(self, u, seg: Segment, t, y) -> np.ndarray:
-        """Return what the actuators deliver at ``t``, ``v_j`` of (5), clipped at saturation.
+        """Return what the actuators deliver at ``t``, ``v_j`` of (5), with the saturation.
 
-        ``y`` (the closed-loop state, or states as columns) holds the stuck values.
+        ``sat(w u + V)``, or with ``implementation.saturation_on = "command"``
+        ``w sat(u) + V``. ``y`` (the closed-loop state, or states as columns) holds the
+        stuck values.
         """
-        v = self.phases[seg.phase].outputs(u, t, y[self.stuck_start :])
+        phase, stuck = self.phases[seg.phase], y[self.stuck_start :]
         if not self._saturated:
-            return v
+            return phase.outputs(u, t, stuck)
+        u = np.asarray(u, dtype=float)
+        if self._on_command:
+            level = self._saturation.reshape((-1,) + (1,) * (u.ndim - 1))
+            return phase.outputs(np.clip(u, -level, level), t, stuck)
+        v = phase.outputs(u, t, stuck)
         level = self._saturation.reshape((-1,) + (1,) * (v.ndim - 1))
         return np.clip(v, -level, level)
+
+    def reachable(self, seg: Segment, t: float, y: np.ndarray) -> tuple[list, list]:
+        """Return each actuator's commands ``[low, high]`` whose effect its saturation passes.
+
+        From ``v = w u + V`` at ``t`` on ``seg`` (:func:`.engines.kernel.sampling.reachable`,
+        the driver's rule): where a rate-limited held command is kept.
+        """
+        from .engines.kernel.sampling import reachable
+
+        phase = self.phases[seg.phase]
+        w = phase.gain_at(t)
+        lock = phase.outputs(np.zeros(self.p), t, y[self.stuck_start :])
+        pairs = [
+            reachable(float(self._saturation[j]), float(w[j]), float(lock[j]), self._on_command)
+            for j in range(self.p)
+        ]
+        return [lo for lo, _ in pairs], [hi for _, hi in pairs]
 
     def plant_terms(self, x, seg: Segment) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return ``h_{1..n-1,k}(x)``, ``l_{1..n,k}(x)`` and ``K E(x)`` for states ``x`` (rows)."""
@@ -364,16 +404,27 @@ class ClosedLoop:
 
     # -- sampled-data control (the reference engine; the driver's sample_update) --
     def sample(
-        self, t: float, y: np.ndarray, seg: Segment, readings: dict | None = None
+        self,
+        t: float,
+        y: np.ndarray,
+        seg: Segment,
+        readings: dict | None = None,
+        held: np.ndarray | None = None,
     ) -> np.ndarray:
         """Return the state after the controller's sample at ``t`` (the discrete update).
 
         The command ``v0`` of the control law at ``(t, y)`` (``x`` as measured, see
         :meth:`measured`) is held; each controller state jumps by ``gain * rate``
         (:func:`mtnftc.implementation.zoh`); each actuator's held command slews towards
-        ``rho_j v0`` (the rate limit). ``readings`` keeps a run's recent readings.
+        ``rho_j v0`` (the rate limit), within :meth:`reachable`, from 0 or (with
+        ``implementation.rate_limit_start = "first_command"``) from the first sample's
+        command. ``readings`` keeps a run's recent readings; ``held``, if given, folds
+        the held commands and what the actuators deliver
+        (:func:`.engines.kernel.metrics.fold_sample`).
         """
-        from .engines.kernel.sampling import slew  # the driver's rule (engines imports us)
+        # the driver's rules (engines imports us)
+        from .engines.kernel.metrics import fold_sample
+        from .engines.kernel.sampling import held_command, sample_index
 
         n, p, sc = self.n, self.p, self.scenario
         seen = y
@@ -383,12 +434,19 @@ class ClosedLoop:
         rates = np.asarray(rates, dtype=float)
         out = y.copy()
         out[n : n + rates.size] = y[n : n + rates.size] + self._zoh_gains * rates
-        h = self.held_start
+        h, T = self.held_start, self._sample_time
         v0 = float(v0)
         out[h] = v0
+        first = sc.implementation.rate_limit_start == "first_command" and sample_index(t, T) == 0
+        low, high = self.reachable(seg, t, out)
         for j in range(p):
             target = float(self._rho[j] * v0)
-            out[h + 1 + j] = slew(y[h + 1 + j], target, self._rate_limit[j], self._sample_time)
+            previous = target if first else float(y[h + 1 + j])
+            rate = float(self._rate_limit[j])
+            out[h + 1 + j] = held_command(previous, target, rate, T, low[j], high[j])
+        if held is not None:
+            u = out[h + 1 : h + 1 + p]
+            fold_sample(t, u, self.delivered(u, seg, t, out), held)
         return out
 
     def measured(self, t: float, y: np.ndarray, readings: dict) -> np.ndarray:

@@ -27,13 +27,21 @@ Sampled-data control and actuator limits (docs/engines.md, "Sampled-data control
   Lambda f_k = b_k + (1 - e^{-Lambda T}) / Lambda b'_k`` (:func:`zoh`, the update
   ``mtnftc export`` writes too).
 * ``saturation`` ``s > 0`` (one number, or one per actuator): what actuator j delivers,
-  ``v_j`` of (5), is clipped to ``[-s_j, s_j]``. A locked actuator delivers its lock
-  value, which must lie inside. The controller does not know the limits.
+  ``v_j`` of (5), is clipped to ``[-s_j, s_j]``: ``v_j = sat(w_j u_j + V_j)``. A locked
+  actuator delivers its lock value, which must lie inside. The controller does not
+  know the limits.
+* ``saturation_on`` (needs ``saturation``): ``"output"`` (the default, as above: the
+  saturation acts after the fault) or ``"command"``: the command saturates and the
+  fault acts on what passes, ``v_j = w_j sat(u_j) + V_j`` (a 50 %-effective actuator
+  then delivers at most half its limit).
 * ``rate_limit`` ``r > 0`` per second (one number, or one per actuator; needs
   ``sample_time``): a slew limit per sample on each actuator's held command,
-  ``u_{j,k} = u_{j,k-1} + clip(rho_j v0_k - u_{j,k-1}, -r_j T, r_j T)``, from
-  ``u_{j,-1} = 0`` (the actuators start at rest); the actuator then delivers
-  ``v_j = sat(w_j u_j)`` (or its lock value).
+  ``u_{j,k} = u_{j,k-1} + clip(rho_j v0_k - u_{j,k-1}, -r_j T, r_j T)``, kept within the
+  commands whose effect the saturation passes (``[(-s_j - V_j) / w_j, (s_j - V_j) /
+  w_j]`` on the output, ``[-s_j, s_j]`` on the command: no wind-up), from
+  ``u_{j,-1} = 0`` (``rate_limit_start = "rest"``, the default: the actuators start at
+  rest) or from the first command (``"first_command"``: ``u_{j,0} = rho_j v0_0``); the
+  actuator then delivers ``v_j = sat(w_j u_j + V_j)`` (or its lock value).
 
 Measurement, at the samples (each needs ``sample_time``):
 
@@ -58,12 +66,23 @@ import numpy as np
 from . import _validate as v
 from .errors import ScenarioError
 
-__all__ = ["MAX_SAMPLES", "Implementation", "estimate_updates", "zoh"]
+__all__ = [
+    "MAX_SAMPLES",
+    "RATE_LIMIT_STARTS",
+    "SATURATION_ON",
+    "Implementation",
+    "estimate_updates",
+    "zoh",
+]
 
 MAX_SAMPLES = 10_000_000
 """Most controller samples a run may ask for (``t_final / sample_time``)."""
 MAX_DELAY_SAMPLES = 100_000
 """Most samples a measurement may be delayed by (the driver keeps that many readings)."""
+SATURATION_ON = ("output", "command")
+"""Where the saturation acts: on what the actuator delivers (after the fault), or its command."""
+RATE_LIMIT_STARTS = ("rest", "first_command")
+"""Where the rate limiter starts: at rest (``u = 0``), or at the first sample's command."""
 
 
 def zoh(rate: float, T: float) -> tuple[float, float]:
@@ -123,9 +142,16 @@ class Implementation:
     saturation
         The magnitude limit of what each actuator delivers: one number, or one per
         actuator; ``None`` (default): none.
+    saturation_on
+        ``"output"`` (default): the saturation clips what the actuator delivers,
+        ``sat(w u + V)``; ``"command"``: it clips the command before the fault acts,
+        ``w sat(u) + V``. Needs ``saturation`` when not the default.
     rate_limit
         The slew limit (per second) of each actuator's held command: one number, or
         one per actuator; needs ``sample_time``. ``None`` (default): none.
+    rate_limit_start
+        ``"rest"`` (default): the limited commands start at 0; ``"first_command"``: at
+        the first sample's command. Needs ``rate_limit`` when not the default.
     noise, noise_seed
         The standard deviation of the sensor noise on each state (one number, or n),
         and the generator's seed (an integer in ``[0, 2^32)``); needs ``sample_time``.
@@ -142,7 +168,9 @@ class Implementation:
     # -- sampling and actuator limits --
     sample_time: float | None = None
     saturation: float | tuple | None = None
+    saturation_on: str = "output"
     rate_limit: float | tuple | None = None
+    rate_limit_start: str = "rest"
     # -- measurement --
     noise: float | tuple | None = None
     noise_seed: int = 0
@@ -173,6 +201,14 @@ class Implementation:
                 "implementation.sample_time too",
                 key="rate_limit",
             )
+        _choice(self.saturation_on, "saturation_on", SATURATION_ON, self.saturation, "saturation")
+        _choice(
+            self.rate_limit_start,
+            "rate_limit_start",
+            RATE_LIMIT_STARTS,
+            self.rate_limit,
+            "rate_limit",
+        )
         # -- measurement --
         set_("noise", _per_actuator(self.noise, "noise", v.nonnegative, "state"))
         set_("noise_seed", v.integer(self.noise_seed, "noise_seed", low=0, high=2**32 - 1))
@@ -310,6 +346,16 @@ class Implementation:
             for f in fields(self)
             if getattr(self, f.name) != getattr(default, f.name)
         }
+
+
+def _choice(value: object, key: str, choices: tuple, needs: object, needed: str) -> None:
+    """Check a choice among ``choices``; one other than the first needs setting ``needed``."""
+    if not isinstance(value, str) or value not in choices:
+        raise ScenarioError(f"must be one of {', '.join(choices)}, got {value!r}", key=key)
+    if value != choices[0] and needs is None:
+        raise ScenarioError(
+            f"{value!r} changes how implementation.{needed} acts: give {needed} too", key=key
+        )
 
 
 def _broadcast(

@@ -49,7 +49,11 @@ def metrics_dict(
     ``counts`` is ``(n_steps, n_rejected, n_rhs)``.
     ``min_funnel_margin`` is the smallest distance to the nearer funnel edge over the
     funnel width, over the output points and every accepted integrator step; NaN if
-    any of them is not finite.
+    any of them is not finite. The PPC baseline adds ``min_inner_funnel_margin``, the
+    same for each of its inner funnels ``|e_i| < rho_i`` (steps 2..n), NaN once one is
+    not finite. A sampled run's ``max_abs_input`` and ``control_energy`` are those of
+    the held commands at its samples (``max_abs_actuator_output`` at its samples and
+    points).
     """
     M, p = _layout.Metric, sc.p
     finite = acc[M.NONFINITE] == 0.0 and math.isfinite(acc[M.MIN_MARGIN])
@@ -57,10 +61,10 @@ def metrics_dict(
     settled = acc[M.SETTLED]
     windows = {}
     for w, tf in enumerate(_packing.windows_of(sc)):
-        value = acc[M.COUNT + 2 * p + w]
+        value = acc[M.COUNT + 2 * p + (sc.n - 1) + w]
         if value != -math.inf:
             windows[f"{tf:g}"] = float(value)
-    return {
+    out = {
         "status": status,
         "message": message,
         "engine": engine,
@@ -81,6 +85,10 @@ def metrics_dict(
         "n_rejected": int(counts[1]),
         "n_rhs": int(counts[2]),
     }
+    if sc.controller.kind == "ppc":
+        inner = [float(acc[M.COUNT + 2 * p + i]) for i in range(sc.n - 1)]
+        out["min_inner_funnel_margin"] = [x if math.isfinite(x) else math.nan for x in inner]
+    return out
 
 
 def fold_signals(result: SimulationResult) -> np.ndarray:
@@ -94,7 +102,14 @@ def fold_signals(result: SimulationResult) -> np.ndarray:
     u = np.stack([result[f"u{j}"] for j in range(1, p + 1)])
     v = np.stack([result[f"v{j}"] for j in range(1, p + 1)])
     windows = np.array(_packing.windows_of(sc), dtype=float)
-    acc = np.zeros(_layout.metric_size(p, windows.size))
+    acc = np.zeros(_layout.metric_size(p, windows.size, n))
+    inner = np.empty((0, t.size))
+    if sc.controller.kind == "ppc":  # e_i / rho_i, as the driver's ppc_ratios
+        with np.errstate(all="ignore"):
+            inner = np.stack([result[f"e{i}"] / result[f"rho{i}"] for i in range(2, n + 1)])
+    held = result._held  # the samples' fold, or none (a continuous run)
+    if held is None:
+        held = np.zeros(_layout.Metric.COUNT + 2 * p)
     _fold()(
         t,
         np.ascontiguousarray(result["gamma"]),
@@ -103,6 +118,9 @@ def fold_signals(result: SimulationResult) -> np.ndarray:
         np.ascontiguousarray(v),
         np.ascontiguousarray(states),
         np.ascontiguousarray(result.step_margin, dtype=float),
+        np.ascontiguousarray(inner, dtype=float),
+        np.ascontiguousarray(result.step_inner, dtype=float),
+        held,
         n,
         _packing.settle_time(sc),
         windows,
@@ -205,10 +223,23 @@ def _peak(t: np.ndarray, x: np.ndarray) -> dict:
 def claims(result: SimulationResult) -> list[tuple[str, bool, str]]:
     """Check the paper's claims (Theorem 1) on a run.
 
+    A claim is about the whole horizon: on a run that did not complete none is held,
+    and one that held up to the stop says so ("not shown: the run stopped ..."). The
+    PPC baseline adds its own theorem's claim on its inner funnels.
+
     Returns
     -------
     list of (claim, held, detail)
     """
+    out = _claims(result)
+    if result.status == "completed":
+        return out
+    stop = f"not shown: the run stopped ({result.status}) at t = {result.stop_time:.4g} s"
+    return [(claim, False, f"{stop}; {detail}" if held else detail) for claim, held, detail in out]
+
+
+def _claims(result: SimulationResult) -> list[tuple[str, bool, str]]:
+    """Return the claims as a completed run shows them (:func:`claims`)."""
     m = result.metrics
     sc = result.scenario
     out = [
@@ -226,6 +257,17 @@ def claims(result: SimulationResult) -> list[tuple[str, bool, str]]:
     bound = sc.simulation.divergence_bound
     finite = bool(np.all(np.isfinite(signals)))
     peak = float(np.max(np.abs(signals))) if finite else float("inf")
+    if "min_inner_funnel_margin" in m:  # the PPC's theorem: every step's error in its funnel
+        inner = m["min_inner_funnel_margin"]
+        kept = all(math.isfinite(x) and x > 0 for x in inner)
+        steps = ", ".join(f"e{i + 2} {x:.3g}" for i, x in enumerate(inner))
+        out.append(
+            (
+                "every inner error e_i inside its funnel rho_i (the PPC's steps 2..n)",
+                kept,
+                f"min margins {steps} of the funnels' widths",
+            )
+        )
     out.append(
         (
             "every signal bounded",

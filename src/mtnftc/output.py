@@ -276,23 +276,38 @@ def _status_line(result: SimulationResult) -> str:
             return f"status: completed, all {len(held)} claims held"
         return f"status: completed, {len(held) - sum(held)} of {len(held)} claims FAILED"
     return (
-        f"status: PARTIAL: {result.status} at t={result.t_end:.6g} s "
+        f"status: PARTIAL: {result.status} at t={result.stop_time:.6g} s "
         f"(of {result.scenario.simulation.t_final:g} s): {result.message}"
     )
 
 
 def _stop_lines(result: SimulationResult) -> list[str]:
-    """Return where a partial run stopped: the error against the funnel, the inputs."""
+    """Return where a partial run stopped: the error against the funnel, the inputs.
+
+    A run that failed between output points shows its last one (and says when).
+    """
     values = result.event.get("values") if result.status != "completed" else None
     if not values:
         return []
     p = result.scenario.p
     inputs = ", ".join(f"{values.get(f'u{j}', float('nan')):.4g}" for j in range(1, p + 1))
+    where = "at the stop"
+    at = result.event.get("values_time", result.stop_time)
+    if at != result.stop_time:
+        where = f"at the last output point (t = {at:.6g} s)"
     return [
-        f"  at the stop: gamma {values.get('gamma', float('nan')):.6g} in "
+        f"  {where}: gamma {values.get('gamma', float('nan')):.6g} in "
         f"({values.get('funnel_lower', float('nan')):.6g}, "
         f"{values.get('funnel_upper', float('nan')):.6g}), u_j {inputs}"
     ]
+
+
+def _inner(m: dict) -> str:
+    """Return the PPC's inner funnels' smallest margins, or nothing for other controllers."""
+    inner = m.get("min_inner_funnel_margin")
+    if inner is None:
+        return ""
+    return " (inner funnels: " + ", ".join(f"e{i + 2} {x:.4g}" for i, x in enumerate(inner)) + ")"
 
 
 def _settled(m: dict) -> str:
@@ -313,8 +328,8 @@ def summary_text(result: SimulationResult) -> str:
         f"{sc.name}: n={sc.n}, p={sc.p}, s={sc.s}, t = 0..{result.t_end:.6g} s "
         f"of {m['t_final']:g} s, engine {result.engine}",
         f"  steps {m['n_steps']} (rejected {m['n_rejected']}), rhs evaluations {m['n_rhs']}",
-        f"  min funnel margin {m['min_funnel_margin']:.4g}; after t = {m['settle_time']:.3g} s: "
-        + _settled(m),
+        f"  min funnel margin {m['min_funnel_margin']:.4g}{_inner(m)}; after t = "
+        f"{m['settle_time']:.3g} s: " + _settled(m),
         f"  max |u_j| {inputs}; control energy {m['control_energy']:.4g}",
         *_stop_lines(result),
         f"{claims_heading(result)}:",

@@ -193,10 +193,10 @@ PANELS: dict[str, Callable[[Axes, SimulationResult], None]] = {
 
 
 def status_note(result: SimulationResult) -> str:
-    """Return ``""`` for a completed run, else ``"PARTIAL: <status> at t=<t_end> s"``."""
+    """Return ``""`` for a completed run, else ``"PARTIAL: <status> at t=<stop_time> s"``."""
     if result.status == "completed":
         return ""
-    return f"PARTIAL: {result.status} at t={result.t_end:.4g} s"
+    return f"PARTIAL: {result.status} at t={result.stop_time:.4g} s"
 
 
 def figure_title(result: SimulationResult, what: str = "") -> str:

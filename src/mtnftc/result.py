@@ -31,6 +31,9 @@ class SimulationResult:
         ``completed``, ``funnel_violated``, ``diverged``, ``solver_failed`` or ``interrupted``.
     message : str
         Why the run ended.
+    stop_time : float
+        Where the run stopped: ``t_end``, or for a run that did not complete the time its
+        message names (a failure between output points stops after the last of them).
     metrics : dict
         See :func:`mtnftc.metrics.compute_metrics`.
     """
@@ -45,19 +48,27 @@ class SimulationResult:
         self._pieces = [pc for pc in traj.pieces if pc.t.size]
         self.t = np.concatenate([pc.t for pc in self._pieces])
         self.t_end = float(self.t[-1])
+        self.stop_time = self.t_end
         if self.status != "completed":
-            # what the signals were when the run stopped, for the report
+            # what the signals were at the last output point, for the report
             last = self._pieces[-1]
             values = loop.signals(last.t[-1:], last.y[:, -1:], last.segment)
+            self.stop_time = float(traj.event.get("time", self.t_end))
             self.event = {
                 **traj.event,
-                "time": self.t_end,
+                "time": self.stop_time,
                 "values": {k: float(x[-1]) for k, x in values.items()},
+                "values_time": self.t_end,
             }
         self.step_t = np.asarray(traj.step_t, dtype=float)
         steps = traj.step_y
         x1 = steps[:, 0] if isinstance(steps, np.ndarray) else [y[0] for y in steps]
         self._step_x1 = np.asarray(x1, dtype=float)
+        # the PPC's inner funnels are checked at the steps too (the states, as columns)
+        self._step_y = None
+        if scenario.controller.kind == "ppc" and len(steps):
+            self._step_y = np.asarray(steps, dtype=float).T[: scenario.n]
+        self._held = traj.held  # a sampled run's samples, folded (reference engine)
         from .metrics import compute_metrics
 
         self.metrics = compute_metrics(self, traj.metrics)
@@ -85,6 +96,17 @@ class SimulationResult:
             return np.empty(0)
         with np.errstate(all="ignore"):
             return sc.funnel.margin(self._step_x1 - sc.reference.evaluate(t), t)
+
+    @cached_property
+    def step_inner(self) -> np.ndarray:
+        """The PPC's inner ratios ``e_i / rho_i`` (steps 2..n, rows) at every accepted step.
+
+        No rows for the other controllers (:meth:`ClosedLoop.inner_ratios`).
+        """
+        y = self._step_y
+        if y is None:
+            y = np.empty((self.scenario.n, self.step_t.size))
+        return self._loop.inner_ratios(self.step_t, y)
 
     @property
     def names(self) -> list[str]:

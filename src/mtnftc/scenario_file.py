@@ -156,7 +156,7 @@ def _implementation(root: _Table) -> Implementation:
     # -- fault detection (docs/faults.md) --
     names = ("detection_delay", "lock_estimate_error")
     # -- sampling and actuator limits (docs/engines.md) --
-    names += ("sample_time", "saturation", "rate_limit")
+    names += ("sample_time", "saturation", "saturation_on", "rate_limit", "rate_limit_start")
     names += ("noise", "noise_seed", "quantisation", "measurement_delay")  # -- measurement --
     for name in names:
         if name in tab.data:

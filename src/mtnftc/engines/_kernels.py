@@ -78,6 +78,7 @@ INLINE = (
     "slew",
     "sample_due",
     "next_stop",
+    "effect",
     "delivered",
     "actuator_sum",
     "plant_terms",
@@ -172,7 +173,9 @@ def _signatures():
     one = (*variant, *shared, *records, np.int64(1))
     # run_many: the same, one row per variant, without the buffer size.
     many = (*map(_stacked, variant), *shared, *map(_stacked, records))
-    fold = (f1, f1, f1, f2, f2, f2, f1, np.int64(1), 0.0, f1, 0.0, f1)
+    # fold_run: t, gamma, margin, u, v, y, step margins, inner ratios (points, steps),
+    # the samples' fold, n, settle, windows, t_end, metrics.
+    fold = (f1, f1, f1, f2, f2, f2, f1, f2, f2, f1, np.int64(1), 0.0, f1, 0.0, f1)
     rhs = (0.0, f1, f1, f2, i1, f2, f3, np.int64(0), f1, np.int64(0), f2)
     timing = (np.int64(1), *rhs)  # rhs_loop: a count, then rhs_at's arguments
     return {

@@ -19,6 +19,7 @@ __all__ = [
     "BUFFER_STEPS",
     "CONTROLLER_CODES",
     "FUNNEL_EVENT_MARGIN",
+    "INNER_EDGE_CODES",
     "MESSAGES",
     "SAMPLE_TOL",
     "Act",
@@ -142,9 +143,11 @@ class Opt(IntEnum):
     # -- state-dependent switching (StateSwitching) --
     HYSTERESIS = 17
     MIN_DWELL = 18
+    # 1: the rate limiter starts at the first sample's command (0: at rest, u = 0)
+    RATE_FROM_COMMAND = 19
     # From here on: the controller states' zero-order-hold gains (dim - n - held of them),
     # then the noise std of x_1..x_n, then their quantisation steps (0: none).
-    TAIL = 19
+    TAIL = 20
 
 
 class Seg(IntEnum):
@@ -173,7 +176,9 @@ class Act(IntEnum):
     """Columns of the actuator table ``act[phase, j, ...]``: ``u = rho v0``, ``v = w u + lock``.
 
     ``w(t) = W + W_RATE (t - T0)`` (a ramp); a stuck actuator's lock adds the value of
-    its slot ``SLOT`` (the state's entry ``Seg.STUCK_AT + SLOT``).
+    its slot ``SLOT`` (the state's entry ``Seg.STUCK_AT + SLOT``). The saturation
+    clips ``v`` (``sat(w u + lock)``), or with ``SAT_ON_COMMAND`` the command
+    (``w sat(u) + lock``).
     """
 
     RHO = 0
@@ -185,6 +190,7 @@ class Act(IntEnum):
     T0 = 6  # the phase's start
     SLOT = 7  # the stuck slot whose value the actuator delivers (-1: not stuck)
     CAPTURE = 8  # the slot that takes v(start^-) at the phase's start (-1: none)
+    SAT_ON_COMMAND = 9  # 1: the saturation clips the command u, before the fault acts
 
 
 class Drive(IntEnum):
@@ -227,13 +233,20 @@ class Info(IntEnum):
     EVENT = 1
     BAD_SIGNAL = 2  # index of the closed-loop state that went non-finite (-1: none)
     SWITCH_T = 3  # the last switch's time (-inf: none yet)
+    # A failed PPC run whose inner error was at its funnel's edge at the last step: the
+    # step (2..n; 0: none), whose funnel the message names.
+    INNER_STEP = 4
 
 
 class Metric(IntEnum):
-    """Scalar metrics ``metrics[...]``; per-actuator and per-fault blocks follow them.
+    """Scalar metrics ``metrics[...]``; per-actuator, per-fault and per-step blocks follow them.
 
     The blocks: ``max |u_j|`` at ``COUNT + j``, ``max |v_j|`` at ``COUNT + p + j``, the
-    peak ``|gamma|`` after fault ``w`` at ``COUNT + 2 p + w`` (see :func:`metric_size`).
+    smallest margin of the PPC's inner funnel of step ``i + 2`` at ``COUNT + 2 p + i``
+    (``n - 1`` of them, unused by the other controllers), the peak ``|gamma|`` after
+    fault ``w`` at ``COUNT + 2 p + n - 1 + w`` (see :func:`metric_size`; a batch pads
+    the fault times, so they come last). A sampled run's held commands fold into an array of
+    the first ``COUNT + 2 p`` entries (``kernel.metrics.fold_sample``).
     """
 
     MIN_MARGIN = 0
@@ -250,9 +263,12 @@ class Metric(IntEnum):
     COUNT = 11
 
 
-def metric_size(p: int, windows: int) -> int:
-    """Return the length of a metrics array for ``p`` actuators and ``windows`` faults."""
-    return int(Metric.COUNT) + 2 * p + windows
+def metric_size(p: int, windows: int, n: int) -> int:
+    """Return a metrics array's length: ``p`` actuators, ``windows`` faults, ``n`` states.
+
+    ``n - 1`` entries for the PPC's inner funnels (steps 2..n), for every controller.
+    """
+    return int(Metric.COUNT) + 2 * p + (n - 1) + windows
 
 
 class Status(IntEnum):
@@ -270,6 +286,19 @@ class Status(IntEnum):
     ZENO = 9  # state-dependent switching: more than max_switches switches
     NOT_RUN = -1
 
+
+# The failures (not the output funnel's) that a PPC's inner funnel can cause: a run that
+# ends so with an inner error at its funnel's edge says so (Info.INNER_STEP).
+INNER_EDGE_CODES = tuple(
+    int(code)
+    for code in (
+        Status.NONFINITE,
+        Status.BOUND,
+        Status.MAX_STEPS,
+        Status.TOO_SMALL,
+        Status.NONFINITE_START,
+    )
+)
 
 # (Trajectory status, message template) of each Status; both engines format these.
 MESSAGES = {
@@ -303,10 +332,24 @@ MESSAGES = {
 
 
 def message_for(
-    code: int, *, t: float, bound: float, max_steps: int, signal: str = "", switches: int = 0
+    code: int,
+    *,
+    t: float,
+    bound: float,
+    max_steps: int,
+    signal: str = "",
+    switches: int = 0,
+    inner: int = 0,
 ) -> tuple:
-    """Return ``(status, message)`` of a status code."""
+    """Return ``(status, message)`` of a status code.
+
+    ``inner`` (2..n; 0: none) names the PPC's inner funnel at whose edge the run failed
+    (``Info.INNER_STEP``).
+    """
     status, template = MESSAGES[Status(code)]
-    return status, template.format(
+    message = template.format(
         t=t, bound=bound, max_steps=max_steps, signal=signal, switches=switches
     )
+    if inner >= 2 and int(code) in INNER_EDGE_CODES:  # the margin: in the metrics
+        message += f", with the PPC's inner error e{inner} at the edge of its funnel rho{inner}"
+    return status, message

@@ -108,8 +108,9 @@ def actuator_table(sc: Scenario) -> np.ndarray:
 
     ``V_j`` is the lock value where locked, else the bias (0 if none): ``v = W u + V``.
     Then the saturation level and rate limit (``inf``: none) of each actuator, a ramp's
-    ``dW_j/dt`` from the phase's start ``T0`` (``W_j`` is the value there), and the
-    stuck slots delivered and captured (-1: none).
+    ``dW_j/dt`` from the phase's start ``T0`` (``W_j`` is the value there), the
+    stuck slots delivered and captured (-1: none), and where the saturation acts (1: on
+    the command, ``implementation.saturation_on``).
     """
     phases = sc.actuators.phases()
     act = np.zeros((len(phases), sc.p, len(Act)))
@@ -121,6 +122,7 @@ def actuator_table(sc: Scenario) -> np.ndarray:
         act[q, :, Act.SAT], act[q, :, Act.RATE] = saturation, rate_limit
         act[q, :, Act.W_RATE], act[q, :, Act.T0] = ph.gain_rate(ph.start), ph.start
         act[q, :, Act.SLOT], act[q, :, Act.CAPTURE] = ph.stuck, ph.capture
+        act[q, :, Act.SAT_ON_COMMAND] = float(sc.implementation.saturation_on == "command")
     return act
 
 
@@ -187,6 +189,7 @@ def _opt(sc: Scenario, tab: Tableau, dt: float) -> np.ndarray:
     opt[Opt.SAMPLE_TIME], opt[Opt.SATURATED] = T, float(imp.saturation is not None)
     opt[Opt.MEASURED], opt[Opt.NOISE_SEED] = float(imp.measured), imp.noise_seed
     opt[Opt.DELAY] = imp.delay_samples
+    opt[Opt.RATE_FROM_COMMAND] = float(imp.rate_limit_start == "first_command")
     zoh_end = Opt.TAIL + len(updates)
     opt[Opt.TAIL : zoh_end] = [gain if T else 0.0 for _, gain in updates]
     noise, steps = imp.measurement(sc.n)

@@ -39,6 +39,9 @@ class Trajectory:
     n_rhs: int = 0
     engine: str = ""
     metrics: np.ndarray | None = None  # the driver's metrics (compiled engine)
+    # A sampled run's held commands folded at its samples (reference engine; the driver
+    # folds its own into ``metrics``): ``kernel.metrics.fold_sample``.
+    held: np.ndarray | None = None
 
     def stop(self, status: str, message: str, **event) -> None:
         """Record how the run ended."""

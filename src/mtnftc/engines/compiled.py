@@ -28,7 +28,17 @@ import numpy as np
 from ..closed_loop import ClosedLoop
 from ..errors import SimulationError
 from ._kernels import LoadedModel, driver, load_model
-from ._layout import BUFFER_STEPS, Counter, Info, Opt, Seg, Status, message_for, metric_size
+from ._layout import (
+    BUFFER_STEPS,
+    Counter,
+    Info,
+    Ipar,
+    Opt,
+    Seg,
+    Status,
+    message_for,
+    metric_size,
+)
 from ._packing import Packed, method_arrays, pack, resolve_method, segment_rows
 from ._tableau import Tableau
 from ._trajectory import Piece, Trajectory
@@ -97,7 +107,8 @@ def run_packed(packed: Packed, tab: Tableau, address: int) -> tuple:
     """Run the driver once; return ``(record, metrics)``."""
     counters = np.zeros(len(Counter), np.int64)
     info = np.zeros(len(Info))
-    metrics = np.zeros(metric_size(packed.act.shape[1], packed.windows.size))
+    n = int(packed.ipar[Ipar.N])
+    metrics = np.zeros(metric_size(packed.act.shape[1], packed.windows.size, n))
     p = packed
     steps = BUFFER_STEPS
     dt = float(p.opt[Opt.DT])
@@ -154,6 +165,7 @@ def _trajectory(loop: ClosedLoop, segments: list, rec: tuple, label: str) -> Tra
         if signal and code == Status.NONFINITE_START:
             signal = f"d{signal}/dt"
         switches = getattr(loop.scenario.switching, "max_switches", 0)
+        inner = int(info[Info.INNER_STEP])
         status, message = message_for(
             code,
             t=t,
@@ -161,8 +173,11 @@ def _trajectory(loop: ClosedLoop, segments: list, rec: tuple, label: str) -> Tra
             max_steps=opts.max_steps,
             signal=signal,
             switches=switches,
+            inner=inner,
         )
         event = {"time": t, "signal": signal} if signal else {"time": t}
+        if inner:
+            event["inner_funnel"] = inner
         traj.stop(status, message, **event)
     return traj
 

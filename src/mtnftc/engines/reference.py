@@ -28,8 +28,16 @@ from ..closed_loop import ClosedLoop, Segment
 from ..errors import ScenarioError
 from ..scenario import SimulationOptions
 from ..switching import StateSwitching
-from ._layout import FUNNEL_EVENT_MARGIN, STALL_MARGIN, Status, message_for
+from ._layout import (
+    FUNNEL_EVENT_MARGIN,
+    INNER_EDGE_CODES,
+    STALL_MARGIN,
+    Metric,
+    Status,
+    message_for,
+)
 from ._trajectory import Piece, Trajectory
+from .kernel.metrics import inner_edge, start_metrics
 from .kernel.sampling import next_stop, sample_index, take_sample
 
 # The methods only the compiled engine has.
@@ -79,12 +87,29 @@ class _SegmentRun:
         return value if np.isfinite(value) else -1.0
 
     def stop(self, code: Status, t: float, signal: str = "") -> None:
-        """End the run with status ``code`` at ``t`` (the compiled engine's messages)."""
+        """End the run with status ``code`` at ``t`` (the compiled engine's messages).
+
+        A failure with a PPC's inner error at its funnel's edge at the last step names
+        that funnel (:func:`.kernel.metrics.inner_edge`, as the driver does).
+        """
         opts = self.opts
+        inner = 0
+        if int(code) in INNER_EDGE_CODES and self.traj.step_t:
+            ratios = self.loop.inner_ratios(
+                np.asarray(self.traj.step_t[-1:]), np.asarray(self.traj.step_y[-1])[:, None]
+            )
+            inner = inner_edge(ratios, 0)
         status, message = message_for(
-            code, t=t, bound=opts.divergence_bound, max_steps=opts.max_steps, signal=signal
+            code,
+            t=t,
+            bound=opts.divergence_bound,
+            max_steps=opts.max_steps,
+            signal=signal,
+            inner=inner,
         )
         event = {"time": t, "signal": signal} if signal else {"time": t}
+        if inner:
+            event["inner_funnel"] = inner
         self.traj.stop(status, message, **event)
 
     def _bad_start(self, seg: Segment, y0: np.ndarray) -> bool:
@@ -249,11 +274,16 @@ class _SegmentRun:
 
 
 class _Clock:
-    """A sampled run's controller clock: its recent readings and its last sample's index."""
+    """A sampled run's controller clock: its recent readings and its last sample's index.
 
-    def __init__(self) -> None:
+    ``held`` folds the held commands at every sample (the driver's ``work[9]``).
+    """
+
+    def __init__(self, p: int) -> None:
         self.readings: dict = {}  # the run's recent measurements (a measurement delay)
         self.last = [-1]  # the index of the last sample taken (the driver's work[8])
+        self.held = np.zeros(Metric.COUNT + 2 * p)
+        start_metrics(self.held)
 
 
 class _SampledSegmentRun(_SegmentRun):
@@ -272,7 +302,7 @@ class _SampledSegmentRun(_SegmentRun):
         loop, traj = self.loop, self.traj
         T = loop.scenario.implementation.sample_time
         due = take_sample(seg.start, T, self.clock.last)  # once, if a switch just passed it
-        y = loop.sample(seg.start, y0, seg, self.readings) if due else y0
+        y = loop.sample(seg.start, y0, seg, self.readings, self.clock.held) if due else y0
         out_t, out_y = [seg.start], [y]
         try:
             return self._pieces(seg, y, grid, T, out_t, out_y)
@@ -332,7 +362,7 @@ class _SampledSegmentRun(_SegmentRun):
             if carry is not None and not self.step_rejected:
                 carry = max(carry, self.h_req)  # the step asked for was fine
             self.clock.last[0] = sample_index(stop, T)
-            y = loop.sample(stop, solver.y.copy(), seg, self.readings)
+            y = loop.sample(stop, solver.y.copy(), seg, self.readings, self.clock.held)
             for tg in grid[grid == stop]:  # a grid point at the sample: after the jump
                 out_t.append(float(tg))
                 out_y.append(y)
@@ -399,7 +429,8 @@ def integrate_reference(loop: ClosedLoop) -> Trajectory:
     traj = Trajectory(engine=f"reference ({opts.method})")
     grid = output_grid(opts.t_final, opts.output_dt)
     y = loop.initial_state()
-    clock = _Clock() if loop.sampled else None
+    clock = _Clock(loop.p) if loop.sampled else None
+    traj.held = None if clock is None else clock.held
     switching = None
     if isinstance(loop.scenario.switching, StateSwitching):
         switching = _Switching(loop, clock)

@@ -230,19 +230,46 @@ def basis_add(chi, law, fpar, acc, hd):
     return grid_add(chi, law[0], law[1], fpar, hd)
 
 
-def ppc_law(t, y, n, fpar, gains, mo):
-    """Evaluate the PPC baseline (:mod:`mtnftc.baselines`); return ``(gamma, lambda, v0)``."""
+def ppc_first(t, y, fpar, gains, mo):
+    """Return the PPC's ``(gamma, lambda, alpha_1)``: step 1 on the scenario's funnel."""
     gamma = y[0] - mo[0]
     lam = gamma / xi_of(t, fpar)
     s_min, s_max = fpar[Fpar.S_MIN], fpar[Fpar.S_MAX]
     z = 0.5 * math.log((lam + s_min) / (s_max - lam)) - fpar[Fpar.Z_OFFSET]  # (11), (14)
-    alpha = -gains[0, Gain.K] * (2.0 * z)
+    return gamma, lam, -gains[0, Gain.K] * (2.0 * z)
+
+
+def ppc_ratio(t, y, i, alpha, gains):
+    """Return ``e_i / rho_i(t)`` of the PPC's step ``i + 1`` (``e_i = x_i - alpha_{i-1}``)."""
+    r_inf = gains[i, Gain.RHO_INF]
+    rho = (gains[i, Gain.RHO0] - r_inf) * math.exp(-gains[i, Gain.DECAY] * t) + r_inf
+    return (y[i] - alpha) / rho
+
+
+def ppc_alpha(ratio, i, gains):
+    """Return ``alpha_i = -k_i ln((1 + ratio) / (1 - ratio))`` of the PPC's step ``i + 1``."""
+    return -gains[i, Gain.K] * math.log((1.0 + ratio) / (1.0 - ratio))
+
+
+def ppc_law(t, y, n, fpar, gains, mo):
+    """Evaluate the PPC baseline (:mod:`mtnftc.baselines`); return ``(gamma, lambda, v0)``."""
+    gamma, lam, alpha = ppc_first(t, y, fpar, gains, mo)
     for i in range(1, n):
-        r_inf = gains[i, Gain.RHO_INF]
-        rho = (gains[i, Gain.RHO0] - r_inf) * math.exp(-gains[i, Gain.DECAY] * t) + r_inf
-        ratio = (y[i] - alpha) / rho
-        alpha = -gains[i, Gain.K] * math.log((1.0 + ratio) / (1.0 - ratio))
+        alpha = ppc_alpha(ppc_ratio(t, y, i, alpha, gains), i, gains)
     return gamma, lam, alpha
+
+
+def ppc_ratios(t, y, n, fpar, gains, mo, out, k):
+    """Write the PPC's inner ``e_i / rho_i`` (steps 2..n) into ``out[:, k]`` (``ppc_law``'s).
+
+    ``mo`` holds ``y_d``. Past a funnel's edge the ratio is still written, and the
+    later steps' are NaN (their ``alpha`` is not finite).
+    """
+    _, _, alpha = ppc_first(t, y, fpar, gains, mo)
+    for i in range(1, n):
+        ratio = ppc_ratio(t, y, i, alpha, gains)
+        out[i - 1, k] = ratio
+        alpha = ppc_alpha(ratio, i, gains)
 
 
 def pid_law(t, y, n, fpar, mo, dy, row):
@@ -324,8 +351,8 @@ def law_call(t, y, n, law, chp, cls, fpar, gains, mo, hd, dy, row):
     return control_law(t, y, n, law, chp, cls, fpar, gains, mo, hd, dy, row)
 
 
-def delivered(u, act_q, j, t, y, base):
-    """Return what actuator ``j`` delivers at ``t`` for command ``u``: (5), clipped at ``Act.SAT``.
+def effect(act_q, j, t, y, base):
+    """Return actuator ``j``'s ``(w, lock)`` at ``t``: ``v = w u + lock`` before saturation (5).
 
     ``w(t) = W + W_RATE (t - T0)``; a stuck actuator's lock is its slot's value in ``y``
     (the slots start at ``base``).
@@ -335,6 +362,18 @@ def delivered(u, act_q, j, t, y, base):
     slot = act_q[j, Act.SLOT]
     if slot >= 0.0:
         lock += y[base + int(slot)]
+    return w, lock
+
+
+def delivered(u, act_q, j, t, y, base):
+    """Return what actuator ``j`` delivers at ``t`` for command ``u``: (5) with ``Act.SAT``.
+
+    ``sat(w u + lock)`` (the output saturates), or with ``Act.SAT_ON_COMMAND`` set
+    ``w sat(u) + lock`` (the command saturates, the fault acts after it).
+    """
+    w, lock = effect(act_q, j, t, y, base)
+    if act_q[j, Act.SAT_ON_COMMAND] != 0.0:
+        return w * saturate(u, act_q[j, Act.SAT]) + lock
     return saturate(w * u + lock, act_q[j, Act.SAT])
 
 

@@ -28,6 +28,7 @@ from mtnftc.engines._layout import (
     BRENT_XTOL,
     BUFFER_STEPS,
     FUNNEL_EVENT_MARGIN,
+    INNER_EDGE_CODES,
     MAX_FACTOR,
     MIN_FACTOR,
     SAFETY,
@@ -37,6 +38,7 @@ from mtnftc.engines._layout import (
     Drive,
     Info,
     Ipar,
+    Metric,
     Opt,
     Seg,
     Status,
@@ -46,6 +48,7 @@ from mtnftc.engines.kernel.law import (
     closed_loop_rhs,
     controller_terms,
     delivered,
+    effect,
     evaluate_model,
     evaluate_regions,
     event_margin,
@@ -53,11 +56,12 @@ from mtnftc.engines.kernel.law import (
     margin_of,
     model_size,
     next_region,
+    ppc_ratios,
     rhs_call,
     stay_of,
     xi_of,
 )
-from mtnftc.engines.kernel.metrics import fold_run
+from mtnftc.engines.kernel.metrics import fold_run, fold_sample, inner_edge, start_metrics
 from mtnftc.engines.kernel.rk import (
     dense_coefficients,
     dense_eval,
@@ -68,7 +72,14 @@ from mtnftc.engines.kernel.rk import (
     rk_step,
     spacing,
 )
-from mtnftc.engines.kernel.sampling import measure, next_stop, sample_index, slew, take_sample
+from mtnftc.engines.kernel.sampling import (
+    held_command,
+    measure,
+    next_stop,
+    reachable,
+    sample_index,
+    take_sample,
+)
 
 
 def set_status(counters, code):
@@ -166,15 +177,21 @@ def measured_state(t, y, n, h, opt, ring, out):
         out[i] = ring[j % rows, i]
 
 
-def sample_update(t, y, n, p, law, sg, fpar, gains, mpar, mo, hd, model, opt, scratch, ring):
+def sample_update(
+    t, y, n, p, law, sg, fpar, gains, mpar, mo, hd, model, opt, scratch, ring, held, v
+):  # fmt: skip
     """Sample the controller at ``t``: hold its command, jump its states (in place).
 
     Each controller state ``y[i]`` jumps by ``zoh gain * rate``, the exact zero-order-hold
     solution of its law with the forcing held (``implementation.zoh``); the command
     ``v0`` is held in ``y[h]``, and each actuator's command ``u_j`` in ``y[h + 1 + j]``
-    slews towards ``rho_j v0`` at most ``rate limit * T`` per sample. The law sees the
+    slews towards ``rho_j v0`` at most ``rate limit * T`` per sample, within the commands
+    its saturation lets through (``held_command``, ``reachable``), from 0 or, with
+    ``opt[RATE_FROM_COMMAND]``, from the first sample's command. The law sees the
     measured state (:func:`measured_state`, in ``scratch[1]``) if ``opt[MEASURED]``.
-    ``scratch`` is a ``(rows, dim)`` work array (its row 0 takes the rates).
+    ``scratch`` is a ``(rows, dim)`` work array (its row 0 takes the rates); the held
+    commands and what the actuators deliver (into ``v``) fold into ``held``
+    (``metrics.fold_sample``).
     """
     h = int(sg[8])  # the held entries' start
     seen = y
@@ -189,8 +206,16 @@ def sample_update(t, y, n, p, law, sg, fpar, gains, mpar, mo, hd, model, opt, sc
         y[i] += opt[Opt.TAIL + i - n] * scratch[0, i]
     y[h] = v0
     act_q = sg[10]
+    base = int(sg[9][Seg.STUCK_AT])
+    first = opt[Opt.RATE_FROM_COMMAND] != 0.0 and sample_index(t, T) == 0
     for j in range(p):
-        y[h + 1 + j] = slew(y[h + 1 + j], act_q[j, Act.RHO] * v0, act_q[j, Act.RATE], T)
+        target = act_q[j, Act.RHO] * v0
+        previous = target if first else y[h + 1 + j]
+        w, lock = effect(act_q, j, t, y, base)
+        low, high = reachable(act_q[j, Act.SAT], w, lock, act_q[j, Act.SAT_ON_COMMAND] != 0.0)
+        y[h + 1 + j] = held_command(previous, target, act_q[j, Act.RATE], T, low, high)
+        v[j] = delivered(y[h + 1 + j], act_q, j, t, y, base)
+    fold_sample(t, y[h + 1 : h + 1 + p], v, held)
 
 
 def law_of(ipar):
@@ -388,12 +413,13 @@ def limits(y, size, t, opt, counters, info):
 
 
 def work_arrays(ipar, opt, A, dim):
-    """Return a run's work arrays ``(mo, hd, K, Q, tmp, y_new, y_old, ring, taken)``.
+    """Return a run's work arrays ``(mo, hd, K, Q, tmp, y_new, y_old, ring, taken, held, v)``.
 
     ``mo`` the model output, ``hd`` the MTN sums, ``K`` the stages, ``Q`` the step's
     interpolant, ``tmp`` a ``(1, dim)`` stage state, ``y_new`` and ``y_old`` the step's
     ends, ``ring`` the last ``delay + 1`` readings of a sampled run's measured ``x``,
-    ``taken[0]`` the index of its last sample taken (``take_sample``; -1: none yet).
+    ``taken[0]`` the index of its last sample taken (``take_sample``; -1: none yet),
+    ``held`` its samples' metrics (``metrics.fold_sample``), ``v`` a sample's outputs.
     """
     rows = max(ipar[Ipar.STAGES] + 1 + ipar[Ipar.DENSE_STAGES], A.shape[0])
     return (
@@ -406,6 +432,8 @@ def work_arrays(ipar, opt, A, dim):
         np.empty(dim),
         np.zeros((int(opt[Opt.DELAY]) + 1, ipar[Ipar.N])),
         np.full(1, -1, np.int64),
+        np.zeros(Metric.COUNT + 2 * ipar[Ipar.P]),
+        np.zeros(ipar[Ipar.P]),
     )
 
 
@@ -510,7 +538,7 @@ def run_segment(  # noqa: C901 - SciPy's step loop with our checks, read top to 
     A, B, C, E, E3, P = bare(A), bare(B), bare(C), bare(E), bare(E3), bare(P)
     mo, hd, K, Q = bare(work[0]), bare(work[1]), bare(work[2]), bare(work[3])
     tmp, y_new, y_old, ring = bare(work[4]), bare(work[5]), bare(work[6]), bare(work[7])
-    taken = bare(work[8])
+    taken, held, v_s = bare(work[8]), bare(work[9]), bare(work[10])
     n, p, dim = ipar[Ipar.N], ipar[Ipar.P], y.size
     law = law_of(ipar)
     region, regions, hyst = counters[Counter.REGION], ipar[Ipar.REGIONS], opt[Opt.HYSTERESIS]
@@ -520,7 +548,9 @@ def run_segment(  # noqa: C901 - SciPy's step loop with our checks, read top to 
     bounded = held_start(ipar)  # the entries the divergence bound applies to
     sg = drive_scalars(segs, act, s, ipar, opt)
     if T > 0.0 and take_sample(start, T, taken):  # not again after a switch just past it
-        sample_update(start, y, n, p, law, sg, fpar, gains, mpar, mo, hd, model, opt, K, ring)
+        sample_update(
+            start, y, n, p, law, sg, fpar, gains, mpar, mo, hd, model, opt, K, ring, held, v_s
+        )
     emit_point(start, y, s, out_buf, out_seg, counters, info)
     while gk <= count and grid_time(gk, opt) <= start:
         gk += 1
@@ -610,7 +640,10 @@ def run_segment(  # noqa: C901 - SciPy's step loop with our checks, read top to 
             return gk
         if t_new - stop >= 0:  # a sample instant inside the segment
             taken[0] = sample_index(t_new, T)
-            sample_update(t_new, y, n, p, law, sg, fpar, gains, mpar, mo, hd, model, opt, K, ring)
+            sample_update(
+                t_new, y, n, p, law, sg, fpar, gains, mpar, mo, hd, model, opt, K, ring, held,
+                v_s,
+            )  # fmt: skip
             while gk <= count and grid_time(gk, opt) <= t_new:  # after the jump
                 emit_point(grid_time(gk, opt), y, s, out_buf, out_seg, counters, info)
                 gk += 1
@@ -682,6 +715,8 @@ def integrate(
     info[Info.T_END], info[Info.EVENT], info[Info.BAD_SIGNAL] = 0.0, math.nan, -1.0
     info[Info.SWITCH_T] = -math.inf
     counters[Counter.REGION] = ipar[Ipar.INITIAL_REGION]
+    info[Info.INNER_STEP] = 0.0
+    start_metrics(work[9])  # no sample taken yet
     y = y0.copy()
     gk = 0  # next output-grid index
     regions, rows = ipar[Ipar.REGIONS], ipar[Ipar.MODES]
@@ -734,9 +769,10 @@ def integrate(
 def output_signals(
     out_buf, out_seg, npts, fpar, gains, ipar, segs, act, mpar, opt, model, work, sig
 ):
-    """Fill ``sig = (gamma, margin, u, v)`` on the stored output points (each with its segment).
+    """Fill ``sig = (gamma, margin, u, v, inner)`` on the stored output points (and segments).
 
-    Sampled, ``u`` is the held command at the state's end (not the law at the point).
+    Sampled, ``u`` is the held command at the state's end (not the law at the point);
+    ``inner`` the PPC's inner ratios ``e_i / rho_i`` (no rows for the other controllers).
     """
     out_buf, out_seg, fpar, gains, ipar = (
         bare(out_buf),
@@ -748,6 +784,7 @@ def output_signals(
     segs, act, mpar, opt = bare(segs), bare(act), bare(mpar), bare(opt)
     mo, hd, scratch = bare(work[0]), bare(work[1]), bare(work[4])
     gamma, margin, u, v = bare(sig[0]), bare(sig[1]), bare(sig[2]), bare(sig[3])
+    inner = bare(sig[4])
     n, p = ipar[Ipar.N], ipar[Ipar.P]
     law = law_of(ipar)
     sampled = opt[Opt.SAMPLE_TIME] > 0.0
@@ -760,28 +797,40 @@ def output_signals(
         chp, cls = controller_terms(t, y, sg)
         g, lam, v0 = law_call(t, y, n, law, chp, cls, fpar, gains, mo, hd, scratch, 0)
         gamma[k], margin[k] = g, margin_of(lam, fpar)
+        if inner.shape[0] > 0:
+            ppc_ratios(t, y, n, fpar, gains, mo, inner, k)
         base = int(segs[s, Seg.STUCK_AT])
         for j in range(p):
             u[j, k] = y[h + 1 + j] if sampled else sg[10][j, Act.RHO] * v0  # (6)
             v[j, k] = delivered(u[j, k], sg[10], j, t, y, base)  # (5), clipped if it saturates
 
 
-def step_margins(step_buf, step_seg, nsteps, fpar, ipar, segs, act, mpar, model, work, out):
-    """Fill ``out`` with the funnel margin at every stored accepted step (NaN stays NaN)."""
+def step_margins(
+    step_buf, step_seg, nsteps, fpar, gains, ipar, segs, act, mpar, model, work, out, inner
+):  # fmt: skip
+    """Fill ``out`` with the funnel margin at every stored accepted step (NaN stays NaN).
+
+    And ``inner`` (rows: the PPC's steps 2..n; none for the other controllers) with the
+    inner ratios ``e_i / rho_i`` there.
+    """
     step_buf, step_seg, fpar, ipar = bare(step_buf), bare(step_seg), bare(fpar), bare(ipar)
     segs, act, mpar, mo, out = bare(segs), bare(act), bare(mpar), bare(work[0]), bare(out)
+    gains, inner = bare(gains), bare(inner)
     n, law = ipar[Ipar.N], law_of(ipar)
     for k in range(nsteps):
         t = step_buf[k, 0]
         sg = segment_scalars(segs, act, step_seg[k])
         evaluate_model(t, step_buf[k, 1:], n, law, sg, mpar, mo, model, False)
         out[k] = margin_of((step_buf[k, 1] - mo[0]) / xi_of(t, fpar), fpar)
+        if inner.shape[0] > 0:
+            ppc_ratios(t, step_buf[k, 1:], n, fpar, gains, mo, inner, k)
 
 
-def fold_signals(rec, sig, margins, n, estimates, settle, windows, metrics):
-    """Fold the signals ``sig`` and step ``margins`` of record ``rec`` (``metrics.fold_run``).
+def fold_signals(rec, sig, margins, inner, held, n, estimates, settle, windows, metrics):
+    """Fold the signals ``sig``, step ``margins`` and ``inner`` ratios of record ``rec``.
 
-    The states folded are ``x`` and the controller's first ``estimates`` states.
+    The states folded are ``x`` and the controller's first ``estimates`` states; a
+    sampled run's commands from its samples (``held``). See ``metrics.fold_run``.
     """
     out_buf, counters, info = bare(rec[2]), bare(rec[4]), bare(rec[5])
     npts = counters[Counter.OUT]
@@ -793,6 +842,9 @@ def fold_signals(rec, sig, margins, n, estimates, settle, windows, metrics):
         bare(sig[3]),
         out_buf[:npts, 1 : 1 + n + estimates].T,
         bare(margins),
+        bare(sig[4]),
+        bare(inner),
+        bare(held),
         n,
         settle,
         bare(windows),
@@ -803,17 +855,33 @@ def fold_signals(rec, sig, margins, n, estimates, settle, windows, metrics):
 
 def run_metrics(fpar, gains, ipar, segs, act, mpar, opt, windows, model, rec, work, metrics):
     """Fold a stored run into ``metrics`` with the one rule set (``metrics.fold_run``)."""
-    step_buf, step_seg, out_buf, out_seg, counters, _ = rec
+    step_buf, step_seg, out_buf, out_seg, counters, info = rec
     npts, nsteps = counters[Counter.OUT], counters[Counter.STORED]
-    p = ipar[Ipar.P]
-    sig = (np.empty(npts), np.empty(npts), np.empty((p, npts)), np.empty((p, npts)))
+    p, n = ipar[Ipar.P], ipar[Ipar.N]
+    m = n - 1 if ipar[Ipar.CONTROLLER] == 1 else 0  # the PPC's inner funnels
+    sig = (
+        np.empty(npts),
+        np.empty(npts),
+        np.empty((p, npts)),
+        np.empty((p, npts)),
+        np.empty((m, npts)),
+    )
     output_signals(
         out_buf, out_seg, npts, fpar, gains, ipar, segs, act, mpar, opt, model, work, sig
     )
-    margins = np.empty(nsteps)
-    step_margins(step_buf, step_seg, nsteps, fpar, ipar, segs, act, mpar, model, work, margins)
-    n, estimates = ipar[Ipar.N], estimates_of(ipar)
-    fold_signals(rec, sig, margins, n, estimates, opt[Opt.SETTLE_TIME], windows, metrics)
+    margins, inner = np.empty(nsteps), np.empty((m, nsteps))
+    step_margins(
+        step_buf, step_seg, nsteps, fpar, gains, ipar, segs, act, mpar, model, work, margins,
+        inner,
+    )  # fmt: skip
+    if m > 0 and nsteps > 0:  # a failure at an inner funnel's edge (the last step's)
+        for code in INNER_EDGE_CODES:
+            if counters[Counter.STATUS] == code:
+                info[Info.INNER_STEP] = inner_edge(inner, nsteps - 1)
+    estimates = estimates_of(ipar)
+    fold_signals(
+        rec, sig, margins, inner, work[9], n, estimates, opt[Opt.SETTLE_TIME], windows, metrics
+    )
 
 
 def new_record(steps, outs, dim, counters, info):

@@ -77,6 +77,42 @@ def slew(previous, target, rate, T):
     return previous + step
 
 
+def reachable(level, w, lock, on_command):
+    """Return the commands ``[low, high]`` of an actuator whose effect its saturation passes.
+
+    ``level`` the saturation, ``w`` the effectiveness and ``lock`` the additive term of
+    ``v = w u + lock`` (5). The saturation on the command (``on_command``): ``[-s, s]``.
+    On the output, ``|w u + lock| <= s``: ``[(-s - lock) / w, (s - lock) / w]`` for
+    ``w > 0``; with ``w = 0`` (locked, stuck) no command has an effect, and without a
+    saturation every one has: ``(-inf, inf)``.
+    """
+    if on_command:
+        return -level, level
+    if level == math.inf or not w > 0.0:
+        return -math.inf, math.inf
+    return (-level - lock) / w, (level - lock) / w
+
+
+def held_command(previous, target, rate, T, low, high):
+    """Return an actuator's held command after one sample: :func:`slew`, then clamped.
+
+    With a rate limit the held command is the actuator's own state (its position), and
+    it moves only within ``[low, high]``, the commands whose effect on the output the
+    saturation lets through (:func:`reachable`): beyond them
+    it would wind up, and the output would answer a reversed command only once the
+    state has slewed back. Without a rate limit the command has no memory: the target
+    itself, unclamped (what the saturation then clips is the output).
+    """
+    value = slew(previous, target, rate, T)
+    if rate == math.inf:
+        return value
+    if value > high:
+        return high
+    if value < low:
+        return low
+    return value
+
+
 def saturate(value, level):
     """Return ``value`` clipped to ``[-level, level]`` (NaN stays NaN)."""
     if value > level:
@@ -119,14 +155,35 @@ def gauss(seed, k, i):
     return math.sqrt(-2.0 * math.log(u1)) * math.cos(2.0 * math.pi * u2)
 
 
+# From 2^52 on every double is an integer: its floor is itself.
+INTEGRAL = 4503599627370496.0
+
+
+def floor_float(x):
+    """Return ``floor(x)`` as a float, for any double (inf and NaN stay as they are).
+
+    ``math.floor`` gives an integer: numba's is an int64, which overflows past 2^63,
+    and Python's raises on inf and NaN. Below 2^52 the int64 is exact; beyond, ``x``
+    is its own floor.
+    """
+    if not abs(x) < INTEGRAL:
+        return x
+    return float(math.floor(x))
+
+
+def quantise(value, step):
+    """Return ``step * floor(value / step + 1/2)``, the nearest multiple, in floats."""
+    return step * floor_float(value / step + 0.5)
+
+
 def measure(value, std, step, seed, k, i):
     """Return what the controller sees of state ``i`` at sample ``k``: noise, then quantiser.
 
     ``std`` the noise's standard deviation (0: none), ``step`` the quantisation step
-    (0: none): ``step * floor((value + std * N) / step + 1/2)``.
+    (0: none): ``step * floor((value + std * N) / step + 1/2)`` (:func:`quantise`).
     """
     if std > 0.0:
         value = value + std * gauss(seed, k, i)
     if step > 0.0:
-        value = step * math.floor(value / step + 0.5)
+        value = quantise(value, step)
     return value
