@@ -15,6 +15,7 @@ docs/implementation.md), in both engines where both run it.
 | a sampled run failing between output points | "status: PARTIAL: solver_failed at t=0 s", message "at t = 0.00438632" | the status line at t=0.00438632 s, "at the last output point (t = 0 s)", no claim held | `test_the_status_line_gives_the_time_the_message_gives` |
 | saturation with a 50 %-effective actuator | only `sat(w u + V)` | `saturation_on = "command"`: `w sat(u) + V`; default unchanged | `test_saturation_on_the_command_or_the_output` |
 | Example 1, 100 Hz, saturation 25, rate 3000 | the held u1 at -32.7 at the second sample, 192 after the fault | kept in [-25, 25], then [-50, 50] (w = 0.5); the locked actuator's free | `test_the_rate_limited_state_stays_where_the_saturation_passes_it` |
+| the same at rate 300 | diverged at 0.45 s, actuator 1 delivering -7.1 while the law commanded +2.5e15 | diverges at 0.48 s (the estimates wind up: the paper's laws have no guard), delivering +20, the law's way | `test_a_slow_actuator_no_longer_delivers_against_the_law` |
 | the rate limiter's start | always at rest (u = 0) | `rate_limit_start = "first_command"`: u_0 = rho v0_0 | `test_the_rate_limiter_can_start_at_the_first_command` |
 | the noise generator | documented as "murmur3 finaliser, Box-Muller" | exact pure-Python text in docs/implementation.md, equal to both engines' | `test_the_documented_noise_generator_is_the_engines` |
 | the actuator and sensor settings in `mtnftc export` | (none) | not exported, and none changes the exported code (the host's hardware) | `test_the_actuator_settings_do_not_reach_the_exported_controller` |
@@ -197,6 +198,9 @@ def test_held_commands_are_measured_at_their_samples(name):
         np.testing.assert_array_equal(m["max_abs_input"], peak)
         assert m["control_energy"] == pytest.approx(energy, rel=1e-12)
         assert m["max_abs_actuator_output"] == pytest.approx(list(peak), rel=1e-12)
+    batch = mtnftc.simulate_many([sc])
+    np.testing.assert_array_equal(batch["max_abs_input"][0], peak)
+    assert batch["control_energy"][0] == pytest.approx(energy, rel=1e-12)
     if name == "paper-example-1":  # the issue's case: the whole horizon at 1 kHz
         sc = _with(mtnftc.load_scenario(name), sample_time=0.001)
         m = mtnftc.simulate(sc, engine="compiled").metrics
@@ -288,6 +292,17 @@ def test_the_rate_limited_state_stays_where_the_saturation_passes_it(ex1):
         np.testing.assert_array_equal(res["u2"][last], u2)
         assert np.max(np.abs(u1[healthy])) == s < np.max(np.abs(v0[healthy]))  # it bites
         assert np.max(np.abs(u2[~healthy])) > s  # the locked one's is free
+
+
+def test_a_slow_actuator_no_longer_delivers_against_the_law(ex1):
+    # At 3 per sample the run still diverges (the estimates wind up), but the actuator,
+    # no longer wound up beyond its limit, pushes the way the law asks.
+    sc = _with(ex1, sample_time=0.01, saturation=25.0, rate_limit=300.0)
+    for engine in ("compiled", "reference"):
+        res = mtnftc.simulate(sc.with_options(t_final=1.0), engine=engine)
+        assert res.status == "diverged" and res.stop_time == pytest.approx(0.48)
+        values = res.event["values"]
+        assert values["v0"] > 1e8 and 0.0 < values["v1"] <= 25.0  # was -7.1 at 0.45 s
 
 
 @pytest.mark.parametrize("start", ["rest", "first_command"])
