@@ -91,8 +91,13 @@ def metrics_dict(
     return out
 
 
-def fold_signals(result: SimulationResult) -> np.ndarray:
-    """Fold a result's NumPy series with the driver's rule set (:mod:`.kernel.metrics`)."""
+def fold_signals(result: SimulationResult, held: np.ndarray | None = None) -> np.ndarray:
+    """Fold a result's NumPy series with the driver's rule set (:mod:`.kernel.metrics`).
+
+    ``held``: a sampled run's held commands folded at its samples (``fold_sample``, the
+    reference engine's ``Trajectory.held``); without it the commands are read on the
+    output points.
+    """
     sc = result.scenario
     n, p = sc.n, sc.p
     t = np.ascontiguousarray(result.t)
@@ -107,8 +112,7 @@ def fold_signals(result: SimulationResult) -> np.ndarray:
     if sc.controller.kind == "ppc":  # e_i / rho_i, as the driver's ppc_ratios
         with np.errstate(all="ignore"):
             inner = np.stack([result[f"e{i}"] / result[f"rho{i}"] for i in range(2, n + 1)])
-    held = result._held  # the samples' fold, or none (a continuous run)
-    if held is None:
+    if held is None:  # no sample folded: a continuous run
         held = np.zeros(_layout.Metric.COUNT + 2 * p)
     _fold()(
         t,
@@ -142,10 +146,15 @@ def _fold():
         return fold_run
 
 
-def compute_metrics(result: SimulationResult, acc: np.ndarray | None = None) -> dict:
-    """Return the metrics of a run (JSON-ready), from ``acc`` or folded from its series."""
+def compute_metrics(
+    result: SimulationResult, acc: np.ndarray | None = None, held: np.ndarray | None = None
+) -> dict:
+    """Return the metrics of a run (JSON-ready), from ``acc`` or folded from its series.
+
+    ``held`` as :func:`fold_signals` takes it.
+    """
     if acc is None:
-        acc = fold_signals(result)
+        acc = fold_signals(result, held)
     out = metrics_dict(
         acc,
         result.scenario,

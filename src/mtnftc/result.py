@@ -68,10 +68,9 @@ class SimulationResult:
         self._step_y = None
         if scenario.controller.kind == "ppc" and len(steps):
             self._step_y = np.asarray(steps, dtype=float).T[: scenario.n]
-        self._held = traj.held  # a sampled run's samples, folded (reference engine)
         from .metrics import compute_metrics
 
-        self.metrics = compute_metrics(self, traj.metrics)
+        self.metrics = compute_metrics(self, traj.metrics, traj.held)
 
     @cached_property
     def _series(self) -> dict[str, np.ndarray]:

@@ -98,10 +98,10 @@ def held_command(previous, target, rate, T, low, high):
 
     With a rate limit the held command is the actuator's own state (its position), and
     it moves only within ``[low, high]``, the commands whose effect on the output the
-    saturation lets through (:func:`reachable`): beyond them
-    it would wind up, and the output would answer a reversed command only once the
-    state has slewed back. Without a rate limit the command has no memory: the target
-    itself, unclamped (what the saturation then clips is the output).
+    saturation lets through (:func:`reachable`): beyond them it would wind up, and the
+    output would answer a reversed command only once the state has slewed back. Without
+    a rate limit the command has no memory: the target itself, unclamped (what the
+    saturation then clips is the output).
     """
     value = slew(previous, target, rate, T)
     if rate == math.inf:
