@@ -126,7 +126,7 @@ def test_compare_command(tmp_path):
     ]
     res = CliRunner().invoke(cli, args)
     assert res.exit_code == 0, res.output
-    rows = json.loads(res.output)
+    rows = json.loads(res.stdout)  # progress lines go to stderr
     assert [r["controller"] for r in rows] == ["mtn-ftc", "unaware", "wide"]
     assert rows[0]["ns per evaluation"] > 0
     names = {p.name for p in out.iterdir()}

@@ -45,7 +45,10 @@ def _kept(base, params: dict) -> np.ndarray:
     A run that diverges or fails before the end counts as lost: its ``funnel_kept``
     says only that the error stayed in the funnel while the run lasted.
     """
-    metrics = simulate_many(base, params).metrics
+    batch = simulate_many(base, params)
+    if batch.interrupted:  # a Ctrl-C: a variant not run is no answer, and ends the search
+        raise KeyboardInterrupt
+    metrics = batch.metrics
     completed = np.asarray(metrics["status"]) == "completed"
     return completed & np.asarray(metrics["funnel_kept"], bool)
 

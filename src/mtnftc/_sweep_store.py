@@ -91,6 +91,8 @@ class SweepFolder:
                 "the sweep it holds, or another folder)"
             )
         try:
+            if not manifest.is_file():  # a FIFO would block the read: no hang, a refusal
+                raise ValueError(manifest)
             old = json.loads(manifest.read_text(encoding="utf-8"))
         except (OSError, ValueError):
             reason = "not a sweep folder (no readable manifest.json)"

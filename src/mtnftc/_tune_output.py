@@ -9,7 +9,8 @@
     DIR/spec.toml         the spec as given
 
 The folder is written as a whole (staged beside it, then renamed into place), so it
-holds every file or none.
+holds every file or none; it is checked again (new or empty) just before the rename,
+so that a file put there while the tune ran is refused instead of replaced.
 """
 
 from __future__ import annotations
@@ -149,14 +150,18 @@ def _header(plan: TunePlan, res) -> list[str]:
     return lines
 
 
-def write_outputs(plan: TunePlan, ev: Evaluator, res, out: Path) -> list[Path]:
-    """Write the tune's folder (see the module docstring); return the files written."""
+def write_outputs(plan: TunePlan, ev: Evaluator, res, out: Path, check=None) -> list[Path]:
+    """Write the tune's folder (see the module docstring); return the files written.
+
+    ``check`` (the tune's check of ``out``) runs again just before the folder is moved
+    into place: a file that appeared in ``out`` while the tune ran is refused, not lost.
+    """
     names = ["spec.toml", "history.csv", "convergence.png", "summary.json"]
     if res.best_values:
         names.insert(0, "best.toml")
     files = [out / n for n in names]
     res.files = files
-    with _staged_folder(out) as write:
+    with _staged_folder(out, check) as write:
         if res.best_values:
             text = best_scenario_text(plan, res.best_values, _header(plan, res))
             write("best.toml", text.encode("utf-8"))

@@ -13,6 +13,12 @@ margin), under the same names; run :func:`mtnftc.simulate` on a variant for its 
 A variant that cannot be built (its numbers fail validation) gets the status
 ``invalid`` and its message; one that fails numerically gets its status, like
 :func:`mtnftc.simulate`. Neither stops the batch.
+
+A Ctrl-C does: the variants run in compiled calls of :data:`CHUNK` variants each, and
+those of the calls finished before the Ctrl-C keep their metrics; the others, the call
+it arrived in included (Python sees it only once that call has returned), get the
+status ``interrupted``, and :attr:`BatchResult.interrupted` is true. A Ctrl-C is never
+lost, however few variants the batch has.
 """
 
 from __future__ import annotations
@@ -35,7 +41,7 @@ from .simulate import option_changes
 
 __all__ = ["BatchResult", "PreparedBatch", "prepare_many", "run_prepared", "simulate_many"]
 
-CHUNK = 256  # variants per compiled call: Ctrl-C is honoured between chunks
+CHUNK = 256  # variants per compiled call: Ctrl-C is honoured between chunks (see _run)
 
 
 @dataclasses.dataclass
@@ -59,6 +65,11 @@ class BatchResult:
 
     def __len__(self) -> int:
         return len(self.metrics["status"])
+
+    @property
+    def interrupted(self) -> bool:
+        """Whether a Ctrl-C stopped the batch: some variants have the status ``interrupted``."""
+        return bool(np.any(np.asarray(self.metrics["status"]) == "interrupted"))
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.metrics[name]
@@ -275,19 +286,25 @@ def _run(arrays: tuple, tab, address: int, threads: int | None, p: int) -> tuple
     run_many = driver().module.run_many
     old = numba.get_num_threads()
     numba.set_num_threads(min(threads or old, numba.config.NUMBA_NUM_THREADS))
+    current = slice(0, 0)
     try:
         for lo in range(0, count, CHUNK):
-            sl = slice(lo, lo + CHUNK)
+            current = slice(lo, lo + CHUNK)
             run_many(
-                *(a[sl] for a in arrays),
+                *(a[current] for a in arrays),
                 *method_arrays(tab),
                 address,
-                counters[sl],
-                infos[sl],
-                metrics[sl],
+                counters[current],
+                infos[current],
+                metrics[current],
             )
     except KeyboardInterrupt:
-        pass  # the variants not run keep Status.NOT_RUN: "interrupted"
+        # Python sees a Ctrl-C only once the compiled call it arrived in has returned, so
+        # that sub-batch is dropped too: its variants, like those not run, keep
+        # Status.NOT_RUN ("interrupted"), and a Ctrl-C in the last (or only) sub-batch
+        # still marks the batch interrupted instead of being lost.
+        counters[current] = 0
+        counters[current, Counter.STATUS] = Status.NOT_RUN
     finally:
         numba.set_num_threads(old)
     return counters, infos, metrics
@@ -401,6 +418,8 @@ def simulate_many(
     Returns
     -------
     BatchResult
+        After a Ctrl-C, ``interrupted`` is true and the variants not kept have the
+        status ``interrupted`` (see the module documentation).
 
     Raises
     ------

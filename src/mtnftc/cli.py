@@ -11,8 +11,8 @@ status 6; the folder is then left as it was. See :data:`EPILOG` for the exit sta
 from __future__ import annotations
 
 import contextlib
-import os
 import re
+import signal
 import sys
 import threading
 import time
@@ -29,6 +29,7 @@ from .output import (
     FORMATS,
     OutputFolderError,
     OutputWriteError,
+    check_output_file,
     check_output_folder,
     summary_text,
     write_run,
@@ -83,6 +84,7 @@ EXIT_CLAIM_FAILED = 1
 EXIT_BAD_INPUT = 2
 EXIT_WRITE_FAILED = 6
 EXIT_INTERRUPTED = 130
+EXIT_TERMINATED = 143  # 128 + SIGTERM
 EXIT_STATUS = {
     "completed": 0,
     "funnel_violated": 3,
@@ -105,12 +107,52 @@ Exit status:
   7    the state-dependent switching chattered (zeno): partial results written
   130  interrupted (Ctrl-C): what was computed is written, marked interrupted
        (Ctrl-C while writing: the folder is left as it was)
+  143  terminated (SIGTERM): as a Ctrl-C, what was computed is written
 With several runs (reproduce), 130 wins, then the first of 3/4/5/7, then 1.
 """
 
 
 class _Interrupted(Exception):
     """Ctrl-C outside the engine: nothing (or not everything) could be written."""
+
+
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, raised as a Ctrl-C is: what a Ctrl-C keeps and writes, SIGTERM does too."""
+
+
+@contextlib.contextmanager
+def _sigterm_as_ctrl_c(received: list[int]):
+    """While the block runs, make SIGTERM a Ctrl-C (noted in ``received``).
+
+    A Ctrl-C ends every command cleanly (partial results written, marked interrupted,
+    exit 130); a SIGTERM (``kill``, a batch scheduler's time limit) would end it
+    where it stands, with nothing written. Only the main thread can take signals.
+    """
+
+    def terminated(signum, frame):
+        received.append(signum)
+        raise _Terminated
+
+    try:
+        previous = signal.signal(signal.SIGTERM, terminated)
+    except (ValueError, OSError):  # not the main thread (a test runner's worker...)
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _warning_line(message: object) -> str:
+    """Return a warning as the one line the command line prints."""
+    text = " ".join(str(message).split()).removeprefix("mtnftc: ")
+    return f"mtnftc: warning: {text}"
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """Print a warning that no command caught as one line (not Python's two)."""
+    click.echo(_warning_line(message), err=True)
 
 
 def _error(message: str) -> None:
@@ -133,11 +175,16 @@ class _Group(click.Group):
         """Run the command line; exit with (or, if not standalone, return) its status."""
         argv = list(sys.argv[1:] if args is None else args)
         extra.setdefault("obj", {"argv": argv})
-        code = _guarded(
-            lambda: super(_Group, self).main(
-                argv, prog_name or "mtnftc", complete_var, standalone_mode=False, **extra
+        received: list[int] = []
+        with _sigterm_as_ctrl_c(received), warnings.catch_warnings():
+            warnings.showwarning = _show_warning
+            code = _guarded(
+                lambda: super(_Group, self).main(
+                    argv, prog_name or "mtnftc", complete_var, standalone_mode=False, **extra
+                )
             )
-        )
+        if received and code in (0, EXIT_CLAIM_FAILED, EXIT_INTERRUPTED):
+            code = EXIT_TERMINATED
         if standalone_mode:
             sys.exit(code)
         return code
@@ -350,10 +397,7 @@ def init(file: Path, like: str | None, force: bool) -> int:
     """
     from .starter import default_starter, write_starter
 
-    if file.is_dir():
-        raise OutputFolderError(f"{file}: is a folder, expected a file name")
-    if os.path.lexists(file) and not force:
-        raise OutputFolderError(f"{file}: exists (use --force to overwrite)")
+    check_output_file(file, replace=force)  # a folder, FIFO or device is never replaced
     sc = default_starter() if like is None else _load(like)
     write_starter(file, sc, like=like)
     click.echo(f"wrote {file} (scenario {sc.name!r}): check it with `mtnftc validate {file}`")
@@ -503,8 +547,8 @@ def _check(*args) -> Checked:
 
 
 def _print_warnings(caught: Sequence[warnings.WarningMessage | str]) -> None:
-    for message in dict.fromkeys(" ".join(str(getattr(w, "message", w)).split()) for w in caught):
-        click.echo(f"mtnftc: warning: {message}", err=True)
+    for line in dict.fromkeys(_warning_line(getattr(w, "message", w)) for w in caught):
+        click.echo(line, err=True)
 
 
 def _simulate(sc: Scenario, engine: str | None) -> SimulationResult:
@@ -639,14 +683,16 @@ def cache_clear_command(everything: bool) -> int:
     "-o",
     type=click.Path(path_type=Path),
     default=None,
-    help="HTML file to write [default: FOLDER/report.html].",
+    help="HTML file to write [default: FOLDER/report.html]. An existing file is replaced "
+    "only if it is a report mtnftc wrote; anything else is refused.",
 )
 def report_command(folder: Path, out: Path | None) -> int:
     """Write one self-contained HTML page for a run folder, a sweep folder or a folder of runs.
 
     Figures embedded, metrics and claims tables (a sweep: its status counts, metric
     ranges, sensitivity and boundary tables), the resolved scenario: usable offline and
-    on a phone. Nothing is simulated again.
+    on a phone. Nothing is simulated again. An existing --out is replaced only if it is
+    an earlier report (there is no --force: any other file is the user's data).
     """
     from .report import write_report
 
@@ -753,12 +799,16 @@ def _boundary(plan, path: str, out: Path, as_json: bool) -> int:
     from ._io import atomic_write_text
     from ._sweep_boundary import find_boundary
 
+    target = out / "boundary.csv"
+    if out.exists() and not out.is_dir():
+        raise OutputFolderError(f"{out}: exists and is not a folder")
+    check_output_file(target)  # before the search: a folder or FIFO there is never replaced
     table = find_boundary(plan, path)
     try:
         out.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(out / "boundary.csv", table.to_csv(index=False, float_format="%.9g"))
+        atomic_write_text(target, table.to_csv(index=False, float_format="%.9g"))
     except OSError as exc:
-        raise OutputWriteError("cannot write", out / "boundary.csv", exc) from None
+        raise OutputWriteError("cannot write", target, exc) from None
     if as_json:
         click.echo(table.to_json(orient="records"))
     else:
@@ -855,6 +905,9 @@ def compare_command(
     between the faults, peak |u|, control energy, total variation of u, adaptive
     parameters, basis terms, compiled ns per evaluation. Figures: y, gamma in the funnel,
     u_1, one colour per controller. A controller whose run fails is a row with its status.
+    Exit status: 0 written, 2 bad input (nothing written), 6 the folder could not be
+    written, 130 interrupted (the controllers that ran are written, compare.json says
+    status interrupted), 143 the same after a SIGTERM.
     """
     import json
 
@@ -870,17 +923,36 @@ def compare_command(
         custom.setdefault(label.strip(), []).append(override)
     check_folder(out, force=force)
     kwargs = {} if engine is None else {"engine": engine}
-    with warnings.catch_warnings(record=True) as caught:
+    with warnings.catch_warnings(record=True) as caught, _plain_progress("mtnftc.compare"):
         warnings.simplefilter("always")
-        comparison = compare(sc, names, variants=custom, **kwargs)
+        try:
+            comparison = compare(sc, names, variants=custom, **kwargs)
+        except KeyboardInterrupt:  # while the pid baseline was tuned: nothing ran
+            raise _Interrupted("before any controller ran (nothing written)") from None
     _print_warnings(caught)
+    interrupted = comparison.status == "interrupted"
+    if interrupted and not comparison.rows:
+        raise _Interrupted("before any controller's run ended (nothing written)")
     info = {"scenario": sc.name, "controllers": [*names, *custom], "variants": custom}
-    write_comparison(comparison, out, info)
+    try:
+        write_comparison(comparison, out, info, force=force)
+    except KeyboardInterrupt:
+        raise _Interrupted(
+            f"while writing {out}: nothing written (the folder is left as it was)"
+        ) from None
     if as_json:
         click.echo(json.dumps(comparison.rows, indent=2, default=float))
     else:
         click.echo(comparison.markdown(), nl=False)
         click.echo(f"wrote {out}: table.md, table.csv, tracking.png, funnel.png, inputs.png")
+    if interrupted:
+        ran = ", ".join(r["controller"] for r in comparison.rows)
+        click.echo(
+            f"mtnftc: interrupted: {len(comparison.rows)} of {len(info['controllers'])} "
+            f"controllers ran ({ran}), written to {out} (status interrupted)",
+            err=True,
+        )
+        return EXIT_INTERRUPTED
     return 0
 
 

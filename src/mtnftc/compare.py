@@ -39,6 +39,7 @@ import csv
 import io
 import itertools
 import json
+import logging
 import math
 import time
 import warnings
@@ -72,6 +73,8 @@ PPC_GAIN, PPC_RATIO = 2.0, 4.0
 # The built-in pid's search (mtnftc.tune on the healthy plant): bounds of kp, ki, kd.
 PID_BOUNDS = {"kp": (0.1, 1000.0), "ki": (0.001, 1000.0), "kd": (0.001, 100.0)}
 PID_TF = 0.01
+
+logger = logging.getLogger("mtnftc.compare")
 
 
 def _rbf(sc: Scenario) -> Scenario:
@@ -142,7 +145,10 @@ def tuned_pid(sc: Scenario, *, seed: int = 1, maxiter: int = 25) -> PIDControlle
                 for k, b in PID_BOUNDS.items()
             ],
         }
+        logger.info("compare: tuning the pid baseline's gains on the healthy plant")
         result = tune(spec, Path(tmp) / "tune", progress=False)
+    if result.status == "interrupted":
+        raise KeyboardInterrupt  # half-tuned gains are no baseline: the Ctrl-C goes on
     gains = {k: float(result.best_values[f"controller.{k}"]) for k in PID_BOUNDS}
     if not result.feasible:
         warnings.warn(
@@ -347,10 +353,14 @@ class Comparison:
         Label -> :class:`~mtnftc.result.SimulationResult`.
     rows
         The table, one dict per controller (columns as in the module docstring).
+    status
+        ``"complete"``, or ``"interrupted"`` (Ctrl-C): ``results`` and ``rows`` then hold
+        the controllers whose runs ended before it, the one it stopped is left out.
     """
 
     results: dict
     rows: list[dict]
+    status: str = "complete"
 
     def to_pandas(self):
         """Return the table as a DataFrame indexed by controller; needs pandas."""
@@ -414,24 +424,35 @@ def compare(
     Returns
     -------
     Comparison
+        After a Ctrl-C during a controller's run, ``status`` is ``"interrupted"`` and
+        it holds the controllers run before it.
 
     Raises
     ------
     ScenarioError
         For an unknown controller or a variant that does not build. A run that fails
         numerically is a row with its status.
+    KeyboardInterrupt
+        For a Ctrl-C while the controllers are built (the pid baseline's gains are
+        tuned then): nothing has run.
     """
     from .simulate import simulate
 
     scenarios = controllers_of(scenario, controllers, variants)
     results, rows = {}, []
-    for label, sc in scenarios.items():
-        result = simulate(sc, engine=engine)
-        cost = math.nan
-        if timing and result.engine.startswith("compiled"):
-            cost = rhs_nanoseconds(sc)
-        results[label] = result
-        rows.append(row_of(label, result, cost))
+    try:
+        for k, (label, sc) in enumerate(scenarios.items(), start=1):
+            logger.info("compare: running %s (%d of %d)", label, k, len(scenarios))
+            result = simulate(sc, engine=engine)
+            if result.status == "interrupted":  # the reference engine's Ctrl-C
+                raise KeyboardInterrupt
+            cost = math.nan
+            if timing and result.engine.startswith("compiled"):
+                cost = rhs_nanoseconds(sc)
+            results[label] = result
+            rows.append(row_of(label, result, cost))
+    except KeyboardInterrupt:
+        return Comparison(results, rows, "interrupted")
     return Comparison(results, rows)
 
 
@@ -500,11 +521,25 @@ def figures(comparison: Comparison) -> dict:
     return {"tracking": fig_t, "funnel": fig_f, "inputs": fig_u}
 
 
+FOLDER_FILES = ("table.md", "table.csv", "compare.json", "report.html")
+
+
+def _is_comparison_file(folder: Path, name: str) -> bool:
+    """Return whether ``folder/name`` is a regular file of the kind a comparison writes."""
+    named = (
+        name in FOLDER_FILES
+        or name in {f"{n}.png" for n in ("tracking", "funnel", "inputs")}
+        or (name.startswith("scenario-") and name.endswith(".toml"))
+    )
+    return named and (folder / name).is_file()
+
+
 def check_folder(folder: str | Path, force: bool = False) -> Path:
     """Check that a comparison may be written to ``folder`` (nothing is created).
 
     A non-empty folder is refused unless ``force`` is given and it holds an earlier
-    comparison (its ``compare.json``), which is then replaced as a whole.
+    comparison (its ``compare.json``) and nothing else (the files a comparison writes,
+    and ``report.html``), which is then replaced as a whole.
 
     Raises
     ------
@@ -524,19 +559,41 @@ def check_folder(folder: str | Path, force: bool = False) -> Path:
                 f"{path}: --force replaces an earlier comparison, and this folder holds none "
                 "(no compare.json): choose another folder"
             )
+        foreign = sorted(p.name for p in path.iterdir() if not _is_comparison_file(path, p.name))
+        if foreign:
+            shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
+            raise OutputFolderError(
+                f"{path}: --force replaces a whole comparison folder, and this one holds "
+                f"files that are not a comparison's ({shown}): move them or choose another "
+                "folder"
+            )
         return path
     return check_output_folder(path)
 
 
-def write_comparison(comparison: Comparison, folder: str | Path, info: dict) -> Path:
-    """Write the comparison folder (see the module docstring) as a whole."""
-    from .output import DPI, _staged_folder
+def write_comparison(
+    comparison: Comparison, folder: str | Path, info: dict, *, force: bool = False
+) -> Path:
+    """Write the comparison folder (see the module docstring) as a whole.
+
+    The folder is checked as :func:`check_folder` does (``force`` replaces an earlier
+    comparison), before anything is drawn and again just before it is moved into
+    place, so that nothing that appeared there meanwhile is lost.
+
+    Raises
+    ------
+    OutputFolderError
+        If the folder may not take the comparison (nothing is written).
+    """
+    from .output import DPI, _staged_folder, check_again
     from .scenario_file import scenario_to_toml
 
-    figs = figures(comparison)
-    summary = {**info, "rows": comparison.rows}
     path = Path(folder)
-    with _staged_folder(path) as write:
+    check_folder(path, force)
+    figs = figures(comparison)
+    summary = {**info, "status": comparison.status, "rows": comparison.rows}
+    again = check_again(lambda: check_folder(path, force), "the comparison")
+    with _staged_folder(path, again) as write:
         write("table.md", comparison.markdown().encode())
         write("table.csv", comparison.csv().encode())
         for name, fig in figs.items():

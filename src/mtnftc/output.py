@@ -46,7 +46,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import TYPE_CHECKING, BinaryIO
 
-from ._io import atomic_write_bytes
+from ._io import atomic_write_bytes, file_target_problem
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -57,6 +57,8 @@ __all__ = [
     "FORMATS",
     "OutputFolderError",
     "OutputWriteError",
+    "check_again",
+    "check_output_file",
     "check_output_folder",
     "is_run_record",
     "run_info",
@@ -143,7 +145,7 @@ def check_output_folder(
             raise OutputFolderError(
                 f"{path}: output folder exists and is not empty (use --force to overwrite)"
             )
-        foreign = [name for name in entries if not _is_run_file(name)]
+        foreign = [name for name in entries if not _is_run_entry(path, name)]
         if foreign:
             shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
             raise OutputFolderError(
@@ -153,6 +155,59 @@ def check_output_folder(
         _check_writable(path)
         _check_writable(_target(path).parent)
         return path
+    parent = _existing_ancestor(path)
+    if not parent.is_dir():
+        raise OutputFolderError(f"{path}: cannot create the folder ({parent} is not a folder)")
+    _check_writable(parent)
+    return path
+
+
+def check_again(check: Callable[[], object], during: str) -> Callable[[], None]:
+    """Return ``check`` to run once more just before an output folder is moved into place.
+
+    Its refusal then says that the folder changed ``during`` the work (``"the tune"``)
+    and that nothing was written: the folder, and what appeared in it, is left as it is.
+    """
+
+    def again() -> None:
+        try:
+            check()
+        except OutputFolderError as exc:
+            raise OutputFolderError(
+                f"{exc}; it changed while {during} ran: nothing written (the folder is left "
+                "as it is)"
+            ) from None
+
+    return again
+
+
+def check_output_file(path: str | Path, *, replace: bool = True) -> Path:
+    """Check that a regular file may be written at ``path``, without creating anything.
+
+    The one check of every file the command line writes on its own (``init``, ``report``,
+    ``sweep --boundary``); files inside an output folder are checked by
+    :func:`mtnftc._io.atomic_write_bytes` as they are written.
+
+    Parameters
+    ----------
+    path
+        The file. It may not exist yet, nor its folder.
+    replace
+        Accept an existing regular file (it is replaced); otherwise it is refused.
+
+    Raises
+    ------
+    OutputFolderError
+        If ``path`` is a folder, or exists and is not a regular file (a FIFO, a device,
+        a socket: never replaced, ``replace`` or not), or is an existing file and not
+        ``replace``, or its folder cannot be created or written.
+    """
+    path = Path(path)
+    problem = file_target_problem(path)
+    if problem is not None:
+        raise OutputFolderError(f"{path}: {problem}")
+    if os.path.lexists(path) and not replace:
+        raise OutputFolderError(f"{path}: exists (use --force to overwrite)")
     parent = _existing_ancestor(path)
     if not parent.is_dir():
         raise OutputFolderError(f"{path}: cannot create the folder ({parent} is not a folder)")
@@ -177,7 +232,16 @@ def is_run_record(folder: str | Path, scenario: str | None = None) -> bool:
         return False
     if scenario is not None and info.get("scenario") != scenario:
         return False
-    return all(_is_run_file(name) for name in names)
+    return all(_is_run_entry(path, name) for name in names)
+
+
+def _is_run_entry(folder: Path, name: str) -> bool:
+    """Return whether ``folder/name`` is a file a run writes: its name, and a regular file.
+
+    A folder, FIFO or device under a run file's name is not a run's: replacing the run
+    folder would remove it.
+    """
+    return _is_run_file(name) and (folder / name).is_file()
 
 
 def _is_run_file(name: str) -> bool:
@@ -391,7 +455,11 @@ def write_run(
 
     get_style(style)  # a bad style fails before anything is written
     path = check_output_folder(folder, force=force, own_run=own_run)
-    with _staged_folder(path) as write:
+
+    def check() -> None:
+        check_output_folder(path, force=force, own_run=own_run)
+
+    with _staged_folder(path, check_again(check, "the run")) as write:
         write("scenario.toml", scenario_to_toml(result.scenario).encode("utf-8"))
         write("timeseries.csv", lambda fh: write_csv(result, fh))
         write("metrics.json", result.metrics_json().encode("utf-8"))
@@ -424,12 +492,16 @@ Writer = Callable[[str, "bytes | Callable[[BinaryIO], None]"], None]
 
 
 @contextlib.contextmanager
-def _staged_folder(path: Path) -> Iterator[Writer]:
+def _staged_folder(path: Path, check: Callable[[], object] | None = None) -> Iterator[Writer]:
     """Yield a writer of files into a temporary folder beside ``path``; then move it there.
 
     On leaving normally the temporary folder replaces ``path`` (one rename, or an atomic
     exchange with an existing folder). On any exception, ``KeyboardInterrupt`` included,
     it is removed, as are the parent folders this created, and ``path`` is untouched.
+
+    ``check`` (the caller's check of ``path``, e.g. :func:`check_output_folder`) runs
+    again just before the move: whatever appeared in ``path`` since the caller's first
+    check (a file made while a tune ran) is then refused, never replaced.
     """
     target = _target(path)
     created = _make_parents(path, target.parent)
@@ -462,6 +534,8 @@ def _staged_folder(path: Path) -> Iterator[Writer]:
         except OSError as exc:
             raise OutputWriteError("cannot write", path, exc) from exc
         _fsync_dir(stage)
+        if check is not None:
+            check()
         _move_into_place(stage, target, path)
         stage = None
     finally:

@@ -5,7 +5,14 @@ The page is read from the files a run wrote (nothing is simulated again): the fi
 metrics (``metrics.json``), the claims check (``summary.txt``), the resolved scenario
 (``scenario.toml``) and the provenance (``run.json``). It has no external asset (no
 script, font, style sheet or image from anywhere), so it works offline, and its CSS is
-responsive: figures shrink to a phone's width, wide tables scroll on their own.
+responsive: figures shrink to a phone's width, wide tables scroll on their own. Every
+value read from the folder is HTML-escaped, whatever its type: a folder's files are
+data, never markup.
+
+The page names its maker in its head (:data:`GENERATOR`). :func:`write_report` replaces
+an existing file only if it is such a page (a report mtnftc wrote, of any version):
+anything else there (``metrics.json``, a page of the user's, a folder, a FIFO) is
+refused and left as it is.
 """
 
 from __future__ import annotations
@@ -13,14 +20,25 @@ from __future__ import annotations
 import base64
 import html
 import json
+import os
 from pathlib import Path
 
 from ._io import atomic_write_text
-from .output import OutputFolderError
+from .output import OutputFolderError, check_output_file
 
-__all__ = ["REPORT_NAME", "is_run_folder", "report_html", "write_report"]
+__all__ = [
+    "GENERATOR",
+    "REPORT_NAME",
+    "check_report_target",
+    "is_report",
+    "is_run_folder",
+    "report_html",
+    "write_report",
+]
 
 REPORT_NAME = "report.html"
+GENERATOR = '<meta name="generator" content="mtnftc report">'
+_FOOTER = '<p class="muted">written by mtnftc report</p></body></html>'  # before GENERATOR
 IMAGE_TYPES = {".png": "image/png", ".svg": "image/svg+xml"}
 
 CSS = """
@@ -98,10 +116,61 @@ def report_html(folder: str | Path) -> str:
     return _page(f"{count} in {path.name or path}", runs)
 
 
+def is_report(path: str | Path) -> bool:
+    """Return whether ``path`` is a regular file holding a page :func:`report_html` wrote.
+
+    Such a page starts ``<!DOCTYPE html>`` and carries :data:`GENERATOR` in its head (or,
+    written before it did, ends with the line that says mtnftc report wrote it). Only
+    the first and last few kB are read.
+    """
+    path = Path(path)
+    if not path.is_file():
+        return False
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(4096)
+            fh.seek(max(fh.seek(0, 2) - 256, 0))
+            tail = fh.read()
+    except OSError:
+        return False
+    if not head.startswith(b"<!DOCTYPE html>"):
+        return False
+    return GENERATOR.encode() in head or tail.rstrip().endswith(_FOOTER.encode())
+
+
+def check_report_target(target: str | Path) -> Path:
+    """Check that a report may be written at ``target`` (nothing is created).
+
+    Raises
+    ------
+    OutputFolderError
+        If ``target`` is a folder, a FIFO, a device..., or an existing file that is not
+        a report mtnftc wrote (:func:`is_report`).
+    """
+    path = check_output_file(target)
+    if os.path.lexists(path) and not is_report(path):
+        raise OutputFolderError(
+            f"{path}: exists and is not a report mtnftc wrote: it is left as it is (choose "
+            "another --out, or move it away)"
+        )
+    return path
+
+
 def write_report(folder: str | Path, out: str | Path | None = None) -> Path:
-    """Write :func:`report_html` of ``folder`` to ``out`` (default ``folder/report.html``)."""
-    target = Path(out) if out is not None else Path(folder) / REPORT_NAME
-    return atomic_write_text(target, report_html(folder))
+    """Write :func:`report_html` of ``folder`` to ``out`` (default ``folder/report.html``).
+
+    An existing ``out`` is replaced only if it is a report mtnftc wrote
+    (:func:`check_report_target`), checked before the page is built.
+
+    Raises
+    ------
+    OutputFolderError
+        If ``folder`` holds nothing to report on, or ``out`` may not be written.
+    """
+    target = check_report_target(Path(out) if out is not None else Path(folder) / REPORT_NAME)
+    page = report_html(folder)
+    check_report_target(target)  # again: a file may have appeared while the page was built
+    return atomic_write_text(target, page)
 
 
 # -- reading a run folder ------------------------------------------------------------------
@@ -172,7 +241,7 @@ def _sweep_page(path: Path) -> str:
     total = state.get("total", manifest.get("variants", len(table)))
     kept = int(table["funnel_kept"].fillna(False).astype(bool).sum()) if len(table) else 0
     counts = table["status"].value_counts().to_dict() if len(table) else {}
-    rows = [f"<tr><td>{_e(k)}</td><td class='num'>{v}</td></tr>" for k, v in counts.items()]
+    rows = [f"<tr><td>{_e(k)}</td><td class='num'>{_e(v)}</td></tr>" for k, v in counts.items()]
     summary = (
         f'<p class="muted">{len(table)} of {_e(total)} variants finished; funnel kept in '
         f"{kept} ({100.0 * kept / max(len(table), 1):.1f} %)</p>"
@@ -183,7 +252,7 @@ def _sweep_page(path: Path) -> str:
     for name in SWEEP_METRICS:
         if name in table and len(table):
             col = table[name].astype(float)
-            cells = "".join(f'<td class="num">{_num(float(v))}</td>'
+            cells = "".join(f'<td class="num">{_e(_num(float(v)))}</td>'
                             for v in (col.min(), col.median(), col.max()))  # fmt: skip
             stats.append(f"<tr><td>{_e(name)}</td>{cells}</tr>")
     ranges = (
@@ -195,6 +264,7 @@ def _sweep_page(path: Path) -> str:
         "<!DOCTYPE html>",
         '<html lang="en"><head><meta charset="utf-8">',
         '<meta name="viewport" content="width=device-width, initial-scale=1">',
+        GENERATOR,
         f"<title>sweep {_e(path.name)} - mtnftc report</title>",
         f"<style>{CSS}</style></head><body>",
         f"<h1>sweep {_e(path.name)}</h1>",
@@ -209,7 +279,7 @@ def _sweep_page(path: Path) -> str:
         f"<pre>{_e(_text(path / 'spec.toml'))}</pre></details>",
         "<details><summary>Resolved base scenario (scenario.toml)</summary>",
         f"<pre>{_e(_text(path / 'scenario.toml'))}</pre></details>",
-        '<p class="muted">written by mtnftc report</p></body></html>',
+        _FOOTER,
     ]
     return "\n".join(parts) + "\n"
 
@@ -228,15 +298,16 @@ def _compare_page(path: Path) -> str:
         "<!DOCTYPE html>",
         '<html lang="en"><head><meta charset="utf-8">',
         '<meta name="viewport" content="width=device-width, initial-scale=1">',
+        GENERATOR,
         f"<title>compare {name} - mtnftc report</title>",
         f"<style>{CSS}</style></head><body>",
         f"<h1>{name}: controllers side by side</h1>",
-        f'<p class="muted">{_e(", ".join(info.get("controllers", [])))}</p>',
+        f'<p class="muted">{_e(_listed(info.get("controllers", [])))}</p>',
         *_csv_section(path / "table.csv", "The table"),
         _figures([p for p in figures if p.is_file()]),
         "<h3>Scenarios</h3>",
         *scenarios,
-        '<p class="muted">written by mtnftc report</p></body></html>',
+        _FOOTER,
     ]
     return "\n".join(parts) + "\n"
 
@@ -269,6 +340,7 @@ def _page(title: str, runs: list[dict]) -> str:
         "<!DOCTYPE html>",
         '<html lang="en"><head><meta charset="utf-8">',
         '<meta name="viewport" content="width=device-width, initial-scale=1">',
+        GENERATOR,
         f"<title>{_e(title)} - mtnftc report</title>",
         f"<style>{CSS}</style></head><body>",
         f"<h1>{_e(title)}</h1>",
@@ -276,7 +348,7 @@ def _page(title: str, runs: list[dict]) -> str:
     if len(runs) > 1:
         parts.append(_contents(runs))
     parts += [_run_section(run, i) for i, run in enumerate(runs)]
-    parts.append('<p class="muted">written by mtnftc report</p></body></html>')
+    parts.append(_FOOTER)
     return "\n".join(parts) + "\n"
 
 
@@ -296,7 +368,7 @@ def _run_section(run: dict, index: int) -> str:
     head = (
         f'<section id="run-{index}"><h2>{_e(run["path"].name)} {_status_badge(m)}</h2>'
         f'<p class="muted">scenario {_e(run["scenario"])}; {_e(m.get("message", ""))}; '
-        f"t = 0..{_num(m.get('t_end'))} s of {_num(m.get('t_final'))} s; "
+        f"t = 0..{_e(_num(m.get('t_end')))} s of {_e(_num(m.get('t_final')))} s; "
         f"engine {_e(m.get('engine', info.get('engine', '')))}; "
         f"mtnftc {_e(info.get('mtnftc_version', '?'))}</p>"
     )
@@ -386,7 +458,13 @@ def _value(value: object) -> str:
 
 
 def _num(value: object) -> str:
+    """Return a number as text (``.6g``), anything else as ``str``: plain text, to escape."""
     return f"{value:.6g}" if isinstance(value, (int, float)) else str(value)
+
+
+def _listed(value: object) -> str:
+    """Return a list's items joined by commas, anything else as ``str``: to escape."""
+    return ", ".join(map(str, value)) if isinstance(value, list) else str(value)
 
 
 def _status_badge(metrics: dict) -> str:

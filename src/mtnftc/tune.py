@@ -42,7 +42,7 @@ import numpy as np
 from ._tune_eval import Evaluator
 from ._tune_spec import TunePlan, load_tune_spec, tune_plan_from_dict
 from .errors import ScenarioError
-from .output import OutputFolderError
+from .output import OutputFolderError, check_again
 from .scenario_file import scenario_from_dict
 
 __all__ = ["TunePlan", "TuneResult", "load_tune_spec", "tune"]
@@ -243,7 +243,9 @@ def tune(
     ScenarioError
         For a bad spec (nothing is written).
     OutputFolderError
-        If ``out`` is not new or empty (nothing is written).
+        If ``out`` is not new or empty (nothing is written), checked before the search
+        and again before the folder is written: a file put there while the tune ran is
+        refused, not replaced (the tune's results are then not written).
     """
     from dataclasses import replace
 
@@ -275,7 +277,8 @@ def tune(
         tracker.close()
     elapsed = time.monotonic() - start
     res = _result(plan, ev, result, status, out, elapsed)
-    res.files = write_outputs(plan, ev, res, out)
+    again = check_again(lambda: _check_folder(out), "the tune")
+    res.files = write_outputs(plan, ev, res, out, check=again)
     logger.info(
         "tune %s: best %s %.6g (%s) after %d generations",
         status,

@@ -112,9 +112,30 @@ def cache_dir() -> Path:
             f"mtnftc: not using the cache folder {path}: {reason}; compiling into the private "
             f"temporary folder {fallback} instead",
             CacheWarning,
-            stacklevel=3,
+            stacklevel=_caller_level(),
         )
     return fallback
+
+
+_PACKAGE = os.path.dirname(os.path.dirname(os.path.abspath(__file__))) + os.sep
+
+
+def _caller_level() -> int:
+    """Return the ``stacklevel`` of the first frame outside mtnftc, for ``cache_dir``'s warning.
+
+    Python prints a warning's source line under it: the line of mtnftc that happened to
+    ask for the cache first means nothing to the user, and made the warning two lines.
+    Attributed to the user's own call instead (``python -c`` code has no source line:
+    one line), as ``skip_file_prefixes`` does from Python 3.12 on. The command line
+    prints every warning as one line of its own.
+    """
+    level, frame = 1, sys._getframe(2)  # cache_dir's caller is stacklevel 2
+    while frame is not None:
+        level += 1
+        if not os.path.abspath(frame.f_code.co_filename).startswith(_PACKAGE):
+            break
+        frame = frame.f_back
+    return level
 
 
 def _digest(path: Path) -> str:
