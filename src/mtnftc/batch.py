@@ -33,7 +33,7 @@ from .engines._kernels import driver
 from .engines._kernels import structure as _structure
 from .engines._layout import Counter, Info, Status, message_for, metric_size
 from .engines._packing import method_arrays, pack, resolve_method
-from .engines.compiled import engine_label, load_compiled
+from .engines.compiled import engine_label, interrupt_of, load_compiled
 from .errors import ScenarioError
 from .metrics import metrics_dict
 from .scenario import Scenario
@@ -290,14 +290,19 @@ def _run(arrays: tuple, tab, address: int, threads: int | None, p: int) -> tuple
     try:
         for lo in range(0, count, CHUNK):
             current = slice(lo, lo + CHUNK)
-            run_many(
-                *(a[current] for a in arrays),
-                *method_arrays(tab),
-                address,
-                counters[current],
-                infos[current],
-                metrics[current],
-            )
+            try:
+                run_many(
+                    *(a[current] for a in arrays),
+                    *method_arrays(tab),
+                    address,
+                    counters[current],
+                    infos[current],
+                    metrics[current],
+                )
+            except SystemError as exc:  # a Ctrl-C seen while numba called back into Python
+                if interrupt_of(exc) is None:
+                    raise
+                raise KeyboardInterrupt from None
     except KeyboardInterrupt:
         # Python sees a Ctrl-C only once the compiled call it arrived in has returned, so
         # that sub-batch is dropped too: its variants, like those not run, keep

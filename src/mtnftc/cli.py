@@ -29,6 +29,7 @@ from .output import (
     FORMATS,
     OutputFolderError,
     OutputWriteError,
+    check_again,
     check_output_file,
     check_output_folder,
     summary_text,
@@ -934,6 +935,7 @@ def compare_command(
     if interrupted and not comparison.rows:
         raise _Interrupted("before any controller's run ended (nothing written)")
     info = {"scenario": sc.name, "controllers": [*names, *custom], "variants": custom}
+    check_again(lambda: check_folder(out, force=force), "the comparison")()
     try:
         write_comparison(comparison, out, info, force=force)
     except KeyboardInterrupt:

@@ -15,7 +15,10 @@ Like the reference engine, a run restarts at every segment boundary (switching
 instant, actuator-fault time, external-fault time) and stops at the funnel edge as
 an event located by Brent's method on the step's interpolant. It hands back the same
 :class:`~mtnftc.engines._trajectory.Trajectory`, with the metrics already computed.
-A run cannot be interrupted while inside compiled code; it takes milliseconds.
+A run cannot be interrupted while inside compiled code; a Ctrl-C that arrives
+meanwhile is raised as ``KeyboardInterrupt`` once the call returns (numba hands it
+back wrapped in ``SystemError``: :func:`interrupt_of` unwraps it), never taken for a
+failure of the engine (which would fall back to the reference engine and run again).
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ __all__ = [
     "CompiledEngineUnavailable",
     "engine_label",
     "integrate_compiled",
+    "interrupt_of",
     "load_compiled",
     "precompile",
 ]
@@ -44,6 +48,22 @@ __all__ = [
 
 class CompiledEngineUnavailable(SimulationError):
     """The compiled engine cannot run this scenario here (numba missing, codegen failed)."""
+
+
+def interrupt_of(exc: BaseException) -> KeyboardInterrupt | None:
+    """Return the Ctrl-C behind ``exc`` (its cause or context, at any depth), or None.
+
+    A Ctrl-C that Python sees while a compiled function calls back into it (numba
+    unpickles the driver's constants at the call) comes out of the call as a chain of
+    ``SystemError`` ("returned a result with an exception set") ending in it.
+    """
+    seen: set[int] = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return exc
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return None
 
 
 def load_compiled(scenario) -> LoadedModel:
@@ -124,6 +144,9 @@ def run_packed(packed: Packed, tab: Tableau, address: int) -> tuple:
             steps,
         )
     except Exception as exc:  # numba typing errors and the like: a bug, said plainly
+        interrupt = interrupt_of(exc)
+        if interrupt is not None:  # a Ctrl-C during the call: not a failure of the engine
+            raise interrupt.with_traceback(None) from None
         raise CompiledEngineUnavailable(f"the compiled driver failed: {exc}") from exc
     return rec, metrics
 
