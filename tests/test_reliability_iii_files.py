@@ -3,50 +3,67 @@
 One clear line and exit 2 for bad input, nothing half-written, no hang, no traceback,
 nothing destroyed, an honest status, a Ctrl-C never lost.
 
-====================================== ======================================== ============================================ ==============================================
-case                                   before                                   now                                          test
-====================================== ======================================== ============================================ ==============================================
-Ctrl-C in a batch's last (or only)     every variant finished, none marked      that sub-batch's variants are "interrupted"  test_ctrl_c_in_the_last_sub_batch
-sub-batch (simulate_many)              interrupted: the Ctrl-C was lost         (``BatchResult.interrupted``)
-Ctrl-C mid-sweep (last chunk)          the sweep ran to its end, exit 0         exit 130, finished chunks kept, manifest     test_signal_ends_the_command[sweep-SIGINT]
-                                                                                says interrupted (--resume continues)
-Ctrl-C mid-tune                        the tune ran to its end, exit 0          exit 130, whole generations written          test_signal_ends_the_command[tune-SIGINT],
-                                                                                                                             test_ctrl_c_in_a_tune_generation
-SIGTERM mid-tune                       killed: nothing written                  as a Ctrl-C: generations written, exit 143   test_signal_ends_the_command[tune-SIGTERM]
-Ctrl-C mid-compare                     compiled: nothing written; reference     the controllers run are written (status      test_signal_ends_the_command[compare-SIGINT],
-                                       engine: an "interrupted" row, the        interrupted), exit 130                       test_compare_stops_at_an_interrupted_run
-                                       next controllers ran, exit 0
-Ctrl-C while the pid baseline tunes    half-tuned gains used, compare went on   the Ctrl-C goes on (nothing ran)             test_pid_tuning_interrupted
-Ctrl-C in ``sweep --boundary``         interrupted variants counted as "lost":  exit 130, no boundary.csv                    test_ctrl_c_in_a_boundary_search
-                                       a wrong table written, exit 0
-FIFO at ``init X --force``, ``report   replaced by a regular file               refused, one line, exit 2, FIFO kept         test_no_output_path_replaces_a_fifo
---out X``, ``FOLDER/report.html``,
-``sweep --boundary`` (OUT/boundary.csv)
-FIFO at run/sweep/tune/compare/export  refused (already)                        refused, one line, exit 2                    test_no_output_path_replaces_a_fifo
---out
-FIFO under a run file's name in a run  removed with the folder                  refused ("not a run's"), kept                test_force_keeps_a_fifo_in_a_run_folder
-folder (run --force)
-FIFO at any file mtnftc writes         replaced                                 OSError naming the path, FIFO kept           test_atomic_write_keeps_a_fifo
-(sweep-plot figures, ...)
-``--resume`` with a FIFO manifest.json hang (the read blocked)                  refused: not a sweep folder                  test_resume_with_a_fifo_manifest_does_not_hang
-file made in tune --out mid-run        deleted by the final swap, exit 0        refused before the swap, file kept, exit 2   test_a_file_made_during_the_work_is_kept[tune]
-file made in compare --out mid-run     deleted by the final swap, exit 0        refused before the swap, file kept, exit 2   test_a_file_made_during_the_work_is_kept[compare]
-file made in run --out while the       deleted by the final swap                refused before the swap, file kept, exit 2   test_a_file_made_during_the_work_is_kept[run]
-figures are drawn
-compare --out --force over a folder    the folder replaced: the file deleted    refused ("not a comparison's"), file kept    test_compare_force_keeps_foreign_files
-with compare.json and another file
-markup in metrics.json (``t_end``,     unescaped in the page (``_num``)         every value escaped, each field of each      test_no_markup_reaches_the_report[run|sweep|
-``t_final``), other input files                                                 file a report reads                          compare]
-``report --out RUN/metrics.json``      the run's data replaced by HTML          refused: not a report mtnftc wrote, exit 2   test_report_replaces_only_its_own_pages
-``report --out`` an earlier report     replaced                                 replaced (its marker, or an older report's   test_report_replaces_only_its_own_pages
-                                                                                footer)
-``report --out EXISTING_DIR``          error named the staging temp file        "DIR: is a folder, expected a file name"     test_report_into_a_folder_names_it
-``init`` into an unwritable folder     error named the staging temp file        names the user's path (skipped as root)      test_init_into_an_unwritable_folder
-``init`` at a name too long            error named the staging temp file        names the user's path                        test_init_errors_name_the_users_path
-``init`` at a 250-character name       failed: the temp name was too long       written (temp name shortened)                test_init_errors_name_the_users_path
-world-writable cache folder            two lines (warning, then the source      one line, from the CLI and from              test_cache_warning_is_one_line[cli|python]
-                                       line of mtnftc that asked)               ``python -c``
-====================================== ======================================== ============================================ ==============================================
+================================== ================================== ================================== ================================================
+case                               before                             now                                test
+================================== ================================== ================================== ================================================
+Ctrl-C in a batch's last (or only) every variant finished, none       that sub-batch's variants are      test_ctrl_c_in_the_last_sub_batch
+sub-batch (simulate_many)          marked interrupted: the Ctrl-C was interrupted
+                                   lost                               (BatchResult.interrupted)
+Ctrl-C during a compiled call that SystemError, taken for a broken    KeyboardInterrupt (simulate),      test_a_ctrl_c_wrapped_by_numba_is_a_ctrl_c
+calls back into Python             engine: simulate fell back to the  interrupted variants
+                                   reference engine and ran again (a  (simulate_many)
+                                   lost Ctrl-C, a long hang)
+SIGINT mid-sweep (in the last      the sweep ran to its end, exit 0   exit 130, finished chunks kept,    test_signal_ends_the_command[sweep-SIGINT]
+chunk)                                                                manifest interrupted
+Ctrl-C in a tune generation's      the tune ran to its end, exit 0    exit 130, whole generations        test_ctrl_c_in_a_tune_generation
+batch                                                                 written
+SIGTERM mid-tune                   killed: nothing written            as a Ctrl-C: generations written,  test_signal_ends_the_command[tune-SIGTERM]
+                                                                      exit 143
+SIGINT mid-compare (compiled)      lost: the run started again in the the controllers run written,       test_signal_ends_the_command[compare-SIGINT]
+                                   reference engine (minutes)         status interrupted, exit 130
+Ctrl-C in a compare run (reference an interrupted row, the next       stops: the controllers run         test_compare_stops_at_an_interrupted_run
+engine)                            controllers ran, exit 0            written, exit 130
+Ctrl-C while the pid baseline is   half-tuned gains used, compare     KeyboardInterrupt (nothing ran)    test_pid_tuning_interrupted
+tuned                              went on
+Ctrl-C in sweep --boundary         variants not run counted as lost:  exit 130, no boundary.csv          test_ctrl_c_in_a_boundary_search
+                                   a wrong table, exit 0
+FIFO at init X --force, report     replaced by a regular file         refused, one line, exit 2, the     test_no_output_path_replaces_a_fifo
+--out X, DIR/report.html,                                             FIFO kept
+OUT/boundary.csv
+FIFO at run, sweep, tune, compare, refused (already)                  refused, one line, exit 2          test_no_output_path_replaces_a_fifo
+export --out
+FIFO under a run file's name in a  removed with the folder            refused (not a run's file), kept   test_force_keeps_a_fifo_in_a_run_folder
+run folder (run --force)
+FIFO at any file mtnftc writes     replaced                           OSError naming the path, the FIFO  test_atomic_write_keeps_a_fifo
+(sweep-plot figures...)                                               kept
+sweep --resume with a FIFO         hung (the read blocked)            refused: not a sweep folder        test_resume_with_a_fifo_manifest_does_not_hang
+manifest.json
+a file made in tune --out while it deleted by the final swap, exit 0  refused before the swap, kept,     test_a_file_made_during_the_work_is_kept_tune
+runs                                                                  exit 2
+a file made in compare --out while deleted by the final swap, exit 0  refused before the swap, kept,     test_a_file_made_during_the_work_is_kept_compare
+it runs                                                               exit 2
+a file made in run --out while the deleted by the final swap          refused before the swap, kept,     test_a_file_made_during_the_work_is_kept_run
+figures are drawn                                                     exit 2
+compare --force over compare.json  the folder replaced, the file      refused (not a comparison's), kept test_compare_force_keeps_foreign_files
+and a file of the user's           deleted
+markup in a folder's files         t_end, t_final unescaped in the    every value escaped (each field of test_no_markup_reaches_the_report
+(metrics.json t_end, t_final...)   page; compare.json controllers not each file the report reads)
+                                   strings: a traceback
+report --out RUN/metrics.json, or  replaced by the report             refused: not a report mtnftc       test_report_replaces_only_its_own_pages
+a page of the user's                                                  wrote, exit 2
+report --out an earlier report     replaced                           replaced (its generator tag, or an test_report_replaces_only_its_own_pages
+                                                                      older report's last line)
+report --out EXISTING_DIR          the error named the staging        DIR: is a folder, expected a file  test_report_into_a_folder_names_it
+                                   temporary file                     name
+init into a folder chmod 0o500     the error named the staging        names the user's path (skipped as  test_init_into_an_unwritable_folder
+                                   temporary file                     root)
+init at a name too long            the error named the staging        FILE: File name too long           test_init_errors_name_the_users_path
+                                   temporary file
+init at a 250-character name       failed: the temporary name was too written (the temporary name        test_init_errors_name_the_users_path
+                                   long                               shortened)
+a cache folder others can write to two lines: the warning, then the   one line, from the CLI and from    test_cache_warning_is_one_line
+                                   line of mtnftc that asked          python -c
+================================== ================================== ================================== ================================================
 """  # noqa: E501
 
 from __future__ import annotations
@@ -450,12 +467,26 @@ def test_atomic_write_keeps_a_fifo(tmp_path):
         atomic_write_bytes(tmp_path, b"data")
 
 
+class _TooSlow(BaseException):  # not an Exception: no handler of the library may take it
+    pass
+
+
+def _alarm(signum, frame):
+    raise _TooSlow("hung")
+
+
 def test_resume_with_a_fifo_manifest_does_not_hang(tmp_path):
     specs = _spec_files(tmp_path)
     out = tmp_path / "out"
     out.mkdir()
     _fifo(out / "manifest.json")
-    res = invoke("sweep", specs["sweep"], "--out", out, "--resume")
+    previous = signal.signal(signal.SIGALRM, _alarm)
+    signal.alarm(60)  # a hang fails the test instead of the suite
+    try:
+        res = invoke("sweep", specs["sweep"], "--out", out, "--resume")
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
     assert_one_line_error(res, "not a sweep folder")
     assert _is_fifo(out / "manifest.json")
 
