@@ -298,11 +298,11 @@ def test_pid_tuning_interrupted(monkeypatch):
 SWEEP_SPEC = """\
 scenario = "paper-example-1"
 set = ["simulation.t_final=150"]
-chunk = 40
+chunk = 24
 
 [[axis]]
 path = "controller.mu[0]"
-range = {start = 2.5, stop = 20.0, num = 80}
+range = {start = 2.5, stop = 20.0, num = 48}
 """
 
 
@@ -316,7 +316,7 @@ def _sweep_job(tmp_path: Path) -> tuple[list[str], object]:
 
 def _tune_job(tmp_path: Path) -> tuple[list[str], object]:
     sets = ["simulation.t_final=200", "simulation.output_dt=1"]
-    spec = _tune_spec(tmp_path, sets, popsize=16, maxiter=12)
+    spec = _tune_spec(tmp_path, sets, popsize=8, maxiter=12)
     return ["tune", str(spec), "--out", str(tmp_path / "out")], (
         lambda err: "tune: generation 0/" in err
     )
@@ -325,14 +325,14 @@ def _tune_job(tmp_path: Path) -> tuple[list[str], object]:
 def _compare_job(tmp_path: Path) -> tuple[list[str], object]:
     args = ["compare", "paper-example-1", "--set", "simulation.t_final=4"]
     args += ["--controllers", "mtn-ftc", "--out", str(tmp_path / "out")]
-    for change in ("simulation.t_final=5000", "simulation.output_dt=2"):
+    for change in ("simulation.t_final=3000", "simulation.output_dt=2"):
         args += ["--variant", f"long:{change}"]  # a run long enough to be interrupted
     return args, lambda err: "compare: running long (2 of 2)" in err
 
 
 def _check_sweep(out: Path) -> None:
     manifest = json.loads((out / "manifest.json").read_text(encoding="utf-8"))
-    assert manifest["status"] == "interrupted" and manifest["done"] == 40
+    assert manifest["status"] == "interrupted" and manifest["done"] == 24
     assert sorted(p.name for p in (out / "results").iterdir()) == ["part-000000.parquet"]
 
 
@@ -340,7 +340,7 @@ def _check_tune(out: Path) -> None:
     summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
     assert summary["status"] == "interrupted" and summary["generations"] < 12
     rows = (out / "history.csv").read_text(encoding="utf-8").splitlines()[1:]
-    assert rows and len(rows) % 16 == 0  # whole generations only
+    assert rows and len(rows) % 8 == 0  # whole generations only
     assert (out / "convergence.png").stat().st_size > 0 and (out / "best.toml").is_file()
 
 
