@@ -59,7 +59,10 @@ def _outcome(base, params: dict) -> tuple[np.ndarray, np.ndarray]:
     error stayed in the funnel while the run lasted. An invalid variant (the value makes
     no valid scenario) is neither: the funnel was never tried there.
     """
-    metrics = simulate_many(base, params).metrics
+    batch = simulate_many(base, params)
+    if batch.interrupted:  # a Ctrl-C: a variant not run is no answer, and ends the search
+        raise KeyboardInterrupt
+    metrics = batch.metrics
     status = np.asarray(metrics["status"])
     kept = (status == "completed") & np.asarray(metrics["funnel_kept"], bool)
     out = np.where(kept, KEPT, LOST)

@@ -9,7 +9,8 @@
     DIR/spec.toml         the spec as given
 
 The folder is written as a whole (staged beside it, then renamed into place), so it
-holds every file or none.
+holds every file or none; it is checked again (new or empty) just before the rename,
+so that a file put there while the tune ran is refused instead of replaced.
 """
 
 from __future__ import annotations
@@ -170,15 +171,19 @@ def _best_text(plan: TunePlan, res) -> str:
     return "".join(f"# {line}\n" for line in header) + body
 
 
-def write_outputs(plan: TunePlan, ev: Evaluator, res, out: Path) -> list[Path]:
-    """Write the tune's folder (see the module docstring); return the files written."""
+def write_outputs(plan: TunePlan, ev: Evaluator, res, out: Path, check=None) -> list[Path]:
+    """Write the tune's folder (see the module docstring); return the files written.
+
+    ``check`` (the tune's check of ``out``) runs again just before the folder is moved
+    into place: a file that appeared in ``out`` while the tune ran is refused, not lost.
+    """
     names = ["spec.toml", "history.csv", "convergence.png", "summary.json"]
     if res.best_values:
         names.insert(0, "best.toml")
     files = [out / n for n in names]
     res.files = files
     best = _best_text(plan, res) if res.best_values else None
-    with _staged_folder(out) as write:
+    with _staged_folder(out, check) as write:
         if best is not None:
             write("best.toml", best.encode("utf-8"))
         spec = plan.text or "# this tune was started from Python; summary.json holds its plan\n"
