@@ -27,6 +27,7 @@ nav:
   - Tuning: tuning.md
   - Export: export.md
   - MTN choices: mtn-choices.md
+  - Reliability: reliability.md
   - Command line: cli.md
   - Gallery: gallery.md
   - API reference:
