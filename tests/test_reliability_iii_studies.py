@@ -599,6 +599,8 @@ def test_sweep_and_tune_arguments_are_checked_at_the_call(finished, tmp_path):
         with pytest.raises(ScenarioError, match=words):
             mtnftc.tune(TUNE, tmp_path / "out", **kwargs)
     assert not (tmp_path / "out").exists()
+    with pytest.raises(ScenarioError, match="must be a positive integer, got True"):
+        mtnftc.simulate_many(mtnftc.load_scenario("paper-example-1"), threads=True)
 
 
 @pytest.mark.parametrize(

@@ -481,7 +481,9 @@ def prepare_many(
     options = option_changes(options, method, dt)
     if options:
         variants = [_with_options(v, options) for v in variants]
-    if threads is not None and (not isinstance(threads, int) or threads < 1):
+    if threads is not None and (
+        isinstance(threads, bool) or not isinstance(threads, int) or threads < 1
+    ):
         raise ScenarioError(f"must be a positive integer, got {threads!r}", key="threads")
     valid = [i for i, v in enumerate(variants) if isinstance(v, Scenario)]
     if not valid:
