@@ -89,6 +89,7 @@ from mtnftc._io import atomic_write_bytes
 from mtnftc.cli import cli
 from mtnftc.output import write_run
 from mtnftc.report import GENERATOR, report_html
+from mtnftc.sweep import SweepError
 
 SRC = str(Path(mtnftc.__file__).resolve().parents[1])  # the tree under test, for subprocesses
 WAIT = 300.0  # seconds: the longest a subprocess is waited for (a safety net, not a timing)
@@ -606,8 +607,7 @@ def _marked_sweep(tmp_path: Path) -> Path:
         table = table.set_column(table.schema.get_field_index(name), name, marked)
     pq.write_table(table, part)
     manifest = json.loads((out / "manifest.json").read_text())
-    manifest["variants"] = MARK
-    manifest["state"] = {"total": MARK}
+    manifest["state"] = {"total": MARK}  # its counts are integers: checked when read
     (out / "manifest.json").write_text(json.dumps(manifest))
     for name in ("spec.toml", "scenario.toml"):
         _mark_text(out / name)
@@ -638,10 +638,21 @@ def test_no_markup_reaches_the_report(tmp_path, kind):
     page = report_html(folder)
     assert "<xss" not in page
     assert page.count("&lt;xss") >= 5  # the marked fields are on the page, as text
+
     if kind == "run":  # t_end and t_final, the fields that reached the page unescaped
         metrics = json.loads((folder / "metrics.json").read_text())
         for key in ("t_end", "t_final"):
             assert metrics[key].replace("<", "&lt;").replace(">", "&gt;") in page
+
+
+def test_a_manifest_count_that_is_not_a_number_is_refused(tmp_path):
+    pytest.importorskip("pyarrow")
+    folder = _marked_sweep(tmp_path)
+    manifest = json.loads((folder / "manifest.json").read_text())
+    manifest["variants"] = MARK
+    (folder / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(SweepError, match=r"not a sweep manifest \(variants is '<xss"):
+        report_html(folder)
 
 
 # -- 5: the report replaces only its own pages ----------------------------------------------

@@ -318,6 +318,8 @@ def test_boundary_stops_at_an_invalid_midpoint(monkeypatch):
     """Kept below 0.3, invalid in [0.3, 0.45), lost from 0.45: never a boundary at 0.3."""
 
     class Batch:
+        interrupted = False
+
         def __init__(self, x):
             invalid = (x >= 0.3) & (x < 0.45)
             self.metrics = {

@@ -144,11 +144,12 @@ def check_boundary_file(folder: Path) -> None:
     OutputFolderError
         One line naming the file or folder and the reason.
     """
-    from .output import OutputFolderError
+    from .output import OutputFolderError, check_output_file
 
     if folder.exists() and not folder.is_dir():
         raise OutputFolderError(f"{one_line(folder)}: exists and is not a folder")
     target = folder / "boundary.csv"
+    check_output_file(target)  # a folder, FIFO or device there is never replaced
     if not target.exists() and not target.is_symlink():
         return
     header = ""

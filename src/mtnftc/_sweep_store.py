@@ -76,6 +76,13 @@ def read_manifest(folder: str | Path) -> dict:
     keys = ("columns", "variants", "chunk_size", "plan")
     if not isinstance(manifest, dict) or any(k not in manifest for k in keys):
         raise SweepError(f"{one_line(path)}: not a sweep manifest (keys {', '.join(keys)})")
+    for key, least in (("variants", 0), ("chunk_size", 1)):
+        value = manifest[key]
+        if isinstance(value, bool) or not isinstance(value, int) or value < least:
+            raise SweepError(
+                f"{one_line(path)}: not a sweep manifest ({key} is {one_line(repr(value))}, "
+                f"not an integer >= {least})"
+            )
     return manifest
 
 

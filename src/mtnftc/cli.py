@@ -810,8 +810,7 @@ def _boundary(plan, path: str, out: Path, as_json: bool) -> int:
     from ._sweep_boundary import check_boundary_file, find_boundary
 
     target = out / "boundary.csv"
-    check_boundary_file(out)  # a foreign boundary.csv is kept
-    check_output_file(target)  # before the search: a folder or FIFO there is never replaced
+    check_boundary_file(out)  # before the search: nothing but its own table is replaced
     table = find_boundary(plan, path)
     try:
         out.mkdir(parents=True, exist_ok=True)
