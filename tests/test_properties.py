@@ -161,6 +161,7 @@ def small_scenario(draw):
 @settings(
     max_examples=60,
     deadline=None,
+    derandomize=True,  # the same 60 draws on every run: the suite's time does not vary
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
 )
 @given(data=st.data())
