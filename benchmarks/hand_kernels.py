@@ -721,6 +721,12 @@ def agreement(name: str, t_final: float | None = None) -> dict:
         row["simulate t, x1 rel"] = max(
             relative_difference(out[:, 0], res.t), relative_difference(out[:, 1], res["x1"])
         )
+    # The engine's metrics hold n - 1 entries for the PPC's inner funnels after the actuator
+    # blocks (infinite for the paper's controller); the hand kernels have none.
+    head = COUNT + 2 * hand.p
+    inner = metrics[head : head + sc.n - 1]
+    row["inner funnels unused"] = bool(np.all(np.isinf(inner)))
+    metrics = np.concatenate([metrics[:head], metrics[head + sc.n - 1 :]])
     row["metrics rel"] = relative_difference(hmetrics, metrics)
     row["metrics identical"] = bool(np.array_equal(hmetrics, metrics))
     return row

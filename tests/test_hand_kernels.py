@@ -76,5 +76,6 @@ def test_a_hand_kernel_takes_the_engines_steps_and_gives_its_output(hk, name, t_
     # every output point (t and state), every stored step and every metric
     assert row["output rel"] <= 1e-12
     assert row["steps rel"] <= 1e-12
+    assert row["inner funnels unused"]
     assert row["metrics rel"] <= 1e-12
     assert row["simulate t, x1 rel"] <= 1e-12
