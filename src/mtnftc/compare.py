@@ -561,7 +561,7 @@ def check_folder(folder: str | Path, force: bool = False) -> Path:
     OutputFolderError
         If ``folder`` is a file, or a non-empty folder that may not be replaced.
     """
-    from .output import OutputFolderError, check_output_folder
+    from .output import OutputFolderError, check_output_folder, refuse_foreign
 
     path = Path(folder)
     if path.is_dir() and any(path.iterdir()):
@@ -574,14 +574,8 @@ def check_folder(folder: str | Path, force: bool = False) -> Path:
                 f"{path}: --force replaces an earlier comparison, and this folder holds none "
                 "(no compare.json): choose another folder"
             )
-        foreign = sorted(p.name for p in path.iterdir() if not _is_comparison_file(path, p.name))
-        if foreign:
-            shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
-            raise OutputFolderError(
-                f"{path}: --force replaces a whole comparison folder, and this one holds "
-                f"files that are not a comparison's ({shown}): move them or choose another "
-                "folder"
-            )
+        foreign = [p.name for p in path.iterdir() if not _is_comparison_file(path, p.name)]
+        refuse_foreign(path, foreign, "comparison", "a comparison's")
         return path
     return check_output_folder(path)
 

@@ -54,6 +54,7 @@ from .output import (
     _existing_ancestor,
     _staged_folder,
     _target,
+    refuse_foreign,
 )
 from .scenario import Scenario
 
@@ -557,13 +558,7 @@ def check_export_folder(folder: str | Path, prefix: str, *, force: bool = False)
             f"{path}: output folder exists and is not empty (use --force to overwrite)"
         )
     foreign = [name for name in entries if name not in _owned_names(prefix)]
-    if foreign:
-        shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
-        raise OutputFolderError(
-            f"{path}: --force replaces a whole export folder, and this one holds files "
-            f"that are not an export's of prefix {prefix!r} ({shown}): move them or choose "
-            "another folder"
-        )
+    refuse_foreign(path, foreign, "export", f"an export's of prefix {prefix!r}")
     _check_writable(path)
     _check_writable(_target(path).parent)
     return path

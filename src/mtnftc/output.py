@@ -162,6 +162,21 @@ def check_output_folder(
     return path
 
 
+def refuse_foreign(path: Path, foreign: list[str], kind: str, owner: str) -> None:
+    """Refuse ``--force`` on a folder ``path`` that holds ``foreign`` files (names).
+
+    ``kind`` names what the command writes (``comparison``), ``owner`` whose files the
+    others are not (``a comparison's``): the user's files are never replaced.
+    """
+    if foreign:
+        foreign = sorted(foreign)
+        shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
+        raise OutputFolderError(
+            f"{path}: --force replaces a whole {kind} folder, and this one holds files "
+            f"that are not {owner} ({shown}): move them or choose another folder"
+        )
+
+
 def check_again(check: Callable[[], object], during: str) -> Callable[[], None]:
     """Return ``check`` to run once more just before an output folder is moved into place.
 
