@@ -2,8 +2,9 @@
 
 The driver is the four parts of :mod:`mtnftc.engines.kernel` joined into one generated
 module (their imports of one another dropped) and jitted function by function; it
-does not depend on any scenario, so it is compiled once per installation (mtnftc and
-numba version) and loaded from the cache afterwards. A model is the small ``cfunc`` of
+does not depend on any scenario, so it is compiled once, for the generic CPU, when the
+package is built (:mod:`mtnftc.engines._portable`), and copied into the cache on first
+use (else compiled then, in a process of its own). A model is the small ``cfunc`` of
 :mod:`mtnftc.engines._model`. Both go through :func:`mtnftc.engines._cache.load_module`.
 """
 
