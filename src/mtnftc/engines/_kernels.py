@@ -84,6 +84,8 @@ INLINE = (
     "plant_terms",
     "controller_terms",
     "drive_scalars",
+    "emit_grid",
+    "limits",
 )
 PARALLEL = ("run_many",)
 

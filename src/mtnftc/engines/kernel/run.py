@@ -11,10 +11,11 @@ crossing located by Brent's method on the step's interpolant, then the divergenc
 bound and ``max_steps`` (step attempts, rejected ones included) apply. Every loop
 has a bound.
 
-Records: accepted steps go to ``step_buf`` (``t, y``) and ``step_seg``; output points
-(each segment's start, the grid points, each segment's end or the event) to
-``out_buf`` and ``out_seg``. A buffer that fills up ends the run with ``Status.FULL``
-and the caller runs it again with larger buffers.
+Records: accepted steps go to ``step_buf`` (``t, y``), ``step_seg`` and ``step_mg``
+(their funnel margin: the FSAL evaluation's where it was taken at the step's end);
+output points (each segment's start, the grid points, each segment's end or the
+event) to ``out_buf`` and ``out_seg``. A buffer that fills up ends the run with
+``Status.FULL`` and the caller runs it again with larger buffers.
 """
 
 import math
@@ -108,9 +109,17 @@ def emit_point(tt, y, s, out_buf, out_seg, counters, info):
         info[Info.T_END] = tt
 
 
-def record_step(tt, y, s, step_buf, step_seg, counters):
-    """Store one accepted step (or the located event)."""
-    store_row(tt, y, s, step_buf, step_seg, counters, Counter.STORED)
+def record_step(tt, y, s, margin, step_buf, step_seg, step_mg, counters):
+    """Store one accepted step (or the located event) and its funnel ``margin``."""
+    k = counters[Counter.STORED]
+    if store_row(tt, y, s, step_buf, step_seg, counters, Counter.STORED):
+        step_mg[k] = margin
+
+
+def step_margin(t, y, n, law, sg, fpar, mpar, mo, model):
+    """Return the funnel margin of a stored step ``(t, y)`` (NaN stays NaN)."""
+    evaluate_model(t, y, n, law, sg, mpar, mo, model, False)
+    return margin_of((y[0] - mo[0]) / xi_of(t, fpar), fpar)
 
 
 def segment_scalars(segs, act, s):
@@ -411,7 +420,10 @@ def work_arrays(ipar, opt, A, dim):
 
 def bare_record(rec):
     """Return the record ``rec`` as views without reference counts (see ``bare``)."""
-    return (bare(rec[0]), bare(rec[1]), bare(rec[2]), bare(rec[3]), bare(rec[4]), bare(rec[5]))
+    return (
+        bare(rec[0]), bare(rec[1]), bare(rec[2]), bare(rec[3]), bare(rec[4]), bare(rec[5]),
+        bare(rec[6]),
+    )  # fmt: skip
 
 
 def begin_piece(t, y, bundle, stop, K, tmp, opt, counters, info, fixed, h_abs):
@@ -450,20 +462,22 @@ def begin_piece(t, y, bundle, stop, K, tmp, opt, counters, info, fixed, h_abs):
     return h_abs, 0
 
 
-def cut_step(t_x, t, t_new, gk, y_old, Q, tmp, y, s, stop, ipar, opt, rec, dense_kind):
+def cut_step(t_x, t, t_new, gk, y_old, Q, tmp, y, s, stop, ipar, opt, rec, dense_kind, bundle):
     """End the step from ``t`` to ``t_new`` at the event ``t_x``; return the grid index.
 
     Emits the step's grid points up to ``t_x``, interpolates the state there into ``y``,
     and stores ``t_x`` as an output point and as a step.
     """
-    step_buf, step_seg, out_buf, out_seg, counters, info = rec
+    step_buf, step_seg, out_buf, out_seg, counters, info, step_mg = rec
     h = t_new - t
     gk = emit_grid(
         t, t_x, h, gk, y_old, Q, tmp, s, stop, ipar, opt, out_buf, out_seg, counters, info
     )
     dense_eval(dense_kind, ipar[Ipar.DENSE_ORDER], t_x, t, h, y_old, Q, y)
     emit_point(t_x, y, s, out_buf, out_seg, counters, info)
-    record_step(t_x, y, s, step_buf, step_seg, counters)
+    n, law, sg, fpar, _, mpar, mo, _, model = bundle
+    margin = step_margin(t_x, y, n, law, sg, fpar, mpar, mo, model)
+    record_step(t_x, y, s, margin, step_buf, step_seg, step_mg, counters)
     return gk
 
 
@@ -496,7 +510,7 @@ def run_segment(  # noqa: C901 - SciPy's step loop with our checks, read top to 
     through a view without reference counts (``bare``): the owners are held by the caller
     for the whole call.
     """
-    step_buf, step_seg, out_buf, out_seg, counters, info = bare_record(rec)
+    step_buf, step_seg, out_buf, out_seg, counters, info, step_mg = bare_record(rec)
     y, segs, act, fpar, gains, ipar, mpar, opt = (
         bare(y),
         bare(segs),
@@ -569,7 +583,8 @@ def run_segment(  # noqa: C901 - SciPy's step loop with our checks, read top to 
         if check and not event:
             switch = event_value(t_new, y_new, ipar, bundle, region, hyst) <= 0.0
         tg = grid_time(gk, opt)  # the next grid point, if it falls inside this step
-        if event or switch or (gk <= count and tg <= t_new and tg < stop):
+        dense = gk <= count and tg <= t_new and tg < stop
+        if event or switch or dense:
             h = t_new - t
             used = dense_coefficients(
                 dense_kind, t, y, y_new, h, K, A, C, P, stages, extra, tmp, Q, bundle
@@ -580,8 +595,9 @@ def run_segment(  # noqa: C901 - SciPy's step loop with our checks, read top to 
         if switch:
             t_sw = locate_event(t, t_new, y_old, Q, tmp[0], ipar, bundle, region, hyst)
             gk = cut_step(
-                t_sw, t, t_new, gk, y_old, Q, tmp[0], y, s, stop, ipar, opt, rec, dense_kind
-            )
+                t_sw, t, t_new, gk, y_old, Q, tmp[0], y, s, stop, ipar, opt, rec, dense_kind,
+                bundle,
+            )  # fmt: skip
             evaluate_regions(t_sw, y, sg, mpar, mo, model)
             counters[Counter.NEXT_REGION] = next_region(mo, n, region, regions, hyst)
             counters[Counter.SWITCHED] = 1
@@ -590,18 +606,25 @@ def run_segment(  # noqa: C901 - SciPy's step loop with our checks, read top to 
         if event:
             t_ev = locate_event(t, t_new, y_old, Q, tmp[0], ipar, bundle, -1, hyst)
             gk = cut_step(
-                t_ev, t, t_new, gk, y_old, Q, tmp[0], y, s, stop, ipar, opt, rec, dense_kind
-            )
+                t_ev, t, t_new, gk, y_old, Q, tmp[0], y, s, stop, ipar, opt, rec, dense_kind,
+                bundle,
+            )  # fmt: skip
             set_status(counters, Status.FUNNEL)
             info[Info.EVENT] = t_ev
             return gk
-        gk = emit_grid(
-            t, t_new, t_new - t, gk, y_old, Q, tmp[0], s, stop, ipar, opt, out_buf, out_seg,
-            counters, info,
-        )  # fmt: skip
+        if dense:
+            gk = emit_grid(
+                t, t_new, t_new - t, gk, y_old, Q, tmp[0], s, stop, ipar, opt, out_buf,
+                out_seg, counters, info,
+            )  # fmt: skip
         for i in range(dim):
             y[i] = y_new[i]
-        record_step(t_new, y, s, step_buf, step_seg, counters)
+        # The FSAL evaluation's lambda is the step's if it was taken at t_new itself.
+        if t + (t_new - t) == t_new:
+            margin = margin_of(lam, fpar)
+        else:
+            margin = step_margin(t_new, y, n, law, sg, fpar, mpar, mo, model)
+        record_step(t_new, y, s, margin, step_buf, step_seg, step_mg, counters)
         halt = limits(y, bounded, t_new, opt, counters, info)
         if halt or t_new - end >= 0:
             emit_point(t_new, y, s, out_buf, out_seg, counters, info)
@@ -766,18 +789,6 @@ def output_signals(
             v[j, k] = delivered(u[j, k], sg[10], j, t, y, base)  # (5), clipped if it saturates
 
 
-def step_margins(step_buf, step_seg, nsteps, fpar, ipar, segs, act, mpar, model, work, out):
-    """Fill ``out`` with the funnel margin at every stored accepted step (NaN stays NaN)."""
-    step_buf, step_seg, fpar, ipar = bare(step_buf), bare(step_seg), bare(fpar), bare(ipar)
-    segs, act, mpar, mo, out = bare(segs), bare(act), bare(mpar), bare(work[0]), bare(out)
-    n, law = ipar[Ipar.N], law_of(ipar)
-    for k in range(nsteps):
-        t = step_buf[k, 0]
-        sg = segment_scalars(segs, act, step_seg[k])
-        evaluate_model(t, step_buf[k, 1:], n, law, sg, mpar, mo, model, False)
-        out[k] = margin_of((step_buf[k, 1] - mo[0]) / xi_of(t, fpar), fpar)
-
-
 def fold_signals(rec, sig, margins, n, estimates, settle, windows, metrics):
     """Fold the signals ``sig`` and step ``margins`` of record ``rec`` (``metrics.fold_run``).
 
@@ -803,21 +814,24 @@ def fold_signals(rec, sig, margins, n, estimates, settle, windows, metrics):
 
 def run_metrics(fpar, gains, ipar, segs, act, mpar, opt, windows, model, rec, work, metrics):
     """Fold a stored run into ``metrics`` with the one rule set (``metrics.fold_run``)."""
-    step_buf, step_seg, out_buf, out_seg, counters, _ = rec
+    out_buf, out_seg, counters = rec[2], rec[3], rec[4]
     npts, nsteps = counters[Counter.OUT], counters[Counter.STORED]
     p = ipar[Ipar.P]
     sig = (np.empty(npts), np.empty(npts), np.empty((p, npts)), np.empty((p, npts)))
     output_signals(
         out_buf, out_seg, npts, fpar, gains, ipar, segs, act, mpar, opt, model, work, sig
     )
-    margins = np.empty(nsteps)
-    step_margins(step_buf, step_seg, nsteps, fpar, ipar, segs, act, mpar, model, work, margins)
+    margins = rec[6][:nsteps]  # the funnel margin at every stored step (record_step)
     n, estimates = ipar[Ipar.N], estimates_of(ipar)
     fold_signals(rec, sig, margins, n, estimates, opt[Opt.SETTLE_TIME], windows, metrics)
 
 
 def new_record(steps, outs, dim, counters, info):
-    """Return a record tuple with buffers for ``steps`` accepted steps and ``outs`` points."""
+    """Return a record tuple with buffers for ``steps`` accepted steps and ``outs`` points.
+
+    ``(step_buf, step_seg, out_buf, out_seg, counters, info, step_mg)``: ``step_mg`` holds
+    the funnel margin at each stored step.
+    """
     return (
         np.empty((steps, dim + 1)),
         np.empty(steps, np.int64),
@@ -825,6 +839,7 @@ def new_record(steps, outs, dim, counters, info):
         np.empty(outs, np.int64),
         counters,
         info,
+        np.empty(steps),
     )
 
 
@@ -879,7 +894,7 @@ def run_one(
         else:
             steps = min(max_steps + 2, 4 * steps)
     run_metrics(fpar, gains, ipar, segs, act, mpar, opt, windows, model, rec, work, metrics)
-    return rec
+    return rec[:6]
 
 
 def run_many(
