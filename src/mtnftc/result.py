@@ -32,7 +32,7 @@ class SimulationResult:
     message : str
         Why the run ended.
     metrics : dict
-        See :func:`mtnftc.metrics.compute_metrics`.
+        See :func:`mtnftc.metrics.compute_metrics` (computed when first read).
     """
 
     def __init__(self, scenario: Scenario, loop: ClosedLoop, traj: Trajectory):
@@ -58,9 +58,14 @@ class SimulationResult:
         steps = traj.step_y
         x1 = steps[:, 0] if isinstance(steps, np.ndarray) else [y[0] for y in steps]
         self._step_x1 = np.asarray(x1, dtype=float)
+        self._folded = traj.metrics
+
+    @cached_property
+    def metrics(self) -> dict:
+        """The run's metrics (:func:`mtnftc.metrics.compute_metrics`), made on first use."""
         from .metrics import compute_metrics
 
-        self.metrics = compute_metrics(self, traj.metrics)
+        return compute_metrics(self, self._folded)
 
     @cached_property
     def _series(self) -> dict[str, np.ndarray]:

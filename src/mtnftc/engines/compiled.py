@@ -20,8 +20,12 @@ A run cannot be interrupted while inside compiled code; it takes milliseconds.
 
 from __future__ import annotations
 
+import functools
 import itertools
+import threading
 import time
+import weakref
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -30,7 +34,8 @@ from ..errors import SimulationError
 from ._kernels import LoadedModel, driver, load_model
 from ._layout import BUFFER_STEPS, Counter, Info, Opt, Seg, Status, message_for, metric_size
 from ._packing import Packed, method_arrays, pack, resolve_method, segment_rows
-from ._tableau import Tableau
+from ._tableau import METHODS, Tableau
+from ._tableau import tableau as resolve_tableau
 from ._trajectory import Piece, Trajectory
 
 __all__ = [
@@ -93,6 +98,18 @@ def engine_label(tab: Tableau, dt: float) -> str:
     return f"compiled ({tab.name}, fixed dt = {dt:g})"
 
 
+@functools.cache
+def _built_in_arrays(name: str) -> tuple:
+    return method_arrays(resolve_tableau(name))
+
+
+def _method_arrays(tab: Tableau) -> tuple:
+    """Return the tableau as the driver's arrays (a built-in method's made once)."""
+    if tab.name in METHODS and resolve_tableau(tab.name) is tab:
+        return _built_in_arrays(tab.name)
+    return method_arrays(tab)
+
+
 def run_packed(packed: Packed, tab: Tableau, address: int) -> tuple:
     """Run the driver once; return ``(record, metrics)``."""
     counters = np.zeros(len(Counter), np.int64)
@@ -116,7 +133,7 @@ def run_packed(packed: Packed, tab: Tableau, address: int) -> tuple:
             p.mpar,
             p.opt,
             p.windows,
-            *method_arrays(tab),
+            *_method_arrays(tab),
             address,
             counters,
             info,
@@ -167,6 +184,45 @@ def _trajectory(loop: ClosedLoop, segments: list, rec: tuple, label: str) -> Tra
     return traj
 
 
+@dataclass(frozen=True)
+class _Prepared:
+    """What running a scenario needs besides the run: method, model, segments, arrays."""
+
+    tab: Tableau
+    step: float
+    address: int
+    rows: list
+    packed: Packed
+    label: str
+
+
+# Prepared scenarios by identity (a Scenario is frozen: its segments and arrays cannot
+# change), dropped with the scenario; a warm run of the same Scenario reuses them.
+_PREPARED: dict[int, tuple] = {}
+_PREPARED_KEPT = 64
+_PREPARED_LOCK = threading.Lock()
+
+
+def _prepare(loop: ClosedLoop) -> _Prepared:
+    """Return the method, model, segments and packed arrays of ``loop``'s scenario."""
+    sc = loop.scenario
+    key = id(sc)
+    entry = _PREPARED.get(key)
+    if entry is not None and entry[0]() is sc:
+        return entry[1]
+    tab, step = resolve_method(sc)
+    loaded = load_compiled(sc)
+    segments = loop.segments()
+    packed = pack(sc, tab, step, loaded.model, segments, loop)
+    rows = segment_rows(loop, segments)
+    prep = _Prepared(tab, step, loaded.address, rows, packed, engine_label(tab, step))
+    with _PREPARED_LOCK:
+        if len(_PREPARED) >= _PREPARED_KEPT:
+            _PREPARED.pop(next(iter(_PREPARED)))
+        _PREPARED[key] = (weakref.ref(sc, lambda _, key=key: _PREPARED.pop(key, None)), prep)
+    return prep
+
+
 def integrate_compiled(loop: ClosedLoop) -> Trajectory:
     """Integrate the closed loop with the compiled engine.
 
@@ -191,12 +247,8 @@ def integrate_compiled(loop: ClosedLoop) -> Trajectory:
     CompiledEngineUnavailable
         If the compiled code cannot be built or run here.
     """
-    sc = loop.scenario
-    tab, step = resolve_method(sc)
-    loaded = load_compiled(sc)
-    segments = loop.segments()
-    packed = pack(sc, tab, step, loaded.model, segments, loop)
-    rec, metrics = run_packed(packed, tab, loaded.address)
-    traj = _trajectory(loop, segment_rows(loop, segments), rec, engine_label(tab, step))
+    prep = _prepare(loop)
+    rec, metrics = run_packed(prep.packed, prep.tab, prep.address)
+    traj = _trajectory(loop, prep.rows, rec, prep.label)
     traj.metrics = metrics
     return traj
