@@ -86,6 +86,10 @@ INLINE = (
     "drive_scalars",
     "emit_grid",
     "limits",
+    "rk45_stage_input",
+    "rk45_solution",
+    "rk45_dense",
+    "rk45_dense_eval",
 )
 PARALLEL = ("run_many",)
 

@@ -6,11 +6,25 @@ the dense output by :func:`dense_coefficients` and :func:`dense_eval`. Each foll
 SciPy's ``rk.py`` operation for operation, so the compiled engine takes SciPy's steps.
 Stage ``s`` of a step lives in ``K[s]``; ``K[stages]`` is the FSAL evaluation
 ``f(t + h, y_new)``; DOP853's extra dense-output stages follow it.
+
+SciPy's default, ``RK45``, has a branch of its own (``rk45``): its coefficients are
+compile-time constants (numba freezes the global tuples ``RK45_*``), so its stages,
+error estimate and interpolant are straight-line code. They form the same products
+and add them in the same order (from 0.0, zero coefficients included) as the
+tableau loops: the results are the same to the bit.
 """
 
 import math
 
+from mtnftc.engines._tableau import tableau
 from mtnftc.engines.kernel.law import closed_loop_rhs, rhs_call
+
+_RK45 = tableau("RK45")
+RK45_A = tuple(tuple(float(v) for v in row) for row in _RK45.A)
+RK45_B = tuple(float(v) for v in _RK45.B)
+RK45_C = tuple(float(v) for v in _RK45.C)
+RK45_E = tuple(float(v) for v in _RK45.E)
+RK45_P = tuple(tuple(float(v) for v in row) for row in _RK45.P)
 
 
 def py_max(a, b):
@@ -75,22 +89,67 @@ def stage_input(y, K, A, s, h, tmp):
         tmp[0, i] = y[i] + acc * h
 
 
-def rk_step(t, y, h, K, tmp, y_new, A, B, C, stages, bundle):
+def rk45_stage_input(y, K, s, h, tmp):
+    """``stage_input`` of RK45 (stage ``s`` of 1..5) with constant ``A``; return ``C[s]``."""
+    if s == 1:
+        a = RK45_A[1]
+        for i in range(y.size):
+            tmp[0, i] = y[i] + (0.0 + K[0, i] * a[0]) * h
+        return RK45_C[1]
+    if s == 2:
+        a = RK45_A[2]
+        for i in range(y.size):
+            tmp[0, i] = y[i] + (0.0 + K[0, i] * a[0] + K[1, i] * a[1]) * h
+        return RK45_C[2]
+    if s == 3:
+        a = RK45_A[3]
+        for i in range(y.size):
+            acc = 0.0 + K[0, i] * a[0] + K[1, i] * a[1] + K[2, i] * a[2]
+            tmp[0, i] = y[i] + acc * h
+        return RK45_C[3]
+    if s == 4:
+        a = RK45_A[4]
+        for i in range(y.size):
+            acc = 0.0 + K[0, i] * a[0] + K[1, i] * a[1] + K[2, i] * a[2] + K[3, i] * a[3]
+            tmp[0, i] = y[i] + acc * h
+        return RK45_C[4]
+    a = RK45_A[5]
+    for i in range(y.size):
+        acc = 0.0 + K[0, i] * a[0] + K[1, i] * a[1] + K[2, i] * a[2] + K[3, i] * a[3]
+        tmp[0, i] = y[i] + (acc + K[4, i] * a[4]) * h
+    return RK45_C[5]
+
+
+def rk45_solution(y, K, h, y_new, tmp):
+    """RK45's ``y_new = y + h sum_j B[j] K[j]`` (``rk_step``'s sum), also into ``tmp[0]``."""
+    b = RK45_B
+    for i in range(y.size):
+        acc = 0.0 + K[0, i] * b[0] + K[1, i] * b[1] + K[2, i] * b[2] + K[3, i] * b[3]
+        y_new[i] = y[i] + h * (acc + K[4, i] * b[4] + K[5, i] * b[5])
+        tmp[0, i] = y_new[i]
+
+
+def rk_step(t, y, h, K, tmp, y_new, A, B, C, stages, bundle, rk45):
     """One step from ``(t, y)`` with ``K[0] = f(t, y)``: stages, ``y_new``, FSAL; return lambda.
 
     ``tmp`` is a ``(1, dim)`` array; the returned ``lambda = gamma / xi`` is the FSAL
     evaluation's, i.e. at ``(t + h, y_new)``. The stages and the FSAL evaluation share
     one inlined copy of the right-hand side (the last pass of the loop evaluates at
-    ``y_new``, copied into ``tmp``): half the driver's compile time of two.
+    ``y_new``, copied into ``tmp``): half the driver's compile time of two. ``rk45``:
+    the method is RK45 (its constant coefficients).
     """
     n, law, sg, fpar, gains, mpar, mo, hd, model = bundle
     dim = y.size
     lam = 0.0
     for s in range(1, stages + 1):
         ts = t + h
-        if s < stages:
+        if s < stages and rk45:
+            ts = t + rk45_stage_input(y, K, s, h, tmp) * h
+        elif s < stages:
             stage_input(y, K, A, s, h, tmp)
             ts = t + C[s] * h
+        elif rk45:
+            rk45_solution(y, K, h, y_new, tmp)
         else:
             for i in range(dim):
                 acc = 0.0
@@ -102,9 +161,16 @@ def rk_step(t, y, h, K, tmp, y_new, A, B, C, stages, bundle):
     return lam
 
 
-def error_norm(kind, y, y_new, h, K, E, E3, rows, rtol, atol, tmp):
+def error_norm(kind, y, y_new, h, K, E, E3, rows, rtol, atol, tmp, rk45):
     """SciPy's error norm: ``kind`` 1 one embedded estimate (RK45), 2 DOP853's pair."""
     dim = y.size
+    if kind == 1 and rk45:
+        e = RK45_E
+        for i in range(dim):
+            acc = 0.0 + K[0, i] * e[0] + K[1, i] * e[1] + K[2, i] * e[2] + K[3, i] * e[3]
+            acc = acc + K[4, i] * e[4] + K[5, i] * e[5] + K[6, i] * e[6]
+            tmp[0, i] = acc * h / (atol + py_max(abs(y[i]), abs(y_new[i])) * rtol)
+        return rms_norm(tmp[0])
     if kind == 1:
         for i in range(dim):
             acc = 0.0
@@ -158,6 +224,34 @@ def dense_coefficients(dense_kind, t, y, y_new, h, K, A, C, P, stages, extra, tm
                 acc += P[r, j] * K[j, i]
             Q[i, 3 + r] = h * acc
     return extra
+
+
+def rk45_dense(K, dim, Q):
+    """RK45's interpolant ``Q = K^T P`` (``dense_coefficients``' sums) with constant ``P``."""
+    p0, p1, p2, p3, p4, p5, p6 = RK45_P
+    for i in range(dim):
+        k0, k1, k2, k3 = K[0, i], K[1, i], K[2, i], K[3, i]
+        k4, k5, k6 = K[4, i], K[5, i], K[6, i]
+        acc = 0.0 + k0 * p0[0] + k1 * p1[0] + k2 * p2[0] + k3 * p3[0]
+        Q[i, 0] = acc + k4 * p4[0] + k5 * p5[0] + k6 * p6[0]
+        acc = 0.0 + k0 * p0[1] + k1 * p1[1] + k2 * p2[1] + k3 * p3[1]
+        Q[i, 1] = acc + k4 * p4[1] + k5 * p5[1] + k6 * p6[1]
+        acc = 0.0 + k0 * p0[2] + k1 * p1[2] + k2 * p2[2] + k3 * p3[2]
+        Q[i, 2] = acc + k4 * p4[2] + k5 * p5[2] + k6 * p6[2]
+        acc = 0.0 + k0 * p0[3] + k1 * p1[3] + k2 * p2[3] + k3 * p3[3]
+        Q[i, 3] = acc + k4 * p4[3] + k5 * p5[3] + k6 * p6[3]
+
+
+def rk45_dense_eval(tt, t_old, h, y_old, Q, out):
+    """``dense_eval`` of RK45's quartic (the same powers, ``x`` to ``x^4``, and sums)."""
+    x = (tt - t_old) / h
+    x1 = 1.0 * x
+    x2 = x1 * x
+    x3 = x2 * x
+    x4 = x3 * x
+    for i in range(y_old.size):
+        acc = 0.0 + Q[i, 0] * x1 + Q[i, 1] * x2 + Q[i, 2] * x3 + Q[i, 3] * x4
+        out[i] = y_old[i] + h * acc
 
 
 def dense_eval(dense_kind, order, tt, t_old, h, y_old, Q, out):

@@ -42,6 +42,7 @@ from mtnftc.engines._layout import (
     Seg,
     Status,
 )
+from mtnftc.engines._tableau import Kind
 from mtnftc.engines.kernel.law import (
     bare,
     closed_loop_rhs,
@@ -66,6 +67,8 @@ from mtnftc.engines.kernel.rk import (
     initial_step,
     py_max,
     py_min,
+    rk45_dense,
+    rk45_dense_eval,
     rk_step,
     spacing,
 )
@@ -303,13 +306,17 @@ def emit_grid(
     cut short at the funnel event (``t_stop < t_old + h``).
     """
     kind, order = ipar[Ipar.DENSE_KIND], ipar[Ipar.DENSE_ORDER]
+    rk45 = ipar[Ipar.METHOD] == Kind.RK45
     count = int(opt[Opt.GRID_COUNT])
     while gk <= count:
         tg = grid_time(gk, opt)
         if tg > t_stop or tg >= end:
             break
         if tg > t_old:
-            dense_eval(kind, order, tg, t_old, h, y_old, Q, tmp)
+            if rk45:
+                rk45_dense_eval(tg, t_old, h, y_old, Q, tmp)
+            else:
+                dense_eval(kind, order, tg, t_old, h, y_old, Q, tmp)
             emit_point(tg, tmp, s, out_buf, out_seg, counters, info)
         gk += 1
     return gk
@@ -331,6 +338,7 @@ def adaptive_step(t, y, h_abs, end, K, tmp, y_new, A, B, C, E, E3, ipar, opt, co
     """
     rtol, atol, max_step = opt[Opt.RTOL], opt[Opt.ATOL], opt[Opt.MAX_STEP]
     stages, err_kind = ipar[Ipar.STAGES], ipar[Ipar.ERROR_KIND]
+    rk45 = ipar[Ipar.METHOD] == Kind.RK45
     exponent = opt[Opt.ERROR_EXPONENT]
     min_step = 10 * spacing(t)
     if h_abs > max_step:
@@ -348,10 +356,10 @@ def adaptive_step(t, y, h_abs, end, K, tmp, y_new, A, B, C, E, E3, ipar, opt, co
             t_new = end
         h = t_new - t
         h_abs = abs(h)
-        lam = rk_step(t, y, h, K, tmp, y_new, A, B, C, stages, bundle)
+        lam = rk_step(t, y, h, K, tmp, y_new, A, B, C, stages, bundle, rk45)
         counters[Counter.RHS] += stages
         counters[Counter.ATTEMPTS] += 1
-        err = error_norm(err_kind, y, y_new, h, K, E, E3, stages + 1, rtol, atol, tmp)
+        err = error_norm(err_kind, y, y_new, h, K, E, E3, stages + 1, rtol, atol, tmp, rk45)
         if err < 1:
             factor = MAX_FACTOR if err == 0 else min(MAX_FACTOR, SAFETY * err**exponent)
             if rejected:
@@ -363,13 +371,13 @@ def adaptive_step(t, y, h_abs, end, K, tmp, y_new, A, B, C, E, E3, ipar, opt, co
         counters[Counter.REJECTED] += 1
 
 
-def fixed_step(t, y, h, K, tmp, y_new, A, B, C, stages, bundle):
+def fixed_step(t, y, h, K, tmp, y_new, A, B, C, stages, bundle, rk45):
     """Take one fixed step (``rk_step``) as a call of its own.
 
     The segment loop then holds one inlined copy of the step, the adaptive one: each
     inlined copy is compiled again (the driver's compile time).
     """
-    return rk_step(t, y, h, K, tmp, y_new, A, B, C, stages, bundle)
+    return rk_step(t, y, h, K, tmp, y_new, A, B, C, stages, bundle, rk45)
 
 
 def fixed_steps(start, end, dt):
@@ -530,6 +538,7 @@ def run_segment(  # noqa: C901 - SciPy's step loop with our checks, read top to 
     region, regions, hyst = counters[Counter.REGION], ipar[Ipar.REGIONS], opt[Opt.HYSTERESIS]
     stages, extra = ipar[Ipar.STAGES], ipar[Ipar.DENSE_STAGES]
     dense_kind, fixed = ipar[Ipar.DENSE_KIND], ipar[Ipar.FIXED]
+    rk45 = ipar[Ipar.METHOD] == Kind.RK45  # its constant coefficients (rk.py)
     T, count = opt[Opt.SAMPLE_TIME], int(opt[Opt.GRID_COUNT])
     bounded = held_start(ipar)  # the entries the divergence bound applies to
     sg = drive_scalars(segs, act, s, ipar, opt)
@@ -555,7 +564,7 @@ def run_segment(  # noqa: C901 - SciPy's step loop with our checks, read top to 
                 k_fixed += 1
                 last = k_fixed == n_fixed
                 t_new = stop if last else piece + k_fixed * ((stop - piece) / n_fixed)
-                lam = fixed_step(t, y, t_new - t, K, tmp, y_new, A, B, C, stages, bundle)
+                lam = fixed_step(t, y, t_new - t, K, tmp, y_new, A, B, C, stages, bundle, rk45)
                 counters[Counter.RHS] += stages
                 counters[Counter.ATTEMPTS] += 1
         else:
@@ -584,7 +593,9 @@ def run_segment(  # noqa: C901 - SciPy's step loop with our checks, read top to 
             switch = event_value(t_new, y_new, ipar, bundle, region, hyst) <= 0.0
         tg = grid_time(gk, opt)  # the next grid point, if it falls inside this step
         dense = gk <= count and tg <= t_new and tg < stop
-        if event or switch or dense:
+        if (event or switch or dense) and rk45:
+            rk45_dense(K, dim, Q)
+        elif event or switch or dense:
             h = t_new - t
             used = dense_coefficients(
                 dense_kind, t, y, y_new, h, K, A, C, P, stages, extra, tmp, Q, bundle
