@@ -781,26 +781,40 @@ def bench(names, rounds: int, calls: int) -> list[dict]:
         for k, (walls, cpus) in samples.items():
             row[f"{k} wall"] = statistics.median(walls)
             row[f"{k} cpu"] = statistics.median(cpus)
+        for k in ("driver", "simulate"):  # each round's ratio: both measured moments apart
+            for clock, at in (("wall", 0), ("cpu", 1)):
+                pairs = zip(samples[k][at], samples["hand"][at], strict=True)
+                row[f"{k}/hand {clock} per round"] = statistics.median(a / b for a, b in pairs)
         rows.append(row)
     return rows
 
 
 def table(rows, header: str) -> str:
+    """Return the medians and their ratios as a Markdown table."""
     ms = lambda s: f"{s * 1e3:.2f}"  # noqa: E731
     lines = [
         header,
         "",
-        "| scenario | hand ms (cpu / wall) | driver ms (cpu / wall) | simulate() ms (cpu / wall) "
-        "| driver / hand (cpu / wall) | simulate / hand (cpu / wall) |",
-        "|---|---|---|---|---|---|",
+        "| scenario | hand ms | driver ms | simulate() ms | driver / hand | simulate / hand "
+        "| driver / hand, per round | simulate / hand, per round |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         h, d, s = (r[f"{k} cpu"] for k in ("hand", "driver", "simulate"))
         hw, dw, sw = (r[f"{k} wall"] for k in ("hand", "driver", "simulate"))
+        dr, sr = r["driver/hand cpu per round"], r["simulate/hand cpu per round"]
+        drw, srw = r["driver/hand wall per round"], r["simulate/hand wall per round"]
         lines.append(
             f"| {r['name']} | {ms(h)} / {ms(hw)} | {ms(d)} / {ms(dw)} | {ms(s)} / {ms(sw)} "
-            f"| {d / h:.3f} / {dw / hw:.3f} | {s / h:.3f} / {sw / hw:.3f} |"
+            f"| {d / h:.3f} / {dw / hw:.3f} | {s / h:.3f} / {sw / hw:.3f} "
+            f"| {dr:.3f} / {drw:.3f} | {sr:.3f} / {srw:.3f} |"
         )
+    lines += [
+        "",
+        "Each cell: thread CPU time / wall time. The ratios are those of the medians, and "
+        "the medians of each round's ratio (the three paths of a round run moments apart, "
+        "so a change of the machine's load between rounds cancels).",
+    ]
     return "\n".join(lines)
 
 

@@ -52,6 +52,7 @@ INLINE = (
     "mtn_add",
     "grid_add",
     "basis_add",
+    "over",
     "xi_of",
     "margin_of",
     "event_margin",

@@ -72,7 +72,9 @@ class Fpar(IntEnum):
     KI = 11
     KD = 12
     TF = 13
-    CENTRES = 14  # a grid network's M centres from here on: fpar is len(Fpar) - 1 + M long
+    INV_CF2 = 14  # 1 / c_F^2 where it is exact, else 0 (see Gain.INV_2C2)
+    INV_2CF2 = 15  # 1 / (2 c_F^2) likewise
+    CENTRES = 16  # a grid network's M centres from here on: fpar is len(Fpar) - 1 + M long
 
 
 class Gain(IntEnum):
@@ -85,6 +87,9 @@ class Gain(IntEnum):
     RHO0 = 4
     RHO_INF = 5
     DECAY = 6
+    # 1 / (2 c_i^2) where it is exact (2 c_i^2 a power of two, as for c_i = 1), else 0:
+    # the law multiplies by it instead of dividing, to the same bits (law.over).
+    INV_2C2 = 7
 
 
 class Ipar(IntEnum):

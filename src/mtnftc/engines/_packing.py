@@ -12,6 +12,7 @@ so the segments of a run are derived in one place for both engines.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -197,6 +198,14 @@ def _opt(sc: Scenario, tab: Tableau, dt: float) -> np.ndarray:
     return opt
 
 
+def exact_inverse(d: float) -> float:
+    """Return ``1 / d`` if it is exact (``d`` a power of two, ``1 / d`` normal), else 0.
+
+    Then ``x * (1 / d)`` is ``x / d`` to the bit for every ``x``: both round the same real.
+    """
+    return 1.0 / d if math.frexp(d)[0] == 0.5 and 2.0**-1022 <= d <= 2.0**1022 else 0.0
+
+
 def _controller_numbers(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
     """Return ``fpar`` (the funnel, scalar gains, a grid's centres) and the step ``gains``."""
     c, f = sc.controller, sc.funnel
@@ -214,10 +223,14 @@ def _controller_numbers(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
         gains[1:, Gain.DECAY] = c.decay
     else:
         fpar[Fpar.Q_M], fpar[Fpar.C_F], fpar[Fpar.LAMBDA_F] = c.q_m, c.c_F, c.Lambda_F
+        # as the law forms them: c_F c_F, 2 c_F c_F and 2 c_i c_i
+        fpar[Fpar.INV_CF2] = exact_inverse(c.c_F * c.c_F)
+        fpar[Fpar.INV_2CF2] = exact_inverse(2.0 * c.c_F * c.c_F)
         if grid:
             fpar[Fpar.WIDTH] = c.basis.width
             fpar[Fpar.CENTRES :] = c.basis.centres
         gains[:, Gain.MU], gains[:, Gain.C], gains[:, Gain.LAMBDA] = c.mu, c.c, c.Lambda
+        gains[:, Gain.INV_2C2] = [exact_inverse(2.0 * ci * ci) for ci in c.c]
     return fpar, gains
 
 

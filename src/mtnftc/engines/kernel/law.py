@@ -223,6 +223,11 @@ def grid_add(chi, kind, m, fpar, hd):
     return hd[0] / (hd[1] * hd[1])
 
 
+def over(x, d, inv):
+    """Return ``x / d``, as ``x * inv`` where ``inv = 1 / d`` is exact (the same bits)."""
+    return x * inv if inv != 0.0 else x / d
+
+
 def basis_add(chi, law, fpar, acc, hd):
     """Add input ``chi`` to step i's running ``S^T S``: the MTN (kinds 0, 1) or a grid network."""
     if law[0] <= 1:
@@ -290,9 +295,10 @@ def control_law(t, y, n, law, chp, cls, fpar, gains, mo, hd, dy, row):
         acc = basis_add(y[i] if on_states else z, law, fpar, acc, hd)
         if with_ref:
             acc = basis_add(mo[i + 1], law, fpar, acc, hd)
-        c = gains[i, Gain.C]
-        g = gains[i, Gain.MU] * z + z * y[n + i] * acc / (2.0 * c * c)
-        dy[row, n + i] = -gains[i, Gain.LAMBDA] * y[n + i] + z * z * acc / (2.0 * c * c)  # (49)
+        c, inv = gains[i, Gain.C], gains[i, Gain.INV_2C2]
+        g = gains[i, Gain.MU] * z + over(z * y[n + i] * acc, 2.0 * c * c, inv)
+        rate = over(z * z * acc, 2.0 * c * c, inv)
+        dy[row, n + i] = -gains[i, Gain.LAMBDA] * y[n + i] + rate  # (49)
         if i == n - 1:
             v_n = -(g + cls) / chp  # (45)
         else:
@@ -303,8 +309,9 @@ def control_law(t, y, n, law, chp, cls, fpar, gains, mo, hd, dy, row):
     dy[row, 2 * n] = 0.0
     if external:
         c_f, b_f = fpar[Fpar.C_F], y[2 * n]
-        v_f = -(z + z * b_f * acc / (c_f * c_f)) / (2.0 * chp)  # (46)
-        dy[row, 2 * n] = -fpar[Fpar.LAMBDA_F] * b_f + z * z * acc / (2.0 * c_f * c_f)  # (48)
+        v_f = -(z + over(z * b_f * acc, c_f * c_f, fpar[Fpar.INV_CF2])) / (2.0 * chp)  # (46)
+        rate = over(z * z * acc, 2.0 * c_f * c_f, fpar[Fpar.INV_2CF2])
+        dy[row, 2 * n] = -fpar[Fpar.LAMBDA_F] * b_f + rate  # (48)
     return gamma, lam, v_n + v_f
 
 
