@@ -49,6 +49,7 @@ INLINE = (
     "rms_norm",
     "sticky_max",
     "fold_margin",
+    "fold_point",
     "mtn_add",
     "grid_add",
     "basis_add",

@@ -25,6 +25,8 @@ RK45_B = tuple(float(v) for v in _RK45.B)
 RK45_C = tuple(float(v) for v in _RK45.C)
 RK45_E = tuple(float(v) for v in _RK45.E)
 RK45_P = tuple(tuple(float(v) for v in row) for row in _RK45.P)
+if any(RK45_P[j][0] for j in range(1, 6)) or any(RK45_P[1]):  # rk45_dense leaves them out
+    raise ValueError("RK45's dense output is not the one rk45_dense was written for")
 
 
 def py_max(a, b):
@@ -227,18 +229,23 @@ def dense_coefficients(dense_kind, t, y, y_new, h, K, A, C, P, stages, extra, tm
 
 
 def rk45_dense(K, dim, Q):
-    """RK45's interpolant ``Q = K^T P`` (``dense_coefficients``' sums) with constant ``P``."""
-    p0, p1, p2, p3, p4, p5, p6 = RK45_P
+    """RK45's interpolant ``Q = K^T P`` (``dense_coefficients``' sums) with constant ``P``.
+
+    Only after an accepted step whose ``y_new`` is finite, so ``K[0..5]`` are (each
+    enters ``y_new``): their products with P's zeros are zeros, and a sum that starts
+    at +0.0 is unchanged by adding a zero (it is never -0.0), so they are left out.
+    The FSAL row ``K[6]`` may not be finite (a step out of the funnel): its products
+    are all kept, zeros included.
+    """
+    p0, _, p2, p3, p4, p5, p6 = RK45_P
     for i in range(dim):
-        k0, k1, k2, k3 = K[0, i], K[1, i], K[2, i], K[3, i]
-        k4, k5, k6 = K[4, i], K[5, i], K[6, i]
-        acc = 0.0 + k0 * p0[0] + k1 * p1[0] + k2 * p2[0] + k3 * p3[0]
-        Q[i, 0] = acc + k4 * p4[0] + k5 * p5[0] + k6 * p6[0]
-        acc = 0.0 + k0 * p0[1] + k1 * p1[1] + k2 * p2[1] + k3 * p3[1]
+        k0, k2, k3, k4, k5, k6 = K[0, i], K[2, i], K[3, i], K[4, i], K[5, i], K[6, i]
+        Q[i, 0] = 0.0 + k0 * p0[0] + k6 * p6[0]  # P[1..5, 0] = 0
+        acc = 0.0 + k0 * p0[1] + k2 * p2[1] + k3 * p3[1]  # P[1, :] = 0
         Q[i, 1] = acc + k4 * p4[1] + k5 * p5[1] + k6 * p6[1]
-        acc = 0.0 + k0 * p0[2] + k1 * p1[2] + k2 * p2[2] + k3 * p3[2]
+        acc = 0.0 + k0 * p0[2] + k2 * p2[2] + k3 * p3[2]
         Q[i, 2] = acc + k4 * p4[2] + k5 * p5[2] + k6 * p6[2]
-        acc = 0.0 + k0 * p0[3] + k1 * p1[3] + k2 * p2[3] + k3 * p3[3]
+        acc = 0.0 + k0 * p0[3] + k2 * p2[3] + k3 * p3[3]
         Q[i, 3] = acc + k4 * p4[3] + k5 * p5[3] + k6 * p6[3]
 
 

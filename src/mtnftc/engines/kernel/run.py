@@ -46,6 +46,7 @@ from mtnftc.engines._tableau import Kind
 from mtnftc.engines.kernel.law import (
     bare,
     closed_loop_rhs,
+    control_law,
     controller_terms,
     delivered,
     evaluate_model,
@@ -792,7 +793,7 @@ def output_signals(
         t, y = out_buf[k, 0], out_buf[k, 1:]
         evaluate_model(t, y, n, law, sg, mpar, mo, model, False)
         chp, cls = controller_terms(t, y, sg)
-        g, lam, v0 = law_call(t, y, n, law, chp, cls, fpar, gains, mo, hd, scratch, 0)
+        g, lam, v0 = control_law(t, y, n, law, chp, cls, fpar, gains, mo, hd, scratch, 0)
         gamma[k], margin[k] = g, margin_of(lam, fpar)
         base = int(segs[s, Seg.STUCK_AT])
         for j in range(p):
