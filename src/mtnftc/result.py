@@ -35,7 +35,7 @@ class SimulationResult:
         Where the run stopped: ``t_end``, or for a run that did not complete the time its
         message names (a failure between output points stops after the last of them).
     metrics : dict
-        See :func:`mtnftc.metrics.compute_metrics`.
+        See :func:`mtnftc.metrics.compute_metrics` (computed when first read).
     """
 
     def __init__(self, scenario: Scenario, loop: ClosedLoop, traj: Trajectory):
@@ -68,9 +68,14 @@ class SimulationResult:
         self._step_y = None
         if scenario.controller.kind == "ppc" and len(steps):
             self._step_y = np.asarray(steps, dtype=float).T[: scenario.n]
+        self._folded, self._held = traj.metrics, traj.held
+
+    @cached_property
+    def metrics(self) -> dict:
+        """The run's metrics (:func:`mtnftc.metrics.compute_metrics`), made on first use."""
         from .metrics import compute_metrics
 
-        self.metrics = compute_metrics(self, traj.metrics, traj.held)
+        return compute_metrics(self, self._folded, self._held)
 
     @cached_property
     def _series(self) -> dict[str, np.ndarray]:

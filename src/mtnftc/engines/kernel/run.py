@@ -11,10 +11,11 @@ crossing located by Brent's method on the step's interpolant, then the divergenc
 bound and ``max_steps`` (step attempts, rejected ones included) apply. Every loop
 has a bound.
 
-Records: accepted steps go to ``step_buf`` (``t, y``) and ``step_seg``; output points
-(each segment's start, the grid points, each segment's end or the event) to
-``out_buf`` and ``out_seg``. A buffer that fills up ends the run with ``Status.FULL``
-and the caller runs it again with larger buffers.
+Records: accepted steps go to ``step_buf`` (``t, y``), ``step_seg`` and ``step_mg``
+(their funnel margin: the FSAL evaluation's where it was taken at the step's end);
+output points (each segment's start, the grid points, each segment's end or the
+event) to ``out_buf`` and ``out_seg``. A buffer that fills up ends the run with
+``Status.FULL`` and the caller runs it again with larger buffers.
 """
 
 import math
@@ -43,9 +44,11 @@ from mtnftc.engines._layout import (
     Seg,
     Status,
 )
+from mtnftc.engines._tableau import Kind
 from mtnftc.engines.kernel.law import (
     bare,
     closed_loop_rhs,
+    control_law,
     controller_terms,
     delivered,
     effect,
@@ -69,6 +72,8 @@ from mtnftc.engines.kernel.rk import (
     initial_step,
     py_max,
     py_min,
+    rk45_dense,
+    rk45_dense_eval,
     rk_step,
     spacing,
 )
@@ -119,9 +124,17 @@ def emit_point(tt, y, s, out_buf, out_seg, counters, info):
         info[Info.T_END] = tt
 
 
-def record_step(tt, y, s, step_buf, step_seg, counters):
-    """Store one accepted step (or the located event)."""
-    store_row(tt, y, s, step_buf, step_seg, counters, Counter.STORED)
+def record_step(tt, y, s, margin, step_buf, step_seg, step_mg, counters):
+    """Store one accepted step (or the located event) and its funnel ``margin``."""
+    k = counters[Counter.STORED]
+    if store_row(tt, y, s, step_buf, step_seg, counters, Counter.STORED):
+        step_mg[k] = margin
+
+
+def step_margin(t, y, n, law, sg, fpar, mpar, mo, model):
+    """Return the funnel margin of a stored step ``(t, y)`` (NaN stays NaN)."""
+    evaluate_model(t, y, n, law, sg, mpar, mo, model, False)
+    return margin_of((y[0] - mo[0]) / xi_of(t, fpar), fpar)
 
 
 def segment_scalars(segs, act, s):
@@ -319,13 +332,17 @@ def emit_grid(
     cut short at the funnel event (``t_stop < t_old + h``).
     """
     kind, order = ipar[Ipar.DENSE_KIND], ipar[Ipar.DENSE_ORDER]
+    rk45 = ipar[Ipar.METHOD] == Kind.RK45
     count = int(opt[Opt.GRID_COUNT])
     while gk <= count:
         tg = grid_time(gk, opt)
         if tg > t_stop or tg >= end:
             break
         if tg > t_old:
-            dense_eval(kind, order, tg, t_old, h, y_old, Q, tmp)
+            if rk45:
+                rk45_dense_eval(tg, t_old, h, y_old, Q, tmp)
+            else:
+                dense_eval(kind, order, tg, t_old, h, y_old, Q, tmp)
             emit_point(tg, tmp, s, out_buf, out_seg, counters, info)
         gk += 1
     return gk
@@ -347,6 +364,7 @@ def adaptive_step(t, y, h_abs, end, K, tmp, y_new, A, B, C, E, E3, ipar, opt, co
     """
     rtol, atol, max_step = opt[Opt.RTOL], opt[Opt.ATOL], opt[Opt.MAX_STEP]
     stages, err_kind = ipar[Ipar.STAGES], ipar[Ipar.ERROR_KIND]
+    rk45 = ipar[Ipar.METHOD] == Kind.RK45
     exponent = opt[Opt.ERROR_EXPONENT]
     min_step = 10 * spacing(t)
     if h_abs > max_step:
@@ -364,10 +382,10 @@ def adaptive_step(t, y, h_abs, end, K, tmp, y_new, A, B, C, E, E3, ipar, opt, co
             t_new = end
         h = t_new - t
         h_abs = abs(h)
-        lam = rk_step(t, y, h, K, tmp, y_new, A, B, C, stages, bundle)
+        lam = rk_step(t, y, h, K, tmp, y_new, A, B, C, stages, bundle, rk45)
         counters[Counter.RHS] += stages
         counters[Counter.ATTEMPTS] += 1
-        err = error_norm(err_kind, y, y_new, h, K, E, E3, stages + 1, rtol, atol, tmp)
+        err = error_norm(err_kind, y, y_new, h, K, E, E3, stages + 1, rtol, atol, tmp, rk45)
         if err < 1:
             factor = MAX_FACTOR if err == 0 else min(MAX_FACTOR, SAFETY * err**exponent)
             if rejected:
@@ -379,13 +397,13 @@ def adaptive_step(t, y, h_abs, end, K, tmp, y_new, A, B, C, E, E3, ipar, opt, co
         counters[Counter.REJECTED] += 1
 
 
-def fixed_step(t, y, h, K, tmp, y_new, A, B, C, stages, bundle):
+def fixed_step(t, y, h, K, tmp, y_new, A, B, C, stages, bundle, rk45):
     """Take one fixed step (``rk_step``) as a call of its own.
 
     The segment loop then holds one inlined copy of the step, the adaptive one: each
     inlined copy is compiled again (the driver's compile time).
     """
-    return rk_step(t, y, h, K, tmp, y_new, A, B, C, stages, bundle)
+    return rk_step(t, y, h, K, tmp, y_new, A, B, C, stages, bundle, rk45)
 
 
 def fixed_steps(start, end, dt):
@@ -439,7 +457,10 @@ def work_arrays(ipar, opt, A, dim):
 
 def bare_record(rec):
     """Return the record ``rec`` as views without reference counts (see ``bare``)."""
-    return (bare(rec[0]), bare(rec[1]), bare(rec[2]), bare(rec[3]), bare(rec[4]), bare(rec[5]))
+    return (
+        bare(rec[0]), bare(rec[1]), bare(rec[2]), bare(rec[3]), bare(rec[4]), bare(rec[5]),
+        bare(rec[6]),
+    )  # fmt: skip
 
 
 def begin_piece(t, y, bundle, stop, K, tmp, opt, counters, info, fixed, h_abs):
@@ -478,20 +499,22 @@ def begin_piece(t, y, bundle, stop, K, tmp, opt, counters, info, fixed, h_abs):
     return h_abs, 0
 
 
-def cut_step(t_x, t, t_new, gk, y_old, Q, tmp, y, s, stop, ipar, opt, rec, dense_kind):
+def cut_step(t_x, t, t_new, gk, y_old, Q, tmp, y, s, stop, ipar, opt, rec, dense_kind, bundle):
     """End the step from ``t`` to ``t_new`` at the event ``t_x``; return the grid index.
 
     Emits the step's grid points up to ``t_x``, interpolates the state there into ``y``,
     and stores ``t_x`` as an output point and as a step.
     """
-    step_buf, step_seg, out_buf, out_seg, counters, info = rec
+    step_buf, step_seg, out_buf, out_seg, counters, info, step_mg = rec
     h = t_new - t
     gk = emit_grid(
         t, t_x, h, gk, y_old, Q, tmp, s, stop, ipar, opt, out_buf, out_seg, counters, info
     )
     dense_eval(dense_kind, ipar[Ipar.DENSE_ORDER], t_x, t, h, y_old, Q, y)
     emit_point(t_x, y, s, out_buf, out_seg, counters, info)
-    record_step(t_x, y, s, step_buf, step_seg, counters)
+    n, law, sg, fpar, _, mpar, mo, _, model = bundle
+    margin = step_margin(t_x, y, n, law, sg, fpar, mpar, mo, model)
+    record_step(t_x, y, s, margin, step_buf, step_seg, step_mg, counters)
     return gk
 
 
@@ -524,7 +547,7 @@ def run_segment(  # noqa: C901 - SciPy's step loop with our checks, read top to 
     through a view without reference counts (``bare``): the owners are held by the caller
     for the whole call.
     """
-    step_buf, step_seg, out_buf, out_seg, counters, info = bare_record(rec)
+    step_buf, step_seg, out_buf, out_seg, counters, info, step_mg = bare_record(rec)
     y, segs, act, fpar, gains, ipar, mpar, opt = (
         bare(y),
         bare(segs),
@@ -544,6 +567,7 @@ def run_segment(  # noqa: C901 - SciPy's step loop with our checks, read top to 
     region, regions, hyst = counters[Counter.REGION], ipar[Ipar.REGIONS], opt[Opt.HYSTERESIS]
     stages, extra = ipar[Ipar.STAGES], ipar[Ipar.DENSE_STAGES]
     dense_kind, fixed = ipar[Ipar.DENSE_KIND], ipar[Ipar.FIXED]
+    rk45 = ipar[Ipar.METHOD] == Kind.RK45  # its constant coefficients (rk.py)
     T, count = opt[Opt.SAMPLE_TIME], int(opt[Opt.GRID_COUNT])
     bounded = held_start(ipar)  # the entries the divergence bound applies to
     sg = drive_scalars(segs, act, s, ipar, opt)
@@ -571,7 +595,7 @@ def run_segment(  # noqa: C901 - SciPy's step loop with our checks, read top to 
                 k_fixed += 1
                 last = k_fixed == n_fixed
                 t_new = stop if last else piece + k_fixed * ((stop - piece) / n_fixed)
-                lam = fixed_step(t, y, t_new - t, K, tmp, y_new, A, B, C, stages, bundle)
+                lam = fixed_step(t, y, t_new - t, K, tmp, y_new, A, B, C, stages, bundle, rk45)
                 counters[Counter.RHS] += stages
                 counters[Counter.ATTEMPTS] += 1
         else:
@@ -599,7 +623,10 @@ def run_segment(  # noqa: C901 - SciPy's step loop with our checks, read top to 
         if check and not event:
             switch = event_value(t_new, y_new, ipar, bundle, region, hyst) <= 0.0
         tg = grid_time(gk, opt)  # the next grid point, if it falls inside this step
-        if event or switch or (gk <= count and tg <= t_new and tg < stop):
+        dense = gk <= count and tg <= t_new and tg < stop
+        if (event or switch or dense) and rk45:
+            rk45_dense(K, dim, Q)
+        elif event or switch or dense:
             h = t_new - t
             used = dense_coefficients(
                 dense_kind, t, y, y_new, h, K, A, C, P, stages, extra, tmp, Q, bundle
@@ -610,8 +637,9 @@ def run_segment(  # noqa: C901 - SciPy's step loop with our checks, read top to 
         if switch:
             t_sw = locate_event(t, t_new, y_old, Q, tmp[0], ipar, bundle, region, hyst)
             gk = cut_step(
-                t_sw, t, t_new, gk, y_old, Q, tmp[0], y, s, stop, ipar, opt, rec, dense_kind
-            )
+                t_sw, t, t_new, gk, y_old, Q, tmp[0], y, s, stop, ipar, opt, rec, dense_kind,
+                bundle,
+            )  # fmt: skip
             evaluate_regions(t_sw, y, sg, mpar, mo, model)
             counters[Counter.NEXT_REGION] = next_region(mo, n, region, regions, hyst)
             counters[Counter.SWITCHED] = 1
@@ -620,18 +648,25 @@ def run_segment(  # noqa: C901 - SciPy's step loop with our checks, read top to 
         if event:
             t_ev = locate_event(t, t_new, y_old, Q, tmp[0], ipar, bundle, -1, hyst)
             gk = cut_step(
-                t_ev, t, t_new, gk, y_old, Q, tmp[0], y, s, stop, ipar, opt, rec, dense_kind
-            )
+                t_ev, t, t_new, gk, y_old, Q, tmp[0], y, s, stop, ipar, opt, rec, dense_kind,
+                bundle,
+            )  # fmt: skip
             set_status(counters, Status.FUNNEL)
             info[Info.EVENT] = t_ev
             return gk
-        gk = emit_grid(
-            t, t_new, t_new - t, gk, y_old, Q, tmp[0], s, stop, ipar, opt, out_buf, out_seg,
-            counters, info,
-        )  # fmt: skip
+        if dense:
+            gk = emit_grid(
+                t, t_new, t_new - t, gk, y_old, Q, tmp[0], s, stop, ipar, opt, out_buf,
+                out_seg, counters, info,
+            )  # fmt: skip
         for i in range(dim):
             y[i] = y_new[i]
-        record_step(t_new, y, s, step_buf, step_seg, counters)
+        # The FSAL evaluation's lambda is the step's if it was taken at t_new itself.
+        if t + (t_new - t) == t_new:
+            margin = margin_of(lam, fpar)
+        else:
+            margin = step_margin(t_new, y, n, law, sg, fpar, mpar, mo, model)
+        record_step(t_new, y, s, margin, step_buf, step_seg, step_mg, counters)
         halt = limits(y, bounded, t_new, opt, counters, info)
         if halt or t_new - end >= 0:
             emit_point(t_new, y, s, out_buf, out_seg, counters, info)
@@ -795,7 +830,7 @@ def output_signals(
         t, y = out_buf[k, 0], out_buf[k, 1:]
         evaluate_model(t, y, n, law, sg, mpar, mo, model, False)
         chp, cls = controller_terms(t, y, sg)
-        g, lam, v0 = law_call(t, y, n, law, chp, cls, fpar, gains, mo, hd, scratch, 0)
+        g, lam, v0 = control_law(t, y, n, law, chp, cls, fpar, gains, mo, hd, scratch, 0)
         gamma[k], margin[k] = g, margin_of(lam, fpar)
         if inner.shape[0] > 0:
             ppc_ratios(t, y, n, fpar, gains, mo, inner, k)
@@ -805,25 +840,23 @@ def output_signals(
             v[j, k] = delivered(u[j, k], sg[10], j, t, y, base)  # (5), clipped if it saturates
 
 
-def step_margins(
-    step_buf, step_seg, nsteps, fpar, gains, ipar, segs, act, mpar, model, work, out, inner
+def step_inner(
+    step_buf, step_seg, nsteps, fpar, gains, ipar, segs, act, mpar, model, work, inner
 ):  # fmt: skip
-    """Fill ``out`` with the funnel margin at every stored accepted step (NaN stays NaN).
+    """Fill ``inner`` (rows: the PPC's steps 2..n) with the inner ratios ``e_i / rho_i``.
 
-    And ``inner`` (rows: the PPC's steps 2..n; none for the other controllers) with the
-    inner ratios ``e_i / rho_i`` there.
+    At every stored accepted step; only a PPC run has inner funnels (the funnel margin
+    itself is recorded with each step, ``record_step``).
     """
     step_buf, step_seg, fpar, ipar = bare(step_buf), bare(step_seg), bare(fpar), bare(ipar)
-    segs, act, mpar, mo, out = bare(segs), bare(act), bare(mpar), bare(work[0]), bare(out)
+    segs, act, mpar, mo = bare(segs), bare(act), bare(mpar), bare(work[0])
     gains, inner = bare(gains), bare(inner)
     n, law = ipar[Ipar.N], law_of(ipar)
     for k in range(nsteps):
         t = step_buf[k, 0]
         sg = segment_scalars(segs, act, step_seg[k])
         evaluate_model(t, step_buf[k, 1:], n, law, sg, mpar, mo, model, False)
-        out[k] = margin_of((step_buf[k, 1] - mo[0]) / xi_of(t, fpar), fpar)
-        if inner.shape[0] > 0:
-            ppc_ratios(t, step_buf[k, 1:], n, fpar, gains, mo, inner, k)
+        ppc_ratios(t, step_buf[k, 1:], n, fpar, gains, mo, inner, k)
 
 
 def fold_signals(rec, sig, margins, inner, held, n, estimates, settle, windows, metrics):
@@ -855,7 +888,7 @@ def fold_signals(rec, sig, margins, inner, held, n, estimates, settle, windows, 
 
 def run_metrics(fpar, gains, ipar, segs, act, mpar, opt, windows, model, rec, work, metrics):
     """Fold a stored run into ``metrics`` with the one rule set (``metrics.fold_run``)."""
-    step_buf, step_seg, out_buf, out_seg, counters, info = rec
+    step_buf, step_seg, out_buf, out_seg, counters, info = rec[:6]
     npts, nsteps = counters[Counter.OUT], counters[Counter.STORED]
     p, n = ipar[Ipar.P], ipar[Ipar.N]
     m = n - 1 if ipar[Ipar.CONTROLLER] == 1 else 0  # the PPC's inner funnels
@@ -869,11 +902,12 @@ def run_metrics(fpar, gains, ipar, segs, act, mpar, opt, windows, model, rec, wo
     output_signals(
         out_buf, out_seg, npts, fpar, gains, ipar, segs, act, mpar, opt, model, work, sig
     )
-    margins, inner = np.empty(nsteps), np.empty((m, nsteps))
-    step_margins(
-        step_buf, step_seg, nsteps, fpar, gains, ipar, segs, act, mpar, model, work, margins,
-        inner,
-    )  # fmt: skip
+    margins = rec[6][:nsteps]  # the funnel margin at every stored step (record_step)
+    inner = np.empty((m, nsteps))
+    if m > 0:
+        step_inner(
+            step_buf, step_seg, nsteps, fpar, gains, ipar, segs, act, mpar, model, work, inner
+        )  # fmt: skip
     if m > 0 and nsteps > 0:  # a failure at an inner funnel's edge (the last step's)
         for code in INNER_EDGE_CODES:
             if counters[Counter.STATUS] == code:
@@ -885,7 +919,11 @@ def run_metrics(fpar, gains, ipar, segs, act, mpar, opt, windows, model, rec, wo
 
 
 def new_record(steps, outs, dim, counters, info):
-    """Return a record tuple with buffers for ``steps`` accepted steps and ``outs`` points."""
+    """Return a record tuple with buffers for ``steps`` accepted steps and ``outs`` points.
+
+    ``(step_buf, step_seg, out_buf, out_seg, counters, info, step_mg)``: ``step_mg`` holds
+    the funnel margin at each stored step.
+    """
     return (
         np.empty((steps, dim + 1)),
         np.empty(steps, np.int64),
@@ -893,6 +931,7 @@ def new_record(steps, outs, dim, counters, info):
         np.empty(outs, np.int64),
         counters,
         info,
+        np.empty(steps),
     )
 
 
@@ -947,7 +986,7 @@ def run_one(
         else:
             steps = min(max_steps + 2, 4 * steps)
     run_metrics(fpar, gains, ipar, segs, act, mpar, opt, windows, model, rec, work, metrics)
-    return rec
+    return rec[:6]
 
 
 def run_many(
