@@ -50,9 +50,11 @@ INLINE = (
     "rms_norm",
     "sticky_max",
     "fold_margin",
+    "fold_point",
     "mtn_add",
     "grid_add",
     "basis_add",
+    "over",
     "xi_of",
     "margin_of",
     "event_margin",
@@ -86,6 +88,12 @@ INLINE = (
     "plant_terms",
     "controller_terms",
     "drive_scalars",
+    "emit_grid",
+    "limits",
+    "rk45_stage_input",
+    "rk45_solution",
+    "rk45_dense",
+    "rk45_dense_eval",
 )
 PARALLEL = ("run_many",)
 
