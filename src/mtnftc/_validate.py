@@ -16,12 +16,15 @@ from .errors import ScenarioError
 
 def real(value: object, key: str) -> float:
     """Return ``value`` as a finite float, or raise naming ``key``."""
-    if isinstance(value, bool) or not isinstance(value, Real):
+    if type(value) is float:  # the common case, without the ABC check (a batch checks many)
+        out = value
+    elif isinstance(value, bool) or not isinstance(value, Real):
         raise ScenarioError(f"expected a number, got {_kind(value)}", key=key)
-    try:
-        out = float(value)
-    except OverflowError:  # an integer too large for a float
-        raise ScenarioError("must be finite, got a number too large", key=key) from None
+    else:
+        try:
+            out = float(value)
+        except OverflowError:  # an integer too large for a float
+            raise ScenarioError("must be finite, got a number too large", key=key) from None
     if not math.isfinite(out):
         raise ScenarioError(f"must be finite, got {out}", key=key)
     return out
@@ -45,7 +48,7 @@ def nonnegative(value: object, key: str) -> float:
 
 def integer(value: object, key: str, *, low: int | None = None, high: int | None = None) -> int:
     """Return ``value`` as an int within ``[low, high]``."""
-    if isinstance(value, bool) or not isinstance(value, Integral):
+    if type(value) is not int and (isinstance(value, bool) or not isinstance(value, Integral)):
         if isinstance(value, float) and value.is_integer():
             value = int(value)
         else:

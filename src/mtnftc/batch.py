@@ -18,6 +18,7 @@ A variant that cannot be built (its numbers fail validation) gets the status
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -30,7 +31,7 @@ from .engines._packing import method_arrays, pack, resolve_method
 from .engines.compiled import engine_label, load_compiled
 from .errors import ScenarioError
 from .metrics import metrics_dict
-from .scenario import Scenario
+from .scenario import Scenario, replace_parts
 from .simulate import option_changes
 
 __all__ = ["BatchResult", "PreparedBatch", "prepare_many", "run_prepared", "simulate_many"]
@@ -98,33 +99,68 @@ def _set(obj, changes: list, where: str = ""):
     (a scenario's cross-checks run once per variant, not once per parameter). Errors
     name the full key path.
     """
-    by_head: dict = {}
-    for parts, value, path in changes:
-        by_head.setdefault(parts[0], []).append((parts[1:], value, path))
+    values = {path: value for _, value, path in changes}
+    return _apply(obj, _tree([(parts, path) for parts, _, path in changes]), values, where)
+
+
+def _tree(paths: list) -> dict:
+    """Return ``(parts, path)`` pairs as a tree: head -> subtree, or the path at a leaf.
+
+    Dicts keep the order of the changes, so an error names the first path under a head.
+    """
+    tree: dict = {}
+    for parts, path in paths:
+        node = tree
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        node[parts[-1]] = path
+    return tree
+
+
+def _first(node) -> str:
+    """Return the first path under a tree ``node``."""
+    while isinstance(node, dict):
+        node = next(iter(node.values()))
+    return node
+
+
+def _apply(obj, tree: dict, values: dict, where: str):
+    """Return a copy of ``obj`` (at ``where``) with ``values[path]`` at each leaf of ``tree``."""
     if isinstance(obj, tuple):
         items = list(obj)
-        for head, subs in by_head.items():
+        for head, sub in tree.items():
             if not isinstance(head, int) or head >= len(obj):
-                raise ScenarioError("index out of range", key=subs[0][2])
-            items[head] = _changed(obj[head], subs, f"{where}[{head}]")
+                raise ScenarioError("index out of range", key=_first(sub))
+            items[head] = _changed(obj[head], sub, values, f"{where}[{head}]")
         return tuple(items)
-    names = {f.name for f in dataclasses.fields(obj)} if dataclasses.is_dataclass(obj) else ()
+    names = _field_names(type(obj))
     updates = {}
-    for head, subs in by_head.items():
+    for head, sub in tree.items():
         if isinstance(head, int) or head not in names:
-            raise ScenarioError("no such parameter", key=subs[0][2])
-        updates[head] = _changed(getattr(obj, head), subs, f"{where}.{head}" if where else head)
+            raise ScenarioError("no such parameter", key=_first(sub))
+        here = f"{where}.{head}" if where else head
+        updates[head] = _changed(getattr(obj, head), sub, values, here)
     try:
+        if isinstance(obj, Scenario):  # its checks of the parts that did not change passed
+            return replace_parts(obj, **updates)
         return dataclasses.replace(obj, **updates)
     except ScenarioError as exc:
         raise (exc.at(where) if where else exc) from None
 
 
-def _changed(obj, subs: list, here: str):
+def _changed(obj, sub, values: dict, here: str):
     """Return ``obj`` (at ``here``) after the changes below it, or the value replacing it."""
-    if len(subs) == 1 and not subs[0][0]:
-        return subs[0][1]
-    return _set(obj, subs, here)
+    return values[sub] if isinstance(sub, str) else _apply(obj, sub, values, here)
+
+
+@functools.cache
+def _field_names(cls: type) -> frozenset:
+    """Return the field names of a dataclass (none for any other class)."""
+    return (
+        frozenset(f.name for f in dataclasses.fields(cls))
+        if dataclasses.is_dataclass(cls)
+        else frozenset()
+    )
 
 
 def _nested(paths: dict) -> bool:
@@ -142,7 +178,7 @@ def _lookup(obj, parts: list, path: str):
             if not isinstance(obj, tuple) or part >= len(obj):
                 raise ScenarioError("index out of range", key=path)
             obj = obj[part]
-        elif dataclasses.is_dataclass(obj) and part in {f.name for f in dataclasses.fields(obj)}:
+        elif part in _field_names(type(obj)):
             obj = getattr(obj, part)
         else:
             raise ScenarioError("no such parameter", key=path)
@@ -184,21 +220,22 @@ def _variants_of(base: Scenario, params: Mapping | None) -> tuple[list, dict]:
     if len(sizes) != 1:
         raise ScenarioError("parameter arrays must be 1-D and of one length", key="params")
     paths = {k: _split_path(k) for k in arrays}
-    for key, parts in paths.items():
-        _lookup(base, parts, key)  # a wrong path is an error of the call, not a variant
+    # a wrong path is an error of the call, not a variant
+    current = {key: _lookup(base, parts, key) for key, parts in paths.items()}
     # Paths inside one another are applied one after the other, in the order given.
     nested = _nested(paths)
+    tree = _tree([(parts, key) for key, parts in paths.items()])  # one shape for every variant
     out = []
     for i in range(sizes.pop()):
         sc = base
         try:
-            changes = []
+            values = {}
             for key, parts in paths.items():
-                value = _checked(arrays[key][i], _lookup(sc, parts, key), key)
-                changes.append((parts, value, key))
+                now = _lookup(sc, parts, key) if nested else current[key]
+                value = values[key] = _checked(arrays[key][i], now, key)
                 if nested:
-                    sc, changes = _set(sc, changes), []
-            sc = _set(sc, changes) if changes else sc
+                    sc = _set(sc, [(parts, value, key)])
+            sc = sc if nested else _apply(base, tree, values, "")
         except ScenarioError as exc:
             sc = exc
         except (TypeError, ValueError, OverflowError) as exc:  # a value of no use there

@@ -103,7 +103,7 @@ def known_phase(ctrl, phase: PhaseInputs, healthy: PhaseInputs) -> tuple[PhaseIn
 
 def controller_slots(known: PhaseInputs, compensates: bool) -> tuple[int, ...]:
     """Return the stuck slot per actuator the controller adds to its locked sum (-1: none)."""
-    return tuple(int(k) if compensates else -1 for k in known.stuck)
+    return tuple(known.stuck.tolist()) if compensates else (-1,) * len(known.stuck)
 
 
 def controller_terms(ctrl, phase, healthy, hbar, rho, t=None) -> tuple[float, float]:
@@ -125,6 +125,7 @@ class ClosedLoop:
         self._ref_orders = max(1, sc.controller.reference_orders() + 1)
         self._rho0 = ppc_rho0(sc) if isinstance(sc.controller, PPCController) else ()
         self._term_cache: dict[tuple, dict] = {}
+        self._known_cache: dict[int, tuple] = {}
         self.stuck_count = len(sc.actuators.stuck_faults)
         # -- sampling and actuator limits --
         self._saturation, self._rate_limit = sc.implementation.limits(self.p)
@@ -181,6 +182,18 @@ class ClosedLoop:
         those of the phase it knows of (``implementation.detection_delay`` later), with
         its lock values off by ``implementation.lock_estimate_error``.
         """
+        return [
+            Segment(start, end, mode, q, external, known=known, **terms)
+            for start, end, mode, q, external, known, terms in self.segment_pieces()
+        ]
+
+    def segment_pieces(self) -> list[tuple]:
+        """Return :meth:`segments` as ``(start, end, mode, phase, external, known, terms)``.
+
+        ``terms`` holds the segment's other fields by name; it is shared by the segments
+        of one mode and phases (do not change it). A batch packs thousands of segment
+        tables from these, without a :class:`Segment` per row.
+        """
         sc = self.scenario
         t_final = sc.simulation.t_final
         edges = [0.0, *sc.breakpoints(), t_final]
@@ -194,12 +207,16 @@ class ClosedLoop:
         if isinstance(sc.switching, StateSwitching):  # the mode at x(0); later ones at run time
             modes = np.full(len(starts), self.region_mode(self.initial_region()))
         out = []
-        rows = zip(itertools.pairwise(edges), modes, phase_of, known_of, strict=True)
+        rows = zip(
+            itertools.pairwise(edges),
+            modes.tolist(),
+            phase_of.tolist(),
+            known_of.tolist(),
+            strict=True,
+        )
         for (start, end), mode, q, known in rows:
-            mode, q, known = int(mode), int(q), int(known)
             external = ext is not None and start >= ext.time
-            terms = self._terms(mode, q, known, start)
-            out.append(Segment(start, end, mode, q, external, known=known, **terms))
+            out.append((start, end, mode, q, external, known, self._terms(mode, q, known, start)))
         return out
 
     def _terms(self, mode: int, q: int, known: int, start: float) -> dict:
@@ -209,22 +226,53 @@ class ClosedLoop:
         """
         timed = self.phases[q].has_ramp or self.phases[known].has_ramp  # h' depends on t
         key = mode, q, known, start if timed else None
-        if key not in self._term_cache:
-            sc = self.scenario
-            errors = sc.implementation.lock_errors(self.p)
-            phase, hbar, rho = self.phases[q], self._hbar[mode - 1], self._rho
-            believed = self.phases[known].with_lock_error(errors)
-            ctrl, compensates = known_phase(sc.controller, believed, self.phases[0])
-            self._term_cache[key] = {
-                "h_prime": phase.h_prime(hbar, rho, start),
-                "locked_sum": phase.locked_sum(hbar),
-                "ctrl_h_prime": ctrl.h_prime(hbar, rho, start),
-                "ctrl_locked_sum": ctrl.locked_sum(hbar) if compensates else 0.0,
-                "h_prime_rate": phase.h_prime_rate(hbar, rho, start),
-                "ctrl_h_prime_rate": ctrl.h_prime_rate(hbar, rho, start),
+        terms = self._term_cache.get(key)
+        if terms is None:
+            ctrl, compensates = self._believed(known)
+            plant = self._phase_terms(q, mode, start)
+            same = ctrl is self.phases[known]  # no lock error: the phase's own terms
+            if same or ctrl is self.phases[0]:
+                theirs = self._phase_terms(known if same else 0, mode, start)
+            else:
+                hbar, rho = self._hbar[mode - 1], self._rho
+                theirs = ctrl.h_prime(hbar, rho, start), ctrl.locked_sum(hbar)
+                theirs += (ctrl.h_prime_rate(hbar, rho, start),)
+            terms = self._term_cache[key] = {
+                "h_prime": plant[0],
+                "locked_sum": plant[1],
+                "ctrl_h_prime": theirs[0],
+                "ctrl_locked_sum": theirs[1] if compensates else 0.0,
+                "h_prime_rate": plant[2],
+                "ctrl_h_prime_rate": theirs[2],
                 "ctrl_stuck": controller_slots(ctrl, compensates),
             }
-        return self._term_cache[key]
+        return terms
+
+    def _phase_terms(self, q: int, mode: int, start: float) -> tuple[float, float, float]:
+        """Return phase ``q``'s ``h'`` at ``start``, locked sum and ``h'`` rate in ``mode``."""
+        phase = self.phases[q]
+        if not phase.has_ramp:  # constant on the phase: the scenario's table of them
+            h_prime, locked = self._phase_table
+            return h_prime[q][mode - 1], locked[q][mode - 1], 0.0
+        hbar, rho = self._hbar[mode - 1], self._rho
+        return (
+            phase.h_prime(hbar, rho, start),
+            phase.locked_sum(hbar),
+            phase.h_prime_rate(hbar, rho, start),
+        )
+
+    @cached_property
+    def _phase_table(self) -> tuple[list, list]:
+        modes = self.scenario.plant.modes
+        return self.scenario.actuators.phase_terms(tuple(m.hbar for m in modes))
+
+    def _believed(self, known: int) -> tuple[PhaseInputs, bool]:
+        """Return :func:`known_phase` of phase ``known``, its lock values as believed (cached)."""
+        if known not in self._known_cache:
+            sc = self.scenario
+            believed = self.phases[known].with_lock_error(sc.implementation.lock_errors(self.p))
+            self._known_cache[known] = known_phase(sc.controller, believed, self.phases[0])
+        return self._known_cache[known]
 
     def with_mode(self, seg: Segment, mode: int, start: float | None = None) -> Segment:
         """Return ``seg`` in ``mode`` (state-dependent switching), from ``start`` if given.

@@ -284,7 +284,9 @@ class PhaseInputs:
     def gain_at(self, t) -> np.ndarray:
         """Return ``W_j(t)``: rows per actuator (a second axis for an array ``t``)."""
         if not self.ramping:
-            return self.gain if np.ndim(t) == 0 else self.gain[:, None] * np.ones(np.shape(t))
+            if isinstance(t, float) or np.ndim(t) == 0:
+                return self.gain
+            return self.gain[:, None] * np.ones(np.shape(t))
         t = np.asarray(t, dtype=float)
         a, b = self.ramp_start, self.ramp_end
         if t.ndim:
@@ -306,30 +308,32 @@ class PhaseInputs:
             rate = (self.w - 1.0) / (b - a)
         return np.where(on, rate, 0.0)
 
-    @property
+    @cached_property
     def offset(self) -> np.ndarray:
         """Return ``V_j``: the lock value where locked, else the bias (0 if none)."""
         return np.where(self.locked, self.vbar, self.bias)
 
+    # The sums below are np.sum's (np.add.reduce over every axis, without its wrapper):
+    # a batch forms them thousands of times, on a few actuators each.
     def h_prime(self, hbar, rho, t: float | None = None) -> float:
         """Return h'_{n,k} = sum over unlocked j of w_j(t) hbar_j rho_j, (8) (t: the start)."""
         hbar = np.asarray(hbar, dtype=float)
         gain = self.gain_at(self.start if t is None else t)
-        return float(np.sum(gain * hbar * np.asarray(rho)))
+        return float(_sum(gain * hbar * np.asarray(rho)))
 
     def h_prime_rate(self, hbar, rho, t: float) -> float:
         """Return ``d h'_{n,k} / dt`` right after ``t`` (nonzero only on a ramp)."""
         if not self.has_ramp:
             return 0.0
         hbar = np.asarray(hbar, dtype=float)
-        return float(np.sum(self.gain_rate(t) * hbar * np.asarray(rho)))
+        return float(_sum(self.gain_rate(t) * hbar * np.asarray(rho)))
 
     def locked_sum(self, hbar) -> float:
         """Return sum over locked j of hbar_j vbar_j plus sum over biased j of hbar_j b_j, (8).
 
         A stuck actuator's value is not in it (it is a state of the run: :meth:`outputs`).
         """
-        return float(np.sum(np.asarray(hbar, dtype=float) * self.offset))
+        return float(_sum(np.asarray(hbar, dtype=float) * self.offset))
 
     def outputs(self, u, t=None, stuck_values=None):
         """Return the actuator outputs v_j given the commands u_j (rows of ``u``), (5).
@@ -353,9 +357,31 @@ class PhaseInputs:
         return out
 
     def with_lock_error(self, error) -> PhaseInputs:
-        """Return the phase as believed with lock values ``vbar_j + error_j`` (locked j only)."""
-        error = np.broadcast_to(np.asarray(error, dtype=float), self.vbar.shape)
-        return replace(self, vbar=np.where(self.locked, self.vbar + error, 0.0))
+        """Return the phase as believed with lock values ``vbar_j + error_j`` (locked j only).
+
+        The phase itself where that changes no bit of ``vbar`` (no error where locked).
+        """
+        error = np.asarray(error, dtype=float)
+        if error.shape != self.vbar.shape:
+            error = np.broadcast_to(error, self.vbar.shape)
+        vbar = np.where(self.locked, self.vbar + error, 0.0)
+        if vbar.tobytes() == self.vbar.tobytes():
+            return self
+        return replace(self, vbar=vbar)
+
+
+def _sum(values: np.ndarray):
+    """Return ``np.sum(values)``: the same reduction, without np.sum's Python wrapper."""
+    return np.add.reduce(values, axis=None)
+
+
+def _sum_rows(values: np.ndarray) -> np.ndarray:
+    """Return :func:`_sum` of each row (the last axis) of a C-contiguous array, in one call.
+
+    NumPy sums along the fast axis row by row as it sums one row (tests/test_faults.py
+    checks that every bit agrees).
+    """
+    return np.add.reduce(np.ascontiguousarray(values), axis=-1)
 
 
 _KINDS = tuple(FAULT_KINDS.values())
@@ -435,18 +461,27 @@ class ActuatorFaults:
 
     def _occurrences(self) -> list[tuple[float, float, int]]:
         """Return every ``(start, end, fault index)`` on which a fault is in force, by start."""
+        return list(self._sorted_occurrences)
+
+    @cached_property
+    def _sorted_occurrences(self) -> tuple[tuple[float, float, int], ...]:
         out = [(a, b, i) for i, f in enumerate(self.faults) for a, b in _occurrences(f)]
-        return sorted(out)
+        return tuple(sorted(out))
 
     @property
     def change_times(self) -> list[float]:
         """The distinct times at which the actuators change (onsets, ends, ramps' ends), sorted."""
-        bounds = {t for a, b, _ in self._occurrences() for t in (a, b)}
-        for a, b, i in self._occurrences():
+        return list(self._change_times)
+
+    @cached_property
+    def _change_times(self) -> tuple[float, ...]:
+        # Cached (the faults are frozen): the checks, breakpoints and segments all ask.
+        bounds = {t for a, b, _ in self._sorted_occurrences for t in (a, b)}
+        for a, b, i in self._sorted_occurrences:
             ramp = getattr(self.faults[i], "ramp", None)
             if ramp is not None and a + ramp < b:
                 bounds.add(a + ramp)
-        return sorted(t for t in bounds if t != math.inf)
+        return tuple(sorted(t for t in bounds if t != math.inf))
 
     def phases(self) -> list[PhaseInputs]:
         """Return the fault phases in time order; phase 0 starts at 0.
@@ -463,32 +498,65 @@ class ActuatorFaults:
         force; on each actuator the one of the latest start (then list order) wins. A
         stuck fault's slot captures at each of its onsets, in force there or not.
         """
-        p, occurrences = self.p, self._occurrences()
+        p, occurrences = self.p, self._sorted_occurrences
         slot_of = {i: k for k, i in enumerate(self.stuck_faults)}
         active: list[tuple[float, float, int]] = []
         phases, nxt = [], 0
-        for t in [0.0, *(t for t in self.change_times if t > 0.0)]:
+        for t in [0.0, *(t for t in self._change_times if t > 0.0)]:
             while nxt < len(occurrences) and occurrences[nxt][0] <= t:
                 active.append(occurrences[nxt])
                 nxt += 1
             active = [occ for occ in active if t < occ[1]]
-            w, locked, vbar, bias = np.ones(p), np.zeros(p, bool), np.zeros(p), np.zeros(p)
-            ramp_start, ramp_end = np.full(p, np.nan), np.full(p, np.nan)
-            stuck, capture = np.full(p, -1), np.full(p, -1)
+            # Python lists, made arrays once per phase (a batch builds thousands of phases).
+            w, locked, vbar, bias = [1.0] * p, [False] * p, [0.0] * p, [0.0] * p
+            ramp_start, ramp_end = [math.nan] * p, [math.nan] * p
+            stuck, capture = [-1] * p, [-1] * p
             for a, _, i in sorted(active, key=lambda occ: (occ[0], occ[2])):  # latest last
                 fault = self.faults[i]
                 j = fault.actuator - 1
                 locked[j], vbar[j], w[j], bias[j] = fault.action()
                 ramp = getattr(fault, "ramp", None)
-                ramp_start[j], ramp_end[j] = (a, a + ramp) if ramp is not None else (np.nan,) * 2
+                ramp_start[j], ramp_end[j] = (a, a + ramp) if ramp is not None else (math.nan,) * 2
                 stuck[j] = slot_of.get(i, -1)
                 if i in slot_of and a == t:
                     capture[j] = slot_of[i]
+            floats = (np.array(x, dtype=float) for x in (w, vbar, bias, ramp_start, ramp_end))
+            w, vbar, bias, ramp_start, ramp_end = floats
+            locked, stuck, capture = (
+                np.array(locked, dtype=bool),
+                np.array(stuck),
+                np.array(capture),
+            )
             phases.append(
                 PhaseInputs(t, w, locked, vbar, bias, ramp_start, ramp_end, stuck, capture)
             )
         return tuple(phases)
 
+    def phase_terms(self, hbars) -> tuple[list, list]:
+        """Return ``h'_{n,k}`` and the locked sum (8) of every phase ``q`` and mode ``k``.
+
+        Two nested lists ``[q][k - 1]``; ``hbars`` holds each mode's ``hbar_{n_j,k}``.
+        ``h'`` is at each phase's start. The values of :meth:`PhaseInputs.h_prime` and
+        :meth:`PhaseInputs.locked_sum`: the same products, summed along the actuators
+        in one call. Kept per ``hbars``: a scenario's checks and its segments both ask.
+        """
+        hbar = np.asarray(hbars, dtype=float)  # (modes, p)
+        key = hbar.tobytes()
+        memo = self._terms_memo
+        if key not in memo:
+            phases = self._phases
+            gains = np.array([ph.gain_at(ph.start) for ph in phases])[:, None, :]
+            offsets = np.array([ph.offset for ph in phases])[:, None, :]
+            # the products in the order of PhaseInputs.h_prime and locked_sum
+            h_prime = _sum_rows(gains * hbar[None] * np.asarray(self.rho))
+            locked = _sum_rows(hbar[None] * offsets)
+            memo[key] = h_prime.tolist(), locked.tolist()
+        return memo[key]
+
+    @cached_property
+    def _terms_memo(self) -> dict:
+        return {}
+
     def phase_index(self, t: float) -> int:
         """Return the index of the phase in force on the open interval right after ``t``."""
-        return sum(1 for time in self.change_times if 0.0 < time <= t)
+        return sum(1 for time in self._change_times if 0.0 < time <= t)

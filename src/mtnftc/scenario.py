@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import functools
 import warnings
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
@@ -160,35 +160,24 @@ class Scenario:
     implementation: Implementation = field(default_factory=Implementation)
 
     def __post_init__(self) -> None:
-        kinds = {
-            "plant": Plant,
-            "actuators": ActuatorFaults,
-            "reference": Reference,
-            "funnel": Funnel,
-            "controller": (Controller, PPCController, PIDController),
-            "switching": AbstractSwitching,
-            "simulation": SimulationOptions,
-            "implementation": Implementation,
-        }
-        for key, kind in kinds.items():
-            if not isinstance(getattr(self, key), kind):
+        self._check(_KINDS.keys())
+
+    def _check(self, parts) -> None:
+        """Check the kind of each part in ``parts``, then the cross-checks that read one.
+
+        All parts when built; :func:`replace_parts` names the replaced ones (the other
+        checks passed on the scenario it copies).
+        """
+        for key, kind in _KINDS.items():
+            if key in parts and not isinstance(getattr(self, key), kind):
                 got = type(getattr(self, key)).__name__
                 names = " or ".join(
                     k.__name__ for k in (kind if isinstance(kind, tuple) else (kind,))
                 )
                 raise ScenarioError(f"expected a {names}, got {got}", key=key)
-        self._check_dimensions()
-        self._check_faults()
-        self._check_initial_error()
-        self._check_assumption_1()
-        try:  # sampling and actuator limits against the actuators, locks and horizon
-            self.implementation.check(self)
-        except ScenarioError as exc:
-            raise exc.at("implementation") from None
-        try:  # the derivatives of y_d the controller needs, bounded in size (reference.py)
-            self.reference.derivatives(self.n)
-        except ScenarioError as exc:
-            raise exc.at("reference") from None
+        for check, reads in _CROSS_CHECKS:
+            if not reads.isdisjoint(parts):
+                getattr(self, check)()
 
     def _check_dimensions(self) -> None:
         n, p, s = self.plant.n, self.plant.p, self.plant.s
@@ -237,6 +226,7 @@ class Scenario:
         except ScenarioError as exc:
             raise exc.at("implementation") from None
         phases = self.actuators.phases()
+        at_start, _ = self.actuators.phase_terms(tuple(m.hbar for m in self.plant.modes))
         for q, phase in enumerate(phases):
             if (phase.gain == 0.0).all():
                 raise ScenarioError(
@@ -248,13 +238,29 @@ class Scenario:
             ends = [phase.start] + ([phases[q + 1].start] if phase.ramping else [])
             for k, mode in enumerate(self.plant.modes, start=1):
                 for t in ends:
-                    hp = phase.h_prime(mode.hbar, self.actuators.rho, t)
+                    hp = (
+                        at_start[q][k - 1]
+                        if t == phase.start
+                        else phase.h_prime(mode.hbar, self.actuators.rho, t)
+                    )
                     if hp <= 0:
                         raise ScenarioError(
                             f"h'_(n,{k}) = {hp:g} <= 0 in fault phase {q} (from t = "
                             f"{phase.start:g}, at t = {t:g}): the input cannot act on the plant",
                             key="actuators.faults" if q else f"plant.modes[{k - 1}].hbar",
                         )
+
+    def _check_implementation(self) -> None:
+        try:  # sampling and actuator limits against the actuators, locks and horizon
+            self.implementation.check(self)
+        except ScenarioError as exc:
+            raise exc.at("implementation") from None
+
+    def _check_reference(self) -> None:
+        try:  # the derivatives of y_d the controller needs, bounded in size (reference.py)
+            self.reference.derivatives(self.n)
+        except ScenarioError as exc:
+            raise exc.at("reference") from None
 
     def _check_assumption_1(self) -> None:
         """Check Assumption 1, ``0 < q_m <= h_{i,k}``: where h is constant, and at x(0).
@@ -369,4 +375,56 @@ class Scenario:
 
     def with_options(self, **changes) -> Scenario:
         """Return a copy with some :class:`SimulationOptions` changed."""
-        return replace(self, simulation=replace(self.simulation, **changes))
+        return replace_parts(self, simulation=replace(self.simulation, **changes))
+
+
+_KINDS = {
+    "plant": Plant,
+    "actuators": ActuatorFaults,
+    "reference": Reference,
+    "funnel": Funnel,
+    "controller": (Controller, PPCController, PIDController),
+    "switching": AbstractSwitching,
+    "simulation": SimulationOptions,
+    "implementation": Implementation,
+}
+"""The kind of each part of a :class:`Scenario`."""
+
+_CROSS_CHECKS = (
+    (
+        "_check_dimensions",
+        frozenset({"plant", "actuators", "controller", "switching", "simulation"}),
+    ),
+    ("_check_faults", frozenset({"plant", "actuators", "implementation"})),
+    ("_check_initial_error", frozenset({"plant", "reference", "funnel", "controller"})),
+    ("_check_assumption_1", frozenset({"plant", "controller"})),
+    ("_check_implementation", frozenset({"plant", "actuators", "simulation", "implementation"})),
+    ("_check_reference", frozenset({"plant", "reference"})),
+)
+"""The checks across parts that building a :class:`Scenario` runs, in order, and the parts
+each reads (tests/test_scenario_checks.py traces them)."""
+
+
+def replace_parts(sc: Scenario, **parts) -> Scenario:
+    """Return ``sc`` with some parts replaced, as :func:`dataclasses.replace` does.
+
+    Only the checks that read a replaced part run: the others passed on ``sc``, whose
+    other parts the copy shares, and would again, so the copy is valid exactly when
+    ``replace`` would build it, and fails with the same first message. A batch builds
+    thousands of variants that change a fault or a seed; re-checking the reference,
+    the funnel and Assumption 1 for each would be most of their cost.
+
+    Raises
+    ------
+    ScenarioError
+        As building the copy would.
+    """
+    names = [f.name for f in fields(sc)]
+    unknown = sorted(set(parts) - set(names))
+    if unknown:
+        raise TypeError(f"{type(sc).__name__} has no field {unknown[0]!r}")
+    out = object.__new__(type(sc))
+    for name in names:
+        object.__setattr__(out, name, parts[name] if name in parts else getattr(sc, name))
+    out._check(parts.keys())
+    return out

@@ -166,12 +166,23 @@ class RandomSwitching(AbstractSwitching):
             )
         rng = np.random.default_rng(self.seed)
         t, mode, out = 0.0, self.initial_mode, []
-        while t < t_final:
-            out.append((t, mode))
-            t += rng.uniform(self.min_dwell, self.max_dwell)
-            if self.s > 1:
+        if self.s > 2:
+            while t < t_final:
+                out.append((t, mode))
+                t += rng.uniform(self.min_dwell, self.max_dwell)
                 others = [k for k in range(1, self.s + 1) if k != mode]
                 mode = others[int(rng.integers(len(others)))]
+            return out
+        # One other mode (or none): its draw, rng.integers(1), is 0 and takes no bits from
+        # the stream, so the dwells are the stream's uniforms, drawn a block at a time.
+        block = min(int(t_final / (0.5 * (self.min_dwell + self.max_dwell))) + 8, 4096)
+        while t < t_final:
+            for dwell in rng.uniform(self.min_dwell, self.max_dwell, block).tolist():
+                out.append((t, mode))
+                t += dwell
+                mode = 3 - mode if self.s == 2 else mode
+                if t >= t_final:
+                    break
         return out
 
     def modes_used(self) -> set[int]:  # noqa: D102

@@ -85,22 +85,63 @@ def segment_table(
     without it the table ends at ``Seg.HBAR``. ``stuck_at`` is where the stuck values
     start in the state (0: no stuck fault).
     """
+    pieces = [(g.start, g.end, g.mode, g.phase, g.external, g.known, vars(g)) for g in segments]
+    return pieces_table(pieces, model, hbar, stuck_at)
+
+
+def pieces_table(pieces: list[tuple], model: Model, hbar: tuple = (), stuck_at: int = 0):
+    """Return :func:`segment_table` of :meth:`~mtnftc.closed_loop.ClosedLoop.segment_pieces`."""
     p = len(hbar[0]) if hbar else 0
-    table = np.zeros((len(segments), Seg.HBAR + 2 * p))
-    for s, g in enumerate(segments):
-        row = table[s]
-        row[Seg.START], row[Seg.END], row[Seg.MODE] = g.start, g.end, g.mode
-        row[Seg.GROUP], row[Seg.OFFSET] = model.groups[g.mode - 1], model.offsets[g.mode - 1]
-        row[Seg.EXTERNAL] = float(g.external)
-        row[Seg.H_PRIME], row[Seg.LOCKED_SUM] = g.h_prime, g.locked_sum
-        row[Seg.CTRL_H_PRIME], row[Seg.CTRL_LOCKED_SUM] = g.ctrl_h_prime, g.ctrl_locked_sum
-        row[Seg.PHASE] = g.phase
-        row[Seg.H_PRIME_RATE], row[Seg.CTRL_H_PRIME_RATE] = g.h_prime_rate, g.ctrl_h_prime_rate
-        row[Seg.STUCK_AT] = stuck_at
-        if p:
-            row[Seg.HBAR : Seg.HBAR + p] = hbar[g.mode - 1]
-            row[Seg.HBAR + p :] = g.ctrl_stuck if g.ctrl_stuck else -1.0
+    table = np.zeros((len(pieces), Seg.HBAR + 2 * p))
+    if not pieces:
+        return table
+    # One assignment per block of columns: a batch packs thousands of tables.
+    groups, offsets = model.groups, model.offsets
+    table[:, _SEG_ROW] = [
+        (
+            start,
+            end,
+            mode,
+            groups[mode - 1],
+            offsets[mode - 1],
+            float(external),
+            terms["h_prime"],
+            terms["locked_sum"],
+            terms["ctrl_h_prime"],
+            terms["ctrl_locked_sum"],
+            phase,
+            terms["h_prime_rate"],
+            terms["ctrl_h_prime_rate"],
+            stuck_at,
+        )
+        for start, end, mode, phase, external, _, terms in pieces
+    ]
+    if p:
+        table[:, Seg.HBAR : Seg.HBAR + p] = [hbar[piece[2] - 1] for piece in pieces]
+        table[:, Seg.HBAR + p :] = [piece[6]["ctrl_stuck"] or (-1.0,) * p for piece in pieces]
     return table
+
+
+# The columns of segment_table's rows, in the order it lists them.
+_SEG_ROW = np.array(
+    [
+        Seg.START,
+        Seg.END,
+        Seg.MODE,
+        Seg.GROUP,
+        Seg.OFFSET,
+        Seg.EXTERNAL,
+        Seg.H_PRIME,
+        Seg.LOCKED_SUM,
+        Seg.CTRL_H_PRIME,
+        Seg.CTRL_LOCKED_SUM,
+        Seg.PHASE,
+        Seg.H_PRIME_RATE,
+        Seg.CTRL_H_PRIME_RATE,
+        Seg.STUCK_AT,
+    ],
+    dtype=np.intp,
+)
 
 
 def actuator_table(sc: Scenario) -> np.ndarray:
@@ -114,13 +155,14 @@ def actuator_table(sc: Scenario) -> np.ndarray:
     phases = sc.actuators.phases()
     act = np.zeros((len(phases), sc.p, len(Act)))
     saturation, rate_limit = sc.implementation.limits(sc.p)
-    for q, ph in enumerate(phases):
-        act[q, :, Act.RHO] = sc.actuators.rho
-        act[q, :, Act.W] = ph.gain_at(ph.start)
-        act[q, :, Act.LOCK] = ph.offset
-        act[q, :, Act.SAT], act[q, :, Act.RATE] = saturation, rate_limit
-        act[q, :, Act.W_RATE], act[q, :, Act.T0] = ph.gain_rate(ph.start), ph.start
-        act[q, :, Act.SLOT], act[q, :, Act.CAPTURE] = ph.stuck, ph.capture
+    act[:, :, Act.RHO] = sc.actuators.rho  # each column for every phase at once
+    act[:, :, Act.W] = [ph.gain_at(ph.start) for ph in phases]
+    act[:, :, Act.LOCK] = [ph.offset for ph in phases]
+    act[:, :, Act.SAT], act[:, :, Act.RATE] = saturation, rate_limit
+    act[:, :, Act.W_RATE] = [ph.gain_rate(ph.start) for ph in phases]
+    act[:, :, Act.T0] = [[ph.start] for ph in phases]
+    act[:, :, Act.SLOT] = [ph.stuck for ph in phases]
+    act[:, :, Act.CAPTURE] = [ph.capture for ph in phases]
     return act
 
 
@@ -236,26 +278,28 @@ def pack(
     fpar, gains = _controller_numbers(sc)
     if loop is None:
         loop = ClosedLoop(sc)
-    if segments is None:
-        segments = loop.segments()
     state = isinstance(sc.switching, StateSwitching)
+    hbar = tuple(m.hbar for m in sc.plant.modes)
+    stuck_at = loop.stuck_start if loop.stuck_count else 0
+    if segments is None and not state:  # no Segment objects (a batch packs thousands)
+        pieces = loop.segment_pieces()
+        nseg, table = len(pieces), pieces_table(pieces, model, hbar, stuck_at)
+    else:
+        segments = loop.segments() if segments is None else segments
+        nseg = len(segments)
+        table = segment_table(segment_rows(loop, segments), model, hbar, stuck_at)
     y0 = initial_state(sc)
     return Packed(
         y0,
         fpar,
         gains,
         _ipar(sc, tab, dt, loop.initial_region() if state else 0),
-        segment_table(
-            segment_rows(loop, segments),
-            model,
-            tuple(m.hbar for m in sc.plant.modes),
-            loop.stuck_start if loop.stuck_count else 0,
-        ),
+        table,
         actuator_table(sc),
         np.ascontiguousarray(model.constants, dtype=float),
         _opt(sc, tab, dt),
         np.array(windows_of(sc), dtype=float),
-        len(segments),
+        nseg,
     )
 
 
