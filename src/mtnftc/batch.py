@@ -17,8 +17,10 @@ A variant that cannot be built (its numbers fail validation) gets the status
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
+import gc
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -482,8 +484,28 @@ def prepare_many(
     batch while another runs this one; :func:`run_prepared` runs it. Takes and raises as
     :func:`simulate_many`.
     """
+    with _collecting(False):
+        return _prepare(scenarios, params, threads, option_changes(options, method, dt))
+
+
+@contextlib.contextmanager
+def _collecting(on: bool):
+    """Switch Python's cyclic garbage collector on or off in the block (then as it was).
+
+    A batch builds some fifty objects per variant, all of them kept (the variants and
+    their arrays), and the collector's passes over them found nothing and cost a tenth
+    of the preparation; any garbage is collected after the block.
+    """
+    was = gc.isenabled()
+    (gc.enable if on else gc.disable)()
+    try:
+        yield
+    finally:
+        (gc.enable if was else gc.disable)()
+
+
+def _prepare(scenarios, params, threads, options: dict) -> PreparedBatch:
     variants, arrays = _variants(scenarios, params)
-    options = option_changes(options, method, dt)
     if options:
         variants = [_with_options(v, options) for v in variants]
     if threads is not None and (not isinstance(threads, int) or threads < 1):
@@ -518,7 +540,8 @@ def prepare_many(
                 key="params",
             )
     loaded = load_compiled(first)
-    packed = _stack([pack(variants[i], tab, step, loaded.model) for i in valid])
+    shared: dict = {}  # the arrays of the parts the variants share
+    packed = _stack([pack(variants[i], tab, step, loaded.model, shared=shared) for i in valid])
     label = engine_label(tab, step)
     return PreparedBatch(variants, valid, arrays, packed, tab, loaded.address, first.p, label)
 

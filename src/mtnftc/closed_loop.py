@@ -128,9 +128,13 @@ class ClosedLoop:
         self._known_cache: dict[int, tuple] = {}
         self.stuck_count = len(sc.actuators.stuck_faults)
         # -- sampling and actuator limits --
-        self._saturation, self._rate_limit = sc.implementation.limits(self.p)
         self._saturated = sc.implementation.saturation is not None
         self.sampled = sc.implementation.sampled
+
+    @cached_property
+    def _limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """The actuators' saturation levels and rate limits (``inf``: none)."""
+        return self.scenario.implementation.limits(self.p)
 
     # The NumPy functions are generated on first use (about 10 ms): an engine that
     # only needs the segments and, later, the signals does not pay for them twice.
@@ -371,7 +375,7 @@ class ClosedLoop:
         v = self.phases[seg.phase].outputs(u, t, y[self.stuck_start :])
         if not self._saturated:
             return v
-        level = self._saturation.reshape((-1,) + (1,) * (v.ndim - 1))
+        level = self._limits[0].reshape((-1,) + (1,) * (v.ndim - 1))
         return np.clip(v, -level, level)
 
     def plant_terms(self, x, seg: Segment) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -436,7 +440,7 @@ class ClosedLoop:
         out[h] = v0
         for j in range(p):
             target = float(self._rho[j] * v0)
-            out[h + 1 + j] = slew(y[h + 1 + j], target, self._rate_limit[j], self._sample_time)
+            out[h + 1 + j] = slew(y[h + 1 + j], target, self._limits[1][j], self._sample_time)
         return out
 
     def measured(self, t: float, y: np.ndarray, readings: dict) -> np.ndarray:

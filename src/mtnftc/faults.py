@@ -501,13 +501,12 @@ class ActuatorFaults:
         p, occurrences = self.p, self._sorted_occurrences
         slot_of = {i: k for k, i in enumerate(self.stuck_faults)}
         active: list[tuple[float, float, int]] = []
-        phases, nxt = [], 0
-        for t in [0.0, *(t for t in self._change_times if t > 0.0)]:
+        starts, rows, nxt = [0.0, *(t for t in self._change_times if t > 0.0)], [], 0
+        for t in starts:
             while nxt < len(occurrences) and occurrences[nxt][0] <= t:
                 active.append(occurrences[nxt])
                 nxt += 1
             active = [occ for occ in active if t < occ[1]]
-            # Python lists, made arrays once per phase (a batch builds thousands of phases).
             w, locked, vbar, bias = [1.0] * p, [False] * p, [0.0] * p, [0.0] * p
             ramp_start, ramp_end = [math.nan] * p, [math.nan] * p
             stuck, capture = [-1] * p, [-1] * p
@@ -520,17 +519,14 @@ class ActuatorFaults:
                 stuck[j] = slot_of.get(i, -1)
                 if i in slot_of and a == t:
                     capture[j] = slot_of[i]
-            floats = (np.array(x, dtype=float) for x in (w, vbar, bias, ramp_start, ramp_end))
-            w, vbar, bias, ramp_start, ramp_end = floats
-            locked, stuck, capture = (
-                np.array(locked, dtype=bool),
-                np.array(stuck),
-                np.array(capture),
-            )
-            phases.append(
-                PhaseInputs(t, w, locked, vbar, bias, ramp_start, ramp_end, stuck, capture)
-            )
-        return tuple(phases)
+            rows.append((w, locked, vbar, bias, ramp_start, ramp_end, stuck, capture))
+        # Each field of every phase in one array (a batch builds thousands of phases); a
+        # phase holds a row of each.
+        kinds = (float, bool, float, float, float, float, None, None)
+        columns = [
+            np.array(x, dtype=kind) for x, kind in zip(zip(*rows, strict=True), kinds, strict=True)
+        ]
+        return tuple(PhaseInputs(t, *(c[q] for c in columns)) for q, t in enumerate(starts))
 
     def phase_terms(self, hbars) -> tuple[list, list]:
         """Return ``h'_{n,k}`` and the locked sum (8) of every phase ``q`` and mode ``k``.

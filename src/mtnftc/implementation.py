@@ -52,6 +52,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
+from functools import cached_property
 
 import numpy as np
 
@@ -207,6 +208,9 @@ class Implementation:
         ScenarioError
             If a list of errors does not have ``p`` entries.
         """
+        return self._kept(("lock_errors", p), lambda: self._lock_errors(p))
+
+    def _lock_errors(self, p: int) -> np.ndarray:
         error = self.lock_estimate_error
         if isinstance(error, tuple):
             if len(error) != p:
@@ -216,6 +220,20 @@ class Implementation:
                 )
             return np.array(error, dtype=float)
         return np.full(p, error)
+
+    def _kept(self, key: tuple, make) -> np.ndarray | tuple:
+        """Return ``make()``, made once per ``key`` (read-only: a batch's variants share it)."""
+        kept = self._arrays
+        if key not in kept:
+            out = make()
+            for a in out if isinstance(out, tuple) else (out,):
+                a.flags.writeable = False
+            kept[key] = out
+        return kept[key]
+
+    @cached_property
+    def _arrays(self) -> dict:
+        return {}
 
     # -- sampling and actuator limits --
     @property
@@ -231,8 +249,12 @@ class Implementation:
         ScenarioError
             If a list does not have ``p`` entries.
         """
-        return _broadcast(self.saturation, p, "saturation"), _broadcast(
-            self.rate_limit, p, "rate_limit"
+        return self._kept(
+            ("limits", p),
+            lambda: (
+                _broadcast(self.saturation, p, "saturation"),
+                _broadcast(self.rate_limit, p, "rate_limit"),
+            ),
         )
 
     @property
@@ -257,8 +279,13 @@ class Implementation:
         ScenarioError
             If a list does not have ``n`` entries.
         """
-        noise = _broadcast(self.noise, n, "noise", 0.0, "state")
-        return noise, _broadcast(self.quantisation, n, "quantisation", 0.0, "state")
+        return self._kept(
+            ("measurement", n),
+            lambda: (
+                _broadcast(self.noise, n, "noise", 0.0, "state"),
+                _broadcast(self.quantisation, n, "quantisation", 0.0, "state"),
+            ),
+        )
 
     def check(self, sc) -> None:
         """Check the settings against scenario ``sc`` (actuators, locks, horizon).
@@ -272,7 +299,7 @@ class Implementation:
         """
         sat, _ = self.limits(sc.p)
         self.measurement(sc.n)
-        for phase in sc.actuators.phases():
+        for phase in sc.actuators.phases() if self.saturation is not None else ():
             for j in np.flatnonzero(phase.locked):
                 if abs(phase.vbar[j]) > sat[j]:
                     raise ScenarioError(

@@ -51,7 +51,7 @@ class AbstractSwitching(ABC):
         except TypeError:  # an unhashable user-defined signal
             starts, modes = _segment_arrays.__wrapped__(self, horizon)
         index = np.searchsorted(starts, t, side="right") - 1
-        return modes[np.clip(index, 0, None)]
+        return modes[np.maximum(index, 0)]
 
 
 @lru_cache(maxsize=16)

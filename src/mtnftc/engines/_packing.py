@@ -270,12 +270,16 @@ def pack(
     model: Model,
     segments: list[Segment] | None = None,
     loop: ClosedLoop | None = None,
+    shared: dict | None = None,
 ) -> Packed:
     """Return ``sc``'s numbers as driver arrays for method ``tab`` (fixed step ``dt`` or 0).
 
     ``segments`` and ``loop`` (``sc``'s :class:`ClosedLoop`) if the caller has them already.
+    ``shared``, a dict kept over the scenarios of one batch (one ``tab``, ``dt``), gives
+    a piece the arrays of an earlier scenario that has the same parts it reads
+    (:data:`READS`); they are not to be written to.
     """
-    fpar, gains = _controller_numbers(sc)
+    fpar, gains = _shared(shared, "numbers", sc, lambda: _controller_numbers(sc))
     if loop is None:
         loop = ClosedLoop(sc)
     state = isinstance(sc.switching, StateSwitching)
@@ -297,10 +301,32 @@ def pack(
         table,
         actuator_table(sc),
         np.ascontiguousarray(model.constants, dtype=float),
-        _opt(sc, tab, dt),
+        _shared(shared, "opt", sc, lambda: _opt(sc, tab, dt)),
         np.array(windows_of(sc), dtype=float),
         nseg,
     )
+
+
+READS = {
+    "numbers": ("controller", "funnel", "plant", "reference"),  # _controller_numbers
+    "opt": ("simulation", "implementation", "controller", "funnel", "plant"),  # _opt
+}
+"""The parts of a scenario each piece of :func:`pack` that a batch shares reads."""
+
+
+def _shared(shared: dict | None, piece: str, sc: Scenario, make):
+    """Return ``make()``, or what it gave for an earlier scenario with the same parts.
+
+    The same parts are the same objects (a batch's variants share every part their
+    parameters leave alone); ``shared`` keeps them, so no id in a key is used again.
+    """
+    if shared is None:
+        return make()
+    parts = tuple(getattr(sc, name) for name in READS[piece])
+    key = (piece, *map(id, parts))
+    if key not in shared:
+        shared[key] = (parts, make())
+    return shared[key][1]
 
 
 def method_arrays(tab: Tableau) -> tuple:
