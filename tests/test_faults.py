@@ -125,3 +125,75 @@ def test_api_rejects(make, key):
         make()
     assert info.value.key == key
     assert "\n" not in str(info.value)
+
+
+def _phase_kinds() -> ActuatorFaults:
+    from mtnftc import Bias, Floating, Stuck
+
+    return ActuatorFaults(
+        rho=(1.5, 0.5, 1.25),
+        faults=(
+            LossOfEffectiveness(1, 1.0, 0.4, ramp=2.0),
+            LockInPlace(2, 1.5, -0.0, until=4.0),  # a lock at -0: a bit of its own
+            Bias(3, 2.0, 0.75, w=0.6, until=3.0, period=2.5, repeat=2),
+            Floating(2, 4.5),
+            Stuck(3, 5.0),
+        ),
+    )
+
+
+def test_phase_terms_are_each_phases_sums():
+    act = _phase_kinds()
+    hbars = ((2.5, 4.0, -0.5), (1.0, 0.0, 3.0))
+    h_prime, locked = act.phase_terms(hbars)
+    for q, phase in enumerate(act.phases()):
+        for k, hbar in enumerate(hbars):
+            assert (
+                np.float64(h_prime[q][k]).tobytes()
+                == np.float64(
+                    float(
+                        np.sum(phase.gain_at(phase.start) * np.asarray(hbar) * np.asarray(act.rho))
+                    )
+                ).tobytes()
+            )
+            assert locked[q][k] == phase.locked_sum(hbar)
+            assert h_prime[q][k] == phase.h_prime(hbar, act.rho)
+
+
+def test_sum_rows_is_np_sum_of_each_row():
+    from mtnftc.faults import _sum_rows
+
+    rng = np.random.default_rng(11)
+    for p in range(1, 20):
+        rows = rng.standard_normal((7, p)) * 10.0 ** rng.integers(-6, 6, (7, p))
+        rows[rng.random((7, p)) < 0.3] = -0.0
+        want = np.array([np.sum(row) for row in rows])
+        assert _sum_rows(rows).tobytes() == want.tobytes(), p
+        stacked = np.stack([rows, rows[::-1]], axis=1)  # (7, 2, p), as phase_terms forms
+        assert _sum_rows(stacked)[:, 0].tobytes() == want.tobytes(), p
+
+
+def test_phases_cached_properties_are_what_they_compute():
+    # the phases come with gain, offset and has_ramp (ramping) filled in: the same
+    # arrays and flags as a PhaseInputs of the same fields computes
+    from dataclasses import fields
+
+    from mtnftc.faults import PhaseInputs
+
+    for phase in _phase_kinds().phases():
+        fresh = PhaseInputs(*(getattr(phase, f.name) for f in fields(phase)))
+        for name in ("gain", "offset"):
+            mine, theirs = getattr(phase, name), getattr(fresh, name)
+            assert (mine.dtype, mine.tobytes()) == (theirs.dtype, theirs.tobytes()), name
+        assert (phase.has_ramp, phase.ramping) == (fresh.has_ramp, fresh.ramping)
+
+
+def test_with_lock_error_keeps_the_phase_where_no_bit_changes():
+    phases = _phase_kinds().phases()
+    plain, locked_at_minus_zero = phases[0], phases[2]
+    assert plain.with_lock_error(np.zeros(3)) is plain
+    assert plain.with_lock_error(np.full(3, -0.0)) is plain
+    moved = phases[3].with_lock_error(np.array([0.0, 0.25, 0.0]))
+    assert moved is not phases[3] and moved.vbar[1] == phases[3].vbar[1] + 0.25
+    zeroed = locked_at_minus_zero.with_lock_error(np.zeros(3))  # -0 + 0 is +0
+    assert zeroed is not locked_at_minus_zero and not np.signbit(zeroed.vbar[1])

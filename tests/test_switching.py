@@ -119,3 +119,29 @@ class _Unhashable(PeriodicSwitching):
 def test_unhashable_signal_still_works():
     sw = _Unhashable(dwell=1.0, sequence=(1, 2))
     np.testing.assert_array_equal(sw.mode_at([0.5, 1.5, 2.5], 5.0), [1, 2, 1])
+
+
+def _one_dwell_at_a_time(sw: RandomSwitching, t_final: float) -> list:
+    """The draw as RandomSwitching made it before: a uniform, then the next mode, in turn."""
+    rng = np.random.default_rng(sw.seed)
+    t, mode, out = 0.0, sw.initial_mode, []
+    while t < t_final:
+        out.append((t, mode))
+        t += rng.uniform(sw.min_dwell, sw.max_dwell)
+        if sw.s > 1:
+            others = [k for k in range(1, sw.s + 1) if k != mode]
+            mode = others[int(rng.integers(len(others)))]
+    return out
+
+
+@pytest.mark.parametrize("s", [1, 2, 3])
+def test_random_draw_is_the_stream_drawn_one_dwell_at_a_time(s):
+    # with one other mode a block of uniforms is drawn at once: the same stream
+    rng = np.random.default_rng(5)
+    for seed in (0, 1, 2**40 + 3, 987654321):
+        lo = float(rng.uniform(0.01, 2.0))
+        for hi, t_final in ((lo, 7.5), (lo + 3.0, 50.0), (lo + 0.1, 1234.5), (lo, 0.5 * lo)):
+            sw = RandomSwitching(lo, hi, seed=seed, s=s, initial_mode=s)
+            got = sw.segments(t_final)
+            assert got == _one_dwell_at_a_time(sw, t_final), (seed, lo, hi, t_final)
+            assert all(type(t) is float and type(m) is int for t, m in got)

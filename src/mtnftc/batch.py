@@ -280,6 +280,9 @@ def _with_options(variant, options: dict):
 
 def _pad(arrays: list, fill: float = 0.0) -> np.ndarray:
     """Stack arrays of one dimensionality, padding the first axis to the longest."""
+    shape, dtype = arrays[0].shape, arrays[0].dtype
+    if all(a.shape == shape and a.dtype == dtype for a in arrays):
+        return np.stack(arrays)  # nothing to pad (the common case: one C loop)
     size = max(a.shape[0] for a in arrays)
     out = np.full((len(arrays), size, *arrays[0].shape[1:]), fill, dtype=arrays[0].dtype)
     for i, a in enumerate(arrays):

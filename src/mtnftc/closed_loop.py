@@ -119,17 +119,31 @@ class ClosedLoop:
         self.scenario = scenario
         sc = scenario
         self.n, self.p = sc.n, sc.p
-        self._hbar = [np.asarray(m.hbar) for m in sc.plant.modes]
-        self._rho = np.asarray(sc.actuators.rho)
         self.phases: list[PhaseInputs] = sc.actuators.phases()
-        self._ref_orders = max(1, sc.controller.reference_orders() + 1)
-        self._rho0 = ppc_rho0(sc) if isinstance(sc.controller, PPCController) else ()
         self._term_cache: dict[tuple, dict] = {}
         self._known_cache: dict[int, tuple] = {}
         self.stuck_count = len(sc.actuators.stuck_faults)
         # -- sampling and actuator limits --
         self._saturated = sc.implementation.saturation is not None
         self.sampled = sc.implementation.sampled
+
+    # Made on first use: a batch packs thousands of loops that never ask for them.
+    @cached_property
+    def _hbar(self) -> list[np.ndarray]:
+        return [np.asarray(m.hbar) for m in self.scenario.plant.modes]
+
+    @cached_property
+    def _rho(self) -> np.ndarray:
+        return np.asarray(self.scenario.actuators.rho)
+
+    @cached_property
+    def _ref_orders(self) -> int:
+        return max(1, self.scenario.controller.reference_orders() + 1)
+
+    @cached_property
+    def _rho0(self) -> tuple:
+        sc = self.scenario
+        return ppc_rho0(sc) if isinstance(sc.controller, PPCController) else ()
 
     @cached_property
     def _limits(self) -> tuple[np.ndarray, np.ndarray]:

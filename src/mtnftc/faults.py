@@ -370,6 +370,29 @@ class PhaseInputs:
         return replace(self, vbar=vbar)
 
 
+def _phase(t, w, locked, vbar, bias, ramp_start, ramp_end, stuck, capture) -> PhaseInputs:
+    """Return the :class:`PhaseInputs` of these lists, its cached properties filled in.
+
+    Its float fields are views of one array, its slots of another (a batch builds
+    thousands of phases); ``gain``, ``offset`` and ``has_ramp`` are what the properties
+    compute, here from the lists.
+    """
+    p = len(w)
+    gain = [0.0 if off else x for off, x in zip(locked, w, strict=True)]
+    offset = [v if off else b for off, v, b in zip(locked, vbar, bias, strict=True)]
+    floats = np.array(w + vbar + bias + ramp_start + ramp_end + gain + offset, dtype=float)
+    views = [floats[k * p : (k + 1) * p] for k in range(7)]
+    slots = np.array(stuck + capture)
+    phase = PhaseInputs(
+        t, views[0], np.array(locked, dtype=bool), *views[1:5], slots[:p], slots[p:]
+    )
+    has_ramp = any(map(math.isfinite, ramp_start))
+    vars(phase).update(gain=views[5], offset=views[6], has_ramp=has_ramp)
+    if not has_ramp:
+        vars(phase)["ramping"] = False
+    return phase
+
+
 def _sum(values: np.ndarray):
     """Return ``np.sum(values)``: the same reduction, without np.sum's Python wrapper."""
     return np.add.reduce(values, axis=None)
@@ -438,7 +461,11 @@ class ActuatorFaults:
     @property
     def stuck_faults(self) -> list[int]:
         """Return the indices of the stuck faults: slot ``k`` is ``faults[stuck_faults[k]]``."""
-        return [i for i, f in enumerate(self.faults) if isinstance(f, Stuck)]
+        return list(self._stuck)
+
+    @cached_property
+    def _stuck(self) -> tuple[int, ...]:
+        return tuple(i for i, f in enumerate(self.faults) if isinstance(f, Stuck))
 
     def stuck_names(self) -> list[str]:
         """Return the stuck slots' state names: ``v<j>_stuck`` (``_2``, ... for a second)."""
@@ -499,10 +526,10 @@ class ActuatorFaults:
         stuck fault's slot captures at each of its onsets, in force there or not.
         """
         p, occurrences = self.p, self._sorted_occurrences
-        slot_of = {i: k for k, i in enumerate(self.stuck_faults)}
+        slot_of = {i: k for k, i in enumerate(self._stuck)}
         active: list[tuple[float, float, int]] = []
-        starts, rows, nxt = [0.0, *(t for t in self._change_times if t > 0.0)], [], 0
-        for t in starts:
+        phases, nxt = [], 0
+        for t in [0.0, *(t for t in self._change_times if t > 0.0)]:
             while nxt < len(occurrences) and occurrences[nxt][0] <= t:
                 active.append(occurrences[nxt])
                 nxt += 1
@@ -519,14 +546,8 @@ class ActuatorFaults:
                 stuck[j] = slot_of.get(i, -1)
                 if i in slot_of and a == t:
                     capture[j] = slot_of[i]
-            rows.append((w, locked, vbar, bias, ramp_start, ramp_end, stuck, capture))
-        # Each field of every phase in one array (a batch builds thousands of phases); a
-        # phase holds a row of each.
-        kinds = (float, bool, float, float, float, float, None, None)
-        columns = [
-            np.array(x, dtype=kind) for x, kind in zip(zip(*rows, strict=True), kinds, strict=True)
-        ]
-        return tuple(PhaseInputs(t, *(c[q] for c in columns)) for q, t in enumerate(starts))
+            phases.append(_phase(t, w, locked, vbar, bias, ramp_start, ramp_end, stuck, capture))
+        return tuple(phases)
 
     def phase_terms(self, hbars) -> tuple[list, list]:
         """Return ``h'_{n,k}`` and the locked sum (8) of every phase ``q`` and mode ``k``.

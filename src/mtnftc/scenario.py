@@ -228,7 +228,7 @@ class Scenario:
         phases = self.actuators.phases()
         at_start, _ = self.actuators.phase_terms(tuple(m.hbar for m in self.plant.modes))
         for q, phase in enumerate(phases):
-            if (phase.gain == 0.0).all():
+            if not np.count_nonzero(phase.gain):  # every W_j is 0
                 raise ScenarioError(
                     f"every actuator is locked or floating from t = {phase.start:g}: the plant "
                     "is not controllable",

@@ -215,6 +215,11 @@ def _ipar(sc: Scenario, tab: Tableau, dt: float, initial_region: int = 0) -> np.
 
 
 def _opt(sc: Scenario, tab: Tableau, dt: float) -> np.ndarray:
+    return _switching_options(_options(sc, tab, dt), sc)
+
+
+def _options(sc: Scenario, tab: Tableau, dt: float) -> np.ndarray:
+    """Return :func:`_opt` but for the switching's (a batch shares these over its variants)."""
     o, imp = sc.simulation, sc.implementation
     T = imp.sample_time or 0.0
     updates = estimate_updates(sc.controller, T or 1.0)  # one per controller state
@@ -233,8 +238,13 @@ def _opt(sc: Scenario, tab: Tableau, dt: float) -> np.ndarray:
     opt[Opt.TAIL : zoh_end] = [gain if T else 0.0 for _, gain in updates]
     noise, steps = imp.measurement(sc.n)
     opt[zoh_end : zoh_end + sc.n], opt[zoh_end + sc.n :] = noise, steps
-    # -- state-dependent switching --
+    return opt
+
+
+def _switching_options(opt: np.ndarray, sc: Scenario) -> np.ndarray:
+    """Return ``opt`` with a state-dependent switching's settings (a copy, if any)."""
     if isinstance(sc.switching, StateSwitching):
+        opt = opt.copy()
         opt[Opt.HYSTERESIS], opt[Opt.MIN_DWELL] = sc.switching.hysteresis, sc.switching.min_dwell
     return opt
 
@@ -301,7 +311,7 @@ def pack(
         table,
         actuator_table(sc),
         np.ascontiguousarray(model.constants, dtype=float),
-        _shared(shared, "opt", sc, lambda: _opt(sc, tab, dt)),
+        _switching_options(_shared(shared, "options", sc, lambda: _options(sc, tab, dt)), sc),
         np.array(windows_of(sc), dtype=float),
         nseg,
     )
@@ -309,7 +319,7 @@ def pack(
 
 READS = {
     "numbers": ("controller", "funnel", "plant", "reference"),  # _controller_numbers
-    "opt": ("simulation", "implementation", "controller", "funnel", "plant"),  # _opt
+    "options": ("simulation", "implementation", "controller", "funnel", "plant"),  # _options
 }
 """The parts of a scenario each piece of :func:`pack` that a batch shares reads."""
 
