@@ -27,6 +27,8 @@ latest of those still in force takes over, or the actuator is healthy again.
 from __future__ import annotations
 
 import math
+import operator
+import struct
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 
@@ -364,10 +366,16 @@ class PhaseInputs:
         error = np.asarray(error, dtype=float)
         if error.shape != self.vbar.shape:
             error = np.broadcast_to(error, self.vbar.shape)
-        vbar = np.where(self.locked, self.vbar + error, 0.0)
-        if vbar.tobytes() == self.vbar.tobytes():
+        # np.where(locked, vbar + error, 0.0), in plain floats (a few actuators, thousands
+        # of phases in a batch): the same additions
+        zipped = zip(self.vbar.tolist(), error.tolist(), self.locked.tolist(), strict=True)
+        vbar = [v + e if on else 0.0 for v, e, on in zipped]
+        if struct.pack(f"{len(vbar)}d", *vbar) == self.vbar.tobytes():
             return self
-        return replace(self, vbar=vbar)
+        return replace(self, vbar=np.array(vbar, dtype=float))
+
+
+_START_THEN_INDEX = operator.itemgetter(0, 2)  # of an occurrence (start, end, fault index)
 
 
 def _phase(t, w, locked, vbar, bias, ramp_start, ramp_end, stuck, capture) -> PhaseInputs:
@@ -537,7 +545,7 @@ class ActuatorFaults:
             w, locked, vbar, bias = [1.0] * p, [False] * p, [0.0] * p, [0.0] * p
             ramp_start, ramp_end = [math.nan] * p, [math.nan] * p
             stuck, capture = [-1] * p, [-1] * p
-            for a, _, i in sorted(active, key=lambda occ: (occ[0], occ[2])):  # latest last
+            for a, _, i in sorted(active, key=_START_THEN_INDEX):  # latest last
                 fault = self.faults[i]
                 j = fault.actuator - 1
                 locked[j], vbar[j], w[j], bias[j] = fault.action()

@@ -95,27 +95,27 @@ def pieces_table(pieces: list[tuple], model: Model, hbar: tuple = (), stuck_at: 
     table = np.zeros((len(pieces), Seg.HBAR + 2 * p))
     if not pieces:
         return table
-    # One assignment per block of columns: a batch packs thousands of tables.
-    groups, offsets = model.groups, model.offsets
-    table[:, _SEG_ROW] = [
-        (
-            start,
-            end,
-            mode,
-            groups[mode - 1],
-            offsets[mode - 1],
-            float(external),
-            terms["h_prime"],
-            terms["locked_sum"],
-            terms["ctrl_h_prime"],
-            terms["ctrl_locked_sum"],
-            phase,
-            terms["h_prime_rate"],
-            terms["ctrl_h_prime_rate"],
-            stuck_at,
-        )
-        for start, end, mode, phase, external, _, terms in pieces
-    ]
+    # One assignment per block of columns (a batch packs thousands of tables); the
+    # columns a segment's mode and phases set are formed once per terms dict.
+    groups, offsets, tails = model.groups, model.offsets, {}
+    rows = []
+    for start, end, mode, phase, external, _, terms in pieces:
+        tail = tails.get(id(terms))
+        if tail is None:
+            tail = tails[id(terms)] = (
+                mode,
+                groups[mode - 1],
+                offsets[mode - 1],
+                phase,
+                terms["h_prime"],
+                terms["locked_sum"],
+                terms["ctrl_h_prime"],
+                terms["ctrl_locked_sum"],
+                terms["h_prime_rate"],
+                terms["ctrl_h_prime_rate"],
+            )
+        rows.append((start, end, float(external), stuck_at, *tail))
+    table[:, _SEG_ROW] = rows
     if p:
         table[:, Seg.HBAR : Seg.HBAR + p] = [hbar[piece[2] - 1] for piece in pieces]
         table[:, Seg.HBAR + p :] = [piece[6]["ctrl_stuck"] or (-1.0,) * p for piece in pieces]
@@ -127,18 +127,18 @@ _SEG_ROW = np.array(
     [
         Seg.START,
         Seg.END,
+        Seg.EXTERNAL,
+        Seg.STUCK_AT,
         Seg.MODE,
         Seg.GROUP,
         Seg.OFFSET,
-        Seg.EXTERNAL,
+        Seg.PHASE,
         Seg.H_PRIME,
         Seg.LOCKED_SUM,
         Seg.CTRL_H_PRIME,
         Seg.CTRL_LOCKED_SUM,
-        Seg.PHASE,
         Seg.H_PRIME_RATE,
         Seg.CTRL_H_PRIME_RATE,
-        Seg.STUCK_AT,
     ],
     dtype=np.intp,
 )
