@@ -385,17 +385,16 @@ def _phase(t, w, locked, vbar, bias, ramp_start, ramp_end, stuck, capture) -> Ph
     thousands of phases); ``gain``, ``offset`` and ``has_ramp`` are what the properties
     compute, here from the lists.
     """
-    p = len(w)
+    p, has_ramp = len(w), any(map(math.isfinite, ramp_start))
     gain = [0.0 if off else x for off, x in zip(locked, w, strict=True)]
     offset = [v if off else b for off, v, b in zip(locked, vbar, bias, strict=True)]
     floats = np.array(w + vbar + bias + ramp_start + ramp_end + gain + offset, dtype=float)
-    views = [floats[k * p : (k + 1) * p] for k in range(7)]
-    slots = np.array(stuck + capture)
+    w, vbar, bias, ramp_start, ramp_end, gain, offset = floats.reshape(7, p)  # row views
+    stuck, capture = np.array(stuck + capture).reshape(2, p)
     phase = PhaseInputs(
-        t, views[0], np.array(locked, dtype=bool), *views[1:5], slots[:p], slots[p:]
+        t, w, np.array(locked, dtype=bool), vbar, bias, ramp_start, ramp_end, stuck, capture
     )
-    has_ramp = any(map(math.isfinite, ramp_start))
-    vars(phase).update(gain=views[5], offset=views[6], has_ramp=has_ramp)
+    vars(phase).update(gain=gain, offset=offset, has_ramp=has_ramp)
     if not has_ramp:
         vars(phase)["ramping"] = False
     return phase
