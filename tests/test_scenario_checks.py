@@ -75,6 +75,7 @@ def test_each_shared_piece_reads_only_the_parts_it_declares(piece):
     make = {
         "numbers": _packing._controller_numbers,
         "options": lambda sc: _packing._options(sc, tableau("RK45"), 0.0),
+        "ipar": lambda sc: _packing._method_ipar(sc, tableau("DOP853"), 0.01),
     }[piece]
     for sc in _scenarios():
         reading = _Reading(sc)

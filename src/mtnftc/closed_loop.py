@@ -221,7 +221,11 @@ class ClosedLoop:
         modes = np.asarray(sc.switching.mode_at(starts, t_final)).reshape(-1)
         change_times = np.array([t for t in sc.actuators.change_times if t > 0.0])
         phase_of = np.searchsorted(change_times, starts, side="right")
-        known_of = np.searchsorted(np.array(sc.detection_times()), starts, side="right")
+        known_of = (  # without a detection delay the detection times are the change times
+            phase_of
+            if sc.implementation.detection_delay == 0.0
+            else np.searchsorted(np.array(sc.detection_times()), starts, side="right")
+        )
         if isinstance(sc.switching, StateSwitching):  # the mode at x(0); later ones at run time
             modes = np.full(len(starts), self.region_mode(self.initial_region()))
         out = []

@@ -419,7 +419,7 @@ def replace_parts(sc: Scenario, **parts) -> Scenario:
     ScenarioError
         As building the copy would.
     """
-    names = [f.name for f in fields(sc)]
+    names = _field_names(type(sc))
     unknown = sorted(set(parts) - set(names))
     if unknown:
         raise TypeError(f"{type(sc).__name__} has no field {unknown[0]!r}")
@@ -428,3 +428,8 @@ def replace_parts(sc: Scenario, **parts) -> Scenario:
         object.__setattr__(out, name, parts[name] if name in parts else getattr(sc, name))
     out._check(parts.keys())
     return out
+
+
+@functools.cache
+def _field_names(cls: type) -> tuple[str, ...]:
+    return tuple(f.name for f in fields(cls))

@@ -183,6 +183,11 @@ class Packed:
 
 
 def _ipar(sc: Scenario, tab: Tableau, dt: float, initial_region: int = 0) -> np.ndarray:
+    return _variant_ipar(_method_ipar(sc, tab, dt), sc, initial_region)
+
+
+def _method_ipar(sc: Scenario, tab: Tableau, dt: float) -> np.ndarray:
+    """Return :func:`_ipar` of the controller, plant and method (a batch shares these)."""
     c = sc.controller
     ipar = np.zeros(len(Ipar), dtype=np.int64)
     ipar[Ipar.N], ipar[Ipar.P] = sc.n, sc.p
@@ -192,7 +197,6 @@ def _ipar(sc: Scenario, tab: Tableau, dt: float, initial_region: int = 0) -> np.
         ipar[Ipar.ON_STATES] = int(c.inputs.startswith("states"))
         ipar[Ipar.WITH_REF] = int(c.inputs.endswith("+reference"))
         ipar[Ipar.EXTERNAL_TERM] = int(c.external_fault_term)
-    ipar[Ipar.STUCK] = len(sc.actuators.stuck_faults)
     ipar[Ipar.METHOD], ipar[Ipar.STAGES] = tab.kind, tab.stages
     ipar[Ipar.ERROR_KIND] = 0 if not tab.adaptive else (2 if tab.kind == Kind.DOP853 else 1)
     ipar[Ipar.DENSE_KIND] = 1 if tab.kind == Kind.DOP853 else 0
@@ -200,8 +204,15 @@ def _ipar(sc: Scenario, tab: Tableau, dt: float, initial_region: int = 0) -> np.
     ipar[Ipar.DENSE_ORDER] = tab.P.shape[0] + 3 if tab.kind == Kind.DOP853 else tab.P.shape[1]
     ipar[Ipar.FIXED] = int(dt > 0.0)
     ipar[Ipar.MODES] = 1
+    return ipar
+
+
+def _variant_ipar(ipar: np.ndarray, sc: Scenario, initial_region: int) -> np.ndarray:
+    """Return a copy of ``ipar`` with the stuck faults and a state-dependent switching."""
     sw = sc.switching
-    if isinstance(sw, StateSwitching):
+    if not isinstance(sw, StateSwitching):
+        ipar = ipar.copy()
+    else:
         regions = len(sw.conditions)
         ipar = np.concatenate([ipar, np.zeros(regions, dtype=np.int64)])
         ipar[Ipar.REGIONS], ipar[Ipar.MODES], ipar[Ipar.MAX_SWITCHES] = (
@@ -211,6 +222,7 @@ def _ipar(sc: Scenario, tab: Tableau, dt: float, initial_region: int = 0) -> np.
         )
         ipar[Ipar.INITIAL_REGION] = initial_region
         ipar[Ipar.REGION_MODE :] = [mode for mode, _ in sw.regions]
+    ipar[Ipar.STUCK] = len(sc.actuators.stuck_faults)
     return ipar
 
 
@@ -307,7 +319,11 @@ def pack(
         y0,
         fpar,
         gains,
-        _ipar(sc, tab, dt, loop.initial_region() if state else 0),
+        _variant_ipar(
+            _shared(shared, "ipar", sc, lambda: _method_ipar(sc, tab, dt)),
+            sc,
+            loop.initial_region() if state else 0,
+        ),
         table,
         actuator_table(sc),
         np.ascontiguousarray(model.constants, dtype=float),
@@ -320,6 +336,7 @@ def pack(
 READS = {
     "numbers": ("controller", "funnel", "plant", "reference"),  # _controller_numbers
     "options": ("simulation", "implementation", "controller", "funnel", "plant"),  # _options
+    "ipar": ("controller", "plant"),  # _method_ipar
 }
 """The parts of a scenario each piece of :func:`pack` that a batch shares reads."""
 
