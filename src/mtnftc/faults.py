@@ -256,6 +256,9 @@ class PhaseInputs:
     capture: np.ndarray = field(default=None)  # slot captured at the start, -1: none
 
     def __post_init__(self) -> None:
+        given = (self.bias, self.ramp_start, self.ramp_end, self.stuck, self.capture)
+        if all(x is not None for x in given):
+            return  # every field given (as ActuatorFaults gives them)
         p = np.asarray(self.w).shape
         for name, fill in (("bias", 0.0), ("ramp_start", np.nan), ("ramp_end", np.nan)):
             if getattr(self, name) is None:
