@@ -12,6 +12,7 @@ so the segments of a run are derived in one place for both engines.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -95,17 +96,18 @@ def pieces_table(pieces: list[tuple], model: Model, hbar: tuple = (), stuck_at: 
     table = np.zeros((len(pieces), Seg.HBAR + 2 * p))
     if not pieces:
         return table
-    # One assignment per block of columns (a batch packs thousands of tables); the
-    # columns a segment's mode and phases set are formed once per terms dict.
-    groups, offsets, tails = model.groups, model.offsets, {}
-    rows = []
+    # The columns a segment's mode and phases set, one row per terms dict, gathered for
+    # every segment (a batch packs thousands of tables, a few such rows each).
+    tails: dict = {}
+    tail_rows, index, heads = [], [], []
     for start, end, mode, phase, external, _, terms in pieces:
-        tail = tails.get(id(terms))
-        if tail is None:
-            tail = tails[id(terms)] = (
+        row = tails.get(id(terms))
+        if row is None:
+            row = tails[id(terms)] = len(tail_rows)
+            tail = [
                 mode,
-                groups[mode - 1],
-                offsets[mode - 1],
+                model.groups[mode - 1],
+                model.offsets[mode - 1],
                 phase,
                 terms["h_prime"],
                 terms["locked_sum"],
@@ -113,35 +115,39 @@ def pieces_table(pieces: list[tuple], model: Model, hbar: tuple = (), stuck_at: 
                 terms["ctrl_locked_sum"],
                 terms["h_prime_rate"],
                 terms["ctrl_h_prime_rate"],
-            )
-        rows.append((start, end, float(external), stuck_at, *tail))
-    table[:, _SEG_ROW] = rows
-    if p:
-        table[:, Seg.HBAR : Seg.HBAR + p] = [hbar[piece[2] - 1] for piece in pieces]
-        table[:, Seg.HBAR + p :] = [piece[6]["ctrl_stuck"] or (-1.0,) * p for piece in pieces]
+            ]
+            if p:
+                tail += hbar[mode - 1]
+                tail += terms["ctrl_stuck"] or (-1.0,) * p
+            tail_rows.append(tail)
+        index.append(row)
+        heads.append((start, end, float(external)))
+    table[:, _SEG_HEAD] = heads
+    table[:, Seg.STUCK_AT] = stuck_at
+    table[:, _tail_columns(p)] = np.array(tail_rows, dtype=float)[index]
     return table
 
 
-# The columns of segment_table's rows, in the order it lists them.
-_SEG_ROW = np.array(
-    [
-        Seg.START,
-        Seg.END,
-        Seg.EXTERNAL,
-        Seg.STUCK_AT,
-        Seg.MODE,
-        Seg.GROUP,
-        Seg.OFFSET,
-        Seg.PHASE,
-        Seg.H_PRIME,
-        Seg.LOCKED_SUM,
-        Seg.CTRL_H_PRIME,
-        Seg.CTRL_LOCKED_SUM,
-        Seg.H_PRIME_RATE,
-        Seg.CTRL_H_PRIME_RATE,
-    ],
-    dtype=np.intp,
-)
+# The columns of pieces_table's rows: each segment's own, then those of its terms.
+_SEG_HEAD = np.array([Seg.START, Seg.END, Seg.EXTERNAL], dtype=np.intp)
+_SEG_TERMS = [
+    Seg.MODE,
+    Seg.GROUP,
+    Seg.OFFSET,
+    Seg.PHASE,
+    Seg.H_PRIME,
+    Seg.LOCKED_SUM,
+    Seg.CTRL_H_PRIME,
+    Seg.CTRL_LOCKED_SUM,
+    Seg.H_PRIME_RATE,
+    Seg.CTRL_H_PRIME_RATE,
+]
+
+
+@functools.cache
+def _tail_columns(p: int) -> np.ndarray:
+    """Return the columns of a terms row with ``p`` actuators (then hbar, the stuck slots)."""
+    return np.array([*_SEG_TERMS, *range(Seg.HBAR, Seg.HBAR + 2 * p)], dtype=np.intp)
 
 
 def actuator_table(sc: Scenario) -> np.ndarray:
