@@ -60,6 +60,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
+from functools import cached_property
 
 import numpy as np
 
@@ -259,6 +260,9 @@ class Implementation:
         ScenarioError
             If a list of errors does not have ``p`` entries.
         """
+        return self._kept(("lock_errors", p), lambda: self._lock_errors(p))
+
+    def _lock_errors(self, p: int) -> np.ndarray:
         error = self.lock_estimate_error
         if isinstance(error, tuple):
             if len(error) != p:
@@ -268,6 +272,20 @@ class Implementation:
                 )
             return np.array(error, dtype=float)
         return np.full(p, error)
+
+    def _kept(self, key: tuple, make) -> np.ndarray | tuple:
+        """Return ``make()``, made once per ``key`` (read-only: a batch's variants share it)."""
+        kept = self._arrays
+        if key not in kept:
+            out = make()
+            for a in out if isinstance(out, tuple) else (out,):
+                a.flags.writeable = False
+            kept[key] = out
+        return kept[key]
+
+    @cached_property
+    def _arrays(self) -> dict:
+        return {}
 
     # -- sampling and actuator limits --
     @property
@@ -283,8 +301,12 @@ class Implementation:
         ScenarioError
             If a list does not have ``p`` entries.
         """
-        return _broadcast(self.saturation, p, "saturation"), _broadcast(
-            self.rate_limit, p, "rate_limit"
+        return self._kept(
+            ("limits", p),
+            lambda: (
+                _broadcast(self.saturation, p, "saturation"),
+                _broadcast(self.rate_limit, p, "rate_limit"),
+            ),
         )
 
     @property
@@ -309,8 +331,13 @@ class Implementation:
         ScenarioError
             If a list does not have ``n`` entries.
         """
-        noise = _broadcast(self.noise, n, "noise", 0.0, "state")
-        return noise, _broadcast(self.quantisation, n, "quantisation", 0.0, "state")
+        return self._kept(
+            ("measurement", n),
+            lambda: (
+                _broadcast(self.noise, n, "noise", 0.0, "state"),
+                _broadcast(self.quantisation, n, "quantisation", 0.0, "state"),
+            ),
+        )
 
     def check(self, sc) -> None:
         """Check the settings against scenario ``sc`` (actuators, locks, horizon).
@@ -324,7 +351,7 @@ class Implementation:
         """
         sat, _ = self.limits(sc.p)
         self._check_readings(sc.n, sc.simulation.divergence_bound)
-        for phase in sc.actuators.phases():
+        for phase in sc.actuators.phases() if self.saturation is not None else ():
             for j in np.flatnonzero(phase.locked):
                 if abs(phase.vbar[j]) > sat[j]:
                     raise ScenarioError(

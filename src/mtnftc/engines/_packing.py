@@ -12,6 +12,7 @@ so the segments of a run are derived in one place for both engines.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -86,22 +87,68 @@ def segment_table(
     without it the table ends at ``Seg.HBAR``. ``stuck_at`` is where the stuck values
     start in the state (0: no stuck fault).
     """
+    pieces = [(g.start, g.end, g.mode, g.phase, g.external, g.known, vars(g)) for g in segments]
+    return pieces_table(pieces, model, hbar, stuck_at)
+
+
+def pieces_table(pieces: list[tuple], model: Model, hbar: tuple = (), stuck_at: int = 0):
+    """Return :func:`segment_table` of :meth:`~mtnftc.closed_loop.ClosedLoop.segment_pieces`."""
     p = len(hbar[0]) if hbar else 0
-    table = np.zeros((len(segments), Seg.HBAR + 2 * p))
-    for s, g in enumerate(segments):
-        row = table[s]
-        row[Seg.START], row[Seg.END], row[Seg.MODE] = g.start, g.end, g.mode
-        row[Seg.GROUP], row[Seg.OFFSET] = model.groups[g.mode - 1], model.offsets[g.mode - 1]
-        row[Seg.EXTERNAL] = float(g.external)
-        row[Seg.H_PRIME], row[Seg.LOCKED_SUM] = g.h_prime, g.locked_sum
-        row[Seg.CTRL_H_PRIME], row[Seg.CTRL_LOCKED_SUM] = g.ctrl_h_prime, g.ctrl_locked_sum
-        row[Seg.PHASE] = g.phase
-        row[Seg.H_PRIME_RATE], row[Seg.CTRL_H_PRIME_RATE] = g.h_prime_rate, g.ctrl_h_prime_rate
-        row[Seg.STUCK_AT] = stuck_at
-        if p:
-            row[Seg.HBAR : Seg.HBAR + p] = hbar[g.mode - 1]
-            row[Seg.HBAR + p :] = g.ctrl_stuck if g.ctrl_stuck else -1.0
+    table = np.zeros((len(pieces), Seg.HBAR + 2 * p))
+    if not pieces:
+        return table
+    # The columns a segment's mode and phases set, one row per terms dict, gathered for
+    # every segment (a batch packs thousands of tables, a few such rows each).
+    tails: dict = {}
+    tail_rows, index, heads = [], [], []
+    for start, end, mode, phase, external, _, terms in pieces:
+        row = tails.get(id(terms))
+        if row is None:
+            row = tails[id(terms)] = len(tail_rows)
+            tail = [
+                mode,
+                model.groups[mode - 1],
+                model.offsets[mode - 1],
+                phase,
+                terms["h_prime"],
+                terms["locked_sum"],
+                terms["ctrl_h_prime"],
+                terms["ctrl_locked_sum"],
+                terms["h_prime_rate"],
+                terms["ctrl_h_prime_rate"],
+            ]
+            if p:
+                tail += hbar[mode - 1]
+                tail += terms["ctrl_stuck"] or (-1.0,) * p
+            tail_rows.append(tail)
+        index.append(row)
+        heads.append((start, end, float(external)))
+    table[:, _SEG_HEAD] = heads
+    table[:, Seg.STUCK_AT] = stuck_at
+    table[:, _tail_columns(p)] = np.array(tail_rows, dtype=float)[index]
     return table
+
+
+# The columns of pieces_table's rows: each segment's own, then those of its terms.
+_SEG_HEAD = np.array([Seg.START, Seg.END, Seg.EXTERNAL], dtype=np.intp)
+_SEG_TERMS = [
+    Seg.MODE,
+    Seg.GROUP,
+    Seg.OFFSET,
+    Seg.PHASE,
+    Seg.H_PRIME,
+    Seg.LOCKED_SUM,
+    Seg.CTRL_H_PRIME,
+    Seg.CTRL_LOCKED_SUM,
+    Seg.H_PRIME_RATE,
+    Seg.CTRL_H_PRIME_RATE,
+]
+
+
+@functools.cache
+def _tail_columns(p: int) -> np.ndarray:
+    """Return the columns of a terms row with ``p`` actuators (then hbar, the stuck slots)."""
+    return np.array([*_SEG_TERMS, *range(Seg.HBAR, Seg.HBAR + 2 * p)], dtype=np.intp)
 
 
 def actuator_table(sc: Scenario) -> np.ndarray:
@@ -116,14 +163,15 @@ def actuator_table(sc: Scenario) -> np.ndarray:
     phases = sc.actuators.phases()
     act = np.zeros((len(phases), sc.p, len(Act)))
     saturation, rate_limit = sc.implementation.limits(sc.p)
-    for q, ph in enumerate(phases):
-        act[q, :, Act.RHO] = sc.actuators.rho
-        act[q, :, Act.W] = ph.gain_at(ph.start)
-        act[q, :, Act.LOCK] = ph.offset
-        act[q, :, Act.SAT], act[q, :, Act.RATE] = saturation, rate_limit
-        act[q, :, Act.W_RATE], act[q, :, Act.T0] = ph.gain_rate(ph.start), ph.start
-        act[q, :, Act.SLOT], act[q, :, Act.CAPTURE] = ph.stuck, ph.capture
-        act[q, :, Act.SAT_ON_COMMAND] = float(sc.implementation.saturation_on == "command")
+    act[:, :, Act.RHO] = sc.actuators.rho  # each column for every phase at once
+    act[:, :, Act.W] = [ph.gain_at(ph.start) for ph in phases]
+    act[:, :, Act.LOCK] = [ph.offset for ph in phases]
+    act[:, :, Act.SAT], act[:, :, Act.RATE] = saturation, rate_limit
+    act[:, :, Act.W_RATE] = [ph.gain_rate(ph.start) for ph in phases]
+    act[:, :, Act.T0] = [[ph.start] for ph in phases]
+    act[:, :, Act.SLOT] = [ph.stuck for ph in phases]
+    act[:, :, Act.CAPTURE] = [ph.capture for ph in phases]
+    act[:, :, Act.SAT_ON_COMMAND] = float(sc.implementation.saturation_on == "command")
     return act
 
 
@@ -144,6 +192,11 @@ class Packed:
 
 
 def _ipar(sc: Scenario, tab: Tableau, dt: float, initial_region: int = 0) -> np.ndarray:
+    return _variant_ipar(_method_ipar(sc, tab, dt), sc, initial_region)
+
+
+def _method_ipar(sc: Scenario, tab: Tableau, dt: float) -> np.ndarray:
+    """Return :func:`_ipar` of the controller, plant and method (a batch shares these)."""
     c = sc.controller
     ipar = np.zeros(len(Ipar), dtype=np.int64)
     ipar[Ipar.N], ipar[Ipar.P] = sc.n, sc.p
@@ -153,7 +206,6 @@ def _ipar(sc: Scenario, tab: Tableau, dt: float, initial_region: int = 0) -> np.
         ipar[Ipar.ON_STATES] = int(c.inputs.startswith("states"))
         ipar[Ipar.WITH_REF] = int(c.inputs.endswith("+reference"))
         ipar[Ipar.EXTERNAL_TERM] = int(c.external_fault_term)
-    ipar[Ipar.STUCK] = len(sc.actuators.stuck_faults)
     ipar[Ipar.METHOD], ipar[Ipar.STAGES] = tab.kind, tab.stages
     ipar[Ipar.ERROR_KIND] = 0 if not tab.adaptive else (2 if tab.kind == Kind.DOP853 else 1)
     ipar[Ipar.DENSE_KIND] = 1 if tab.kind == Kind.DOP853 else 0
@@ -161,8 +213,15 @@ def _ipar(sc: Scenario, tab: Tableau, dt: float, initial_region: int = 0) -> np.
     ipar[Ipar.DENSE_ORDER] = tab.P.shape[0] + 3 if tab.kind == Kind.DOP853 else tab.P.shape[1]
     ipar[Ipar.FIXED] = int(dt > 0.0)
     ipar[Ipar.MODES] = 1
+    return ipar
+
+
+def _variant_ipar(ipar: np.ndarray, sc: Scenario, initial_region: int) -> np.ndarray:
+    """Return a copy of ``ipar`` with the stuck faults and a state-dependent switching."""
     sw = sc.switching
-    if isinstance(sw, StateSwitching):
+    if not isinstance(sw, StateSwitching):
+        ipar = ipar.copy()
+    else:
         regions = len(sw.conditions)
         ipar = np.concatenate([ipar, np.zeros(regions, dtype=np.int64)])
         ipar[Ipar.REGIONS], ipar[Ipar.MODES], ipar[Ipar.MAX_SWITCHES] = (
@@ -172,10 +231,16 @@ def _ipar(sc: Scenario, tab: Tableau, dt: float, initial_region: int = 0) -> np.
         )
         ipar[Ipar.INITIAL_REGION] = initial_region
         ipar[Ipar.REGION_MODE :] = [mode for mode, _ in sw.regions]
+    ipar[Ipar.STUCK] = len(sc.actuators.stuck_faults)
     return ipar
 
 
 def _opt(sc: Scenario, tab: Tableau, dt: float) -> np.ndarray:
+    return _switching_options(_options(sc, tab, dt), sc)
+
+
+def _options(sc: Scenario, tab: Tableau, dt: float) -> np.ndarray:
+    """Return :func:`_opt` but for the switching's (a batch shares these over its variants)."""
     o, imp = sc.simulation, sc.implementation
     T = imp.sample_time or 0.0
     updates = estimate_updates(sc.controller, T or 1.0)  # one per controller state
@@ -195,8 +260,13 @@ def _opt(sc: Scenario, tab: Tableau, dt: float) -> np.ndarray:
     opt[Opt.TAIL : zoh_end] = [gain if T else 0.0 for _, gain in updates]
     noise, steps = imp.measurement(sc.n)
     opt[zoh_end : zoh_end + sc.n], opt[zoh_end + sc.n :] = noise, steps
-    # -- state-dependent switching --
+    return opt
+
+
+def _switching_options(opt: np.ndarray, sc: Scenario) -> np.ndarray:
+    """Return ``opt`` with a state-dependent switching's settings (a copy, if any)."""
     if isinstance(sc.switching, StateSwitching):
+        opt = opt.copy()
         opt[Opt.HYSTERESIS], opt[Opt.MIN_DWELL] = sc.switching.hysteresis, sc.switching.min_dwell
     return opt
 
@@ -244,35 +314,68 @@ def pack(
     model: Model,
     segments: list[Segment] | None = None,
     loop: ClosedLoop | None = None,
+    shared: dict | None = None,
 ) -> Packed:
     """Return ``sc``'s numbers as driver arrays for method ``tab`` (fixed step ``dt`` or 0).
 
     ``segments`` and ``loop`` (``sc``'s :class:`ClosedLoop`) if the caller has them already.
+    ``shared``, a dict kept over the scenarios of one batch (one ``tab``, ``dt``), gives
+    a piece the arrays of an earlier scenario that has the same parts it reads
+    (:data:`READS`); they are not to be written to.
     """
-    fpar, gains = _controller_numbers(sc)
+    fpar, gains = _shared(shared, "numbers", sc, lambda: _controller_numbers(sc))
     if loop is None:
         loop = ClosedLoop(sc)
-    if segments is None:
-        segments = loop.segments()
     state = isinstance(sc.switching, StateSwitching)
+    hbar = tuple(m.hbar for m in sc.plant.modes)
+    stuck_at = loop.stuck_start if loop.stuck_count else 0
+    if segments is None and not state:  # no Segment objects (a batch packs thousands)
+        pieces = loop.segment_pieces()
+        nseg, table = len(pieces), pieces_table(pieces, model, hbar, stuck_at)
+    else:
+        segments = loop.segments() if segments is None else segments
+        nseg = len(segments)
+        table = segment_table(segment_rows(loop, segments), model, hbar, stuck_at)
     y0 = initial_state(sc)
     return Packed(
         y0,
         fpar,
         gains,
-        _ipar(sc, tab, dt, loop.initial_region() if state else 0),
-        segment_table(
-            segment_rows(loop, segments),
-            model,
-            tuple(m.hbar for m in sc.plant.modes),
-            loop.stuck_start if loop.stuck_count else 0,
+        _variant_ipar(
+            _shared(shared, "ipar", sc, lambda: _method_ipar(sc, tab, dt)),
+            sc,
+            loop.initial_region() if state else 0,
         ),
+        table,
         actuator_table(sc),
         np.ascontiguousarray(model.constants, dtype=float),
-        _opt(sc, tab, dt),
+        _switching_options(_shared(shared, "options", sc, lambda: _options(sc, tab, dt)), sc),
         np.array(windows_of(sc), dtype=float),
-        len(segments),
+        nseg,
     )
+
+
+READS = {
+    "numbers": ("controller", "funnel", "plant", "reference"),  # _controller_numbers
+    "options": ("simulation", "implementation", "controller", "funnel", "plant"),  # _options
+    "ipar": ("controller", "plant"),  # _method_ipar
+}
+"""The parts of a scenario each piece of :func:`pack` that a batch shares reads."""
+
+
+def _shared(shared: dict | None, piece: str, sc: Scenario, make):
+    """Return ``make()``, or what it gave for an earlier scenario with the same parts.
+
+    The same parts are the same objects (a batch's variants share every part their
+    parameters leave alone); ``shared`` keeps them, so no id in a key is used again.
+    """
+    if shared is None:
+        return make()
+    parts = tuple(getattr(sc, name) for name in READS[piece])
+    key = (piece, *map(id, parts))
+    if key not in shared:
+        shared[key] = (parts, make())
+    return shared[key][1]
 
 
 def method_arrays(tab: Tableau) -> tuple:
