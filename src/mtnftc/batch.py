@@ -27,7 +27,9 @@ import contextlib
 import dataclasses
 import functools
 import gc
+import threading
 from collections.abc import Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -44,7 +46,9 @@ from .simulate import option_changes
 
 __all__ = ["BatchResult", "PreparedBatch", "prepare_many", "run_prepared", "simulate_many"]
 
-CHUNK = 256  # variants per compiled call: Ctrl-C is honoured between chunks (see _run)
+CHUNK = 256  # most variants per compiled call: Ctrl-C is honoured between calls (see _run)
+FIRST_CHUNK = 16  # simulate_many's first call's (see _slices)
+_CHUNKSIZE = 1
 
 
 @dataclasses.dataclass
@@ -224,43 +228,62 @@ def _checked(value, current, key: str):
     raise ScenarioError(f"expected a number, got {value}", key=key)
 
 
-def _variants_of(base: Scenario, params: Mapping | None) -> tuple[list, dict]:
-    """Return the variants of one scenario with parameter arrays (see :func:`_variants`)."""
-    if not params:
-        return [base], {}
-    arrays = {k: _values(v, k) for k, v in params.items()}
-    sizes = {len(a) for a in arrays.values()}
-    if len(sizes) != 1:
-        raise ScenarioError("parameter arrays must be 1-D and of one length", key="params")
-    paths = {k: _split_path(k) for k in arrays}
-    # a wrong path is an error of the call, not a variant
-    current = {key: _lookup(base, parts, key) for key, parts in paths.items()}
-    # Paths inside one another are applied one after the other, in the order given.
-    nested = _nested(paths)
-    tree = _tree([(parts, key) for key, parts in paths.items()])  # one shape for every variant
-    out = []
-    for i in range(sizes.pop()):
-        sc = base
+class _Variants:
+    """The variants of a batch, built (and given the options) on demand, a range at a time.
+
+    Made, it has checked the call: the parameter paths and arrays, or that a list holds
+    scenarios of one structure. A variant is a Scenario or the ScenarioError that
+    stopped it.
+    """
+
+    def __init__(self, scenarios, params: Mapping | None, options: dict):
+        self.options, self.arrays = options, {}
+        if not isinstance(scenarios, Scenario):
+            self.given = _scenario_list(scenarios, params)
+            self.count = len(self.given)
+            return
+        self.given, self.base = None, scenarios
+        if not params:
+            self.given, self.count = [scenarios], 1
+            return
+        arrays = self.arrays = {k: _values(v, k) for k, v in params.items()}
+        sizes = {len(a) for a in arrays.values()}
+        if len(sizes) != 1:
+            raise ScenarioError("parameter arrays must be 1-D and of one length", key="params")
+        self.count = sizes.pop()
+        self.paths = {k: _split_path(k) for k in arrays}
+        # a wrong path is an error of the call, not a variant
+        self.current = {key: _lookup(scenarios, parts, key) for key, parts in self.paths.items()}
+        # Paths inside one another are applied one after the other, in the order given.
+        self.nested = _nested(self.paths)
+        self.tree = _tree([(parts, key) for key, parts in self.paths.items()])  # one shape
+
+    def build(self, lo: int, hi: int) -> list:
+        """Return variants ``lo`` to ``hi - 1``."""
+        if self.given is not None:
+            out = self.given[lo:hi]
+        else:
+            out = [self._variant(i) for i in range(lo, hi)]
+        return [_with_options(v, self.options) for v in out] if self.options else out
+
+    def _variant(self, i: int) -> Scenario | ScenarioError:
+        sc, arrays, paths = self.base, self.arrays, self.paths
         try:
             values = {}
             for key, parts in paths.items():
-                now = _lookup(sc, parts, key) if nested else current[key]
+                now = _lookup(sc, parts, key) if self.nested else self.current[key]
                 value = values[key] = _checked(arrays[key][i], now, key)
-                if nested:
+                if self.nested:
                     sc = _set(sc, [(parts, value, key)])
-            sc = sc if nested else _apply(base, tree, values, "")
+            return sc if self.nested else _apply(self.base, self.tree, values, "")
         except ScenarioError as exc:
-            sc = exc
+            return exc
         except (TypeError, ValueError, OverflowError) as exc:  # a value of no use there
-            sc = ScenarioError(f"cannot take {value!r} ({exc})", key=key)
-        out.append(sc)
-    return out, arrays
+            return ScenarioError(f"cannot take {value!r} ({exc})", key=key)
 
 
-def _variants(scenarios, params: Mapping | None) -> tuple[list, dict]:
-    """Return the variants (a Scenario or the ScenarioError that stopped it) and the params."""
-    if isinstance(scenarios, Scenario):
-        return _variants_of(scenarios, params)
+def _scenario_list(scenarios, params: Mapping | None) -> list:
+    """Return a list of scenarios of one structure (the batch's variants as given)."""
     if params:
         raise ScenarioError("give parameter arrays with one scenario, not a list", key="params")
     scs = list(scenarios)
@@ -277,7 +300,7 @@ def _variants(scenarios, params: Mapping | None) -> tuple[list, dict]:
                 "one structure",
                 key="scenarios",
             )
-    return scs, {}
+    return scs
 
 
 def _with_options(variant, options: dict):
@@ -317,35 +340,62 @@ def _stack(packs: list) -> tuple:
     )
 
 
-def _run(arrays: tuple, tab, address: int, threads: int | None, p: int) -> tuple:
-    import numba
-
+def _records(arrays: tuple, p: int) -> tuple:
+    """Return zeroed counters (every variant ``NOT_RUN``), infos and metrics for ``arrays``."""
     count = arrays[0].shape[0]
     counters = np.zeros((count, len(Counter)), np.int64)
     counters[:, Counter.STATUS] = Status.NOT_RUN
     infos = np.zeros((count, len(Info)))
     n = int(arrays[3][0, Ipar.N])  # one structure: one n
-    metrics = np.zeros((count, metric_size(p, arrays[-1].shape[1], n)))
-    run_many = driver().module.run_many
-    old = numba.get_num_threads()
+    return counters, infos, np.zeros((count, metric_size(p, arrays[-1].shape[1], n)))
+
+
+@contextlib.contextmanager
+def _numba_threads(threads: int | None):
+    """Run this thread's parallel calls on ``threads`` threads (default numba's).
+
+    Each thread takes the next variant as it finishes one (numba's chunk size 1): with
+    a preparing thread beside them, the threads do not run at one speed.
+    """
+    import numba
+
+    old, size = numba.get_num_threads(), numba.get_parallel_chunksize()
     numba.set_num_threads(min(threads or old, numba.config.NUMBA_NUM_THREADS))
+    numba.set_parallel_chunksize(_CHUNKSIZE)
+    try:
+        yield
+    finally:
+        numba.set_parallel_chunksize(size)
+        numba.set_num_threads(old)
+
+
+def _call(arrays: tuple, tab, address: int, records: tuple, rows: slice) -> None:
+    """Run the variants ``rows`` of ``arrays`` in one compiled call, into ``records``.
+
+    Raises
+    ------
+    KeyboardInterrupt
+        For a Ctrl-C, also one seen while numba called back into Python.
+    """
+    try:
+        driver().module.run_many(
+            *(a[rows] for a in arrays), *method_arrays(tab), address, *(r[rows] for r in records)
+        )
+    except SystemError as exc:  # a Ctrl-C seen while numba called back into Python
+        if interrupt_of(exc) is None:
+            raise
+        raise KeyboardInterrupt from None
+
+
+def _run(arrays: tuple, tab, address: int, threads: int | None, p: int) -> tuple:
+    records = _records(arrays, p)
+    counters = records[0]
     current = slice(0, 0)
     try:
-        for lo in range(0, count, CHUNK):
-            current = slice(lo, lo + CHUNK)
-            try:
-                run_many(
-                    *(a[current] for a in arrays),
-                    *method_arrays(tab),
-                    address,
-                    counters[current],
-                    infos[current],
-                    metrics[current],
-                )
-            except SystemError as exc:  # a Ctrl-C seen while numba called back into Python
-                if interrupt_of(exc) is None:
-                    raise
-                raise KeyboardInterrupt from None
+        with _numba_threads(threads):
+            for lo in range(0, counters.shape[0], CHUNK):
+                current = slice(lo, lo + CHUNK)
+                _call(arrays, tab, address, records, current)
     except KeyboardInterrupt:
         # Python sees a Ctrl-C only once the compiled call it arrived in has returned, so
         # that sub-batch is dropped too: its variants, like those not run, keep
@@ -353,15 +403,26 @@ def _run(arrays: tuple, tab, address: int, threads: int | None, p: int) -> tuple
         # still marks the batch interrupted instead of being lost.
         counters[current] = 0
         counters[current, Counter.STATUS] = Status.NOT_RUN
-    finally:
-        numba.set_num_threads(old)
-    return counters, infos, metrics
+    return records
 
 
-def _metrics(variants: list, valid: list, counters, infos, acc, p: int, label: str) -> dict:
-    rows: list[dict | None] = [None] * len(variants)
-    for row, i in enumerate(valid):
-        rows[i] = _row(variants[i], counters[row], infos[row], acc[row], label)
+def _rows(variants: list, valid: list, records: tuple | None, label: str) -> list:
+    """Return the metrics of the variants ``valid`` (run or not: ``records`` None)."""
+    if records is None:
+        return [_interrupted() for _ in valid]
+    counters, infos, acc = records
+    return [
+        _row(variants[i], counters[row], infos[row], acc[row], label)
+        for row, i in enumerate(valid)
+    ]
+
+
+def _metrics(variants: list, rows: list, p: int) -> dict:
+    """Return the columns of a batch: ``rows[i]`` holds valid variant ``i``'s metrics.
+
+    A variant that is a ScenarioError is ``invalid``; one without metrics (not built or
+    not run: the batch was interrupted) ``interrupted``.
+    """
     m: dict = {}
     for name, fill in _COLUMNS.items():
         shape = (len(variants), p) if name in _PER_ACTUATOR else (len(variants),)
@@ -375,7 +436,7 @@ def _metrics(variants: list, valid: list, counters, infos, acc, p: int, label: s
             m["status"][i], m["message"][i] = "invalid", str(sc)
             m["max_abs_tracking_error_after_fault"][i] = {}
             continue
-        for name, value in rows[i].items():
+        for name, value in (_interrupted() if rows[i] is None else rows[i]).items():
             m[name][i] = value
     return m
 
@@ -409,14 +470,19 @@ _COLUMNS = {
 }
 
 
+def _interrupted() -> dict:
+    """Return the metrics of a variant not run."""
+    return {
+        "status": "interrupted",
+        "message": "interrupted by the user",
+        "max_abs_tracking_error_after_fault": {},
+    }
+
+
 def _row(sc: Scenario, counters, info, acc, label: str) -> dict:
     code = int(counters[Counter.STATUS])
     if code == Status.NOT_RUN:
-        return {
-            "status": "interrupted",
-            "message": "interrupted by the user",
-            "max_abs_tracking_error_after_fault": {},
-        }
+        return _interrupted()
     o = sc.simulation
     status, message = message_for(
         code,
@@ -484,10 +550,206 @@ def simulate_many(
     CompiledEngineUnavailable
         If the kernel cannot be built here.
     """
-    return run_prepared(
-        prepare_many(scenarios, params, threads=threads, method=method, dt=dt, **options),
-        threads,
-    )
+    options = option_changes(options, method, dt)
+    with _collecting(False):
+        source = _Variants(scenarios, params, options)
+        _check_threads(threads)
+        return _pipeline(source, threads)
+
+
+def _check_threads(threads) -> None:
+    if threads is not None and (
+        isinstance(threads, bool) or not isinstance(threads, int) or threads < 1
+    ):
+        raise ScenarioError(f"must be a positive integer, got {threads!r}", key="threads")
+
+
+def _slices(count: int, chunk: int) -> list[slice]:
+    """Return the variants of each compiled call of a batch of ``count``, in order.
+
+    The calls grow from :data:`FIRST_CHUNK` variants, doubling, to ``chunk``, and near
+    the end each takes half of the rest (down to ``FIRST_CHUNK``): the cores wait while
+    the first call is prepared and while the last one's metrics are made, and between
+    those each call runs while the next is prepared.
+    """
+    first = min(chunk, FIRST_CHUNK)
+    out, lo, size = [], 0, first
+    while lo < count:
+        rest = count - lo
+        take = min(size, rest, max(first, -(-rest // 2)))
+        out.append(slice(lo, lo + take))
+        lo, size = lo + take, min(chunk, 2 * size)
+    return out
+
+
+@dataclasses.dataclass
+class _Packer:
+    """The checks across a batch's variants, then its packing: a range of variants at a time.
+
+    Every variant is checked against the first valid one: its structure (and number of
+    actuators), then whether it is sampled, then its method (after the first's), then
+    the structure's model is loaded and the variants are packed. A check that fails is
+    kept, not raised: the batch raises the first failure in that order of the checks
+    and then of the variants, the one checking every variant at once would raise, and
+    packs nothing once it has one (:meth:`pack` returns None).
+    """
+
+    first: Scenario | None = None
+    index: int = -1  # the first's
+    shape: tuple = ()
+    method: tuple | None = None
+    loaded: object = None
+    label: str = ""
+    failure: tuple | None = None  # (check, variant, exception)
+    shared: dict = dataclasses.field(default_factory=dict)  # the arrays of shared parts
+
+    def check(self, variants: list, indices: range) -> list[int]:
+        """Check the variants ``variants[i]`` for ``i`` in ``indices``; return the valid ones."""
+        valid = [i for i in indices if isinstance(variants[i], Scenario)]
+        if not valid:
+            return valid
+        if self.first is None:
+            self.index, self.first = valid[0], variants[valid[0]]
+            self.shape = (_structure(self.first), self.first.p)  # p sets the metrics' columns
+        first, k = self.first, self.index
+        for i in self._open(0, valid):
+            if (_structure(variants[i]), variants[i].p) != self.shape:  # an expression changed
+                self._fail(0, i, ScenarioError(
+                    f"variant {i} has another structure (expressions or number of actuators) "
+                    f"than variant {k}: a batch runs one structure, parameter arrays may "
+                    "change numbers only",
+                    key="params",
+                ))  # fmt: skip
+                break
+        for i in self._open(1, valid):  # the held command lengthens a sampled run's state
+            sampled = variants[i].implementation.sampled
+            if sampled != first.implementation.sampled:
+                self._fail(1, i, ScenarioError(
+                    f"variant {i} is {'' if sampled else 'not '}sampled and variant {k} "
+                    f"is{'' if first.implementation.sampled else ' not'}: a batch runs sampled "
+                    "or continuous-time controllers, not both",
+                    key="params",
+                ))  # fmt: skip
+                break
+        if self.method is None and self._open(2, [k]):
+            try:
+                self.method = resolve_method(first)
+            except Exception as exc:
+                self._fail(2, k, exc)
+        for i in self._open(3, valid) if self.method is not None else ():
+            try:
+                same = resolve_method(variants[i]) == self.method
+            except Exception as exc:
+                self._fail(3, i, exc)
+                break
+            if not same:
+                self._fail(3, i, ScenarioError(
+                    f"variant {i} integrates with another method or step than variant {k}: "
+                    "a batch runs one method",
+                    key="params",
+                ))  # fmt: skip
+                break
+        return valid
+
+    def _open(self, check: int, indices: list) -> list:
+        """Return ``indices`` if check ``check`` may still give the batch's failure."""
+        return indices if self.failure is None or check < self.failure[0] else []
+
+    def _fail(self, check: int, index: int, exc: Exception) -> None:
+        if self.failure is None or (check, index) < self.failure[:2]:
+            self.failure = (check, index, exc)
+
+    def pack(self, variants: list, valid: list) -> tuple | None:
+        """Return the driver's arrays of the checked variants ``valid`` (None: nothing to run)."""
+        if not valid or not self._open(4, valid):
+            return None
+        try:
+            if self.loaded is None:
+                self.loaded = load_compiled(self.first)
+                self.label = engine_label(*self.method)
+        except Exception as exc:
+            self._fail(4, self.index, exc)
+            return None
+        tab, step = self.method
+        packs = []
+        for i in valid:
+            try:
+                packs.append(pack(variants[i], tab, step, self.loaded.model, shared=self.shared))
+            except Exception as exc:
+                self._fail(5, i, exc)
+                return None
+        return _stack(packs)
+
+    def raise_failure(self) -> None:
+        if self.failure is not None:
+            raise self.failure[2]
+
+
+@dataclasses.dataclass
+class _Chunk:
+    """One compiled call's variants: the valid ones, their arrays, then their records."""
+
+    rows: slice
+    valid: list
+    arrays: tuple | None
+    records: tuple | None = None
+
+
+def _pipeline(source: _Variants, threads: int | None) -> BatchResult:
+    """Run a batch, each compiled call while a helper thread prepares the next.
+
+    The compiled driver releases the GIL: while this thread runs one call's variants on
+    the cores, the helper builds, checks and packs the next call's and makes the
+    metrics of the call before, in Python. A Ctrl-C before the first call raises; after
+    it, the calls finished keep their metrics, the call it arrived in and those after
+    are ``interrupted`` (the variants not built yet are then built, and checked, for
+    their status). A check that fails raises once every variant is checked.
+    """
+    count, variants = source.count, [None] * source.count
+    packer = _Packer()
+    slices = _slices(count, CHUNK)
+
+    def prepare(rows: slice, packing: bool = True) -> _Chunk:
+        variants[rows] = source.build(rows.start, rows.stop)
+        valid = packer.check(variants, range(rows.start, rows.stop))
+        return _Chunk(rows, valid, packer.pack(variants, valid) if packing else None)
+
+    def metrics(chunk: _Chunk) -> list:
+        return _rows(variants, chunk.valid, chunk.records, packer.label)
+
+    ran: list[tuple[_Chunk, object]] = []  # the calls finished, and their metrics (futures)
+    started = False
+    pool = ThreadPoolExecutor(1, thread_name_prefix="mtnftc-batch")
+    try:
+        with _numba_threads(threads):
+            following = pool.submit(prepare, slices[0])
+            for k in range(len(slices)):
+                chunk = following.result()
+                if k + 1 < len(slices):
+                    following = pool.submit(prepare, slices[k + 1])
+                if chunk.arrays is None:
+                    continue
+                started, records = True, _records(chunk.arrays, packer.first.p)
+                _call(chunk.arrays, packer.method[0], packer.loaded.address, records, slice(None))
+                chunk.records = records
+                ran.append((chunk, pool.submit(metrics, chunk)))
+    except KeyboardInterrupt:
+        pool.shutdown(wait=True, cancel_futures=True)
+        if not started:
+            raise
+        for rows in slices:  # the variants not built: each one's status (and the checks)
+            if variants[rows.stop - 1] is None:
+                prepare(rows, packing=False)
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+    packer.raise_failure()
+    rows: list = [None] * count
+    for chunk, made in ran:
+        done = made.done() and not made.cancelled()
+        for i, row in zip(chunk.valid, made.result() if done else metrics(chunk), strict=True):
+            rows[i] = row
+    return BatchResult(_metrics(variants, rows, packer.first.p if packer.first else 0),
+                       source.arrays, packer.label or "compiled")  # fmt: skip
 
 
 @dataclasses.dataclass
@@ -529,65 +791,53 @@ def _collecting(on: bool):
 
     A batch builds some fifty objects per variant, all of them kept (the variants and
     their arrays), and the collector's passes over them found nothing and cost a tenth
-    of the preparation; any garbage is collected after the block.
+    of the preparation; any garbage is collected after the block. Blocks may overlap
+    (batches prepared in several threads): the collector is as it was before the
+    first once the last has ended, however they interleave.
     """
-    was = gc.isenabled()
-    (gc.enable if on else gc.disable)()
+    global _blocks_open, _was_enabled
+    with _GC_LOCK:
+        if _blocks_open == 0:
+            _was_enabled = gc.isenabled()
+        _blocks_open += 1
+        (gc.enable if on else gc.disable)()
     try:
         yield
     finally:
-        (gc.enable if was else gc.disable)()
+        with _GC_LOCK:
+            _blocks_open -= 1
+            if _blocks_open == 0:
+                (gc.enable if _was_enabled else gc.disable)()
+
+
+_GC_LOCK = threading.Lock()
+_blocks_open = 0  # the _collecting blocks open, in any thread
+_was_enabled = True  # the collector's state before the first of them
 
 
 def _prepare(scenarios, params, threads, options: dict) -> PreparedBatch:
-    variants, arrays = _variants(scenarios, params)
-    if options:
-        variants = [_with_options(v, options) for v in variants]
-    if threads is not None and (
-        isinstance(threads, bool) or not isinstance(threads, int) or threads < 1
-    ):
-        raise ScenarioError(f"must be a positive integer, got {threads!r}", key="threads")
-    valid = [i for i, v in enumerate(variants) if isinstance(v, Scenario)]
+    source = _Variants(scenarios, params, options)
+    _check_threads(threads)
+    variants = source.build(0, source.count)
+    packer = _Packer()
+    valid = packer.check(variants, range(len(variants)))
     if not valid:
-        return PreparedBatch(variants, valid, arrays)
-    first = variants[valid[0]]
-    shape = (_structure(first), first.p)  # p sets the metrics' columns
-    for i in valid:
-        if (_structure(variants[i]), variants[i].p) != shape:  # e.g. an expression changed
-            raise ScenarioError(
-                f"variant {i} has another structure (expressions or number of actuators) "
-                f"than variant {valid[0]}: a batch runs one structure, parameter arrays may "
-                "change numbers only",
-                key="params",
-            )
-    for i in valid:  # the held command lengthens a sampled run's state
-        if variants[i].implementation.sampled != first.implementation.sampled:
-            raise ScenarioError(
-                f"variant {i} is {'' if variants[i].implementation.sampled else 'not '}sampled "
-                f"and variant {valid[0]} is{'' if first.implementation.sampled else ' not'}: a "
-                "batch runs sampled or continuous-time controllers, not both",
-                key="params",
-            )
-    tab, step = resolve_method(first)
-    for i in valid:
-        if resolve_method(variants[i]) != (tab, step):
-            raise ScenarioError(
-                f"variant {i} integrates with another method or step than variant {valid[0]}: "
-                "a batch runs one method",
-                key="params",
-            )
-    loaded = load_compiled(first)
-    shared: dict = {}  # the arrays of the parts the variants share
-    packed = _stack([pack(variants[i], tab, step, loaded.model, shared=shared) for i in valid])
-    label = engine_label(tab, step)
-    return PreparedBatch(variants, valid, arrays, packed, tab, loaded.address, first.p, label)
+        return PreparedBatch(variants, valid, source.arrays)
+    packed = packer.pack(variants, valid)
+    packer.raise_failure()
+    tab, address = packer.method[0], packer.loaded.address
+    return PreparedBatch(
+        variants, valid, source.arrays, packed, tab, address, packer.first.p, packer.label
+    )
 
 
 def run_prepared(prepared: PreparedBatch, threads: int | None = None) -> BatchResult:
     """Run a :func:`prepare_many` batch in the compiled driver; return its metrics."""
     b = prepared
+    rows: list = [None] * len(b.variants)
     if not b.valid:
-        return BatchResult(_metrics(b.variants, [], None, None, None, 0, ""), b.arrays, "compiled")
-    counters, infos, acc = _run(b.packed, b.tab, b.address, threads, b.p)
-    m = _metrics(b.variants, b.valid, counters, infos, acc, b.p, b.label)
-    return BatchResult(m, b.arrays, b.label)
+        return BatchResult(_metrics(b.variants, rows, 0), b.arrays, "compiled")
+    records = _run(b.packed, b.tab, b.address, threads, b.p)
+    for i, row in zip(b.valid, _rows(b.variants, b.valid, records, b.label), strict=True):
+        rows[i] = row
+    return BatchResult(_metrics(b.variants, rows, b.p), b.arrays, b.label)
