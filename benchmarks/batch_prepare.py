@@ -1,13 +1,19 @@
 """Time simulate_many's preparation and the whole batch of benchmarks/run.py's batch_rate.
 
-The preparation (building, checking and packing the variants, in Python) is serial and
-runs before the parallel compiled call; its CPU time per variant (``time.thread_time``,
-steady on a loaded machine) is the figure to watch, the batch's wall rate the goal.
+The preparation (building, checking and packing the variants, in Python) costs CPU time
+per variant (``time.thread_time``, steadier than wall time on a loaded machine);
+simulate_many runs it in a helper thread beside the compiled calls, so the batch's wall
+rate is the goal: ``--rate`` measures it against the issue's target, ``0.9 x cores /
+(driver call)`` variants per second, the driver call of Example 1 (its bare compiled
+call, ``run_packed``) measured in the same rounds.
 
     python benchmarks/batch_prepare.py [--count 1000] [--repeat 5] [--run] [--profile]
+    python benchmarks/batch_prepare.py --rate [--rounds 5] [--count 1000]
 
-Prints medians over the repeats; ``--run`` also times the whole batch (prepare + run)
-and, from the CPU times, the rate the batch would reach on idle cores.
+Prints medians over the repeats; ``--run`` also times the batch prepared whole then run
+(``prepare_many`` + ``run_prepared``, no overlap) and, from the CPU times, the rate it
+would reach on idle cores. ``--rate``: per round, the driver call (median of 10), then
+simulate_many and the batch prepared whole, each once, in turn; medians of the rounds.
 """
 
 from __future__ import annotations
@@ -21,6 +27,9 @@ import numpy as np
 
 import mtnftc
 from mtnftc.batch import prepare_many, run_prepared
+from mtnftc.closed_loop import ClosedLoop
+from mtnftc.engines._packing import pack, resolve_method
+from mtnftc.engines.compiled import load_compiled, run_packed
 
 
 def batch(count: int) -> tuple:
@@ -39,6 +48,47 @@ def batch(count: int) -> tuple:
     return base, params
 
 
+def driver_call() -> tuple[float, float]:
+    """Return the wall and CPU seconds of Example 1's bare compiled call, medians of 10."""
+    sc = mtnftc.load_scenario("paper-example-1")
+    loaded, (tab, step) = load_compiled(sc), resolve_method(sc)
+    packed = pack(sc, tab, step, loaded.model, ClosedLoop(sc).segments())
+    times, cpu = [], []
+    for _ in range(10):
+        start, c0 = time.perf_counter(), time.thread_time()
+        run_packed(packed, tab, loaded.address)
+        times.append(time.perf_counter() - start)
+        cpu.append(time.thread_time() - c0)
+    return statistics.median(times), statistics.median(cpu)
+
+
+def rate(count: int, rounds: int, threads: int) -> dict:
+    """Return the medians over ``rounds`` of the driver call and both batches' rates."""
+    base, params = batch(count)
+    mtnftc.simulate_many(base, {k: v[:2] for k, v in params.items()}, threads=threads)
+    driver_call()
+    samples: dict[str, list[float]] = {k: [] for k in ("driver", "cpu", "pipelined", "whole")}
+    samples["batch cpu"] = []
+    for _ in range(rounds):
+        wall, cpu = driver_call()
+        samples["driver"].append(wall)
+        samples["cpu"].append(cpu)
+        start, c0 = time.perf_counter(), time.process_time()
+        mtnftc.simulate_many(base, params, threads=threads)
+        samples["pipelined"].append(count / (time.perf_counter() - start))
+        samples["batch cpu"].append((time.process_time() - c0) / count)
+        start = time.perf_counter()
+        run_prepared(prepare_many(base, params), threads)
+        samples["whole"].append(count / (time.perf_counter() - start))
+    out = {k: statistics.median(v) for k, v in samples.items()}
+    out["target"] = 0.9 * threads / out["driver"]
+    out["ratios"] = [
+        r / (0.9 * threads / d)
+        for r, d in zip(samples["pipelined"], samples["driver"], strict=True)
+    ]
+    return out
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--count", type=int, default=1000)
@@ -46,7 +96,27 @@ def main() -> int:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--run", action="store_true", help="also run the batch")
     parser.add_argument("--profile", action="store_true", help="cProfile one preparation")
+    parser.add_argument("--rate", action="store_true", help="the batch's rate against the target")
+    parser.add_argument("--rounds", type=int, default=5)
     args = parser.parse_args()
+    if args.rate:
+        r = rate(args.count, args.rounds, args.threads)
+        ratios = " ".join(f"{x:.2f}" for x in r["ratios"])
+        idle = r["cpu"] / (0.9 * r["batch cpu"])
+        print(
+            f"CPU: the driver call {r['cpu'] * 1e3:.2f} ms, simulate_many "
+            f"{r['batch cpu'] * 1e3:.2f} ms per variant over all threads: on idle cores "
+            f"{idle:.2f} x the target"
+        )
+        print(
+            f"driver call of Example 1: {r['driver'] * 1e3:.2f} ms; target 0.9 x "
+            f"{args.threads} / driver = {r['target']:.0f} variants/s\n"
+            f"simulate_many: {r['pipelined']:.0f} variants/s = "
+            f"{r['pipelined'] / r['target']:.2f} x the target (per round: {ratios})\n"
+            f"prepared whole, then run: {r['whole']:.0f} variants/s = "
+            f"{r['whole'] / r['target']:.2f} x the target"
+        )
+        return 0
     base, params = batch(args.count)
     mtnftc.simulate_many(base, {k: v[:2] for k, v in params.items()}, threads=args.threads)
     cpu, wall, rates, run_cpu = [], [], [], []

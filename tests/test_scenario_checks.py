@@ -113,3 +113,27 @@ def test_replace_parts_fails_as_replace_does(part, value):
     with pytest.raises(ScenarioError) as partial:
         replace_parts(ex1, **{part: value})
     assert str(partial.value) == str(full.value)
+
+
+def test_the_readings_are_checked_once_per_settings_and_bound(monkeypatch):
+    """A batch's variants share their implementation: its readings check ran once."""
+    from mtnftc.implementation import Implementation
+
+    calls = []
+    real = Implementation._readings_checked
+
+    def counted(self, n, bound):
+        calls.append((n, bound))
+        real(self, n, bound)
+
+    monkeypatch.setattr(Implementation, "_readings_checked", counted)
+    imp = Implementation(sample_time=0.01, noise=0.002, noise_seed=4, quantisation=0.001)
+    for _ in range(3):
+        imp._check_readings(2, 1e6)
+    imp._check_readings(2, 3e6)
+    assert calls == [(2, 1e6), (2, 3e6)]
+    bad = Implementation(sample_time=0.01, noise=1e308, noise_seed=4)
+    for _ in range(2):  # a check that fails is not remembered as passed
+        with pytest.raises(ScenarioError, match="noisy reading"):
+            bad._check_readings(2, 1e6)
+    assert calls[2:] == [(2, 1e6), (2, 1e6)]

@@ -423,21 +423,28 @@ def _metrics(variants: list, rows: list, p: int) -> dict:
     A variant that is a ScenarioError is ``invalid``; one without metrics (not built or
     not run: the batch was interrupted) ``interrupted``.
     """
+    count, after = len(variants), "max_abs_tracking_error_after_fault"
+    full: list = []  # each variant's metrics: a column is then made in one call
+    for sc, row in zip(variants, rows, strict=True):
+        if isinstance(sc, ScenarioError):
+            full.append({"status": "invalid", "message": str(sc), after: {}})
+        else:
+            full.append(_interrupted() if row is None else row)
     m: dict = {}
     for name, fill in _COLUMNS.items():
-        shape = (len(variants), p) if name in _PER_ACTUATOR else (len(variants),)
-        m[name] = np.full(shape, fill, dtype=_dtype(fill))
-    m["max_abs_tracking_error_after_fault"] = np.empty(len(variants), dtype=object)
-    inner = [r[INNER] for r in rows if r is not None and INNER in r]
+        per_actuator = name in _PER_ACTUATOR
+        default = [fill] * p if per_actuator else fill
+        column = np.array([r.get(name, default) for r in full], dtype=_dtype(fill))
+        m[name] = column.reshape((count, p) if per_actuator else (count,))
+    m[after] = np.empty(count, dtype=object)
+    for i, r in enumerate(full):
+        m[after][i] = r[after]
+    inner = [r[INNER] for r in full if INNER in r]
     if inner:  # the PPC's inner funnels (NaN for the variants of other controllers)
-        m[INNER] = np.full((len(variants), len(inner[0])), np.nan)
-    for i, sc in enumerate(variants):
-        if isinstance(sc, ScenarioError):
-            m["status"][i], m["message"][i] = "invalid", str(sc)
-            m["max_abs_tracking_error_after_fault"][i] = {}
-            continue
-        for name, value in (_interrupted() if rows[i] is None else rows[i]).items():
-            m[name][i] = value
+        m[INNER] = np.full((count, len(inner[0])), np.nan)
+        for i, r in enumerate(full):
+            if INNER in r:
+                m[INNER][i] = r[INNER]
     return m
 
 

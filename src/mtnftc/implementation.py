@@ -285,6 +285,7 @@ class Implementation:
 
     @cached_property
     def _arrays(self) -> dict:
+        """What is made once per instance: arrays by key, and the readings checks passed."""
         return {}
 
     # -- sampling and actuator limits --
@@ -387,8 +388,16 @@ class Implementation:
         For ``|x|`` up to ``simulation.divergence_bound`` (where a run stops): the noisy
         value ``|x| + std |N|`` (``|N| <= GAUSS_MAX``) must be finite, and divided by the
         step it must stay finite too; a step must be a normal double (a subnormal one has
-        lost its precision).
+        lost its precision). Passed once for ``(n, bound)``, it is not rerun: a batch
+        checks thousands of variants that share their settings.
         """
+        passed = self._arrays.setdefault("readings passed", set())
+        if (n, bound) in passed:
+            return
+        self._readings_checked(n, bound)
+        passed.add((n, bound))
+
+    def _readings_checked(self, n: int, bound: float) -> None:
         noise, step = self.measurement(n)
         with np.errstate(over="ignore"):
             reach = bound + GAUSS_MAX * noise
