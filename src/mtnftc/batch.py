@@ -14,11 +14,17 @@ A variant that cannot be built (its numbers fail validation) gets the status
 ``invalid`` and its message; one that fails numerically gets its status, like
 :func:`mtnftc.simulate`. Neither stops the batch.
 
-A Ctrl-C does: the variants run in compiled calls of :data:`CHUNK` variants each, and
-those of the calls finished before the Ctrl-C keep their metrics; the others, the call
-it arrived in included (Python sees it only once that call has returned), get the
-status ``interrupted``, and :attr:`BatchResult.interrupted` is true. A Ctrl-C is never
-lost, however few variants the batch has.
+A Ctrl-C does: the variants run in compiled calls of up to :data:`CHUNK` variants each,
+and those of the calls finished before the Ctrl-C keep their metrics; the others, the
+call it arrived in included (Python sees it only once that call has returned), get the
+status ``interrupted`` (or ``invalid``, as without the Ctrl-C), and
+:attr:`BatchResult.interrupted` is true. A Ctrl-C is never lost, however few variants
+the batch has; one before the first call raises ``KeyboardInterrupt``.
+
+:func:`simulate_many` runs each call while a helper thread builds, checks and packs the
+next call's variants and makes the metrics of the call before (:func:`_pipeline`): the
+driver releases the GIL, so the Python work shares the cores with the driver's threads
+instead of running before them.
 """
 
 from __future__ import annotations
