@@ -2,8 +2,8 @@
 
 ``build_py`` (run by ``pip install``, ``python -m build`` and editable installs)
 compiles mtnftc's structure-independent driver once, for numba's ``generic`` CPU, in
-a process of its own (``python -m mtnftc.engines._portable``), and puts the entry in
-``mtnftc/engines/_prebuilt/`` (of the wheel, or of the source tree for an editable
+a process of its own (``python -m mtnftc.simulation.engines._portable``), and puts the entry in
+``mtnftc/simulation/engines/_prebuilt/`` (of the wheel, or of the source tree for an editable
 install), so that no machine compiles it after installing (docs/engines.md). An entry
 already built for the same driver text is reused. ``MTNFTC_BUILD_DRIVER=0`` skips
 the step: the driver is then compiled on first use, as for a numba other than the
@@ -22,7 +22,7 @@ from setuptools import Distribution, setup
 from setuptools.command.build_py import build_py
 
 HERE = Path(__file__).resolve().parent
-SOURCE_PREBUILT = HERE / "src" / "mtnftc" / "engines" / "_prebuilt"
+SOURCE_PREBUILT = HERE / "src" / "mtnftc" / "simulation" / "engines" / "_prebuilt"
 
 
 class BinaryDistribution(Distribution):
@@ -34,7 +34,7 @@ class BinaryDistribution(Distribution):
 
 
 class BuildPyWithDriver(build_py):
-    """``build_py``, then the portable driver into ``mtnftc/engines/_prebuilt``."""
+    """``build_py``, then the portable driver into ``mtnftc/simulation/engines/_prebuilt``."""
 
     def run(self) -> None:
         """Copy the package as usual, then build (or reuse) the driver beside it."""
@@ -45,12 +45,17 @@ class BuildPyWithDriver(build_py):
             root, target = HERE / "src", SOURCE_PREBUILT
         else:
             root = Path(self.build_lib)
-            target = root / "mtnftc" / "engines" / "_prebuilt"
+            target = root / "mtnftc" / "simulation" / "engines" / "_prebuilt"
         env = dict(os.environ, NUMBA_CPU_NAME="generic", NUMBA_CPU_FEATURES="")
         env["PYTHONPATH"] = os.pathsep.join(p for p in (str(root), env.get("PYTHONPATH")) if p)
         env.pop("MTNFTC_CACHE_DIR", None)
         with tempfile.TemporaryDirectory(prefix="mtnftc-build-") as tmp:
-            cmd = [sys.executable, "-m", "mtnftc.engines._portable", str(Path(tmp) / "cache")]
+            cmd = [
+                sys.executable,
+                "-m",
+                "mtnftc.simulation.engines._portable",
+                str(Path(tmp) / "cache"),
+            ]
             cmd += ["--out", str(target)]
             reuse = os.environ.get("MTNFTC_DRIVER_FROM") or SOURCE_PREBUILT
             if Path(reuse).is_dir():

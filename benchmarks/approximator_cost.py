@@ -5,7 +5,8 @@ The paper argues for its MTN against neural-network and fuzzy approximators by a
 engine and one scenario:
 
 * the cost of one closed-loop right-hand side (control law, adaptive laws, plant) in
-  ns, median of timed loops in the compiled driver (:func:`mtnftc.compare.rhs_nanoseconds`);
+  ns, median of timed loops in the compiled driver
+  (:func:`mtnftc.studies.compare.rhs_nanoseconds`);
 * the wall time of a whole ``mtnftc.simulate()`` per simulated second (median of 5);
 * the tracking error it buys (rms after the settle time) and the funnel margin,
 
@@ -33,8 +34,8 @@ from dataclasses import replace
 from pathlib import Path
 
 import mtnftc
-from mtnftc.approximators import FuzzyBasis, RBFNetwork, grid_centres
-from mtnftc.compare import basis_terms, rhs_nanoseconds
+from mtnftc.control.approximators import FuzzyBasis, RBFNetwork, grid_centres
+from mtnftc.studies.compare import basis_terms, rhs_nanoseconds
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_OUT = ROOT / "docs" / "studies" / "tables" / "approximator-cost.md"

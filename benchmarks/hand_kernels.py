@@ -16,7 +16,8 @@ does what the compiled engine's driver call does, step for step:
 * after every accepted step, a non-finite state, the funnel margin (the run would
   stop at the edge; the built-in runs never reach it, so the crossing is not
   located here) and the divergence bound;
-* the run metrics of the driver (the same array, :class:`mtnftc.engines._layout.Metric`):
+* the run metrics of the driver (the same array,
+  :class:`mtnftc.simulation.engines._layout.Metric`):
   the control law's ``gamma``, margin and commands at every output point and the
   funnel margin at every accepted step, folded as they come.
 
@@ -588,7 +589,7 @@ def ex2_segments(t_final):
 
 
 def demo_segments(t_final):
-    from mtnftc.switching import RandomSwitching  # the seed's switching instants
+    from mtnftc.system.switching import RandomSwitching  # the seed's switching instants
 
     switches = RandomSwitching(min_dwell=1.5, max_dwell=4.0, seed=7, s=3).segments(t_final)
 
@@ -662,9 +663,9 @@ SCENARIO_WINDOWS = {
 def engine_run(name: str, t_final: float | None = None):
     """Return the driver's record and metrics, and ``simulate()``'s result, for ``name``."""
     import mtnftc
-    from mtnftc.closed_loop import ClosedLoop
-    from mtnftc.engines._packing import pack, resolve_method
-    from mtnftc.engines.compiled import load_compiled, run_packed
+    from mtnftc.simulation.closed_loop import ClosedLoop
+    from mtnftc.simulation.engines._packing import pack, resolve_method
+    from mtnftc.simulation.engines.compiled import load_compiled, run_packed
 
     sc = mtnftc.load_scenario(name)
     if t_final is not None:
@@ -688,7 +689,7 @@ def relative_difference(a: np.ndarray, b: np.ndarray) -> float:
 def agreement(name: str, t_final: float | None = None) -> dict:
     """Compare the hand kernel of ``name`` with the driver and with ``simulate()``."""
     import mtnftc
-    from mtnftc.engines._layout import Counter
+    from mtnftc.simulation.engines._layout import Counter
 
     sc, _, rec, metrics = engine_run(name, t_final)
     hand = HandRun(name, sc.simulation.t_final)
@@ -764,7 +765,7 @@ def _median_call(fn, calls: int) -> tuple[float, float]:
 def bench(names, rounds: int, calls: int) -> list[dict]:
     """Interleave hand kernel, driver call and simulate() for each scenario; return medians."""
     import mtnftc
-    from mtnftc.engines.compiled import run_packed
+    from mtnftc.simulation.engines.compiled import run_packed
 
     rows = []
     for name in names:
@@ -846,7 +847,7 @@ def main(argv=None) -> int:
         return check(names, args.t_final)
     import numba
 
-    from mtnftc.engines import _kernels
+    from mtnftc.simulation.engines import _kernels
 
     _kernels.driver()
     cpu = os.environ.get("NUMBA_CPU_NAME") or numba.config.CPU_NAME or "host"

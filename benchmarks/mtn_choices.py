@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 import mtnftc
-from mtnftc.controller import INPUTS
+from mtnftc.control.backstepping import INPUTS
 
 HEADER = (
     "| example | inputs | basis | m | status | min margin | rms error | max error "

@@ -25,9 +25,9 @@ from pathlib import Path
 import numpy as np
 
 import mtnftc
-from mtnftc.baselines import PIDController, PPCController
-from mtnftc.implementation import Implementation
-from mtnftc.scenario_file import scenario_from_dict, scenario_to_dict
+from mtnftc.control.baselines import PIDController, PPCController
+from mtnftc.io.scenario_file import scenario_from_dict, scenario_to_dict
+from mtnftc.system.implementation import Implementation
 
 EXPECTED = Path(__file__).with_name("result_hashes.json")
 EXAMPLES = ("paper-example-1", "paper-example-2")

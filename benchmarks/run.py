@@ -37,13 +37,13 @@ import numpy as np
 import scipy.integrate as si
 
 import mtnftc
-from mtnftc.closed_loop import ClosedLoop
-from mtnftc.compare import rhs_nanoseconds
-from mtnftc.engines import _kernels
-from mtnftc.engines._cache import cache_dir
-from mtnftc.engines._packing import pack, resolve_method
-from mtnftc.engines.compiled import load_compiled, run_packed
-from mtnftc.engines.reference import output_grid
+from mtnftc.simulation.closed_loop import ClosedLoop
+from mtnftc.simulation.engines import _kernels
+from mtnftc.simulation.engines._cache import cache_dir
+from mtnftc.simulation.engines._packing import pack, resolve_method
+from mtnftc.simulation.engines.compiled import load_compiled, run_packed
+from mtnftc.simulation.engines.reference import output_grid
+from mtnftc.studies.compare import rhs_nanoseconds
 
 sys.path.insert(0, str(Path(__file__).parent))
 import handwritten_ex1
@@ -216,7 +216,8 @@ def cold_starts(names: list[str]) -> dict:
 
 def driver_compile_seconds() -> float:
     """A fresh installation: the driver's own compilation, in a new process."""
-    code = "import mtnftc.engines._kernels as k, time; t = time.perf_counter(); k.driver(); "
+    code = "import mtnftc.simulation.engines._kernels as k, time; "
+    code += "t = time.perf_counter(); k.driver(); "
     code += "print(time.perf_counter() - t)"
     with tempfile.TemporaryDirectory() as cache:
         env = {**os.environ, "MTNFTC_CACHE_DIR": cache}

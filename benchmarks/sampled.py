@@ -22,7 +22,7 @@ import time
 from dataclasses import replace
 
 import mtnftc
-from mtnftc.implementation import Implementation
+from mtnftc.system.implementation import Implementation
 
 RATES = (1_000, 2_000, 5_000, 10_000)
 
@@ -42,7 +42,7 @@ def variants(t_final: float) -> list[tuple[str, object, bool]]:
 
 def run(sc, fresh: bool):
     """Run ``sc`` compiled; ``fresh``: a new initial step at every sample (for comparison)."""
-    from mtnftc.engines import _packing
+    from mtnftc.simulation.engines import _packing
 
     if not fresh:
         return mtnftc.simulate(sc, engine="compiled")

@@ -3,7 +3,7 @@
 Each command runs in a new ``python`` process (``subprocess.run``, output discarded),
 all commands interleaved round by round so that a busy moment of the machine spreads
 over all of them. ``show`` and ``validate`` are timed twice: as they run again on an
-input already checked (its record in the cache folder, :mod:`mtnftc._checked`), and
+input already checked (its record in the cache folder, :mod:`mtnftc.cli._checked`), and
 as they run the first time (``cold``: a new, empty ``MTNFTC_CACHE_DIR`` every run).
 The table gives the median and the minimum of this tree (``src/`` beside this
 folder) and, with ``--baseline SRC``, the median of another tree (say

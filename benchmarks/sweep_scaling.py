@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 import mtnftc
-from mtnftc.sweep import write_outputs
+from mtnftc.studies.sweep.study import write_outputs
 
 
 def spec(variants: int, t_final: float, chunk: int) -> dict:

@@ -1,7 +1,7 @@
 """A griffe extension for the site: Sphinx roles in docstrings shown as code.
 
 The docstrings are NumPy style and cite other objects with Sphinx roles
-(``:func:`simulate```, ``:class:`~mtnftc.result.SimulationResult```), which Markdown would
+(``:func:`simulate```, ``:class:`~mtnftc.simulation.result.SimulationResult```), which Markdown would
 show literally. This rewrites each role to a code span (the last dotted part when the
 target starts with ``~``, as Sphinx does); the source files are left as they are.
 """

@@ -12,9 +12,9 @@ from hypothesis import strategies as st
 from test_kernel_rhs import check_random_states
 
 import mtnftc
-from mtnftc.approximators import FuzzyBasis, RBFNetwork, grid_centres
+from mtnftc.control.approximators import FuzzyBasis, RBFNetwork, grid_centres
 from mtnftc.errors import ScenarioError
-from mtnftc.scenario_file import scenario_to_toml
+from mtnftc.io.scenario_file import scenario_to_toml
 
 CENTRES = (-1.7, -0.45, 0.3, 1.15)
 WIDTH = 0.65

@@ -15,9 +15,9 @@ from test_compiled import _agree
 from test_kernel_rhs import _compiled_rhs
 
 import mtnftc
-from mtnftc.baselines import PIDController, PPCController, pid_law, ppc_law, ppc_widths
+from mtnftc.control.baselines import PIDController, PPCController, pid_law, ppc_law, ppc_widths
 from mtnftc.errors import ScenarioError
-from mtnftc.scenario_file import scenario_from_dict, scenario_to_dict
+from mtnftc.io.scenario_file import scenario_from_dict, scenario_to_dict
 
 PPC = {"kind": "ppc", "k": [0.7, 2.5, 4.0], "rho_inf": [1.5, 3.5], "decay": [0.6, 0.35]}
 PID = {"kind": "pid", "kp": 3.7, "ki": 1.3, "kd": 0.45, "tf": 0.02}
@@ -191,7 +191,7 @@ def test_baseline_scenarios_round_trip(controller):
 
 
 def test_tuned_pid_keeps_the_funnel_where_a_pid_can():
-    from mtnftc.compare import healthy, tuned_pid
+    from mtnftc.studies.compare import healthy, tuned_pid
 
     sc = mtnftc.load_scenario("paper-example-2").with_options(t_final=12.0)
     pid = tuned_pid(sc, maxiter=4)
@@ -201,7 +201,7 @@ def test_tuned_pid_keeps_the_funnel_where_a_pid_can():
 
 
 def test_tuned_pid_warns_where_no_pid_stabilises():
-    from mtnftc.compare import tuned_pid
+    from mtnftc.studies.compare import tuned_pid
 
     sc = mtnftc.load_scenario("paper-example-1").with_options(t_final=6.0)
     with pytest.warns(UserWarning, match="no PID gains in the search keep"):

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import mtnftc
-from mtnftc.batch import BatchResult
 from mtnftc.errors import ScenarioError
+from mtnftc.simulation.batch import BatchResult
 
 SAME = (
     "t_end",

@@ -18,8 +18,8 @@ from pathlib import Path
 
 import pytest
 
-from mtnftc.engines import _kernels
-from mtnftc.engines._cache import cache_dir
+from mtnftc.simulation.engines import _kernels
+from mtnftc.simulation.engines._cache import cache_dir
 
 RUN = textwrap.dedent(
     """
@@ -40,7 +40,7 @@ MODEL = textwrap.dedent(
     """
     import json, sys, warnings
     import mtnftc
-    from mtnftc.engines import _kernels
+    from mtnftc.simulation.engines import _kernels
     sc = mtnftc.load_scenario("paper-example-1", sys.argv[1:])
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")

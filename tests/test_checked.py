@@ -1,4 +1,4 @@
-"""The records of `mtnftc show` and `validate` (mtnftc._checked): same answers, no SymPy."""
+"""The records of `mtnftc show` and `validate` (mtnftc.cli._checked): same answers, no SymPy."""
 
 from __future__ import annotations
 
@@ -13,9 +13,10 @@ from pathlib import Path
 import pytest
 
 import mtnftc
-from mtnftc import _checked, scenario_file
-from mtnftc._checked import check
+from mtnftc.cli import _checked
+from mtnftc.cli._checked import check
 from mtnftc.errors import ScenarioError
+from mtnftc.io import scenario_file
 
 # q_m = 0.9 is above h_{1,1}(x(0)) = 0.1 cos(0.01) + 0.8 = 0.899995: a warning, not an error
 WARNS = ["controller.q_m=0.9", "simulation.t_final=20"]

@@ -12,9 +12,9 @@ import pytest
 
 import mtnftc
 from mtnftc import Controller, Funnel, MTNBasis, ScenarioError, load_scenario, simulate
-from mtnftc.closed_loop import ClosedLoop
-from mtnftc.controller import control_law
-from mtnftc.engines._trajectory import STATUSES
+from mtnftc.control.backstepping import control_law
+from mtnftc.simulation.closed_loop import ClosedLoop
+from mtnftc.simulation.engines._trajectory import STATUSES
 
 # -- the control law (14), (20), (28), (36), (45)-(49), written out by hand -----------------
 

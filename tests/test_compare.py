@@ -11,9 +11,9 @@ from click.testing import CliRunner
 
 import mtnftc
 from mtnftc.cli import cli
-from mtnftc.closed_loop import ClosedLoop
-from mtnftc.compare import basis_terms, compare, windows
 from mtnftc.errors import ScenarioError
+from mtnftc.simulation.closed_loop import ClosedLoop
+from mtnftc.studies.compare import basis_terms, compare, windows
 
 
 @pytest.fixture(scope="module")
@@ -143,7 +143,7 @@ def test_compare_command(tmp_path):
 def test_the_cli_default_is_the_library_default():
     # the CLI repeats the list (importing compare would slow its start-up): keep them equal
     from mtnftc.cli import cli
-    from mtnftc.compare import DEFAULT
+    from mtnftc.studies.compare import DEFAULT
 
     option = next(p for p in cli.commands["compare"].params if p.name == "controllers")
     assert option.default.split(",") == list(DEFAULT)

@@ -16,12 +16,12 @@ from hypothesis import strategies as st
 
 import mtnftc
 from mtnftc import LockInPlace, LossOfEffectiveness, PeriodicSwitching
-from mtnftc.closed_loop import ClosedLoop
-from mtnftc.engines import _kernels, compiled
-from mtnftc.engines._layout import Seg
-from mtnftc.engines._model import model_of
-from mtnftc.engines._packing import segment_table
 from mtnftc.errors import ScenarioError
+from mtnftc.simulation.closed_loop import ClosedLoop
+from mtnftc.simulation.engines import _kernels, compiled
+from mtnftc.simulation.engines._layout import Seg
+from mtnftc.simulation.engines._model import model_of
+from mtnftc.simulation.engines._packing import segment_table
 
 
 def _bound(res, rtol: float, atol: float) -> float:
@@ -323,14 +323,14 @@ def test_rejected_steps_count_toward_max_steps(example1):
     ],
 )
 def test_generated_model_text_is_checked_before_it_runs(source, word):
-    from mtnftc.engines._model import _check_printed
+    from mtnftc.simulation.engines._model import _check_printed
 
     with pytest.raises(ValueError, match=word):
         _check_printed(source)
 
 
 def test_model_takes_sympy_objects_only():
-    from mtnftc.engines._model import _lift
+    from mtnftc.simulation.engines._model import _lift
 
     with pytest.raises(TypeError, match="SymPy expression"):
         _lift(["__import__('os').system('true')"], "_m")

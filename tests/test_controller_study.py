@@ -20,7 +20,7 @@ pytest.importorskip("pandas")
 pytest.importorskip("pyarrow")
 
 import mtnftc
-from mtnftc.sweep import load_sweep_spec
+from mtnftc.studies.sweep.study import load_sweep_spec
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -86,7 +86,7 @@ def test_pid_gains_are_those_compare_tunes(system):
     # the scenario) shows here instead of leaving the study on stale gains.
     import warnings
 
-    from mtnftc.compare import tuned_pid
+    from mtnftc.studies.compare import tuned_pid
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")

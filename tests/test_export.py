@@ -4,7 +4,7 @@ Each scenario is simulated for a short horizon (its fault times and switching mo
 early, its gains made other than 1, so that every mode, fault phase and term shows);
 the recorded trajectory (t, x, betahat, mode, fault phase) is fed to each export's
 ``control`` and the commands and the estimates' rates are compared with
-:func:`mtnftc.controller.control_law` to 1e-12. ``step`` is compared with the
+:func:`mtnftc.control.backstepping.control_law` to 1e-12. ``step`` is compared with the
 zero-order-hold formula computed here.
 """
 
@@ -25,13 +25,13 @@ from click.testing import CliRunner
 
 import mtnftc
 from mtnftc.cli import cli
-from mtnftc.closed_loop import ClosedLoop
-from mtnftc.controller import Controller, control_law
-from mtnftc.engines._layout import SAMPLE_TOL
+from mtnftc.control.backstepping import Controller, control_law
+from mtnftc.control.taylor import MTNBasis
 from mtnftc.errors import ScenarioError
-from mtnftc.export import controller_data, export
-from mtnftc.output import OutputFolderError, OutputWriteError
-from mtnftc.taylor import MTNBasis
+from mtnftc.export.core import controller_data, export
+from mtnftc.io.output import OutputFolderError, OutputWriteError
+from mtnftc.simulation.closed_loop import ClosedLoop
+from mtnftc.simulation.engines._layout import SAMPLE_TOL
 
 CC = shutil.which("cc") or shutil.which("gcc")
 CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2"]
@@ -403,7 +403,7 @@ def test_step_is_the_zero_order_hold_update(key, recorded, tmp_path):
 @pytest.mark.parametrize(("kind", "order"), [("pure", 3), ("full", 3), ("full", 1)])
 def test_exported_norm_sq_is_the_basis(kind, order, tmp_path):
     """The exported S^T S against MTNBasis.norm_sq (products of features) for q = 1..6."""
-    from mtnftc._export_basis import norm_sq_code
+    from mtnftc.export.basis import norm_sq_code
 
     (tmp_path / "basis.py").write_text(norm_sq_code(kind, "python", order), encoding="utf-8")
     norm_sq = _load_python(tmp_path, "basis")._norm_sq
@@ -572,7 +572,7 @@ def test_a_broken_line_is_caught(recorded, tmp_path):
 
 
 def test_default_prefix_and_deterministic_output(example1, tmp_path):
-    from mtnftc.export import default_prefix
+    from mtnftc.export.core import default_prefix
 
     assert default_prefix("paper-example-1") == "paper_example_1"
     assert default_prefix("4 state!") == "mtn_4_state"

@@ -14,7 +14,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from mtnftc import ExpressionError, ScenarioError
-from mtnftc._expr import MAX_DEPTH, MAX_EXPONENT, parse_expression
+from mtnftc._base.expr import MAX_DEPTH, MAX_EXPONENT, parse_expression
 
 NAMES = ["x1", "x2", "t"]
 X1, X2, T = (sp.Symbol(n, real=True) for n in NAMES)

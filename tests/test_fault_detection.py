@@ -18,9 +18,9 @@ else:  # pragma: no cover
 
 import mtnftc
 from mtnftc import ScenarioError
-from mtnftc.closed_loop import ClosedLoop
-from mtnftc.implementation import Implementation
-from mtnftc.scenario_file import scenario_from_dict, scenario_to_dict
+from mtnftc.io.scenario_file import scenario_from_dict, scenario_to_dict
+from mtnftc.simulation.closed_loop import ClosedLoop
+from mtnftc.system.implementation import Implementation
 
 
 @pytest.fixture(scope="module")
@@ -117,7 +117,7 @@ def test_default_is_the_paper(example1):
 
 
 def test_starter_lists_the_new_keys_commented(tmp_path):
-    from mtnftc.starter import default_starter, starter_toml
+    from mtnftc.io.starter import default_starter, starter_toml
 
     sc = default_starter()
     text = starter_toml(sc)
@@ -144,7 +144,7 @@ RAMPS = sorted(STUDIES.glob("ex*-ramp*.toml"))
 @pytest.mark.parametrize("spec", SPECS, ids=[p.stem for p in SPECS])
 def test_study_spec_plans_and_runs(spec, tmp_path):
     pytest.importorskip("pyarrow")
-    from mtnftc.sweep import load_sweep_spec
+    from mtnftc.studies.sweep.study import load_sweep_spec
 
     stated = re.search(r"(\d+) variants\.", spec.read_text(encoding="utf-8"))
     assert load_sweep_spec(spec).total == int(stated.group(1))
@@ -161,7 +161,7 @@ def test_study_spec_plans_and_runs(spec, tmp_path):
 @pytest.mark.parametrize("spec", RAMPS, ids=[p.stem for p in RAMPS])
 def test_gradual_study_spec_plans_and_runs(spec, tmp_path):
     pytest.importorskip("pyarrow")
-    from mtnftc.sweep import load_sweep_spec
+    from mtnftc.studies.sweep.study import load_sweep_spec
 
     stated = re.search(r"(\d+) variants\.", spec.read_text(encoding="utf-8"))
     assert load_sweep_spec(spec).total == int(stated.group(1))
@@ -194,7 +194,7 @@ IMPLEMENTATION = STUDIES.parent / "implementation"
 @pytest.mark.parametrize("spec", sorted(IMPLEMENTATION.glob("*.toml")), ids=lambda p: p.stem)
 def test_implementation_study_spec_plans_and_runs(spec, tmp_path):
     pytest.importorskip("pyarrow")
-    from mtnftc.sweep import load_sweep_spec
+    from mtnftc.studies.sweep.study import load_sweep_spec
 
     stated = re.search(r"(\d+) variants\.", spec.read_text(encoding="utf-8"))
     assert load_sweep_spec(spec).total == int(stated.group(1))

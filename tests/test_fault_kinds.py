@@ -8,10 +8,10 @@ from test_compiled import _agree
 
 import mtnftc
 from mtnftc import ActuatorFaults, LockInPlace, LossOfEffectiveness, ScenarioError
-from mtnftc.closed_loop import ClosedLoop
-from mtnftc.engines._packing import actuator_table
-from mtnftc.faults import Bias, Floating
-from mtnftc.scenario_file import scenario_from_dict, scenario_to_dict, scenario_to_toml
+from mtnftc.io.scenario_file import scenario_from_dict, scenario_to_dict, scenario_to_toml
+from mtnftc.simulation.closed_loop import ClosedLoop
+from mtnftc.simulation.engines._packing import actuator_table
+from mtnftc.system.faults import Bias, Floating
 
 RHO = (2.0, 0.5, 1.5)
 HBAR = (1.5, 4.0, 2.5)

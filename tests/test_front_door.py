@@ -11,7 +11,7 @@ from click.testing import CliRunner
 import mtnftc
 from mtnftc import cli as cli_module
 from mtnftc.cli import cli
-from mtnftc.output import check_output_folder, is_run_record
+from mtnftc.io.output import check_output_folder, is_run_record
 
 
 def invoke(*args: str):
@@ -20,7 +20,7 @@ def invoke(*args: str):
 
 @pytest.fixture
 def no_figures(monkeypatch):
-    monkeypatch.setattr("mtnftc.output._write_figures", lambda *args: None)
+    monkeypatch.setattr("mtnftc.io.output._write_figures", lambda *args: None)
 
 
 @pytest.fixture
@@ -137,7 +137,7 @@ def test_init_like_reads_back_the_same_scenario(tmp_path, name):
 def test_init_shows_absent_optional_tables_commented_out(tmp_path):
     path = tmp_path / "s.toml"
     sc = mtnftc.load_scenario("paper-example-2", ["actuators.faults=[]"])
-    from mtnftc.starter import starter_toml
+    from mtnftc.io.starter import starter_toml
 
     path.write_text(starter_toml(sc))
     text = path.read_text()
@@ -234,7 +234,7 @@ def test_unset_a_required_key_is_reported_as_missing():
     ],
 )
 def test_key_path_grammar(path, parts):
-    from mtnftc._keypath import format_key_path, parse_key_path
+    from mtnftc._base.keypath import format_key_path, parse_key_path
 
     assert parse_key_path(path) == parts
     assert format_key_path(parts) == path
@@ -244,7 +244,7 @@ def test_key_path_grammar(path, parts):
     "path", ["", ".a", "a.", "a..b", "[0]", "a[x]", "a[-1]", "a[0", "1a", "a b", "a-b", "a.[0]"]
 )
 def test_key_path_grammar_refuses(path):
-    from mtnftc._keypath import parse_key_path
+    from mtnftc._base.keypath import parse_key_path
     from mtnftc.errors import ScenarioError
 
     with pytest.raises(ScenarioError, match="not a valid key path"):
@@ -285,7 +285,7 @@ def starter_runs():
     """The init starter system with q_m = 1.005: above h_{1,1} = 1 + 0.1 sin(x1) once x1 < 0."""
     import dataclasses
 
-    from mtnftc.starter import default_starter
+    from mtnftc.io.starter import default_starter
 
     sc = default_starter()
     sc = dataclasses.replace(
@@ -325,7 +325,7 @@ def test_fault_not_reached_is_said_so():
 
 
 def test_claims_heading(starter_runs):
-    from mtnftc.output import summary_text
+    from mtnftc.io.output import summary_text
 
     text = summary_text(starter_runs[1])
     assert "claims of Theorem 1:" in text and "of the paper" not in text
@@ -362,7 +362,7 @@ def test_public_names_are_importable_and_listed():
     assert set(m.__all__) == {"__version__", *m._LAZY}
     for name in m.__all__:
         assert getattr(m, name) is not None
-    import mtnftc.simulate
+    import mtnftc.simulation.simulate
 
     assert callable(m.simulate) and m.simulate.__name__ == "simulate"
 
@@ -372,7 +372,7 @@ def test_public_names_are_importable_and_listed():
     [("none", set()), ("summary", {"overview.png"}), ("all", None)],
 )
 def test_run_figures_option(tmp_path, which, expected):
-    from mtnftc.plotting import FIGURES
+    from mtnftc.io.plotting import FIGURES
 
     out = tmp_path / "r"
     args = ["run", "paper-example-2", "--out", str(out), "--set", "simulation.t_final=2"]
@@ -438,8 +438,8 @@ def test_batch_to_pandas_has_flat_columns():
     import numpy as np
 
     pytest.importorskip("pandas")
-    from mtnftc._frames import batch_to_pandas
-    from mtnftc.batch import BatchResult
+    from mtnftc.simulation._frames import batch_to_pandas
+    from mtnftc.simulation.batch import BatchResult
 
     batch = BatchResult(
         metrics={
@@ -503,7 +503,7 @@ class _FakeRun:
 
 
 def test_step_info_by_hand():
-    from mtnftc.metrics import step_info
+    from mtnftc.simulation.metrics import step_info
 
     # band: -0.1 <= gamma <= 0.2; outside until index 2 (gamma = -0.3), inside from t = 3
     run = _FakeRun([0, 1, 2, 3, 4], [1.0, 0.5, -0.3, 0.15, 0.0], [0.0, 1.0, 2.0, 1.0, 0.0])
@@ -519,7 +519,7 @@ def test_step_info_by_hand():
 
 
 def test_step_info_unsettled_and_partial():
-    from mtnftc.metrics import step_info
+    from mtnftc.simulation.metrics import step_info
 
     assert math.isnan(step_info(_FakeRun([0, 1], [0.5, 0.5], [0, 0]))["output"]["SettlingTime"])
     never_left = step_info(_FakeRun([0, 1], [0.05, -0.05], [0, 0]))["tracking_error"]

@@ -24,7 +24,7 @@ from mtnftc import (
     scenario_to_toml,
     simulate,
 )
-from mtnftc.closed_loop import ClosedLoop
+from mtnftc.simulation.closed_loop import ClosedLoop
 
 MODES = (
     Mode(

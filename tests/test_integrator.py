@@ -11,16 +11,16 @@ from scipy.integrate import DOP853, RK45
 
 import mtnftc
 from mtnftc import LossOfEffectiveness, PeriodicSwitching
-from mtnftc.closed_loop import ClosedLoop
-from mtnftc.engines import _kernels
-from mtnftc.engines._packing import _opt
-from mtnftc.engines._tableau import METHODS, tableau
-from mtnftc.engines.reference import output_grid
+from mtnftc.simulation.closed_loop import ClosedLoop
+from mtnftc.simulation.engines import _kernels
+from mtnftc.simulation.engines._packing import _opt
+from mtnftc.simulation.engines._tableau import METHODS, tableau
+from mtnftc.simulation.engines.reference import output_grid
 
 
 def compiled_rhs(sc, segment: int):
     """Return ``f(t, y)``: the compiled closed-loop right-hand side on one segment."""
-    from mtnftc.engines._packing import pack, resolve_method
+    from mtnftc.simulation.engines._packing import pack, resolve_method
 
     loaded = _kernels.load_model(sc)
     p = pack(sc, *resolve_method(sc), loaded.model)

@@ -1,7 +1,7 @@
 """The driver's portable machine code: built once for the generic CPU, loaded anywhere.
 
 The package carries the driver compiled for numba's ``generic`` CPU (``setup.py``,
-``mtnftc.engines._portable``); a fresh cache is seeded from it, so no process compiles
+``mtnftc.simulation.engines._portable``); a fresh cache is seeded from it, so no process compiles
 the driver after installing. These tests check the parts one by one: the cache class's
 key (a process with another CPU configuration loads what a generic build stored), the
 seeding (only an entry that verifies), and a new process on an empty cache folder.
@@ -19,8 +19,8 @@ from pathlib import Path
 
 import pytest
 
-from mtnftc.engines import _kernels, _portable
-from mtnftc.engines._cache import _manifest_ok, _verify, _write_manifest
+from mtnftc.simulation.engines import _kernels, _portable
+from mtnftc.simulation.engines._cache import _manifest_ok, _verify, _write_manifest
 
 # A module of one jitted function, compiled with the portable cache in the process that
 # runs it: with NUMBA_CPU_NAME=generic it stores its code, in any other it loads it.
@@ -28,7 +28,7 @@ TINY = textwrap.dedent(
     """
     import json, math, sys
     import numba
-    from mtnftc.engines._portable import is_portable_process, portable_cache
+    from mtnftc.simulation.engines._portable import is_portable_process, portable_cache
 
     def curve(x):
         return math.exp(-1.7 * x) * math.cos(2.3 * x) + 0.4 * x * x
@@ -108,7 +108,7 @@ RUN = textwrap.dedent(
     import json, logging, sys
     logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(message)s")
     import mtnftc
-    from mtnftc.engines import _kernels
+    from mtnftc.simulation.engines import _kernels
     sc = mtnftc.load_scenario("paper-example-2")
     res = mtnftc.simulate(sc, t_final=3.0)
     d = _kernels.driver()

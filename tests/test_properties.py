@@ -31,7 +31,7 @@ from mtnftc import (
     scenario_from_dict,
     simulate,
 )
-from mtnftc.engines._trajectory import STATUSES
+from mtnftc.simulation.engines._trajectory import STATUSES
 
 if sys.version_info >= (3, 11):
     import tomllib

@@ -21,8 +21,8 @@ from pathlib import Path
 import pytest
 
 import mtnftc
-from mtnftc.engines import _kernels
-from mtnftc.engines._cache import cache_dir
+from mtnftc.simulation.engines import _kernels
+from mtnftc.simulation.engines._cache import cache_dir
 
 ROOT = Path(__file__).resolve().parents[1]
 IGNORE = shutil.ignore_patterns(
@@ -36,7 +36,7 @@ FIRST_RUN = """
 import logging, sys
 logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(message)s")
 import mtnftc
-from mtnftc.engines import _kernels
+from mtnftc.simulation.engines import _kernels
 res = mtnftc.simulate(mtnftc.load_scenario("paper-example-1"), t_final=2.0)
 d = _kernels.driver()
 print(res.status, d.from_cache, sum(d.module.run_one.stats.cache_misses.values()))
@@ -78,9 +78,11 @@ def test_wheel_and_sdist_install_and_reproduce(tmp_path):
         meta = zf.read(f"mtnftc-{version}.dist-info/METADATA").decode()
     assert "mtnftc/scenarios/paper-example-1.toml" in names and "mtnftc/py.typed" in names
     driver = _kernels._driver_name()
-    assert f"mtnftc/engines/_prebuilt/{driver}.py" in names
-    assert f"mtnftc/engines/_prebuilt/{driver}.sha256" in names
-    assert any(n.startswith(f"mtnftc/engines/_prebuilt/__pycache__/{driver}.") for n in names)
+    assert f"mtnftc/simulation/engines/_prebuilt/{driver}.py" in names
+    assert f"mtnftc/simulation/engines/_prebuilt/{driver}.sha256" in names
+    assert any(
+        n.startswith(f"mtnftc/simulation/engines/_prebuilt/__pycache__/{driver}.") for n in names
+    )
     assert f"mtnftc-{version}.dist-info/licenses/LICENSE" in names
     assert "License-Expression: BSD-3-Clause" in meta and f"Version: {version}" in meta
     with tarfile.open(sdist) as tf:

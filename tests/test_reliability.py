@@ -33,16 +33,16 @@ from mtnftc import (
     scenario_to_dict,
     scenario_to_toml,
 )
-from mtnftc._expr import parse_expression
+from mtnftc._base.expr import parse_expression
 from mtnftc.cli import main
-from mtnftc.reference import MAX_DERIVATIVE_NODES
-from mtnftc.scenario_file import (
+from mtnftc.io.scenario_file import (
     MAX_NESTING,
     _toml_string,
     _toml_table,
     apply_overrides,
     read_scenario_dict,
 )
+from mtnftc.system.reference_signal import MAX_DERIVATIVE_NODES
 
 if sys.version_info >= (3, 11):
     import tomllib

@@ -36,14 +36,14 @@ import pytest
 from test_sampled import _agree
 
 import mtnftc
-from mtnftc.baselines import PPCController, ppc_law, ppc_widths
-from mtnftc.closed_loop import ppc_rho0
-from mtnftc.engines.kernel.sampling import floor_float, gauss, quantise
+from mtnftc.control.baselines import PPCController, ppc_law, ppc_widths
 from mtnftc.errors import ScenarioError
-from mtnftc.export import controller_data, export_files
-from mtnftc.implementation import Implementation
-from mtnftc.output import summary_text
-from mtnftc.scenario_file import scenario_from_dict, scenario_to_dict
+from mtnftc.export.core import controller_data, export_files
+from mtnftc.io.output import summary_text
+from mtnftc.io.scenario_file import scenario_from_dict, scenario_to_dict
+from mtnftc.simulation.closed_loop import ppc_rho0
+from mtnftc.simulation.engines.kernel.sampling import floor_float, gauss, quantise
+from mtnftc.system.implementation import Implementation
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "implementation.md"
 

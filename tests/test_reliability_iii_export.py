@@ -27,12 +27,12 @@ from sympy.printing.c import get_math_macros
 from test_export import CController, needs_cc
 
 import mtnftc
-from mtnftc.closed_loop import ClosedLoop
 from mtnftc.errors import SampleTimeWarning, ScenarioError
-from mtnftc.export import default_prefix, export, sampled_check
-from mtnftc.implementation import FIRST_SAMPLE_FACTOR
-from mtnftc.scenario_file import scenario_from_dict, scenario_to_dict
-from mtnftc.switching import StateSwitching
+from mtnftc.export.core import default_prefix, export, sampled_check
+from mtnftc.io.scenario_file import scenario_from_dict, scenario_to_dict
+from mtnftc.simulation.closed_loop import ClosedLoop
+from mtnftc.system.implementation import FIRST_SAMPLE_FACTOR
+from mtnftc.system.switching import StateSwitching
 
 # -- 1. a state condition that does not depend on the state ------------------------------
 
@@ -227,7 +227,7 @@ def test_the_bounds_are_where_the_formulas_need_them():
     assert all(np.isfinite(1.0 / (2.0 * c**2)) and 2.0 * c**2 > 0 for c in sc.controller.c)
     phase = sc.actuators.phases()[-1]
     assert all(np.isfinite(phase.locked_sum(mode.hbar)) for mode in sc.plant.modes)
-    from mtnftc.implementation import Implementation
+    from mtnftc.system.implementation import Implementation
 
     with pytest.raises(ScenarioError, match="noise_seed: seeds the sensor noise"):
         Implementation(sample_time=0.01, noise_seed=3)

@@ -84,12 +84,12 @@ import pytest
 from click.testing import CliRunner
 
 import mtnftc
-from mtnftc import batch
-from mtnftc._io import atomic_write_bytes
+from mtnftc._base.files import atomic_write_bytes
 from mtnftc.cli import cli
-from mtnftc.output import write_run
+from mtnftc.io.output import write_run
 from mtnftc.report import GENERATOR, report_html
-from mtnftc.sweep import SweepError
+from mtnftc.simulation import batch
+from mtnftc.studies.sweep.study import SweepError
 
 SRC = str(Path(mtnftc.__file__).resolve().parents[1])  # the tree under test, for subprocesses
 WAIT = 300.0  # seconds: the longest a subprocess is waited for (a safety net, not a timing)
@@ -182,7 +182,7 @@ def _interrupt_wrapped_by_numba() -> SystemError:
 
 def test_a_ctrl_c_wrapped_by_numba_is_a_ctrl_c(monkeypatch):
     """Not a failure of the compiled engine (which fell back to the reference engine)."""
-    compiled = importlib.import_module("mtnftc.engines.compiled")
+    compiled = importlib.import_module("mtnftc.simulation.engines.compiled")
     real = compiled.driver()
 
     def run_one(*args):
@@ -496,7 +496,7 @@ def test_resume_with_a_fifo_manifest_does_not_hang(tmp_path):
 
 
 def test_a_file_made_during_the_work_is_kept_tune(tmp_path, monkeypatch):
-    tune_eval = importlib.import_module("mtnftc._tune_eval")
+    tune_eval = importlib.import_module("mtnftc.studies.tune.evaluate")
     real = tune_eval.simulate_many
     out = tmp_path / "out"
 
@@ -532,7 +532,7 @@ def test_a_file_made_during_the_work_is_kept_compare(tmp_path, monkeypatch):
 
 def test_a_file_made_during_the_work_is_kept_run(tmp_path, monkeypatch):
     """While the figures are drawn: after the run's first check of its folder."""
-    output = importlib.import_module("mtnftc.output")
+    output = importlib.import_module("mtnftc.io.output")
     real = output._write_figures
     out = tmp_path / "out"
 
@@ -717,7 +717,7 @@ def test_init_errors_name_the_users_path(tmp_path):
 
 # -- 7: the cache warning is one line --------------------------------------------------------
 
-CACHE_CHILD = "from mtnftc.engines._cache import cache_dir; cache_dir()"
+CACHE_CHILD = "from mtnftc.simulation.engines._cache import cache_dir; cache_dir()"
 
 
 @pytest.mark.parametrize("where", ["cli", "python"])

@@ -29,6 +29,7 @@ or ends in a traceback, nothing is destroyed, and a status says what happened.
 
 from __future__ import annotations
 
+import importlib
 import json
 import math
 import shutil
@@ -43,19 +44,17 @@ pd = pytest.importorskip("pandas")
 pytest.importorskip("pyarrow")
 
 import mtnftc  # noqa: E402
-from mtnftc import (  # noqa: E402
-    ScenarioError,
-    _sweep_boundary,
-    _tune_spec,
-)
-from mtnftc._sweep_dask import SweepError  # noqa: E402
-from mtnftc._sweep_figures import distributions_figure  # noqa: E402
-from mtnftc._sweep_spec import MAX_DESIGN_VALUES, plan_from_dict  # noqa: E402
-from mtnftc._sweep_variants import variants  # noqa: E402
+from mtnftc import ScenarioError  # noqa: E402
 from mtnftc.cli import main  # noqa: E402
-from mtnftc.scenario import MAX_STEPS  # noqa: E402
+from mtnftc.simulation.scenario import MAX_STEPS  # noqa: E402
+from mtnftc.studies.sweep import boundary as _sweep_boundary  # noqa: E402
+from mtnftc.studies.sweep.cluster import SweepError  # noqa: E402
+from mtnftc.studies.sweep.figures import distributions_figure  # noqa: E402
+from mtnftc.studies.sweep.spec import MAX_DESIGN_VALUES, plan_from_dict  # noqa: E402
+from mtnftc.studies.sweep.variants import variants  # noqa: E402
+from mtnftc.studies.tune import spec as _tune_spec  # noqa: E402
 
-SWEEP_MODULE = __import__("mtnftc.sweep", fromlist=["sweep"])
+SWEEP_MODULE = importlib.import_module("mtnftc.studies.sweep.study")
 SWEEP = """\
 scenario = "paper-example-1"
 set = ["simulation.t_final=1.5"]
@@ -526,7 +525,7 @@ def test_tune_options_keep_the_specs_limits(tmp_path, capsys):
 
 
 def test_ctrl_c_before_any_candidate_names_no_best_toml(tmp_path, capsys, monkeypatch):
-    from mtnftc import _tune_eval
+    from mtnftc.studies.tune import evaluate as _tune_eval
 
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt

@@ -12,7 +12,7 @@ import pytest
 
 import mtnftc
 from mtnftc.cli import main
-from mtnftc.output import OutputFolderError, is_run_record, write_run
+from mtnftc.io.output import OutputFolderError, is_run_record, write_run
 from mtnftc.report import report_html, write_report
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -167,7 +167,7 @@ def test_sweep_folder_page(tmp_path):
 
 def test_compare_folder_page(tmp_path):
     sc = mtnftc.load_scenario("paper-example-1").with_options(t_final=3.0)
-    from mtnftc.compare import compare, write_comparison
+    from mtnftc.studies.compare import compare, write_comparison
 
     cmp = compare(sc, ["mtn-ftc", "no-lock"], timing=False)
     info = {"scenario": sc.name, "controllers": ["mtn-ftc", "no-lock"]}

@@ -20,12 +20,12 @@ from click.testing import CliRunner
 
 import mtnftc
 from mtnftc.cli import cli
-from mtnftc.closed_loop import ClosedLoop
-from mtnftc.controller import control_law
-from mtnftc.engines.kernel.sampling import gauss, next_stop, sample_due, slew
+from mtnftc.control.backstepping import control_law
 from mtnftc.errors import ScenarioError
-from mtnftc.implementation import Implementation, zoh
-from mtnftc.scenario_file import scenario_from_dict, scenario_to_dict, scenario_to_toml
+from mtnftc.io.scenario_file import scenario_from_dict, scenario_to_dict, scenario_to_toml
+from mtnftc.simulation.closed_loop import ClosedLoop
+from mtnftc.simulation.engines.kernel.sampling import gauss, next_stop, sample_due, slew
+from mtnftc.system.implementation import Implementation, zoh
 
 
 @pytest.fixture(scope="module")

@@ -12,9 +12,9 @@ import pytest
 
 import mtnftc
 from mtnftc.errors import ScenarioError
-from mtnftc.plotting import switching_times
-from mtnftc.scenario_file import scenario_from_dict, scenario_to_dict
-from mtnftc.switching import StateSwitching, parse_condition
+from mtnftc.io.plotting import switching_times
+from mtnftc.io.scenario_file import scenario_from_dict, scenario_to_dict
+from mtnftc.system.switching import StateSwitching, parse_condition
 
 
 def _example1(switching: dict, t_final: float = 20.0) -> mtnftc.Scenario:

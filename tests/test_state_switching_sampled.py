@@ -16,16 +16,16 @@ import pytest
 from test_state_switching import _sliding as continuous_sliding
 
 import mtnftc
-from mtnftc.closed_loop import ClosedLoop
-from mtnftc.engines._layout import SAMPLE_TOL
-from mtnftc.implementation import Implementation
-from mtnftc.plotting import switching_times
-from mtnftc.scenario_file import (
+from mtnftc.io.plotting import switching_times
+from mtnftc.io.scenario_file import (
     load_scenario,
     scenario_from_dict,
     scenario_to_dict,
     scenario_to_toml,
 )
+from mtnftc.simulation.closed_loop import ClosedLoop
+from mtnftc.simulation.engines._layout import SAMPLE_TOL
+from mtnftc.system.implementation import Implementation
 
 HBAR = (1.0, 2.5)  # the hand plant's modes differ only in hbar
 

@@ -20,7 +20,7 @@ pytest.importorskip("pandas")
 pytest.importorskip("pyarrow")
 
 import mtnftc
-from mtnftc.sweep import load_sweep_spec
+from mtnftc.studies.sweep.study import load_sweep_spec
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -36,7 +36,7 @@ PAGE = ROOT / "docs" / "studies.md"
 
 
 def test_the_committed_tune_spec_and_its_best_scenario_load():
-    from mtnftc.tune import load_tune_spec
+    from mtnftc.studies.tune.study import load_tune_spec
 
     assert [p.name for p in TUNE_SPECS] == ["tune-example-1-best.toml", "tune-example-1.toml"]
     plan = load_tune_spec(STUDIES / "tune-example-1.toml")
@@ -106,7 +106,7 @@ def test_monte_carlo_without_a_seed_axis_runs_a_realisation_per_variant(tmp_path
 
 def test_paired_monte_carlo_specs_draw_the_same_variants():
     """The aware and unaware Monte-Carlo specs differ in fault_aware only."""
-    from mtnftc._sweep_variants import variants
+    from mtnftc.studies.sweep.variants import variants
 
     for ex in ("ex1", "ex2"):
         aware = load_sweep_spec(STUDIES / f"mc-random-switching-{ex}.toml")

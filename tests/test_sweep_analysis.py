@@ -9,8 +9,9 @@ pd = pytest.importorskip("pandas")
 pytest.importorskip("pyarrow")
 
 import mtnftc  # noqa: E402
-from mtnftc._sweep_boundary import find_boundary  # noqa: E402
-from mtnftc._sweep_figures import (  # noqa: E402
+from mtnftc.cli import main  # noqa: E402
+from mtnftc.studies.sweep.boundary import find_boundary  # noqa: E402
+from mtnftc.studies.sweep.figures import (  # noqa: E402
     ecdf,
     figure_kinds,
     grid_of,
@@ -18,9 +19,8 @@ from mtnftc._sweep_figures import (  # noqa: E402
     kept_spans,
     metrics_figure,
 )
-from mtnftc._sweep_spec import plan_from_dict  # noqa: E402
-from mtnftc._sweep_variants import variants  # noqa: E402
-from mtnftc.cli import main  # noqa: E402
+from mtnftc.studies.sweep.spec import plan_from_dict  # noqa: E402
+from mtnftc.studies.sweep.variants import variants  # noqa: E402
 
 BASE = {"scenario": "paper-example-1", "set": ["simulation.t_final=20"]}
 XI = {"path": "funnel.xi_inf", "range": {"start": 0.005, "stop": 0.2, "num": 2}}
@@ -87,7 +87,7 @@ def test_ecdf_and_which_figures_a_plan_gets():
 
 
 def test_scatter_matrix_marks_the_lost_variants():
-    from mtnftc._sweep_figures import scatter_figure
+    from mtnftc.studies.sweep.figures import scatter_figure
 
     rng = np.random.default_rng(5)
     df = pd.DataFrame({p: rng.uniform(0.5, 2.5, 40) for p in ("a", "b", "c")})
@@ -105,7 +105,7 @@ def test_scatter_matrix_marks_the_lost_variants():
 
 def test_sobol_indices_of_a_known_function():
     pytest.importorskip("SALib")
-    from mtnftc._sweep_sensitivity import sensitivity
+    from mtnftc.studies.sweep.sensitivity import sensitivity
 
     spec = {
         **BASE,
@@ -211,7 +211,7 @@ def test_cli_boundary_writes_a_table(tmp_path):
 def test_heatmap_colours_of_a_constant_and_of_a_narrow_map():
     from matplotlib.colors import LogNorm
 
-    from mtnftc._sweep_figures import colour_scale
+    from mtnftc.studies.sweep.figures import colour_scale
 
     norm, note = colour_scale(np.array([[0.35, 0.35 + 3e-8], [0.35, np.nan]]))
     assert (norm.vmin, norm.vmax) == pytest.approx((0.3465, 0.3535))  # 1 % either side

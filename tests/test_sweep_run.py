@@ -28,7 +28,7 @@ pytest.importorskip("pyarrow")
 import mtnftc  # noqa: E402
 from mtnftc.cli import main  # noqa: E402
 
-SWEEP_MODULE = importlib.import_module("mtnftc.sweep")
+SWEEP_MODULE = importlib.import_module("mtnftc.studies.sweep.study")
 SPEC = """\
 scenario = "paper-example-1"
 set = ["simulation.t_final=4.0"]
@@ -263,7 +263,7 @@ def test_cli_json_refuses_a_used_folder_and_resumes_only_its_own_sweep(
 
 def test_rich_progress_bar_on_a_terminal():
     console = pytest.importorskip("rich.console")
-    from mtnftc._sweep_progress import Progress
+    from mtnftc.studies.sweep.progress import Progress
 
     buffer = io.StringIO()
     term = console.Console(file=buffer, force_terminal=True, width=120)
@@ -278,7 +278,7 @@ def test_rich_progress_bar_on_a_terminal():
 
 
 def test_plain_progress_lines_when_not_a_terminal(caplog, capsys):
-    from mtnftc._sweep_progress import Progress
+    from mtnftc.studies.sweep.progress import Progress
 
     caplog.set_level("INFO", logger="mtnftc.sweep")
     tracker = Progress(30, 0, live=False)
@@ -293,7 +293,7 @@ def test_plain_progress_lines_when_not_a_terminal(caplog, capsys):
 
 def test_rich_is_imported_only_for_a_live_bar():
     code = (
-        "import sys; from mtnftc.cli import main; import mtnftc.sweep; "
+        "import sys; from mtnftc.cli import main; import mtnftc.studies.sweep.study; "
         "main(['sweep', '--help']); print('rich' in sys.modules)"
     )
     out = subprocess.run(

@@ -19,9 +19,9 @@ pytest.importorskip("pyarrow")
 
 import mtnftc  # noqa: E402
 from mtnftc.cli import main  # noqa: E402
-from mtnftc.sweep import SweepError  # noqa: E402
+from mtnftc.studies.sweep.study import SweepError  # noqa: E402
 
-SWEEP_MODULE = importlib.import_module("mtnftc.sweep")
+SWEEP_MODULE = importlib.import_module("mtnftc.studies.sweep.study")
 SPEC = """\
 scenario = "paper-example-1"
 set = ["simulation.t_final=4.0"]

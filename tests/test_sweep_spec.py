@@ -7,10 +7,10 @@ import itertools
 import numpy as np
 import pytest
 
-from mtnftc._sweep_paths import check_path
-from mtnftc._sweep_spec import plan_from_dict
-from mtnftc._sweep_variants import variants
 from mtnftc.errors import ScenarioError
+from mtnftc.studies.sweep.paths import check_path
+from mtnftc.studies.sweep.spec import plan_from_dict
+from mtnftc.studies.sweep.variants import variants
 
 EX1 = "paper-example-1"
 

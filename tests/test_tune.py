@@ -16,10 +16,10 @@ import pytest
 from click.testing import CliRunner
 
 import mtnftc
-from mtnftc import _tune_eval
-from mtnftc._tune_spec import tune_plan_from_dict
 from mtnftc.cli import cli
 from mtnftc.errors import ScenarioError
+from mtnftc.studies.tune import evaluate as _tune_eval
+from mtnftc.studies.tune.spec import tune_plan_from_dict
 
 EX1 = "paper-example-1"
 SHORT = ["simulation.t_final=5"]

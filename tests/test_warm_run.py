@@ -12,9 +12,9 @@ import gc
 import numpy as np
 
 import mtnftc
-from mtnftc.closed_loop import ClosedLoop
-from mtnftc.engines import compiled
-from mtnftc.metrics import compute_metrics
+from mtnftc.simulation.closed_loop import ClosedLoop
+from mtnftc.simulation.engines import compiled
+from mtnftc.simulation.metrics import compute_metrics
 
 
 def _arrays(res) -> list[np.ndarray]:

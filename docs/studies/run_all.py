@@ -77,7 +77,7 @@ def copy_figures(name: str, out: Path) -> list[Path]:
 def table(out: Path, name: str) -> pd.DataFrame:
     """Return the rows of sweep ``name``, with ``peak_input``."""
     from mtnftc import read_sweep
-    from mtnftc._sweep_figures import with_peak_input
+    from mtnftc.studies.sweep.figures import with_peak_input
 
     return with_peak_input(read_sweep(out / name))
 
@@ -162,7 +162,7 @@ def sensitivity(out: Path, name: str) -> str:
 
 def ecdf_figure(aware: pd.DataFrame, unaware: pd.DataFrame, title: str):
     """Empirical CDFs of the min margin, rms error and peak input, aware and unaware overlaid."""
-    from mtnftc._sweep_figures import _figure, ecdf
+    from mtnftc.studies.sweep.figures import _figure, ecdf
 
     names = ("min_funnel_margin", "rms_tracking_error", "peak_input")
     fig, axes = _figure(1, len(names), (4.4 * len(names), 3.4))

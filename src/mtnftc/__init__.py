@@ -6,7 +6,7 @@ it in closed loop and checks the paper's claims on every run.
 
 The public names are imported on first use (PEP 562), so that ``import mtnftc`` and
 the command line's ``--help``, ``list`` and ``init`` (and ``show`` and ``validate`` of
-an input checked before, :mod:`mtnftc._checked`) do not pay for SymPy, SciPy and
+an input checked before, :mod:`mtnftc.cli._checked`) do not pay for SymPy, SciPy and
 numba until a scenario is built or simulated.
 """
 
@@ -17,19 +17,32 @@ import sys
 import types
 from typing import TYPE_CHECKING
 
-from ._version import __version__
+from mtnftc._version import __version__
 
 if TYPE_CHECKING:  # pragma: no cover - what the lazy names are, for type checkers
-    from ._reading import apply_overrides, remove_keys
-    from .approximators import FuzzyBasis, RBFNetwork
-    from .baselines import PIDController, PPCController
-    from .batch import simulate_many
-    from .compare import Comparison, compare
-    from .controller import Controller
-    from .engines import cache_clear, cache_info, precompile
-    from .errors import ExpressionError, ScenarioError, SimulationError
-    from .export import export
-    from .faults import (
+    from mtnftc.control.approximators import FuzzyBasis, RBFNetwork
+    from mtnftc.control.backstepping import Controller
+    from mtnftc.control.baselines import PIDController, PPCController
+    from mtnftc.control.taylor import MTNBasis
+    from mtnftc.errors import ExpressionError, ScenarioError, SimulationError
+    from mtnftc.export.core import export
+    from mtnftc.io._reading import apply_overrides, remove_keys
+    from mtnftc.io.scenario_file import (
+        builtin_scenarios,
+        load_scenario,
+        scenario_from_dict,
+        scenario_to_dict,
+        scenario_to_toml,
+    )
+    from mtnftc.simulation.batch import simulate_many
+    from mtnftc.simulation.engines import cache_clear, cache_info, precompile
+    from mtnftc.simulation.result import SimulationResult
+    from mtnftc.simulation.scenario import Scenario, SimulationOptions
+    from mtnftc.simulation.simulate import simulate
+    from mtnftc.studies.compare import Comparison, compare
+    from mtnftc.studies.sweep.study import SweepResult, load_sweep_spec, read_sweep, sweep
+    from mtnftc.studies.tune.study import TuneResult, load_tune_spec, tune
+    from mtnftc.system.faults import (
         ActuatorFaults,
         Bias,
         Floating,
@@ -37,77 +50,69 @@ if TYPE_CHECKING:  # pragma: no cover - what the lazy names are, for type checke
         LossOfEffectiveness,
         Stuck,
     )
-    from .funnel import Funnel
-    from .implementation import Implementation
-    from .plant import ExternalFault, Mode, Plant
-    from .reference import Reference
-    from .result import SimulationResult
-    from .scenario import Scenario, SimulationOptions
-    from .scenario_file import (
-        builtin_scenarios,
-        load_scenario,
-        scenario_from_dict,
-        scenario_to_dict,
-        scenario_to_toml,
+    from mtnftc.system.funnel import Funnel
+    from mtnftc.system.implementation import Implementation
+    from mtnftc.system.plant import ExternalFault, Mode, Plant
+    from mtnftc.system.reference_signal import Reference
+    from mtnftc.system.switching import (
+        PeriodicSwitching,
+        RandomSwitching,
+        ScheduledSwitching,
+        StateSwitching,
     )
-    from .simulate import simulate
-    from .sweep import SweepResult, load_sweep_spec, read_sweep, sweep
-    from .switching import PeriodicSwitching, RandomSwitching, ScheduledSwitching, StateSwitching
-    from .taylor import MTNBasis
-    from .tune import TuneResult, load_tune_spec, tune
 
 # public name -> the module that defines it
 _LAZY = {
-    "simulate_many": "batch",
-    "Controller": "controller",
+    "simulate_many": "simulation.batch",
+    "Controller": "control.backstepping",
     "ExpressionError": "errors",
     "ScenarioError": "errors",
     "SimulationError": "errors",
-    "export": "export",
-    "ActuatorFaults": "faults",
-    "Bias": "faults",
-    "Floating": "faults",
-    "LockInPlace": "faults",
-    "Stuck": "faults",
-    "LossOfEffectiveness": "faults",
-    "Funnel": "funnel",
-    "Implementation": "implementation",
-    "ExternalFault": "plant",
-    "Mode": "plant",
-    "Plant": "plant",
-    "Reference": "reference",
-    "SimulationResult": "result",
-    "Scenario": "scenario",
-    "SimulationOptions": "scenario",
-    "apply_overrides": "_reading",
-    "builtin_scenarios": "scenario_file",
-    "load_scenario": "scenario_file",
-    "remove_keys": "_reading",
-    "scenario_from_dict": "scenario_file",
-    "scenario_to_dict": "scenario_file",
-    "scenario_to_toml": "scenario_file",
-    "simulate": "simulate",
-    "PeriodicSwitching": "switching",
-    "RandomSwitching": "switching",
-    "ScheduledSwitching": "switching",
-    "StateSwitching": "switching",
-    "MTNBasis": "taylor",
-    "RBFNetwork": "approximators",
-    "FuzzyBasis": "approximators",
-    "PPCController": "baselines",
-    "PIDController": "baselines",
-    "compare": "compare",
-    "Comparison": "compare",
-    "cache_clear": "engines",
-    "cache_info": "engines",
-    "precompile": "engines",
-    "sweep": "sweep",
-    "SweepResult": "sweep",
-    "load_sweep_spec": "sweep",
-    "read_sweep": "sweep",
-    "tune": "tune",
-    "TuneResult": "tune",
-    "load_tune_spec": "tune",
+    "export": "export.core",
+    "ActuatorFaults": "system.faults",
+    "Bias": "system.faults",
+    "Floating": "system.faults",
+    "LockInPlace": "system.faults",
+    "Stuck": "system.faults",
+    "LossOfEffectiveness": "system.faults",
+    "Funnel": "system.funnel",
+    "Implementation": "system.implementation",
+    "ExternalFault": "system.plant",
+    "Mode": "system.plant",
+    "Plant": "system.plant",
+    "Reference": "system.reference_signal",
+    "SimulationResult": "simulation.result",
+    "Scenario": "simulation.scenario",
+    "SimulationOptions": "simulation.scenario",
+    "apply_overrides": "io._reading",
+    "builtin_scenarios": "io.scenario_file",
+    "load_scenario": "io.scenario_file",
+    "remove_keys": "io._reading",
+    "scenario_from_dict": "io.scenario_file",
+    "scenario_to_dict": "io.scenario_file",
+    "scenario_to_toml": "io.scenario_file",
+    "simulate": "simulation.simulate",
+    "PeriodicSwitching": "system.switching",
+    "RandomSwitching": "system.switching",
+    "ScheduledSwitching": "system.switching",
+    "StateSwitching": "system.switching",
+    "MTNBasis": "control.taylor",
+    "RBFNetwork": "control.approximators",
+    "FuzzyBasis": "control.approximators",
+    "PPCController": "control.baselines",
+    "PIDController": "control.baselines",
+    "compare": "studies.compare",
+    "Comparison": "studies.compare",
+    "cache_clear": "simulation.engines",
+    "cache_info": "simulation.engines",
+    "precompile": "simulation.engines",
+    "sweep": "studies.sweep.study",
+    "SweepResult": "studies.sweep.study",
+    "load_sweep_spec": "studies.sweep.study",
+    "read_sweep": "studies.sweep.study",
+    "tune": "studies.tune.study",
+    "TuneResult": "studies.tune.study",
+    "load_tune_spec": "studies.tune.study",
 }
 
 __all__ = [  # static, for type checkers and linters; the same names as _LAZY (tested)
@@ -170,7 +175,7 @@ def __getattr__(name: str):
     module = _LAZY.get(name)
     if module is None:
         raise AttributeError(f"module 'mtnftc' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
     globals()[name] = value
     return value
 
@@ -180,11 +185,11 @@ def __dir__() -> list[str]:
 
 
 class _Package(types.ModuleType):
-    """The package module: ``mtnftc.simulate`` (and the like) stays the function.
+    """The package module: ``mtnftc.export`` stays the function.
 
-    Importing the submodule ``mtnftc.simulate`` (which any ``from .simulate import``
-    does) sets the package attribute of that name to the module, which would hide the
-    function :func:`simulate` once it is imported lazily; keep the function instead.
+    Importing the subpackage ``mtnftc.export`` (which any ``from mtnftc.export...
+    import`` does) sets the package attribute of that name to the subpackage, which
+    would hide the function :func:`export` once it is imported lazily; keep the function.
     """
 
     def __setattr__(self, name: str, value) -> None:
@@ -193,8 +198,8 @@ class _Package(types.ModuleType):
         super().__setattr__(name, value)
 
 
-# submodules named as the function they define
-_SHADOWED = ("compare", "export", "simulate", "sweep", "tune")
+# subpackages named as the function they hold
+_SHADOWED = ("export",)
 
 
 sys.modules[__name__].__class__ = _Package

@@ -23,8 +23,8 @@ import json
 import os
 from pathlib import Path
 
-from ._io import atomic_write_text
-from .output import OutputFolderError, check_output_file
+from mtnftc._base.files import atomic_write_text
+from mtnftc.io.output import OutputFolderError, check_output_file
 
 __all__ = [
     "GENERATOR",
@@ -206,7 +206,7 @@ def _text(path: Path) -> str:
 
 def _figure_files(path: Path) -> list[Path]:
     """Return the figure files in the figure set's order (overview first), then the rest."""
-    from .plotting import FIGURES
+    from mtnftc.io.plotting import FIGURES
 
     order = {name: i for i, name in enumerate(("overview", *FIGURES[:-1]))}
 
@@ -233,7 +233,7 @@ SWEEP_METRICS = (
 
 def _sweep_page(path: Path) -> str:
     """Return the page of a sweep: counts, metric ranges, figures, sensitivity, spec."""
-    from .sweep import read_sweep
+    from mtnftc.studies.sweep.study import read_sweep
 
     manifest = _json(path / "manifest.json")
     table = read_sweep(path)

@@ -69,7 +69,7 @@ def frame(out: Path, name: str) -> pd.DataFrame:
     external-fault scale, ``S`` (the factor in front of ``(E)``).
     """
     from mtnftc import read_sweep
-    from mtnftc._sweep_figures import with_peak_input
+    from mtnftc.studies.sweep.figures import with_peak_input
 
     spec = tomllib.loads((HERE / f"{name}.toml").read_text(encoding="utf-8"))
     tables = spec["axis"][0]["values"]
@@ -193,7 +193,7 @@ def one_axis_figure(frames: dict, question: str):
     """Rows: systems; columns: min margin, peak |u|, control energy, solver steps against it."""
     from matplotlib.ticker import NullFormatter
 
-    from mtnftc._sweep_figures import _figure
+    from mtnftc.studies.sweep.figures import _figure
 
     column, symbol = PARAMETER[question]
     fig, axes = _figure(len(frames), len(PANELS), (4.0 * len(PANELS), 3.0 * len(frames)))
@@ -229,7 +229,7 @@ def one_axis_figure(frames: dict, question: str):
 
 def fault_time_figure(frames: dict):
     """Rows: systems; columns: controllers; the min funnel margin over (t_1, t_2)."""
-    from mtnftc._sweep_figures import _figure
+    from mtnftc.studies.sweep.figures import _figure
 
     fig, axes = _figure(len(frames), len(LABELS), (3.0 * len(LABELS), 2.8 * len(frames)))
     axes = np.asarray(axes).reshape(len(frames), len(LABELS))
@@ -259,7 +259,7 @@ def mc_figure(frames: dict):
     """Rows: systems; columns: empirical CDFs of min margin, peak |u|, control energy."""
     from matplotlib.ticker import NullFormatter
 
-    from mtnftc._sweep_figures import _figure, ecdf
+    from mtnftc.studies.sweep.figures import _figure, ecdf
 
     fig, axes = _figure(len(frames), 3, (13.2, 3.0 * len(frames)))
     axes = np.asarray(axes).reshape(len(frames), 3)

@@ -44,7 +44,7 @@ def run(name: str, out: Path) -> None:
 def rows(out: Path, name: str, by: str = DELAY) -> pd.DataFrame:
     """Return the rows of sweep ``name`` with ``peak_input`` and ``claims``, sorted ``by``."""
     from mtnftc import read_sweep
-    from mtnftc._sweep_figures import with_peak_input
+    from mtnftc.studies.sweep.figures import with_peak_input
 
     df = with_peak_input(read_sweep(out / name))
     # Theorem 1's claims on a run: completed (signals bounded) and the funnel kept

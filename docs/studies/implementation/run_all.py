@@ -38,7 +38,7 @@ QUESTIONS = {
 def rows(out: Path, name: str, key: str) -> pd.DataFrame:
     """Return the rows of sweep ``name``, with ``peak_input`` and ``claims``, by ``key``."""
     from mtnftc import read_sweep
-    from mtnftc._sweep_figures import with_peak_input
+    from mtnftc.studies.sweep.figures import with_peak_input
 
     df = with_peak_input(read_sweep(out / name))
     # Theorem 1's claims on a run: completed (signals bounded) and the funnel kept

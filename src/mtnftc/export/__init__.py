@@ -1,0 +1,8 @@
+"""Export of a scenario's controller as stand-alone C99 or Python code.
+
+May import :mod:`mtnftc.io`, :mod:`mtnftc.simulation` and below.
+"""
+
+from mtnftc.export.core import export
+
+__all__ = ["export"]

@@ -1,0 +1,668 @@
+"""Export a scenario's controller as stand-alone code: :func:`export`.
+
+The controller of (14), (20), (28), (36), (45)-(49) is taken out of the simulator as
+dependency-free source: C99 (``NAME.h``, ``NAME.c``, a ``Makefile`` and a tiny example
+program) or one pure-Python module (``NAME.py``, only :mod:`math`). Both offer
+
+``init``
+    the initial estimates ``betahat_1..n(0)`` and ``betahat_F(0)``;
+``control(t, x, betahat, betahat_F, mode, phase)``
+    the continuous-time law: the commands ``u_j = rho_j v0`` (6) and the estimates'
+    derivatives (49), (48), without any update;
+``step(t, x_measured, mode, fault_phase, state)``
+    the commands at ``t``, then the estimates advanced over one sample time ``T`` by the
+    exact zero-order-hold solution of (48), (49) with the forcing held over the sample:
+    ``b(k+1) = e^{-Lambda T} b(k) + (1 - e^{-Lambda T}) / Lambda * z^2 S^T S / (2 c^2)``;
+``set_stuck(state, slot, value)``
+    only with stuck faults: the value a stuck actuator is locked at, which the host tells
+    the controller (``control`` then takes the slots' values too).
+
+Everything the law needs is generated from the validated scenario: the funnel, the
+gains, the MTN basis, inputs and order, ``y_d`` and its derivatives (SymPy's code
+printers on the parsed expressions, never the user's text), the controller's ``h'`` and
+locked sum (8) per mode and fault phase (what it knows: ``fault_aware``), and ``rho``.
+A gradual loss of effectiveness makes ``h'`` a function of ``t`` (:class:`Ramps`); a
+stuck actuator's value is the host's to tell (:attr:`ControllerData.stuck_slot`). Without
+either, the export is the constant tables alone.
+Before writing, the scenario is simulated sampled at the export's sample time
+(:func:`sampled_check`); a run that fails refuses the export unless ``force``.
+The output folder is written as :func:`mtnftc.io.output.write_run` writes a run: staged
+beside the target and renamed into place once complete. See docs/export.md.
+"""
+
+from __future__ import annotations
+
+import json
+import keyword
+import math
+import os
+import re
+import sys
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import sympy as sp
+
+from mtnftc._base import checks as v
+from mtnftc.errors import ScenarioError
+from mtnftc.io.output import (
+    OutputFolderError,
+    _check_writable,
+    _existing_ancestor,
+    _staged_folder,
+    _target,
+    refuse_foreign,
+)
+from mtnftc.simulation.closed_loop import controller_slots, controller_terms, known_phase
+from mtnftc.simulation.scenario import Scenario
+from mtnftc.system.implementation import estimate_updates
+
+__all__ = [
+    "LANGUAGES",
+    "ControllerData",
+    "Ramps",
+    "SampledCheck",
+    "controller_data",
+    "export",
+    "export_files",
+    "sampled_check",
+]
+
+LANGUAGES = ("c", "python")
+MAX_PREFIX = 40
+_IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
+# C99's keywords (6.4.1), and names that would shadow the headers or module the code includes.
+_C_RESERVED = frozenset(
+    "auto break case char const continue default do double else enum extern float for goto "
+    "if inline int long register restrict return short signed sizeof static struct switch "
+    "typedef union unsigned void volatile while _Bool _Complex _Imaginary "
+    "main math stdio errno".split()
+)
+
+
+@dataclass(frozen=True)
+class Ramps:
+    """The effectiveness the controller uses, per fault phase and actuator (``[phase][j]``).
+
+    As :meth:`mtnftc.system.faults.PhaseInputs.gain_at` of the phase the controller knows of:
+    ``w_j(t) = w[q][j]``, but where ``end[q][j] > start[q][j]`` (a ramp in force in
+    phase q) ``w_j(t) = 1 + (w[q][j] - 1) clip((t - start) / (end - start), 0, 1)``;
+    ``start = end = 0`` where there is none. ``w`` is 0 where the actuator is locked.
+    Then ``h'_{n,k}(t) = sum_j w_j(t) hbar_{n_j,k} rho_j`` (8).
+    """
+
+    w: tuple[tuple[float, ...], ...]
+    start: tuple[tuple[float, ...], ...]
+    end: tuple[tuple[float, ...], ...]
+
+
+@dataclass(frozen=True)
+class ControllerData:
+    """Everything the exported controller holds, read from a scenario.
+
+    Attributes
+    ----------
+    name
+        The scenario's name, made safe to print in a comment (letters, digits and
+        ``._+-`` kept, anything else ``_``): no user text reaches the code as it is.
+    n, p, s, phases
+        States, actuators, modes, fault phases (phase 0 is the healthy one).
+    funnel
+        ``xi_0, xi_inf, a, s_min, s_max`` of (9)-(11).
+    z_offset
+        ``1/2 ln(s_min / s_max)`` (14).
+    q_m, mu, c, Lambda, c_F, Lambda_F, betahat0, betahat_F0
+        The controller's gains and initial estimates (``Lambda_F`` 0 without the
+        external-fault term).
+    external_fault_term
+        Whether ``v_F`` (46) and the estimate's law (48) are in the law (the ablation
+        ``controller.external_fault_term = false``: ``v_F = 0``, ``betahat`` constant).
+    basis, order, inputs
+        The approximator (the MTN's basis and order (13), or ``"rbf"``/``"fuzzy"`` and
+        its number of centres) and what feeds it.
+    network
+        A grid network's centres and width (``None`` for the MTN).
+    reference
+        ``y_d, y_d', ...``: as many derivatives as the MTN inputs need (SymPy).
+    h_prime, locked_sum
+        The controller's ``h'`` (at each phase's start) and locked sum (8) without the
+        stuck values, ``[mode - 1][phase]``.
+    phase_starts, phase_notes
+        When each fault phase begins, and what the actuators do in it.
+    rho
+        The command gains (6).
+    x0
+        The scenario's initial state (the C example program's fixed state).
+    fault_aware, locked_compensation
+        Whether the tables hold each phase's values (``True``) or the healthy ones, and
+        whether the locked sums are in them.
+    sample_time
+        ``T`` of the zero-order-hold update.
+    decay, gain
+        ``e^{-Lambda T}`` and ``(1 - e^{-Lambda T}) / Lambda`` for ``betahat_1..n`` and,
+        last, ``betahat_F``.
+    hbar
+        ``hbar_{n_j,k}``, ``[mode - 1][j]`` (the export holds it with a ramp or a stuck slot).
+    ramps
+        The controller's ``w_j(t)`` per phase, if it uses a ramp in some phase (else
+        ``None``, and ``h_prime`` is exact).
+    stuck_slot
+        ``[phase][j]``: the stuck slot whose value adds ``hbar_{n_j,k} value`` to the
+        controller's locked sum in that phase, ``-1`` for none (``None`` without stuck
+        faults).
+    stuck_notes
+        Each stuck slot's actuator and onsets, in the order of
+        :attr:`~mtnftc.system.faults.ActuatorFaults.stuck_faults`.
+    """
+
+    name: str
+    n: int
+    p: int
+    s: int
+    phases: int
+    funnel: tuple[float, float, float, float, float]
+    z_offset: float
+    q_m: float
+    mu: tuple[float, ...]
+    c: tuple[float, ...]
+    Lambda: tuple[float, ...]
+    c_F: float
+    Lambda_F: float
+    external_fault_term: bool
+    betahat0: tuple[float, ...]
+    betahat_F0: float
+    basis: str
+    order: int
+    network: tuple[tuple[float, ...], float] | None
+    inputs: str
+    reference: tuple[sp.Expr, ...]
+    h_prime: tuple[tuple[float, ...], ...]
+    locked_sum: tuple[tuple[float, ...], ...]
+    phase_starts: tuple[float, ...]
+    phase_notes: tuple[str, ...]
+    rho: tuple[float, ...]
+    x0: tuple[float, ...]
+    fault_aware: bool
+    locked_compensation: bool
+    sample_time: float
+    decay: tuple[float, ...]
+    gain: tuple[float, ...]
+    hbar: tuple[tuple[float, ...], ...] = ()
+    ramps: Ramps | None = None
+    stuck_slot: tuple[tuple[int, ...], ...] | None = None
+    stuck_notes: tuple[str, ...] = ()
+
+    @property
+    def stuck(self) -> int:
+        """Number of stuck slots (the host sets their values: ``set_stuck``)."""
+        return len(self.stuck_notes)
+
+    @property
+    def knowledge(self) -> str:
+        """Say in words what the tables hold (the controller's knowledge of the faults)."""
+        if not self.fault_aware:
+            return "the healthy h' and no locked actuator in every phase (fault_aware = false)"
+        if not self.locked_compensation:
+            return "each phase's h' and no locked sum (locked_compensation = false)"
+        return "each phase's h' and locked sum (fault_aware = true)"
+
+    @property
+    def max_inputs(self) -> int:
+        """Inputs of the last step's MTN (the most of any step)."""
+        return self.n + (self.n + 1 if self.inputs.endswith("+reference") else 0)
+
+
+def _phase_note(phase) -> str:
+    """Return what the actuators do in a fault phase, e.g. ``actuator 2 locked at 10``."""
+    notes = []
+    for j, (w, locked, vbar) in enumerate(zip(phase.w, phase.locked, phase.vbar, strict=True)):
+        a, b = phase.ramp_start[j], phase.ramp_end[j]
+        if phase.stuck[j] >= 0:
+            notes.append(f"actuator {j + 1} stuck (slot {phase.stuck[j]})")
+        elif locked:
+            notes.append(f"actuator {j + 1} locked at {vbar:g}")
+        elif a <= phase.start < b:
+            notes.append(f"actuator {j + 1} ramping to w = {w:g} ({a:g} to {b:g} s)")
+        elif w != 1.0:
+            notes.append(f"actuator {j + 1} at w = {w:g}")
+    return ", ".join(notes) or "healthy"
+
+
+def _stuck_note(fault, name: str) -> str:
+    """Return a stuck slot's actuator and onsets, e.g. ``actuator 2 (v2_stuck), from t = 15 s``."""
+    text = f"actuator {fault.actuator} ({name}), from t = {fault.time:g} s"
+    if fault.until is not None:
+        text += f" until {fault.until:g} s"
+    if fault.period is not None:
+        text += f", every {fault.period:g} s, {fault.repeat} times"
+    return text
+
+
+def _ramps(knowns: list) -> Ramps | None:
+    """Return the controller's ramps per phase (``knowns``: the phase it uses in each).
+
+    Where a phase's ramp is not in force at its start, ``gain_at`` is constant: no ramp.
+    """
+    if not any(k.ramping for k in knowns):
+        return None
+    w, start, end = [], [], []
+    for k in knowns:
+        on = [
+            k.ramping and not locked and not math.isnan(a)
+            for a, locked in zip(k.ramp_start, k.locked, strict=True)
+        ]
+        w.append(tuple(float(x) for x in k.gain))
+        start.append(tuple(float(a) if r else 0.0 for a, r in zip(k.ramp_start, on, strict=True)))
+        end.append(tuple(float(b) if r else 0.0 for b, r in zip(k.ramp_end, on, strict=True)))
+    return Ramps(tuple(w), tuple(start), tuple(end))
+
+
+def _check_sample_time(sample_time: object, t_final: float) -> float:
+    T = v.positive(sample_time, "sample_time")
+    if T > t_final:
+        raise ScenarioError(
+            f"{T:g} s is longer than the scenario's horizon t_final = {t_final:g} s",
+            key="sample_time",
+        )
+    return T
+
+
+def controller_data(sc: Scenario, sample_time: float | None = None) -> ControllerData:
+    """Return what the exported controller of ``sc`` holds.
+
+    Parameters
+    ----------
+    sc
+        The scenario.
+    sample_time
+        ``T`` of the estimates' update; default the scenario's
+        ``implementation.sample_time``, or without one its ``simulation.output_dt``.
+
+    Raises
+    ------
+    ScenarioError
+        With key ``sample_time`` if it is not a finite number in ``(0, t_final]``; with
+        key ``controller.kind`` for a baseline controller (not exported).
+    """
+    if not isinstance(sc, Scenario):
+        raise TypeError(f"scenario must be a Scenario, got {type(sc).__name__}")
+    ctrl, f = sc.controller, sc.funnel
+    if ctrl.kind != "mtn-ftc":
+        raise ScenarioError(
+            f"export writes the paper's controller (mtn-ftc); this scenario's is the "
+            f"{ctrl.kind} baseline",
+            key="controller.kind",
+        )
+    if sample_time is None:
+        sample_time = sc.implementation.sample_time or sc.simulation.output_dt
+    T = sample_time
+    T = _check_sample_time(T, sc.simulation.t_final)
+    phases = sc.actuators.phases()
+    rho = sc.actuators.rho
+    healthy = phases[0]
+    h_prime, locked = [], []
+    for mode in sc.plant.modes:  # as ClosedLoop.segments: ctrl_h_prime, ctrl_locked_sum
+        known = [controller_terms(ctrl, ph, healthy, mode.hbar, rho) for ph in phases]
+        h_prime.append(tuple(h for h, _ in known))
+        locked.append(tuple(ls for _, ls in known))
+    external = ctrl.external_fault_term
+    zoh = estimate_updates(ctrl, T)  # the simulator's sampled mode uses the same
+    grid = ctrl.basis.kind in ("rbf", "fuzzy")
+    return ControllerData(
+        name=re.sub(r"[^A-Za-z0-9._+-]", "_", sc.name)[:80],
+        n=sc.n,
+        p=sc.p,
+        s=sc.s,
+        phases=len(phases),
+        funnel=(f.xi_0, f.xi_inf, f.a, f.s_min, f.s_max),
+        z_offset=f.z_offset,
+        q_m=ctrl.q_m,
+        mu=tuple(ctrl.mu),
+        c=tuple(ctrl.c),
+        Lambda=tuple(ctrl.Lambda),
+        c_F=ctrl.c_F,
+        Lambda_F=ctrl.Lambda_F if external else 0.0,
+        external_fault_term=external,
+        betahat0=tuple(ctrl.betahat0),
+        betahat_F0=ctrl.betahat_F0,
+        basis=ctrl.basis.kind,
+        order=ctrl.basis.order,
+        network=(tuple(ctrl.basis.centres), ctrl.basis.width) if grid else None,
+        inputs=ctrl.inputs,
+        reference=sc.reference.derivatives(ctrl.reference_orders()),
+        h_prime=tuple(h_prime),
+        locked_sum=tuple(locked),
+        phase_starts=tuple(ph.start for ph in phases),
+        phase_notes=tuple(_phase_note(ph) for ph in phases),
+        rho=tuple(rho),
+        x0=tuple(sc.plant.x0),
+        fault_aware=ctrl.fault_aware,
+        locked_compensation=ctrl.locked_compensation,
+        sample_time=T,
+        decay=tuple(d for d, _ in zoh),
+        gain=tuple(g for _, g in zoh),
+        **_time_varying_terms(sc, phases),
+    )
+
+
+def _time_varying_terms(sc: Scenario, phases: list) -> dict:
+    """Return ``hbar``, ``ramps``, ``stuck_slot`` and ``stuck_notes`` of :class:`ControllerData`.
+
+    As :meth:`mtnftc.simulation.closed_loop.ClosedLoop.control` adds them: the ramps of the
+    phase the controller uses (:func:`~mtnftc.simulation.closed_loop.known_phase`) and,
+    where it compensates, the stuck slots of that phase.
+    """
+    ctrl, act = sc.controller, sc.actuators
+    uses = [known_phase(ctrl, ph, phases[0]) for ph in phases]
+    slots = None
+    if act.stuck_faults:
+        slots = tuple(controller_slots(known, compensates) for known, compensates in uses)
+    names = act.stuck_names()
+    return {
+        "hbar": tuple(tuple(float(h) for h in mode.hbar) for mode in sc.plant.modes),
+        "ramps": _ramps([known for known, _ in uses]),
+        "stuck_slot": slots,
+        "stuck_notes": tuple(
+            _stuck_note(act.faults[i], name)
+            for i, name in zip(act.stuck_faults, names, strict=True)
+        ),
+    }
+
+
+@dataclass(frozen=True)
+class SampledCheck:
+    """The verdict of the sampled simulation :func:`export` runs before it writes.
+
+    The scenario with ``implementation.sample_time`` set to the export's ``T`` (its
+    other implementation settings kept), simulated to ``t_final``: the closed loop
+    the exported ``step`` makes with the plant, sampled every ``T``.
+
+    Attributes
+    ----------
+    sample_time
+        ``T``.
+    status, message
+        The run's (:class:`~mtnftc.simulation.result.SimulationResult`), or ``"not_run"`` and why
+        the sampled scenario could not be built (``implementation`` settings that do not
+        fit ``T``, more samples than ``simulation.max_steps``).
+    t_end
+        Where the run stopped (``None`` if it did not run).
+    engine
+        The engine that ran it.
+    """
+
+    sample_time: float
+    status: str
+    message: str
+    t_end: float | None = None
+    engine: str = ""
+
+    @property
+    def passed(self) -> bool:
+        """Whether the sampled run reached ``t_final`` (inside the funnel, bounded)."""
+        return self.status == "completed"
+
+    def summary(self) -> str:
+        """Return the verdict on one line."""
+        stopped = not (self.t_end is None or self.passed or "t = " in self.message)
+        where = f" at t = {self.t_end:.4g} s" if stopped else ""
+        return (
+            f"the sampled simulation at T = {self.sample_time:g} s: {self.status}{where} "
+            f"({self.message})"
+        )
+
+    def to_json(self) -> dict:
+        """Return the verdict as ``export.json`` records it."""
+        return {
+            "sample_time": self.sample_time,
+            "passed": self.passed,
+            "status": self.status,
+            "message": self.message,
+            "t_end": self.t_end,
+            "engine": self.engine,
+        }
+
+
+def sampled_check(sc: Scenario, sample_time: float, *, engine: str = "auto") -> SampledCheck:
+    """Simulate ``sc`` sampled every ``sample_time`` seconds; return the verdict.
+
+    Raises
+    ------
+    KeyboardInterrupt
+        If the run was interrupted (it has no verdict).
+    """
+    from dataclasses import replace
+
+    from mtnftc.simulation.simulate import simulate
+
+    T = float(sample_time)
+    try:
+        sampled = replace(sc, implementation=replace(sc.implementation, sample_time=T))
+    except ScenarioError as exc:
+        return SampledCheck(T, "not_run", f"the sampled scenario is refused: {exc}")
+    result = simulate(sampled, engine=engine)
+    if result.status == "interrupted":
+        raise KeyboardInterrupt
+    return SampledCheck(T, result.status, result.message, float(result.t_end), result.engine)
+
+
+def default_prefix(name: str) -> str:
+    """Return a C and Python identifier made from a scenario name (``paper_example_1``)."""
+    text = re.sub(r"[^A-Za-z0-9_]+", "_", name).strip("_").lower()[:MAX_PREFIX]
+    if not text or text[0].isdigit() or _reserved(text):
+        text = f"mtn_{text}"[:MAX_PREFIX].rstrip("_")
+    return text
+
+
+def check_prefix(prefix: object) -> str:
+    """Return ``prefix`` if it names a C and a Python identifier, else raise.
+
+    A prefix is ASCII letters, digits and ``_``, not starting with a digit, at most
+    :data:`MAX_PREFIX` characters, neither a C99 nor a Python keyword, not the name of
+    a standard-library module (``sys.stdlib_module_names``: ``json.py`` beside a
+    program shadows ``json``) and not starting with ``_`` (names the C standard
+    reserves start with ``_`` and a capital or ``__``). One rule for both languages,
+    so that a prefix serves either.
+    """
+    if not isinstance(prefix, str):
+        raise ScenarioError(f"expected a string, got {type(prefix).__name__}", key="prefix")
+    shown = repr(prefix) if len(prefix) <= 60 else repr(prefix[:57] + "...")
+    if not _IDENTIFIER.match(prefix):
+        raise ScenarioError(
+            f"{shown} is not a C identifier (letters, digits and _, not starting with a digit)",
+            key="prefix",
+        )
+    if prefix.startswith("_"):
+        raise ScenarioError(f"{shown} starts with _ (reserved in C)", key="prefix")
+    if len(prefix) > MAX_PREFIX:
+        raise ScenarioError(f"has {len(prefix)} characters, at most {MAX_PREFIX}", key="prefix")
+    if prefix in _C_RESERVED or keyword.iskeyword(prefix):
+        raise ScenarioError(
+            f"{shown} is reserved (a C or Python keyword, or a header the code includes)",
+            key="prefix",
+        )
+    if prefix in sys.stdlib_module_names:
+        raise ScenarioError(
+            f"{shown} names a module of Python's standard library: {prefix}.py would "
+            f"shadow it for every program beside it that imports {prefix}",
+            key="prefix",
+        )
+    return prefix
+
+
+def _reserved(name: str) -> bool:
+    """Whether ``name`` is refused by :func:`check_prefix` although an identifier."""
+    return name in _C_RESERVED or keyword.iskeyword(name) or name in sys.stdlib_module_names
+
+
+def export_files(data: ControllerData, lang: str, prefix: str) -> dict[str, str]:
+    """Return the files of an export, name -> text (nothing is written)."""
+    if lang == "c":
+        from mtnftc.export.c import c_files
+
+        return c_files(data, prefix)
+    if lang == "python":
+        from mtnftc.export.python import python_files
+
+        return python_files(data, prefix)
+    raise ScenarioError(f"must be one of {', '.join(LANGUAGES)}, got {lang!r}", key="lang")
+
+
+def _owned_names(prefix: str) -> set[str]:
+    """Names an export (either language) or its Makefile may leave in the folder."""
+    return {
+        f"{prefix}.h",
+        f"{prefix}.c",
+        f"{prefix}.py",
+        f"{prefix}_example.c",
+        "Makefile",
+        "export.json",
+        "scenario.toml",
+        f"{prefix}.o",
+        f"{prefix}_example.o",
+        f"lib{prefix}.a",
+        f"{prefix}_example",
+        "__pycache__",
+    }
+
+
+def check_export_folder(folder: str | Path, prefix: str, *, force: bool = False) -> Path:
+    """Check that an export may be written to ``folder``, creating nothing.
+
+    As :func:`mtnftc.io.output.check_output_folder` checks a run folder: a new or empty
+    folder is fine; an existing non-empty one needs ``force``, and then may hold only
+    the files an export of ``prefix`` writes (and its Makefile builds), all replaced.
+
+    Raises
+    ------
+    OutputFolderError
+        If the folder cannot be used.
+    """
+    path = Path(folder)
+    if path.is_symlink() and not path.exists():
+        raise OutputFolderError(
+            f"{path}: is a symbolic link to {os.readlink(path)}, which does not exist"
+        )
+    if not path.exists():
+        parent = _existing_ancestor(path)
+        if not parent.is_dir():
+            raise OutputFolderError(f"{path}: cannot create the folder ({parent} is not a folder)")
+        _check_writable(parent)
+        return path
+    if not path.is_dir():
+        raise OutputFolderError(f"{path}: exists and is not a folder")
+    entries = sorted(p.name for p in path.iterdir())
+    if entries and not force:
+        raise OutputFolderError(
+            f"{path}: output folder exists and is not empty (use --force to overwrite)"
+        )
+    foreign = [name for name in entries if name not in _owned_names(prefix)]
+    refuse_foreign(path, foreign, "export", f"an export's of prefix {prefix!r}")
+    _check_writable(path)
+    _check_writable(_target(path).parent)
+    return path
+
+
+def export(
+    scenario: Scenario | str | Path,
+    lang: str,
+    out: str | Path,
+    *,
+    sample_time: float | None = None,
+    prefix: str | None = None,
+    force: bool = False,
+    engine: str = "auto",
+) -> Path:
+    """Write the controller of ``scenario`` as stand-alone C99 or Python code into ``out``.
+
+    Before anything is written, the scenario is simulated with
+    ``implementation.sample_time`` set to the export's sample time
+    (:func:`sampled_check`): the loop the exported ``step`` makes. Its verdict is in
+    ``export.json`` (``sampled_check``); a run that does not reach ``t_final`` (it
+    leaves the funnel, diverges, ...) refuses the export unless ``force``.
+
+    Parameters
+    ----------
+    scenario
+        A :class:`~mtnftc.simulation.scenario.Scenario`, or a built-in name or file to load.
+    lang
+        ``"c"`` (``NAME.h``, ``NAME.c``, ``NAME_example.c``, ``Makefile``) or
+        ``"python"`` (``NAME.py``, only :mod:`math`). Both folders also hold
+        ``scenario.toml`` (the resolved scenario) and ``export.json`` (provenance).
+    out
+        The folder; refused if it exists and is not empty, unless ``force``.
+    sample_time
+        ``T`` of the estimates' zero-order-hold update [default: the scenario's
+        ``implementation.sample_time``, else its ``simulation.output_dt``], recorded in
+        the code.
+    prefix
+        The name of the files and the prefix of every public C name [default: the
+        scenario's name made an identifier, e.g. ``paper_example_1``].
+    force
+        Replace an existing export folder as a whole, and export even when the sampled
+        check fails (with a :class:`UserWarning`).
+    engine
+        The engine of the sampled check (:func:`mtnftc.simulate`'s).
+
+    Returns
+    -------
+    Path
+        The folder.
+
+    Raises
+    ------
+    ScenarioError
+        For a bad ``lang``, ``prefix`` or ``sample_time`` (or scenario file); with key
+        ``sample_time`` when the sampled check fails and not ``force``.
+    OutputFolderError
+        If the folder cannot be used (checked before anything is written).
+    OutputWriteError
+        If writing fails; nothing is left behind.
+
+    Examples
+    --------
+    >>> import mtnftc
+    >>> mtnftc.export("paper-example-1", "c", "ctrl-ex1")  # doctest: +SKIP
+    PosixPath('ctrl-ex1')
+    """
+    return _export(scenario, lang, out, sample_time, prefix, force, engine)[0]
+
+
+def _export(scenario, lang, out, sample_time, prefix, force, engine) -> tuple[Path, SampledCheck]:
+    """Do :func:`export`; return the folder and the sampled check's verdict."""
+    from mtnftc._version import __version__
+    from mtnftc.io.scenario_file import load_scenario, scenario_to_toml
+
+    if lang not in LANGUAGES:
+        raise ScenarioError(f"must be one of {', '.join(LANGUAGES)}, got {lang!r}", key="lang")
+    sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    prefix = check_prefix(default_prefix(sc.name) if prefix is None else prefix)
+    data = controller_data(sc, sample_time)
+    path = check_export_folder(out, prefix, force=force)
+    files = export_files(data, lang, prefix)
+    check = sampled_check(sc, data.sample_time, engine=engine)
+    if not check.passed:
+        if not force:
+            raise ScenarioError(
+                f"{check.summary()}: the exported controller fails at this sample time; "
+                "choose another sample time or other gains, or pass force (--force) to "
+                "export it anyway",
+                key="sample_time",
+            )
+        warnings.warn(f"{sc.name}: exported although {check.summary()}", UserWarning, stacklevel=3)
+    info = {
+        "mtnftc_version": __version__,
+        "scenario": sc.name,
+        "lang": lang,
+        "prefix": prefix,
+        "sample_time": data.sample_time,
+        "sampled_check": check.to_json(),
+        "files": sorted(files),
+    }
+    files["scenario.toml"] = scenario_to_toml(sc)
+    files["export.json"] = json.dumps(info, indent=2) + "\n"
+    with _staged_folder(path) as write:
+        for name, text in files.items():
+            write(name, text.encode("utf-8"))
+    return path, check

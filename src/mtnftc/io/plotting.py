@@ -1,0 +1,480 @@
+"""The paper's figure set, as pure functions of a :class:`~.result.SimulationResult`.
+
+Every function returns a :class:`matplotlib.figure.Figure` drawn on the Agg canvas
+(pyplot is never used, so nothing is shown and no global state changes). The figures
+are those of the paper's examples, for any scenario:
+
+========== ==================================================================
+name       content
+========== ==================================================================
+tracking   the output y and the reference y_d (Figs. 2, 8)
+funnel     the tracking error gamma between -s_min xi and s_max xi (Figs. 3, 9)
+inputs     the actuator outputs v_1..v_p (Figs. 4, 10)
+v_F        the compensation term v_F (Figs. 5, 11); for a baseline, its own terms
+states     the states x_2..x_n (Figs. 6, 12)
+switching  the switching signal sigma(t) (Figs. 7, 13)
+overview   all of the above in one grid
+========== ==================================================================
+
+Switching instants, actuator-fault and external-fault times are marked by vertical lines
+(the overview has one legend for them); a run that ended early is marked in every title
+and by a red line where it stopped, and its y axes show the part before the blow-up
+(:func:`blow_up_time`). Two styles: ``screen`` and ``paper`` (:mod:`mtnftc.io._plot_style`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from mtnftc.io._plot_style import FigureStyle, get_style
+
+if TYPE_CHECKING:
+    from mtnftc.simulation.result import SimulationResult
+
+__all__ = [
+    "FIGURES",
+    "blow_up_time",
+    "figure_title",
+    "plot_figure",
+    "plot_overview",
+    "plot_result",
+    "status_note",
+    "switching_times",
+]
+
+FIGURES = ("tracking", "funnel", "inputs", "v_F", "states", "switching", "overview")
+TIME_LABEL = "time t [s]"
+
+
+# -- panels: each draws one figure's content on an Axes ------------------------------------
+
+
+def _tracking(ax: Axes, r: SimulationResult) -> None:
+    ax.plot(r.t, r["y_d"], color="black", lw=1.2, ls="--", label="reference $y_d$")
+    ax.plot(r.t, r["y"], color="C0", lw=1.4, label="output $y = x_1$")
+    ax.set_ylabel("output $y$, reference $y_d$")
+    ax.set_title("output tracking")
+
+
+def _funnel(ax: Axes, r: SimulationResult) -> None:
+    sc = r.scenario.funnel
+    lower, upper = r["funnel_lower"], r["funnel_upper"]
+    ax.fill_between(r.t, lower, upper, color="C2", alpha=0.08, lw=0)
+    ax.plot(
+        r.t,
+        upper,
+        color="C3",
+        lw=1.2,
+        ls="--",
+        label=rf"$\varsigma_{{max}}\xi(t)$, "
+        rf"$\varsigma_{{max}} = {sc.s_max:g}$",
+    )
+    ax.plot(
+        r.t,
+        lower,
+        color="C2",
+        lw=1.2,
+        ls="--",
+        label=rf"$-\varsigma_{{min}}\xi(t)$, "
+        rf"$\varsigma_{{min}} = {sc.s_min:g}$",
+    )
+    ax.plot(r.t, r["gamma"], color="C0", lw=1.4, label=r"tracking error $\gamma = y - y_d$")
+    ax.axhline(0.0, color="0.6", lw=0.6)
+    ax.set_ylabel(r"tracking error $\gamma$")
+    ax.set_title("tracking error inside the prescribed funnel")
+
+
+def _inputs(ax: Axes, r: SimulationResult) -> None:
+    styles = ("-", "--", ":", "-.")
+    # sampled: the commands are held (zero-order hold), drawn as steps
+    steps = "steps-post" if r.scenario.implementation.sampled else "default"
+    for j in range(1, r.scenario.p + 1):
+        ax.plot(
+            r.t,
+            r[f"v{j}"],
+            lw=1.2,
+            ls=styles[(j - 1) % len(styles)],
+            drawstyle=steps,
+            label=f"$v_{j}$ (actuator {j} output)",
+        )
+    ax.set_ylabel("actuator output $v_j$")
+    ax.set_title("actuator outputs")
+
+
+def _v_f(ax: Axes, r: SimulationResult) -> None:
+    kind = r.scenario.controller.kind
+    if kind == "pid":  # the baselines have no v_F: their own terms in its place
+        for k, (name, label) in enumerate((("pid_p", "P"), ("pid_i", "I"), ("pid_d", "D"))):
+            ax.plot(r.t, r[name], color=f"C{k + 4}", lw=1.1, label=f"{label} term")
+        ax.set_ylabel("PID terms of $v_0$")
+        ax.set_title("the PID's terms (no $v_F$)")
+        return
+    if kind == "ppc":
+        for i in range(1, r.scenario.n):
+            ax.plot(r.t, r[f"alpha{i}"], color=f"C{(i + 3) % 10}", lw=1.1, label=rf"$\alpha_{i}$")
+        ax.set_ylabel(r"virtual controls $\alpha_i$")
+        ax.set_title(r"the PPC's virtual controls (no $v_F$)")
+        return
+    ax.plot(r.t, r["v_F"], color="C4", lw=1.2, label="$v_F$")
+    ax.set_ylabel("compensation $v_F$")
+    ax.set_title("fault-compensation term $v_F$")
+
+
+def _states(ax: Axes, r: SimulationResult) -> None:
+    n = r.scenario.n
+    for i in range(2, n + 1):  # x2 on top: it is often the smallest
+        ax.plot(r.t, r[f"x{i}"], lw=1.2, label=f"$x_{i}$", zorder=2 + n - i)
+    names = ", ".join(f"$x_{i}$" for i in range(2, n + 1)) if n <= 5 else f"$x_2$..$x_{n}$"
+    ax.set_ylabel(f"state {names}" if n == 2 else f"states {names}")
+    ax.set_title(f"states {names}" if n > 2 else "state $x_2$")
+
+
+def _switching(ax: Axes, r: SimulationResult) -> None:
+    ax.plot(r.t, r["sigma"], color="C1", lw=1.4, drawstyle="steps-post", label=r"$\sigma(t)$")
+    modes = np.arange(1, r.scenario.s + 1)
+    ax.set_yticks(modes)
+    ax.set_ylim(0.5, r.scenario.s + 0.5)
+    ax.set_ylabel(r"mode $\sigma(t)$")
+    ax.set_title("switching signal")
+
+
+INSET = (0.3, 0.53, 0.67, 0.37)  # where the funnel zoom goes, in axes coordinates
+
+
+def _funnel_zoom(ax: Axes, r: SimulationResult) -> None:
+    """Add an inset of the settled funnel above the data, if room can be made for it."""
+    from mtnftc.simulation.metrics import settle_time
+
+    start = settle_time(r)
+    sel = r.t >= start
+    t0, t1 = ax.get_xlim()
+    under = r.t >= t0 + (INSET[0] - 0.02) * (t1 - t0)  # the times below the inset
+    if sel.sum() < 2 or not under.any():
+        return
+    lo, hi = ax.get_ylim()
+    top = max(np.max(r["funnel_upper"][under]), np.max(r["gamma"][under]))
+    needed = lo + (top - lo) / (INSET[1] - 0.1)  # the data stay below the inset and its ticks
+    if not np.isfinite(needed) or needed - lo > 1.6 * (hi - lo):
+        return
+    ax.set_ylim(lo, max(hi, needed))
+    inset = ax.inset_axes(INSET)
+    t = r.t[sel]
+    inset.plot(t, r["funnel_upper"][sel], color="C3", lw=1.0, ls="--")
+    inset.plot(t, r["funnel_lower"][sel], color="C2", lw=1.0, ls="--")
+    inset.plot(t, r["gamma"][sel], color="C0", lw=1.0)
+    inset.axhline(0.0, color="0.6", lw=0.5)
+    for times, style, _ in _event_lines(r):
+        for tf in times:
+            if tf >= start:
+                inset.axvline(tf, alpha=0.85, **style)
+    inset.set_xlim(t[0], t[-1])
+    inset.tick_params(labelsize="x-small")
+    inset.set_title(f"zoom: t >= {start:.3g} s", fontsize="small", pad=3)
+    inset.grid(True, alpha=0.3)
+
+
+PANELS: dict[str, Callable[[Axes, SimulationResult], None]] = {
+    "tracking": _tracking,
+    "funnel": _funnel,
+    "inputs": _inputs,
+    "v_F": _v_f,
+    "states": _states,
+    "switching": _switching,
+}
+
+
+# -- decorations ---------------------------------------------------------------------------
+
+
+def status_note(result: SimulationResult) -> str:
+    """Return ``""`` for a completed run, else ``"PARTIAL: <status> at t=<stop_time> s"``."""
+    if result.status == "completed":
+        return ""
+    return f"PARTIAL: {result.status} at t={result.stop_time:.4g} s"
+
+
+def figure_title(result: SimulationResult, what: str = "") -> str:
+    """Return the title naming the scenario (and the status of a partial run)."""
+    parts = [result.scenario.name]
+    if what:
+        parts.append(what)
+    note = status_note(result)
+    return " - ".join(parts) + (f"\n{note}" if note else "")
+
+
+ACTUATOR_FAULT_STYLE = {"color": "0.25", "ls": "--", "lw": 0.9}
+EXTERNAL_FAULT_STYLE = {"color": "C5", "ls": (0, (7, 3)), "lw": 1.1}
+SWITCH_STYLE = {"color": "C1", "ls": ":", "lw": 0.7}
+STOP_STYLE = {"color": "red", "ls": "-", "lw": 1.5}
+MAX_SWITCH_LINES = 200  # past this many switching instants, lines would hide the data
+BLOW_UP_FACTOR = 10.0  # a signal past 10 times its size over the first 90 % has blown up
+
+
+def switching_times(r: SimulationResult) -> np.ndarray:
+    """Return the instants at which sigma(t) changes (each once)."""
+    sigma = np.asarray(r["sigma"])
+    return np.unique(r.t[1:][np.diff(sigma) != 0])
+
+
+def _event_lines(r: SimulationResult) -> list[tuple[list[float], dict, str]]:
+    """Return (times, style, label) of the switching instants, faults reached and the end."""
+    sc = r.scenario
+    out = []
+    switches = switching_times(r)
+    if 0 < switches.size <= MAX_SWITCH_LINES:
+        out.append((list(switches), SWITCH_STYLE, f"switching instants ({switches.size})"))
+    act = [tf for tf in sc.actuators.times if tf <= r.t_end]
+    if act:
+        times = ", ".join(f"{tf:g}" for tf in act)
+        out.append((act, ACTUATOR_FAULT_STYLE, f"actuator fault (t = {times} s)"))
+    ext = sc.plant.external_fault
+    if ext is not None and ext.time <= r.t_end:
+        out.append(([ext.time], EXTERNAL_FAULT_STYLE, f"external fault (t = {ext.time:g} s)"))
+    if r.status != "completed":
+        out.append(([r.t_end], STOP_STYLE, f"run stopped: {r.status}"))
+    return out
+
+
+def _mark_events(ax: Axes, r: SimulationResult) -> list:
+    """Draw the event lines; return one legend handle per kind."""
+    from matplotlib.lines import Line2D
+
+    handles = []
+    for times, style, label in _event_lines(r):
+        for tf in times:
+            ax.axvline(tf, alpha=0.85, zorder=1, **style)
+        handles.append(Line2D([], [], label=label, **style))
+    return handles
+
+
+def _time_limits(r: SimulationResult) -> tuple[float, float]:
+    """Return the time axis: the run, with a margin after a partial run's end."""
+    if r.status == "completed" or r.t_end <= 0:
+        return 0.0, r.scenario.simulation.t_final
+    return 0.0, min(r.scenario.simulation.t_final, 1.04 * r.t_end)
+
+
+def blow_up_time(r: SimulationResult) -> float:
+    """Return when a run that failed began to blow up (its end if it never did).
+
+    That is the first time at which a plotted signal (``y``, ``gamma``, ``v_j``, ``v_F``,
+    ``x_i``) exceeds :data:`BLOW_UP_FACTOR` times (plus one) its largest magnitude over
+    the first 90 % of the run. A completed run never blows up: its end is returned.
+    """
+    if r.status == "completed" or r.t.size < 3:
+        return float(r.t_end)
+    head = r.t <= 0.9 * r.t_end
+    names = ["y", "gamma", "v_F"]
+    names += [f"v{j}" for j in range(1, r.scenario.p + 1)]
+    names += [f"x{i}" for i in range(2, r.scenario.n + 1)]
+    first = float(r.t_end)
+    for name in names:
+        mag = np.abs(np.asarray(r[name], dtype=float))
+        mag[~np.isfinite(mag)] = np.inf
+        limit = BLOW_UP_FACTOR * np.max(mag[head], initial=0.0) + 1.0
+        past = np.flatnonzero(mag > limit)
+        if past.size:
+            first = min(first, float(r.t[past[0]]))
+    return first
+
+
+def _clip_to_before_blow_up(ax: Axes, r: SimulationResult, t_clip: float) -> None:
+    """Set the y axis to the data before ``t_clip``; say so on the axes if data go past it."""
+    kept, every = [], []
+    for line in ax.get_lines():
+        x = np.asarray(line.get_xdata(), dtype=float)
+        y = np.asarray(line.get_ydata(), dtype=float)
+        if x.size < 3 or x.shape != y.shape:
+            continue  # an event line, not data
+        every.append(y[np.isfinite(y)])
+        y = y[(x <= t_clip) & np.isfinite(y)]
+        kept.append(y)
+    kept = [y for y in kept if y.size]
+    if not kept:
+        return
+    lo, hi = min(float(y.min()) for y in kept), max(float(y.max()) for y in kept)
+    pad = 0.05 * (hi - lo) if hi > lo else max(abs(hi), 1.0) * 0.05
+    lo, hi = lo - pad, hi + pad
+    if all(y.size == 0 or (y.min() >= lo and y.max() <= hi) for y in every):
+        return
+    ax.set_ylim(lo, hi)
+    ax.text(
+        0.01,
+        0.02,
+        f"y axis clipped: blow-up after t = {t_clip:.4g} s",
+        transform=ax.transAxes,
+        fontsize="x-small",
+        color="firebrick",
+        va="bottom",
+    )
+
+
+def _finish_axes(
+    ax: Axes, r: SimulationResult, *, fault_lines: bool, legend: str, events_in_legend: bool
+) -> list:
+    """Add time axis, grid, event lines, clipping and the legend; return the event handles.
+
+    ``legend`` is ``"outside"`` (right of the axes), ``"inside"`` (upper right, above the
+    data) or ``"lower"`` (lower right, where the funnel settles).
+    """
+    handles, _ = ax.get_legend_handles_labels()
+    events = _mark_events(ax, r) if fault_lines else []
+    if events_in_legend:
+        handles += events
+    ax.set_xlim(*_time_limits(r))
+    ax.set_xlabel(TIME_LABEL)
+    ax.grid(True, alpha=0.3)
+    if r.status != "completed":
+        _clip_to_before_blow_up(ax, r, blow_up_time(r))
+    if legend == "outside":
+        ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+        return events
+    ncols = 1 if len(handles) <= 5 else 2
+    if legend == "lower":
+        ax.legend(handles=handles, loc="lower right", framealpha=0.85, ncols=ncols)
+        return events
+    _pad_for_legend(ax, -(-len(handles) // ncols))
+    ax.legend(handles=handles, loc="upper right", framealpha=0.85, ncols=ncols)
+    return events
+
+
+def _pad_for_legend(ax: Axes, rows: int) -> None:
+    """Leave room above the data so that the legend (upper right) does not cover it."""
+    share = min(0.6, 0.04 + 0.062 * rows)  # the legend's share of the axes height
+    lo, hi = ax.get_ylim()
+    ax.set_ylim(lo, hi + (hi - lo) * share / (1.0 - share))
+
+
+def _new_figure(size: tuple[float, float]) -> Figure:
+    fig = Figure(figsize=size, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+# -- public API ----------------------------------------------------------------------------
+
+
+def plot_figure(
+    result: SimulationResult,
+    name: str,
+    *,
+    fault_lines: bool = True,
+    style: str | FigureStyle = "screen",
+) -> Figure:
+    """Return one figure of the set.
+
+    Parameters
+    ----------
+    result
+        A run (complete or partial).
+    name
+        One of :data:`FIGURES`.
+    fault_lines
+        Mark the switching instants, the fault times (and a partial run's end) by vertical
+        lines.
+    style
+        ``"screen"`` or ``"paper"`` (single-column width, print font sizes, no title but a
+        partial run's note); see :mod:`mtnftc.io._plot_style`. Save a paper figure inside
+        ``get_style("paper").context()`` for its tick sizes to apply.
+    """
+    st = get_style(style)
+    with st.context():
+        if name == "overview":
+            return _overview(result, fault_lines, st)
+        return _single(result, name, fault_lines, st)
+
+
+def _single(result: SimulationResult, name: str, fault_lines: bool, st: FigureStyle) -> Figure:
+    panel = _panel(name)
+    fig = _new_figure(st.single_size)
+    ax = fig.add_subplot()
+    panel(ax, result)
+    if st.legend_outside:
+        legend = "outside"
+    else:
+        legend = "lower" if name == "funnel" else "inside"
+    _finish_axes(ax, result, fault_lines=fault_lines, legend=legend, events_in_legend=True)
+    if name == "funnel":
+        _funnel_zoom(ax, result)
+    if st.titles:
+        ax.set_title(figure_title(result, ax.get_title()), color=_title_color(result))
+    else:
+        ax.set_title(status_note(result), color=_title_color(result))
+    return fig
+
+
+def plot_overview(
+    result: SimulationResult, *, fault_lines: bool = True, style: str | FigureStyle = "screen"
+) -> Figure:
+    """Return every panel in one 3 x 2 grid, titled by the scenario, one events legend."""
+    return plot_figure(result, "overview", fault_lines=fault_lines, style=style)
+
+
+def _overview(result: SimulationResult, fault_lines: bool, st: FigureStyle) -> Figure:
+    fig = _new_figure(st.overview_size)
+    axes = fig.subplots(3, 2, sharex=True)
+    events: list = []
+    for ax, (name, panel) in zip(axes.flat, PANELS.items(), strict=True):
+        panel(ax, result)
+        legend = "lower" if name == "funnel" else "inside"
+        events = _finish_axes(
+            ax, result, fault_lines=fault_lines, legend=legend, events_in_legend=False
+        )
+        if name == "funnel":
+            _funnel_zoom(ax, result)
+    for ax in axes[:-1].flat:
+        ax.set_xlabel("")
+    if events:
+        fig.legend(handles=events, loc="outside lower center", ncols=min(4, len(events)))
+    fig.suptitle(figure_title(result, "overview"), color=_title_color(result))
+    return fig
+
+
+def plot_result(
+    result: SimulationResult,
+    which: str | None = None,
+    *,
+    fault_lines: bool = True,
+    style: str | FigureStyle = "screen",
+) -> dict[str, Figure] | Figure:
+    """Plot the paper's figure set for a run.
+
+    Parameters
+    ----------
+    result
+        A run (complete or partial).
+    which
+        A name of :data:`FIGURES` for that figure only; ``None`` for all of them.
+    fault_lines
+        Mark the switching instants, fault times (and a partial run's end) by vertical
+        lines.
+    style
+        ``"screen"`` or ``"paper"`` (see :func:`plot_figure`).
+
+    Returns
+    -------
+    dict of str to Figure, or Figure
+        Every figure by name (in :data:`FIGURES` order), or the one asked for.
+    """
+    if which is not None:
+        return plot_figure(result, which, fault_lines=fault_lines, style=style)
+    return {
+        name: plot_figure(result, name, fault_lines=fault_lines, style=style) for name in FIGURES
+    }
+
+
+def _panel(name: str) -> Callable[[Axes, SimulationResult], None]:
+    try:
+        return PANELS[name]
+    except KeyError:
+        raise ValueError(f"no figure {name!r}; available: {', '.join(FIGURES)}") from None
+
+
+def _title_color(result: SimulationResult) -> str:
+    return "black" if result.status == "completed" else "firebrick"

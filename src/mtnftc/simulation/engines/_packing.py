@@ -1,0 +1,281 @@
+"""A scenario's numbers as the arrays the compiled driver takes (layouts: :mod:`._layout`).
+
+Everything here is a *number* of the run, never part of the compiled code: the
+funnel, the gains, the MTN basis kind, order and inputs, the initial state, the
+segment table (mode and its expression group, external fault on, the plant's and the
+controller's ``h'`` and locked sum, fault phase), the actuators per fault phase, the
+model's constants, the tolerances, the method's tableau and the output grid.
+
+:func:`segment_table` is :meth:`mtnftc.simulation.closed_loop.ClosedLoop.segments` in array form,
+so the segments of a run are derived in one place for both engines.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from mtnftc.control.backstepping import Controller
+from mtnftc.control.baselines import PIDController, PPCController
+from mtnftc.errors import ScenarioError
+from mtnftc.simulation.closed_loop import ClosedLoop, Segment, initial_state, ppc_rho0
+from mtnftc.simulation.engines._layout import CONTROLLER_CODES, Act, Fpar, Gain, Ipar, Opt, Seg
+from mtnftc.simulation.engines._model import Model
+from mtnftc.simulation.engines._tableau import Kind, Tableau, tableau
+from mtnftc.simulation.scenario import Scenario
+from mtnftc.system.implementation import estimate_updates
+from mtnftc.system.switching import StateSwitching
+
+__all__ = ["Packed", "pack", "resolve_method", "segment_table", "settle_time", "windows_of"]
+
+
+# The approximator's kind as the driver's Ipar.BASIS: the MTN's two bases, then the grid networks.
+BASIS_CODES = {"pure": 0, "full": 1, "rbf": 2, "fuzzy": 3}
+
+
+def resolve_method(sc: Scenario) -> tuple[Tableau, float]:
+    """Return the compiled method of ``simulation.method`` and its fixed step (0.0: adaptive).
+
+    Raises
+    ------
+    ScenarioError
+        If the compiled engine has no such method.
+    """
+    tab = tableau(sc.simulation.method)
+    dt = sc.simulation.dt
+    if dt is None and not tab.adaptive:
+        raise ScenarioError(f"fixed-step {tab.name} needs simulation.dt", key="simulation.dt")
+    return tab, 0.0 if dt is None else float(dt)
+
+
+def settle_time(sc: Scenario) -> float:
+    """Return the time after which steady-state metrics are taken (one definition)."""
+    opt = sc.simulation.settle_time
+    return sc.funnel.settle_time() if opt is None else opt
+
+
+def windows_of(sc: Scenario) -> list[float]:
+    """Return the fault times inside the horizon (actuator and external), sorted."""
+    times = set(sc.actuators.times)
+    if sc.plant.external_fault is not None:
+        times.add(sc.plant.external_fault.time)
+    return sorted(t for t in times if t < sc.simulation.t_final)
+
+
+def segment_rows(loop: ClosedLoop, segments: list[Segment]) -> list[Segment]:
+    """Return the segment table's rows: ``segments``, or each in each mode.
+
+    With state-dependent switching the mode of a piece is known only at run time, so
+    the table holds every segment in every mode of the plant (row ``s * modes + mode - 1``).
+    """
+    if not isinstance(loop.scenario.switching, StateSwitching):
+        return segments
+    modes = range(1, loop.scenario.s + 1)
+    return [loop.with_mode(seg, mode) for seg in segments for mode in modes]
+
+
+def segment_table(
+    segments: list[Segment], model: Model, hbar: tuple = (), stuck_at: int = 0
+) -> np.ndarray:
+    """Return the segment table (columns :class:`~._layout.Seg`) of ``segments``.
+
+    ``hbar`` holds each mode's ``hbar_{n_j,k}`` (the columns from ``Seg.HBAR`` on, which
+    saturation, sampling and stuck faults read), then the controller's stuck slots;
+    without it the table ends at ``Seg.HBAR``. ``stuck_at`` is where the stuck values
+    start in the state (0: no stuck fault).
+    """
+    p = len(hbar[0]) if hbar else 0
+    table = np.zeros((len(segments), Seg.HBAR + 2 * p))
+    for s, g in enumerate(segments):
+        row = table[s]
+        row[Seg.START], row[Seg.END], row[Seg.MODE] = g.start, g.end, g.mode
+        row[Seg.GROUP], row[Seg.OFFSET] = model.groups[g.mode - 1], model.offsets[g.mode - 1]
+        row[Seg.EXTERNAL] = float(g.external)
+        row[Seg.H_PRIME], row[Seg.LOCKED_SUM] = g.h_prime, g.locked_sum
+        row[Seg.CTRL_H_PRIME], row[Seg.CTRL_LOCKED_SUM] = g.ctrl_h_prime, g.ctrl_locked_sum
+        row[Seg.PHASE] = g.phase
+        row[Seg.H_PRIME_RATE], row[Seg.CTRL_H_PRIME_RATE] = g.h_prime_rate, g.ctrl_h_prime_rate
+        row[Seg.STUCK_AT] = stuck_at
+        if p:
+            row[Seg.HBAR : Seg.HBAR + p] = hbar[g.mode - 1]
+            row[Seg.HBAR + p :] = g.ctrl_stuck if g.ctrl_stuck else -1.0
+    return table
+
+
+def actuator_table(sc: Scenario) -> np.ndarray:
+    """Return ``act[phase, j]``: ``rho_j``, ``W_j`` (0 if locked or floating), ``V_j``, ...
+
+    ``V_j`` is the lock value where locked, else the bias (0 if none): ``v = W u + V``.
+    Then the saturation level and rate limit (``inf``: none) of each actuator, a ramp's
+    ``dW_j/dt`` from the phase's start ``T0`` (``W_j`` is the value there), the
+    stuck slots delivered and captured (-1: none), and where the saturation acts (1: on
+    the command, ``implementation.saturation_on``).
+    """
+    phases = sc.actuators.phases()
+    act = np.zeros((len(phases), sc.p, len(Act)))
+    saturation, rate_limit = sc.implementation.limits(sc.p)
+    for q, ph in enumerate(phases):
+        act[q, :, Act.RHO] = sc.actuators.rho
+        act[q, :, Act.W] = ph.gain_at(ph.start)
+        act[q, :, Act.LOCK] = ph.offset
+        act[q, :, Act.SAT], act[q, :, Act.RATE] = saturation, rate_limit
+        act[q, :, Act.W_RATE], act[q, :, Act.T0] = ph.gain_rate(ph.start), ph.start
+        act[q, :, Act.SLOT], act[q, :, Act.CAPTURE] = ph.stuck, ph.capture
+        act[q, :, Act.SAT_ON_COMMAND] = float(sc.implementation.saturation_on == "command")
+    return act
+
+
+@dataclass(frozen=True)
+class Packed:
+    """The run-time arrays of one scenario (one variant of a batch)."""
+
+    y0: np.ndarray
+    fpar: np.ndarray
+    gains: np.ndarray
+    ipar: np.ndarray
+    segs: np.ndarray
+    act: np.ndarray
+    mpar: np.ndarray
+    opt: np.ndarray
+    windows: np.ndarray
+    nseg: int  # time segments (the table has nseg * ipar[MODES] rows)
+
+
+def _ipar(sc: Scenario, tab: Tableau, dt: float, initial_region: int = 0) -> np.ndarray:
+    c = sc.controller
+    ipar = np.zeros(len(Ipar), dtype=np.int64)
+    ipar[Ipar.N], ipar[Ipar.P] = sc.n, sc.p
+    ipar[Ipar.CONTROLLER], ipar[Ipar.STATES] = CONTROLLER_CODES[c.kind], len(c.state_names())
+    if isinstance(c, Controller):
+        ipar[Ipar.BASIS], ipar[Ipar.ORDER] = BASIS_CODES[c.basis.kind], c.basis.order
+        ipar[Ipar.ON_STATES] = int(c.inputs.startswith("states"))
+        ipar[Ipar.WITH_REF] = int(c.inputs.endswith("+reference"))
+        ipar[Ipar.EXTERNAL_TERM] = int(c.external_fault_term)
+    ipar[Ipar.STUCK] = len(sc.actuators.stuck_faults)
+    ipar[Ipar.METHOD], ipar[Ipar.STAGES] = tab.kind, tab.stages
+    ipar[Ipar.ERROR_KIND] = 0 if not tab.adaptive else (2 if tab.kind == Kind.DOP853 else 1)
+    ipar[Ipar.DENSE_KIND] = 1 if tab.kind == Kind.DOP853 else 0
+    ipar[Ipar.DENSE_STAGES] = tab.dense_stages
+    ipar[Ipar.DENSE_ORDER] = tab.P.shape[0] + 3 if tab.kind == Kind.DOP853 else tab.P.shape[1]
+    ipar[Ipar.FIXED] = int(dt > 0.0)
+    ipar[Ipar.MODES] = 1
+    sw = sc.switching
+    if isinstance(sw, StateSwitching):
+        regions = len(sw.conditions)
+        ipar = np.concatenate([ipar, np.zeros(regions, dtype=np.int64)])
+        ipar[Ipar.REGIONS], ipar[Ipar.MODES], ipar[Ipar.MAX_SWITCHES] = (
+            regions,
+            sc.s,
+            sw.max_switches,
+        )
+        ipar[Ipar.INITIAL_REGION] = initial_region
+        ipar[Ipar.REGION_MODE :] = [mode for mode, _ in sw.regions]
+    return ipar
+
+
+def _opt(sc: Scenario, tab: Tableau, dt: float) -> np.ndarray:
+    o, imp = sc.simulation, sc.implementation
+    T = imp.sample_time or 0.0
+    updates = estimate_updates(sc.controller, T or 1.0)  # one per controller state
+    opt = np.zeros(Opt.TAIL + len(updates) + 2 * sc.n)
+    opt[Opt.RTOL], opt[Opt.ATOL], opt[Opt.MAX_STEP] = o.rtol, o.atol, o.max_step
+    opt[Opt.MAX_STEPS], opt[Opt.DIVERGENCE_BOUND] = o.max_steps, o.divergence_bound
+    opt[Opt.DT] = dt
+    opt[Opt.GRID_COUNT] = max(1, round(o.t_final / o.output_dt))  # as reference.output_grid
+    opt[Opt.T_FINAL], opt[Opt.SETTLE_TIME] = o.t_final, settle_time(sc)
+    opt[Opt.ERROR_EXPONENT], opt[Opt.ERROR_ORDER] = tab.error_exponent, max(tab.error_order, 0)
+    # -- sampled-data control and actuator limits --
+    opt[Opt.SAMPLE_TIME], opt[Opt.SATURATED] = T, float(imp.saturation is not None)
+    opt[Opt.MEASURED], opt[Opt.NOISE_SEED] = float(imp.measured), imp.noise_seed
+    opt[Opt.DELAY] = imp.delay_samples
+    opt[Opt.RATE_FROM_COMMAND] = float(imp.rate_limit_start == "first_command")
+    zoh_end = Opt.TAIL + len(updates)
+    opt[Opt.TAIL : zoh_end] = [gain if T else 0.0 for _, gain in updates]
+    noise, steps = imp.measurement(sc.n)
+    opt[zoh_end : zoh_end + sc.n], opt[zoh_end + sc.n :] = noise, steps
+    # -- state-dependent switching --
+    if isinstance(sc.switching, StateSwitching):
+        opt[Opt.HYSTERESIS], opt[Opt.MIN_DWELL] = sc.switching.hysteresis, sc.switching.min_dwell
+    return opt
+
+
+def exact_inverse(d: float) -> float:
+    """Return ``1 / d`` if it is exact (``d`` a power of two, ``1 / d`` normal), else 0.
+
+    Then ``x * (1 / d)`` is ``x / d`` to the bit for every ``x``: both round the same real.
+    """
+    return 1.0 / d if math.frexp(d)[0] == 0.5 and 2.0**-1022 <= d <= 2.0**1022 else 0.0
+
+
+def _controller_numbers(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """Return ``fpar`` (the funnel, scalar gains, a grid's centres) and the step ``gains``."""
+    c, f = sc.controller, sc.funnel
+    grid = isinstance(c, Controller) and c.basis.kind in ("rbf", "fuzzy")
+    fpar = np.zeros(Fpar.CENTRES + (len(c.basis.centres) if grid else 0))
+    fpar[Fpar.XI_0], fpar[Fpar.XI_INF], fpar[Fpar.A] = f.xi_0, f.xi_inf, f.a
+    fpar[Fpar.S_MIN], fpar[Fpar.S_MAX] = f.s_min, f.s_max
+    fpar[Fpar.Z_OFFSET] = f.z_offset
+    gains = np.zeros((sc.n, len(Gain)))
+    if isinstance(c, PIDController):
+        fpar[Fpar.KP], fpar[Fpar.KI], fpar[Fpar.KD], fpar[Fpar.TF] = c.kp, c.ki, c.kd, c.tf
+    elif isinstance(c, PPCController):
+        gains[:, Gain.K] = c.k
+        gains[1:, Gain.RHO0], gains[1:, Gain.RHO_INF] = ppc_rho0(sc), c.rho_inf
+        gains[1:, Gain.DECAY] = c.decay
+    else:
+        fpar[Fpar.Q_M], fpar[Fpar.C_F], fpar[Fpar.LAMBDA_F] = c.q_m, c.c_F, c.Lambda_F
+        # as the law forms them: c_F c_F, 2 c_F c_F and 2 c_i c_i
+        fpar[Fpar.INV_CF2] = exact_inverse(c.c_F * c.c_F)
+        fpar[Fpar.INV_2CF2] = exact_inverse(2.0 * c.c_F * c.c_F)
+        if grid:
+            fpar[Fpar.WIDTH] = c.basis.width
+            fpar[Fpar.CENTRES :] = c.basis.centres
+        gains[:, Gain.MU], gains[:, Gain.C], gains[:, Gain.LAMBDA] = c.mu, c.c, c.Lambda
+        gains[:, Gain.INV_2C2] = [exact_inverse(2.0 * ci * ci) for ci in c.c]
+    return fpar, gains
+
+
+def pack(
+    sc: Scenario,
+    tab: Tableau,
+    dt: float,
+    model: Model,
+    segments: list[Segment] | None = None,
+    loop: ClosedLoop | None = None,
+) -> Packed:
+    """Return ``sc``'s numbers as driver arrays for method ``tab`` (fixed step ``dt`` or 0).
+
+    ``segments`` and ``loop`` (``sc``'s :class:`ClosedLoop`) if the caller has them already.
+    """
+    fpar, gains = _controller_numbers(sc)
+    if loop is None:
+        loop = ClosedLoop(sc)
+    if segments is None:
+        segments = loop.segments()
+    state = isinstance(sc.switching, StateSwitching)
+    y0 = initial_state(sc)
+    return Packed(
+        y0,
+        fpar,
+        gains,
+        _ipar(sc, tab, dt, loop.initial_region() if state else 0),
+        segment_table(
+            segment_rows(loop, segments),
+            model,
+            tuple(m.hbar for m in sc.plant.modes),
+            loop.stuck_start if loop.stuck_count else 0,
+        ),
+        actuator_table(sc),
+        np.ascontiguousarray(model.constants, dtype=float),
+        _opt(sc, tab, dt),
+        np.array(windows_of(sc), dtype=float),
+        len(segments),
+    )
+
+
+def method_arrays(tab: Tableau) -> tuple:
+    """Return the tableau as the driver's ``A, B, C, E, E3, P`` (contiguous float arrays)."""
+    arrays = (tab.A, tab.B, tab.C, tab.E, tab.E3, tab.P)
+    return tuple(np.ascontiguousarray(a, dtype=float) for a in arrays)

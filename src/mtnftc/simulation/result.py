@@ -1,0 +1,195 @@
+"""The result of one simulation: named series, integrator statistics, status, metrics."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+from mtnftc.simulation.closed_loop import ClosedLoop
+from mtnftc.simulation.engines._trajectory import Trajectory
+from mtnftc.simulation.scenario import Scenario
+
+__all__ = ["SimulationResult"]
+
+
+class SimulationResult:
+    """A closed-loop run.
+
+    Series are sampled on the output grid plus both sides of every breakpoint
+    (so a time appears twice where a signal jumps). ``result["gamma"]`` returns
+    one series; :attr:`names` lists them in CSV order.
+
+    Attributes
+    ----------
+    t : numpy.ndarray
+        Output times.
+    status : str
+        ``completed``, ``funnel_violated``, ``diverged``, ``solver_failed`` or ``interrupted``.
+    message : str
+        Why the run ended.
+    stop_time : float
+        Where the run stopped: ``t_end``, or for a run that did not complete the time its
+        message names (a failure between output points stops after the last of them).
+    metrics : dict
+        See :func:`mtnftc.simulation.metrics.compute_metrics` (computed when first read).
+    """
+
+    def __init__(self, scenario: Scenario, loop: ClosedLoop, traj: Trajectory):
+        self.scenario = scenario
+        self._loop = loop
+        self.status, self.message = traj.status, traj.message
+        self.event = traj.event
+        self.engine = traj.engine
+        self.n_steps, self.n_rejected, self.n_rhs = traj.n_steps, traj.n_rejected, traj.n_rhs
+        self._pieces = [pc for pc in traj.pieces if pc.t.size]
+        self.t = np.concatenate([pc.t for pc in self._pieces])
+        self.t_end = float(self.t[-1])
+        self.stop_time = self.t_end
+        if self.status != "completed":
+            # what the signals were at the last output point, for the report
+            last = self._pieces[-1]
+            values = loop.signals(last.t[-1:], last.y[:, -1:], last.segment)
+            self.stop_time = float(traj.event.get("time", self.t_end))
+            self.event = {
+                **traj.event,
+                "time": self.stop_time,
+                "values": {k: float(x[-1]) for k, x in values.items()},
+                "values_time": self.t_end,
+            }
+        self.step_t = np.asarray(traj.step_t, dtype=float)
+        steps = traj.step_y
+        x1 = steps[:, 0] if isinstance(steps, np.ndarray) else [y[0] for y in steps]
+        self._step_x1 = np.asarray(x1, dtype=float)
+        # the PPC's inner funnels are checked at the steps too (the states, as columns)
+        self._step_y = None
+        if scenario.controller.kind == "ppc" and len(steps):
+            self._step_y = np.asarray(steps, dtype=float).T[: scenario.n]
+        self._folded, self._held = traj.metrics, traj.held
+
+    @cached_property
+    def metrics(self) -> dict:
+        """The run's metrics (:func:`~.metrics.compute_metrics`), made on first use."""
+        from mtnftc.simulation.metrics import compute_metrics
+
+        return compute_metrics(self, self._folded, self._held)
+
+    @cached_property
+    def _series(self) -> dict[str, np.ndarray]:
+        # The named series, computed on first use (a compiled run's metrics need none).
+        loop = self._loop
+        pieces = [loop.signals(pc.t, pc.y, pc.segment) for pc in self._pieces]
+        return {k: np.concatenate([pc[k] for pc in pieces]) for k in pieces[0]}
+
+    def tracking_signals(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return ``y``, ``y_d`` and ``gamma = y - y_d`` without computing every series."""
+        if "_series" in self.__dict__:
+            return self["y"], self["y_d"], self["gamma"]
+        y = np.concatenate([pc.y[0] for pc in self._pieces])
+        y_d = self.scenario.reference.evaluate(self.t)
+        return y, y_d, y - y_d
+
+    @cached_property
+    def step_margin(self) -> np.ndarray:
+        """The funnel margin at every accepted integrator step."""
+        sc, t = self.scenario, self.step_t
+        if not t.size:
+            return np.empty(0)
+        with np.errstate(all="ignore"):
+            return sc.funnel.margin(self._step_x1 - sc.reference.evaluate(t), t)
+
+    @cached_property
+    def step_inner(self) -> np.ndarray:
+        """The PPC's inner ratios ``e_i / rho_i`` (steps 2..n, rows) at every accepted step.
+
+        No rows for the other controllers (:meth:`ClosedLoop.inner_ratios`).
+        """
+        y = self._step_y
+        if y is None:
+            y = np.empty((self.scenario.n, self.step_t.size))
+        return self._loop.inner_ratios(self.step_t, y)
+
+    @property
+    def names(self) -> list[str]:
+        """The series names, in CSV column order (``t`` excluded)."""
+        return list(self._series)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        if name == "t":
+            return self.t
+        try:
+            return self._series[name]
+        except KeyError:
+            raise KeyError(f"no series {name!r}; available: t, {', '.join(self.names)}") from None
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(["t", *self.names])
+
+    @property
+    def success(self) -> bool:
+        """True if the run reached t_final inside the funnel."""
+        return self.status == "completed"
+
+    def to_csv(self, path: str | Path) -> Path:
+        """Write every series as CSV (atomically, streamed in chunks) and return the path."""
+        from mtnftc._base.files import atomic_write_bytes
+        from mtnftc.io.output import write_csv
+
+        return atomic_write_bytes(Path(path), lambda fh: write_csv(self, fh))
+
+    def metrics_json(self) -> str:
+        """Return the metrics as JSON text (non-finite numbers become ``null``)."""
+        return json.dumps(_jsonable(self.metrics), indent=2, allow_nan=False) + "\n"
+
+    def claims(self) -> list[tuple[str, bool, str]]:
+        """Return the paper's claims checked on this run (see :func:`~.metrics.claims`)."""
+        from mtnftc.simulation.metrics import claims
+
+        return claims(self)
+
+    def to_pandas(self):
+        """Return every series as a :class:`pandas.DataFrame` indexed by ``t`` (needs pandas).
+
+        One column per series, in CSV order; a breakpoint's time appears twice.
+        """
+        from mtnftc.simulation._frames import result_to_pandas
+
+        return result_to_pandas(self)
+
+    def to_xarray(self):
+        """Return every series as an :class:`xarray.Dataset` over ``t`` (needs xarray)."""
+        from mtnftc.simulation._frames import result_to_xarray
+
+        return result_to_xarray(self)
+
+    def _repr_html_(self) -> str:
+        from mtnftc.simulation._frames import result_html
+
+        return result_html(self)
+
+    def plot(self, which: str | None = None, **kwargs):
+        """Plot the paper's figure set (see :func:`mtnftc.io.plotting.plot_result`)."""
+        from mtnftc.io.plotting import plot_result
+
+        return plot_result(self, which=which, **kwargs)
+
+    def __repr__(self) -> str:
+        return (
+            f"SimulationResult({self.scenario.name!r}, status={self.status!r}, "
+            f"t_end={self.t_end:g}, n_steps={self.n_steps})"
+        )
+
+
+def _jsonable(value):
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, (np.floating, np.integer)):
+        value = value.item()
+    if isinstance(value, float) and not np.isfinite(value):
+        return None  # JSON has no NaN or infinity
+    return value

@@ -1,0 +1,621 @@
+"""Controllers side by side on one scenario: ``mtnftc compare`` and :func:`compare`.
+
+Each controller is the scenario with its controller changed: the paper's (as given),
+its ablations, other approximators, or a variant of the user's own (``--variant``). All
+run on the same plant, faults, switching, reference and funnel, and one table compares
+them:
+
+====================== ==========================================================
+column                 meaning
+====================== ==========================================================
+status, funnel kept    how the run ended, and whether the error stayed in the funnel
+min margin             the smallest funnel margin (share of the funnel's width)
+rms error [a, b)       the rms tracking error over each window between the faults,
+                       from the settle time on (faults before it join the first window)
+peak abs(u)            the largest command of any actuator
+control energy         the integral of sum_j u_j^2
+TV(u) per s            the total variation of the commands on the output grid, summed
+                       over the actuators, per second of the run (chattering)
+adaptive parameters    estimates the controller adapts (betahat_1..n, betahat; none for
+                       the baselines: a PID's integral is a state, not an estimate)
+basis terms            nodes of the approximators, summed over the n steps
+ns per evaluation      the compiled closed-loop right-hand side (control law, adaptive
+                       laws and plant), median of timed loops on this machine
+====================== ==========================================================
+
+The folder (written as a whole, staged beside it and renamed into place)::
+
+    DIR/table.md, table.csv   the table
+    DIR/compare.json          the table and what ran (``mtnftc compare --json`` prints it)
+    DIR/tracking.png          y of each controller, and y_d
+    DIR/funnel.png            the tracking error of each controller in the funnel
+    DIR/inputs.png            the command u_1 of each controller
+    DIR/scenario-NAME.toml    each controller's scenario (``mtnftc run`` takes it)
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import itertools
+import json
+import logging
+import math
+import time
+import warnings
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from mtnftc.control.approximators import FuzzyBasis, RBFNetwork, grid_centres
+from mtnftc.control.backstepping import Controller as MTNController
+from mtnftc.control.baselines import PIDController, PPCController
+from mtnftc.errors import ScenarioError
+from mtnftc.io._reading import string_list
+from mtnftc.simulation.scenario import Scenario
+
+__all__ = [
+    "CONTROLLERS",
+    "Comparison",
+    "check_folder",
+    "compare",
+    "figures",
+    "healthy",
+    "tuned_pid",
+    "write_comparison",
+]
+
+# The built-in ppc's gains k_i = PPC_GAIN * PPC_RATIO**(i - 1): inner steps faster (its
+# funnels: the defaults). Equal gains leave the loop stiff on the built-in systems (runs
+# end at max_steps); this pair completes all three (docs/controllers.md).
+PPC_GAIN, PPC_RATIO = 2.0, 4.0
+# The built-in pid's search (mtnftc.tune on the healthy plant): bounds of kp, ki, kd.
+PID_BOUNDS = {"kp": (0.1, 1000.0), "ki": (0.001, 1000.0), "kd": (0.001, 100.0)}
+PID_TF = 0.01
+
+logger = logging.getLogger("mtnftc.compare")
+
+
+def _rbf(sc: Scenario) -> Scenario:
+    return replace(sc, controller=replace(_mtn(sc), basis=RBFNetwork(_GRID, 1.5)))
+
+
+def _fuzzy(sc: Scenario) -> Scenario:
+    return replace(sc, controller=replace(_mtn(sc), basis=FuzzyBasis(_GRID, 1.5)))
+
+
+_GRID = grid_centres(-6.0, 6.0, 9)
+
+
+def _flag(name: str) -> Callable[[Scenario], Scenario]:
+    return lambda sc: replace(sc, controller=replace(_mtn(sc), **{name: False}))
+
+
+def _mtn(sc: Scenario) -> MTNController:
+    if not isinstance(sc.controller, MTNController):
+        raise ScenarioError(
+            f"the scenario's controller is the {sc.controller.kind} baseline: the ablations "
+            "and approximators change the paper's controller",
+            key="controllers",
+        )
+    return sc.controller
+
+
+def _ppc(sc: Scenario) -> Scenario:
+    return replace(
+        sc, controller=PPCController(k=tuple(PPC_GAIN * PPC_RATIO**i for i in range(sc.n)))
+    )
+
+
+def healthy(sc: Scenario) -> Scenario:
+    """Return ``sc`` without its actuator faults and its external fault."""
+    actuators = replace(sc.actuators, faults=())
+    return replace(sc, actuators=actuators, plant=replace(sc.plant, external_fault=None))
+
+
+def tuned_pid(sc: Scenario, *, seed: int = 1, maxiter: int = 25) -> PIDController:
+    """Return the PID gains tuned on ``sc``'s healthy plant (:func:`healthy`).
+
+    :func:`mtnftc.tune` (differential evolution over ``PID_BOUNDS``, log scale, seeded)
+    minimises the rms tracking error with the funnel kept, ``tf = PID_TF``. Where no
+    candidate keeps the funnel (a PID on the output of a chain of three or more
+    integrator-like steps has no stabilising gains), the least violating one is returned,
+    with a warning.
+    """
+    import tempfile
+
+    from mtnftc.io.scenario_file import scenario_to_toml
+    from mtnftc.studies.tune.study import tune
+
+    base = replace(healthy(sc), controller=PIDController(kp=1.0, tf=PID_TF))
+    with tempfile.TemporaryDirectory(prefix="mtnftc-pid-") as tmp:
+        path = Path(tmp) / "healthy.toml"
+        path.write_text(scenario_to_toml(base))
+        spec = {
+            "scenario": str(path),
+            "objective": "rms_tracking_error",
+            "direction": "minimize",
+            "constraints": ["funnel_kept"],
+            "seed": seed,
+            "popsize": 8,
+            "maxiter": maxiter,
+            "axis": [
+                {"path": f"controller.{k}", "bounds": list(b), "scale": "log"}
+                for k, b in PID_BOUNDS.items()
+            ],
+        }
+        logger.info("compare: tuning the pid baseline's gains on the healthy plant")
+        result = tune(spec, Path(tmp) / "tune", progress=False)
+    if result.status == "interrupted":
+        raise KeyboardInterrupt  # half-tuned gains are no baseline: the Ctrl-C goes on
+    gains = {k: float(result.best_values[f"controller.{k}"]) for k in PID_BOUNDS}
+    if not result.feasible:
+        warnings.warn(
+            f"{sc.name}: no PID gains in the search keep the healthy plant's run in the funnel "
+            f"to its end ({result.evaluations} candidates); the pid baseline is the least "
+            "violating one",
+            UserWarning,
+            stacklevel=2,
+        )
+    return PIDController(**gains, tf=PID_TF)
+
+
+def _pid(sc: Scenario) -> Scenario:
+    return replace(sc, controller=tuned_pid(sc))
+
+
+@dataclass(frozen=True)
+class Controller:
+    """A named change of a scenario's controller."""
+
+    name: str
+    description: str
+    make: Callable[[Scenario], Scenario]
+
+
+CONTROLLERS = {
+    c.name: c
+    for c in (
+        Controller("mtn-ftc", "the scenario's controller as given (the paper's)", lambda s: s),
+        Controller(
+            "unaware", "fault_aware = false: healthy h', no locked sum", _flag("fault_aware")
+        ),
+        Controller(
+            "no-vF", "without v_F (46) and its estimator (48)", _flag("external_fault_term")
+        ),
+        Controller(
+            "no-lock", "without the locked actuators' sum in (45)", _flag("locked_compensation")
+        ),
+        Controller("rbf", "Gaussian RBF network, 9 centres on [-6, 6], w = 1.5", _rbf),
+        Controller("fuzzy", "fuzzy basis functions, 9 centres on [-6, 6], w = 1.5", _fuzzy),
+        Controller(
+            "ppc",
+            f"Bechlioulis-Rovithakis approximation-free PPC, k_i = {PPC_GAIN:g} x "
+            f"{PPC_RATIO:g}^(i-1)",
+            _ppc,
+        ),
+        Controller(
+            "pid",
+            "PID on the tracking error, gains tuned on the healthy plant (least rms error, "
+            "funnel kept)",
+            _pid,
+        ),
+    )
+}
+DEFAULT = tuple(CONTROLLERS)
+
+
+def _custom(base: Scenario, label: str, overrides: Sequence[str]) -> Scenario:
+    """Return ``base`` with ``overrides`` (``KEY=VALUE``, as ``--set``) applied.
+
+    Setting ``controller.approximator`` drops ``controller.mtn`` and the other way round,
+    so that a variant can change the approximator's kind with one override.
+    """
+    from mtnftc.io.scenario_file import apply_overrides, scenario_from_dict, scenario_to_dict
+
+    data = scenario_to_dict(base)
+    keys = [o.split("=", 1)[0].strip() for o in overrides]
+    for mine, other in (("approximator", "mtn"), ("mtn", "approximator")):
+        if any(k.startswith(f"controller.{mine}") for k in keys):
+            data["controller"].pop(other, None)
+    data = apply_overrides(data, overrides, f"--variant {label}")
+    return scenario_from_dict(data, f"--variant {label}")
+
+
+def _label_ok(label: str) -> bool:
+    return bool(label) and all(ch.isalnum() or ch in "-_." for ch in label)
+
+
+def controllers_of(
+    base: Scenario, names: Sequence[str], variants: dict[str, Sequence[str]] | None
+) -> dict[str, Scenario]:
+    """Return label -> scenario for the named controllers and the custom variants.
+
+    Raises
+    ------
+    ScenarioError
+        For an unknown or repeated name, a bad label, or a variant that does not build.
+    """
+    if not isinstance(base, Scenario):
+        got = type(base).__name__
+        raise ScenarioError(f"expected a Scenario, got {got}", key="scenario", source="<api>")
+    names = string_list(names, "controller names", "<api>", "controllers")
+    if variants is not None and not isinstance(variants, dict):
+        got = type(variants).__name__
+        raise ScenarioError(
+            f"expected a dict of label -> overrides, got {got}", key="variants", source="<api>"
+        )
+    variants = {
+        label: string_list(o, "KEY=VALUE strings", "<api>", f"variants[{label!r}]")
+        for label, o in (variants or {}).items()
+    }
+    out: dict[str, Scenario] = {}
+    for name in names:
+        if name not in CONTROLLERS:
+            raise ScenarioError(
+                f"unknown controller {name!r} (available: {', '.join(CONTROLLERS)})",
+                key="controllers",
+            )
+        if name in out:
+            raise ScenarioError(f"{name!r} is given twice", key="controllers")
+        out[name] = CONTROLLERS[name].make(base)
+    for label, overrides in variants.items():
+        if not isinstance(label, str) or not _label_ok(label):
+            raise ScenarioError(
+                f"{label!r}: a label is letters, digits, '-', '_' and '.'", key="variant"
+            )
+        if label in out:
+            raise ScenarioError(f"{label!r} is given twice", key="variant")
+        out[label] = _custom(base, label, overrides)
+    if not out:
+        raise ScenarioError("no controllers to compare", key="controllers")
+    return out
+
+
+# -- the table ---------------------------------------------------------------------------
+
+
+def windows(result) -> list[tuple[float, float]]:
+    """Return the rms windows: from the settle time to the end, cut at each fault time."""
+    from mtnftc.simulation.engines._packing import settle_time, windows_of
+
+    sc = result.scenario
+    start, end = settle_time(sc), float(result.t_end)
+    cuts = [t for t in windows_of(sc) if start < t < end]
+    edges = [start, *cuts, max(end, start)]
+    return list(itertools.pairwise(edges))
+
+
+def _rms(t: np.ndarray, g: np.ndarray, lo: float, hi: float, last: bool) -> float:
+    inside = (t >= lo) & ((t <= hi) if last else (t < hi))
+    return float(np.sqrt(np.mean(g[inside] ** 2))) if np.any(inside) else math.nan
+
+
+def adaptive_parameters(sc: Scenario) -> int:
+    """Return how many estimates the controller adapts: betahat_1..n, and betahat."""
+    if not isinstance(sc.controller, MTNController):
+        return 0
+    return sc.n + (1 if sc.controller.external_fault_term else 0)
+
+
+def basis_terms(sc: Scenario) -> int:
+    """Return the approximators' nodes summed over the n steps (step i has q_i inputs)."""
+    c = sc.controller
+    if not isinstance(c, MTNController):
+        return 0
+    extra = 1 if c.reference_orders() else 0
+    return sum(c.basis.size((i + 1) * (1 + extra) + extra) for i in range(sc.n))
+
+
+def rhs_nanoseconds(sc: Scenario, count: int = 200_000, repeat: int = 5) -> float:
+    """Return the compiled closed-loop right-hand side's cost, ns per evaluation (median)."""
+    from mtnftc.simulation.closed_loop import ClosedLoop
+    from mtnftc.simulation.engines import _kernels
+    from mtnftc.simulation.engines._packing import pack, resolve_method
+
+    loaded = _kernels.load_model(sc)
+    loop = ClosedLoop(sc)
+    segments = loop.segments()
+    p = pack(sc, *resolve_method(sc), loaded.model, segments, loop)
+    s = len(segments) - 1
+    rhs_loop = _kernels.driver().module.rhs_loop
+    y, dy = loop.initial_state() + 0.01, np.empty((1, loop.dim))
+    args = (0.5, y, p.fpar, p.gains, p.ipar, p.segs, p.act, s, p.mpar, loaded.address, dy)
+    rhs_loop(10, *args)
+    times = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        rhs_loop(count, *args)
+        times.append(time.perf_counter() - start)
+    return float(np.median(times)) / count * 1e9
+
+
+def row_of(label: str, result, cost_ns: float) -> dict:
+    """Return one controller's row of the table."""
+    sc, m = result.scenario, result.metrics
+    t = np.asarray(result.t)
+    row = {
+        "controller": label,
+        "status": result.status,
+        "funnel kept": bool(m["funnel_kept"]),
+        "min margin": float(m["min_funnel_margin"]),
+    }
+    spans = windows(result)
+    g = np.asarray(result["gamma"])
+    for k, (lo, hi) in enumerate(spans):
+        row[f"rms error [{lo:.4g}, {hi:.4g}) s"] = _rms(t, g, lo, hi, k == len(spans) - 1)
+    u = np.vstack([np.asarray(result[f"u{j}"]) for j in range(1, sc.p + 1)])
+    duration = float(t[-1] - t[0]) if t.size > 1 else math.nan
+    row["peak abs(u)"] = float(np.max(m["max_abs_input"]))
+    row["control energy"] = float(m["control_energy"])
+    row["TV(u) per s"] = float(np.sum(np.abs(np.diff(u, axis=1)))) / duration
+    row["adaptive parameters"] = adaptive_parameters(sc)
+    row["basis terms"] = basis_terms(sc)
+    row["ns per evaluation"] = cost_ns
+    return row
+
+
+@dataclass
+class Comparison:
+    """The controllers' results and their table.
+
+    Attributes
+    ----------
+    results
+        Label -> :class:`~mtnftc.simulation.result.SimulationResult`.
+    rows
+        The table, one dict per controller (columns as in the module docstring).
+    status
+        ``"complete"``, or ``"interrupted"`` (Ctrl-C): ``results`` and ``rows`` then hold
+        the controllers whose runs ended before it, the one it stopped is left out.
+    """
+
+    results: dict
+    rows: list[dict]
+    status: str = "complete"
+
+    def to_pandas(self):
+        """Return the table as a DataFrame indexed by controller; needs pandas."""
+        from mtnftc.simulation._frames import _require
+
+        pd = _require("pandas")
+        return pd.DataFrame(self.rows).set_index("controller")
+
+    def markdown(self) -> str:
+        """Return the table as Markdown."""
+        cols = list(self.rows[0])
+        lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+        lines += ["| " + " | ".join(_cell(r.get(c)) for c in cols) + " |" for r in self.rows]
+        return "\n".join(lines) + "\n"
+
+    def csv(self) -> str:
+        """Return the table as CSV."""
+        buf = io.StringIO()
+        cols = list(dict.fromkeys(c for r in self.rows for c in r))
+        writer = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(self.rows)
+        return buf.getvalue()
+
+
+def _cell(value) -> str:
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        return "-" if math.isnan(value) else f"{value:.4g}"
+    return "-" if value is None else str(value)
+
+
+def compare(
+    scenario: Scenario,
+    controllers: Sequence[str] = DEFAULT,
+    *,
+    variants: dict[str, Sequence[str]] | None = None,
+    engine: str = "auto",
+    timing: bool = True,
+) -> Comparison:
+    """Run the scenario under each controller and tabulate what each achieves.
+
+    Parameters
+    ----------
+    scenario
+        The plant, faults, switching, reference and funnel every controller faces.
+    controllers
+        Names from :data:`CONTROLLERS`: ``mtn-ftc`` (the scenario's own), ``unaware``,
+        ``no-vF``, ``no-lock``, ``rbf``, ``fuzzy``.
+    variants
+        More controllers of the user's own: label -> overrides (``KEY=VALUE``, the
+        grammar of ``mtnftc run --set``), e.g. ``{"wide-rbf":
+        ['controller.approximator={kind="rbf", centres={low=-8, high=8, num=11}}']}``.
+    engine
+        As :func:`mtnftc.simulate`.
+    timing
+        Measure each controller's compiled cost per evaluation (a few tenths of a second
+        each); ``False`` leaves the column NaN.
+
+    Returns
+    -------
+    Comparison
+        After a Ctrl-C during a controller's run, ``status`` is ``"interrupted"`` and
+        it holds the controllers run before it.
+
+    Raises
+    ------
+    ScenarioError
+        For an unknown controller, a variant that does not build, or an argument of the
+        wrong kind (a string where a list is expected, a scenario that is not a
+        :class:`Scenario`). A run that fails numerically is a row with its status.
+    KeyboardInterrupt
+        For a Ctrl-C while the controllers are built (the pid baseline's gains are
+        tuned then): nothing has run.
+    """
+    from mtnftc.simulation.simulate import simulate
+
+    scenarios = controllers_of(scenario, controllers, variants)
+    results, rows = {}, []
+    try:
+        for k, (label, sc) in enumerate(scenarios.items(), start=1):
+            logger.info("compare: running %s (%d of %d)", label, k, len(scenarios))
+            result = simulate(sc, engine=engine)
+            if result.status == "interrupted":  # the reference engine's Ctrl-C
+                raise KeyboardInterrupt
+            cost = math.nan
+            if timing and result.engine.startswith("compiled"):
+                cost = rhs_nanoseconds(sc)
+            results[label] = result
+            rows.append(row_of(label, result, cost))
+    except KeyboardInterrupt:
+        return Comparison(results, rows, "interrupted")
+    return Comparison(results, rows)
+
+
+# -- the figures and the folder ------------------------------------------------------------
+
+
+def _figure(comparison: Comparison, draw, ylabel: str, size=(8.0, 3.4)):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=size, layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    first = next(iter(comparison.results.values()))
+    for k, (label, r) in enumerate(comparison.results.items()):
+        note = "" if r.status == "completed" else f" ({r.status} at {r.t_end:.3g} s)"
+        draw(ax, r, f"C{k % 10}", label + note)
+    ax.set_xlim(0.0, first.scenario.simulation.t_final)
+    ax.set_xlabel("time t [s]")
+    ax.set_ylabel(ylabel)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small")
+    ax.set_title(f"{first.scenario.name}: {len(comparison.results)} controllers")
+    return fig, ax, first
+
+
+def _limits(ax, series: list[np.ndarray]) -> None:
+    """Keep the y axis on the completed runs' range (a diverged run would flatten it)."""
+    finite = [s[np.isfinite(s)] for s in series if s.size]
+    finite = [s for s in finite if s.size]
+    if finite:
+        lo, hi = min(s.min() for s in finite), max(s.max() for s in finite)
+        pad = 0.08 * (hi - lo) if hi > lo else 1.0
+        ax.set_ylim(lo - pad, hi + pad)
+
+
+def figures(comparison: Comparison) -> dict:
+    """Return the overlaid figures: ``tracking``, ``funnel`` and ``inputs``."""
+    done = [r for r in comparison.results.values() if r.status == "completed"]
+
+    def tracking(ax, r, colour, label):
+        ax.plot(r.t, r["y"], color=colour, lw=1.1, label=label)
+
+    fig_t, ax, first = _figure(comparison, tracking, "output y")
+    ax.plot(first.t, first["y_d"], color="black", ls="--", lw=1.0, label="reference $y_d$")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small")
+    _limits(ax, [np.asarray(r["y"]) for r in done] + [np.asarray(first["y_d"])])
+
+    def funnel(ax, r, colour, label):
+        ax.plot(r.t, r["gamma"], color=colour, lw=1.0, label=label)
+
+    fig_f, ax, first = _figure(comparison, funnel, "tracking error gamma")
+    ax.fill_between(first.t, first["funnel_lower"], first["funnel_upper"], color="0.85", zorder=0)
+    settle = windows(first)[0][0]
+    band = first.t >= settle
+    if np.any(band):  # zoom on the steady funnel, as the single-run funnel figure does
+        hi = 1.6 * float(np.max(first["funnel_upper"][band]))
+        lo = 1.6 * float(np.min(first["funnel_lower"][band]))
+        ax.set_ylim(lo, hi)
+
+    def inputs(ax, r, colour, label):
+        ax.plot(r.t, r["u1"], color=colour, lw=0.9, label=label)
+
+    fig_u, ax, _ = _figure(comparison, inputs, "command $u_1$")
+    _limits(ax, [np.asarray(r["u1"]) for r in done])
+    return {"tracking": fig_t, "funnel": fig_f, "inputs": fig_u}
+
+
+FOLDER_FILES = ("table.md", "table.csv", "compare.json", "report.html")
+
+
+def _is_comparison_file(folder: Path, name: str) -> bool:
+    """Return whether ``folder/name`` is a regular file of the kind a comparison writes."""
+    named = (
+        name in FOLDER_FILES
+        or name in {f"{n}.png" for n in ("tracking", "funnel", "inputs")}
+        or (name.startswith("scenario-") and name.endswith(".toml"))
+    )
+    return named and (folder / name).is_file()
+
+
+def check_folder(folder: str | Path, force: bool = False) -> Path:
+    """Check that a comparison may be written to ``folder`` (nothing is created).
+
+    A non-empty folder is refused unless ``force`` is given and it holds an earlier
+    comparison (its ``compare.json``) and nothing else (the files a comparison writes,
+    and ``report.html``), which is then replaced as a whole.
+
+    Raises
+    ------
+    OutputFolderError
+        If ``folder`` is a file, or a non-empty folder that may not be replaced.
+    """
+    from mtnftc.io.output import OutputFolderError, check_output_folder, refuse_foreign
+
+    path = Path(folder)
+    if path.is_dir() and any(path.iterdir()):
+        if not force:
+            raise OutputFolderError(
+                f"{path}: output folder exists and is not empty (use --force to overwrite)"
+            )
+        if not (path / "compare.json").is_file():
+            raise OutputFolderError(
+                f"{path}: --force replaces an earlier comparison, and this folder holds none "
+                "(no compare.json): choose another folder"
+            )
+        foreign = [p.name for p in path.iterdir() if not _is_comparison_file(path, p.name)]
+        refuse_foreign(path, foreign, "comparison", "a comparison's")
+        return path
+    return check_output_folder(path)
+
+
+def write_comparison(
+    comparison: Comparison, folder: str | Path, info: dict, *, force: bool = False
+) -> Path:
+    """Write the comparison folder (see the module docstring) as a whole.
+
+    The folder is checked as :func:`check_folder` does (``force`` replaces an earlier
+    comparison), before anything is drawn and again just before it is moved into
+    place, so that nothing that appeared there meanwhile is lost.
+
+    Raises
+    ------
+    OutputFolderError
+        If the folder may not take the comparison (nothing is written).
+    """
+    from mtnftc.io.output import DPI, _staged_folder, check_again
+    from mtnftc.io.scenario_file import scenario_to_toml
+
+    path = Path(folder)
+    check_folder(path, force)
+    figs = figures(comparison)
+    summary = {**info, "status": comparison.status, "rows": comparison.rows}
+    again = check_again(lambda: check_folder(path, force), "the comparison")
+    with _staged_folder(path, again) as write:
+        write("table.md", comparison.markdown().encode())
+        write("table.csv", comparison.csv().encode())
+        for name, fig in figs.items():
+            buf = io.BytesIO()
+            fig.savefig(buf, format="png", dpi=DPI)
+            write(f"{name}.png", buf.getvalue())
+        for label, r in comparison.results.items():
+            write(f"scenario-{label}.toml", scenario_to_toml(r.scenario).encode())
+        write("compare.json", (json.dumps(summary, indent=2, default=_json) + "\n").encode())
+    return path
+
+
+def _json(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"not JSON: {type(value).__name__}")

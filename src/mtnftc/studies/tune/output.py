@@ -1,0 +1,195 @@
+"""A tune's output folder: the best scenario, the history, the convergence figure, a summary.
+
+::
+
+    DIR/best.toml         the best scenario (a scenario file: ``mtnftc run DIR/best.toml``)
+    DIR/history.csv       one row per candidate of every generation
+    DIR/convergence.png   the best objective against the generation, feasible marked
+    DIR/summary.json      what ran and what it found (``mtnftc tune --json`` prints it)
+    DIR/spec.toml         the spec as given
+
+The folder is written as a whole (staged beside it, then renamed into place), so it
+holds every file or none; it is checked again (new or empty) just before the rename,
+so that a file put there while the tune ran is refused instead of replaced.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from mtnftc.errors import ScenarioError
+from mtnftc.io.output import DPI, _staged_folder
+from mtnftc.io.scenario_file import scenario_from_dict, scenario_to_toml
+from mtnftc.studies.sweep.spec import apply_values
+from mtnftc.studies.tune.evaluate import Evaluator
+from mtnftc.studies.tune.spec import TunePlan
+
+__all__ = ["best_scenario_text", "convergence_figure", "history_csv", "write_outputs"]
+
+FEASIBLE_COLOUR = "#2ca02c"
+INFEASIBLE_COLOUR = "#d62728"
+
+
+def best_scenario_text(plan: TunePlan, values: dict, header: list[str]) -> str:
+    """Return the base scenario with ``values`` set, as scenario-file text with a header."""
+    data = apply_values(plan.scenario, list(values.items()), "<tune>")
+    data["name"] = f"{data.get('name', 'scenario')}-tuned"
+    body = scenario_to_toml(scenario_from_dict(data, "<tune>"))
+    return "".join(f"# {line}\n" for line in header) + body
+
+
+def _cell(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value) if math.isfinite(value) else ("nan" if value != value else str(value))
+    return str(value)
+
+
+def history_csv(ev: Evaluator) -> str:
+    """Return the history as CSV text: generation, candidate, values, objective, feasible..."""
+    names = ["generation", "candidate", *(a.path for a in ev.plan.axes)]
+    names += ["objective", "feasible", "status", *ev.metrics]
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(names)
+    for row in ev.rows:
+        writer.writerow([_cell(row[n]) for n in names])
+    return buffer.getvalue()
+
+
+def convergence_figure(ev: Evaluator):
+    """Return the convergence figure: every candidate's objective, the best so far.
+
+    Feasible candidates are green dots, infeasible ones red crosses; the line is the
+    best feasible objective up to each generation. Below, the share of feasible
+    candidates per generation.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(7.0, 5.0), layout="constrained")
+    FigureCanvasAgg(fig)
+    top, bottom = fig.subplots(2, 1, sharex=True, height_ratios=(3, 1))
+    gen = np.array([r["generation"] for r in ev.rows])
+    obj = np.array([r["objective"] for r in ev.rows], dtype=float)
+    ok = np.array([r["feasible"] for r in ev.rows], dtype=bool)
+    finite = np.isfinite(obj)
+    lo, hi, log = _limits(obj[ok & finite] if np.any(ok & finite) else obj[finite])
+    shown = np.clip(obj, lo, hi)  # infeasible far-off values (a diverging run) on the edge
+    top.scatter(
+        gen[ok & finite],
+        shown[ok & finite],
+        s=8,
+        c=FEASIBLE_COLOUR,
+        alpha=0.5,
+        label="feasible candidate",
+    )
+    top.scatter(
+        gen[~ok & finite],
+        shown[~ok & finite],
+        s=12,
+        c=INFEASIBLE_COLOUR,
+        marker="x",
+        alpha=0.5,
+        label="infeasible candidate (clipped to the axes)",
+    )
+    generations = np.arange(gen.max() + 1) if gen.size else np.arange(0)
+    best = []
+    for g in generations:
+        values = obj[(gen <= g) & ok]
+        best.append((values.min() if ev.sign > 0 else values.max()) if values.size else np.nan)
+    top.step(generations, best, where="post", color="black", lw=1.5, label="best feasible so far")
+    if log:
+        top.set_yscale("log")
+    if np.isfinite(lo):
+        top.set_ylim(lo, hi)
+    what = "minimised" if ev.sign > 0 else "maximised"
+    top.set_ylabel(ev.plan.objective)
+    top.set_title(f"{ev.plan.objective} ({what}): {len(ev.rows)} candidates")
+    top.legend(loc="best", fontsize="small")
+    share = [ok[gen == g].mean() if np.any(gen == g) else np.nan for g in generations]
+    bottom.plot(generations, share, color=FEASIBLE_COLOUR, marker=".")
+    bottom.set_ylim(-0.05, 1.05)
+    bottom.set_ylabel("feasible share")
+    bottom.set_xlabel("generation")
+    return fig
+
+
+def _limits(feasible: np.ndarray) -> tuple[float, float, bool]:
+    """Return the objective axis's limits (the feasible values' span, padded) and log or not."""
+    if not feasible.size:
+        return -np.inf, np.inf, False
+    lo, hi = float(feasible.min()), float(feasible.max())
+    if lo > 0 and hi / lo > 20:
+        return lo / 1.5, hi * 1.5, True
+    pad = 0.1 * (hi - lo) or 0.1 * abs(hi) or 1.0
+    return lo - pad, hi + pad, False
+
+
+def _figure_bytes(fig) -> bytes:
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=DPI)
+    return buffer.getvalue()
+
+
+def _header(plan: TunePlan, res) -> list[str]:
+    state = "feasible" if res.feasible else "INFEASIBLE: no candidate met every constraint"
+    lines = [
+        f"Tuned by mtnftc tune ({plan.source}): {plan.objective} {plan.direction}d "
+        f"= {res.best_objective!r} ({state}).",
+        f"Constraints: {', '.join(c.text for c in plan.constraints) or 'none'}; "
+        f"seed {plan.seed}, {res.generations} generations, {res.evaluations} runs.",
+    ]
+    lines += [f"  {path} = {value!r}" for path, value in res.best_values.items()]
+    return lines
+
+
+def _best_text(plan: TunePlan, res) -> str:
+    """Return ``best.toml``: the best scenario, or the base one if the best is not valid.
+
+    The best candidate is invalid only when no candidate ran at all (an invalid run is
+    worse than any that ran): ``best.toml`` is then the base scenario, unchanged, its
+    header saying so; ``res.best_invalid`` holds the reason.
+    """
+    try:
+        return best_scenario_text(plan, res.best_values, _header(plan, res))
+    except ScenarioError as exc:
+        res.best_invalid = exc.reason if exc.key is None else f"{exc.key}: {exc.reason}"
+    header = _header(plan, res)
+    header[1:1] = [
+        f"The best values found make no valid scenario ({res.best_invalid}):",
+        "this file is the BASE scenario, unchanged; the values below are not set in it.",
+    ]
+    body = scenario_to_toml(scenario_from_dict(plan.scenario, "<tune>"))
+    return "".join(f"# {line}\n" for line in header) + body
+
+
+def write_outputs(plan: TunePlan, ev: Evaluator, res, out: Path, check=None) -> list[Path]:
+    """Write the tune's folder (see the module docstring); return the files written.
+
+    ``check`` (the tune's check of ``out``) runs again just before the folder is moved
+    into place: a file that appeared in ``out`` while the tune ran is refused, not lost.
+    """
+    names = ["spec.toml", "history.csv", "convergence.png", "summary.json"]
+    if res.best_values:
+        names.insert(0, "best.toml")
+    files = [out / n for n in names]
+    res.files = files
+    best = _best_text(plan, res) if res.best_values else None
+    with _staged_folder(out, check) as write:
+        if best is not None:
+            write("best.toml", best.encode("utf-8"))
+        spec = plan.text or "# this tune was started from Python; summary.json holds its plan\n"
+        write("spec.toml", spec.encode("utf-8"))
+        write("history.csv", history_csv(ev).encode("utf-8"))
+        write("convergence.png", _figure_bytes(convergence_figure(ev)))
+        summary = {**res.summary(), "plan": plan.describe()}
+        write("summary.json", (json.dumps(summary, indent=2) + "\n").encode("utf-8"))
+    return files
