@@ -26,7 +26,7 @@ import numpy as np
 
 import mtnftc
 from mtnftc.control.baselines import PIDController, PPCController
-from mtnftc.io.scenario_file import scenario_from_dict, scenario_to_dict
+from mtnftc.scenario.files import scenario_from_dict, scenario_to_dict
 from mtnftc.system.implementation import Implementation
 
 EXPECTED = Path(__file__).with_name("result_hashes.json")

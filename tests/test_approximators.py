@@ -14,7 +14,7 @@ from test_kernel_rhs import check_random_states
 import mtnftc
 from mtnftc.control.approximators import FuzzyBasis, RBFNetwork, grid_centres
 from mtnftc.errors import ScenarioError
-from mtnftc.io.scenario_file import scenario_to_toml
+from mtnftc.scenario.files import scenario_to_toml
 
 CENTRES = (-1.7, -0.45, 0.3, 1.15)
 WIDTH = 0.65

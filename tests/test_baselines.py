@@ -17,7 +17,7 @@ from test_kernel_rhs import _compiled_rhs
 import mtnftc
 from mtnftc.control.baselines import PIDController, PPCController, pid_law, ppc_law, ppc_widths
 from mtnftc.errors import ScenarioError
-from mtnftc.io.scenario_file import scenario_from_dict, scenario_to_dict
+from mtnftc.scenario.files import scenario_from_dict, scenario_to_dict
 
 PPC = {"kind": "ppc", "k": [0.7, 2.5, 4.0], "rho_inf": [1.5, 3.5], "decay": [0.6, 0.35]}
 PID = {"kind": "pid", "kp": 3.7, "ki": 1.3, "kd": 0.45, "tf": 0.02}

@@ -16,7 +16,7 @@ import mtnftc
 from mtnftc.cli import _checked
 from mtnftc.cli._checked import check
 from mtnftc.errors import ScenarioError
-from mtnftc.io import scenario_file
+from mtnftc.scenario import files as scenario_file
 
 # q_m = 0.9 is above h_{1,1}(x(0)) = 0.1 cos(0.01) + 0.8 = 0.899995: a warning, not an error
 WARNS = ["controller.q_m=0.9", "simulation.t_final=20"]

@@ -36,7 +36,7 @@ LEAVES_FUNNEL = [
 @pytest.fixture
 def no_figures(monkeypatch):
     """Skip the figures (tested elsewhere) to keep the exit-status tests fast."""
-    monkeypatch.setattr("mtnftc.io.output._write_figures", lambda *args: None)
+    monkeypatch.setattr("mtnftc.output._write_figures", lambda *args: None)
 
 
 def invoke(*args: str):
@@ -142,7 +142,7 @@ BAD_INPUTS = {
 
 
 def test_output_points_bound_names_the_keys():
-    from mtnftc.simulation.scenario import MAX_OUTPUT_POINTS
+    from mtnftc.scenario.core import MAX_OUTPUT_POINTS
 
     args = ["--set", "simulation.t_final=1"]
     res = invoke("validate", "paper-example-1", *args, "--set", "simulation.output_dt=1e-7")
@@ -433,7 +433,7 @@ def test_interrupt_while_writing(tmp_path, monkeypatch):
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr("mtnftc.io.output._write_figures", interrupted)
+    monkeypatch.setattr("mtnftc.output._write_figures", interrupted)
     out = tmp_path / "w"
     res = invoke("run", "paper-example-2", "--out", str(out), "--set", "simulation.t_final=1")
     assert res.exit_code == 130
@@ -665,8 +665,8 @@ def test_reproduce_failure_keeps_each_run_folder(tmp_path, monkeypatch, no_figur
 
 def _complete_run(folder: Path) -> dict:
     """Return a folder's metrics, checking that it is a whole run folder."""
-    from mtnftc.io.output import DATA_FILES
-    from mtnftc.io.plotting import FIGURES
+    from mtnftc.output import DATA_FILES
+    from mtnftc.simulation.plotting import FIGURES
 
     names = {p.name for p in folder.iterdir()}
     assert names == set(DATA_FILES) | {f"{name}.png" for name in FIGURES}, names

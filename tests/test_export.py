@@ -29,7 +29,7 @@ from mtnftc.control.backstepping import Controller, control_law
 from mtnftc.control.taylor import MTNBasis
 from mtnftc.errors import ScenarioError
 from mtnftc.export.core import controller_data, export
-from mtnftc.io.output import OutputFolderError, OutputWriteError
+from mtnftc.output import OutputFolderError, OutputWriteError
 from mtnftc.simulation.closed_loop import ClosedLoop
 from mtnftc.simulation.engines._layout import SAMPLE_TOL
 

@@ -18,7 +18,7 @@ else:  # pragma: no cover
 
 import mtnftc
 from mtnftc import ScenarioError
-from mtnftc.io.scenario_file import scenario_from_dict, scenario_to_dict
+from mtnftc.scenario.files import scenario_from_dict, scenario_to_dict
 from mtnftc.simulation.closed_loop import ClosedLoop
 from mtnftc.system.implementation import Implementation
 
@@ -117,7 +117,7 @@ def test_default_is_the_paper(example1):
 
 
 def test_starter_lists_the_new_keys_commented(tmp_path):
-    from mtnftc.io.starter import default_starter, starter_toml
+    from mtnftc.scenario.starter import default_starter, starter_toml
 
     sc = default_starter()
     text = starter_toml(sc)

@@ -11,7 +11,7 @@ from click.testing import CliRunner
 import mtnftc
 from mtnftc import cli as cli_module
 from mtnftc.cli import cli
-from mtnftc.io.output import check_output_folder, is_run_record
+from mtnftc.output import check_output_folder, is_run_record
 
 
 def invoke(*args: str):
@@ -20,7 +20,7 @@ def invoke(*args: str):
 
 @pytest.fixture
 def no_figures(monkeypatch):
-    monkeypatch.setattr("mtnftc.io.output._write_figures", lambda *args: None)
+    monkeypatch.setattr("mtnftc.output._write_figures", lambda *args: None)
 
 
 @pytest.fixture
@@ -137,7 +137,7 @@ def test_init_like_reads_back_the_same_scenario(tmp_path, name):
 def test_init_shows_absent_optional_tables_commented_out(tmp_path):
     path = tmp_path / "s.toml"
     sc = mtnftc.load_scenario("paper-example-2", ["actuators.faults=[]"])
-    from mtnftc.io.starter import starter_toml
+    from mtnftc.scenario.starter import starter_toml
 
     path.write_text(starter_toml(sc))
     text = path.read_text()
@@ -285,7 +285,7 @@ def starter_runs():
     """The init starter system with q_m = 1.005: above h_{1,1} = 1 + 0.1 sin(x1) once x1 < 0."""
     import dataclasses
 
-    from mtnftc.io.starter import default_starter
+    from mtnftc.scenario.starter import default_starter
 
     sc = default_starter()
     sc = dataclasses.replace(
@@ -325,7 +325,7 @@ def test_fault_not_reached_is_said_so():
 
 
 def test_claims_heading(starter_runs):
-    from mtnftc.io.output import summary_text
+    from mtnftc.output import summary_text
 
     text = summary_text(starter_runs[1])
     assert "claims of Theorem 1:" in text and "of the paper" not in text
@@ -372,7 +372,7 @@ def test_public_names_are_importable_and_listed():
     [("none", set()), ("summary", {"overview.png"}), ("all", None)],
 )
 def test_run_figures_option(tmp_path, which, expected):
-    from mtnftc.io.plotting import FIGURES
+    from mtnftc.simulation.plotting import FIGURES
 
     out = tmp_path / "r"
     args = ["run", "paper-example-2", "--out", str(out), "--set", "simulation.t_final=2"]

@@ -13,7 +13,7 @@ from test_compiled import _agree
 
 import mtnftc
 from mtnftc import ActuatorFaults, LossOfEffectiveness, ScenarioError, Stuck
-from mtnftc.io.scenario_file import scenario_from_dict, scenario_to_dict, scenario_to_toml
+from mtnftc.scenario.files import scenario_from_dict, scenario_to_dict, scenario_to_toml
 from mtnftc.simulation.closed_loop import ClosedLoop
 from mtnftc.simulation.engines import _kernels
 from mtnftc.simulation.engines._packing import actuator_table, pack, resolve_method

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import mtnftc
-from mtnftc.io.output import (
+from mtnftc.output import (
     OutputFolderError,
     OutputWriteError,
     check_output_folder,
@@ -23,7 +23,7 @@ from mtnftc.io.output import (
     summary_text,
     write_run,
 )
-from mtnftc.io.plotting import FIGURES
+from mtnftc.simulation.plotting import FIGURES
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -249,7 +249,7 @@ def quick_figures(monkeypatch):
         fig.add_subplot().set_title(name)
         return fig
 
-    monkeypatch.setattr("mtnftc.io.plotting.plot_figure", tiny)
+    monkeypatch.setattr("mtnftc.simulation.plotting.plot_figure", tiny)
 
 
 N_WRITES = len(DATA_FILES) + len(FIGURES)
@@ -290,7 +290,7 @@ def test_new_folder_failure_leaves_no_folder(result, tmp_path, monkeypatch, quic
 
 @pytest.mark.parametrize("exchange", [True, False])
 def test_failed_replace_leaves_the_old_folder(result, tmp_path, monkeypatch, exchange):
-    from mtnftc.io import output
+    from mtnftc import output
 
     out = write_run(partial_like(result), tmp_path / "run", figures=False)
     before = snapshot(out)
@@ -322,7 +322,7 @@ def partial_like(result):
 
 
 def test_replace_without_exchange(result, tmp_path, monkeypatch):
-    from mtnftc.io import output
+    from mtnftc import output
 
     out = write_run(partial_like(result), tmp_path / "run", figures=False)
     monkeypatch.setattr(output, "_exchange", lambda a, b: False)
@@ -340,7 +340,7 @@ def test_folder_permissions_are_those_of_mkdir(result, tmp_path):
 
 
 def test_csv_streamed_in_chunks_is_to_csv(result, tmp_path, monkeypatch):
-    from mtnftc.io import output
+    from mtnftc import output
 
     monkeypatch.setattr(output, "CSV_CHUNK", 7)
     buf = io.BytesIO()

@@ -13,7 +13,7 @@ import pytest
 from matplotlib.figure import Figure
 
 import mtnftc
-from mtnftc.io.plotting import FIGURES, figure_title, plot_figure, plot_result, status_note
+from mtnftc.simulation.plotting import FIGURES, figure_title, plot_figure, plot_result, status_note
 
 # Faults moved inside a 3 s horizon, so that every kind of event line is drawn.
 EARLY_FAULTS = [
@@ -207,7 +207,7 @@ def test_overview_has_one_legend_for_the_event_lines(result):
 
 
 def test_switching_instants_are_marked(switched):
-    from mtnftc.io.plotting import switching_times
+    from mtnftc.simulation.plotting import switching_times
 
     assert list(switching_times(switched)) == [4.0, 8.0]
     for name in ("tracking", "inputs", "switching"):
@@ -244,7 +244,7 @@ def test_paper_style_size_fonts_and_no_title(result):
 
 
 def test_paper_figure_numbers_in_file_names():
-    from mtnftc.io._plot_style import figure_stem
+    from mtnftc.simulation._plot_style import figure_stem
 
     ex1 = [figure_stem("paper-example-1", n, "paper") for n in FIGURES]
     ex2 = [figure_stem("paper-example-2", n, "paper") for n in FIGURES]
@@ -258,7 +258,7 @@ def test_paper_figure_numbers_in_file_names():
 
 
 def test_failed_run_axes_show_the_part_before_the_blow_up(partial):
-    from mtnftc.io.plotting import blow_up_time
+    from mtnftc.simulation.plotting import blow_up_time
 
     t_blow = blow_up_time(partial)
     assert 1.3 < t_blow <= partial.t_end
@@ -279,7 +279,7 @@ def test_failed_run_axes_show_the_part_before_the_blow_up(partial):
 def test_write_run_paper_style_names_and_run_record(result, tmp_path):
     from PIL import Image
 
-    from mtnftc.io.output import is_run_record, write_run
+    from mtnftc.output import is_run_record, write_run
 
     folder = write_run(result, tmp_path / "ex1", style="paper")
     names = sorted(p.name for p in folder.glob("*.png"))

@@ -35,7 +35,7 @@ from mtnftc import (
 )
 from mtnftc._base.expr import parse_expression
 from mtnftc.cli import main
-from mtnftc.io.scenario_file import (
+from mtnftc.scenario.files import (
     MAX_NESTING,
     _toml_string,
     _toml_table,

@@ -29,7 +29,7 @@ from test_export import CController, needs_cc
 import mtnftc
 from mtnftc.errors import SampleTimeWarning, ScenarioError
 from mtnftc.export.core import default_prefix, export, sampled_check
-from mtnftc.io.scenario_file import scenario_from_dict, scenario_to_dict
+from mtnftc.scenario.files import scenario_from_dict, scenario_to_dict
 from mtnftc.simulation.closed_loop import ClosedLoop
 from mtnftc.system.implementation import FIRST_SAMPLE_FACTOR
 from mtnftc.system.switching import StateSwitching

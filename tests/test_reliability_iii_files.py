@@ -86,7 +86,7 @@ from click.testing import CliRunner
 import mtnftc
 from mtnftc._base.files import atomic_write_bytes
 from mtnftc.cli import cli
-from mtnftc.io.output import write_run
+from mtnftc.output import write_run
 from mtnftc.report import GENERATOR, report_html
 from mtnftc.simulation import batch
 from mtnftc.studies.sweep.study import SweepError
@@ -532,7 +532,7 @@ def test_a_file_made_during_the_work_is_kept_compare(tmp_path, monkeypatch):
 
 def test_a_file_made_during_the_work_is_kept_run(tmp_path, monkeypatch):
     """While the figures are drawn: after the run's first check of its folder."""
-    output = importlib.import_module("mtnftc.io.output")
+    output = importlib.import_module("mtnftc.output")
     real = output._write_figures
     out = tmp_path / "out"
 

@@ -12,7 +12,7 @@ import pytest
 
 import mtnftc
 from mtnftc.cli import main
-from mtnftc.io.output import OutputFolderError, is_run_record, write_run
+from mtnftc.output import OutputFolderError, is_run_record, write_run
 from mtnftc.report import report_html, write_report
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")

@@ -22,7 +22,7 @@ import mtnftc
 from mtnftc.cli import cli
 from mtnftc.control.backstepping import control_law
 from mtnftc.errors import ScenarioError
-from mtnftc.io.scenario_file import scenario_from_dict, scenario_to_dict, scenario_to_toml
+from mtnftc.scenario.files import scenario_from_dict, scenario_to_dict, scenario_to_toml
 from mtnftc.simulation.closed_loop import ClosedLoop
 from mtnftc.simulation.engines.kernel.sampling import gauss, next_stop, sample_due, slew
 from mtnftc.system.implementation import Implementation, zoh

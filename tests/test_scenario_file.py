@@ -18,7 +18,7 @@ from mtnftc import (
     scenario_to_dict,
     scenario_to_toml,
 )
-from mtnftc.io.scenario_file import read_scenario_dict
+from mtnftc.scenario.files import read_scenario_dict
 
 EXAMPLES = ("paper-example-1", "paper-example-2")
 

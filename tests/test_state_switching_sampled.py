@@ -16,8 +16,8 @@ import pytest
 from test_state_switching import _sliding as continuous_sliding
 
 import mtnftc
-from mtnftc.io.plotting import switching_times
-from mtnftc.io.scenario_file import (
+from mtnftc.simulation.plotting import switching_times
+from mtnftc.scenario.files import (
     load_scenario,
     scenario_from_dict,
     scenario_to_dict,

@@ -26,8 +26,8 @@ if TYPE_CHECKING:  # pragma: no cover - what the lazy names are, for type checke
     from mtnftc.control.taylor import MTNBasis
     from mtnftc.errors import ExpressionError, ScenarioError, SimulationError
     from mtnftc.export.core import export
-    from mtnftc.io._reading import apply_overrides, remove_keys
-    from mtnftc.io.scenario_file import (
+    from mtnftc.scenario._reading import apply_overrides, remove_keys
+    from mtnftc.scenario.files import (
         builtin_scenarios,
         load_scenario,
         scenario_from_dict,
@@ -37,7 +37,7 @@ if TYPE_CHECKING:  # pragma: no cover - what the lazy names are, for type checke
     from mtnftc.simulation.batch import simulate_many
     from mtnftc.simulation.engines import cache_clear, cache_info, precompile
     from mtnftc.simulation.result import SimulationResult
-    from mtnftc.simulation.scenario import Scenario, SimulationOptions
+    from mtnftc.scenario.core import Scenario, SimulationOptions
     from mtnftc.simulation.simulate import simulate
     from mtnftc.studies.compare import Comparison, compare
     from mtnftc.studies.sweep.study import SweepResult, load_sweep_spec, read_sweep, sweep

@@ -24,7 +24,7 @@ import os
 from pathlib import Path
 
 from mtnftc._base.files import atomic_write_text
-from mtnftc.io.output import OutputFolderError, check_output_file
+from mtnftc.output import OutputFolderError, check_output_file
 
 __all__ = [
     "GENERATOR",
@@ -206,7 +206,7 @@ def _text(path: Path) -> str:
 
 def _figure_files(path: Path) -> list[Path]:
     """Return the figure files in the figure set's order (overview first), then the rest."""
-    from mtnftc.io.plotting import FIGURES
+    from mtnftc.simulation.plotting import FIGURES
 
     order = {name: i for i, name in enumerate(("overview", *FIGURES[:-1]))}
 

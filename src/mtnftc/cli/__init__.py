@@ -25,7 +25,7 @@ import click
 
 from mtnftc._version import __version__
 from mtnftc.errors import ScenarioError, SimulationError
-from mtnftc.io.output import (
+from mtnftc.output import (
     FORMATS,
     OutputFolderError,
     OutputWriteError,
@@ -39,7 +39,7 @@ from mtnftc.io.output import (
 if TYPE_CHECKING:
     from mtnftc.cli._checked import Checked
     from mtnftc.simulation.result import SimulationResult
-    from mtnftc.simulation.scenario import Scenario
+    from mtnftc.scenario.core import Scenario
 
 # SymPy, SciPy and numba are imported by the commands that need them (not by --help,
 # list or init): the functions below stand in for the library's, which they call.
@@ -47,7 +47,7 @@ if TYPE_CHECKING:
 
 def load_scenario(*args, **kwargs) -> Scenario:
     """Call :func:`mtnftc.load_scenario` (imported on first use)."""
-    from mtnftc.io.scenario_file import load_scenario as load
+    from mtnftc.scenario.files import load_scenario as load
 
     return load(*args, **kwargs)
 
@@ -317,7 +317,7 @@ def cli() -> None:
 @cli.command("list")
 def list_command() -> int:
     """List the built-in scenarios with their descriptions."""
-    from mtnftc.io._reading import builtin_scenarios, read_scenario_dict
+    from mtnftc.scenario._reading import builtin_scenarios, read_scenario_dict
 
     names = sorted(builtin_scenarios())
     width = max((len(n) for n in names), default=0)
@@ -396,7 +396,7 @@ def init(file: Path, like: str | None, force: bool) -> int:
 
     The file loads as written (`mtnftc validate FILE`); edit it, then `mtnftc run FILE`.
     """
-    from mtnftc.io.starter import default_starter, write_starter
+    from mtnftc.scenario.starter import default_starter, write_starter
 
     check_output_file(file, replace=force)  # a folder, FIFO or device is never replaced
     sc = default_starter() if like is None else _load(like)

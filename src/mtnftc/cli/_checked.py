@@ -1,6 +1,6 @@
 """What ``mtnftc show`` and ``validate`` print, recorded once per input (a validated cache).
 
-Building a :class:`~mtnftc.simulation.scenario.Scenario` imports SymPy (0.2-0.25 s, more than the
+Building a :class:`~mtnftc.scenario.core.Scenario` imports SymPy (0.2-0.25 s, more than the
 0.3 s these commands may take) because the checks are SymPy's: ``l_i(0) = 0`` holds
 after SymPy's own simplification, a division by ``x1 - x1`` is a division by zero,
 ``(x1**64)**64`` is the power ``x1**4096``, and ``show`` prints SymPy's canonical form
@@ -48,10 +48,10 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from mtnftc._base.files import atomic_write_text
-from mtnftc.io._reading import scenario_dict
+from mtnftc.scenario._reading import scenario_dict
 
 if TYPE_CHECKING:
-    from mtnftc.simulation.scenario import Scenario
+    from mtnftc.scenario.core import Scenario
 
 __all__ = ["MAX_RECORDS", "Checked", "check"]
 
@@ -94,7 +94,7 @@ class Checked:
     @classmethod
     def of(cls, sc: Scenario, messages: Iterable[str] = ()) -> Checked:
         """Return the record of ``sc``, built with the ``messages`` warned meanwhile."""
-        from mtnftc.io.scenario_file import scenario_to_toml
+        from mtnftc.scenario.files import scenario_to_toml
 
         rows = tuple({k: kind(row[k]) for k, kind in _ROW.items()} for row in sc.derived())
         return cls(
@@ -159,7 +159,7 @@ def check(
         found = _read(folder / f"{key}.json", key)
         if found is not None:
             return found
-    from mtnftc.io.scenario_file import scenario_from_dict
+    from mtnftc.scenario.files import scenario_from_dict
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")

@@ -1,6 +1,6 @@
 """Export of a scenario's controller as stand-alone C99 or Python code.
 
-May import :mod:`mtnftc.io`, :mod:`mtnftc.simulation` and below.
+May import :mod:`mtnftc.output`, :mod:`mtnftc.simulation` and below.
 """
 
 from mtnftc.export.core import export

@@ -26,7 +26,7 @@ stuck actuator's value is the host's to tell (:attr:`ControllerData.stuck_slot`)
 either, the export is the constant tables alone.
 Before writing, the scenario is simulated sampled at the export's sample time
 (:func:`sampled_check`); a run that fails refuses the export unless ``force``.
-The output folder is written as :func:`mtnftc.io.output.write_run` writes a run: staged
+The output folder is written as :func:`mtnftc.output.write_run` writes a run: staged
 beside the target and renamed into place once complete. See docs/export.md.
 """
 
@@ -46,7 +46,7 @@ import sympy as sp
 
 from mtnftc._base import checks as v
 from mtnftc.errors import ScenarioError
-from mtnftc.io.output import (
+from mtnftc.output import (
     OutputFolderError,
     _check_writable,
     _existing_ancestor,
@@ -55,7 +55,7 @@ from mtnftc.io.output import (
     refuse_foreign,
 )
 from mtnftc.simulation.closed_loop import controller_slots, controller_terms, known_phase
-from mtnftc.simulation.scenario import Scenario
+from mtnftc.scenario.core import Scenario
 from mtnftc.system.implementation import estimate_updates
 
 __all__ = [
@@ -530,7 +530,7 @@ def _owned_names(prefix: str) -> set[str]:
 def check_export_folder(folder: str | Path, prefix: str, *, force: bool = False) -> Path:
     """Check that an export may be written to ``folder``, creating nothing.
 
-    As :func:`mtnftc.io.output.check_output_folder` checks a run folder: a new or empty
+    As :func:`mtnftc.output.check_output_folder` checks a run folder: a new or empty
     folder is fine; an existing non-empty one needs ``force``, and then may hold only
     the files an export of ``prefix`` writes (and its Makefile builds), all replaced.
 
@@ -585,7 +585,7 @@ def export(
     Parameters
     ----------
     scenario
-        A :class:`~mtnftc.simulation.scenario.Scenario`, or a built-in name or file to load.
+        A :class:`~mtnftc.scenario.core.Scenario`, or a built-in name or file to load.
     lang
         ``"c"`` (``NAME.h``, ``NAME.c``, ``NAME_example.c``, ``Makefile``) or
         ``"python"`` (``NAME.py``, only :mod:`math`). Both folders also hold
@@ -632,7 +632,7 @@ def export(
 def _export(scenario, lang, out, sample_time, prefix, force, engine) -> tuple[Path, SampledCheck]:
     """Do :func:`export`; return the folder and the sampled check's verdict."""
     from mtnftc._version import __version__
-    from mtnftc.io.scenario_file import load_scenario, scenario_to_toml
+    from mtnftc.scenario.files import load_scenario, scenario_to_toml
 
     if lang not in LANGUAGES:
         raise ScenarioError(f"must be one of {', '.join(LANGUAGES)}, got {lang!r}", key="lang")

@@ -14,7 +14,7 @@ import numpy as np
 if TYPE_CHECKING:
     from mtnftc.simulation.batch import BatchResult
     from mtnftc.simulation.result import SimulationResult
-    from mtnftc.simulation.scenario import Scenario
+    from mtnftc.scenario.core import Scenario
 
 __all__ = ["batch_to_pandas", "result_html", "result_to_pandas", "result_to_xarray"]
 
@@ -104,7 +104,7 @@ def result_html(result: SimulationResult) -> str:
 
 def scenario_html(sc: Scenario) -> str:
     """Return a scenario as HTML (Jupyter): its dimensions and its TOML text."""
-    from mtnftc.io.scenario_file import scenario_to_toml
+    from mtnftc.scenario.files import scenario_to_toml
 
     head = f"<b>Scenario</b> {html.escape(sc.name)} (n={sc.n}, p={sc.p}, s={sc.s})"
     return f"<div>{head}<pre>{html.escape(scenario_to_toml(sc))}</pre></div>"

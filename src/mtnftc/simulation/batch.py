@@ -36,7 +36,7 @@ from mtnftc.simulation.engines._layout import Counter, Info, Ipar, Status, messa
 from mtnftc.simulation.engines._packing import method_arrays, pack, resolve_method
 from mtnftc.simulation.engines.compiled import engine_label, interrupt_of, load_compiled
 from mtnftc.simulation.metrics import metrics_dict
-from mtnftc.simulation.scenario import Scenario
+from mtnftc.scenario.core import Scenario
 from mtnftc.simulation.simulate import option_changes
 
 __all__ = ["BatchResult", "PreparedBatch", "prepare_many", "run_prepared", "simulate_many"]
@@ -426,7 +426,7 @@ def simulate_many(
     method, dt
         The compiled integrator, as in :func:`mtnftc.simulate`.
     **options
-        :class:`~mtnftc.simulation.scenario.SimulationOptions` overrides for every variant.
+        :class:`~mtnftc.scenario.core.SimulationOptions` overrides for every variant.
 
     Returns
     -------

@@ -31,7 +31,7 @@ import numpy as np
 from mtnftc._base.codegen import broadcast_rows, numpy_function
 from mtnftc.control.backstepping import Controller, ControlSignals, control_law
 from mtnftc.control.baselines import PIDController, PPCController, pid_law, ppc_law, ppc_widths
-from mtnftc.simulation.scenario import Scenario
+from mtnftc.scenario.core import Scenario
 from mtnftc.system.faults import PhaseInputs
 from mtnftc.system.implementation import estimate_updates
 from mtnftc.system.plant import state_names
@@ -113,7 +113,7 @@ def controller_terms(ctrl, phase, healthy, hbar, rho, t=None) -> tuple[float, fl
 
 
 class ClosedLoop:
-    """Numerical closed loop of a :class:`~mtnftc.simulation.scenario.Scenario`."""
+    """Numerical closed loop of a :class:`~mtnftc.scenario.core.Scenario`."""
 
     def __init__(self, scenario: Scenario):
         self.scenario = scenario

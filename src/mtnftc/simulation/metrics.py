@@ -7,11 +7,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from mtnftc.simulation.engines import _layout, _packing
+from mtnftc.simulation.engines import _layout
+from mtnftc.simulation.engines import _packing
 
 if TYPE_CHECKING:
     from mtnftc.simulation.result import SimulationResult
-    from mtnftc.simulation.scenario import Scenario
+    from mtnftc.scenario.core import Scenario
 
 __all__ = [
     "assumption_1",

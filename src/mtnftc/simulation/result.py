@@ -11,7 +11,7 @@ import numpy as np
 
 from mtnftc.simulation.closed_loop import ClosedLoop
 from mtnftc.simulation.engines._trajectory import Trajectory
-from mtnftc.simulation.scenario import Scenario
+from mtnftc.scenario.core import Scenario
 
 __all__ = ["SimulationResult"]
 
@@ -136,7 +136,7 @@ class SimulationResult:
     def to_csv(self, path: str | Path) -> Path:
         """Write every series as CSV (atomically, streamed in chunks) and return the path."""
         from mtnftc._base.files import atomic_write_bytes
-        from mtnftc.io.output import write_csv
+        from mtnftc.output import write_csv
 
         return atomic_write_bytes(Path(path), lambda fh: write_csv(self, fh))
 
@@ -171,8 +171,8 @@ class SimulationResult:
         return result_html(self)
 
     def plot(self, which: str | None = None, **kwargs):
-        """Plot the paper's figure set (see :func:`mtnftc.io.plotting.plot_result`)."""
-        from mtnftc.io.plotting import plot_result
+        """Plot the paper's figure set (see :func:`mtnftc.simulation.plotting.plot_result`)."""
+        from mtnftc.simulation.plotting import plot_result
 
         return plot_result(self, which=which, **kwargs)
 

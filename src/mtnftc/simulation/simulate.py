@@ -21,7 +21,7 @@ from mtnftc.errors import SampleTimeWarning, ScenarioError, SimulationError
 from mtnftc.simulation.closed_loop import ClosedLoop
 from mtnftc.simulation.engines.reference import integrate_reference
 from mtnftc.simulation.result import SimulationResult
-from mtnftc.simulation.scenario import Scenario
+from mtnftc.scenario.core import Scenario
 from mtnftc.system.implementation import FIRST_SAMPLE_FACTOR
 
 __all__ = ["ENGINES", "first_sample_warning", "simulate"]
@@ -125,7 +125,7 @@ def simulate(
     dt
         A fixed step (compiled engine): ``simulation.dt``.
     **options
-        Overrides of :class:`~mtnftc.simulation.scenario.SimulationOptions` (``t_final``, ``rtol``,
+        Overrides of :class:`~mtnftc.scenario.core.SimulationOptions` (``t_final``, ``rtol``,
         ``method`` (``RK45``, ``DOP853``, ``RK4`` with ``dt``, or a SciPy method)...).
 
     Returns

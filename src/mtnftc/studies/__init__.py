@@ -1,5 +1,5 @@
 """Studies built on batches of simulations.
 
-Sweeps and Monte-Carlo, tuning, comparisons of controllers. May import :mod:`mtnftc.io`,
+Sweeps and Monte-Carlo, tuning, comparisons of controllers. May import :mod:`mtnftc.output`,
 :mod:`mtnftc.simulation` and below, never the command line.
 """

@@ -53,8 +53,8 @@ from mtnftc.control.approximators import FuzzyBasis, RBFNetwork, grid_centres
 from mtnftc.control.backstepping import Controller as MTNController
 from mtnftc.control.baselines import PIDController, PPCController
 from mtnftc.errors import ScenarioError
-from mtnftc.io._reading import string_list
-from mtnftc.simulation.scenario import Scenario
+from mtnftc.scenario._reading import string_list
+from mtnftc.scenario.core import Scenario
 
 __all__ = [
     "CONTROLLERS",
@@ -126,7 +126,7 @@ def tuned_pid(sc: Scenario, *, seed: int = 1, maxiter: int = 25) -> PIDControlle
     """
     import tempfile
 
-    from mtnftc.io.scenario_file import scenario_to_toml
+    from mtnftc.scenario.files import scenario_to_toml
     from mtnftc.studies.tune.study import tune
 
     base = replace(healthy(sc), controller=PIDController(kp=1.0, tf=PID_TF))
@@ -213,7 +213,7 @@ def _custom(base: Scenario, label: str, overrides: Sequence[str]) -> Scenario:
     Setting ``controller.approximator`` drops ``controller.mtn`` and the other way round,
     so that a variant can change the approximator's kind with one override.
     """
-    from mtnftc.io.scenario_file import apply_overrides, scenario_from_dict, scenario_to_dict
+    from mtnftc.scenario.files import apply_overrides, scenario_from_dict, scenario_to_dict
 
     data = scenario_to_dict(base)
     keys = [o.split("=", 1)[0].strip() for o in overrides]
@@ -561,7 +561,7 @@ def check_folder(folder: str | Path, force: bool = False) -> Path:
     OutputFolderError
         If ``folder`` is a file, or a non-empty folder that may not be replaced.
     """
-    from mtnftc.io.output import OutputFolderError, check_output_folder, refuse_foreign
+    from mtnftc.output import OutputFolderError, check_output_folder, refuse_foreign
 
     path = Path(folder)
     if path.is_dir() and any(path.iterdir()):
@@ -594,8 +594,8 @@ def write_comparison(
     OutputFolderError
         If the folder may not take the comparison (nothing is written).
     """
-    from mtnftc.io.output import DPI, _staged_folder, check_again
-    from mtnftc.io.scenario_file import scenario_to_toml
+    from mtnftc.output import DPI, _staged_folder, check_again
+    from mtnftc.scenario.files import scenario_to_toml
 
     path = Path(folder)
     check_folder(path, force)

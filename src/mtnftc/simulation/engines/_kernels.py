@@ -27,7 +27,7 @@ import numpy as np
 from mtnftc._version import __version__
 from mtnftc.simulation.engines._cache import load_module
 from mtnftc.simulation.engines._model import Model, model_of, region_conditions
-from mtnftc.simulation.scenario import Scenario
+from mtnftc.scenario.core import Scenario
 
 __all__ = ["Driver", "LoadedModel", "driver", "is_compiled", "load_model", "structure"]
 

@@ -29,7 +29,7 @@ import sympy as sp
 from sympy.printing.pycode import PythonCodePrinter
 
 from mtnftc._base.expr import symbols_for
-from mtnftc.simulation.scenario import Scenario
+from mtnftc.scenario.core import Scenario
 from mtnftc.system.plant import state_names
 
 __all__ = ["Model", "model_of"]

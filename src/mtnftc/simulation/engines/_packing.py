@@ -24,7 +24,7 @@ from mtnftc.simulation.closed_loop import ClosedLoop, Segment, initial_state, pp
 from mtnftc.simulation.engines._layout import CONTROLLER_CODES, Act, Fpar, Gain, Ipar, Opt, Seg
 from mtnftc.simulation.engines._model import Model
 from mtnftc.simulation.engines._tableau import Kind, Tableau, tableau
-from mtnftc.simulation.scenario import Scenario
+from mtnftc.scenario.core import Scenario
 from mtnftc.system.implementation import estimate_updates
 from mtnftc.system.switching import StateSwitching
 

@@ -37,7 +37,7 @@ from mtnftc.simulation.engines._layout import (
 from mtnftc.simulation.engines._trajectory import Piece, Trajectory
 from mtnftc.simulation.engines.kernel.metrics import inner_edge, start_metrics
 from mtnftc.simulation.engines.kernel.sampling import next_stop, sample_index, take_sample
-from mtnftc.simulation.scenario import SimulationOptions
+from mtnftc.scenario.core import SimulationOptions
 from mtnftc.system.switching import StateSwitching
 
 # The methods only the compiled engine has.

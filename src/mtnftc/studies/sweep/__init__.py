@@ -1,7 +1,7 @@
 """Sweeps and Monte-Carlo studies.
 
 A spec, its variants in chunks, a Parquet store, figures and sensitivity. May import
-:mod:`mtnftc.io`, :mod:`mtnftc.simulation` and below.
+:mod:`mtnftc.output`, :mod:`mtnftc.simulation` and below.
 """
 
 from mtnftc.studies.sweep.study import SweepResult, load_sweep_spec, read_sweep, sweep

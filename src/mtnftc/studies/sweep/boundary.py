@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from mtnftc.errors import ScenarioError, one_line
-from mtnftc.io.scenario_file import scenario_from_dict
+from mtnftc.scenario.files import scenario_from_dict
 from mtnftc.simulation.batch import simulate_many
 
 __all__ = ["COLUMNS", "STATUSES", "check_boundary_file", "find_boundary"]
@@ -144,7 +144,7 @@ def check_boundary_file(folder: Path) -> None:
     OutputFolderError
         One line naming the file or folder and the reason.
     """
-    from mtnftc.io.output import OutputFolderError, check_output_file
+    from mtnftc.output import OutputFolderError, check_output_file
 
     if folder.exists() and not folder.is_dir():
         raise OutputFolderError(f"{one_line(folder)}: exists and is not a folder")

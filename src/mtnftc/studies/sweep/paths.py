@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import asdict
 
 from mtnftc._base.keypath import parse_key_path
-from mtnftc.simulation.scenario import SimulationOptions
+from mtnftc.scenario.core import SimulationOptions
 from mtnftc.system.implementation import Implementation
 
 __all__ = ["check_path", "split_path", "value_at", "with_defaults"]
@@ -82,7 +82,7 @@ def _missing_key(node: dict, name: str, parents: list) -> str:
 
 def _optional_fault_key(node: dict, name: str, walked: list) -> bool:
     """Return whether ``name`` is an optional key of the fault table ``node`` left unset."""
-    from mtnftc.io.scenario_file import (
+    from mtnftc.scenario.files import (
         _FAULT_KEYS as OWN,
     )  # each kind's own keys (lazily: start-up)
 

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mtnftc.simulation.scenario import Scenario
+from mtnftc.scenario.core import Scenario
 
 __all__ = ["DEFAULT_POINTS", "MAX_POINTS", "SIGNALS", "check_points", "sample", "series_columns"]
 

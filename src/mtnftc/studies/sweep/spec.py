@@ -17,7 +17,7 @@ from functools import cached_property
 from pathlib import Path
 
 from mtnftc.errors import ScenarioError, one_line
-from mtnftc.io.scenario_file import (
+from mtnftc.scenario.files import (
     _toml_string,
     _toml_value,
     apply_overrides,
@@ -26,7 +26,7 @@ from mtnftc.io.scenario_file import (
     scenario_from_dict,
     scenario_to_dict,
 )
-from mtnftc.simulation.scenario import Scenario
+from mtnftc.scenario.core import Scenario
 from mtnftc.studies.sweep.axes import Axis, parse_axis
 from mtnftc.studies.sweep.paths import check_path, split_path
 

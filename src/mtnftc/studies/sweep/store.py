@@ -35,8 +35,8 @@ import numpy as np
 
 from mtnftc._base.files import atomic_write_bytes, atomic_write_text
 from mtnftc.errors import one_line
-from mtnftc.io.output import OutputFolderError, OutputWriteError
-from mtnftc.io.scenario_file import scenario_from_dict, scenario_to_toml
+from mtnftc.output import OutputFolderError, OutputWriteError
+from mtnftc.scenario.files import scenario_from_dict, scenario_to_toml
 from mtnftc.studies.sweep.cluster import SweepError
 from mtnftc.studies.sweep.spec import SweepPlan
 

@@ -1,7 +1,7 @@
 """Tuning.
 
 The best values of some scenario numbers for one objective, under constraints. May
-import :mod:`mtnftc.studies.sweep` (its key paths), :mod:`mtnftc.io`,
+import :mod:`mtnftc.studies.sweep` (its key paths), :mod:`mtnftc.output`,
 :mod:`mtnftc.simulation` and below.
 """
 

@@ -21,7 +21,7 @@ import math
 import numpy as np
 
 from mtnftc.simulation.batch import BatchResult, simulate_many
-from mtnftc.simulation.scenario import Scenario
+from mtnftc.scenario.core import Scenario
 from mtnftc.studies.tune.spec import BOOLEAN_METRICS, PER_ACTUATOR, TunePlan
 
 __all__ = ["Evaluator", "Interrupted", "metric_values"]

@@ -24,8 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from mtnftc.errors import ScenarioError
-from mtnftc.io.output import DPI, _staged_folder
-from mtnftc.io.scenario_file import scenario_from_dict, scenario_to_toml
+from mtnftc.output import DPI, _staged_folder
+from mtnftc.scenario.files import scenario_from_dict, scenario_to_toml
 from mtnftc.studies.sweep.spec import apply_values
 from mtnftc.studies.tune.evaluate import Evaluator
 from mtnftc.studies.tune.spec import TunePlan

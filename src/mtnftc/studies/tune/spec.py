@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mtnftc.errors import ScenarioError, one_line
-from mtnftc.simulation.scenario import Scenario
+from mtnftc.scenario.core import Scenario
 from mtnftc.studies.sweep.axes import _number, _pair
 from mtnftc.studies.sweep.paths import check_path, value_at
 from mtnftc.studies.sweep.spec import _int, _resolved, read_spec_file, spec_base

@@ -40,8 +40,8 @@ from pathlib import Path
 import numpy as np
 
 from mtnftc.errors import ScenarioError
-from mtnftc.io.output import OutputFolderError, check_again
-from mtnftc.io.scenario_file import scenario_from_dict
+from mtnftc.output import OutputFolderError, check_again
+from mtnftc.scenario.files import scenario_from_dict
 from mtnftc.studies.tune.evaluate import Evaluator
 from mtnftc.studies.tune.spec import (
     TunePlan,

@@ -1,6 +1,6 @@
 """Reading scenario files: the built-in names, a file's TOML text into a dict, overrides.
 
-Kept apart from :mod:`mtnftc.io.scenario_file` (which builds the :class:`Scenario`, with
+Kept apart from :mod:`mtnftc.scenario.files` (which builds the :class:`Scenario`, with
 SymPy) so that ``mtnftc list`` reads the built-in files, and ``mtnftc show`` and
 ``validate`` find their recorded answer (:mod:`mtnftc.cli._checked`), without importing SymPy.
 :func:`scenario_dict` is the first half of :func:`mtnftc.load_scenario`: the dict (and

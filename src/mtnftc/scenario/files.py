@@ -20,7 +20,7 @@ from mtnftc.control.backstepping import Controller
 from mtnftc.control.baselines import PIDController, PPCController
 from mtnftc.control.taylor import MTNBasis
 from mtnftc.errors import ScenarioError, one_line
-from mtnftc.io._reading import (  # re-exported: these lived here (overrides, limits, reading)
+from mtnftc.scenario._reading import (  # re-exported: these lived here (overrides, limits, reading)
     MAX_FILE_BYTES,  # noqa: F401
     MAX_NESTING,  # noqa: F401
     apply_overrides,
@@ -29,7 +29,7 @@ from mtnftc.io._reading import (  # re-exported: these lived here (overrides, li
     remove_keys,
     scenario_dict,
 )
-from mtnftc.simulation.scenario import Scenario, SimulationOptions
+from mtnftc.scenario.core import Scenario, SimulationOptions
 from mtnftc.system.faults import FAULT_KINDS, ActuatorFaults
 from mtnftc.system.funnel import Funnel
 from mtnftc.system.implementation import NO_NOISE, Implementation

@@ -12,8 +12,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from mtnftc._base.files import atomic_write_text
-from mtnftc.io.scenario_file import _toml_value, scenario_to_dict
-from mtnftc.simulation.scenario import Scenario
+from mtnftc.scenario.files import _toml_value, scenario_to_dict
+from mtnftc.scenario.core import Scenario
 
 __all__ = ["default_starter", "starter_toml", "write_starter"]
 
@@ -324,7 +324,7 @@ def _implementation(lines: list[str], given: dict) -> None:
 
 def default_starter() -> Scenario:
     """Return the starter system of ``mtnftc init``: n = 2, p = 2, s = 2, two faults."""
-    from mtnftc.io.scenario_file import scenario_from_dict
+    from mtnftc.scenario.files import scenario_from_dict
 
     data = {
         "name": "my-system",

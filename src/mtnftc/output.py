@@ -10,7 +10,7 @@ timeseries.csv   every series (:meth:`SimulationResult.to_csv`)
 metrics.json     the metrics; ``status`` says whether the run is partial
 run.json         provenance: versions, engine, command line, seed, time
 summary.txt      the summary the CLI prints, with the paper's claims check
-<figure>.<fmt>   the figure set of :mod:`mtnftc.io.plotting` (``png`` by default); in the
+<figure>.<fmt>   the figure set of :mod:`mtnftc.simulation.plotting` (``png`` by default); in the
                  ``paper`` style the paper's examples name them by figure number
                  (``fig2-tracking.png`` ... ``fig13-switching.png``)
 ================ ===========================================================
@@ -261,8 +261,8 @@ def _is_run_entry(folder: Path, name: str) -> bool:
 
 def _is_run_file(name: str) -> bool:
     """Return whether ``name`` is a file that a run writes (or an older run's temporary)."""
-    from mtnftc.io._plot_style import figure_stem
-    from mtnftc.io.plotting import FIGURES
+    from mtnftc.simulation._plot_style import figure_stem
+    from mtnftc.simulation.plotting import FIGURES
 
     stems = {figure_stem(sc, figure, style) for figure in FIGURES for sc, style in _NUMBERINGS}
     figures = {f"{stem}.{fmt}" for stem in stems for fmt in FORMATS}
@@ -478,10 +478,10 @@ def write_run(
     """
     if fmt not in FORMATS:
         raise ValueError(f"figure format must be one of {', '.join(FORMATS)}, got {fmt!r}")
-    from mtnftc.io.scenario_file import scenario_to_toml
+    from mtnftc.scenario.files import scenario_to_toml
 
     names = _figure_names(figures)
-    from mtnftc.io._plot_style import get_style
+    from mtnftc.simulation._plot_style import get_style
 
     get_style(style)  # a bad style fails before anything is written
     path = check_output_folder(folder, force=force, own_run=own_run)
@@ -676,7 +676,7 @@ FIGURE_SETS = ("all", "summary", "none")
 def _figure_names(figures: bool | str) -> tuple[str, ...]:
     """Return the figures of a set (:data:`FIGURE_SETS`, or True / False)."""
     if figures is True or figures == "all":
-        from mtnftc.io.plotting import FIGURES
+        from mtnftc.simulation.plotting import FIGURES
 
         return FIGURES
     if figures is False or figures == "none":
@@ -693,8 +693,8 @@ def _write_figures(
     names: Sequence[str] | None = None,
     style: str = "screen",
 ) -> None:
-    from mtnftc.io._plot_style import figure_stem, get_style
-    from mtnftc.io.plotting import FIGURES, plot_figure
+    from mtnftc.simulation._plot_style import figure_stem, get_style
+    from mtnftc.simulation.plotting import FIGURES, plot_figure
 
     st = get_style(style)
     for name in FIGURES if names is None else names:

@@ -19,7 +19,7 @@ overview   all of the above in one grid
 Switching instants, actuator-fault and external-fault times are marked by vertical lines
 (the overview has one legend for them); a run that ended early is marked in every title
 and by a red line where it stopped, and its y axes show the part before the blow-up
-(:func:`blow_up_time`). Two styles: ``screen`` and ``paper`` (:mod:`mtnftc.io._plot_style`).
+(:func:`blow_up_time`). Two styles: ``screen`` and ``paper`` (:mod:`mtnftc.simulation._plot_style`).
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from mtnftc.io._plot_style import FigureStyle, get_style
+from mtnftc.simulation._plot_style import FigureStyle, get_style
 
 if TYPE_CHECKING:
     from mtnftc.simulation.result import SimulationResult
@@ -380,7 +380,7 @@ def plot_figure(
         lines.
     style
         ``"screen"`` or ``"paper"`` (single-column width, print font sizes, no title but a
-        partial run's note); see :mod:`mtnftc.io._plot_style`. Save a paper figure inside
+        partial run's note); see :mod:`mtnftc.simulation._plot_style`. Save a paper figure inside
         ``get_style("paper").context()`` for its tick sizes to apply.
     """
     st = get_style(style)
