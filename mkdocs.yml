@@ -28,6 +28,7 @@ nav:
   - Export: export.md
   - MTN choices: mtn-choices.md
   - Reliability: reliability.md
+  - Architecture: architecture.md
   - Command line: cli.md
   - Gallery: gallery.md
   - API reference:

@@ -2,7 +2,7 @@
 
 ``build_py`` (run by ``pip install``, ``python -m build`` and editable installs)
 compiles mtnftc's structure-independent driver once, for numba's ``generic`` CPU, in
-a process of its own (``python -m mtnftc.simulation.engines._portable``), and puts the entry in
+a process of its own (``python -m mtnftc.simulation.engines._build``), and puts the entry in
 ``mtnftc/simulation/engines/_prebuilt/`` (of the wheel, or of the source tree for an editable
 install), so that no machine compiles it after installing (docs/engines.md). An entry
 already built for the same driver text is reused. ``MTNFTC_BUILD_DRIVER=0`` skips
@@ -53,7 +53,7 @@ class BuildPyWithDriver(build_py):
             cmd = [
                 sys.executable,
                 "-m",
-                "mtnftc.simulation.engines._portable",
+                "mtnftc.simulation.engines._build",
                 str(Path(tmp) / "cache"),
             ]
             cmd += ["--out", str(target)]

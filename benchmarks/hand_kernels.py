@@ -663,8 +663,8 @@ SCENARIO_WINDOWS = {
 def engine_run(name: str, t_final: float | None = None):
     """Return the driver's record and metrics, and ``simulate()``'s result, for ``name``."""
     import mtnftc
-    from mtnftc.simulation.closed_loop import ClosedLoop
     from mtnftc.simulation.engines._packing import pack, resolve_method
+    from mtnftc.simulation.engines.closed_loop import ClosedLoop
     from mtnftc.simulation.engines.compiled import load_compiled, run_packed
 
     sc = mtnftc.load_scenario(name)

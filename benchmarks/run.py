@@ -37,10 +37,10 @@ import numpy as np
 import scipy.integrate as si
 
 import mtnftc
-from mtnftc.simulation.closed_loop import ClosedLoop
 from mtnftc.simulation.engines import _kernels
 from mtnftc.simulation.engines._cache import cache_dir
 from mtnftc.simulation.engines._packing import pack, resolve_method
+from mtnftc.simulation.engines.closed_loop import ClosedLoop
 from mtnftc.simulation.engines.compiled import load_compiled, run_packed
 from mtnftc.simulation.engines.reference import output_grid
 from mtnftc.studies.compare import rhs_nanoseconds

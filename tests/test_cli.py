@@ -376,7 +376,7 @@ def test_claim_failed_exit_1(tmp_path, monkeypatch, no_figures):
 
 
 def test_interrupted_run_writes_partial_results(tmp_path, monkeypatch):
-    from mtnftc.simulation.closed_loop import ClosedLoop
+    from mtnftc.simulation.engines.closed_loop import ClosedLoop
 
     real_rhs = ClosedLoop.rhs
 
@@ -406,7 +406,7 @@ def test_engine_warnings_are_one_line_each(tmp_path, monkeypatch, no_figures):
             )
         return real(sc, engine="reference")
 
-    monkeypatch.setattr("mtnftc.cli.simulate", warns)
+    monkeypatch.setattr("mtnftc.cli._app.simulate", warns)
     res = invoke(
         "run", "paper-example-2", "--out", str(tmp_path / "w"), "--set", "simulation.t_final=1"
     )
@@ -420,7 +420,7 @@ def test_interrupt_outside_the_engine(tmp_path, monkeypatch):
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr("mtnftc.cli.simulate", interrupted)
+    monkeypatch.setattr("mtnftc.cli._app.simulate", interrupted)
     res = invoke("run", "paper-example-1", "--out", str(tmp_path / "i"), *SHORT)
     assert res.exit_code == 130
     assert res.stderr.splitlines()[-1] == (
@@ -447,7 +447,7 @@ def test_engine_failure_is_one_line(tmp_path, monkeypatch):
     def unavailable(*args, **kwargs):
         raise mtnftc.SimulationError("the compiled engine is not available here")
 
-    monkeypatch.setattr("mtnftc.cli.simulate", unavailable)
+    monkeypatch.setattr("mtnftc.cli._app.simulate", unavailable)
     res = invoke("run", "paper-example-2", "--out", str(tmp_path / "e"), "--engine", "compiled")
     assert_one_line_error(res, "compiled engine is not available")
     assert not (tmp_path / "e").exists()
@@ -617,7 +617,7 @@ def test_folder_made_unusable_during_the_run(tmp_path, monkeypatch, no_figures):
         (tmp_path / "a").write_text("now a file")  # a component of --out becomes a file
         return real(sc, **kwargs)
 
-    monkeypatch.setattr("mtnftc.cli.simulate", meanwhile)
+    monkeypatch.setattr("mtnftc.cli._app.simulate", meanwhile)
     res = invoke("run", "paper-example-2", "--out", str(tmp_path / "a" / "b"), *SHORT)
     assert res.exit_code in (2, 6), res.output
     assert len(res.stderr.splitlines()) == 1 and str(tmp_path / "a") in res.stderr
@@ -625,7 +625,7 @@ def test_folder_made_unusable_during_the_run(tmp_path, monkeypatch, no_figures):
 
 
 def test_other_os_errors_name_the_file():
-    from mtnftc.cli import _os_error_text
+    from mtnftc.cli._app import _os_error_text
 
     exc = FileNotFoundError(2, "No such file or directory", "/x/y")
     assert _os_error_text(exc) == "/x/y: No such file or directory"
@@ -634,7 +634,8 @@ def test_other_os_errors_name_the_file():
 
 @pytest.mark.skipif(not Path("/proc/self/fd").is_dir(), reason="needs /proc")
 def test_reproduce_failure_keeps_each_run_folder(tmp_path, monkeypatch, no_figures):
-    from mtnftc import cli as cli_module
+    from mtnftc.cli import _app as cli_module
+    from mtnftc.cli import runs as run_commands
 
     real_load = cli_module.load_scenario
     short = lambda name, overrides=(): real_load(name, ["simulation.t_final=1"])  # noqa: E731
@@ -644,7 +645,7 @@ def test_reproduce_failure_keeps_each_run_folder(tmp_path, monkeypatch, no_figur
     monkeypatch.setattr(
         cli_module, "load_scenario", lambda name, o=(): real_load(name, ["simulation.t_final=2"])
     )
-    real_write = cli_module.write_run
+    real_write = run_commands.write_run
     written = []
 
     def second_fails(result, folder, **kwargs):
@@ -653,7 +654,7 @@ def test_reproduce_failure_keeps_each_run_folder(tmp_path, monkeypatch, no_figur
             _fail_fsync_of(monkeypatch, "run.json", errno.ENOSPC)
         return real_write(result, folder, **kwargs)
 
-    monkeypatch.setattr(cli_module, "write_run", second_fails)
+    monkeypatch.setattr(run_commands, "write_run", second_fails)
     res = invoke("reproduce", "--out", str(tmp_path), "--force")
     ex2 = tmp_path / "paper-example-2"
     assert_write_error(res, f"mtnftc: error: cannot write {ex2}/run.json: No space left on device")

@@ -13,8 +13,8 @@ import pytest
 import mtnftc
 from mtnftc import Controller, Funnel, MTNBasis, ScenarioError, load_scenario, simulate
 from mtnftc.control.backstepping import control_law
-from mtnftc.simulation.closed_loop import ClosedLoop
 from mtnftc.simulation.engines._trajectory import STATUSES
+from mtnftc.simulation.engines.closed_loop import ClosedLoop
 
 # -- the control law (14), (20), (28), (36), (45)-(49), written out by hand -----------------
 

@@ -12,7 +12,7 @@ from click.testing import CliRunner
 import mtnftc
 from mtnftc.cli import cli
 from mtnftc.errors import ScenarioError
-from mtnftc.simulation.closed_loop import ClosedLoop
+from mtnftc.simulation.engines.closed_loop import ClosedLoop
 from mtnftc.studies.compare import basis_terms, compare, windows
 
 

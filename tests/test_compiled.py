@@ -17,12 +17,11 @@ from hypothesis import strategies as st
 import mtnftc
 from mtnftc import LockInPlace, LossOfEffectiveness, PeriodicSwitching
 from mtnftc.errors import ScenarioError
-from mtnftc.simulation.closed_loop import ClosedLoop
-from mtnftc.simulation.engines import _kernels
-from mtnftc.simulation.engines import compiled
+from mtnftc.simulation.engines import _kernels, compiled
 from mtnftc.simulation.engines._layout import Seg
 from mtnftc.simulation.engines._model import model_of
 from mtnftc.simulation.engines._packing import segment_table
+from mtnftc.simulation.engines.closed_loop import ClosedLoop
 
 
 def _bound(res, rtol: float, atol: float) -> float:

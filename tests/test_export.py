@@ -30,8 +30,8 @@ from mtnftc.control.taylor import MTNBasis
 from mtnftc.errors import ScenarioError
 from mtnftc.export.core import controller_data, export
 from mtnftc.output import OutputFolderError, OutputWriteError
-from mtnftc.simulation.closed_loop import ClosedLoop
 from mtnftc.simulation.engines._layout import SAMPLE_TOL
+from mtnftc.simulation.engines.closed_loop import ClosedLoop
 
 CC = shutil.which("cc") or shutil.which("gcc")
 CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2"]

@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 
 import mtnftc
-from mtnftc.simulation.closed_loop import ClosedLoop
 from mtnftc.simulation.engines._layout import Counter, Fpar, Gain, Ipar
 from mtnftc.simulation.engines._packing import exact_inverse, pack, resolve_method
 from mtnftc.simulation.engines._tableau import Kind
+from mtnftc.simulation.engines.closed_loop import ClosedLoop
 from mtnftc.simulation.engines.compiled import load_compiled, run_packed
 
 

@@ -19,7 +19,7 @@ else:  # pragma: no cover
 import mtnftc
 from mtnftc import ScenarioError
 from mtnftc.scenario.files import scenario_from_dict, scenario_to_dict
-from mtnftc.simulation.closed_loop import ClosedLoop
+from mtnftc.simulation.engines.closed_loop import ClosedLoop
 from mtnftc.system.implementation import Implementation
 
 

@@ -9,8 +9,8 @@ from test_compiled import _agree
 import mtnftc
 from mtnftc import ActuatorFaults, LockInPlace, LossOfEffectiveness, ScenarioError
 from mtnftc.scenario.files import scenario_from_dict, scenario_to_dict, scenario_to_toml
-from mtnftc.simulation.closed_loop import ClosedLoop
 from mtnftc.simulation.engines._packing import actuator_table
+from mtnftc.simulation.engines.closed_loop import ClosedLoop
 from mtnftc.system.faults import Bias, Floating
 
 RHO = (2.0, 0.5, 1.5)

@@ -9,7 +9,7 @@ import pytest
 from click.testing import CliRunner
 
 import mtnftc
-from mtnftc import cli as cli_module
+from mtnftc.cli import _app as cli_module
 from mtnftc.cli import cli
 from mtnftc.output import check_output_folder, is_run_record
 

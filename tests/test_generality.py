@@ -24,7 +24,7 @@ from mtnftc import (
     scenario_to_toml,
     simulate,
 )
-from mtnftc.simulation.closed_loop import ClosedLoop
+from mtnftc.simulation.engines.closed_loop import ClosedLoop
 
 MODES = (
     Mode(

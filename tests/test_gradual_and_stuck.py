@@ -14,9 +14,9 @@ from test_compiled import _agree
 import mtnftc
 from mtnftc import ActuatorFaults, LossOfEffectiveness, ScenarioError, Stuck
 from mtnftc.scenario.files import scenario_from_dict, scenario_to_dict, scenario_to_toml
-from mtnftc.simulation.closed_loop import ClosedLoop
 from mtnftc.simulation.engines import _kernels
 from mtnftc.simulation.engines._packing import actuator_table, pack, resolve_method
+from mtnftc.simulation.engines.closed_loop import ClosedLoop
 
 RHO = (1.5, 0.5)
 HBAR = (2.5, 4.0)

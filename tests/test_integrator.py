@@ -11,10 +11,10 @@ from scipy.integrate import DOP853, RK45
 
 import mtnftc
 from mtnftc import LossOfEffectiveness, PeriodicSwitching
-from mtnftc.simulation.closed_loop import ClosedLoop
 from mtnftc.simulation.engines import _kernels
 from mtnftc.simulation.engines._packing import _opt
 from mtnftc.simulation.engines._tableau import METHODS, tableau
+from mtnftc.simulation.engines.closed_loop import ClosedLoop
 from mtnftc.simulation.engines.reference import output_grid
 
 

@@ -1,7 +1,7 @@
 """The compiled right-hand side against the NumPy one (the oracle), at random states.
 
 The two are independent implementations of (1), (14), (20)-(49): the driver's scalar
-control law with the generated model, and :meth:`mtnftc.simulation.closed_loop.ClosedLoop.rhs`.
+control law with the generated model, and :meth:`~.closed_loop.ClosedLoop.rhs`.
 Gains are drawn away from 0 and 1 so that c versus c^2 and the like would show.
 """
 
@@ -14,9 +14,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import mtnftc
-from mtnftc.simulation.closed_loop import ClosedLoop
 from mtnftc.simulation.engines import _kernels
 from mtnftc.simulation.engines._packing import pack, resolve_method
+from mtnftc.simulation.engines.closed_loop import ClosedLoop
 
 gain = st.floats(0.15, 0.85) | st.floats(1.2, 9.0)
 

@@ -340,11 +340,11 @@ def test_folder_permissions_are_those_of_mkdir(result, tmp_path):
 
 
 def test_csv_streamed_in_chunks_is_to_csv(result, tmp_path, monkeypatch):
-    from mtnftc import output
+    from mtnftc.simulation import result as result_module
 
-    monkeypatch.setattr(output, "CSV_CHUNK", 7)
+    monkeypatch.setattr(result_module, "CSV_CHUNK", 7)
     buf = io.BytesIO()
-    output.write_csv(result, buf)
+    result_module.write_csv(result, buf)
     # the same text built whole, row by row, independently of the writer
     cols = ["t", *result.names]
     rows = np.column_stack([result[c] for c in cols])

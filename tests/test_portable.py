@@ -19,8 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from mtnftc.simulation.engines import _kernels
-from mtnftc.simulation.engines import _portable
+from mtnftc.simulation.engines import _kernels, _portable
 from mtnftc.simulation.engines._cache import _manifest_ok, _verify, _write_manifest
 
 # A module of one jitted function, compiled with the portable cache in the process that

@@ -37,11 +37,10 @@ from mtnftc._base.expr import parse_expression
 from mtnftc.cli import main
 from mtnftc.scenario.files import (
     MAX_NESTING,
-    _toml_string,
-    _toml_table,
     apply_overrides,
     read_scenario_dict,
 )
+from mtnftc.scenario.text import _toml_string, _toml_table
 from mtnftc.system.reference_signal import MAX_DERIVATIVE_NODES
 
 if sys.version_info >= (3, 11):

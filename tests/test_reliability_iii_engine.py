@@ -41,7 +41,7 @@ from mtnftc.errors import ScenarioError
 from mtnftc.export.core import controller_data, export_files
 from mtnftc.output import summary_text
 from mtnftc.scenario.files import scenario_from_dict, scenario_to_dict
-from mtnftc.simulation.closed_loop import ppc_rho0
+from mtnftc.simulation.engines.closed_loop import ppc_rho0
 from mtnftc.simulation.engines.kernel.sampling import floor_float, gauss, quantise
 from mtnftc.system.implementation import Implementation
 

@@ -30,7 +30,7 @@ import mtnftc
 from mtnftc.errors import SampleTimeWarning, ScenarioError
 from mtnftc.export.core import default_prefix, export, sampled_check
 from mtnftc.scenario.files import scenario_from_dict, scenario_to_dict
-from mtnftc.simulation.closed_loop import ClosedLoop
+from mtnftc.simulation.engines.closed_loop import ClosedLoop
 from mtnftc.system.implementation import FIRST_SAMPLE_FACTOR
 from mtnftc.system.switching import StateSwitching
 

@@ -47,12 +47,12 @@ import mtnftc  # noqa: E402
 from mtnftc import ScenarioError  # noqa: E402
 from mtnftc.cli import main  # noqa: E402
 from mtnftc.scenario.core import MAX_STEPS  # noqa: E402
-from mtnftc.studies.sweep import boundary as _sweep_boundary
+from mtnftc.studies.sweep import boundary as _sweep_boundary  # noqa: E402
 from mtnftc.studies.sweep.cluster import SweepError  # noqa: E402
 from mtnftc.studies.sweep.figures import distributions_figure  # noqa: E402
 from mtnftc.studies.sweep.spec import MAX_DESIGN_VALUES, plan_from_dict  # noqa: E402
 from mtnftc.studies.sweep.variants import variants  # noqa: E402
-from mtnftc.studies.tune import spec as _tune_spec
+from mtnftc.studies.tune import spec as _tune_spec  # noqa: E402
 
 SWEEP_MODULE = importlib.import_module("mtnftc.studies.sweep.study")
 SWEEP = """\

@@ -23,7 +23,7 @@ from mtnftc.cli import cli
 from mtnftc.control.backstepping import control_law
 from mtnftc.errors import ScenarioError
 from mtnftc.scenario.files import scenario_from_dict, scenario_to_dict, scenario_to_toml
-from mtnftc.simulation.closed_loop import ClosedLoop
+from mtnftc.simulation.engines.closed_loop import ClosedLoop
 from mtnftc.simulation.engines.kernel.sampling import gauss, next_stop, sample_due, slew
 from mtnftc.system.implementation import Implementation, zoh
 

@@ -12,8 +12,8 @@ import pytest
 
 import mtnftc
 from mtnftc.errors import ScenarioError
-from mtnftc.simulation.plotting import switching_times
 from mtnftc.scenario.files import scenario_from_dict, scenario_to_dict
+from mtnftc.simulation.plotting import switching_times
 from mtnftc.system.switching import StateSwitching, parse_condition
 
 

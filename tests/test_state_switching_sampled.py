@@ -16,15 +16,15 @@ import pytest
 from test_state_switching import _sliding as continuous_sliding
 
 import mtnftc
-from mtnftc.simulation.plotting import switching_times
 from mtnftc.scenario.files import (
     load_scenario,
     scenario_from_dict,
     scenario_to_dict,
     scenario_to_toml,
 )
-from mtnftc.simulation.closed_loop import ClosedLoop
 from mtnftc.simulation.engines._layout import SAMPLE_TOL
+from mtnftc.simulation.engines.closed_loop import ClosedLoop
+from mtnftc.simulation.plotting import switching_times
 from mtnftc.system.implementation import Implementation
 
 HBAR = (1.0, 2.5)  # the hand plant's modes differ only in hbar

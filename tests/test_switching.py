@@ -101,7 +101,7 @@ def test_too_many_switches():
 def test_many_switches_are_not_quadratic(example2):
     import time
 
-    from mtnftc.simulation.closed_loop import ClosedLoop
+    from mtnftc.simulation.engines.closed_loop import ClosedLoop
 
     sc = example2.with_options(t_final=50.0)
     sc = type(sc)(**{**sc.__dict__, "switching": PeriodicSwitching(dwell=0.005)})

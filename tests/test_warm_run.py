@@ -12,8 +12,8 @@ import gc
 import numpy as np
 
 import mtnftc
-from mtnftc.simulation.closed_loop import ClosedLoop
 from mtnftc.simulation.engines import compiled
+from mtnftc.simulation.engines.closed_loop import ClosedLoop
 from mtnftc.simulation.metrics import compute_metrics
 
 

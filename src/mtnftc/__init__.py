@@ -17,6 +17,7 @@ import sys
 import types
 from typing import TYPE_CHECKING
 
+from mtnftc import _moved
 from mtnftc._version import __version__
 
 if TYPE_CHECKING:  # pragma: no cover - what the lazy names are, for type checkers
@@ -27,6 +28,7 @@ if TYPE_CHECKING:  # pragma: no cover - what the lazy names are, for type checke
     from mtnftc.errors import ExpressionError, ScenarioError, SimulationError
     from mtnftc.export.core import export
     from mtnftc.scenario._reading import apply_overrides, remove_keys
+    from mtnftc.scenario.core import Scenario, SimulationOptions
     from mtnftc.scenario.files import (
         builtin_scenarios,
         load_scenario,
@@ -37,7 +39,6 @@ if TYPE_CHECKING:  # pragma: no cover - what the lazy names are, for type checke
     from mtnftc.simulation.batch import simulate_many
     from mtnftc.simulation.engines import cache_clear, cache_info, precompile
     from mtnftc.simulation.result import SimulationResult
-    from mtnftc.scenario.core import Scenario, SimulationOptions
     from mtnftc.simulation.simulate import simulate
     from mtnftc.studies.compare import Comparison, compare
     from mtnftc.studies.sweep.study import SweepResult, load_sweep_spec, read_sweep, sweep
@@ -82,15 +83,15 @@ _LAZY = {
     "Plant": "system.plant",
     "Reference": "system.reference_signal",
     "SimulationResult": "simulation.result",
-    "Scenario": "simulation.scenario",
-    "SimulationOptions": "simulation.scenario",
-    "apply_overrides": "io._reading",
-    "builtin_scenarios": "io.scenario_file",
-    "load_scenario": "io.scenario_file",
-    "remove_keys": "io._reading",
-    "scenario_from_dict": "io.scenario_file",
-    "scenario_to_dict": "io.scenario_file",
-    "scenario_to_toml": "io.scenario_file",
+    "Scenario": "scenario.core",
+    "SimulationOptions": "scenario.core",
+    "apply_overrides": "scenario._reading",
+    "builtin_scenarios": "scenario.files",
+    "load_scenario": "scenario.files",
+    "remove_keys": "scenario._reading",
+    "scenario_from_dict": "scenario.files",
+    "scenario_to_dict": "scenario.files",
+    "scenario_to_toml": "scenario.files",
     "simulate": "simulation.simulate",
     "PeriodicSwitching": "system.switching",
     "RandomSwitching": "system.switching",
@@ -185,11 +186,12 @@ def __dir__() -> list[str]:
 
 
 class _Package(types.ModuleType):
-    """The package module: ``mtnftc.export`` stays the function.
+    """The package module: ``mtnftc.simulate`` (and the like) stays the function.
 
     Importing the subpackage ``mtnftc.export`` (which any ``from mtnftc.export...
-    import`` does) sets the package attribute of that name to the subpackage, which
-    would hide the function :func:`export` once it is imported lazily; keep the function.
+    import`` does), or an old module path such as ``mtnftc.simulate``
+    (:mod:`mtnftc._moved`), sets the package attribute of that name to the module, which
+    would hide the function of that name once it is imported lazily; keep the function.
     """
 
     def __setattr__(self, name: str, value) -> None:
@@ -198,8 +200,9 @@ class _Package(types.ModuleType):
         super().__setattr__(name, value)
 
 
-# subpackages named as the function they hold
-_SHADOWED = ("export",)
+# a subpackage, or an old module path, named as the function it holds
+_SHADOWED = ("compare", "export", "simulate", "sweep", "tune")
 
 
 sys.modules[__name__].__class__ = _Package
+_moved.install()

@@ -11,6 +11,7 @@ __all__ = [
     "SampleTimeWarning",
     "ScenarioError",
     "SimulationError",
+    "SweepError",
     "one_line",
 ]
 
@@ -70,3 +71,7 @@ class SampleTimeWarning(UserWarning):
 
 class SimulationError(RuntimeError):
     """A simulation that could not be carried out (raised only when asked to)."""
+
+
+class SweepError(SimulationError):
+    """A sweep that cannot run here: a missing optional dependency, an unreachable cluster."""

@@ -46,7 +46,11 @@ from importlib import metadata
 from pathlib import Path
 from typing import TYPE_CHECKING, BinaryIO
 
-from mtnftc._base.files import atomic_write_bytes, file_target_problem
+from mtnftc._base.files import (  # atomic_write_text: for the commands' own files
+    atomic_write_bytes,
+    atomic_write_text,  # noqa: F401
+    file_target_problem,
+)
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -71,7 +75,6 @@ FORMATS = ("png", "pdf", "svg")
 DPI = 150
 VERSIONED = ("mtnftc", "numpy", "scipy", "sympy", "matplotlib", "click", "numba")
 DATA_FILES = ("scenario.toml", "timeseries.csv", "metrics.json", "summary.txt", "run.json")
-CSV_CHUNK = 10_000  # rows formatted and written at a time
 _STAGE_SUFFIX = ".partial"
 _OLD_SUFFIX = ".old"
 
@@ -479,6 +482,7 @@ def write_run(
     if fmt not in FORMATS:
         raise ValueError(f"figure format must be one of {', '.join(FORMATS)}, got {fmt!r}")
     from mtnftc.scenario.files import scenario_to_toml
+    from mtnftc.simulation.result import write_csv
 
     names = _figure_names(figures)
     from mtnftc.simulation._plot_style import get_style
@@ -491,7 +495,7 @@ def write_run(
 
     with _staged_folder(path, check_again(check, "the run")) as write:
         write("scenario.toml", scenario_to_toml(result.scenario).encode("utf-8"))
-        write("timeseries.csv", lambda fh: write_csv(result, fh))
+        write("timeseries.csv", lambda fh: write_csv(result, fh))  # the one CSV writer
         write("metrics.json", result.metrics_json().encode("utf-8"))
         if names:
             _write_figures(result, write, fmt, names, style)
@@ -499,23 +503,6 @@ def write_run(
         info = run_info(result, command=command, overrides=overrides)
         write("run.json", (json.dumps(info, indent=2) + "\n").encode("utf-8"))  # last
     return path
-
-
-def write_csv(result: SimulationResult, fh: BinaryIO) -> None:
-    """Write every series of ``result`` as CSV to the binary file ``fh``, in chunks of rows.
-
-    ``%.10g`` numbers, never more than :data:`CSV_CHUNK` formatted rows in memory; the
-    one CSV writer of mtnftc (:meth:`SimulationResult.to_csv` calls it too).
-    """
-    import numpy as np
-
-    cols = ["t", *result.names]
-    series = [result[c] for c in cols]
-    fh.write((",".join(cols) + "\n").encode("ascii"))
-    row = ",".join(["%.10g"] * len(cols))
-    for start in range(0, result.t.size, CSV_CHUNK):
-        block = np.column_stack([s[start : start + CSV_CHUNK] for s in series]).tolist()
-        fh.write(("\n".join([row % tuple(r) for r in block]) + "\n").encode("ascii"))
 
 
 Writer = Callable[[str, "bytes | Callable[[BinaryIO], None]"], None]

@@ -233,7 +233,7 @@ SWEEP_METRICS = (
 
 def _sweep_page(path: Path) -> str:
     """Return the page of a sweep: counts, metric ranges, figures, sensitivity, spec."""
-    from mtnftc.studies.sweep.study import read_sweep
+    from mtnftc.studies.sweep.store import read_sweep
 
     manifest = _json(path / "manifest.json")
     table = read_sweep(path)

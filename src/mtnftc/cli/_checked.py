@@ -47,8 +47,8 @@ from importlib import metadata
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from mtnftc._base.files import atomic_write_text
-from mtnftc.scenario._reading import scenario_dict
+from mtnftc.output import atomic_write_text
+from mtnftc.scenario.files import scenario_dict
 
 if TYPE_CHECKING:
     from mtnftc.scenario.core import Scenario
@@ -201,20 +201,9 @@ def _environment() -> list | None:
 
 def _folder() -> Path | None:
     """Return the records' folder (created owner-only), or None if it cannot be used."""
-    from mtnftc.simulation.engines._cache import _configured, _untrusted
+    from mtnftc.simulation.engines import cache_subfolder
 
-    root = _configured()
-    try:
-        if not root.exists():
-            root.mkdir(parents=True, mode=0o700)
-            root.chmod(0o700)
-        if _untrusted(root) is not None:
-            return None
-        folder = root / "scenarios"
-        folder.mkdir(mode=0o700, exist_ok=True)
-    except OSError:
-        return None
-    return folder
+    return cache_subfolder("scenarios")
 
 
 def _read(path: Path, key: str) -> Checked | None:

@@ -16,16 +16,20 @@ throughout (NOTES.md erratum 3). All functions are vectorised: states are rows.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from typing import ClassVar, NamedTuple
 
 import numpy as np
 
 from mtnftc._base import checks as v
-from mtnftc.control.approximators import FuzzyBasis, RBFNetwork
-from mtnftc.control.taylor import MTNBasis
+from mtnftc._base.expr import is_finite_real
+from mtnftc.control.approximators import APPROXIMATORS, FuzzyBasis, RBFNetwork, grid_centres
+from mtnftc.control.base import CompiledNumbers, ControllerKind, LawOutput, exact_inverse
+from mtnftc.control.taylor import MAX_TERMS, MTNBasis
 from mtnftc.errors import ScenarioError
 from mtnftc.system.funnel import Funnel
+from mtnftc.system.plant import value_at
 
 __all__ = ["INPUTS", "ControlSignals", "Controller", "control_law"]
 
@@ -33,7 +37,7 @@ INPUTS = ("errors", "states", "errors+reference", "states+reference")
 
 
 @dataclass(frozen=True)
-class Controller:
+class Controller(ControllerKind):
     """Gains and structure of the MTN-based fault-tolerant controller.
 
     Parameters
@@ -66,6 +70,7 @@ class Controller:
     """
 
     kind: ClassVar[str] = "mtn-ftc"
+    gains_key: ClassVar[str] = "mu"
     q_m: float
     mu: tuple
     c: tuple
@@ -119,6 +124,226 @@ class Controller:
     def state_names(self) -> list[str]:
         """Return the names of the controller's own states: its estimates."""
         return [*(f"betahat_{i + 1}" for i in range(self.n)), "betahat"]
+
+    def adapted_parameters(self) -> int:
+        """Return how many estimates it adapts: betahat_1..n, and betahat (with v_F)."""
+        return self.n + (1 if self.external_fault_term else 0)
+
+    def basis_terms(self) -> int:
+        """Return the approximators' nodes summed over the n steps (step i: q_i inputs)."""
+        extra = 1 if self.reference_orders() else 0
+        return sum(self.basis.size((i + 1) * (1 + extra) + extra) for i in range(self.n))
+
+    def estimate_count(self) -> int:
+        """Return n + 1: all its states are estimates."""
+        return self.n + 1
+
+    def state_decays(self) -> list[float | None]:
+        """Return ``Lambda_1..n`` (49), then ``Lambda_F`` (48) or None without ``v_F``."""
+        return [*self.Lambda, self.Lambda_F if self.external_fault_term else None]
+
+    def has_assumption_1(self) -> bool:
+        """Return True: Theorem 1 assumes ``0 < q_m <= h_{i,k}``."""
+        return True
+
+    def summary(self) -> str:
+        """Return its ``q_m``, ``mu``, approximator and inputs in one line."""
+        basis = _approximator_line(self.basis)
+        return f"q_m={self.q_m:g}, mu={list(self.mu)}, {basis} on {self.inputs}"
+
+    def initial_state(self, sc) -> list[float]:
+        """Return ``betahat_1..n(0), betahat(0)``."""
+        return [*self.betahat0, self.betahat_F0]
+
+    def known_phase(self, phase, healthy) -> tuple:
+        """Fault aware (the paper's): the phase itself; unaware: the healthy one.
+
+        With ``locked_compensation = false`` the phase is used without its locked sum.
+        """
+        known = phase if self.fault_aware else healthy
+        return known, self.fault_aware and self.locked_compensation
+
+    def uses_fault_terms(self) -> bool:
+        """Return True: the law (45), (46) divides by ``h'`` and cancels the locked sum (8)."""
+        return True
+
+    def check(self, sc) -> None:
+        """Check the gains' number, and the size of the last step's MTN."""
+        super().check(sc)
+        n = sc.n
+        q = n + (n + 1 if self.reference_orders() else 0)  # inputs of the last MTN
+        # A grid network's norm factorises (approximators): only the MTN's terms are formed.
+        if isinstance(self.basis, MTNBasis) and self.basis.size(q) > MAX_TERMS:
+            raise ScenarioError(
+                f"the MTN of step {n} would have {self.basis.size(q)} terms ({q} inputs), "
+                f"more than {MAX_TERMS}",
+                key="controller.mtn.order",
+            )
+
+    def warn_assumptions(self, sc) -> None:
+        """Check Assumption 1, ``0 < q_m <= h_{i,k}``: where h is constant, and at x(0).
+
+        A constant ``h_{i,k} < q_m`` is an error; a non-constant one below ``q_m`` at
+        ``x(0)`` a warning (the claims check tests it along the computed trajectory).
+        """
+        below = []  # warned only if no constant h is below q_m (that is an error)
+        for k, mode in enumerate(sc.plant.modes, start=1):
+            for i, h in enumerate(mode.h, start=1):
+                constant = not h.free_symbols
+                number = value_at(h, sc.plant.x0)
+                if not is_finite_real(number) or self.q_m <= number.real:
+                    continue
+                where = f"h_{{{i},{k}}}" + ("" if constant else "(x(0))")
+                text = f"{self.q_m:g} exceeds {where} = {number.real:g} " + ASSUMPTION_1
+                if constant:
+                    raise ScenarioError(text, key="controller.q_m")
+                below.append(f"controller.q_m: {text}")
+        for text in below:  # at the line that made the Scenario
+            warnings.warn(text, UserWarning, stacklevel=5)
+
+    def law(self, loop, t, y, seg) -> LawOutput:
+        """Evaluate (14)-(49) with the segment's ``h'`` and locked sum as the loop knows them."""
+        n = loop.n
+        h_prime, locked = loop.fault_terms(t, y, seg)
+        sig = control_law(
+            self,
+            loop.scenario.funnel,
+            t,
+            y[:n],
+            y[n : 2 * n],
+            y[2 * n],
+            loop.reference(t),
+            h_prime,
+            locked,
+        )
+        named = {"v_F": sig.v_F, **{f"z{i + 1}": sig.z[i] for i in range(n)}}
+        return LawOutput(sig.gamma, sig.v0, [*sig.betahat_dot, sig.betahat_F_dot], named)
+
+    def table(self) -> dict:
+        """Return the ``[controller]`` table (no ``kind``: the paper's is the default)."""
+        return {
+            "q_m": self.q_m,
+            "mu": list(self.mu),
+            "c": list(self.c),
+            "Lambda": list(self.Lambda),
+            "c_F": self.c_F,
+            "Lambda_F": self.Lambda_F,
+            "fault_aware": self.fault_aware,
+            "betahat0": list(self.betahat0),
+            "betahat_F0": self.betahat_F0,
+            "external_fault_term": self.external_fault_term,
+            "locked_compensation": self.locked_compensation,
+            **_approximator_table(self),
+        }
+
+    @classmethod
+    def from_table(cls, tab, n: int) -> Controller:
+        """Build it from ``[controller]``, with ``[controller.mtn]`` or ``.approximator``."""
+        mu = tab.get("mu")
+        if isinstance(mu, list) and len(mu) != n:
+            # Checked first: otherwise c or Lambda (n values) would be blamed for it.
+            raise ScenarioError(
+                f"expected {n} gains (one per state), got {len(mu)}", key=tab.key("mu")
+            )
+        basis, inputs = _approximator_from_table(tab)
+        kwargs = {k: tab.get(k, d) if d is not _REQUIRED else tab.get(k) for k, d in _KEYS}
+        return tab.build(cls, basis=basis, inputs=inputs, **kwargs)
+
+    def compiled_numbers(self, sc, constants: tuple) -> CompiledNumbers:
+        """Return the gains, ``c_F``, ``Lambda_F``, the basis and its inputs."""
+        grid = self.basis.kind in ("rbf", "fuzzy")
+        scalars = {"Q_M": self.q_m, "C_F": self.c_F, "LAMBDA_F": self.Lambda_F}
+        # as the law forms them: c_F c_F, 2 c_F c_F and 2 c_i c_i
+        scalars["INV_CF2"] = exact_inverse(self.c_F * self.c_F)
+        scalars["INV_2CF2"] = exact_inverse(2.0 * self.c_F * self.c_F)
+        if grid:
+            scalars["WIDTH"] = self.basis.width
+        steps = {"MU": self.mu, "C": self.c, "LAMBDA": self.Lambda}
+        steps["INV_2C2"] = [exact_inverse(2.0 * ci * ci) for ci in self.c]
+        ints = {
+            "BASIS": BASIS_CODES[self.basis.kind],
+            "ORDER": self.basis.order,
+            "ON_STATES": int(self.inputs.startswith("states")),
+            "WITH_REF": int(self.inputs.endswith("+reference")),
+            "EXTERNAL_TERM": int(self.external_fault_term),
+        }
+        return CompiledNumbers(scalars, steps, ints, self.basis.centres if grid else ())
+
+
+ASSUMPTION_1 = "(Assumption 1: 0 < q_m <= h_{i,k})"
+# The driver's number of each basis (Ipar.BASIS).
+BASIS_CODES = {"pure": 0, "full": 1, "rbf": 2, "fuzzy": 3}
+_REQUIRED = object()
+# [controller]'s own keys, and their defaults (_REQUIRED: none)
+_KEYS = (
+    ("q_m", _REQUIRED),
+    ("mu", _REQUIRED),
+    ("c", 1.0),
+    ("Lambda", 1.0),
+    ("c_F", 1.0),
+    ("Lambda_F", 1.0),
+    ("fault_aware", True),
+    ("betahat0", 0.0),
+    ("betahat_F0", 0.0),
+    ("external_fault_term", True),
+    ("locked_compensation", True),
+)
+
+
+def _approximator_line(basis) -> str:
+    """Return the approximator in a few words: ``MTN pure m=2``, ``RBF 9 centres, w=1.5``."""
+    if basis.kind in ("pure", "full"):
+        return f"MTN {basis.kind} m={basis.order}"
+    name = "RBF" if basis.kind == "rbf" else "fuzzy"
+    return f"{name} {basis.order} centres, w={basis.width:g},"
+
+
+def _approximator_table(c: Controller) -> dict:
+    """Return the approximator's table: ``mtn`` for the MTN (as before), else ``approximator``."""
+    if isinstance(c.basis, MTNBasis):
+        return {"mtn": {"basis": c.basis.kind, "order": c.basis.order, "inputs": c.inputs}}
+    table = {"kind": c.basis.kind, "centres": list(c.basis.centres), "width": c.basis.width}
+    return {"approximator": {**table, "inputs": c.inputs}}
+
+
+def _centres(tab) -> tuple:
+    """Return a grid network's centres: a list, or ``{low, high, num}`` evenly spaced."""
+    value = tab.get("centres")
+    if isinstance(value, dict):
+        grid = type(tab)(value, tab.key("centres"))
+        low, high, num = grid.get("low"), grid.get("high"), grid.get("num")
+        grid.done()
+        return tab.build(grid_centres, low=low, high=high, num=num)
+    return value
+
+
+def _approximator_from_table(tab):
+    """Return ``(basis, inputs)`` of ``[controller.approximator]`` or ``[controller.mtn]``."""
+    if "approximator" in tab.data and "mtn" in tab.data:
+        raise ScenarioError(
+            "give [controller.approximator] or [controller.mtn], not both",
+            key=tab.key("approximator"),
+        )
+    ap = tab.table("approximator", required=False)
+    if ap is None:  # [controller.mtn], the table of the paper's MTN (as before)
+        mt = tab.table("mtn", required=False) or type(tab)({}, "controller.mtn")
+        basis = mt.build(MTNBasis, kind=mt.string("basis", "pure"), order=mt.get("order", 2))
+        inputs = mt.string("inputs", "errors")
+        mt.done()
+        return basis, inputs
+    kind = ap.string("kind", "mtn")
+    if kind not in APPROXIMATORS:
+        raise ScenarioError(
+            f"must be one of {', '.join(APPROXIMATORS)}, got {kind!r}", key=ap.key("kind")
+        )
+    if kind == "mtn":
+        basis = ap.build(MTNBasis, kind=ap.string("basis", "pure"), order=ap.get("order", 2))
+    else:
+        network = RBFNetwork if kind == "rbf" else FuzzyBasis
+        basis = ap.build(network, centres=_centres(ap), width=ap.get("width", None))
+    inputs = ap.string("inputs", "errors")
+    ap.done()
+    return basis, inputs
 
 
 def _gain_divisor(value: object, key: str, factors: tuple[float, ...], law: str) -> float:

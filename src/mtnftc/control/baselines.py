@@ -36,6 +36,7 @@ from typing import ClassVar, NamedTuple
 import numpy as np
 
 from mtnftc._base import checks as v
+from mtnftc.control.base import CompiledNumbers, ControllerKind, LawOutput
 from mtnftc.errors import ScenarioError
 from mtnftc.system.funnel import Funnel
 
@@ -43,7 +44,7 @@ __all__ = ["PIDController", "PPCController", "pid_law", "ppc_law", "ppc_widths"]
 
 
 @dataclass(frozen=True)
-class PPCController:
+class PPCController(ControllerKind):
     """Bechlioulis and Rovithakis' approximation-free prescribed-performance controller.
 
     Parameters
@@ -60,6 +61,7 @@ class PPCController:
     """
 
     kind: ClassVar[str] = "ppc"
+    gains_key: ClassVar[str] = "k"
     k: tuple
     rho0: tuple | None = None
     rho_inf: tuple | float = 2.0
@@ -98,9 +100,70 @@ class PPCController:
         """Return the names of the controller's own states: none."""
         return []
 
+    def inner_funnels(self) -> int:
+        """Return n - 1: steps 2..n each keep ``|e_i| < rho_i``."""
+        return self.n - 1
+
+    def summary(self) -> str:
+        """Return its gains in one line."""
+        return f"ppc k={list(self.k)}, rho_inf={list(self.rho_inf)}, decay={list(self.decay)}"
+
+    def check_initial(self, sc, y_d0: float) -> None:
+        """Check that each inner funnel starts wider than its error (:func:`ppc_widths`)."""
+        ppc_widths(self, sc.funnel, sc.plant.x0, y_d0)
+
+    def constants(self, sc) -> tuple:
+        """Return ``rho_i(0)`` of steps 2..n (:func:`ppc_widths`)."""
+        y_d0 = float(sc.reference.evaluate(0.0))
+        return ppc_widths(self, sc.funnel, sc.plant.x0, y_d0)
+
+    def law(self, loop, t, y, seg) -> LawOutput:
+        """Evaluate the PPC (:func:`ppc_law`)."""
+        n = loop.n
+        out = ppc_law(self, loop.scenario.funnel, t, y[:n], loop.reference(t), loop.constants)
+        named = {"v_F": np.zeros_like(np.asarray(out.v0, dtype=float)), **out.named}
+        return LawOutput(out.gamma, out.v0, out.rates, named)
+
+    def inner_ratios(self, loop, t, y) -> np.ndarray:
+        """Return ``e_i / rho_i`` of steps 2..n (one row each) along ``y``."""
+        n = loop.n
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        sig = ppc_law(self, loop.scenario.funnel, t, y[:n], loop.reference(t), loop.constants)
+        with np.errstate(all="ignore"):
+            rows = [sig.named[f"e{i}"] / sig.named[f"rho{i}"] for i in range(2, n + 1)]
+        return np.array(rows, dtype=float).reshape(n - 1, t.size)
+
+    def table(self) -> dict:
+        """Return the ``[controller]`` table."""
+        out = {"kind": "ppc", "k": list(self.k), "rho_inf": list(self.rho_inf)}
+        out["decay"] = list(self.decay)
+        return out if self.rho0 is None else {**out, "rho0": list(self.rho0)}
+
+    @classmethod
+    def from_table(cls, tab, n: int) -> PPCController:
+        """Build it from ``[controller]``: ``k`` (one or n), ``rho0``, ``rho_inf``, ``decay``."""
+        k = tab.get("k")
+        if isinstance(k, list) and len(k) != n:
+            raise ScenarioError(
+                f"expected {n} gains (one per state), got {len(k)}", key=tab.key("k")
+            )
+        return tab.build(
+            cls,
+            k=[k] * n if not isinstance(k, list) else k,
+            rho0=tab.get("rho0", None),
+            rho_inf=tab.get("rho_inf", 2.0),
+            decay=tab.get("decay", 0.5),
+        )
+
+    def compiled_numbers(self, sc, constants: tuple) -> CompiledNumbers:
+        """Return the gains ``k``, and ``rho_i(0)``, ``rho_i(oo)``, decays from step 2."""
+        steps = {"K": self.k}
+        inner = {"RHO0": constants, "RHO_INF": self.rho_inf, "DECAY": self.decay}
+        return CompiledNumbers({}, steps, {}, (), inner)
+
 
 @dataclass(frozen=True)
-class PIDController:
+class PIDController(ControllerKind):
     """A PID on the tracking error with a filtered derivative.
 
     Parameters
@@ -133,6 +196,40 @@ class PIDController:
     def state_names(self) -> list[str]:
         """Return the names of the controller's own states."""
         return ["pid_integral", "pid_filter"]
+
+    def state_decays(self) -> list[float | None]:
+        """Return 0 for the integral, ``1 / tf`` for the derivative's filter."""
+        return [0.0, 1.0 / self.tf]
+
+    def summary(self) -> str:
+        """Return its gains in one line."""
+        return f"pid kp={self.kp:g}, ki={self.ki:g}, kd={self.kd:g}, tf={self.tf:g}"
+
+    def initial_state(self, sc) -> list[float]:
+        """Return ``I(0) = 0`` and ``f(0) = gamma(0)`` (no derivative kick)."""
+        return [0.0, sc.plant.x0[0] - float(sc.reference.evaluate(0.0))]
+
+    def law(self, loop, t, y, seg) -> LawOutput:
+        """Evaluate the PID (:func:`pid_law`)."""
+        n = loop.n
+        out = pid_law(self, t, y[:n], y[n:], loop.reference(t))
+        named = {"v_F": np.zeros_like(np.asarray(out.v0, dtype=float)), **out.named}
+        return LawOutput(out.gamma, out.v0, out.rates, named)
+
+    def table(self) -> dict:
+        """Return the ``[controller]`` table."""
+        return {"kind": "pid", "kp": self.kp, "ki": self.ki, "kd": self.kd, "tf": self.tf}
+
+    @classmethod
+    def from_table(cls, tab, n: int) -> PIDController:
+        """Build it from ``[controller]``: ``kp`` (required), ``ki``, ``kd``, ``tf``."""
+        kwargs = {"kp": tab.get("kp"), "ki": tab.get("ki", 0.0), "kd": tab.get("kd", 0.0)}
+        return tab.build(cls, **kwargs, tf=tab.get("tf", 0.01))
+
+    def compiled_numbers(self, sc, constants: tuple) -> CompiledNumbers:
+        """Return the gains and the derivative filter's time constant."""
+        scalars = {"KP": self.kp, "KI": self.ki, "KD": self.kd, "TF": self.tf}
+        return CompiledNumbers(scalars, {}, {})
 
 
 class BaselineSignals(NamedTuple):

@@ -12,7 +12,7 @@ from sympy.printing.c import C99CodePrinter, get_math_macros
 
 from mtnftc._version import __version__
 from mtnftc.export.basis import norm_sq_code
-from mtnftc.export.core import ControllerData
+from mtnftc.export.data import ControllerData
 
 __all__ = ["c_files"]
 

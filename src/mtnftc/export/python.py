@@ -12,7 +12,7 @@ from sympy.printing.pycode import PythonCodePrinter
 
 from mtnftc._version import __version__
 from mtnftc.export.basis import norm_sq_code
-from mtnftc.export.core import ControllerData
+from mtnftc.export.data import ControllerData
 
 __all__ = ["python_files"]
 

@@ -7,21 +7,18 @@ cross-reference between the parts, so an invalid scenario cannot exist.
 
 from __future__ import annotations
 
-import functools
-import warnings
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from mtnftc._base import checks as v
-from mtnftc.control.backstepping import Controller
-from mtnftc.control.baselines import PIDController, PPCController, ppc_widths
-from mtnftc.control.taylor import MAX_TERMS, MTNBasis
+from mtnftc.control.base import ControllerKind
+from mtnftc.control.kinds import KINDS
 from mtnftc.errors import ScenarioError
 from mtnftc.system.faults import ActuatorFaults
 from mtnftc.system.funnel import Funnel
 from mtnftc.system.implementation import Implementation
-from mtnftc.system.plant import Plant
+from mtnftc.system.plant import Plant, value_at
 from mtnftc.system.reference_signal import Reference
 from mtnftc.system.switching import AbstractSwitching, RandomSwitching, StateSwitching
 
@@ -29,7 +26,6 @@ __all__ = ["METHODS", "Scenario", "SimulationOptions"]
 
 # SciPy's methods (the reference engine) and the compiled engine's (RK45, DOP853, RK4).
 METHODS = ("RK45", "DOP853", "RK23", "Radau", "BDF", "LSODA", "RK4")
-ASSUMPTION_1 = "(Assumption 1: 0 < q_m <= h_{i,k})"
 MAX_OUTPUT_POINTS = 1_000_000
 """Most output-grid points a run may ask for (``t_final / output_dt``): a run keeps some
 30 series of this length, plus its integrator steps, and writes them as CSV."""
@@ -117,23 +113,6 @@ class SimulationOptions:
             raise ScenarioError("RK4 takes fixed steps: give simulation.dt too", key="method")
 
 
-@functools.lru_cache(maxsize=4096)
-def _value_at(expr, point: tuple, names: tuple | None = None) -> complex:
-    """Return ``expr`` at ``point`` (states x1.. or ``names``), with the safe evaluator.
-
-    Memoised: a batch builds thousands of variants of one scenario, and SymPy's ``subs``
-    costs a millisecond.
-    """
-    from mtnftc._base.expr import numeric_value, symbols_for
-    from mtnftc.system.plant import state_names
-
-    if not expr.free_symbols:
-        return numeric_value(expr)
-    names = names or tuple(state_names(len(point)))
-    values = dict(zip(symbols_for(names).values(), point, strict=True))
-    return numeric_value(expr.subs(values))
-
-
 @dataclass(frozen=True)
 class Scenario:
     """One closed loop: plant, actuators and faults, reference, funnel, controller, switching.
@@ -157,7 +136,7 @@ class Scenario:
     actuators: ActuatorFaults
     reference: Reference
     funnel: Funnel
-    controller: Controller | PPCController | PIDController
+    controller: ControllerKind
     switching: AbstractSwitching
     simulation: SimulationOptions = field(default_factory=SimulationOptions)
     description: str = ""
@@ -169,7 +148,7 @@ class Scenario:
             "actuators": ActuatorFaults,
             "reference": Reference,
             "funnel": Funnel,
-            "controller": (Controller, PPCController, PIDController),
+            "controller": tuple(KINDS.values()),
             "switching": AbstractSwitching,
             "simulation": SimulationOptions,
             "implementation": Implementation,
@@ -201,10 +180,7 @@ class Scenario:
                 f"has {self.actuators.p} actuators, the plant's modes have {p} gains",
                 key="actuators.rho",
             )
-        ctrl = self.controller
-        if not isinstance(ctrl, PIDController) and ctrl.n != n:
-            gains = "k" if isinstance(ctrl, PPCController) else "mu"
-            raise ScenarioError(f"expected {n} gains, got {ctrl.n}", key=f"controller.{gains}")
+        self.controller.check(self)  # its gains' number (and the MTN's size)
         for mode in sorted(self.switching.modes_used()):
             if mode > s:
                 raise ScenarioError(f"names mode {mode}, the plant has {s}", key="switching")
@@ -224,16 +200,6 @@ class Scenario:
             self.switching.segments(self.simulation.t_final)
         except ScenarioError as exc:
             raise exc.at("switching") from None
-        if not isinstance(ctrl, Controller):
-            return
-        q = n + (n + 1 if ctrl.reference_orders() else 0)  # inputs of the last MTN
-        # A grid network's norm factorises (approximators): only the MTN's terms are formed.
-        if isinstance(ctrl.basis, MTNBasis) and ctrl.basis.size(q) > MAX_TERMS:
-            raise ScenarioError(
-                f"the MTN of step {n} would have {ctrl.basis.size(q)} terms ({q} inputs), "
-                f"more than {MAX_TERMS}",
-                key="controller.mtn.order",
-            )
 
     def _check_faults(self) -> None:
         try:  # one lock error per actuator, if a list
@@ -299,35 +265,13 @@ class Scenario:
                     )
 
     def _check_assumption_1(self) -> None:
-        """Check Assumption 1, ``0 < q_m <= h_{i,k}``: where h is constant, and at x(0).
-
-        A constant ``h_{i,k} < q_m`` is an error; a non-constant one below ``q_m`` at
-        ``x(0)`` a warning (the claims check tests it along the computed trajectory).
-        """
-        from mtnftc._base.expr import is_finite_real
-
-        if not isinstance(self.controller, Controller):
-            return  # the baselines have no q_m
-        q_m = self.controller.q_m
-        below = []  # warned only if no constant h is below q_m (that is an error)
-        for k, mode in enumerate(self.plant.modes, start=1):
-            for i, h in enumerate(mode.h, start=1):
-                constant = not h.free_symbols
-                number = _value_at(h, self.plant.x0)
-                if not is_finite_real(number) or q_m <= number.real:
-                    continue
-                where = f"h_{{{i},{k}}}" + ("" if constant else "(x(0))")
-                text = f"{q_m:g} exceeds {where} = {number.real:g} " + ASSUMPTION_1
-                if constant:
-                    raise ScenarioError(text, key="controller.q_m")
-                below.append(f"controller.q_m: {text}")
-        for text in below:
-            warnings.warn(text, UserWarning, stacklevel=4)
+        """Check the assumptions the controller needs (the paper's: Assumption 1)."""
+        self.controller.warn_assumptions(self)  # the baselines have no q_m
 
     def _check_initial_error(self) -> None:
         # The safe evaluator, not the generated NumPy code: lambdify's first call imports
         # NumPy's whole namespace (about 0.17 s of every `mtnftc validate`).
-        y_d0 = _value_at(self.reference.y_d, (0.0,), ("t",))
+        y_d0 = value_at(self.reference.y_d, (0.0,), ("t",))
         gamma0 = self.plant.x0[0] - (y_d0.real if y_d0.imag == 0 else float("nan"))
         if not np.isfinite(gamma0):
             raise ScenarioError("y_d(0) is not finite", key="reference.y_d")
@@ -338,8 +282,7 @@ class Scenario:
                 f"({lo:g}, {hi:g})",
                 key="plant.x0[0]",
             )
-        if isinstance(self.controller, PPCController):
-            ppc_widths(self.controller, self.funnel, self.plant.x0, y_d0.real)
+        self.controller.check_initial(self, y_d0.real)
 
     @property
     def n(self) -> int:
@@ -400,12 +343,12 @@ class Scenario:
         return rows
 
     def __repr__(self) -> str:
-        from mtnftc.simulation._frames import scenario_repr
+        from mtnftc.scenario.text import scenario_repr
 
         return scenario_repr(self)
 
     def _repr_html_(self) -> str:
-        from mtnftc.simulation._frames import scenario_html
+        from mtnftc.scenario.text import scenario_html
 
         return scenario_html(self)
 

@@ -12,8 +12,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from mtnftc._base.files import atomic_write_text
-from mtnftc.scenario.files import _toml_value, scenario_to_dict
 from mtnftc.scenario.core import Scenario
+from mtnftc.scenario.text import _toml_value, scenario_to_dict
 
 __all__ = ["default_starter", "starter_toml", "write_starter"]
 

@@ -14,7 +14,6 @@ import numpy as np
 if TYPE_CHECKING:
     from mtnftc.simulation.batch import BatchResult
     from mtnftc.simulation.result import SimulationResult
-    from mtnftc.scenario.core import Scenario
 
 __all__ = ["batch_to_pandas", "result_html", "result_to_pandas", "result_to_xarray"]
 
@@ -100,49 +99,3 @@ def result_html(result: SimulationResult) -> str:
         for claim, held, detail in result.claims()
     )
     return f"<div>{head}{metrics}<p>{html.escape(claims_heading(result))}:</p>{claims}</div>"
-
-
-def scenario_html(sc: Scenario) -> str:
-    """Return a scenario as HTML (Jupyter): its dimensions and its TOML text."""
-    from mtnftc.scenario.files import scenario_to_toml
-
-    head = f"<b>Scenario</b> {html.escape(sc.name)} (n={sc.n}, p={sc.p}, s={sc.s})"
-    return f"<div>{head}<pre>{html.escape(scenario_to_toml(sc))}</pre></div>"
-
-
-def scenario_repr(sc: Scenario) -> str:
-    """Return a readable multi-line summary of a scenario."""
-    sw = type(sc.switching).__name__
-    faults = ", ".join(
-        f"{type(f).__name__}(actuator {f.actuator}, t={f.time:g})" for f in sc.actuators.faults
-    )
-    ext = sc.plant.external_fault
-    lines = [
-        f"Scenario({sc.name!r}: n={sc.n}, p={sc.p}, s={sc.s}",
-        f"  reference  y_d = {sc.reference.y_d}",
-        f"  faults     {faults or 'none'}"
-        + (f"; external E = {ext.E} at t={ext.time:g}" if ext is not None else ""),
-        f"  funnel     xi_0={sc.funnel.xi_0:g}, xi_inf={sc.funnel.xi_inf:g}, a={sc.funnel.a:g}, "
-        f"s_min={sc.funnel.s_min:g}, s_max={sc.funnel.s_max:g}",
-        f"  controller {_controller(sc.controller)}",
-        f"  switching  {sw}",
-        f"  simulation t_final={sc.simulation.t_final:g}, {sc.simulation.method})",
-    ]
-    return "\n".join(lines)
-
-
-def _controller(c) -> str:
-    """Return the controller in a line: its kind's gains (and the MTN's approximator)."""
-    if c.kind == "ppc":
-        return f"ppc k={list(c.k)}, rho_inf={list(c.rho_inf)}, decay={list(c.decay)}"
-    if c.kind == "pid":
-        return f"pid kp={c.kp:g}, ki={c.ki:g}, kd={c.kd:g}, tf={c.tf:g}"
-    return f"q_m={c.q_m:g}, mu={list(c.mu)}, {_approximator(c.basis)} on {c.inputs}"
-
-
-def _approximator(basis) -> str:
-    """Return the approximator in a few words: ``MTN pure m=2``, ``RBF 9 centres, w=1.5``."""
-    if basis.kind in ("pure", "full"):
-        return f"MTN {basis.kind} m={basis.order}"
-    name = "RBF" if basis.kind == "rbf" else "fuzzy"
-    return f"{name} {basis.order} centres, w={basis.width:g},"

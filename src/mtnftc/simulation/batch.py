@@ -30,13 +30,13 @@ import numpy as np
 
 from mtnftc._base.keypath import parse_key_path
 from mtnftc.errors import ScenarioError
+from mtnftc.scenario.core import Scenario
 from mtnftc.simulation.engines._kernels import driver
 from mtnftc.simulation.engines._kernels import structure as _structure
 from mtnftc.simulation.engines._layout import Counter, Info, Ipar, Status, message_for, metric_size
 from mtnftc.simulation.engines._packing import method_arrays, pack, resolve_method
 from mtnftc.simulation.engines.compiled import engine_label, interrupt_of, load_compiled
 from mtnftc.simulation.metrics import metrics_dict
-from mtnftc.scenario.core import Scenario
 from mtnftc.simulation.simulate import option_changes
 
 __all__ = ["BatchResult", "PreparedBatch", "prepare_many", "run_prepared", "simulate_many"]

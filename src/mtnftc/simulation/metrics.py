@@ -7,12 +7,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from mtnftc.simulation.engines import _layout
-from mtnftc.simulation.engines import _packing
+from mtnftc.simulation.engines import _layout, _packing
 
 if TYPE_CHECKING:
-    from mtnftc.simulation.result import SimulationResult
     from mtnftc.scenario.core import Scenario
+    from mtnftc.simulation.result import SimulationResult
 
 __all__ = [
     "assumption_1",
@@ -86,8 +85,8 @@ def metrics_dict(
         "n_rejected": int(counts[1]),
         "n_rhs": int(counts[2]),
     }
-    if sc.controller.kind == "ppc":
-        inner = [float(acc[M.COUNT + 2 * p + i]) for i in range(sc.n - 1)]
+    if sc.controller.inner_funnels():
+        inner = [float(acc[M.COUNT + 2 * p + i]) for i in range(sc.controller.inner_funnels())]
         out["min_inner_funnel_margin"] = [x if math.isfinite(x) else math.nan for x in inner]
     return out
 
@@ -103,14 +102,14 @@ def fold_signals(result: SimulationResult, held: np.ndarray | None = None) -> np
     n, p = sc.n, sc.p
     t = np.ascontiguousarray(result.t)
     states = [result[f"x{i}"] for i in range(1, n + 1)]
-    if sc.controller.kind == "mtn-ftc":  # the estimates (the baselines have none)
-        states += [result[name] for name in sc.controller.state_names()]
+    estimates = sc.controller.state_names()[: sc.controller.estimate_count()]
+    states += [result[name] for name in estimates]  # (the baselines have none)
     u = np.stack([result[f"u{j}"] for j in range(1, p + 1)])
     v = np.stack([result[f"v{j}"] for j in range(1, p + 1)])
     windows = np.array(_packing.windows_of(sc), dtype=float)
     acc = np.zeros(_layout.metric_size(p, windows.size, n))
     inner = np.empty((0, t.size))
-    if sc.controller.kind == "ppc":  # e_i / rho_i, as the driver's ppc_ratios
+    if sc.controller.inner_funnels():  # e_i / rho_i, as the driver's ppc_ratios
         with np.errstate(all="ignore"):
             inner = np.stack([result[f"e{i}"] / result[f"rho{i}"] for i in range(2, n + 1)])
     if held is None:  # no sample folded: a continuous run
@@ -296,7 +295,7 @@ def _claims(result: SimulationResult) -> list[tuple[str, bool, str]]:
             if not reached:
                 detail += f" (the run stopped {result.t_end - tf:.3g} s after it)"
         out.append((f"tracking through the fault at t = {tf:g} s", bool(reached and kept), detail))
-    if sc.controller.kind == "mtn-ftc":  # a hypothesis on q_m, which the baselines have not
+    if sc.controller.has_assumption_1():  # a hypothesis on q_m, which the baselines have not
         out.append(assumption_1(result))
     return out
 

@@ -19,7 +19,7 @@ overview   all of the above in one grid
 Switching instants, actuator-fault and external-fault times are marked by vertical lines
 (the overview has one legend for them); a run that ended early is marked in every title
 and by a red line where it stopped, and its y axes show the part before the blow-up
-(:func:`blow_up_time`). Two styles: ``screen`` and ``paper`` (:mod:`mtnftc.simulation._plot_style`).
+(:func:`blow_up_time`). Two styles: ``screen`` and ``paper`` (:mod:`._plot_style`).
 """
 
 from __future__ import annotations

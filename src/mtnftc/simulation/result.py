@@ -6,12 +6,15 @@ import json
 from collections.abc import Iterator
 from functools import cached_property
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 
-from mtnftc.simulation.closed_loop import ClosedLoop
-from mtnftc.simulation.engines._trajectory import Trajectory
 from mtnftc.scenario.core import Scenario
+from mtnftc.simulation.engines._trajectory import Trajectory
+from mtnftc.simulation.engines.closed_loop import ClosedLoop
+
+CSV_CHUNK = 10_000  # rows formatted and written at a time
 
 __all__ = ["SimulationResult"]
 
@@ -136,7 +139,6 @@ class SimulationResult:
     def to_csv(self, path: str | Path) -> Path:
         """Write every series as CSV (atomically, streamed in chunks) and return the path."""
         from mtnftc._base.files import atomic_write_bytes
-        from mtnftc.output import write_csv
 
         return atomic_write_bytes(Path(path), lambda fh: write_csv(self, fh))
 
@@ -193,3 +195,18 @@ def _jsonable(value):
     if isinstance(value, float) and not np.isfinite(value):
         return None  # JSON has no NaN or infinity
     return value
+
+
+def write_csv(result: SimulationResult, fh: BinaryIO) -> None:
+    """Write every series of ``result`` as CSV to the binary file ``fh``, in chunks of rows.
+
+    ``%.10g`` numbers, never more than :data:`CSV_CHUNK` formatted rows in memory; the
+    one CSV writer of mtnftc (:meth:`SimulationResult.to_csv` calls it too).
+    """
+    cols = ["t", *result.names]
+    series = [result[c] for c in cols]
+    fh.write((",".join(cols) + "\n").encode("ascii"))
+    row = ",".join(["%.10g"] * len(cols))
+    for start in range(0, result.t.size, CSV_CHUNK):
+        block = np.column_stack([s[start : start + CSV_CHUNK] for s in series]).tolist()
+        fh.write(("\n".join([row % tuple(r) for r in block]) + "\n").encode("ascii"))

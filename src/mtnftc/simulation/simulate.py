@@ -18,10 +18,10 @@ from __future__ import annotations
 import warnings
 
 from mtnftc.errors import SampleTimeWarning, ScenarioError, SimulationError
-from mtnftc.simulation.closed_loop import ClosedLoop
+from mtnftc.scenario.core import Scenario
+from mtnftc.simulation.engines.closed_loop import ClosedLoop
 from mtnftc.simulation.engines.reference import integrate_reference
 from mtnftc.simulation.result import SimulationResult
-from mtnftc.scenario.core import Scenario
 from mtnftc.system.implementation import FIRST_SAMPLE_FACTOR
 
 __all__ = ["ENGINES", "first_sample_warning", "simulate"]
@@ -77,7 +77,7 @@ def first_sample_warning(loop: ClosedLoop | Scenario) -> str | None:
     update of the estimates changes the command so much that, held for one sample, the
     change alone would drive the last state more than
     :data:`~mtnftc.system.implementation.FIRST_SAMPLE_FACTOR` times ``|z_n|``
-    (:meth:`~mtnftc.simulation.closed_loop.ClosedLoop.first_sample_change`). The zero-order-hold
+    (:meth:`~.closed_loop.ClosedLoop.first_sample_change`). The zero-order-hold
     update of (48), (49) is an explicit step, and the continuous law would have crushed
     ``z_n`` long before the sample ends. Such runs are likely to fail: a warning, not a
     verdict (the run's status is).

@@ -94,7 +94,7 @@ def _flag(name: str) -> Callable[[Scenario], Scenario]:
 
 
 def _mtn(sc: Scenario) -> MTNController:
-    if not isinstance(sc.controller, MTNController):
+    if sc.controller.kind != MTNController.kind:
         raise ScenarioError(
             f"the scenario's controller is the {sc.controller.kind} baseline: the ablations "
             "and approximators change the paper's controller",
@@ -294,26 +294,20 @@ def _rms(t: np.ndarray, g: np.ndarray, lo: float, hi: float, last: bool) -> floa
 
 
 def adaptive_parameters(sc: Scenario) -> int:
-    """Return how many estimates the controller adapts: betahat_1..n, and betahat."""
-    if not isinstance(sc.controller, MTNController):
-        return 0
-    return sc.n + (1 if sc.controller.external_fault_term else 0)
+    """Return how many estimates the controller adapts (the paper's: betahat_1..n, betahat)."""
+    return sc.controller.adapted_parameters()
 
 
 def basis_terms(sc: Scenario) -> int:
     """Return the approximators' nodes summed over the n steps (step i has q_i inputs)."""
-    c = sc.controller
-    if not isinstance(c, MTNController):
-        return 0
-    extra = 1 if c.reference_orders() else 0
-    return sum(c.basis.size((i + 1) * (1 + extra) + extra) for i in range(sc.n))
+    return sc.controller.basis_terms()
 
 
 def rhs_nanoseconds(sc: Scenario, count: int = 200_000, repeat: int = 5) -> float:
     """Return the compiled closed-loop right-hand side's cost, ns per evaluation (median)."""
-    from mtnftc.simulation.closed_loop import ClosedLoop
     from mtnftc.simulation.engines import _kernels
     from mtnftc.simulation.engines._packing import pack, resolve_method
+    from mtnftc.simulation.engines.closed_loop import ClosedLoop
 
     loaded = _kernels.load_model(sc)
     loop = ClosedLoop(sc)

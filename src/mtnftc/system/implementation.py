@@ -83,7 +83,7 @@ MAX_DELAY_SAMPLES = 100_000
 FIRST_SAMPLE_FACTOR = 10.0
 """The reach of the first sample's command change above which a sampled run warns.
 
-:meth:`mtnftc.simulation.closed_loop.ClosedLoop.first_sample_change`: the change, held for one
+:meth:`~.closed_loop.ClosedLoop.first_sample_change`: the change, held for one
 sample, would drive the last state more than 10 times ``|z_n|``, five times the
 stability limit 2 of a held first-order loop (``z_{k+1} = (1 - m) z_k``). Measured
 (docs/implementation.md): Example 1 at 100 Hz reaches 3.4 and completes, at 50 Hz 13
@@ -120,13 +120,7 @@ def estimate_updates(ctrl, T: float) -> list[tuple[float, float]]:
     has no states. The one source of the update for the simulator's sampled mode and
     ``mtnftc export``.
     """
-    if ctrl.kind == "ppc":
-        return []
-    if ctrl.kind == "pid":
-        return [zoh(0.0, T), zoh(1.0 / ctrl.tf, T)]
-    out = [zoh(lam, T) for lam in ctrl.Lambda]
-    out.append(zoh(ctrl.Lambda_F, T) if ctrl.external_fault_term else (1.0, 0.0))
-    return out
+    return [(1.0, 0.0) if d is None else zoh(d, T) for d in ctrl.state_decays()]
 
 
 def _per_actuator(value: object, key: str, check=v.positive, what: str = "actuator"):

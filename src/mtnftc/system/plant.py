@@ -13,6 +13,7 @@ parser of :mod:`mtnftc._base.expr` when given as strings.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -219,3 +220,17 @@ class Plant:
     def s(self) -> int:
         """Number of modes."""
         return len(self.modes)
+
+
+@functools.lru_cache(maxsize=4096)
+def value_at(expr, point: tuple, names: tuple | None = None) -> complex:
+    """Return ``expr`` at ``point`` (states x1.. or ``names``), with the safe evaluator.
+
+    Memoised: a batch builds thousands of variants of one scenario, and SymPy's ``subs``
+    costs a millisecond.
+    """
+    if not expr.free_symbols:
+        return numeric_value(expr)
+    names = names or tuple(state_names(len(point)))
+    values = dict(zip(symbols_for(names).values(), point, strict=True))
+    return numeric_value(expr.subs(values))

@@ -92,6 +92,26 @@ def _private() -> Path:
     return _FALLBACK
 
 
+def cache_subfolder(name: str) -> Path | None:
+    """Return the cache folder's subfolder ``name`` (created owner-only), or None.
+
+    None when the cache folder cannot be created or trusted (another owner, writable by
+    others): unlike :func:`cache_dir`, no private temporary folder stands in.
+    """
+    root = _configured()
+    try:
+        if not root.exists():
+            root.mkdir(parents=True, mode=0o700)
+            root.chmod(0o700)
+        if _untrusted(root) is not None:
+            return None
+        folder = root / name
+        folder.mkdir(mode=0o700, exist_ok=True)
+    except OSError:
+        return None
+    return folder
+
+
 def cache_dir() -> Path:
     """Return the cache folder, created owner-only; a private temporary one if it is unsafe."""
     path = _configured()

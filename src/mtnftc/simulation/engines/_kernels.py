@@ -25,9 +25,9 @@ from types import ModuleType
 import numpy as np
 
 from mtnftc._version import __version__
+from mtnftc.scenario.core import Scenario
 from mtnftc.simulation.engines._cache import load_module
 from mtnftc.simulation.engines._model import Model, model_of, region_conditions
-from mtnftc.scenario.core import Scenario
 
 __all__ = ["Driver", "LoadedModel", "driver", "is_compiled", "load_model", "structure"]
 

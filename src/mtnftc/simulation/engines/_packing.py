@@ -6,25 +6,23 @@ segment table (mode and its expression group, external fault on, the plant's and
 controller's ``h'`` and locked sum, fault phase), the actuators per fault phase, the
 model's constants, the tolerances, the method's tableau and the output grid.
 
-:func:`segment_table` is :meth:`mtnftc.simulation.closed_loop.ClosedLoop.segments` in array form,
-so the segments of a run are derived in one place for both engines.
+:func:`segment_table` is :meth:`.closed_loop.ClosedLoop.segments` in array form, so the
+segments of a run are derived in one place for both engines.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from mtnftc.control.backstepping import Controller
-from mtnftc.control.baselines import PIDController, PPCController
+from mtnftc.control.base import CompiledNumbers, exact_inverse  # noqa: F401 - exact_inverse: re-exported
 from mtnftc.errors import ScenarioError
-from mtnftc.simulation.closed_loop import ClosedLoop, Segment, initial_state, ppc_rho0
+from mtnftc.scenario.core import Scenario
 from mtnftc.simulation.engines._layout import CONTROLLER_CODES, Act, Fpar, Gain, Ipar, Opt, Seg
 from mtnftc.simulation.engines._model import Model
 from mtnftc.simulation.engines._tableau import Kind, Tableau, tableau
-from mtnftc.scenario.core import Scenario
+from mtnftc.simulation.engines.closed_loop import ClosedLoop, Segment, initial_state
 from mtnftc.system.implementation import estimate_updates
 from mtnftc.system.switching import StateSwitching
 
@@ -32,7 +30,6 @@ __all__ = ["Packed", "pack", "resolve_method", "segment_table", "settle_time", "
 
 
 # The approximator's kind as the driver's Ipar.BASIS: the MTN's two bases, then the grid networks.
-BASIS_CODES = {"pure": 0, "full": 1, "rbf": 2, "fuzzy": 3}
 
 
 def resolve_method(sc: Scenario) -> tuple[Tableau, float]:
@@ -143,16 +140,17 @@ class Packed:
     nseg: int  # time segments (the table has nseg * ipar[MODES] rows)
 
 
-def _ipar(sc: Scenario, tab: Tableau, dt: float, initial_region: int = 0) -> np.ndarray:
+def _ipar(
+    sc: Scenario, tab: Tableau, dt: float, initial_region: int = 0, ints: dict | None = None
+) -> np.ndarray:
     c = sc.controller
     ipar = np.zeros(len(Ipar), dtype=np.int64)
     ipar[Ipar.N], ipar[Ipar.P] = sc.n, sc.p
     ipar[Ipar.CONTROLLER], ipar[Ipar.STATES] = CONTROLLER_CODES[c.kind], len(c.state_names())
-    if isinstance(c, Controller):
-        ipar[Ipar.BASIS], ipar[Ipar.ORDER] = BASIS_CODES[c.basis.kind], c.basis.order
-        ipar[Ipar.ON_STATES] = int(c.inputs.startswith("states"))
-        ipar[Ipar.WITH_REF] = int(c.inputs.endswith("+reference"))
-        ipar[Ipar.EXTERNAL_TERM] = int(c.external_fault_term)
+    if ints is None:
+        ints = c.compiled_numbers(sc, ()).ints
+    for name, value in ints.items():  # the controller's own (its basis, its inputs...)
+        ipar[Ipar[name]] = value
     ipar[Ipar.STUCK] = len(sc.actuators.stuck_faults)
     ipar[Ipar.METHOD], ipar[Ipar.STAGES] = tab.kind, tab.stages
     ipar[Ipar.ERROR_KIND] = 0 if not tab.adaptive else (2 if tab.kind == Kind.DOP853 else 1)
@@ -201,39 +199,25 @@ def _opt(sc: Scenario, tab: Tableau, dt: float) -> np.ndarray:
     return opt
 
 
-def exact_inverse(d: float) -> float:
-    """Return ``1 / d`` if it is exact (``d`` a power of two, ``1 / d`` normal), else 0.
+def _controller_numbers(sc: Scenario, numbers: CompiledNumbers) -> tuple[np.ndarray, np.ndarray]:
+    """Return ``fpar`` (the funnel, scalar gains, a grid's centres) and the step ``gains``.
 
-    Then ``x * (1 / d)`` is ``x / d`` to the bit for every ``x``: both round the same real.
+    ``numbers``: what the controller says the driver reads, by the layouts' names
+    (:meth:`~mtnftc.control.base.ControllerKind.compiled_numbers`).
     """
-    return 1.0 / d if math.frexp(d)[0] == 0.5 and 2.0**-1022 <= d <= 2.0**1022 else 0.0
-
-
-def _controller_numbers(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
-    """Return ``fpar`` (the funnel, scalar gains, a grid's centres) and the step ``gains``."""
-    c, f = sc.controller, sc.funnel
-    grid = isinstance(c, Controller) and c.basis.kind in ("rbf", "fuzzy")
-    fpar = np.zeros(Fpar.CENTRES + (len(c.basis.centres) if grid else 0))
+    f = sc.funnel
+    fpar = np.zeros(Fpar.CENTRES + len(numbers.centres))
     fpar[Fpar.XI_0], fpar[Fpar.XI_INF], fpar[Fpar.A] = f.xi_0, f.xi_inf, f.a
     fpar[Fpar.S_MIN], fpar[Fpar.S_MAX] = f.s_min, f.s_max
     fpar[Fpar.Z_OFFSET] = f.z_offset
+    for name, value in numbers.scalars.items():
+        fpar[Fpar[name]] = value
+    fpar[Fpar.CENTRES :] = numbers.centres
     gains = np.zeros((sc.n, len(Gain)))
-    if isinstance(c, PIDController):
-        fpar[Fpar.KP], fpar[Fpar.KI], fpar[Fpar.KD], fpar[Fpar.TF] = c.kp, c.ki, c.kd, c.tf
-    elif isinstance(c, PPCController):
-        gains[:, Gain.K] = c.k
-        gains[1:, Gain.RHO0], gains[1:, Gain.RHO_INF] = ppc_rho0(sc), c.rho_inf
-        gains[1:, Gain.DECAY] = c.decay
-    else:
-        fpar[Fpar.Q_M], fpar[Fpar.C_F], fpar[Fpar.LAMBDA_F] = c.q_m, c.c_F, c.Lambda_F
-        # as the law forms them: c_F c_F, 2 c_F c_F and 2 c_i c_i
-        fpar[Fpar.INV_CF2] = exact_inverse(c.c_F * c.c_F)
-        fpar[Fpar.INV_2CF2] = exact_inverse(2.0 * c.c_F * c.c_F)
-        if grid:
-            fpar[Fpar.WIDTH] = c.basis.width
-            fpar[Fpar.CENTRES :] = c.basis.centres
-        gains[:, Gain.MU], gains[:, Gain.C], gains[:, Gain.LAMBDA] = c.mu, c.c, c.Lambda
-        gains[:, Gain.INV_2C2] = [exact_inverse(2.0 * ci * ci) for ci in c.c]
+    for name, column in numbers.steps.items():
+        gains[:, Gain[name]] = column
+    for name, column in numbers.inner.items():
+        gains[1:, Gain[name]] = column
     return fpar, gains
 
 
@@ -249,9 +233,10 @@ def pack(
 
     ``segments`` and ``loop`` (``sc``'s :class:`ClosedLoop`) if the caller has them already.
     """
-    fpar, gains = _controller_numbers(sc)
     if loop is None:
         loop = ClosedLoop(sc)
+    numbers = sc.controller.compiled_numbers(sc, loop.constants)
+    fpar, gains = _controller_numbers(sc, numbers)
     if segments is None:
         segments = loop.segments()
     state = isinstance(sc.switching, StateSwitching)
@@ -260,7 +245,7 @@ def pack(
         y0,
         fpar,
         gains,
-        _ipar(sc, tab, dt, loop.initial_region() if state else 0),
+        _ipar(sc, tab, dt, loop.initial_region() if state else 0, numbers.ints),
         segment_table(
             segment_rows(loop, segments),
             model,

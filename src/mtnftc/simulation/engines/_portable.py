@@ -4,7 +4,7 @@ numba compiles for the CPU it runs on and keys its cache by that CPU's name and
 features, so a cache built on one machine is rebuilt on the next, and a wheel could
 not carry one. The driver is therefore always compiled for the architecture's
 baseline (numba's ``generic`` CPU: x86-64 with SSE2 only), in a process of its own
-(``python -m mtnftc.simulation.engines._portable FOLDER``, started with
+(``python -m mtnftc.simulation.engines._build FOLDER``, started with
 ``NUMBA_CPU_NAME=generic``),
 and loaded by any process through :func:`portable_cache`'s class, whose index key names that
 baseline instead of the loading machine's CPU. The same machine code then runs on
@@ -127,55 +127,7 @@ def compile_in_subprocess(root: Path) -> tuple[bool, str]:
     env["NUMBA_CPU_FEATURES"] = ""
     src = str(Path(__file__).resolve().parents[2])  # this mtnftc, wherever it is imported from
     env["PYTHONPATH"] = os.pathsep.join(p for p in (src, env.get("PYTHONPATH")) if p)
-    cmd = [sys.executable, "-m", "mtnftc.simulation.engines._portable", str(root)]
+    cmd = [sys.executable, "-m", "mtnftc.simulation.engines._build", str(root)]
     done = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
     lines = (done.stderr or done.stdout or "").strip().splitlines()
     return done.returncode == 0, (lines[-1] if lines else f"exit code {done.returncode}")
-
-
-def _main(argv: list[str]) -> int:
-    """Build the portable driver (``python -m mtnftc.simulation.engines._portable --help``)."""
-    import argparse
-
-    parser = argparse.ArgumentParser(
-        prog="python -m mtnftc.simulation.engines._portable",
-        description="Build the compiled driver for the generic CPU (NUMBA_CPU_NAME=generic).",
-    )
-    parser.add_argument("cache", type=Path, help="the private cache folder to build in")
-    parser.add_argument("--out", type=Path, help="also copy the built entry to this folder")
-    parser.add_argument(
-        "--reuse", type=Path, help="copy a verified entry of this driver from here instead"
-    )
-    args = parser.parse_args(argv)
-    os.environ["MTNFTC_CACHE_DIR"] = str(args.cache)
-    from mtnftc.simulation.engines._cache import _manifest_ok, cache_dir
-    from mtnftc.simulation.engines._kernels import _driver_name, driver
-
-    name = _driver_name()
-    if args.out is not None:
-        args.out.mkdir(parents=True, exist_ok=True)
-        reuse = args.reuse
-        if reuse is not None and (reuse / f"{name}.py").is_file() and _manifest_ok(reuse, name):
-            if reuse.resolve() != args.out.resolve():
-                _clear(args.out)
-                seed_from(reuse, args.out, name)
-            _clear(args.out, keep=name)
-            print(f"mtnftc: driver {name} reused from {reuse}", file=sys.stderr)
-            return 0
-        _clear(args.out)
-    if not is_portable_process():
-        print("mtnftc: the portable driver is built with NUMBA_CPU_NAME=generic", file=sys.stderr)
-        return 2
-    if cache_dir() != args.cache:
-        print(f"mtnftc: cannot build in {args.cache} (not a private folder)", file=sys.stderr)
-        return 2
-    driver()
-    if args.out is not None:
-        if not seed_from(args.cache / "driver", args.out, name):
-            print("mtnftc: the built driver does not verify", file=sys.stderr)
-            return 1
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(_main(sys.argv[1:]))

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mtnftc.simulation.closed_loop import Segment
+from mtnftc.simulation.engines.closed_loop import Segment
 
 __all__ = ["STATUSES", "Piece", "Trajectory"]
 

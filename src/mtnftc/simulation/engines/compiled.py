@@ -34,7 +34,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from mtnftc.errors import SimulationError
-from mtnftc.simulation.closed_loop import ClosedLoop
 from mtnftc.simulation.engines._kernels import LoadedModel, driver, load_model
 from mtnftc.simulation.engines._layout import (
     BUFFER_STEPS,
@@ -57,6 +56,7 @@ from mtnftc.simulation.engines._packing import (
 from mtnftc.simulation.engines._tableau import METHODS, Tableau
 from mtnftc.simulation.engines._tableau import tableau as resolve_tableau
 from mtnftc.simulation.engines._trajectory import Piece, Trajectory
+from mtnftc.simulation.engines.closed_loop import ClosedLoop
 
 __all__ = [
     "CompiledEngineUnavailable",

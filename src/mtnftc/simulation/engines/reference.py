@@ -8,7 +8,7 @@ located on the step's dense output.
 
 Sampled (``implementation.sample_time``), each segment is cut at the sample instants
 and each piece integrated by a fresh SciPy solver, the controller's update between
-them (:meth:`~mtnftc.simulation.closed_loop.ClosedLoop.sample`); the first piece of a segment
+them (:meth:`~.closed_loop.ClosedLoop.sample`); the first piece of a segment
 selects its first step as SciPy does, a later one starts with the step the solver
 had (``first_step``), as the compiled engine does. With state-dependent switching the
 pieces watch the region too: a switch between two samples ends the piece, and the
@@ -25,7 +25,7 @@ import scipy.integrate as si
 from scipy.optimize import brentq
 
 from mtnftc.errors import ScenarioError
-from mtnftc.simulation.closed_loop import ClosedLoop, Segment
+from mtnftc.scenario.core import SimulationOptions
 from mtnftc.simulation.engines._layout import (
     FUNNEL_EVENT_MARGIN,
     INNER_EDGE_CODES,
@@ -35,9 +35,9 @@ from mtnftc.simulation.engines._layout import (
     message_for,
 )
 from mtnftc.simulation.engines._trajectory import Piece, Trajectory
+from mtnftc.simulation.engines.closed_loop import ClosedLoop, Segment
 from mtnftc.simulation.engines.kernel.metrics import inner_edge, start_metrics
 from mtnftc.simulation.engines.kernel.sampling import next_stop, sample_index, take_sample
-from mtnftc.scenario.core import SimulationOptions
 from mtnftc.system.switching import StateSwitching
 
 # The methods only the compiled engine has.

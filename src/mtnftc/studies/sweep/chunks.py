@@ -19,9 +19,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mtnftc.errors import ScenarioError
+from mtnftc.scenario.core import Scenario
 from mtnftc.scenario.files import scenario_from_dict
 from mtnftc.simulation.batch import PreparedBatch, prepare_many, run_prepared
-from mtnftc.scenario.core import Scenario
 from mtnftc.studies.sweep.series import chunk_series
 from mtnftc.studies.sweep.spec import SweepPlan, apply_values, sample_groups
 from mtnftc.studies.sweep.variants import variants

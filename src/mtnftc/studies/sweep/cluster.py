@@ -14,7 +14,7 @@ import itertools
 import uuid
 from collections.abc import Callable, Iterable
 
-from mtnftc.errors import SimulationError
+from mtnftc.errors import SweepError
 from mtnftc.studies.sweep.chunks import finish_chunk, prepare_chunk, series_chunk
 from mtnftc.studies.sweep.spec import SweepPlan
 
@@ -23,10 +23,6 @@ __all__ = ["CONNECT_TIMEOUT", "RETRIES", "SweepError", "open_cluster", "run_on_d
 CONNECT_TIMEOUT = "20s"
 RETRIES = 2
 PER_WORKER = 2  # chunks in flight per worker
-
-
-class SweepError(SimulationError):
-    """A sweep that cannot run here: a missing optional dependency, an unreachable cluster."""
 
 
 def _distributed():

@@ -323,8 +323,7 @@ def distributions_figure(df):
 def write_sweep_figures(folder: str | Path) -> list[Path]:
     """Draw the figures of the sweep in ``folder``; save them in ``folder/figures``; list them."""
     from mtnftc._base.files import atomic_write_bytes
-    from mtnftc.studies.sweep.store import read_manifest
-    from mtnftc.studies.sweep.study import read_sweep
+    from mtnftc.studies.sweep.store import read_manifest, read_sweep
 
     folder = Path(folder)
     manifest = read_manifest(folder)

@@ -34,7 +34,7 @@ def _salib():
     try:
         import SALib  # noqa: F401
     except ImportError:
-        from mtnftc.studies.sweep.cluster import SweepError
+        from mtnftc.errors import SweepError
 
         raise SweepError(
             "Sobol indices need SALib: python -m pip install 'mtnftc[sweep]'"
@@ -97,8 +97,7 @@ def sensitivity(df, plan: dict, metrics=METRICS, seed: int = 0):
 def write_sensitivity(folder: str | Path) -> Path | None:
     """Write ``folder/sensitivity.csv`` when the sweep's points are draws; return its path."""
     from mtnftc._base.files import atomic_write_text
-    from mtnftc.studies.sweep.store import read_manifest
-    from mtnftc.studies.sweep.study import read_sweep
+    from mtnftc.studies.sweep.store import read_manifest, read_sweep
 
     folder = Path(folder)
     manifest = read_manifest(folder)

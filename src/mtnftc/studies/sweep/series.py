@@ -35,7 +35,7 @@ SIGNALS = ("y", "y_d", "gamma", "funnel_lower", "funnel_upper", "margin")
 def check_points(points) -> int:
     """Return ``points`` if it is an integer in 2..MAX_POINTS; raise SweepError otherwise."""
     if isinstance(points, bool) or not isinstance(points, int) or not 2 <= points <= MAX_POINTS:
-        from mtnftc.studies.sweep.cluster import SweepError
+        from mtnftc.errors import SweepError
 
         raise SweepError(
             f"save_series: expected a number of points in 2..{MAX_POINTS}, got {points!r}"

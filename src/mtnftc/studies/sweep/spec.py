@@ -17,16 +17,15 @@ from functools import cached_property
 from pathlib import Path
 
 from mtnftc.errors import ScenarioError, one_line
+from mtnftc.scenario.core import Scenario
 from mtnftc.scenario.files import (
-    _toml_string,
-    _toml_value,
     apply_overrides,
     builtin_scenarios,
     read_scenario_dict,
     scenario_from_dict,
     scenario_to_dict,
 )
-from mtnftc.scenario.core import Scenario
+from mtnftc.scenario.text import _toml_string, _toml_value
 from mtnftc.studies.sweep.axes import Axis, parse_axis
 from mtnftc.studies.sweep.paths import check_path, split_path
 

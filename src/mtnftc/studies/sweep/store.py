@@ -29,15 +29,15 @@ import logging
 import os
 import re
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from mtnftc._base.files import atomic_write_bytes, atomic_write_text
-from mtnftc.errors import one_line
+from mtnftc.errors import SweepError, one_line
 from mtnftc.output import OutputFolderError, OutputWriteError
 from mtnftc.scenario.files import scenario_from_dict, scenario_to_toml
-from mtnftc.studies.sweep.cluster import SweepError
 from mtnftc.studies.sweep.spec import SweepPlan
 
 __all__ = [
@@ -309,3 +309,168 @@ def _version() -> str:
 
 def _spec_note() -> str:
     return "# this sweep was started from Python; manifest.json holds its plan\n"
+
+
+@dataclass
+class SweepResult:
+    """What a sweep did, and its table.
+
+    Attributes
+    ----------
+    folder
+        The output folder.
+    status
+        ``"complete"`` or ``"interrupted"``.
+    total, done, skipped
+        Variants in the sweep, finished (in all sessions), and found finished on resume.
+    statuses
+        Run status -> number of variants, over this session's chunks.
+    elapsed, rate
+        Seconds of this session, and variants per second it ran.
+    where
+        Where it ran: ``"threads"`` or the Dask cluster.
+    seeds
+        Which switching seeds the variants ran with (:attr:`SweepPlan.seeds`).
+    """
+
+    folder: Path
+    status: str
+    total: int
+    done: int
+    skipped: int
+    statuses: dict = field(default_factory=dict)
+    elapsed: float = 0.0
+    rate: float = 0.0
+    where: str = "threads"
+    seeds: str = ""
+
+    def to_pandas(self, columns: list[str] | None = None):
+        """Return the finished rows as a DataFrame, sorted by variant (see :func:`read_sweep`)."""
+        return read_sweep(self.folder, columns)
+
+    def series(self, columns: list[str] | None = None):
+        """Return the saved time series (``save_series``), sorted by variant and time."""
+        return read_sweep(self.folder, columns, series=True)
+
+    def summary(self) -> dict:
+        """Return the summary as plain data (``mtnftc sweep --json``)."""
+        return {
+            "folder": str(self.folder),
+            "status": self.status,
+            "variants": self.total,
+            "done": self.done,
+            "skipped": self.skipped,
+            "statuses": dict(self.statuses),
+            "elapsed_s": round(self.elapsed, 3),
+            "variants_per_s": round(self.rate, 2),
+            "ran_on": self.where,
+            "seeds": self.seeds,
+        }
+
+
+def read_sweep(folder: str | Path, columns: list[str] | None = None, *, series: bool = False):
+    """Return the finished rows of a sweep folder as a pandas DataFrame, sorted by variant.
+
+    Parameters
+    ----------
+    folder
+        The sweep folder.
+    columns
+        Read only these columns (and ``variant``): a table of a million variants needs
+        a few MB per numeric column, and far more for all of them with the messages.
+    series
+        Read the time series dataset (``--save-series``) instead: one row per variant and
+        sample time, sorted by variant and time.
+
+    Raises
+    ------
+    SweepError
+        For a folder without a readable manifest, a column the table does not have,
+        series a sweep did not save, or a damaged part file (named, with the reason:
+        ``mtnftc sweep SPEC --out FOLDER --resume`` runs its chunk again).
+    TypeError
+        If ``columns`` is a string rather than a list of names.
+    """
+    import pyarrow as pa
+
+    if isinstance(columns, str):
+        raise TypeError(f"read_sweep: columns must be a list of names, got the string {columns!r}")
+    folder = Path(folder)
+    manifest = read_manifest(folder)
+    key, where = ("series_columns", "series") if series else ("columns", "results")
+    if series and not manifest.get("series"):
+        raise SweepError(f"{folder}: this sweep saved no time series (run it with --save-series)")
+    cols = [(c["name"], c["type"]) for c in manifest[key]]
+    names = None
+    if columns is not None:
+        known = {n for n, _ in cols}
+        unknown = [c for c in columns if c not in known]
+        if unknown:
+            raise SweepError(f"{folder}: the {where} table has no column {unknown[0]!r}")
+        names = ["variant", *dict.fromkeys(c for c in columns if c != "variant")]
+    schema = arrow_schema(cols)
+    if names is not None:
+        schema = pa.schema([schema.field(n) for n in names])
+    # file by file: pyarrow's dataset scanner holds several times the data in its buffers
+    parts = sorted((folder / where).glob("part-*.parquet"))
+    if series:  # the chunks that are finished: a series part is written before its results
+        parts = [p for p in parts if (folder / "results" / p.name).is_file()]
+    bounds = [
+        chunk_bounds(part_index(p), manifest["chunk_size"], manifest["variants"])
+        if part_index(p) is not None
+        else None
+        for p in parts
+    ]
+    frame = _frame(parts, schema, bounds, series)
+    if frame["variant"].is_monotonic_increasing:  # chunks in order: no sorted copy needed
+        return frame
+    # stable: a variant's series rows stay in time order
+    return frame.sort_values("variant", kind="stable", ignore_index=True)
+
+
+def _damaged(path: Path, reason: str) -> SweepError:
+    folder = one_line(path.parent.parent)
+    return SweepError(
+        f"{one_line(path)}: damaged part file ({reason}): resume the sweep to run its chunk "
+        f"again (mtnftc sweep {folder}/spec.toml --out {folder} --resume)"
+    )
+
+
+def _frame(parts: list[Path], schema, bounds: list, series: bool):
+    """Read the part files into one DataFrame, filling arrays allocated once.
+
+    The row counts come from the files' footers first, so the columns are allocated at
+    their final size and each file is decoded into them and dropped: memory is the data
+    plus one file (pyarrow's dataset scanner, or a list of per-file tables joined, keeps
+    several times the data). Each file must be its chunk's (:func:`part_problem`'s
+    rules, checked on the footer and on the variant column as it is read).
+    """
+    import pandas as pd
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    counts = []
+    for path, span in zip(parts, bounds, strict=True):
+        if span is None:
+            raise _damaged(path, "not a chunk of this sweep")
+        try:
+            counts.append(pq.read_metadata(path).num_rows)
+        except (pa.ArrowException, OSError) as exc:
+            raise _damaged(path, f"unreadable: {one_line(exc, 160)}") from None
+        if not series and counts[-1] != span[1] - span[0]:
+            raise _damaged(path, f"{counts[-1]} rows where its chunk has {span[1] - span[0]}")
+    total = sum(counts)
+    data = {f.name: np.empty(total, dtype=f.type.to_pandas_dtype()) for f in schema}
+    start = 0
+    for path, count, (lo, hi) in zip(parts, counts, bounds, strict=True):
+        try:
+            table = pq.read_table(path, columns=schema.names, schema=schema, use_threads=False)
+            for name, column in data.items():
+                column[start : start + count] = table.column(name).to_numpy(zero_copy_only=False)
+        except (pa.ArrowException, OSError, KeyError, ValueError) as exc:
+            raise _damaged(path, f"unreadable: {one_line(exc, 160)}") from None
+        problem = ids_problem(data["variant"][start : start + count], (lo, hi), series=series)
+        if problem:
+            raise _damaged(path, problem)
+        start += count
+    return pd.DataFrame(data, copy=False)

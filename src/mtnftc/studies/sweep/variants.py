@@ -100,7 +100,7 @@ def _saltelli(plan: SweepPlan) -> np.ndarray:
     try:
         from SALib.sample import sobol
     except ImportError:
-        from mtnftc.studies.sweep.cluster import SweepError
+        from mtnftc.errors import SweepError
 
         raise SweepError(
             "combine = \"saltelli\" needs SALib: python -m pip install 'mtnftc[sweep]'"

@@ -20,8 +20,8 @@ import math
 
 import numpy as np
 
-from mtnftc.simulation.batch import BatchResult, simulate_many
 from mtnftc.scenario.core import Scenario
+from mtnftc.simulation.batch import BatchResult, simulate_many
 from mtnftc.studies.tune.spec import BOOLEAN_METRICS, PER_ACTUATOR, TunePlan
 
 __all__ = ["Evaluator", "Interrupted", "metric_values"]

@@ -29,8 +29,7 @@ from functools import cached_property
 import numpy as np
 
 from mtnftc._base.codegen import broadcast_rows, numpy_function
-from mtnftc.control.backstepping import Controller, ControlSignals, control_law
-from mtnftc.control.baselines import PIDController, PPCController, pid_law, ppc_law, ppc_widths
+from mtnftc.control.backstepping import ControlSignals, control_law
 from mtnftc.scenario.core import Scenario
 from mtnftc.system.faults import PhaseInputs
 from mtnftc.system.implementation import estimate_updates
@@ -51,18 +50,7 @@ def initial_state(sc: Scenario) -> np.ndarray:
     c, x0 = sc.controller, sc.plant.x0
     held = [0.0] * (1 + sc.p) if sc.implementation.sampled else []
     held += [0.0] * len(sc.actuators.stuck_faults)
-    own: list[float] = []
-    if isinstance(c, Controller):
-        own = [*c.betahat0, c.betahat_F0]
-    elif isinstance(c, PIDController):
-        own = [0.0, x0[0] - float(sc.reference.evaluate(0.0))]
-    return np.array([*x0, *own, *held], dtype=float)
-
-
-def ppc_rho0(sc: Scenario) -> tuple:
-    """Return the PPC's ``rho_i(0)`` of steps 2..n for ``sc`` (:func:`~.baselines.ppc_widths`)."""
-    y_d0 = float(sc.reference.evaluate(0.0))
-    return ppc_widths(sc.controller, sc.funnel, sc.plant.x0, y_d0)
+    return np.array([*x0, *c.initial_state(sc), *held], dtype=float)
 
 
 @dataclass(frozen=True)
@@ -95,10 +83,7 @@ def known_phase(ctrl, phase: PhaseInputs, healthy: PhaseInputs) -> tuple[PhaseIn
     ``locked_compensation = false``: the phase without its locked sum. The baselines
     use neither: they get the phase's own (unused).
     """
-    if not isinstance(ctrl, Controller):
-        return phase, True
-    known = phase if ctrl.fault_aware else healthy
-    return known, ctrl.fault_aware and ctrl.locked_compensation
+    return ctrl.known_phase(phase, healthy)
 
 
 def controller_slots(known: PhaseInputs, compensates: bool) -> tuple[int, ...]:
@@ -123,7 +108,7 @@ class ClosedLoop:
         self._rho = np.asarray(sc.actuators.rho)
         self.phases: list[PhaseInputs] = sc.actuators.phases()
         self._ref_orders = max(1, sc.controller.reference_orders() + 1)
-        self._rho0 = ppc_rho0(sc) if isinstance(sc.controller, PPCController) else ()
+        self.constants = sc.controller.constants(sc)  # what its law needs, fixed per run
         self._term_cache: dict[tuple, dict] = {}
         self.stuck_count = len(sc.actuators.stuck_faults)
         # -- sampling and actuator limits --
@@ -262,13 +247,21 @@ class ClosedLoop:
         ref = self.scenario.reference
         return [ref.evaluate(t, k) for k in range(self._ref_orders)]
 
-    def control(self, t, y, seg: Segment) -> ControlSignals:
-        """Return the paper's controller's signals at ``t`` for closed-loop states ``y`` (rows)."""
-        n, sc = self.n, self.scenario
+    def fault_terms(self, t, y, seg: Segment) -> tuple:
+        """Return the ``h'`` and locked sum (8) the controller knows of at ``t`` on ``seg``.
+
+        As its :meth:`~.ControllerKind.known_phase` says: a ramp it knows of moves ``h'``,
+        and the stuck actuators it compensates add their states' values to the sum.
+        """
         h_prime, locked = seg.ctrl_h_prime, seg.ctrl_locked_sum
         if seg.ctrl_h_prime_rate != 0.0:  # a ramp the controller knows of
             h_prime = h_prime + seg.ctrl_h_prime_rate * (np.asarray(t, dtype=float) - seg.start)
-        locked = locked + self._stuck_sum(y, seg.ctrl_stuck, seg)
+        return h_prime, locked + self._stuck_sum(y, seg.ctrl_stuck, seg)
+
+    def control(self, t, y, seg: Segment) -> ControlSignals:
+        """Return the paper's controller's signals at ``t`` for closed-loop states ``y`` (rows)."""
+        n, sc = self.n, self.scenario
+        h_prime, locked = self.fault_terms(t, y, seg)
         return control_law(
             sc.controller,
             sc.funnel,
@@ -297,18 +290,7 @@ class ClosedLoop:
         ``rates`` are the derivatives of the controller's states (``y[n:]``), ``named``
         its own signals by name (the estimates' names excluded: they are states).
         """
-        n, ctrl = self.n, self.scenario.controller
-        if isinstance(ctrl, Controller):
-            sig = self.control(t, y, seg)
-            named = {"v_F": sig.v_F, **{f"z{i + 1}": sig.z[i] for i in range(n)}}
-            return sig.gamma, sig.v0, [*sig.betahat_dot, sig.betahat_F_dot], named
-        ref = self.reference(t)
-        if isinstance(ctrl, PPCController):
-            out = ppc_law(ctrl, self.scenario.funnel, t, y[:n], ref, self._rho0)
-        else:
-            out = pid_law(ctrl, t, y[:n], y[n:], ref)
-        named = {"v_F": np.zeros_like(np.asarray(out.v0, dtype=float)), **out.named}
-        return out.gamma, out.v0, out.rates, named
+        return self.scenario.controller.law(self, t, y, seg)
 
     def inner_ratios(self, t, y) -> np.ndarray:
         """Return the PPC's inner ``e_i / rho_i`` (steps 2..n, one row each) along ``y``.
@@ -316,14 +298,7 @@ class ClosedLoop:
         ``y`` holds closed-loop states as columns at times ``t``; the other controllers
         have no inner funnels (no rows). The driver's ``ppc_ratios``, in NumPy.
         """
-        ctrl, n = self.scenario.controller, self.n
-        t = np.atleast_1d(np.asarray(t, dtype=float))
-        if not isinstance(ctrl, PPCController):
-            return np.empty((0, t.size))
-        sig = ppc_law(ctrl, self.scenario.funnel, t, y[:n], self.reference(t), self._rho0)
-        with np.errstate(all="ignore"):
-            rows = [sig.named[f"e{i}"] / sig.named[f"rho{i}"] for i in range(2, n + 1)]
-        return np.array(rows, dtype=float).reshape(n - 1, t.size)
+        return self.scenario.controller.inner_ratios(self, t, y)
 
     def actuator_outputs(self, v0, seg: Segment, t, y) -> tuple[np.ndarray, np.ndarray]:
         """Return the commands ``u_j = rho_j v0`` (6) and the delivered ``v_j`` (5) at ``t``."""
