@@ -26,10 +26,10 @@ from dataclasses import replace
 import numpy as np
 
 import mtnftc
-from mtnftc.batch import prepare_many, run_prepared
-from mtnftc.closed_loop import ClosedLoop
-from mtnftc.engines._packing import pack, resolve_method
-from mtnftc.engines.compiled import load_compiled, run_packed
+from mtnftc.simulation.batch import prepare_many, run_prepared
+from mtnftc.simulation.engines._packing import pack, resolve_method
+from mtnftc.simulation.engines.closed_loop import ClosedLoop
+from mtnftc.simulation.engines.compiled import load_compiled, run_packed
 
 
 def batch(count: int) -> tuple:

@@ -1,7 +1,7 @@
 """simulate_many runs each compiled call while a helper thread prepares the next one.
 
-What it must keep from the batch prepared whole (:func:`mtnftc.batch.prepare_many`, then
-:func:`mtnftc.batch.run_prepared`): every variant's metrics, bit for bit; the error the
+What it must keep from the batch prepared whole (:func:`mtnftc.simulation.batch.prepare_many`, then
+:func:`mtnftc.simulation.batch.run_prepared`): every variant's metrics, bit for bit; the error the
 whole batch raises, the first by the order of the checks and then of the variants,
 wherever in the batch it lies; a Ctrl-C keeps the calls finished and gives every other
 variant its status (``invalid`` where its values are bad, even if it was not built
@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 
 import mtnftc
-from mtnftc import batch
 from mtnftc.errors import ScenarioError
+from mtnftc.simulation import batch
 
 
 @pytest.fixture(scope="module")

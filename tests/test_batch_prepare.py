@@ -18,12 +18,12 @@ import numpy as np
 import pytest
 
 import mtnftc
-from mtnftc import batch as B
-from mtnftc.closed_loop import ClosedLoop
-from mtnftc.engines._packing import pack, resolve_method
-from mtnftc.engines.compiled import load_compiled
 from mtnftc.errors import ScenarioError
-from mtnftc.scenario_file import scenario_from_dict, scenario_to_dict
+from mtnftc.scenario.files import scenario_from_dict, scenario_to_dict
+from mtnftc.simulation import batch as B
+from mtnftc.simulation.engines._packing import pack, resolve_method
+from mtnftc.simulation.engines.closed_loop import ClosedLoop
+from mtnftc.simulation.engines.compiled import load_compiled
 
 N = 5  # variants per batch: the paths and kinds vary, not the count
 

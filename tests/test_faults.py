@@ -161,7 +161,7 @@ def test_phase_terms_are_each_phases_sums():
 
 
 def test_sum_rows_is_np_sum_of_each_row():
-    from mtnftc.faults import _sum_rows
+    from mtnftc.system.faults import _sum_rows
 
     rng = np.random.default_rng(11)
     for p in range(1, 20):
@@ -178,7 +178,7 @@ def test_phases_cached_properties_are_what_they_compute():
     # arrays and flags as a PhaseInputs of the same fields computes
     from dataclasses import fields
 
-    from mtnftc.faults import PhaseInputs
+    from mtnftc.system.faults import PhaseInputs
 
     for phase in _phase_kinds().phases():
         fresh = PhaseInputs(*(getattr(phase, f.name) for f in fields(phase)))

@@ -36,14 +36,13 @@ import pytest
 from test_sampled import _agree
 
 import mtnftc
-from mtnftc.baselines import PPCController, ppc_law, ppc_widths
-from mtnftc.closed_loop import ppc_rho0
-from mtnftc.engines.kernel.sampling import floor_float, gauss, quantise
+from mtnftc.control.baselines import PPCController, ppc_law, ppc_widths
 from mtnftc.errors import ScenarioError
-from mtnftc.export import controller_data, export_files
-from mtnftc.implementation import Implementation
+from mtnftc.export.core import controller_data, export_files
 from mtnftc.output import summary_text
-from mtnftc.scenario_file import scenario_from_dict, scenario_to_dict
+from mtnftc.scenario.files import scenario_from_dict, scenario_to_dict
+from mtnftc.simulation.engines.kernel.sampling import floor_float, gauss, quantise
+from mtnftc.system.implementation import Implementation
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "implementation.md"
 
@@ -347,7 +346,7 @@ def test_the_documented_noise_generator_is_the_engines():
     sc = _with(_ppc("paper-example-2", k=(2.0, 8.0)), sample_time=T, noise=list(std))
     sc = replace(sc, implementation=replace(sc.implementation, quantisation=q, noise_seed=seed))
     sc = sc.with_options(t_final=0.2, output_dt=T)
-    rho0 = ppc_rho0(sc)
+    rho0 = sc.controller.constants(sc)  # the PPC's rho_i(0)
     for engine in ("compiled", "reference"):
         res = mtnftc.simulate(sc, engine=engine)
         t, last = _samples(res, T)

@@ -13,11 +13,12 @@ import types
 import pytest
 
 import mtnftc
-from mtnftc.engines import _packing
-from mtnftc.engines._tableau import tableau
 from mtnftc.errors import ScenarioError
-from mtnftc.scenario import _CROSS_CHECKS, _KINDS, Scenario, replace_parts
-from mtnftc.scenario_file import scenario_from_dict, scenario_to_dict
+from mtnftc.scenario.core import _CROSS_CHECKS, _KINDS, Scenario, replace_parts
+from mtnftc.scenario.files import scenario_from_dict, scenario_to_dict
+from mtnftc.simulation.engines import _packing
+from mtnftc.simulation.engines._tableau import tableau
+from mtnftc.simulation.engines.closed_loop import ClosedLoop
 
 
 class _Reading:
@@ -73,7 +74,9 @@ def test_each_check_reads_only_the_parts_it_declares(check):
 @pytest.mark.parametrize("piece", list(_packing.READS))
 def test_each_shared_piece_reads_only_the_parts_it_declares(piece):
     make = {
-        "numbers": _packing._controller_numbers,
+        "numbers": lambda sc: _packing._controller_numbers(
+            sc, sc.controller.compiled_numbers(sc, ClosedLoop(sc).constants)
+        ),
         "options": lambda sc: _packing._options(sc, tableau("RK45"), 0.0),
         "ipar": lambda sc: _packing._method_ipar(sc, tableau("DOP853"), 0.01),
     }[piece]
@@ -117,7 +120,7 @@ def test_replace_parts_fails_as_replace_does(part, value):
 
 def test_the_readings_are_checked_once_per_settings_and_bound(monkeypatch):
     """A batch's variants share their implementation: its readings check ran once."""
-    from mtnftc.implementation import Implementation
+    from mtnftc.system.implementation import Implementation
 
     calls = []
     real = Implementation._readings_checked

@@ -10,7 +10,7 @@ timeseries.csv   every series (:meth:`SimulationResult.to_csv`)
 metrics.json     the metrics; ``status`` says whether the run is partial
 run.json         provenance: versions, engine, command line, seed, time
 summary.txt      the summary the CLI prints, with the paper's claims check
-<figure>.<fmt>   the figure set of :mod:`mtnftc.plotting` (``png`` by default); in the
+<figure>.<fmt>   the figure set of :mod:`mtnftc.simulation.plotting` (``png`` by default); in the
                  ``paper`` style the paper's examples name them by figure number
                  (``fig2-tracking.png`` ... ``fig13-switching.png``)
 ================ ===========================================================
@@ -46,12 +46,16 @@ from importlib import metadata
 from pathlib import Path
 from typing import TYPE_CHECKING, BinaryIO
 
-from ._io import atomic_write_bytes, file_target_problem
+from mtnftc._base.files import (  # atomic_write_text: for the commands' own files
+    atomic_write_bytes,
+    atomic_write_text,  # noqa: F401
+    file_target_problem,
+)
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
-    from .result import SimulationResult
+    from mtnftc.simulation.result import SimulationResult
 
 __all__ = [
     "FORMATS",
@@ -71,7 +75,6 @@ FORMATS = ("png", "pdf", "svg")
 DPI = 150
 VERSIONED = ("mtnftc", "numpy", "scipy", "sympy", "matplotlib", "click", "numba")
 DATA_FILES = ("scenario.toml", "timeseries.csv", "metrics.json", "summary.txt", "run.json")
-CSV_CHUNK = 10_000  # rows formatted and written at a time
 _STAGE_SUFFIX = ".partial"
 _OLD_SUFFIX = ".old"
 
@@ -201,7 +204,7 @@ def check_output_file(path: str | Path, *, replace: bool = True) -> Path:
 
     The one check of every file the command line writes on its own (``init``, ``report``,
     ``sweep --boundary``); files inside an output folder are checked by
-    :func:`mtnftc._io.atomic_write_bytes` as they are written.
+    :func:`mtnftc._base.files.atomic_write_bytes` as they are written.
 
     Parameters
     ----------
@@ -261,8 +264,8 @@ def _is_run_entry(folder: Path, name: str) -> bool:
 
 def _is_run_file(name: str) -> bool:
     """Return whether ``name`` is a file that a run writes (or an older run's temporary)."""
-    from ._plot_style import figure_stem
-    from .plotting import FIGURES
+    from mtnftc.simulation._plot_style import figure_stem
+    from mtnftc.simulation.plotting import FIGURES
 
     stems = {figure_stem(sc, figure, style) for figure in FIGURES for sc, style in _NUMBERINGS}
     figures = {f"{stem}.{fmt}" for stem in stems for fmt in FORMATS}
@@ -319,8 +322,8 @@ def run_info(
     overrides
         The ``KEY=VALUE`` overrides applied to the scenario.
     """
-    from . import __version__
-    from .switching import RandomSwitching
+    from mtnftc._version import __version__
+    from mtnftc.system.switching import RandomSwitching
 
     sc = result.scenario
     switching = sc.switching
@@ -399,7 +402,7 @@ def _settled(m: dict) -> str:
 
 def summary_text(result: SimulationResult) -> str:
     """Return a short summary of a run: what ran, key metrics, the claims check, the status."""
-    from .metrics import claims_heading
+    from mtnftc.simulation.metrics import claims_heading
 
     m, sc = result.metrics, result.scenario
     inputs = ", ".join(f"{x:.4g}" for x in m["max_abs_input"])
@@ -478,10 +481,11 @@ def write_run(
     """
     if fmt not in FORMATS:
         raise ValueError(f"figure format must be one of {', '.join(FORMATS)}, got {fmt!r}")
-    from .scenario_file import scenario_to_toml
+    from mtnftc.scenario.files import scenario_to_toml
+    from mtnftc.simulation.result import write_csv
 
     names = _figure_names(figures)
-    from ._plot_style import get_style
+    from mtnftc.simulation._plot_style import get_style
 
     get_style(style)  # a bad style fails before anything is written
     path = check_output_folder(folder, force=force, own_run=own_run)
@@ -491,7 +495,7 @@ def write_run(
 
     with _staged_folder(path, check_again(check, "the run")) as write:
         write("scenario.toml", scenario_to_toml(result.scenario).encode("utf-8"))
-        write("timeseries.csv", lambda fh: write_csv(result, fh))
+        write("timeseries.csv", lambda fh: write_csv(result, fh))  # the one CSV writer
         write("metrics.json", result.metrics_json().encode("utf-8"))
         if names:
             _write_figures(result, write, fmt, names, style)
@@ -499,23 +503,6 @@ def write_run(
         info = run_info(result, command=command, overrides=overrides)
         write("run.json", (json.dumps(info, indent=2) + "\n").encode("utf-8"))  # last
     return path
-
-
-def write_csv(result: SimulationResult, fh: BinaryIO) -> None:
-    """Write every series of ``result`` as CSV to the binary file ``fh``, in chunks of rows.
-
-    ``%.10g`` numbers, never more than :data:`CSV_CHUNK` formatted rows in memory; the
-    one CSV writer of mtnftc (:meth:`SimulationResult.to_csv` calls it too).
-    """
-    import numpy as np
-
-    cols = ["t", *result.names]
-    series = [result[c] for c in cols]
-    fh.write((",".join(cols) + "\n").encode("ascii"))
-    row = ",".join(["%.10g"] * len(cols))
-    for start in range(0, result.t.size, CSV_CHUNK):
-        block = np.column_stack([s[start : start + CSV_CHUNK] for s in series]).tolist()
-        fh.write(("\n".join([row % tuple(r) for r in block]) + "\n").encode("ascii"))
 
 
 Writer = Callable[[str, "bytes | Callable[[BinaryIO], None]"], None]
@@ -676,7 +663,7 @@ FIGURE_SETS = ("all", "summary", "none")
 def _figure_names(figures: bool | str) -> tuple[str, ...]:
     """Return the figures of a set (:data:`FIGURE_SETS`, or True / False)."""
     if figures is True or figures == "all":
-        from .plotting import FIGURES
+        from mtnftc.simulation.plotting import FIGURES
 
         return FIGURES
     if figures is False or figures == "none":
@@ -693,8 +680,8 @@ def _write_figures(
     names: Sequence[str] | None = None,
     style: str = "screen",
 ) -> None:
-    from ._plot_style import figure_stem, get_style
-    from .plotting import FIGURES, plot_figure
+    from mtnftc.simulation._plot_style import figure_stem, get_style
+    from mtnftc.simulation.plotting import FIGURES, plot_figure
 
     st = get_style(style)
     for name in FIGURES if names is None else names:

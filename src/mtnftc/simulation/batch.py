@@ -1,0 +1,856 @@
+"""Many variants of one scenario structure in one compiled, parallel call.
+
+:func:`simulate_many` takes either a list of scenarios of one structure (the same
+plant, external-fault and reference expressions) or one scenario with arrays of
+parameter values, runs every variant in the compiled engine's kernel with numba's
+``prange`` over the machine's cores, and returns the metrics of each variant.
+
+The metrics are computed inside the compiled driver with the one rule set of every
+path (:mod:`mtnftc.simulation.engines.kernel.metrics`), on the same points as a single run (the
+output grid plus both ends of every segment, and the accepted steps for the funnel
+margin), under the same names; run :func:`mtnftc.simulate` on a variant for its series.
+
+A variant that cannot be built (its numbers fail validation) gets the status
+``invalid`` and its message; one that fails numerically gets its status, like
+:func:`mtnftc.simulate`. Neither stops the batch.
+
+A Ctrl-C does: the variants run in compiled calls of up to :data:`CHUNK` variants each,
+and those of the calls finished before the Ctrl-C keep their metrics; the others, the
+call it arrived in included (Python sees it only once that call has returned), get the
+status ``interrupted`` (or ``invalid``, as without the Ctrl-C), and
+:attr:`BatchResult.interrupted` is true. A Ctrl-C is never lost, however few variants
+the batch has; one before the first call raises ``KeyboardInterrupt``.
+
+:func:`simulate_many` runs each call while a helper thread builds, checks and packs the
+next call's variants and makes the metrics of the call before (:func:`_pipeline`): the
+driver releases the GIL, so the Python work shares the cores with the driver's threads
+instead of running before them.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import functools
+import gc
+import threading
+from collections.abc import Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+from mtnftc._base.keypath import parse_key_path
+from mtnftc.errors import ScenarioError
+from mtnftc.scenario.core import Scenario, replace_parts
+from mtnftc.simulation.engines._kernels import driver
+from mtnftc.simulation.engines._kernels import structure as _structure
+from mtnftc.simulation.engines._layout import Counter, Info, Ipar, Status, message_for, metric_size
+from mtnftc.simulation.engines._packing import method_arrays, pack, resolve_method
+from mtnftc.simulation.engines.compiled import engine_label, interrupt_of, load_compiled
+from mtnftc.simulation.metrics import metrics_dict
+from mtnftc.simulation.simulate import option_changes
+
+__all__ = ["BatchResult", "PreparedBatch", "prepare_many", "run_prepared", "simulate_many"]
+
+CHUNK = 256  # most variants per compiled call: Ctrl-C is honoured between calls (see _run)
+FIRST_CHUNK = 16  # simulate_many's first call's (see _slices)
+_CHUNKSIZE = 1
+
+
+@dataclasses.dataclass
+class BatchResult:
+    """Per-variant metrics of a :func:`simulate_many` run.
+
+    Attributes
+    ----------
+    metrics
+        Name -> array with one entry per variant (``max_abs_input`` has one column
+        per actuator). ``status`` and ``message`` are string arrays.
+    params
+        The parameter arrays the variants were made from (empty for a list).
+    engine
+        The engine and integrator.
+    """
+
+    metrics: dict
+    params: dict
+    engine: str
+
+    def __len__(self) -> int:
+        return len(self.metrics["status"])
+
+    @property
+    def interrupted(self) -> bool:
+        """Whether a Ctrl-C stopped the batch: some variants have the status ``interrupted``."""
+        return bool(np.any(np.asarray(self.metrics["status"]) == "interrupted"))
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.metrics[name]
+
+    def to_pandas(self):
+        """Return one row per variant, flat columns (``max_abs_input_1``, ...); needs pandas."""
+        from mtnftc.simulation._frames import batch_to_pandas
+
+        return batch_to_pandas(self)
+
+    def records(self) -> list[dict]:
+        """Return one plain dict per variant (parameters and metrics)."""
+        out = []
+        for i in range(len(self)):
+            row = {k: _plain(v[i]) for k, v in self.params.items()}
+            row.update({k: _plain(v[i]) for k, v in self.metrics.items()})
+            out.append(row)
+        return out
+
+
+def _plain(value):
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return value.item() if isinstance(value, np.generic) else value
+
+
+def _split_path(path: str) -> list:
+    return list(parse_key_path(path, what="parameter path"))
+
+
+def _set(obj, changes: list, where: str = ""):
+    """Return a copy of ``obj`` (found at ``where``) with each change made.
+
+    ``changes`` holds ``(parts, value, path)``: the field at ``parts`` (relative to
+    ``obj``) becomes ``value``. The changes under one field are made together, so each
+    object on the way is copied and validated once, however many of its fields change
+    (a scenario's cross-checks run once per variant, not once per parameter). Errors
+    name the full key path.
+    """
+    values = {path: value for _, value, path in changes}
+    return _apply(obj, _tree([(parts, path) for parts, _, path in changes]), values, where)
+
+
+def _tree(paths: list) -> dict:
+    """Return ``(parts, path)`` pairs as a tree: head -> subtree, or the path at a leaf.
+
+    Dicts keep the order of the changes, so an error names the first path under a head.
+    """
+    tree: dict = {}
+    for parts, path in paths:
+        node = tree
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        node[parts[-1]] = path
+    return tree
+
+
+def _first(node) -> str:
+    """Return the first path under a tree ``node``."""
+    while isinstance(node, dict):
+        node = next(iter(node.values()))
+    return node
+
+
+def _apply(obj, tree: dict, values: dict, where: str):
+    """Return a copy of ``obj`` (at ``where``) with ``values[path]`` at each leaf of ``tree``."""
+    if isinstance(obj, tuple):
+        items = list(obj)
+        for head, sub in tree.items():
+            if not isinstance(head, int) or head >= len(obj):
+                raise ScenarioError("index out of range", key=_first(sub))
+            items[head] = _changed(obj[head], sub, values, f"{where}[{head}]")
+        return tuple(items)
+    names = _field_names(type(obj))
+    updates = {}
+    for head, sub in tree.items():
+        if isinstance(head, int) or head not in names:
+            raise ScenarioError("no such parameter", key=_first(sub))
+        here = f"{where}.{head}" if where else head
+        updates[head] = _changed(getattr(obj, head), sub, values, here)
+    try:
+        if isinstance(obj, Scenario):  # its checks of the parts that did not change passed
+            return replace_parts(obj, **updates)
+        return dataclasses.replace(obj, **updates)
+    except ScenarioError as exc:
+        raise (exc.at(where) if where else exc) from None
+
+
+def _changed(obj, sub, values: dict, here: str):
+    """Return ``obj`` (at ``here``) after the changes below it, or the value replacing it."""
+    return values[sub] if isinstance(sub, str) else _apply(obj, sub, values, here)
+
+
+@functools.cache
+def _field_names(cls: type) -> frozenset:
+    """Return the field names of a dataclass (none for any other class)."""
+    return (
+        frozenset(f.name for f in dataclasses.fields(cls))
+        if dataclasses.is_dataclass(cls)
+        else frozenset()
+    )
+
+
+def _nested(paths: dict) -> bool:
+    """Return whether a parameter path lies inside (or is) another (``a.b`` and ``a.b.c``)."""
+    split = list(paths.values())
+    return any(
+        i != j and q[: len(p)] == p for i, p in enumerate(split) for j, q in enumerate(split)
+    )
+
+
+def _lookup(obj, parts: list, path: str):
+    """Return the field at ``parts``; raise ScenarioError if there is none."""
+    for part in parts:
+        if isinstance(part, int):
+            if not isinstance(obj, tuple) or part >= len(obj):
+                raise ScenarioError("index out of range", key=path)
+            obj = obj[part]
+        elif part in _field_names(type(obj)):
+            obj = getattr(obj, part)
+        else:
+            raise ScenarioError("no such parameter", key=path)
+    return obj
+
+
+def _values(values, key: str) -> list:
+    """Return one variant's values as plain Python scalars (a 1-D sequence of them)."""
+    items = values.tolist() if isinstance(values, np.ndarray) else values
+    if isinstance(items, (str, bytes)) or not isinstance(items, Sequence):
+        raise ScenarioError("parameter arrays must be 1-D and of one length", key=key)
+    items = [x.item() if isinstance(x, np.generic) else x for x in items]
+    if any(isinstance(x, (list, tuple, dict, np.ndarray)) for x in items):
+        raise ScenarioError("parameter arrays must be 1-D and of one length", key=key)
+    return items
+
+
+def _checked(value, current, key: str):
+    """Refuse a value that is not of the field's kind (a bool for a number, None...)."""
+    if isinstance(current, bool) or not isinstance(value, bool):
+        if value is None:
+            raise ScenarioError("expected a value, got None", key=key)
+        # An integer past 2^53 cannot be a float exactly; an integer field (a seed) takes it.
+        is_int_field = isinstance(current, int) and not isinstance(current, bool)
+        if isinstance(value, int) and abs(value) > 2**53 and not is_int_field:
+            raise ScenarioError(f"{value} is too large to be exact as a float", key=key)
+        if isinstance(current, (int, float)) and not isinstance(value, (int, float)):
+            raise ScenarioError(f"expected a number, got {type(value).__name__}", key=key)
+        return value
+    raise ScenarioError(f"expected a number, got {value}", key=key)
+
+
+class _Variants:
+    """The variants of a batch, built (and given the options) on demand, a range at a time.
+
+    Made, it has checked the call: the parameter paths and arrays, or that a list holds
+    scenarios of one structure. A variant is a Scenario or the ScenarioError that
+    stopped it.
+    """
+
+    def __init__(self, scenarios, params: Mapping | None, options: dict):
+        self.options, self.arrays = options, {}
+        if not isinstance(scenarios, Scenario):
+            self.given = _scenario_list(scenarios, params)
+            self.count = len(self.given)
+            return
+        self.given, self.base = None, scenarios
+        if not params:
+            self.given, self.count = [scenarios], 1
+            return
+        arrays = self.arrays = {k: _values(v, k) for k, v in params.items()}
+        sizes = {len(a) for a in arrays.values()}
+        if len(sizes) != 1:
+            raise ScenarioError("parameter arrays must be 1-D and of one length", key="params")
+        self.count = sizes.pop()
+        self.paths = {k: _split_path(k) for k in arrays}
+        # a wrong path is an error of the call, not a variant
+        self.current = {key: _lookup(scenarios, parts, key) for key, parts in self.paths.items()}
+        # Paths inside one another are applied one after the other, in the order given.
+        self.nested = _nested(self.paths)
+        self.tree = _tree([(parts, key) for key, parts in self.paths.items()])  # one shape
+
+    def build(self, lo: int, hi: int) -> list:
+        """Return variants ``lo`` to ``hi - 1``."""
+        if self.given is not None:
+            out = self.given[lo:hi]
+        else:
+            out = [self._variant(i) for i in range(lo, hi)]
+        return [_with_options(v, self.options) for v in out] if self.options else out
+
+    def _variant(self, i: int) -> Scenario | ScenarioError:
+        sc, arrays, paths = self.base, self.arrays, self.paths
+        try:
+            values = {}
+            for key, parts in paths.items():
+                now = _lookup(sc, parts, key) if self.nested else self.current[key]
+                value = values[key] = _checked(arrays[key][i], now, key)
+                if self.nested:
+                    sc = _set(sc, [(parts, value, key)])
+            return sc if self.nested else _apply(self.base, self.tree, values, "")
+        except ScenarioError as exc:
+            return exc
+        except (TypeError, ValueError, OverflowError) as exc:  # a value of no use there
+            return ScenarioError(f"cannot take {value!r} ({exc})", key=key)
+
+
+def _scenario_list(scenarios, params: Mapping | None) -> list:
+    """Return a list of scenarios of one structure (the batch's variants as given)."""
+    if params:
+        raise ScenarioError("give parameter arrays with one scenario, not a list", key="params")
+    scs = list(scenarios)
+    if not scs or not all(isinstance(s, Scenario) for s in scs):
+        raise ScenarioError(
+            "expected a Scenario or a non-empty list of Scenarios", key="scenarios"
+        )
+    first = _structure(scs[0])
+    for i, sc in enumerate(scs):
+        if _structure(sc) != first:
+            raise ScenarioError(
+                f"scenario {i} ({sc.name!r}) has another structure (plant, external fault or "
+                f"reference expressions) than scenario 0 ({scs[0].name!r}): one batch compiles "
+                "one structure",
+                key="scenarios",
+            )
+    return scs
+
+
+def _with_options(variant, options: dict):
+    if isinstance(variant, ScenarioError):
+        return variant
+    try:
+        return variant.with_options(**options)
+    except ScenarioError as exc:
+        return exc
+
+
+def _pad(arrays: list, fill: float = 0.0) -> np.ndarray:
+    """Stack arrays of one dimensionality, padding the first axis to the longest."""
+    shape, dtype = arrays[0].shape, arrays[0].dtype
+    if all(a.shape == shape and a.dtype == dtype for a in arrays):
+        return np.stack(arrays)  # nothing to pad (the common case: one C loop)
+    size = max(a.shape[0] for a in arrays)
+    out = np.full((len(arrays), size, *arrays[0].shape[1:]), fill, dtype=arrays[0].dtype)
+    for i, a in enumerate(arrays):
+        out[i, : a.shape[0]] = a
+    return out
+
+
+def _stack(packs: list) -> tuple:
+    """Return the driver's per-variant arrays, one row per variant."""
+    return (
+        _pad([p.y0 for p in packs]),  # the controllers' states differ in number
+        _pad([p.fpar for p in packs]),  # a grid network's centres make fpar longer
+        np.stack([p.gains for p in packs]),
+        _pad([p.ipar for p in packs]),  # the state-dependent switching's regions
+        _pad([p.segs for p in packs]),
+        np.array([p.nseg for p in packs], dtype=np.int64),
+        _pad([p.act for p in packs]),
+        _pad([p.mpar for p in packs]),
+        _pad([p.opt for p in packs]),  # its tail: one update gain per controller state
+        _pad([p.windows for p in packs], np.inf),  # padding never matches a point
+    )
+
+
+def _records(arrays: tuple, p: int) -> tuple:
+    """Return zeroed counters (every variant ``NOT_RUN``), infos and metrics for ``arrays``."""
+    count = arrays[0].shape[0]
+    counters = np.zeros((count, len(Counter)), np.int64)
+    counters[:, Counter.STATUS] = Status.NOT_RUN
+    infos = np.zeros((count, len(Info)))
+    n = int(arrays[3][0, Ipar.N])  # one structure: one n
+    return counters, infos, np.zeros((count, metric_size(p, arrays[-1].shape[1], n)))
+
+
+@contextlib.contextmanager
+def _numba_threads(threads: int | None):
+    """Run this thread's parallel calls on ``threads`` threads (default numba's).
+
+    Each thread takes the next variant as it finishes one (numba's chunk size 1): with
+    a preparing thread beside them, the threads do not run at one speed.
+    """
+    import numba
+
+    old, size = numba.get_num_threads(), numba.get_parallel_chunksize()
+    numba.set_num_threads(min(threads or old, numba.config.NUMBA_NUM_THREADS))
+    numba.set_parallel_chunksize(_CHUNKSIZE)
+    try:
+        yield
+    finally:
+        numba.set_parallel_chunksize(size)
+        numba.set_num_threads(old)
+
+
+def _call(arrays: tuple, tab, address: int, records: tuple, rows: slice) -> None:
+    """Run the variants ``rows`` of ``arrays`` in one compiled call, into ``records``.
+
+    Raises
+    ------
+    KeyboardInterrupt
+        For a Ctrl-C, also one seen while numba called back into Python.
+    """
+    try:
+        driver().module.run_many(
+            *(a[rows] for a in arrays), *method_arrays(tab), address, *(r[rows] for r in records)
+        )
+    except SystemError as exc:  # a Ctrl-C seen while numba called back into Python
+        if interrupt_of(exc) is None:
+            raise
+        raise KeyboardInterrupt from None
+
+
+def _run(arrays: tuple, tab, address: int, threads: int | None, p: int) -> tuple:
+    records = _records(arrays, p)
+    counters = records[0]
+    current = slice(0, 0)
+    try:
+        with _numba_threads(threads):
+            for lo in range(0, counters.shape[0], CHUNK):
+                current = slice(lo, lo + CHUNK)
+                _call(arrays, tab, address, records, current)
+    except KeyboardInterrupt:
+        # Python sees a Ctrl-C only once the compiled call it arrived in has returned, so
+        # that sub-batch is dropped too: its variants, like those not run, keep
+        # Status.NOT_RUN ("interrupted"), and a Ctrl-C in the last (or only) sub-batch
+        # still marks the batch interrupted instead of being lost.
+        counters[current] = 0
+        counters[current, Counter.STATUS] = Status.NOT_RUN
+    return records
+
+
+def _rows(variants: list, valid: list, records: tuple | None, label: str) -> list:
+    """Return the metrics of the variants ``valid`` (run or not: ``records`` None)."""
+    if records is None:
+        return [_interrupted() for _ in valid]
+    counters, infos, acc = records
+    return [
+        _row(variants[i], counters[row], infos[row], acc[row], label)
+        for row, i in enumerate(valid)
+    ]
+
+
+def _metrics(variants: list, rows: list, p: int) -> dict:
+    """Return the columns of a batch: ``rows[i]`` holds valid variant ``i``'s metrics.
+
+    A variant that is a ScenarioError is ``invalid``; one without metrics (not built or
+    not run: the batch was interrupted) ``interrupted``.
+    """
+    count, after = len(variants), "max_abs_tracking_error_after_fault"
+    full: list = []  # each variant's metrics: a column is then made in one call
+    for sc, row in zip(variants, rows, strict=True):
+        if isinstance(sc, ScenarioError):
+            full.append({"status": "invalid", "message": str(sc), after: {}})
+        else:
+            full.append(_interrupted() if row is None else row)
+    m: dict = {}
+    for name, fill in _COLUMNS.items():
+        per_actuator = name in _PER_ACTUATOR
+        default = [fill] * p if per_actuator else fill
+        column = np.array([r.get(name, default) for r in full], dtype=_dtype(fill))
+        m[name] = column.reshape((count, p) if per_actuator else (count,))
+    m[after] = np.empty(count, dtype=object)
+    for i, r in enumerate(full):
+        m[after][i] = r[after]
+    inner = [r[INNER] for r in full if INNER in r]
+    if inner:  # the PPC's inner funnels (NaN for the variants of other controllers)
+        m[INNER] = np.full((count, len(inner[0])), np.nan)
+        for i, r in enumerate(full):
+            if INNER in r:
+                m[INNER][i] = r[INNER]
+    return m
+
+
+def _dtype(fill):
+    if isinstance(fill, str):
+        return object
+    return bool if isinstance(fill, bool) else (np.int64 if isinstance(fill, int) else float)
+
+
+_PER_ACTUATOR = ("max_abs_input", "max_abs_actuator_output")
+INNER = "min_inner_funnel_margin"  # the PPC's, one per step 2..n (a column only with a PPC)
+_COLUMNS = {
+    "status": "invalid",
+    "message": "",
+    "t_end": np.nan,
+    "event_time": np.nan,
+    "funnel_kept": False,
+    "min_funnel_margin": np.nan,
+    "settle_time": np.nan,
+    "rms_tracking_error": np.nan,
+    "max_abs_tracking_error": np.nan,
+    "max_abs_input": np.nan,
+    "max_abs_actuator_output": np.nan,
+    "control_energy": np.nan,
+    "max_abs_state": np.nan,
+    "max_betahat": np.nan,
+    "n_steps": 0,
+    "n_rejected": 0,
+    "n_rhs": 0,
+}
+
+
+def _interrupted() -> dict:
+    """Return the metrics of a variant not run."""
+    return {
+        "status": "interrupted",
+        "message": "interrupted by the user",
+        "max_abs_tracking_error_after_fault": {},
+    }
+
+
+def _row(sc: Scenario, counters, info, acc, label: str) -> dict:
+    code = int(counters[Counter.STATUS])
+    if code == Status.NOT_RUN:
+        return _interrupted()
+    o = sc.simulation
+    status, message = message_for(
+        code,
+        t=info[Info.EVENT],
+        bound=o.divergence_bound,
+        max_steps=o.max_steps,
+        switches=getattr(sc.switching, "max_switches", 0),
+        inner=int(info[Info.INNER_STEP]),
+    )
+    named = metrics_dict(
+        acc,
+        sc,
+        status=status,
+        message=message,
+        engine=label,
+        t_end=float(info[Info.T_END]),
+        counts=(counters[Counter.STEPS], counters[Counter.REJECTED], counters[Counter.RHS]),
+    )
+    out = {k: named[k] for k in _COLUMNS if k in named}
+    out["event_time"] = float(info[Info.EVENT])
+    out["max_abs_tracking_error_after_fault"] = named["max_abs_tracking_error_after_fault"]
+    if INNER in named:
+        out[INNER] = named[INNER]
+    return out
+
+
+def simulate_many(
+    scenarios: Scenario | Sequence[Scenario],
+    params: Mapping[str, Sequence] | None = None,
+    *,
+    threads: int | None = None,
+    method: str | None = None,
+    dt: float | None = None,
+    **options,
+) -> BatchResult:
+    """Run many variants of one scenario structure in one compiled, parallel call.
+
+    Parameters
+    ----------
+    scenarios
+        A list of scenarios of one structure, or one scenario to vary with ``params``.
+    params
+        With one scenario: parameter path -> 1-D array of values, one per variant, for
+        any number of the scenario's fields (``"switching.seed"``,
+        ``"actuators.faults[0].time"``, ``"actuators.faults[1].value"``,
+        ``"controller.mu[0]"``, ``"plant.x0[0]"``, ``"funnel.a"``, ...).
+    threads
+        Threads to run on (default: numba's, the machine's cores).
+    method, dt
+        The compiled integrator, as in :func:`mtnftc.simulate`.
+    **options
+        :class:`~mtnftc.scenario.core.SimulationOptions` overrides for every variant.
+
+    Returns
+    -------
+    BatchResult
+        After a Ctrl-C, ``interrupted`` is true and the variants not kept have the
+        status ``interrupted`` (see the module documentation).
+
+    Raises
+    ------
+    ScenarioError
+        For mixed structures, bad parameter paths or arrays, or a method the compiled
+        engine does not have. Bad *values* only mark their variant ``invalid``.
+    CompiledEngineUnavailable
+        If the kernel cannot be built here.
+    """
+    options = option_changes(options, method, dt)
+    with _collecting(False):
+        source = _Variants(scenarios, params, options)
+        _check_threads(threads)
+        return _pipeline(source, threads)
+
+
+def _check_threads(threads) -> None:
+    if threads is not None and (
+        isinstance(threads, bool) or not isinstance(threads, int) or threads < 1
+    ):
+        raise ScenarioError(f"must be a positive integer, got {threads!r}", key="threads")
+
+
+def _slices(count: int, chunk: int) -> list[slice]:
+    """Return the variants of each compiled call of a batch of ``count``, in order.
+
+    The calls grow from :data:`FIRST_CHUNK` variants, doubling, to ``chunk``, and near
+    the end each takes half of the rest (down to ``FIRST_CHUNK``): the cores wait while
+    the first call is prepared and while the last one's metrics are made, and between
+    those each call runs while the next is prepared.
+    """
+    first = min(chunk, FIRST_CHUNK)
+    out, lo, size = [], 0, first
+    while lo < count:
+        rest = count - lo
+        take = min(size, rest, max(first, -(-rest // 2)))
+        out.append(slice(lo, lo + take))
+        lo, size = lo + take, min(chunk, 2 * size)
+    return out
+
+
+@dataclasses.dataclass
+class _Packer:
+    """The checks across a batch's variants, then its packing: a range of variants at a time.
+
+    Every variant is checked against the first valid one: its structure (and number of
+    actuators), then whether it is sampled, then its method (after the first's), then
+    the structure's model is loaded and the variants are packed. A check that fails is
+    kept, not raised: the batch raises the first failure in that order of the checks
+    and then of the variants, the one checking every variant at once would raise, and
+    packs nothing once it has one (:meth:`pack` returns None).
+    """
+
+    first: Scenario | None = None
+    index: int = -1  # the first's
+    shape: tuple = ()
+    method: tuple | None = None
+    loaded: object = None
+    label: str = ""
+    failure: tuple | None = None  # (check, variant, exception)
+    shared: dict = dataclasses.field(default_factory=dict)  # the arrays of shared parts
+
+    def check(self, variants: list, indices: range) -> list[int]:
+        """Check the variants ``variants[i]`` for ``i`` in ``indices``; return the valid ones."""
+        valid = [i for i in indices if isinstance(variants[i], Scenario)]
+        if not valid:
+            return valid
+        if self.first is None:
+            self.index, self.first = valid[0], variants[valid[0]]
+            self.shape = (_structure(self.first), self.first.p)  # p sets the metrics' columns
+        first, k = self.first, self.index
+        for i in self._open(0, valid):
+            if (_structure(variants[i]), variants[i].p) != self.shape:  # an expression changed
+                self._fail(0, i, ScenarioError(
+                    f"variant {i} has another structure (expressions or number of actuators) "
+                    f"than variant {k}: a batch runs one structure, parameter arrays may "
+                    "change numbers only",
+                    key="params",
+                ))  # fmt: skip
+                break
+        for i in self._open(1, valid):  # the held command lengthens a sampled run's state
+            sampled = variants[i].implementation.sampled
+            if sampled != first.implementation.sampled:
+                self._fail(1, i, ScenarioError(
+                    f"variant {i} is {'' if sampled else 'not '}sampled and variant {k} "
+                    f"is{'' if first.implementation.sampled else ' not'}: a batch runs sampled "
+                    "or continuous-time controllers, not both",
+                    key="params",
+                ))  # fmt: skip
+                break
+        if self.method is None and self._open(2, [k]):
+            try:
+                self.method = resolve_method(first)
+            except Exception as exc:
+                self._fail(2, k, exc)
+        for i in self._open(3, valid) if self.method is not None else ():
+            try:
+                same = resolve_method(variants[i]) == self.method
+            except Exception as exc:
+                self._fail(3, i, exc)
+                break
+            if not same:
+                self._fail(3, i, ScenarioError(
+                    f"variant {i} integrates with another method or step than variant {k}: "
+                    "a batch runs one method",
+                    key="params",
+                ))  # fmt: skip
+                break
+        return valid
+
+    def _open(self, check: int, indices: list) -> list:
+        """Return ``indices`` if check ``check`` may still give the batch's failure."""
+        return indices if self.failure is None or check < self.failure[0] else []
+
+    def _fail(self, check: int, index: int, exc: Exception) -> None:
+        if self.failure is None or (check, index) < self.failure[:2]:
+            self.failure = (check, index, exc)
+
+    def pack(self, variants: list, valid: list) -> tuple | None:
+        """Return the driver's arrays of the checked variants ``valid`` (None: nothing to run)."""
+        if not valid or not self._open(4, valid):
+            return None
+        try:
+            if self.loaded is None:
+                self.loaded = load_compiled(self.first)
+                self.label = engine_label(*self.method)
+        except Exception as exc:
+            self._fail(4, self.index, exc)
+            return None
+        tab, step = self.method
+        packs = []
+        for i in valid:
+            try:
+                packs.append(pack(variants[i], tab, step, self.loaded.model, shared=self.shared))
+            except Exception as exc:
+                self._fail(5, i, exc)
+                return None
+        return _stack(packs)
+
+    def raise_failure(self) -> None:
+        if self.failure is not None:
+            raise self.failure[2]
+
+
+@dataclasses.dataclass
+class _Chunk:
+    """One compiled call's variants: the valid ones, their arrays, then their records."""
+
+    rows: slice
+    valid: list
+    arrays: tuple | None
+    records: tuple | None = None
+
+
+def _pipeline(source: _Variants, threads: int | None) -> BatchResult:
+    """Run a batch, each compiled call while a helper thread prepares the next.
+
+    The compiled driver releases the GIL: while this thread runs one call's variants on
+    the cores, the helper builds, checks and packs the next call's and makes the
+    metrics of the call before, in Python. A Ctrl-C before the first call raises; after
+    it, the calls finished keep their metrics, the call it arrived in and those after
+    are ``interrupted`` (the variants not built yet are then built, and checked, for
+    their status). A check that fails raises once every variant is checked.
+    """
+    count, variants = source.count, [None] * source.count
+    packer = _Packer()
+    slices = _slices(count, CHUNK)
+
+    def prepare(rows: slice, packing: bool = True) -> _Chunk:
+        variants[rows] = source.build(rows.start, rows.stop)
+        valid = packer.check(variants, range(rows.start, rows.stop))
+        return _Chunk(rows, valid, packer.pack(variants, valid) if packing else None)
+
+    def metrics(chunk: _Chunk) -> list:
+        return _rows(variants, chunk.valid, chunk.records, packer.label)
+
+    ran: list[tuple[_Chunk, object]] = []  # the calls finished, and their metrics (futures)
+    started = False
+    pool = ThreadPoolExecutor(1, thread_name_prefix="mtnftc-batch")
+    try:
+        with _numba_threads(threads):
+            following = pool.submit(prepare, slices[0])
+            for k in range(len(slices)):
+                chunk = following.result()
+                if k + 1 < len(slices):
+                    following = pool.submit(prepare, slices[k + 1])
+                if chunk.arrays is None:
+                    continue
+                started, records = True, _records(chunk.arrays, packer.first.p)
+                _call(chunk.arrays, packer.method[0], packer.loaded.address, records, slice(None))
+                chunk.records = records
+                ran.append((chunk, pool.submit(metrics, chunk)))
+    except KeyboardInterrupt:
+        pool.shutdown(wait=True, cancel_futures=True)
+        if not started:
+            raise
+        for rows in slices:  # the variants not built: each one's status (and the checks)
+            if variants[rows.stop - 1] is None:
+                prepare(rows, packing=False)
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+    packer.raise_failure()
+    rows: list = [None] * count
+    for chunk, made in ran:
+        done = made.done() and not made.cancelled()
+        for i, row in zip(chunk.valid, made.result() if done else metrics(chunk), strict=True):
+            rows[i] = row
+    return BatchResult(_metrics(variants, rows, packer.first.p if packer.first else 0),
+                       source.arrays, packer.label or "compiled")  # fmt: skip
+
+
+@dataclasses.dataclass
+class PreparedBatch:
+    """A batch built and packed for the driver, not run yet (see :func:`prepare_many`)."""
+
+    variants: list
+    valid: list
+    arrays: dict
+    packed: tuple | None = None
+    tab: object = None
+    address: int = 0
+    p: int = 0
+    label: str = ""
+
+
+def prepare_many(
+    scenarios: Scenario | Sequence[Scenario],
+    params: Mapping[str, Sequence] | None = None,
+    *,
+    threads: int | None = None,
+    method: str | None = None,
+    dt: float | None = None,
+    **options,
+) -> PreparedBatch:
+    """Build, check and pack the variants of :func:`simulate_many` without running them.
+
+    Pure Python and NumPy (no numba parallel region), so one thread may prepare the next
+    batch while another runs this one; :func:`run_prepared` runs it. Takes and raises as
+    :func:`simulate_many`.
+    """
+    with _collecting(False):
+        return _prepare(scenarios, params, threads, option_changes(options, method, dt))
+
+
+@contextlib.contextmanager
+def _collecting(on: bool):
+    """Switch Python's cyclic garbage collector on or off in the block (then as it was).
+
+    A batch builds some fifty objects per variant, all of them kept (the variants and
+    their arrays), and the collector's passes over them found nothing and cost a tenth
+    of the preparation; any garbage is collected after the block. Blocks may overlap
+    (batches prepared in several threads): the collector is as it was before the
+    first once the last has ended, however they interleave.
+    """
+    global _blocks_open, _was_enabled
+    with _GC_LOCK:
+        if _blocks_open == 0:
+            _was_enabled = gc.isenabled()
+        _blocks_open += 1
+        (gc.enable if on else gc.disable)()
+    try:
+        yield
+    finally:
+        with _GC_LOCK:
+            _blocks_open -= 1
+            if _blocks_open == 0:
+                (gc.enable if _was_enabled else gc.disable)()
+
+
+_GC_LOCK = threading.Lock()
+_blocks_open = 0  # the _collecting blocks open, in any thread
+_was_enabled = True  # the collector's state before the first of them
+
+
+def _prepare(scenarios, params, threads, options: dict) -> PreparedBatch:
+    source = _Variants(scenarios, params, options)
+    _check_threads(threads)
+    variants = source.build(0, source.count)
+    packer = _Packer()
+    valid = packer.check(variants, range(len(variants)))
+    if not valid:
+        return PreparedBatch(variants, valid, source.arrays)
+    packed = packer.pack(variants, valid)
+    packer.raise_failure()
+    tab, address = packer.method[0], packer.loaded.address
+    return PreparedBatch(
+        variants, valid, source.arrays, packed, tab, address, packer.first.p, packer.label
+    )
+
+
+def run_prepared(prepared: PreparedBatch, threads: int | None = None) -> BatchResult:
+    """Run a :func:`prepare_many` batch in the compiled driver; return its metrics."""
+    b = prepared
+    rows: list = [None] * len(b.variants)
+    if not b.valid:
+        return BatchResult(_metrics(b.variants, rows, 0), b.arrays, "compiled")
+    records = _run(b.packed, b.tab, b.address, threads, b.p)
+    for i, row in zip(b.valid, _rows(b.variants, b.valid, records, b.label), strict=True):
+        rows[i] = row
+    return BatchResult(_metrics(b.variants, rows, b.p), b.arrays, b.label)
