@@ -144,13 +144,13 @@ def test_the_key_names_the_dict_its_order_the_source_and_the_code(monkeypatch, t
     # a copy of the package with one byte changed is other code
     package = tmp_path / "mtnftc"
     shutil.copytree(
-        Path(_checked.__file__).parent, package, ignore=shutil.ignore_patterns("*.pyc")
+        Path(_checked.__file__).parents[1], package, ignore=shutil.ignore_patterns("*.pyc")
     )
-    monkeypatch.setattr(_checked, "__file__", str(package / "_checked.py"))
+    monkeypatch.setattr(_checked, "__file__", str(package / "cli" / "_checked.py"))
     _checked._environment.cache_clear()
     try:
         same = _checked._key(data, "f.toml")
-        funnel = package / "funnel.py"
+        funnel = package / "system" / "funnel.py"  # a module of another layer
         funnel.write_text(funnel.read_text() + "\n")
         _checked._environment.cache_clear()
         changed = _checked._key(data, "f.toml")

@@ -530,7 +530,7 @@ def test_nothing_half_written(tmp_path, monkeypatch, example2):
         def encode(self, *args):
             raise OSError(28, "No space left on device")
 
-    module = sys.modules["mtnftc.export"]  # (the attribute mtnftc.export is the function)
+    module = sys.modules["mtnftc.export.core"]  # (the attribute mtnftc.export is the function)
     real = module.export_files
     monkeypatch.setattr(module, "export_files", lambda *a: {**real(*a), "zz.py": Failing("x")})
     with pytest.raises((OSError, OutputWriteError)):

@@ -27,7 +27,6 @@ if TYPE_CHECKING:  # pragma: no cover - what the lazy names are, for type checke
     from mtnftc.control.taylor import MTNBasis
     from mtnftc.errors import ExpressionError, ScenarioError, SimulationError
     from mtnftc.export.core import export
-    from mtnftc.scenario._reading import apply_overrides, remove_keys
     from mtnftc.scenario.core import Scenario, SimulationOptions
     from mtnftc.scenario.files import (
         builtin_scenarios,
@@ -36,6 +35,7 @@ if TYPE_CHECKING:  # pragma: no cover - what the lazy names are, for type checke
         scenario_to_dict,
         scenario_to_toml,
     )
+    from mtnftc.scenario.reading import apply_overrides, remove_keys
     from mtnftc.simulation.batch import simulate_many
     from mtnftc.simulation.engines import cache_clear, cache_info, precompile
     from mtnftc.simulation.result import SimulationResult
@@ -85,10 +85,10 @@ _LAZY = {
     "SimulationResult": "simulation.result",
     "Scenario": "scenario.core",
     "SimulationOptions": "scenario.core",
-    "apply_overrides": "scenario._reading",
+    "apply_overrides": "scenario.reading",
     "builtin_scenarios": "scenario.files",
     "load_scenario": "scenario.files",
-    "remove_keys": "scenario._reading",
+    "remove_keys": "scenario.reading",
     "scenario_from_dict": "scenario.files",
     "scenario_to_dict": "scenario.files",
     "scenario_to_toml": "scenario.files",

@@ -48,7 +48,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from mtnftc.output import atomic_write_text
-from mtnftc.scenario.files import scenario_dict
+from mtnftc.scenario.reading import scenario_dict
 
 if TYPE_CHECKING:
     from mtnftc.scenario.core import Scenario
@@ -185,7 +185,7 @@ def _key(data: dict, source: str) -> str | None:
 @functools.cache
 def _environment() -> list | None:
     """Return the fingerprint of the code that builds a scenario, or None if unknown."""
-    package = Path(__file__).resolve().parent
+    package = Path(__file__).resolve().parents[1]  # all of mtnftc, not the CLI alone
     digest = hashlib.sha256()
     files = sorted(p for p in package.rglob("*") if p.suffix in (".py", ".toml") and p.is_file())
     try:

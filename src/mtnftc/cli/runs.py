@@ -45,7 +45,7 @@ from mtnftc.cli._app import (
 @cli.command("list")
 def list_command() -> int:
     """List the built-in scenarios with their descriptions."""
-    from mtnftc.scenario.files import builtin_scenarios, read_scenario_dict
+    from mtnftc.scenario.reading import builtin_scenarios, read_scenario_dict
 
     names = sorted(builtin_scenarios())
     width = max((len(n) for n in names), default=0)

@@ -13,7 +13,8 @@ from pathlib import Path
 from mtnftc.control.base import ControllerKind
 from mtnftc.control.kinds import KINDS
 from mtnftc.errors import ScenarioError, one_line
-from mtnftc.scenario._reading import (  # re-exported: these lived here (overrides, reading)
+from mtnftc.scenario.core import Scenario, SimulationOptions
+from mtnftc.scenario.reading import (  # re-exported: these lived here (overrides, reading)
     MAX_FILE_BYTES,  # noqa: F401
     MAX_NESTING,  # noqa: F401
     apply_overrides,
@@ -22,7 +23,6 @@ from mtnftc.scenario._reading import (  # re-exported: these lived here (overrid
     remove_keys,
     scenario_dict,
 )
-from mtnftc.scenario.core import Scenario, SimulationOptions
 from mtnftc.scenario.text import (  # the writer lives in .text; re-exported here
     _FAULT_KEYS,
     _REQUIRED,

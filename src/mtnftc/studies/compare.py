@@ -53,8 +53,8 @@ from mtnftc.control.approximators import FuzzyBasis, RBFNetwork, grid_centres
 from mtnftc.control.backstepping import Controller as MTNController
 from mtnftc.control.baselines import PIDController, PPCController
 from mtnftc.errors import ScenarioError
-from mtnftc.scenario._reading import string_list
 from mtnftc.scenario.core import Scenario
+from mtnftc.scenario.reading import string_list
 
 __all__ = [
     "CONTROLLERS",
