@@ -51,6 +51,7 @@ if TYPE_CHECKING:  # pragma: no cover - what the lazy names are, for type checke
         scenario_to_toml,
     )
     from .simulate import simulate
+    from .studies.falsify import FalsifyResult, falsify, load_falsify_spec
     from .sweep import SweepResult, load_sweep_spec, read_sweep, sweep
     from .switching import PeriodicSwitching, RandomSwitching, ScheduledSwitching, StateSwitching
     from .taylor import MTNBasis
@@ -101,6 +102,9 @@ _LAZY = {
     "cache_clear": "engines",
     "cache_info": "engines",
     "precompile": "engines",
+    "falsify": "studies.falsify",
+    "FalsifyResult": "studies.falsify",
+    "load_falsify_spec": "studies.falsify",
     "sweep": "sweep",
     "SweepResult": "sweep",
     "load_sweep_spec": "sweep",
@@ -117,6 +121,7 @@ __all__ = [  # static, for type checkers and linters; the same names as _LAZY (t
     "Controller",
     "ExpressionError",
     "ExternalFault",
+    "FalsifyResult",
     "Floating",
     "Funnel",
     "FuzzyBasis",
@@ -149,6 +154,8 @@ __all__ = [  # static, for type checkers and linters; the same names as _LAZY (t
     "cache_info",
     "compare",
     "export",
+    "falsify",
+    "load_falsify_spec",
     "load_scenario",
     "load_sweep_spec",
     "load_tune_spec",

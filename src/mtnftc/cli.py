@@ -887,6 +887,66 @@ def _tune_line(result, out: Path) -> str:
     )
 
 
+@cli.command("falsify")
+@click.argument("spec", type=click.Path(path_type=Path))
+@click.option(
+    "--out", "-o", type=click.Path(path_type=Path), required=True, help="Falsification folder."
+)
+@click.option("--seed", type=click.IntRange(min=0), default=None, help="Override the spec's seed.")
+@click.option(
+    "--budget",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Override the simulations per optimiser.",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print a JSON summary on stdout.")
+def falsify_command(
+    spec: Path, out: Path, seed: int | None, budget: int | None, as_json: bool
+) -> int:
+    """Search SPEC's bounds (TOML) for the run closest to breaking its specification.
+
+    Each optimiser (CMA-ES, differential evolution, random, Sobol) runs at one budget of
+    simulations, one batch call per generation; writes worst.toml (a scenario file for
+    `mtnftc run`), its run folder and report page (worst/), robustness.csv,
+    robustness.png and summary.json. See docs/falsification.md. Exit status: 0 not
+    falsified, 1 falsified (a run broke the specification), 2 bad input (nothing
+    written), 6 the folder could not be written, 130 interrupted (what ran is written).
+    """
+    import json
+
+    from .studies.falsify import falsify, load_falsify_spec
+
+    plan = load_falsify_spec(spec)
+    with _plain_progress("mtnftc.falsify"):
+        result = falsify(plan, out, seed=seed, budget=budget)
+    if as_json:
+        click.echo(json.dumps(result.summary(), indent=2))
+    else:
+        click.echo(_falsify_line(result, out))
+    if result.status == "interrupted":
+        return EXIT_INTERRUPTED
+    return EXIT_CLAIM_FAILED if result.falsified else 0
+
+
+def _falsify_line(result, out: Path) -> str:
+    """Return the line that ends ``mtnftc falsify``: the verdict and where the worst case is."""
+    runs = sum(v["simulations"] for v in result.optimisers.values())
+    if not result.rows or result.worst_point is None:
+        return f"{result.status}: no simulation finished; {out} holds the summary only"
+    verdict = "FALSIFIED" if result.falsified else "not falsified"
+    firsts = [
+        f"{name} at {v['simulations_to_falsify']}"
+        for name, v in result.optimisers.items()
+        if v["simulations_to_falsify"]
+    ]
+    how = f" (first run below 0: {', '.join(firsts)})" if firsts else ""
+    return (
+        f"{result.status}: {verdict}{how}; worst robustness {result.worst_robustness:.6g} "
+        f"({result.worst_status}, by {result.worst_optimiser}) in {runs} simulations: "
+        f"{out}/worst.toml"
+    )
+
+
 @cli.command("compare")
 @click.argument("scenario")
 @click.option("--out", "-o", type=click.Path(path_type=Path), required=True, help="Folder.")

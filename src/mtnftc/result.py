@@ -64,6 +64,7 @@ class SimulationResult:
         steps = traj.step_y
         x1 = steps[:, 0] if isinstance(steps, np.ndarray) else [y[0] for y in steps]
         self._step_x1 = np.asarray(x1, dtype=float)
+        self._step_states = steps  # every state at the steps (step_series, on first use)
         # the PPC's inner funnels are checked at the steps too (the states, as columns)
         self._step_y = None
         if scenario.controller.kind == "ppc" and len(steps):
@@ -100,6 +101,28 @@ class SimulationResult:
             return np.empty(0)
         with np.errstate(all="ignore"):
             return sc.funnel.margin(self._step_x1 - sc.reference.evaluate(t), t)
+
+    def step_series(self) -> dict[str, np.ndarray]:
+        """Return every named series at the accepted integrator steps (:attr:`step_t`).
+
+        Each step is evaluated on the smooth piece of the output that holds its time (a
+        step on a breakpoint on the piece that starts there); the same names as
+        :attr:`names`.
+        """
+        t = self.step_t
+        if not t.size:
+            return {name: np.empty(0) for name in self.names}
+        y = np.asarray(self._step_states, dtype=float).reshape(t.size, -1).T
+        starts = np.array([pc.t[0] for pc in self._pieces])
+        owner = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(self._pieces) - 1)
+        out = {name: np.empty(t.size) for name in self.names}
+        for k in np.unique(owner).tolist():
+            rows = owner == k
+            with np.errstate(all="ignore"):
+                values = self._loop.signals(t[rows], y[:, rows], self._pieces[k].segment)
+            for name in out:
+                out[name][rows] = values[name]
+        return out
 
     @cached_property
     def step_inner(self) -> np.ndarray:

@@ -1,0 +1,167 @@
+"""A falsification's output folder: the worst case, the robustness curves, a summary.
+
+::
+
+    DIR/worst.toml        the worst case found, a scenario file (``mtnftc run DIR/worst.toml``)
+    DIR/worst/            its run folder (as ``mtnftc run`` writes it) and report.html
+    DIR/robustness.csv    one row per simulation: optimiser, robustness, best so far, values
+    DIR/robustness.png    the best robustness against the simulations, per optimiser
+    DIR/summary.json      falsified or not, the best robustness, simulations to falsify...
+    DIR/spec.toml         the spec as given
+
+The top files are written as a whole (staged beside the folder, then renamed into
+place); the worst case's run folder and page are written into it afterwards.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from pathlib import Path
+
+from ...errors import ScenarioError
+from ...output import DPI, OutputFolderError, _staged_folder, check_again, write_run
+from ...report import write_report
+from ...scenario_file import scenario_from_dict, scenario_to_toml
+from ...simulate import simulate
+from .robustness import FUNNEL, StlMonitor, funnel_robustness
+
+__all__ = ["check_folder", "robustness_csv", "robustness_figure", "write_outputs"]
+
+_COLOURS = {"cma": "#1f77b4", "de": "#ff7f0e", "random": "#7f7f7f", "sobol": "#2ca02c"}
+
+
+def check_folder(out: Path) -> None:
+    """Refuse an output folder that exists and is not an empty folder."""
+    if out.exists() and not out.is_dir():
+        raise OutputFolderError(f"{out}: exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()):
+        raise OutputFolderError(f"{out}: output folder exists and is not empty (use another)")
+
+
+def _cell(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value) if math.isfinite(value) else ("nan" if value != value else str(value))
+    if value is None:
+        return ""
+    return str(value)
+
+
+def robustness_csv(result) -> str:
+    """Return ``robustness.csv``: one row per simulation, in the order run."""
+    names = ["optimiser", "simulation", "generation", "robustness", "best_so_far"]
+    names += ["status", "stop_time", "min_funnel_margin"]
+    names += [p.path for p in result.plan.params]
+    if result.plan.switching is not None:
+        names.append("switching")
+    names.append("message")
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(names)
+    for row in result.rows:
+        writer.writerow([_cell(row.get(n)) for n in names])
+    return buffer.getvalue()
+
+
+def robustness_figure(result):
+    """Return the figure: each run's robustness (dots), the best so far (line), per optimiser."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(7.0, 4.2), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    for name in result.plan.optimisers:
+        rows = [r for r in result.rows if r["optimiser"] == name]
+        if not rows:
+            continue
+        colour = _COLOURS.get(name)
+        sims = [r["simulation"] for r in rows]
+        ax.plot(sims, [r["robustness"] for r in rows], ".", color=colour, alpha=0.25, ms=3)
+        best = [r["best_so_far"] if math.isfinite(r["best_so_far"]) else math.nan for r in rows]
+        ax.step(sims, best, where="post", color=colour, label=name)
+    ax.axhline(0.0, color="k", lw=0.8, ls="--")
+    ax.set_xlabel("simulations")
+    spec = result.plan.specification
+    ax.set_ylabel("robustness" + (" (min funnel margin)" if spec == FUNNEL else ""))
+    ax.set_title(f"falsifying: {spec}" if len(spec) < 70 else "falsifying the STL formula")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend()
+    return fig
+
+
+def _figure_bytes(fig) -> bytes:
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=DPI)
+    return buffer.getvalue()
+
+
+def _header(result) -> list[str]:
+    plan = result.plan
+    verdict = "FALSIFIED" if result.falsified else "not falsified"
+    lines = [
+        f"The worst case found by mtnftc falsify ({plan.source}): {verdict}.",
+        f"Specification: {plan.specification}; robustness {result.worst_robustness!r} "
+        f"({result.worst_status}), found by {result.worst_optimiser}.",
+        f"Seed {plan.seed}, budget {plan.budget} simulations per optimiser.",
+    ]
+    for path, value in result.worst_values.items():
+        lines.append(f"  {path} = {json.dumps(value)}")
+    return lines
+
+
+def worst_scenario(result):
+    """Return the worst case's scenario (built from the scenario dict it was run from)."""
+    data = result.plan.candidate_dict(result.worst_point)
+    data["name"] = f"{data.get('name', 'scenario')}-worst"
+    return scenario_from_dict(data, "<falsify>")
+
+
+def reproduce(result, sc) -> tuple:
+    """Run the worst case with :func:`mtnftc.simulate`; return ``(result, robustness)``."""
+    res = simulate(sc)
+    spec = result.plan.specification
+    if spec == FUNNEL:
+        margin = float(res.metrics["min_funnel_margin"])
+        rob = funnel_robustness(res.status, margin, res.stop_time, sc.simulation.t_final)
+    else:
+        rob = StlMonitor(spec, sc).robustness(res)
+    return res, rob
+
+
+def write_outputs(result, out: Path) -> list[Path]:
+    """Write the falsification's folder (module documentation); return the files written."""
+    result.folder = out
+    worst = None
+    if result.worst_point is not None:
+        try:
+            sc = worst_scenario(result)
+        except ScenarioError:  # not reached: the worst case ran, so its scenario is valid
+            sc = None
+        if sc is not None:
+            worst, result.reproduced_robustness = reproduce(result, sc)
+    names = ["spec.toml", "robustness.csv", "robustness.png", "summary.json"]
+    if worst is not None:
+        names.insert(0, "worst.toml")
+    result.files = [out / n for n in names]
+    if worst is not None:
+        result.files += [out / "worst", out / "worst" / "report.html"]
+    with _staged_folder(out, check_again(lambda: check_folder(out), "the falsification")) as write:
+        if worst is not None:
+            text = "".join(f"# {line}\n" for line in _header(result))
+            write("worst.toml", (text + scenario_to_toml(worst.scenario)).encode("utf-8"))
+        spec = result.plan.text or "# started from Python; summary.json holds the plan\n"
+        write("spec.toml", spec.encode("utf-8"))
+        write("robustness.csv", robustness_csv(result).encode("utf-8"))
+        write("robustness.png", _figure_bytes(robustness_figure(result)))
+        summary = {**result.summary(), "plan": result.plan.describe()}
+        write("summary.json", (json.dumps(summary, indent=2) + "\n").encode("utf-8"))
+    if worst is not None:
+        command = ["mtnftc", "run", str(out / "worst.toml")]
+        write_run(worst, out / "worst", command=command)
+        write_report(out / "worst")
+    return result.files

@@ -1,0 +1,159 @@
+"""The optimisers: each searches the unit cube for the lowest robustness at one budget.
+
+Every optimiser proposes one *generation* of candidates at a time, in ``[0, 1]^d``, and
+hands it to ``evaluate`` (one batch call per generation; :class:`~.run.Evaluator`),
+which returns one robustness per candidate and keeps the count against the budget:
+
+``cma``
+    CMA-ES (the ``cma`` package) from the cube's centre, step 0.3, with IPOP restarts
+    (each restart from a uniform random point with twice the population) while budget
+    remains. Its first population is CMA's default, ``4 + floor(3 ln d)``. A
+    one-dimensional search runs in two dimensions (CMA needs two) and uses the first.
+``de``
+    SciPy's differential evolution (``best1bin``, Latin-hypercube start, ``updating =
+    "deferred"``, ``vectorized``: a generation is one call), restarted with the next
+    seed if it converges with budget left.
+``random``, ``sobol``
+    Uniform random points and a scrambled Sobol sequence, ``population`` at a time: the
+    baselines.
+
+All are seeded from the spec's seed (one stream per optimiser) and so reproducible. A
+candidate whose robustness is not a number (an invalid scenario) is handed to CMA-ES and
+DE as :data:`PENALTY`.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+import warnings
+from collections.abc import Callable
+
+import numpy as np
+
+__all__ = ["PENALTY", "optimiser_seeds", "run_optimiser"]
+
+PENALTY = 1e6
+CMA_SIGMA0 = 0.3
+
+Evaluate = Callable[[np.ndarray], np.ndarray]
+
+
+def optimiser_seeds(seed: int, names: tuple[str, ...]) -> dict[str, int]:
+    """Return each optimiser's own seed: the spec's seed's child of the optimiser's name.
+
+    An optimiser's seed depends on the spec's seed and its name only, not on which other
+    optimisers run.
+    """
+    out = {}
+    for name in names:
+        key = int.from_bytes(name.encode("ascii"), "little")
+        state = np.random.SeedSequence(seed, spawn_key=(key,)).generate_state(1)
+        out[name] = int(state[0] & 0x7FFFFFFF) or 1
+    return out
+
+
+def _penalised(values: np.ndarray) -> np.ndarray:
+    return np.where(np.isfinite(values), values, PENALTY)
+
+
+def _random(evaluate: Evaluate, d: int, population: int, seed: int, remaining) -> None:
+    rng = np.random.default_rng(seed)
+    while remaining() > 0:
+        evaluate(rng.random((min(population, remaining()), d)))
+
+
+def _rng_keyword(function) -> str:
+    return "rng" if "rng" in inspect.signature(function).parameters else "seed"
+
+
+def _sobol(evaluate: Evaluate, d: int, population: int, seed: int, remaining) -> None:
+    from scipy.stats import qmc
+
+    engine = qmc.Sobol(
+        d=d, scramble=True, **{_rng_keyword(qmc.Sobol): np.random.default_rng(seed)}
+    )
+    while remaining() > 0:
+        with warnings.catch_warnings():  # "balance properties": any count is a valid prefix
+            warnings.simplefilter("ignore", UserWarning)
+            points = engine.random(min(population, remaining()))
+        evaluate(points)
+
+
+def _cma(evaluate: Evaluate, d: int, population: int, seed: int, remaining) -> None:
+    import cma
+
+    rng = np.random.default_rng(seed)
+    dim = max(d, 2)
+    lam = None
+    restart = 0
+    while remaining() > 0:
+        x0 = np.full(dim, 0.5) if restart == 0 else rng.random(dim)
+        options = {
+            "bounds": [0.0, 1.0],
+            "seed": int(rng.integers(1, 2**31 - 1)),
+            "verbose": -9,
+        }
+        if lam is not None:
+            options["popsize"] = lam
+        es = cma.CMAEvolutionStrategy(x0.tolist(), CMA_SIGMA0, options)
+        while not es.stop() and remaining() > 0:
+            points = np.asarray(es.ask(), dtype=float)
+            k = min(len(points), remaining())
+            values = evaluate(np.clip(points[:k, :d], 0.0, 1.0))
+            if k < len(points):
+                return
+            es.tell(list(points), _penalised(values).tolist())
+        lam = 2 * es.popsize  # IPOP: a larger population at each restart
+        restart += 1
+
+
+def _de(evaluate: Evaluate, d: int, population: int, seed: int, remaining) -> None:
+    from scipy.optimize import differential_evolution
+
+    def objective(x: np.ndarray) -> np.ndarray:
+        points = np.atleast_2d(np.asarray(x, dtype=float).T)
+        out = np.full(points.shape[0], PENALTY)
+        k = min(points.shape[0], remaining())
+        if k > 0:
+            out[:k] = _penalised(evaluate(np.clip(points[:k], 0.0, 1.0)))
+        return out
+
+    restart = 0
+    while remaining() > 0:
+        differential_evolution(
+            objective,
+            [(0.0, 1.0)] * d,
+            strategy="best1bin",
+            maxiter=1_000_000,
+            popsize=max(1, math.ceil(population / d)),
+            tol=0.0,
+            polish=False,
+            init="latinhypercube",
+            updating="deferred",
+            vectorized=True,
+            callback=lambda *_: remaining() <= 0,
+            **{_rng_keyword(differential_evolution): seed + restart},
+        )
+        restart += 1
+
+
+_OPTIMISERS = {"cma": _cma, "de": _de, "random": _random, "sobol": _sobol}
+
+
+def run_optimiser(
+    name: str,
+    evaluate: Evaluate,
+    d: int,
+    population: int,
+    seed: int,
+    remaining: Callable[[], int],
+) -> None:
+    """Run optimiser ``name`` until ``remaining()`` reaches 0.
+
+    ``evaluate`` takes candidates ``(k, d)`` in the unit cube and returns their
+    robustness; ``remaining()`` says how many simulations the optimiser may still run
+    (0 once the budget is spent, or once the specification is falsified when the search
+    stops there). A ``KeyboardInterrupt`` from ``evaluate`` propagates.
+    """
+    _OPTIMISERS[name](evaluate, d, population, seed, remaining)
