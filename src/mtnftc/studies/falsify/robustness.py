@@ -131,9 +131,12 @@ def check_formula(formula: str, sc: Scenario) -> list[str]:
 def merged_series(t: np.ndarray, series: dict, step_t: np.ndarray, steps: dict) -> tuple:
     """Return times and series of the output points and the steps, merged, times increasing.
 
-    Equal times (both sides of a breakpoint, a step on an output point) keep the first and
-    the last value: the last 1e-9 s later (RTAMT's dense time needs increasing times).
+    A step on an output point is dropped (the output holds both sides of a breakpoint);
+    equal output times (the two sides) keep the first and the last value, the last 1e-9 s
+    later (RTAMT's dense time needs increasing times).
     """
+    own = ~np.isin(step_t, t)
+    step_t, steps = step_t[own], {k: v[own] for k, v in steps.items()}
     times = np.concatenate([t, step_t])
     order = np.argsort(times, kind="stable")
     times = times[order]
