@@ -69,6 +69,7 @@ class Evaluator:
         self.sim_seconds = 0.0
         self.calls = 0
         self._groups: dict = {}
+        self._tables: dict = {}  # the generation's schedules, by unit coordinates
         self.optimiser = ""
         self.count = 0
         self.generation = 0
@@ -107,16 +108,21 @@ class Evaluator:
         }
         if plan.switching is not None:
             tables = [plan.switching.table(u[len(plan.params) :], plan.t_final) for u in points]
+            self._tables.update({u.tobytes(): t for u, t in zip(points, tables, strict=True)})
             params["switching"] = [
                 ScheduledSwitching(tuple(t["times"]), tuple(t["modes"])) for t in tables
             ]
         return params
 
     def _run_group(self, base: Scenario, points: np.ndarray) -> list[tuple]:
-        """Return ``(robustness, status, stop time, min margin, message)`` of each point."""
-        params = self._params(points)
+        """Return ``(robustness, status, stop time, min margin, message)`` of each point.
+
+        The time spent here counts as the simulations' (:attr:`sim_seconds`): the variants'
+        building and validation (the schedules' too), and the batch call.
+        """
         start = time.perf_counter()
         try:
+            params = self._params(points)
             if self.monitor is None:
                 batch = (
                     simulate_many(base, params or None, threads=self.threads)
@@ -217,10 +223,13 @@ class Evaluator:
             for j, label in enumerate(labels):
                 row[label] = float(self.plan.params[j].value(u[j]))
             if self.plan.switching is not None:
-                table = self.plan.switching.table(u[len(labels) :], self.plan.t_final)
+                table = self._tables.pop(u.tobytes(), None) or self.plan.switching.table(
+                    u[len(labels) :], self.plan.t_final
+                )
                 row["switching"] = json.dumps({"times": table["times"], "modes": table["modes"]})
             self.rows.append(row)
             self.points.append(np.array(u))
+        self._tables.clear()
         self.generation += 1
 
     def best_so_far(self) -> float:

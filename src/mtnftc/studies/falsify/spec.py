@@ -133,21 +133,20 @@ class SwitchingSearch:
     def table(self, u: np.ndarray, t_final: float) -> dict:
         """Return the schedule (a scenario's ``[switching]`` table) at unit coordinates ``u``."""
         s, k = len(self.modes), self.pieces - 1
-        pick = lambda x, n: min(int(x * n), n - 1)  # noqa: E731 - [0, 1] -> 0..n-1
-        index = pick(float(u[0]), s)
-        dwells = self.min_dwell + np.clip(u[1 : 1 + k], 0.0, 1.0) * (
-            self.max_dwell - self.min_dwell
-        )
-        choices = u[1 + k :] if s > 2 else np.zeros(k)
-        times, modes, t = [0.0], [self.modes[index]], 0.0
-        for dwell, choice in zip(dwells.tolist(), choices.tolist(), strict=True):
-            t += dwell
-            if t >= t_final:
-                break
-            index = (index + 1 + pick(float(choice), s - 1)) % s
-            times.append(t)
-            modes.append(self.modes[index])
-        return {"kind": "schedule", "times": times, "modes": modes}
+        u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
+        first = min(int(u[0] * s), s - 1)  # [0, 1] -> 0..s-1
+        dwells = self.min_dwell + u[1 : 1 + k] * (self.max_dwell - self.min_dwell)
+        times = np.cumsum(dwells)
+        kept = int(np.searchsorted(times >= t_final, True))  # the switches before t_final
+        steps = np.ones(k, dtype=np.int64)  # to the next of the other modes
+        if s > 2:
+            steps = np.minimum((u[1 + k :] * (s - 1)).astype(np.int64), s - 2) + 1
+        index = (first + np.cumsum(steps[:kept])) % s
+        return {
+            "kind": "schedule",
+            "times": [0.0, *times[:kept].tolist()],
+            "modes": [self.modes[first], *(self.modes[i] for i in index.tolist())],
+        }
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,0 +1,162 @@
+"""Falsification: mtnftc's optimisers against PSY-TaLiRo's, on one problem at one budget.
+
+    python benchmarks/falsify_psytaliro.py [--seeds 10] [--budget 100] [--json out.json]
+
+Two problems on a hand-built system with a known violation region (the test system of
+``tests/test_falsify.py``, the saturation raised so that the region is small): two
+states, two actuators, ``y_d = 0``; actuator 1 locks at ``value`` in [0, 10] from
+``time`` in [0.5, 5.5] s; the fault-aware controller cancels the lock with actuator 2,
+which delivers at most 9.5.
+
+``funnel``
+    The default specification (the error stays inside the funnel). The robustness is
+    1/2 (the funnel's centre) wherever the lock is cancelled, and negative where the
+    surplus ``value - 9.5`` drives the error out before ``t_final = 6``: a plateau with
+    a small violation region (about 4 % of the box), which no optimiser can descend.
+``stl``
+    ``always(abs(u2) < 9)``: the robustness is ``9 - value`` (actuator 2 cancels the
+    lock), graded, falsified for ``value > 9`` (10 % of the box).
+
+Each of mtnftc's optimisers (``mtnftc.falsify``: one batch call per generation for the
+funnel, one ``simulate`` per candidate for the STL formula) and PSY-TaLiRo's
+(``UniformRandom`` and ``DualAnnealing``, with ``mtnftc.simulate`` as its black box and
+the same robustness) runs ``--seeds`` seeds at the budget, stopping at the first run
+below 0. Reported per optimiser: the success rate, the median simulations to falsify
+(over the successful seeds), and the throughput (simulations per second of wall time).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+import mtnftc
+from mtnftc.batch import _variants
+from mtnftc.studies.falsify.robustness import StlMonitor, funnel_robustness
+from mtnftc.studies.falsify.spec import OPTIMISERS
+
+SYSTEM = Path(__file__).with_name("falsify_lock.toml")
+BOUNDS = {"actuators.faults[0].value": (0.0, 10.0), "actuators.faults[0].time": (0.5, 5.5)}
+PROBLEMS = {"funnel": "funnel", "stl": "always(abs(u2) < 9)"}
+
+
+def spec(problem: str, budget: int, seed: int, optimiser: str) -> dict:
+    return {
+        "scenario": str(SYSTEM),
+        "param": [{"path": p, "bounds": list(b)} for p, b in BOUNDS.items()],
+        "specification": PROBLEMS[problem],
+        "optimisers": [optimiser],
+        "budget": budget,
+        "population": 8,
+        "seed": seed,
+    }
+
+
+def run_mtnftc(problem: str, optimiser: str, seeds: int, budget: int) -> dict:
+    firsts, sims, seconds, inside = [], 0, 0.0, 0.0
+    for seed in range(seeds):
+        res = mtnftc.falsify(spec(problem, budget, seed, optimiser), progress=False)
+        info = res.optimisers[optimiser]
+        firsts.append(info["simulations_to_falsify"])
+        sims += info["simulations"]
+        seconds += res.elapsed
+        inside += res.sim_seconds
+    return _row(f"mtnftc {optimiser}", firsts, sims, seconds, 1 - inside / seconds)
+
+
+def _row(name: str, firsts: list, sims: int, seconds: float, overhead: float | None) -> dict:
+    found = [f for f in firsts if f is not None]
+    return {
+        "optimiser": name,
+        "success": f"{len(found)}/{len(firsts)}",
+        "median_to_falsify": float(np.median(found)) if found else None,
+        "simulations_per_s": round(sims / seconds, 1),
+        "search_overhead": None if overhead is None else round(overhead, 4),
+    }
+
+
+class _BlackBox:
+    """``mtnftc.simulate`` on one sample: the robustness PSY-TaLiRo minimises."""
+
+    def __init__(self, problem: str):
+        self.base = mtnftc.load_scenario(SYSTEM)
+        self.monitor = None if problem == "funnel" else StlMonitor(PROBLEMS[problem], self.base)
+        self.count, self.first, self.sim_seconds = 0, None, 0.0
+
+    def __call__(self, values: dict) -> float:
+        start = time.perf_counter()
+        sc = _variants(self.base, {k: [v] for k, v in values.items()})[0][0]
+        res = mtnftc.simulate(sc, engine="compiled")
+        if self.monitor is None:
+            rob = funnel_robustness(
+                res.status, res.metrics["min_funnel_margin"], res.stop_time, 6.0
+            )
+        else:
+            rob = self.monitor.robustness(res)
+        self.sim_seconds += time.perf_counter() - start
+        self.count += 1
+        if rob < 0 and self.first is None:
+            self.first = self.count
+        return rob
+
+
+def run_psytaliro(problem: str, which: str, seeds: int, budget: int) -> dict:
+    import staliro
+    from staliro.optimizers import DualAnnealing, UniformRandom
+
+    firsts, sims, seconds, inside = [], 0, 0.0, 0.0
+    for seed in range(seeds):
+        box = _BlackBox(problem)
+        names = list(BOUNDS)
+
+        @staliro.costfunc
+        def cost(inputs, box=box, names=names):
+            return box({n: float(inputs.static[n]) for n in names})
+
+        optimiser = UniformRandom(min_cost=0.0) if which == "random" else DualAnnealing(0.0)
+        options = staliro.TestOptions(
+            static_inputs=dict(BOUNDS), iterations=budget, runs=1, seed=seed + 1
+        )
+        start = time.perf_counter()
+        staliro.staliro(cost, optimiser, options)
+        seconds += time.perf_counter() - start
+        firsts.append(box.first)
+        sims += box.count
+        inside += box.sim_seconds
+    return _row(f"PSY-TaLiRo {which}", firsts, sims, seconds, 1 - inside / seconds)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument("--budget", type=int, default=100)
+    parser.add_argument("--problems", default="funnel,stl")
+    parser.add_argument("--json", type=Path, default=None)
+    args = parser.parse_args()
+    mtnftc.simulate(mtnftc.load_scenario(SYSTEM))  # load the compiled structure first
+    out: dict = {}
+    for problem in args.problems.split(","):
+        rows = [run_mtnftc(problem, o, args.seeds, args.budget) for o in OPTIMISERS]
+        rows += [run_psytaliro(problem, w, args.seeds, args.budget) for w in ("random", "da")]
+        out[problem] = rows
+        print(f"\n{problem}: {PROBLEMS[problem]}, budget {args.budget}, {args.seeds} seeds")
+        print("| optimiser | falsified | median sims to falsify | sims/s | overhead |")
+        print("|---|---|---|---|---|")
+        for r in rows:
+            med = r["median_to_falsify"]
+            over = r["search_overhead"]
+            print(
+                f"| {r['optimiser']} | {r['success']} | "
+                f"{'-' if med is None else f'{med:g}'} | {r['simulations_per_s']:g} | "
+                f"{'-' if over is None else f'{100 * over:.1f} %'} |"
+            )
+    if args.json:
+        args.json.write_text(json.dumps(out, indent=2) + "\n", encoding="utf-8")
+
+
+if __name__ == "__main__":
+    main()
