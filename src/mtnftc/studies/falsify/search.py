@@ -24,6 +24,7 @@ DE as :data:`PENALTY`.
 
 from __future__ import annotations
 
+import contextlib
 import inspect
 import math
 import warnings
@@ -37,6 +38,7 @@ PENALTY = 1e6
 CMA_SIGMA0 = 0.3
 
 Evaluate = Callable[[np.ndarray], np.ndarray]
+_CONTROLLER = None  # threadpoolctl's, made on first use (False: not installed)
 
 
 def optimiser_seeds(seed: int, names: tuple[str, ...]) -> dict[str, int]:
@@ -51,6 +53,26 @@ def optimiser_seeds(seed: int, names: tuple[str, ...]) -> dict[str, int]:
         state = np.random.SeedSequence(seed, spawn_key=(key,)).generate_state(1)
         out[name] = int(state[0] & 0x7FFFFFFF) or 1
     return out
+
+
+def _one_blas_thread():
+    """Return a context in which BLAS runs on one thread (with threadpoolctl, if installed).
+
+    CMA-ES's eigendecomposition of a 40 x 40 covariance took 35 ms with OpenBLAS's threads
+    on a loaded two-core machine and 0.3 ms on one: BLAS threads that spin for cores
+    the batch engine's threads hold.
+    """
+    global _CONTROLLER
+    if _CONTROLLER is None:
+        try:
+            from threadpoolctl import ThreadpoolController
+        except ImportError:
+            _CONTROLLER = False
+        else:
+            _CONTROLLER = ThreadpoolController()  # finds the libraries once (0.02 s)
+    if _CONTROLLER is False:
+        return contextlib.nullcontext()
+    return _CONTROLLER.limit(limits=1, user_api="blas")
 
 
 def _penalised(values: np.ndarray) -> np.ndarray:
@@ -96,14 +118,17 @@ def _cma(evaluate: Evaluate, d: int, population: int, seed: int, remaining) -> N
         }
         if lam is not None:
             options["popsize"] = lam
-        es = cma.CMAEvolutionStrategy(x0.tolist(), CMA_SIGMA0, options)
+        with _one_blas_thread():
+            es = cma.CMAEvolutionStrategy(x0.tolist(), CMA_SIGMA0, options)
         while not es.stop() and remaining() > 0:
-            points = np.asarray(es.ask(), dtype=float)
+            with _one_blas_thread():
+                points = np.asarray(es.ask(), dtype=float)
             k = min(len(points), remaining())
             values = evaluate(np.clip(points[:k, :d], 0.0, 1.0))
             if k < len(points):
                 return
-            es.tell(list(points), _penalised(values).tolist())
+            with _one_blas_thread():
+                es.tell(list(points), _penalised(values).tolist())
         lam = 2 * es.popsize  # IPOP: a larger population at each restart
         restart += 1
 
