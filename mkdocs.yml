@@ -25,6 +25,7 @@ nav:
   - Sweeps: sweeps.md
   - Studies: studies.md
   - Tuning: tuning.md
+  - Falsification: falsification.md
   - Export: export.md
   - MTN choices: mtn-choices.md
   - Reliability: reliability.md
@@ -39,7 +40,7 @@ nav:
       - Controller: api/controller.md
       - Results and metrics: api/result.md
       - Plots: api/plotting.md
-      - Batches and sweeps: api/batch.md
+      - Batches, sweeps and falsification: api/batch.md
       - Engines and cache: api/engines.md
       - Errors: api/errors.md
 markdown_extensions:

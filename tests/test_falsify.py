@@ -278,6 +278,20 @@ def test_numbers_inside_expressions():
     assert items["plant.external_fault.E"] == "0.5*(x1*x2*x3)"
 
 
+def test_a_number_of_y_d_runs_one_batch_per_structure(lock):
+    spec = {
+        "scenario": str(lock),
+        "param": [{"path": "reference.y_d[0]", "bounds": [-0.05, 0.05]}],
+        "optimisers": ["random"],
+        "budget": 3,
+    }
+    res = run_search(falsify_plan_from_dict(spec))
+    assert res.batch_calls == 3 and len(res.rows) == 3  # three structures, three calls
+    assert all(0.25 < r["robustness"] < 0.5 for r in res.rows)  # the error starts off 0
+    sc = worst_scenario(res)
+    assert sc.reference.evaluate(0.0) == pytest.approx(res.worst_values["reference.y_d[0]"])
+
+
 BAD = [
     (
         '[[param]]\npath = "actuators.faults[5].time"\nbounds = [0, 1]\n',

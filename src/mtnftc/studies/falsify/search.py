@@ -5,9 +5,12 @@ hands it to ``evaluate`` (one batch call per generation; :class:`~.run.Evaluator
 which returns one robustness per candidate and keeps the count against the budget:
 
 ``cma``
-    CMA-ES (the ``cma`` package) from the cube's centre, step 0.3, with IPOP restarts
+    CMA-ES (the ``cma`` package) from the cube's centre, step 0.3, over the unbounded
+    space folded into the cube by mirroring at its faces (:func:`mirrored`), with IPOP restarts
     (each restart from a uniform random point with twice the population) while budget
-    remains. Its first population is CMA's default, ``4 + floor(3 ln d)``. A
+    remains. Its first population is ``population`` or CMA's default ``4 + floor(3 ln
+    d)``, whichever is larger (a generation is one batch call: a larger one spends a
+    smaller share of the time in CMA's own update). A
     one-dimensional search runs in two dimensions (CMA needs two) and uses the first.
 ``de``
     SciPy's differential evolution (``best1bin``, Latin-hypercube start, ``updating =
@@ -75,6 +78,16 @@ def _one_blas_thread():
     return _CONTROLLER.limit(limits=1, user_api="blas")
 
 
+def mirrored(x: np.ndarray) -> np.ndarray:
+    """Return ``x`` folded into ``[0, 1]`` by mirroring at the bounds (period 2).
+
+    CMA-ES searches the unbounded space and sees the objective at the mirrored point: a
+    continuous map, cheaper than ``cma``'s own bound transform (a Python loop per
+    candidate).
+    """
+    return 1.0 - np.abs(1.0 - np.mod(x, 2.0))
+
+
 def _penalised(values: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(values), values, PENALTY)
 
@@ -107,24 +120,22 @@ def _cma(evaluate: Evaluate, d: int, population: int, seed: int, remaining) -> N
 
     rng = np.random.default_rng(seed)
     dim = max(d, 2)
-    lam = None
+    lam = max(4 + int(3 * math.log(dim)), population)  # CMA's default, or the spec's
     restart = 0
     while remaining() > 0:
         x0 = np.full(dim, 0.5) if restart == 0 else rng.random(dim)
         options = {
-            "bounds": [0.0, 1.0],
             "seed": int(rng.integers(1, 2**31 - 1)),
             "verbose": -9,
+            "popsize": lam,
         }
-        if lam is not None:
-            options["popsize"] = lam
         with _one_blas_thread():
             es = cma.CMAEvolutionStrategy(x0.tolist(), CMA_SIGMA0, options)
         while not es.stop() and remaining() > 0:
             with _one_blas_thread():
                 points = np.asarray(es.ask(), dtype=float)
             k = min(len(points), remaining())
-            values = evaluate(np.clip(points[:k, :d], 0.0, 1.0))
+            values = evaluate(mirrored(points[:k, :d]))
             if k < len(points):
                 return
             with _one_blas_thread():
