@@ -1,4 +1,4 @@
-"""Falsification: mtnftc's optimisers against PSY-TaLiRo's, on one problem at one budget.
+"""Falsification: mtnftc's optimisers against PSY-TaLiRo's, on three problems at one budget.
 
     python benchmarks/falsify_psytaliro.py [--seeds 10] [--budget 100] [--json out.json]
 
@@ -16,6 +16,10 @@ which delivers at most 9.5.
 ``stl``
     ``always(abs(u2) < 9)``: the robustness is ``9 - value`` (actuator 2 cancels the
     lock), graded, falsified for ``value > 9`` (10 % of the box).
+``ppc``
+    The counterexample of the study (docs/falsification.md): Example 2 over 20 s under
+    the PPC baseline, the adversary choosing both faults' times, the loss ``w``, the lock
+    value and the external fault's time; the funnel specification.
 
 Each of mtnftc's optimisers (``mtnftc.falsify``: one batch call per generation for the
 funnel, one ``simulate`` per candidate for the STL formula) and PSY-TaLiRo's
@@ -29,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import tempfile
 import time
 from pathlib import Path
 
@@ -40,14 +45,41 @@ from mtnftc.studies.falsify.robustness import StlMonitor, funnel_robustness
 from mtnftc.studies.falsify.spec import OPTIMISERS
 
 SYSTEM = Path(__file__).with_name("falsify_lock.toml")
-BOUNDS = {"actuators.faults[0].value": (0.0, 10.0), "actuators.faults[0].time": (0.5, 5.5)}
-PROBLEMS = {"funnel": "funnel", "stl": "always(abs(u2) < 9)"}
+LOCK = {"actuators.faults[0].value": (0.0, 10.0), "actuators.faults[0].time": (0.5, 5.5)}
+PPC = {  # the study's fault adversary (benchmarks/falsify_study.py) on Example 2
+    "actuators.faults[0].time": (0.0, 16.0),
+    "actuators.faults[0].w": (0.1, 1.0),
+    "actuators.faults[1].time": (0.0, 16.0),
+    "actuators.faults[1].value": (-20.0, 20.0),
+    "plant.external_fault.time": (0.0, 16.0),
+}
+PROBLEMS = {"funnel": "funnel", "stl": "always(abs(u2) < 9)", "ppc": "funnel"}
+BOUNDS = {"funnel": LOCK, "stl": LOCK, "ppc": PPC}
+_SCENARIOS: dict = {}
+
+
+def scenario_path(problem: str) -> Path:
+    """Return the problem's scenario file (Example 2's PPC written once to a temp folder)."""
+    if problem != "ppc":
+        return SYSTEM
+    if "ppc" not in _SCENARIOS:
+        from mtnftc.compare import CONTROLLERS
+        from mtnftc.scenario_file import scenario_to_toml
+
+        base = mtnftc.load_scenario(
+            "paper-example-2", ["simulation.t_final=20", "simulation.output_dt=0.05"]
+        )
+        folder = Path(tempfile.mkdtemp(prefix="falsify-ppc-"))
+        path = folder / "paper-example-2-ppc.toml"
+        path.write_text(scenario_to_toml(CONTROLLERS["ppc"].make(base)), encoding="utf-8")
+        _SCENARIOS["ppc"] = path
+    return _SCENARIOS["ppc"]
 
 
 def spec(problem: str, budget: int, seed: int, optimiser: str) -> dict:
     return {
-        "scenario": str(SYSTEM),
-        "param": [{"path": p, "bounds": list(b)} for p, b in BOUNDS.items()],
+        "scenario": str(scenario_path(problem)),
+        "param": [{"path": p, "bounds": list(b)} for p, b in BOUNDS[problem].items()],
         "specification": PROBLEMS[problem],
         "optimisers": [optimiser],
         "budget": budget,
@@ -83,8 +115,10 @@ class _BlackBox:
     """``mtnftc.simulate`` on one sample: the robustness PSY-TaLiRo minimises."""
 
     def __init__(self, problem: str):
-        self.base = mtnftc.load_scenario(SYSTEM)
-        self.monitor = None if problem == "funnel" else StlMonitor(PROBLEMS[problem], self.base)
+        self.base = mtnftc.load_scenario(scenario_path(problem))
+        self.monitor = (
+            None if PROBLEMS[problem] == "funnel" else StlMonitor(PROBLEMS[problem], self.base)
+        )
         self.count, self.first, self.sim_seconds = 0, None, 0.0
 
     def __call__(self, values: dict) -> float:
@@ -92,8 +126,9 @@ class _BlackBox:
         sc = _variants(self.base, {k: [v] for k, v in values.items()})[0][0]
         res = mtnftc.simulate(sc, engine="compiled")
         if self.monitor is None:
+            t_final = self.base.simulation.t_final
             rob = funnel_robustness(
-                res.status, res.metrics["min_funnel_margin"], res.stop_time, 6.0
+                res.status, res.metrics["min_funnel_margin"], res.stop_time, t_final
             )
         else:
             rob = self.monitor.robustness(res)
@@ -111,7 +146,7 @@ def run_psytaliro(problem: str, which: str, seeds: int, budget: int) -> dict:
     firsts, sims, seconds, inside = [], 0, 0.0, 0.0
     for seed in range(seeds):
         box = _BlackBox(problem)
-        names = list(BOUNDS)
+        names = list(BOUNDS[problem])
 
         @staliro.costfunc
         def cost(inputs, box=box, names=names):
@@ -119,7 +154,7 @@ def run_psytaliro(problem: str, which: str, seeds: int, budget: int) -> dict:
 
         optimiser = UniformRandom(min_cost=0.0) if which == "random" else DualAnnealing(0.0)
         options = staliro.TestOptions(
-            static_inputs=dict(BOUNDS), iterations=budget, runs=1, seed=seed + 1
+            static_inputs=dict(BOUNDS[problem]), iterations=budget, runs=1, seed=seed + 1
         )
         start = time.perf_counter()
         staliro.staliro(cost, optimiser, options)
@@ -134,10 +169,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--budget", type=int, default=100)
-    parser.add_argument("--problems", default="funnel,stl")
+    parser.add_argument("--problems", default="funnel,stl,ppc")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args()
-    mtnftc.simulate(mtnftc.load_scenario(SYSTEM))  # load the compiled structure first
+    for problem in args.problems.split(","):  # load the compiled structures first
+        mtnftc.simulate(mtnftc.load_scenario(scenario_path(problem)))
     out: dict = {}
     for problem in args.problems.split(","):
         rows = [run_mtnftc(problem, o, args.seeds, args.budget) for o in OPTIMISERS]
