@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 
 import numpy as np
 import pytest
@@ -290,6 +291,16 @@ def test_a_number_of_y_d_runs_one_batch_per_structure(lock):
     assert all(0.25 < r["robustness"] < 0.5 for r in res.rows)  # the error starts off 0
     sc = worst_scenario(res)
     assert sc.reference.evaluate(0.0) == pytest.approx(res.worst_values["reference.y_d[0]"])
+
+
+def test_a_missing_package_is_one_line(lock, monkeypatch):
+    monkeypatch.setitem(sys.modules, "rtamt", None)  # import rtamt raises ImportError
+    spec = _spec(lock, 2.4, specification="always(abs(u2) < 9)")
+    with pytest.raises(mtnftc.ScenarioError, match=r"specification: .*needs rtamt: pip install"):
+        falsify_plan_from_dict(spec)
+    monkeypatch.setitem(sys.modules, "cma", None)
+    with pytest.raises(mtnftc.ScenarioError, match=r"optimisers: .*cma package: pip install"):
+        run_search(falsify_plan_from_dict(_spec(lock, 2.4, optimisers=["cma"])))
 
 
 BAD = [
