@@ -22,14 +22,15 @@ pytest.importorskip("rtamt")
 
 import mtnftc
 from mtnftc.cli import cli
-from mtnftc.studies.falsify import run as falsify_run
+from mtnftc.studies.falsify import evaluate as falsify_evaluate
+from mtnftc.studies.falsify.evaluate import Evaluator
 from mtnftc.studies.falsify.output import reproduce, worst_scenario
 from mtnftc.studies.falsify.robustness import (
     StlMonitor,
     funnel_robustness,
     merged_series,
 )
-from mtnftc.studies.falsify.run import Evaluator, run_search
+from mtnftc.studies.falsify.run import run_search
 from mtnftc.studies.falsify.spec import (
     SwitchingSearch,
     falsify_plan_from_dict,
@@ -238,7 +239,7 @@ def test_worst_case_file_reproduces_its_robustness(lock, tmp_path):
 
 
 def test_ctrl_c_keeps_the_best_found_so_far(lock, monkeypatch):
-    real, calls = falsify_run.Evaluator._run_group, []
+    real, calls = falsify_evaluate.Evaluator._run_group, []
 
     def interrupted_at_the_third(self, base, points):
         calls.append(1)
@@ -246,7 +247,7 @@ def test_ctrl_c_keeps_the_best_found_so_far(lock, monkeypatch):
             raise KeyboardInterrupt
         return real(self, base, points)
 
-    monkeypatch.setattr(falsify_run.Evaluator, "_run_group", interrupted_at_the_third)
+    monkeypatch.setattr(falsify_evaluate.Evaluator, "_run_group", interrupted_at_the_third)
     res = mtnftc.falsify(_spec(lock, 2.4, optimisers=["random", "sobol"]))
     assert res.status == "interrupted"
     assert len(res.rows) == 12 and list(res.optimisers) == ["random"]
