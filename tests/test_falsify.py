@@ -330,6 +330,12 @@ BAD = [
     ),
     ("budget = 5\n", "param", "nothing to search"),
     (
+        '[[param]]\npath = "simulation.t_final"\nbounds = [5, 9]\n',
+        "param[0].path",
+        "not the adversary's",
+    ),
+    ('[[param]]\npath = "controller.mtn.order"\nbounds = [1, 3]\n', "param[0].path", "structure"),
+    (
         'optimisers = ["nelder"]\n[[param]]\npath = "funnel.a"\nbounds = [1, 2]\n',
         "optimisers",
         "unknown optimiser",

@@ -60,8 +60,8 @@ _TOP_KEYS = (
 )
 _PARAM_KEYS = ("path", "bounds")
 _SWITCHING_KEYS = ("pieces", "min_dwell", "max_dwell", "modes")
-# Paths that change the compiled structure, method or step: not numbers to search.
-_STRUCTURAL = ("controller.mtn", "simulation.dt", "simulation.method", "switching.kind")
+# Paths that change the compiled structure: not numbers to search (simulation.* neither).
+_STRUCTURAL = ("controller.mtn", "switching.kind")
 SCALE_PATH = "plant.external_fault.scale"
 _Y_D = re.compile(r"reference\.y_d\[([0-9]+)\]")
 # A number as written in an expression (not the digits of a name such as x1).
@@ -264,6 +264,48 @@ def _bounds(table: dict, key: str) -> tuple[float, float]:
     return low, high
 
 
+def _expression_param(path: str, low: float, high: float, resolved: dict) -> Param | None:
+    """Return the param of a number inside an expression (``E``'s scale, ``y_d``'s), or None."""
+    if path == SCALE_PATH:
+        if "external_fault" not in resolved.get("plant", {}):
+            raise ScenarioError("the scenario has no external fault")
+        return Param(path, low, high, "scale")
+    match = _Y_D.fullmatch(path)
+    if match is None:
+        return None
+    index, count = int(match.group(1)), len(NUMBER.findall(resolved["reference"]["y_d"]))
+    if index >= count:
+        raise ScenarioError(f"y_d has {count} numbers (indices count from 0)")
+    return Param(path, low, high, "y_d", index)
+
+
+def _check_number_path(path: str, resolved: dict, searched_switching: bool) -> None:
+    """Refuse a path that names no number the adversary may choose (one line, no key)."""
+    head = path.split(".")[0].split("[")[0]
+    if head == "simulation":
+        raise ScenarioError(
+            "the simulation's settings (horizon, tolerances) are not the adversary's to "
+            "choose: set them with set = [...]"
+        )
+    if path.startswith(_STRUCTURAL):
+        raise ScenarioError(
+            f"{one_line(path, 80)} changes the compiled structure; a falsification searches "
+            "numbers"
+        )
+    if searched_switching and head == "switching":
+        raise ScenarioError(
+            "the [switching] table searches the switching signal: its keys are not params"
+        )
+    problem = check_path(resolved, path)
+    if problem:
+        raise ScenarioError(f"{problem[0]}: {problem[1]}")
+    current = value_at(resolved, path)
+    if current is not None and (isinstance(current, bool) or not isinstance(current, int | float)):
+        raise ScenarioError(
+            f"{one_line(path, 80)} is not a number (it holds {one_line(_toml(current), 60)})"
+        )
+
+
 def _param(table: object, key: str, resolved: dict, searched_switching: bool) -> Param:
     if not isinstance(table, dict):
         raise ScenarioError("expected a table ([[param]])", key=key)
@@ -276,39 +318,13 @@ def _param(table: object, key: str, resolved: dict, searched_switching: bool) ->
     if not isinstance(path, str) or not path.strip():
         raise ScenarioError("missing required key (a scenario key path)", key=f"{key}.path")
     low, high = _bounds(table, key)
-    if path == SCALE_PATH:
-        if "external_fault" not in resolved.get("plant", {}):
-            raise ScenarioError("the scenario has no external fault", key=f"{key}.path")
-        return Param(path, low, high, "scale")
-    match = _Y_D.fullmatch(path)
-    if match:
-        index, count = int(match.group(1)), len(NUMBER.findall(resolved["reference"]["y_d"]))
-        if index >= count:
-            raise ScenarioError(
-                f"y_d has {count} numbers (indices count from 0)", key=f"{key}.path"
-            )
-        return Param(path, low, high, "y_d", index)
-    if path.startswith(_STRUCTURAL):
-        raise ScenarioError(
-            f"{one_line(path, 80)} changes the compiled structure, method or step; "
-            "a falsification searches numbers",
-            key=f"{key}.path",
-        )
-    if searched_switching and path.split(".")[0].split("[")[0] == "switching":
-        raise ScenarioError(
-            "the [switching] table searches the switching signal: its keys are not params",
-            key=f"{key}.path",
-        )
-    problem = check_path(resolved, path)
-    if problem:
-        raise ScenarioError(f"{problem[0]}: {problem[1]}", key=f"{key}.path")
-    current = value_at(resolved, path)
-    if current is not None and (isinstance(current, bool) or not isinstance(current, int | float)):
-        raise ScenarioError(
-            f"{one_line(path, 80)} is not a number (it holds {one_line(_toml(current), 60)})",
-            key=f"{key}.path",
-        )
-    return Param(path, low, high)
+    try:
+        param = _expression_param(path, low, high, resolved)
+        if param is None:
+            _check_number_path(path, resolved, searched_switching)
+    except ScenarioError as exc:
+        raise ScenarioError(exc.reason, key=f"{key}.path") from None
+    return param or Param(path, low, high)
 
 
 def _positive(table: dict, name: str, key: str) -> float:
