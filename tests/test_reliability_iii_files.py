@@ -87,8 +87,8 @@ import mtnftc
 from mtnftc._base.files import atomic_write_bytes
 from mtnftc.cli import cli
 from mtnftc.output import write_run
-from mtnftc.report import GENERATOR, report_html
 from mtnftc.simulation import batch
+from mtnftc.studies.report import GENERATOR, report_html
 from mtnftc.studies.sweep.study import SweepError
 
 SRC = str(Path(mtnftc.__file__).resolve().parents[1])  # the tree under test, for subprocesses

@@ -13,7 +13,7 @@ import pytest
 import mtnftc
 from mtnftc.cli import main
 from mtnftc.output import OutputFolderError, is_run_record, write_run
-from mtnftc.report import report_html, write_report
+from mtnftc.studies.report import report_html, write_report
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 

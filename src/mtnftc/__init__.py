@@ -41,6 +41,7 @@ if TYPE_CHECKING:  # pragma: no cover - what the lazy names are, for type checke
     from mtnftc.simulation.result import SimulationResult
     from mtnftc.simulation.simulate import simulate
     from mtnftc.studies.compare import Comparison, compare
+    from mtnftc.studies.falsify import FalsifyResult, falsify, load_falsify_spec
     from mtnftc.studies.sweep.study import SweepResult, load_sweep_spec, read_sweep, sweep
     from mtnftc.studies.tune.study import TuneResult, load_tune_spec, tune
     from mtnftc.system.faults import (
@@ -114,6 +115,9 @@ _LAZY = {
     "tune": "studies.tune.study",
     "TuneResult": "studies.tune.study",
     "load_tune_spec": "studies.tune.study",
+    "falsify": "studies.falsify",
+    "FalsifyResult": "studies.falsify",
+    "load_falsify_spec": "studies.falsify",
 }
 
 __all__ = [  # static, for type checkers and linters; the same names as _LAZY (tested)
@@ -123,6 +127,7 @@ __all__ = [  # static, for type checkers and linters; the same names as _LAZY (t
     "Controller",
     "ExpressionError",
     "ExternalFault",
+    "FalsifyResult",
     "Floating",
     "Funnel",
     "FuzzyBasis",
@@ -155,6 +160,8 @@ __all__ = [  # static, for type checkers and linters; the same names as _LAZY (t
     "cache_info",
     "compare",
     "export",
+    "falsify",
+    "load_falsify_spec",
     "load_scenario",
     "load_sweep_spec",
     "load_tune_spec",

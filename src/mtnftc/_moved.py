@@ -29,6 +29,7 @@ MOVED = {
     "mtnftc.plant": "mtnftc.system.plant",
     "mtnftc.plotting": "mtnftc.simulation.plotting",
     "mtnftc.reference": "mtnftc.system.reference_signal",
+    "mtnftc.report": "mtnftc.studies.report",
     "mtnftc.result": "mtnftc.simulation.result",
     "mtnftc.scenario_file": "mtnftc.scenario.files",
     "mtnftc.simulate": "mtnftc.simulation.simulate",

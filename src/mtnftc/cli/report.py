@@ -34,7 +34,7 @@ def report_command(folder: Path, out: Path | None) -> int:
     on a phone. Nothing is simulated again. An existing --out is replaced only if it is
     an earlier report (there is no --force: any other file is the user's data).
     """
-    from mtnftc.report import write_report
+    from mtnftc.studies.report import write_report
 
     path = write_report(folder, out)
     click.echo(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB)")
