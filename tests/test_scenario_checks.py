@@ -18,7 +18,6 @@ from mtnftc.scenario.core import _CROSS_CHECKS, _KINDS, Scenario, replace_parts
 from mtnftc.scenario.files import scenario_from_dict, scenario_to_dict
 from mtnftc.simulation.engines import _packing
 from mtnftc.simulation.engines._tableau import tableau
-from mtnftc.simulation.engines.closed_loop import ClosedLoop
 
 
 class _Reading:
@@ -75,7 +74,7 @@ def test_each_check_reads_only_the_parts_it_declares(check):
 def test_each_shared_piece_reads_only_the_parts_it_declares(piece):
     make = {
         "numbers": lambda sc: _packing._controller_numbers(
-            sc, sc.controller.compiled_numbers(sc, ClosedLoop(sc).constants)
+            sc, sc.controller.compiled_numbers(sc, sc.controller.constants(sc))
         ),
         "options": lambda sc: _packing._options(sc, tableau("RK45"), 0.0),
         "ipar": lambda sc: _packing._method_ipar(sc, tableau("DOP853"), 0.01),
