@@ -6,6 +6,9 @@ exit status 2. A run folder that cannot be written once the run is done (disk fu
 permission denied...) ends with one line naming the file and the reason, e.g.
 ``mtnftc: error: cannot write runs/x/metrics.json: No space left on device``, and exit
 status 6; the folder is then left as it was. See :data:`EPILOG` for the exit statuses.
+
+The top layer: it may import the public modules of every layer below (no private one,
+tests/test_architecture.py).
 """
 
 from __future__ import annotations

@@ -3,7 +3,9 @@
 :func:`falsify` reads a falsification spec (``docs/falsification.md``), runs each
 optimiser at one budget of simulations (one batch call per generation) and writes the
 worst case found as a scenario file ``mtnftc run`` reproduces, with its run folder and
-report page, the robustness against the simulations, and a summary.
+report page, the robustness against the simulations, and a summary. May import
+:mod:`mtnftc.studies.sweep` (its key paths), :mod:`mtnftc.studies.report`,
+:mod:`mtnftc.output`, :mod:`mtnftc.simulation` and below.
 """
 
 from .run import FalsifyResult, falsify
