@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 import mtnftc
-from mtnftc.simulation.batch import _variants
+from mtnftc.simulation.batch import _Variants
 from mtnftc.studies.falsify.robustness import StlMonitor, funnel_robustness
 from mtnftc.studies.falsify.spec import OPTIMISERS
 
@@ -123,7 +123,7 @@ class _BlackBox:
 
     def __call__(self, values: dict) -> float:
         start = time.perf_counter()
-        sc = _variants(self.base, {k: [v] for k, v in values.items()})[0][0]
+        sc = _Variants(self.base, {k: [v] for k, v in values.items()}, {}).build(0, 1)[0]
         res = mtnftc.simulate(sc, engine="compiled")
         if self.monitor is None:
             t_final = self.base.simulation.t_final

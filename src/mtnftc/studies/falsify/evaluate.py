@@ -24,7 +24,7 @@ import numpy as np
 from mtnftc.errors import ScenarioError
 from mtnftc.scenario.core import Scenario
 from mtnftc.scenario.files import scenario_from_dict
-from mtnftc.simulation.batch import _variants, simulate_many
+from mtnftc.simulation.batch import _Variants, simulate_many
 from mtnftc.simulation.simulate import simulate
 from mtnftc.studies.sweep.spec import apply_values
 from mtnftc.system.switching import ScheduledSwitching
@@ -137,7 +137,7 @@ class Evaluator:
         return out
 
     def _simulate_rows(self, base: Scenario, params: dict, count: int) -> list[tuple]:
-        variants, _ = _variants(base, params) if params else ([base] * count, {})
+        variants = _Variants(base, params, {}).build(0, count) if params else [base] * count
         out: list[tuple] = []
         try:
             for sc in variants:
