@@ -46,9 +46,7 @@ class Evaluator:
         self.plan = plan
         self.threads = threads
         self.monitor = (
-            None
-            if plan.specification == FUNNEL
-            else StlMonitor(plan.specification, scenario_from_dict(plan.scenario, plan.source))
+            None if plan.specification == FUNNEL else StlMonitor(plan.specification, self._base())
         )
         self.rows: list[dict] = []
         self.points: list[np.ndarray] = []  # each row's unit coordinates
@@ -60,10 +58,12 @@ class Evaluator:
         self.count = 0
         self.generation = 0
         self.first_falsified: int | None = None
+        self._best = math.inf  # the current optimiser's lowest robustness so far
 
     def start(self, name: str) -> None:
         """Start counting for optimiser ``name``."""
         self.optimiser, self.count, self.generation, self.first_falsified = name, 0, 0, None
+        self._best = math.inf
 
     def remaining(self) -> int:
         """Return how many simulations the current optimiser may still run (0: stop)."""
@@ -71,16 +71,28 @@ class Evaluator:
             return 0
         return max(self.plan.budget - self.count, 0)
 
+    def _base(self) -> Scenario:
+        """Return the scenario of the spec (built when the spec was checked)."""
+        plan = self.plan
+        return (
+            plan.built
+            if plan.built is not None
+            else scenario_from_dict(plan.scenario, plan.source)
+        )
+
     def _group(self, key: tuple, u: np.ndarray) -> Scenario | ScenarioError:
         if key not in self._groups:
             if len(self._groups) > 64:
                 self._groups.clear()
             try:
-                data = self.plan.scenario
                 items = self.plan.expression_items(u)
-                if items:
-                    data = apply_values(data, items, self.plan.source)
-                self._groups[key] = scenario_from_dict(data, self.plan.source)
+                self._groups[key] = (
+                    scenario_from_dict(
+                        apply_values(self.plan.scenario, items, self.plan.source), self.plan.source
+                    )
+                    if items
+                    else self._base()
+                )
             except ScenarioError as exc:
                 self._groups[key] = exc
         return self._groups[key]
@@ -182,7 +194,7 @@ class Evaluator:
         return np.array([r[0] for r in results], dtype=float)
 
     def _record(self, points: np.ndarray, results: list) -> None:
-        best = self.best_so_far()
+        best = self._best
         labels = [p.path for p in self.plan.params]
         for u, r in zip(points, results, strict=True):
             if r is None or r[1] == "interrupted":
@@ -214,13 +226,12 @@ class Evaluator:
             self.rows.append(row)
             self.points.append(np.array(u))
         self._tables.clear()
+        self._best = best
         self.generation += 1
 
     def best_so_far(self) -> float:
         """Return the current optimiser's lowest robustness so far (inf if none)."""
-        values = [r["robustness"] for r in self.rows if r["optimiser"] == self.optimiser]
-        finite = [v for v in values if math.isfinite(v)]
-        return min(finite) if finite else math.inf
+        return self._best
 
     def worst(self) -> int | None:
         """Return the index (in :attr:`rows`) of the lowest robustness of all, None if none."""

@@ -21,7 +21,7 @@ import numpy as np
 from mtnftc.errors import ScenarioError
 
 from .evaluate import Evaluator
-from .search import optimiser_seeds, run_optimiser
+from .search import optimiser_seeds, prepare, run_optimiser
 from .spec import FalsifyPlan, falsify_plan_from_dict, load_falsify_spec
 
 __all__ = ["FalsifyResult", "falsify", "run_search"]
@@ -207,6 +207,7 @@ def run_search(
 ) -> FalsifyResult:
     """Run the search of ``plan`` and return its result, writing nothing."""
     _check_packages(plan)
+    prepare(plan.optimisers)  # their imports are not the search's time
     ev = Evaluator(plan, threads)
     tracker = _Progress(progress)
     start = time.perf_counter()

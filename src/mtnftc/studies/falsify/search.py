@@ -28,6 +28,7 @@ DE as :data:`PENALTY`.
 from __future__ import annotations
 
 import contextlib
+import copy
 import inspect
 import math
 import warnings
@@ -35,10 +36,14 @@ from collections.abc import Callable
 
 import numpy as np
 
-__all__ = ["PENALTY", "optimiser_seeds", "run_optimiser"]
+__all__ = ["PENALTY", "optimiser_seeds", "prepare", "run_optimiser"]
 
 PENALTY = 1e6
 CMA_SIGMA0 = 0.3
+# Above this many coordinates CMA-ES keeps a diagonal covariance (sep-CMA-ES, ``cma``'s
+# ``CMA_diagonal``): a full one of 5,001 coordinates took 1.4 s to start and 0.7 s per
+# generation, and a search of a few hundred runs cannot learn its 12.5 million entries.
+CMA_FULL_MAX = 1000
 
 Evaluate = Callable[[np.ndarray], np.ndarray]
 _CONTROLLER = None  # threadpoolctl's, made on first use (False: not installed)
@@ -76,6 +81,45 @@ def _one_blas_thread():
     if _CONTROLLER is False:
         return contextlib.nullcontext()
     return _CONTROLLER.limit(limits=1, user_api="blas")
+
+
+def prepare(names: tuple[str, ...]) -> None:
+    """Import what optimisers ``names`` need (before a search's clock starts)."""
+    if "cma" in names:
+        import cma  # noqa: F401
+
+        _one_blas_thread()
+    if "de" in names:
+        import scipy.optimize
+    if "sobol" in names:
+        import scipy.stats.qmc  # noqa: F401
+
+
+_CMA_OPTIONS: dict = {}  # the options of a new CMA-ES, evaluated, by (dimension, population)
+
+
+def _cma_options(dim: int, lam: int, seed: int) -> dict:
+    """Return the options of a CMA-ES of ``dim`` coordinates and population ``lam``.
+
+    ``cma`` evaluates its 100-odd default options (strings such as ``"1e-11"``) for each
+    new strategy, 8 ms of an IPOP restart; given the evaluated options of a strategy of
+    the same dimension and population, it starts the same strategy in 3 ms.
+    """
+    import cma
+
+    key = (dim, lam)
+    if key not in _CMA_OPTIONS:
+        options = {"verbose": -9, "popsize": lam}
+        if dim > CMA_FULL_MAX:
+            options["CMA_diagonal"] = True
+        with _one_blas_thread():
+            es = cma.CMAEvolutionStrategy([0.5] * dim, CMA_SIGMA0, dict(options, seed=1))
+        _CMA_OPTIONS[key] = dict(es.opts)
+    options = {  # fresh lists and dicts (cma may change them), the same functions
+        k: copy.deepcopy(v) if isinstance(v, list | dict) else v
+        for k, v in _CMA_OPTIONS[key].items()
+    }
+    return dict(options, seed=seed)
 
 
 def mirrored(x: np.ndarray) -> np.ndarray:
@@ -124,11 +168,7 @@ def _cma(evaluate: Evaluate, d: int, population: int, seed: int, remaining) -> N
     restart = 0
     while remaining() > 0:
         x0 = np.full(dim, 0.5) if restart == 0 else rng.random(dim)
-        options = {
-            "seed": int(rng.integers(1, 2**31 - 1)),
-            "verbose": -9,
-            "popsize": lam,
-        }
+        options = _cma_options(dim, lam, int(rng.integers(1, 2**31 - 1)))
         with _one_blas_thread():
             es = cma.CMAEvolutionStrategy(x0.tolist(), CMA_SIGMA0, options)
         while not es.stop() and remaining() > 0:

@@ -172,6 +172,9 @@ class FalsifyPlan:
     text: str = ""
     source: str = "<api>"
     _t_final: float = field(default=50.0, repr=False)
+    # the scenario built from ``scenario`` when the spec was checked: a search without
+    # expression params runs every candidate from it instead of building it again
+    built: Scenario | None = field(default=None, repr=False)
 
     @property
     def dim(self) -> int:
@@ -441,6 +444,7 @@ def _plan(data: dict, folder: Path | None, text: str, source: str) -> FalsifyPla
         text=text,
         source=source,
         _t_final=sc.simulation.t_final,
+        built=sc,
     )
 
 
