@@ -1,15 +1,16 @@
 """The falsification study of docs/falsification.md: adversarial switching and fault schedules.
 
-    python benchmarks/falsify_study.py [--budget 64] [--t-final 20] [--json study.json]
+    python benchmarks/falsify_study.py [--budget 128] [--t-final T] [--json study.json]
     python benchmarks/falsify_study.py --part faults --out-dir runs/  # worst cases' folders
 
-On paper-example-1, paper-example-2 and demo-4state (horizon ``--t-final``):
+On paper-example-1, paper-example-2 and demo-4state, over each scenario's own horizon
+(50 s, 50 s, 25 s; ``--t-final`` sets another for all):
 
 ``switching``
     The paper's controller under adversarial switching: ``pieces`` dwell times in
-    ``[d, 4 d]`` and their modes, for the minimum dwell ``d`` from 4 s down to 0.01 s
-    (pieces enough to switch over the whole horizon, at most 40: with ``d = 0.1`` and
-    ``0.01`` the adversary switches over the first 16 s and 1.6 s).
+    ``[d, 4 d]`` and their modes, for the minimum dwell ``d`` from 4 s down to 0.01 s,
+    with pieces enough to switch over the whole horizon at the minimum dwell
+    (``ceil(t_final / d) + 1``: 5,001 pieces at 0.01 s over 50 s).
 ``faults``
     Adversarial fault schedules within Assumption 1 (Assumption 1 bounds the plant's
     gains, not the faults; the faults are those the paper's Remark allows): each fault's
@@ -26,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -39,7 +41,13 @@ from mtnftc.studies.falsify.spec import falsify_plan_from_dict
 SYSTEMS = ("paper-example-1", "paper-example-2", "demo-4state")
 DWELLS = (4.0, 1.0, 0.1, 0.01)
 STUDY_CONTROLLERS = ("mtn-ftc", "unaware", "no-vF", "ppc")
-MAX_PIECES = 40
+
+
+def horizon(system: str, t_final: float | None) -> float:
+    """Return ``t_final``, or the scenario's own horizon if None."""
+    if t_final is not None:
+        return t_final
+    return mtnftc.load_scenario(system).simulation.t_final
 
 
 def _base(system: str, t_final: float) -> list[str]:
@@ -47,7 +55,7 @@ def _base(system: str, t_final: float) -> list[str]:
 
 
 def switching_spec(system: str, dwell: float, t_final: float, budget: int) -> dict:
-    pieces = min(math.ceil(t_final / dwell) + 1, MAX_PIECES)
+    pieces = math.ceil(t_final / dwell) + 1  # the whole horizon at the minimum dwell
     return {
         "scenario": system,
         "set": _base(system, t_final),
@@ -97,6 +105,7 @@ def _row(label: str, res) -> dict:
         "simulations": sum(v["simulations"] for v in per.values()),
         "sims_per_s": round(sum(v["simulations"] for v in per.values()) / res.elapsed, 1),
         "search_overhead": round(res.overhead, 4),
+        "seconds": round(res.elapsed, 1),
         "worst_values": res.worst_values,
     }
 
@@ -107,7 +116,7 @@ def _print(row: dict) -> None:
         f"| {row['case']} | {'yes' if row['falsified'] else 'no'} | "
         f"{row['worst_robustness']:.4g} ({row['worst_status']}) | {row['cma_best']:.4g} | "
         f"{row['random_best']:.4g} | {firsts} | {row['sims_per_s']:g} | "
-        f"{100 * row['search_overhead']:.1f} % |",
+        f"{100 * row['search_overhead']:.1f} % | {row['seconds']:g} s |",
         flush=True,
     )
 
@@ -121,8 +130,8 @@ def _write(res, out_dir: Path | None, label: str) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--budget", type=int, default=64)
-    parser.add_argument("--t-final", type=float, default=20.0)
+    parser.add_argument("--budget", type=int, default=128)
+    parser.add_argument("--t-final", type=float, default=None)
     parser.add_argument("--part", default="switching,faults")
     parser.add_argument("--systems", default=",".join(SYSTEMS))
     parser.add_argument("--json", type=Path, default=None)
@@ -132,16 +141,15 @@ def main() -> None:
     rows: list[dict] = []
     head = (
         "| case | falsified | worst robustness (status) | CMA best | random best | "
-        "sims to falsify (CMA / random) | sims/s | overhead |\n|---|---|---|---|---|---|---|---|"
+        "sims to falsify (CMA / random) | sims/s | overhead | time |\n" + "|---" * 9 + "|"
     )
     start = time.perf_counter()
     if "switching" in args.part:
         print(f"\nadversarial switching, budget {args.budget} per optimiser\n{head}")
         for system in systems:
             for dwell in DWELLS:
-                plan = falsify_plan_from_dict(
-                    switching_spec(system, dwell, args.t_final, args.budget)
-                )
+                t_final = horizon(system, args.t_final)
+                plan = falsify_plan_from_dict(switching_spec(system, dwell, t_final, args.budget))
                 res = run_search(plan)
                 rows.append(_row(f"{system}, min dwell {dwell:g} s", res))
                 _print(rows[-1])
@@ -150,17 +158,18 @@ def main() -> None:
         print(f"\nadversarial fault schedules, budget {args.budget} per optimiser\n{head}")
         with tempfile.TemporaryDirectory() as tmp:
             for system in systems:
-                base = mtnftc.load_scenario(system, _base(system, args.t_final))
+                t_final = horizon(system, args.t_final)
+                base = mtnftc.load_scenario(system, _base(system, t_final))
                 for name in STUDY_CONTROLLERS:
                     sc = CONTROLLERS[name].make(base)
                     path = Path(tmp) / f"{system}-{name}.toml"
                     path.write_text(scenario_to_toml(sc), encoding="utf-8")
-                    spec = faults_spec(path, scenario_to_dict(sc), args.t_final, args.budget)
+                    spec = faults_spec(path, scenario_to_dict(sc), t_final, args.budget)
                     res = run_search(falsify_plan_from_dict(spec))
                     rows.append(_row(f"{system}, {name}", res))
                     _print(rows[-1])
                     _write(res, args.out_dir, rows[-1]["case"])
-    print(f"\n{time.perf_counter() - start:.0f} s in all")
+    print(f"\n{time.perf_counter() - start:.0f} s in all; load average {os.getloadavg()}")
     if args.json:
         args.json.write_text(json.dumps(rows, indent=2, default=str) + "\n", encoding="utf-8")
 

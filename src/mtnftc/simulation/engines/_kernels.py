@@ -15,6 +15,7 @@ import ast
 import functools
 import hashlib
 import logging
+import os
 import threading
 import time
 from collections import OrderedDict
@@ -270,6 +271,12 @@ def driver() -> Driver:
     global _DRIVER
     with _LOCK:
         if _DRIVER is None:
+            # numba's OpenMP threads sleep, not spin, once a parallel call ends (unless the
+            # user says otherwise): spinning, they held both cores of a two-core machine
+            # after each batch call, and the Python around the calls (the next call's
+            # variants, a search's optimiser) ran at a third of its speed. Read by the
+            # OpenMP runtime when numba first loads it, at the first parallel call.
+            os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
             import numba  # noqa: F401 - ImportError here means "no compiled engine"
 
             start = time.perf_counter()

@@ -15,7 +15,6 @@ candidate need more than that:
 
 from __future__ import annotations
 
-import json
 import math
 import time
 
@@ -222,7 +221,7 @@ class Evaluator:
                 table = self._tables.pop(u.tobytes(), None) or self.plan.switching.table(
                     u[len(labels) :], self.plan.t_final
                 )
-                row["switching"] = json.dumps({"times": table["times"], "modes": table["modes"]})
+                row["switching"] = {"times": table["times"], "modes": table["modes"]}
             self.rows.append(row)
             self.points.append(np.array(u))
         self._tables.clear()

@@ -49,6 +49,8 @@ def _cell(value) -> str:
         return repr(value) if math.isfinite(value) else ("nan" if value != value else str(value))
     if value is None:
         return ""
+    if isinstance(value, dict):  # a schedule: JSON, made here rather than per run searched
+        return json.dumps(value)
     return str(value)
 
 

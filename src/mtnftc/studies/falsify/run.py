@@ -8,7 +8,6 @@ finished is kept and written.
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import sys
@@ -53,7 +52,8 @@ class FalsifyResult:
         ``simulations_to_falsify`` (the first run below 0, None if none),
         ``seconds``, ``simulations_per_second``.
     rows
-        One dict per simulation (``robustness.csv``).
+        One dict per simulation (``robustness.csv``; a searched schedule as a dict of
+        ``times`` and ``modes``).
     sim_seconds, elapsed
         Time inside the simulations, and in all.
     """
@@ -220,7 +220,7 @@ def run_search(
     row = ev.rows[worst] if worst is not None else {}
     values = {p.path: row[p.path] for p in plan.params} if row else {}
     if row and plan.switching is not None:
-        values["switching"] = json.loads(row["switching"])
+        values["switching"] = dict(row["switching"])
     return FalsifyResult(
         plan=plan,
         status=status,
