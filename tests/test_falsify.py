@@ -9,8 +9,11 @@ surplus drives ``x1`` out of the funnel: the violation region is known exactly.
 
 from __future__ import annotations
 
+import csv
+import io
 import json
 import math
+import os
 import sys
 
 import numpy as np
@@ -368,3 +371,53 @@ def test_cli_exit_status_and_line(lock, tmp_path):
     assert "FALSIFIED (first run below 0: random at 1)" in res.stdout
     res = CliRunner().invoke(cli, ["falsify", str(spec), "--out", str(tmp_path / "o")])
     assert res.exit_code == 2 and "not empty" in res.stderr
+
+
+def test_cma_restarts_start_as_a_new_strategy_would():
+    # the evaluated options reused for a restart give the strategy cma would make anew,
+    # with the restart's own seed (a copy of cma's random function would drop the seed)
+    import cma
+
+    from mtnftc.studies.falsify import search
+
+    def asks(options):
+        es = cma.CMAEvolutionStrategy([0.3, 0.7, 0.4], 0.3, options)
+        return np.array([es.ask() for _ in range(2)])
+
+    for seed in (11, 12):
+        fresh = asks({"seed": seed, "verbose": -9, "popsize": 7})
+        assert np.array_equal(asks(search._cma_options(3, 7, seed)), fresh)
+    assert not np.array_equal(
+        asks(search._cma_options(3, 7, 11)), asks(search._cma_options(3, 7, 12))
+    )
+    assert search._cma_options(3, 7, 1)["CMA_diagonal"] == 0
+    assert search._cma_options(search.CMA_FULL_MAX + 1, 7, 1)["CMA_diagonal"] is True
+
+
+def test_a_search_runs_from_the_spec_s_built_scenario(lock, monkeypatch):
+    plan = falsify_plan_from_dict(_spec(lock, 3.0, budget=4, optimisers=["random"]))
+
+    def built_again(*_):
+        raise AssertionError("the scenario was built again")
+
+    monkeypatch.setattr(falsify_evaluate, "scenario_from_dict", built_again)
+    res = run_search(plan)
+    assert res.optimisers["random"]["simulations"] == 4
+
+
+def test_the_batch_engine_s_threads_sleep_between_calls():
+    from mtnftc.simulation.engines._kernels import driver
+
+    driver()
+    assert os.environ.get("OMP_WAIT_POLICY")  # PASSIVE unless the user set it
+
+
+def test_a_schedule_is_a_dict_in_the_rows_and_json_in_the_csv(lock):
+    from mtnftc.studies.falsify.output import robustness_csv
+
+    spec = _spec(lock, 3.0, budget=3, optimisers=["random"])
+    spec["switching"] = {"pieces": 4, "min_dwell": 0.5, "max_dwell": 1.5}
+    res = run_search(falsify_plan_from_dict(spec))
+    cells = [r["switching"] for r in csv.DictReader(io.StringIO(robustness_csv(res)))]
+    assert [json.loads(c) for c in cells] == [r["switching"] for r in res.rows]
+    assert all(len(r["switching"]["times"]) == len(r["switching"]["modes"]) for r in res.rows)

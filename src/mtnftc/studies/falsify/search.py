@@ -42,8 +42,9 @@ PENALTY = 1e6
 CMA_SIGMA0 = 0.3
 # Above this many coordinates CMA-ES keeps a diagonal covariance (sep-CMA-ES, ``cma``'s
 # ``CMA_diagonal``): a full one of 5,001 coordinates took 1.4 s to start and 0.7 s per
-# generation, and a search of a few hundred runs cannot learn its 12.5 million entries.
-CMA_FULL_MAX = 1000
+# generation, one of 501 some 5 % of the search's time, and a search of a few hundred
+# runs cannot learn its 125,000 (or 12.5 million) entries.
+CMA_FULL_MAX = 100
 
 Evaluate = Callable[[np.ndarray], np.ndarray]
 _CONTROLLER = None  # threadpoolctl's, made on first use (False: not installed)
