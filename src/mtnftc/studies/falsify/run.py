@@ -8,7 +8,6 @@ finished is kept and written.
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import sys
@@ -21,7 +20,7 @@ import numpy as np
 from mtnftc.errors import ScenarioError
 
 from .evaluate import Evaluator
-from .search import optimiser_seeds, run_optimiser
+from .search import optimiser_seeds, prepare, run_optimiser
 from .spec import FalsifyPlan, falsify_plan_from_dict, load_falsify_spec
 
 __all__ = ["FalsifyResult", "falsify", "run_search"]
@@ -53,7 +52,8 @@ class FalsifyResult:
         ``simulations_to_falsify`` (the first run below 0, None if none),
         ``seconds``, ``simulations_per_second``.
     rows
-        One dict per simulation (``robustness.csv``).
+        One dict per simulation (``robustness.csv``; a searched schedule as a dict of
+        ``times`` and ``modes``).
     sim_seconds, elapsed
         Time inside the simulations, and in all.
     """
@@ -207,6 +207,7 @@ def run_search(
 ) -> FalsifyResult:
     """Run the search of ``plan`` and return its result, writing nothing."""
     _check_packages(plan)
+    prepare(plan.optimisers)  # their imports are not the search's time
     ev = Evaluator(plan, threads)
     tracker = _Progress(progress)
     start = time.perf_counter()
@@ -219,7 +220,7 @@ def run_search(
     row = ev.rows[worst] if worst is not None else {}
     values = {p.path: row[p.path] for p in plan.params} if row else {}
     if row and plan.switching is not None:
-        values["switching"] = json.loads(row["switching"])
+        values["switching"] = dict(row["switching"])
     return FalsifyResult(
         plan=plan,
         status=status,
