@@ -288,15 +288,6 @@ class _Variants:
             return ScenarioError(f"cannot take {value!r} ({exc})", key=key)
 
 
-def _variants(scenarios, params: Mapping | None) -> tuple[list, dict]:
-    """Return every variant (a Scenario or the ScenarioError that stopped it) and the params.
-
-    As a batch builds them, all at once (a falsification's single runs use it).
-    """
-    source = _Variants(scenarios, params, {})
-    return source.build(0, source.count), source.arrays
-
-
 def _scenario_list(scenarios, params: Mapping | None) -> list:
     """Return a list of scenarios of one structure (the batch's variants as given)."""
     if params:
