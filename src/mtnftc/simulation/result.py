@@ -68,9 +68,9 @@ class SimulationResult:
         x1 = steps[:, 0] if isinstance(steps, np.ndarray) else [y[0] for y in steps]
         self._step_x1 = np.asarray(x1, dtype=float)
         self._step_states = steps  # every state at the steps (step_series, on first use)
-        # the PPC's inner funnels are checked at the steps too (the states, as columns)
+        # inner funnels (the PPC's) are checked at the steps too (the states, as columns)
         self._step_y = None
-        if scenario.controller.kind == "ppc" and len(steps):
+        if scenario.controller.inner_funnels() and len(steps):
             self._step_y = np.asarray(steps, dtype=float).T[: scenario.n]
         self._folded, self._held = traj.metrics, traj.held
 
