@@ -35,6 +35,7 @@ import numpy as np
 
 from ..closed_loop import ClosedLoop
 from ..errors import SimulationError
+from ..switching import StateSwitching
 from ._kernels import LoadedModel, driver, load_model
 from ._layout import (
     BUFFER_STEPS,
@@ -192,11 +193,16 @@ def _trajectory(loop: ClosedLoop, segments: list, rec: tuple, label: str) -> Tra
     traj.step_y = steps[:, 1:]
     traj.step_segment = step_seg[:n_stored]
     points, owner = out_buf[:n_out], out_seg[:n_out]
-    # Runs of equal segment index, as slices (fancy indexing per piece costs more).
-    bounds = [0, *(np.flatnonzero(np.diff(owner)) + 1).tolist(), n_out] if n_out else []
+    # Runs of equal segment index, as slices (fancy indexing per piece costs more). With a
+    # time-driven signal the rows come in order: their runs' ends are a binary search away.
+    if isinstance(loop.scenario.switching, StateSwitching):
+        bounds = [0, *(np.flatnonzero(np.diff(owner)) + 1).tolist(), n_out] if n_out else []
+    else:
+        bounds = np.searchsorted(owner, np.arange(len(segments) + 1)).tolist()
     for lo, hi in itertools.pairwise(bounds):
-        block = points[lo:hi]
-        traj.pieces.append(Piece(segments[int(owner[lo])], block[:, 0], block[:, 1:].T))
+        if hi > lo:
+            block = points[lo:hi]
+            traj.pieces.append(Piece(segments[int(owner[lo])], block[:, 0], block[:, 1:].T))
     traj.t_end = float(info[Info.T_END])
     code = int(counters[Counter.STATUS])
     if code != Status.COMPLETED:

@@ -64,7 +64,15 @@ from mtnftc.engines.kernel.law import (
     stay_of,
     xi_of,
 )
-from mtnftc.engines.kernel.metrics import fold_run, fold_sample, inner_edge, start_metrics
+from mtnftc.engines.kernel.metrics import (
+    end_held,
+    fold_inner,
+    fold_margin,
+    fold_point,
+    fold_sample,
+    inner_edge,
+    start_metrics,
+)
 from mtnftc.engines.kernel.rk import (
     dense_coefficients,
     dense_eval,
@@ -801,121 +809,72 @@ def integrate(
             counters[Counter.REGION] = counters[Counter.NEXT_REGION]
 
 
-def output_signals(
-    out_buf, out_seg, npts, fpar, gains, ipar, segs, act, mpar, opt, model, work, sig
-):
-    """Fill ``sig = (gamma, margin, u, v, inner)`` on the stored output points (and segments).
+def fold_outputs(rec, fpar, gains, ipar, segs, act, mpar, opt, windows, model, work, buf, metrics):
+    """Fold a stored run into ``metrics``: ``metrics.fold_run``'s rules, in its order.
 
-    Sampled, ``u`` is the held command at the state's end (not the law at the point);
-    ``inner`` the PPC's inner ratios ``e_i / rho_i`` (no rows for the other controllers).
+    At each output point the signals ``(gamma, margin, u, v)`` of its segment and the
+    PPC's inner ratios ``e_i / rho_i`` (no rows for the other controllers), folded there
+    (``buf``: ``(p, 1)`` arrays for ``u`` and ``v``, an ``(m, 1)`` one for the ratios);
+    then at each stored step its funnel margin (recorded with the step, ``record_step``)
+    and the inner ratios there; then a sampled run's commands from its samples
+    (``work[9]``, ``metrics.end_held``). Sampled, ``u`` is the held command at the
+    state's end (not the law at the point). A failure at an inner funnel's edge (the
+    last step's) goes into ``info[INNER_STEP]``. Each metric's entries are folded in
+    ``fold_run``'s order, so the bits are its.
     """
-    out_buf, out_seg, fpar, gains, ipar = (
-        bare(out_buf),
-        bare(out_seg),
-        bare(fpar),
-        bare(gains),
-        bare(ipar),
-    )
-    segs, act, mpar, opt = bare(segs), bare(act), bare(mpar), bare(opt)
-    mo, hd, scratch = bare(work[0]), bare(work[1]), bare(work[4])
-    gamma, margin, u, v = bare(sig[0]), bare(sig[1]), bare(sig[2]), bare(sig[3])
-    inner = bare(sig[4])
-    n, p = ipar[Ipar.N], ipar[Ipar.P]
+    step_buf, step_seg, out_buf, out_seg, counters, info, step_mg = bare_record(rec)
+    fpar, gains, ipar, segs, act = bare(fpar), bare(gains), bare(ipar), bare(segs), bare(act)
+    mpar, opt, windows, metrics = bare(mpar), bare(opt), bare(windows), bare(metrics)
+    mo, hd, scratch, held = bare(work[0]), bare(work[1]), bare(work[4]), bare(work[9])
+    u, v, ratios = bare(buf[0]), bare(buf[1]), bare(buf[2])
+    n, p, m = ipar[Ipar.N], ipar[Ipar.P], ratios.shape[0]
     law = law_of(ipar)
     sampled = opt[Opt.SAMPLE_TIME] > 0.0
     h = held_start(ipar)  # the held entries' start in y (sampled)
-    for k in range(npts):
+    folded = n + estimates_of(ipar)  # x and the controller's estimates
+    settle, t_end = opt[Opt.SETTLE_TIME], info[Info.T_END]
+    start_metrics(metrics)
+    offset = Metric.COUNT + 2 * p  # the inner funnels' n - 1 minima, then windows
+    for i in range(n - 1):
+        metrics[offset + i] = math.inf
+    for k in range(counters[Counter.OUT]):
         s = out_seg[k]
         sg = segment_scalars(segs, act, s)
         t, y = out_buf[k, 0], out_buf[k, 1:]
         evaluate_model(t, y, n, law, sg, mpar, mo, model, False)
         chp, cls = controller_terms(t, y, sg)
         g, lam, v0 = control_law(t, y, n, law, chp, cls, fpar, gains, mo, hd, scratch, 0)
-        gamma[k], margin[k] = g, margin_of(lam, fpar)
-        if inner.shape[0] > 0:
-            ppc_ratios(t, y, n, fpar, gains, mo, inner, k)
         base = int(segs[s, Seg.STUCK_AT])
         for j in range(p):
-            u[j, k] = y[h + 1 + j] if sampled else sg[10][j, Act.RHO] * v0  # (6)
-            v[j, k] = delivered(u[j, k], sg[10], j, t, y, base)  # (5), clipped if it saturates
-
-
-def step_inner(
-    step_buf, step_seg, nsteps, fpar, gains, ipar, segs, act, mpar, model, work, inner
-):  # fmt: skip
-    """Fill ``inner`` (rows: the PPC's steps 2..n) with the inner ratios ``e_i / rho_i``.
-
-    At every stored accepted step; only a PPC run has inner funnels (the funnel margin
-    itself is recorded with each step, ``record_step``).
-    """
-    step_buf, step_seg, fpar, ipar = bare(step_buf), bare(step_seg), bare(fpar), bare(ipar)
-    segs, act, mpar, mo = bare(segs), bare(act), bare(mpar), bare(work[0])
-    gains, inner = bare(gains), bare(inner)
-    n, law = ipar[Ipar.N], law_of(ipar)
-    for k in range(nsteps):
-        t = step_buf[k, 0]
-        sg = segment_scalars(segs, act, step_seg[k])
-        evaluate_model(t, step_buf[k, 1:], n, law, sg, mpar, mo, model, False)
-        ppc_ratios(t, step_buf[k, 1:], n, fpar, gains, mo, inner, k)
-
-
-def fold_signals(rec, sig, margins, inner, held, n, estimates, settle, windows, metrics):
-    """Fold the signals ``sig``, step ``margins`` and ``inner`` ratios of record ``rec``.
-
-    The states folded are ``x`` and the controller's first ``estimates`` states; a
-    sampled run's commands from its samples (``held``). See ``metrics.fold_run``.
-    """
-    out_buf, counters, info = bare(rec[2]), bare(rec[4]), bare(rec[5])
-    npts = counters[Counter.OUT]
-    fold_run(
-        out_buf[:npts, 0],
-        bare(sig[0]),
-        bare(sig[1]),
-        bare(sig[2]),
-        bare(sig[3]),
-        out_buf[:npts, 1 : 1 + n + estimates].T,
-        bare(margins),
-        bare(sig[4]),
-        bare(inner),
-        bare(held),
-        n,
-        settle,
-        bare(windows),
-        info[Info.T_END],
-        bare(metrics),
-    )
+            u[j, 0] = y[h + 1 + j] if sampled else sg[10][j, Act.RHO] * v0  # (6)
+            v[j, 0] = delivered(u[j, 0], sg[10], j, t, y, base)  # (5), clipped if it saturates
+        states = out_buf[k : k + 1, 1 : 1 + folded].T
+        fold_point(t, g, margin_of(lam, fpar), u, v, states, 0, n, settle, windows, t_end, metrics)
+        if m > 0:
+            ppc_ratios(t, y, n, fpar, gains, mo, ratios, 0)
+            fold_inner(ratios, 0, offset, metrics)
+    nsteps = counters[Counter.STORED]
+    for k in range(nsteps):  # the margins' and the inner minima's slots are apart
+        fold_margin(step_mg[k], metrics)
+        if m > 0:
+            t = step_buf[k, 0]
+            sg = segment_scalars(segs, act, step_seg[k])
+            evaluate_model(t, step_buf[k, 1:], n, law, sg, mpar, mo, model, False)
+            ppc_ratios(t, step_buf[k, 1:], n, fpar, gains, mo, ratios, 0)
+            fold_inner(ratios, 0, offset, metrics)
+            if k == nsteps - 1:  # a failure at an inner funnel's edge (the last step's)
+                for code in INNER_EDGE_CODES:
+                    if counters[Counter.STATUS] == code:
+                        info[Info.INNER_STEP] = inner_edge(ratios, 0)
+    end_held(held, p, t_end, metrics)
 
 
 def run_metrics(fpar, gains, ipar, segs, act, mpar, opt, windows, model, rec, work, metrics):
-    """Fold a stored run into ``metrics`` with the one rule set (``metrics.fold_run``)."""
-    step_buf, step_seg, out_buf, out_seg, counters, info = rec[:6]
-    npts, nsteps = counters[Counter.OUT], counters[Counter.STORED]
+    """Fold a stored run into ``metrics`` with the one rule set (``fold_outputs``)."""
     p, n = ipar[Ipar.P], ipar[Ipar.N]
     m = n - 1 if ipar[Ipar.CONTROLLER] == 1 else 0  # the PPC's inner funnels
-    sig = (
-        np.empty(npts),
-        np.empty(npts),
-        np.empty((p, npts)),
-        np.empty((p, npts)),
-        np.empty((m, npts)),
-    )
-    output_signals(
-        out_buf, out_seg, npts, fpar, gains, ipar, segs, act, mpar, opt, model, work, sig
-    )
-    margins = rec[6][:nsteps]  # the funnel margin at every stored step (record_step)
-    inner = np.empty((m, nsteps))
-    if m > 0:
-        step_inner(
-            step_buf, step_seg, nsteps, fpar, gains, ipar, segs, act, mpar, model, work, inner
-        )  # fmt: skip
-    if m > 0 and nsteps > 0:  # a failure at an inner funnel's edge (the last step's)
-        for code in INNER_EDGE_CODES:
-            if counters[Counter.STATUS] == code:
-                info[Info.INNER_STEP] = inner_edge(inner, nsteps - 1)
-    estimates = estimates_of(ipar)
-    fold_signals(
-        rec, sig, margins, inner, work[9], n, estimates, opt[Opt.SETTLE_TIME], windows, metrics
-    )
+    buf = (np.empty((p, 1)), np.empty((p, 1)), np.empty((m, 1)))
+    fold_outputs(rec, fpar, gains, ipar, segs, act, mpar, opt, windows, model, work, buf, metrics)
 
 
 def new_record(steps, outs, dim, counters, info):
