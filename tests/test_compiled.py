@@ -6,6 +6,7 @@ demo-4state); numba's disk cache makes later runs of the suite cheap.
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import replace
 
@@ -195,6 +196,25 @@ def test_model_shape_depends_on_the_form_only(example1):
     mode = replace(example1.plant.modes[0], l=("0.2*x1*sin(x1)", "0.2*x1**2*x2", "0.2*x2*x3**3"))
     other = replace(example1, plant=replace(example1.plant, modes=(mode, example1.plant.modes[1])))
     assert model_of(other).source != model_of(example1).source
+
+
+def test_model_skips_the_reference_only_at_the_time_it_holds(example1):
+    """The memo of y_d and its derivatives: skipped at the same time, never stale."""
+    model = model_of(example1)
+    namespace = {"math": math}
+    exec(compile(model.source, "<model>", "exec"), namespace)  # the checked generated text
+    f, n = namespace["model"], example1.n
+    size = 3 * n + 1 + 4  # the terms, then the memo slots (law.model_size)
+    x, p = np.array([0.3, -0.2, 0.1]), model.constants
+    group, offset = model.groups[0], model.offsets[0]
+    out = np.full(size, np.nan)
+    steps = ((0.4, 0), (0.4, 1), (0.7, 1), (0.7, 1), (1.3, 0), (0.7, 1), (0.7, 0), (1.3, 1))
+    for t, flags in steps:
+        f(t, x, p, group, offset, flags, out)
+        fresh = np.full(size, np.nan)
+        f(t, x, p, group, offset, flags, fresh)
+        k = n + 1 if flags & 1 else 1
+        assert out[:k].tolist() == fresh[:k].tolist(), (t, flags)
 
 
 def test_modes_of_one_shape_share_one_branch(example1):

@@ -174,14 +174,19 @@ def model_of(sc: Scenario) -> Model:
         values.extend(mode_values)
 
     printer = _MathPrinter(names)
+    memo = 3 * n + 1 + len(conditions)  # the times of y_d and its derivatives (law.model_size)
     lines = [
         "def model(t, x, p, group, offset, flags, out):",
         '    """The scenario\'s y_d, plant and external-fault terms (generated)."""',
         *[f"    x{i + 1} = x[{i}]" for i in range(n)],
         "    if flags & 1:",
-        *_assignments(printer, ref_shapes, [f"out[{k}]" for k in range(n + 1)], " " * 8),
-        "    else:",
+        f"        if t != out[{memo}] or t != out[{memo + 1}]:",
+        *_assignments(printer, ref_shapes, [f"out[{k}]" for k in range(n + 1)], " " * 12),
+        f"            out[{memo}] = t",
+        f"            out[{memo + 1}] = t",
+        f"    elif t != out[{memo}]:",
         *_assignments(printer, ref_shapes[:1], ["out[0]"], " " * 8),
+        f"        out[{memo}] = t",
         "    if flags & 2:",
     ]
     for g, code in enumerate(group_code):
@@ -207,9 +212,9 @@ _NAMES = frozenset(("math", "float", "abs", "t", "x", "p", "group", "offset", "f
 _LOCAL = re.compile(r"(x[1-9][0-9]*|_c[0-9]+)")
 _NODES = (
     ast.Module, ast.FunctionDef, ast.arguments, ast.arg, ast.Expr, ast.Assign, ast.If,
-    ast.IfExp, ast.Compare, ast.Eq, ast.BinOp, ast.UnaryOp, ast.Add, ast.Sub, ast.Mult,
-    ast.Div, ast.Pow, ast.USub, ast.UAdd, ast.BitAnd, ast.Call, ast.Attribute, ast.Name,
-    ast.Subscript, ast.Constant, ast.Load, ast.Store,
+    ast.IfExp, ast.Compare, ast.Eq, ast.NotEq, ast.BoolOp, ast.Or, ast.BinOp, ast.UnaryOp,
+    ast.Add, ast.Sub, ast.Mult, ast.Div, ast.Pow, ast.USub, ast.UAdd, ast.BitAnd, ast.Call,
+    ast.Attribute, ast.Name, ast.Subscript, ast.Constant, ast.Load, ast.Store,
 )  # fmt: skip
 
 

@@ -29,6 +29,7 @@ values: :func:`plant_terms` and :func:`controller_terms` give them at ``(t, y)``
 
 import math
 
+import numpy as np
 from llvmlite import ir
 from numba import carray, types
 from numba.extending import intrinsic
@@ -91,9 +92,25 @@ def model_offsets(n):
     return n + 1, 2 * n, 3 * n
 
 
+MEMO_SLOTS = 4  # after the model's terms: the times of y_d and of its derivatives, xi's
+
+
 def model_size(n, regions):
-    """Return the length of the model output (``regions``: the switching's ``g_r`` after E)."""
-    return 3 * n + 1 + regions
+    """Return the length of the model output (``regions``: the switching's ``g_r`` after E).
+
+    Its last ``MEMO_SLOTS`` entries memoise what depends on time alone: the time at
+    which ``y_d`` was last evaluated, the time at which its derivatives were (both set
+    by the model, which skips them at the same time again), and the time and value of
+    ``xi`` (:func:`xi_at`). A new output array starts them at NaN (:func:`new_output`).
+    The stages of a step that share a time (RK45's last stage and the FSAL evaluation,
+    both at ``t + h``) then evaluate them once: pure functions of ``t``, the same bits.
+    """
+    return 3 * n + 1 + regions + MEMO_SLOTS
+
+
+def new_output(n, regions):
+    """Return a model output array with its memo slots empty (NaN equals no time)."""
+    return np.full(model_size(n, regions), math.nan)
 
 
 def model_at(t, y, sg, mpar, mo, model, flags):
@@ -155,6 +172,15 @@ def evaluate_model(t, y, n, law, sg, mpar, mo, model, plant):
 def xi_of(t, fpar):
     """Return the performance function ``xi(t)``, (9)."""
     return (fpar[Fpar.XI_0] - fpar[Fpar.XI_INF]) * math.exp(-fpar[Fpar.A] * t) + fpar[Fpar.XI_INF]
+
+
+def xi_at(t, fpar, mo):
+    """Return ``xi(t)`` (:func:`xi_of`), memoised in the model output's last two slots."""
+    k = mo.size - 2
+    if t != mo[k]:
+        mo[k + 1] = xi_of(t, fpar)
+        mo[k] = t
+    return mo[k + 1]
 
 
 def margin_of(lam, fpar):
@@ -302,7 +328,7 @@ def control_law(t, y, n, law, chp, cls, fpar, gains, mo, hd, dy, row):
     kind, order, on_states, with_ref, external, _ = law
     y_d = mo[0]
     gamma = y[0] - y_d
-    xi = xi_of(t, fpar)
+    xi = xi_at(t, fpar, mo)
     lam = gamma / xi
     s_min, s_max = fpar[Fpar.S_MIN], fpar[Fpar.S_MAX]
     zeta = 0.5 * math.log((lam + s_min) / (s_max - lam))  # (11)
@@ -437,7 +463,7 @@ def closed_loop_rhs(t, y, dy, row, n, law, sg, fpar, gains, mpar, mo, hd, model)
     """
     evaluate_model(t, y, n, law, sg, mpar, mo, model, True)
     if sg[7] == Drive.HELD:
-        lam = (y[0] - mo[0]) / xi_of(t, fpar)
+        lam = (y[0] - mo[0]) / xi_at(t, fpar, mo)
         for i in range(n, y.size):
             dy[row, i] = 0.0
         drive = actuator_sum(t, y, sg, 0.0, int(sg[8]))

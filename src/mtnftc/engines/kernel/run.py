@@ -57,7 +57,7 @@ from mtnftc.engines.kernel.law import (
     event_margin,
     law_call,
     margin_of,
-    model_size,
+    new_output,
     next_region,
     ppc_ratios,
     rhs_call,
@@ -449,7 +449,7 @@ def work_arrays(ipar, opt, A, dim):
     """
     rows = max(ipar[Ipar.STAGES] + 1 + ipar[Ipar.DENSE_STAGES], A.shape[0])
     return (
-        np.empty(model_size(ipar[Ipar.N], ipar[Ipar.REGIONS])),
+        new_output(ipar[Ipar.N], ipar[Ipar.REGIONS]),
         np.empty(ipar[Ipar.ORDER] + 1),
         np.empty((rows, dim)),
         np.empty((dim, 7)),
@@ -626,7 +626,8 @@ def run_segment(  # noqa: C901 - SciPy's step loop with our checks, read top to 
             info[Info.EVENT], info[Info.BAD_SIGNAL] = t_new, bad
             return gk
         # The FSAL evaluation was f(t_new, y_new): its lambda gives the margin there.
-        event = event_margin(lam, fpar) <= FUNNEL_EVENT_MARGIN
+        margin = margin_of(lam, fpar)  # event_margin's: -1 where not finite
+        event = not (math.isfinite(margin) and margin > FUNNEL_EVENT_MARGIN)
         switch = False  # the funnel event wins a step in which both happen
         if check and not event:
             switch = event_value(t_new, y_new, ipar, bundle, region, hyst) <= 0.0
@@ -640,8 +641,9 @@ def run_segment(  # noqa: C901 - SciPy's step loop with our checks, read top to 
                 dense_kind, t, y, y_new, h, K, A, C, P, stages, extra, tmp, Q, bundle
             )
             counters[Counter.RHS] += used
-        for i in range(dim):
-            y_old[i] = y[i]
+        if event or switch:  # the located point overwrites y (cut_step)
+            for i in range(dim):
+                y_old[i] = y[i]
         if switch:
             t_sw = locate_event(t, t_new, y_old, Q, tmp[0], ipar, bundle, region, hyst)
             gk = cut_step(
@@ -662,17 +664,15 @@ def run_segment(  # noqa: C901 - SciPy's step loop with our checks, read top to 
             set_status(counters, Status.FUNNEL)
             info[Info.EVENT] = t_ev
             return gk
-        if dense:
+        if dense:  # y is still the step's start
             gk = emit_grid(
-                t, t_new, t_new - t, gk, y_old, Q, tmp[0], s, stop, ipar, opt, out_buf,
+                t, t_new, t_new - t, gk, y, Q, tmp[0], s, stop, ipar, opt, out_buf,
                 out_seg, counters, info,
             )  # fmt: skip
         for i in range(dim):
             y[i] = y_new[i]
         # The FSAL evaluation's lambda is the step's if it was taken at t_new itself.
-        if t + (t_new - t) == t_new:
-            margin = margin_of(lam, fpar)
-        else:
+        if t + (t_new - t) != t_new:
             margin = step_margin(t_new, y, n, law, sg, fpar, mpar, mo, model)
         record_step(t_new, y, s, margin, step_buf, step_seg, step_mg, counters)
         halt = limits(y, bounded, t_new, opt, counters, info)
@@ -1007,7 +1007,7 @@ def rhs_at(t, y, fpar, gains, ipar, segs, act, s, mpar, model, dy):
     The continuous-time law with the plain drive (8): no saturation, no sampling.
     """
     n = ipar[Ipar.N]
-    mo, hd = np.empty(model_size(n, ipar[Ipar.REGIONS])), np.empty(ipar[Ipar.ORDER] + 1)
+    mo, hd = new_output(n, ipar[Ipar.REGIONS]), np.empty(ipar[Ipar.ORDER] + 1)
     sg = segment_scalars(segs, act, s)
     rhs_call(t, y, dy, 0, n, law_of(ipar), sg, fpar, gains, mpar, mo, hd, model)
 
@@ -1020,7 +1020,7 @@ def rhs_loop(count, t, y, fpar, gains, ipar, segs, act, s, mpar, model, dy):
     integrator's step loop uses them, so that the cost is the one a step pays.
     """
     n = ipar[Ipar.N]
-    mo = np.empty(model_size(n, ipar[Ipar.REGIONS]))
+    mo = new_output(n, ipar[Ipar.REGIONS])
     hd = np.empty(ipar[Ipar.ORDER] + 1)
     y, fpar, gains, ipar, dy = bare(y), bare(fpar), bare(gains), bare(ipar), bare(dy)
     segs, act, mpar, mo_, hd_ = bare(segs), bare(act), bare(mpar), bare(mo), bare(hd)
