@@ -166,13 +166,15 @@ def rk_step(t, y, h, K, tmp, y_new, A, B, C, stages, bundle, rk45):
 def error_norm(kind, y, y_new, h, K, E, E3, rows, rtol, atol, tmp, rk45):
     """SciPy's error norm: ``kind`` 1 one embedded estimate (RK45), 2 DOP853's pair."""
     dim = y.size
-    if kind == 1 and rk45:
+    if kind == 1 and rk45:  # rms_norm's sum taken as the terms come (no second loop)
         e = RK45_E
+        total = 0.0
         for i in range(dim):
             acc = 0.0 + K[0, i] * e[0] + K[1, i] * e[1] + K[2, i] * e[2] + K[3, i] * e[3]
             acc = acc + K[4, i] * e[4] + K[5, i] * e[5] + K[6, i] * e[6]
-            tmp[0, i] = acc * h / (atol + py_max(abs(y[i]), abs(y_new[i])) * rtol)
-        return rms_norm(tmp[0])
+            term = acc * h / (atol + py_max(abs(y[i]), abs(y_new[i])) * rtol)
+            total += term * term
+        return math.sqrt(total) / math.sqrt(dim)
     if kind == 1:
         for i in range(dim):
             acc = 0.0

@@ -419,15 +419,13 @@ def fixed_steps(start, end, dt):
     return max(1, math.ceil((end - start) / dt - 1e-9))
 
 
-def limits(y, size, t, opt, counters, info):
-    """Apply the divergence bound (to ``y[:size]``) and max_steps; return True if the run stops.
+def limits(peak, t, opt, counters, info):
+    """Apply the divergence bound to ``peak`` and max_steps; return True if the run stops.
 
-    A sampled run's held commands (the state's last entries) are left out of the bound,
-    as the continuous law's command is: saturation bounds what the plant gets.
+    ``peak`` is the largest ``|y_i|`` of the entries the bound applies to: a sampled
+    run's held commands (the state's last entries) are left out of it, as the
+    continuous law's command is: saturation bounds what the plant gets.
     """
-    peak = 0.0
-    for i in range(size):
-        peak = py_max(peak, abs(y[i]))
     if peak > opt[Opt.DIVERGENCE_BOUND]:
         set_status(counters, Status.BOUND)
     elif counters[Counter.ATTEMPTS] >= opt[Opt.MAX_STEPS]:
@@ -669,13 +667,17 @@ def run_segment(  # noqa: C901 - SciPy's step loop with our checks, read top to 
                 t, t_new, t_new - t, gk, y, Q, tmp[0], s, stop, ipar, opt, out_buf,
                 out_seg, counters, info,
             )  # fmt: skip
-        for i in range(dim):
+        peak = 0.0  # of the entries the divergence bound applies to (limits)
+        for i in range(bounded):
+            y[i] = y_new[i]
+            peak = py_max(peak, abs(y[i]))
+        for i in range(bounded, dim):
             y[i] = y_new[i]
         # The FSAL evaluation's lambda is the step's if it was taken at t_new itself.
         if t + (t_new - t) != t_new:
             margin = step_margin(t_new, y, n, law, sg, fpar, mpar, mo, model)
         record_step(t_new, y, s, margin, step_buf, step_seg, step_mg, counters)
-        halt = limits(y, bounded, t_new, opt, counters, info)
+        halt = limits(peak, t_new, opt, counters, info)
         if halt or t_new - end >= 0:
             emit_point(t_new, y, s, out_buf, out_seg, counters, info)
             return gk
