@@ -14,7 +14,9 @@ is what gets compiled, so
 The shapes are printed (SymPy's :class:`~sympy.printing.pycode.PythonCodePrinter`,
 after common-subexpression elimination, ``math.`` calls, small integer powers as
 products) into one numba ``cfunc`` with the C signature documented in
-:mod:`mtnftc.engines.kernel.law`; the driver calls it through its address. No user
+:mod:`mtnftc.engines.kernel.law`; the driver calls it through its address. It skips
+``y_d`` (and its derivatives) at the time it last evaluated them, kept in the output's
+memo slots (``law.model_size``): pure functions of ``t``, so the same bits. No user
 text is ever evaluated: the printed code comes from validated SymPy objects.
 """
 

@@ -10,7 +10,9 @@ called here through its address with the C signature
 
 It fills ``out = [y_d, y_d', .., y_d^(n), h_1..h_{n-1}, l_1..l_n, E, g_1..g_R]`` (the
 derivatives, plant, external and switching terms only as ``flags`` asks,
-:class:`~mtnftc.engines._layout.ModelFlag`).
+:class:`~mtnftc.engines._layout.ModelFlag`); after them come the memo slots of
+:func:`model_size` (the times of ``y_d`` and of its derivatives, which the model skips
+at the time they hold, then ``xi``'s).
 Everything else (funnel, MTN layer, backstepping, adaptive laws) is here, written
 operation for operation as :mod:`mtnftc.controller`, so both engines round alike.
 
