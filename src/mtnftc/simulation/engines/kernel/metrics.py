@@ -6,7 +6,7 @@ margins at its accepted steps, the PPC's inner funnels' too) into ``metrics`` (l
 its samples instead (:func:`fold_sample`, called by both engines at every sample);
 :func:`mtnftc.simulation.metrics.metrics_dict` turns that array into the named metrics. The
 compiled driver calls it on the signals it computes itself; the reference engine on
-the NumPy signals of :meth:`mtnftc.simulation.closed_loop.ClosedLoop.signals`. Plain scalar
+the NumPy signals of :meth:`~.closed_loop.ClosedLoop.signals`. Plain scalar
 Python: numba compiles it inside the driver, and it runs as it is without numba.
 
 Maxima start at ``-inf`` (no point: reported as NaN) and stay NaN once they meet a NaN,
