@@ -110,6 +110,19 @@ def test_old_import_paths_give_the_moved_module_with_a_warning(old, new):
     with pytest.warns(DeprecationWarning, match=f"{old} is now {new}"):
         module = importlib.import_module(old)
     assert module is importlib.import_module(new)  # one module, not a second copy
+    assert module.__spec__.name == new  # still its own spec (importlib.resources reads it)
+
+
+def test_an_old_path_leaves_the_package_readable_as_a_package():
+    """After ``import mtnftc.engines``, the engines' data files are still found by name."""
+    from importlib import resources
+
+    sys.modules.pop("mtnftc.engines", None)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        importlib.import_module("mtnftc.engines")
+    folder = resources.files("mtnftc.simulation.engines")  # a TypeError if its spec was lost
+    assert folder.joinpath("_layout.py").is_file()
 
 
 def test_an_old_path_does_not_hide_the_function_of_its_name():

@@ -64,10 +64,13 @@ class MovedFinder(importlib.abc.MetaPathFinder, importlib.abc.Loader):
             DeprecationWarning,
             stacklevel=2,
         )
-        return importlib.import_module(new)  # the same module object under both names
+        module = importlib.import_module(new)  # the same module object under both names
+        spec.loader_state = module.__spec__  # the import system sets __spec__ to ``spec``
+        return module
 
     def exec_module(self, module) -> None:
-        pass  # already executed at its new path
+        """Give the module back its own spec (it was executed at its new path)."""
+        module.__spec__ = module.__spec__.loader_state
 
 
 def install() -> None:
