@@ -6,6 +6,7 @@ import errno
 import json
 import os
 import random
+import re
 import shutil
 import signal
 import subprocess
@@ -517,6 +518,26 @@ def test_reproduce(tmp_path):
         assert (folder / "overview.png").exists()
         assert f"{name}: n=" in res.stdout
     assert res.stdout.count("status: completed, all") == 2
+    assert res.stdout.rstrip().endswith(f"mtnftc report {tmp_path / 'paper'}")
+
+
+def test_a_long_step_off_a_terminal_prints_a_line_every_few_seconds(monkeypatch, capsys):
+    """Off a terminal (a log, CI) the compile notice's ticker is not silent while it runs."""
+    from mtnftc.cli import _app
+
+    monkeypatch.setattr(_app._Ticker, "LOG_EVERY", 0.05)
+    ticker = _app._Ticker("mtnftc: x: compiling")
+    ticker.tty = False
+    with ticker:
+        time.sleep(0.4)
+    lines = capsys.readouterr().err.splitlines()
+    assert lines[0] == "mtnftc: x: compiling..." and lines[-1].startswith(
+        "mtnftc: x: compiling: done"
+    )
+    assert (
+        len([ln for ln in lines[1:-1] if re.fullmatch(r"mtnftc: x: compiling\.\.\. \d+ s", ln)])
+        >= 3
+    )
 
 
 def test_paths_are_strings_or_paths(tmp_path, no_figures):

@@ -388,9 +388,12 @@ def _compile_notice(sc: Scenario, engine: str | None) -> None:
 class _Ticker:
     """Show ``label`` with the elapsed seconds on stderr while a block runs.
 
-    On a terminal the line is redrawn every 0.2 s; elsewhere one line before and one
-    after, so logs stay readable.
+    On a terminal the line is redrawn every 0.2 s; elsewhere (a log, a CI job) one line
+    before, one every :attr:`LOG_EVERY` seconds (so a job never looks stalled) and one
+    after.
     """
+
+    LOG_EVERY = 10.0  # seconds between the lines off a terminal
 
     def __init__(self, label: str):
         self.label = label
@@ -398,24 +401,25 @@ class _Ticker:
         self._stop = threading.Event()
 
     def _tick(self) -> None:
-        while not self._stop.wait(0.2):
-            click.echo(
-                f"\r{self.label}... {time.perf_counter() - self.start:.1f} s", nl=False, err=True
-            )
+        every = 0.2 if self.tty else self.LOG_EVERY
+        while not self._stop.wait(every):
+            elapsed = time.perf_counter() - self.start
+            if self.tty:
+                click.echo(f"\r{self.label}... {elapsed:.1f} s", nl=False, err=True)
+            else:
+                click.echo(f"{self.label}... {elapsed:.0f} s", err=True)
 
     def __enter__(self):
         self.start = time.perf_counter()
-        if self.tty:
-            self._thread = threading.Thread(target=self._tick, daemon=True)
-            self._thread.start()
-        else:
+        if not self.tty:
             click.echo(f"{self.label}...", err=True)
+        self._thread = threading.Thread(target=self._tick, daemon=True)
+        self._thread.start()
         return self
 
     def __exit__(self, *exc) -> None:
         self._stop.set()
-        if self.tty:
-            self._thread.join()
+        self._thread.join()
         done = "stopped" if exc[0] else "done"
         prefix = "\r" if self.tty else ""
         click.echo(

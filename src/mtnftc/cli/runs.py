@@ -211,6 +211,8 @@ def reproduce(obj: dict, out: Path, force: bool, fmt: str, style: str, engine: s
         results.append(result)
         if result.status == "interrupted":
             break
+    if len(results) == len(jobs):
+        click.echo(f"one page for both runs: mtnftc report {out}")
     return exit_status(results)
 
 
