@@ -394,6 +394,41 @@ def test_cma_restarts_start_as_a_new_strategy_would():
     assert search._cma_options(search.CMA_FULL_MAX + 1, 7, 1)["CMA_diagonal"] is True
 
 
+def test_cma_keeps_its_strategy_over_a_short_plateau(monkeypatch):
+    # a flat fitness (every candidate 0.5) stopped pycma's strategy after one generation
+    # (tolfun), so CMA-ES restarted at every generation; it now restarts after
+    # CMA_FLAT_GENERATIONS flat generations in a row
+    import cma
+
+    from mtnftc.studies.falsify import search
+
+    made = []
+    original = cma.CMAEvolutionStrategy.__init__
+
+    def counted(self, *args, **kwargs):
+        made.append(1)
+        original(self, *args, **kwargs)
+
+    search._cma_options(2, 8, 1)  # the options' own strategy is made before counting
+    monkeypatch.setattr(cma.CMAEvolutionStrategy, "__init__", counted)
+    budget = [8 * search.CMA_FLAT_GENERATIONS]
+
+    def flat(points):
+        budget[0] -= len(points)
+        return np.full(len(points), 0.5)
+
+    search.run_optimiser("cma", flat, 2, 8, 7, lambda: budget[0])
+    assert budget[0] == 0 and len(made) == 1
+
+
+def test_prepare_evaluates_cma_s_options_before_the_clock():
+    from mtnftc.studies.falsify import search
+
+    search._CMA_OPTIONS.pop((3, 9), None)
+    search.prepare(("cma",), 3, 9)
+    assert (3, 9) in search._CMA_OPTIONS
+
+
 def test_a_search_runs_from_the_spec_s_built_scenario(lock, monkeypatch):
     plan = falsify_plan_from_dict(_spec(lock, 3.0, budget=4, optimisers=["random"]))
 

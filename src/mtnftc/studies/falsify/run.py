@@ -207,7 +207,7 @@ def run_search(
 ) -> FalsifyResult:
     """Run the search of ``plan`` and return its result, writing nothing."""
     _check_packages(plan)
-    prepare(plan.optimisers)  # their imports are not the search's time
+    prepare(plan.optimisers, plan.dim, plan.population)  # not the search's time
     ev = Evaluator(plan, threads)
     tracker = _Progress(progress)
     start = time.perf_counter()

@@ -8,10 +8,14 @@ which returns one robustness per candidate and keeps the count against the budge
     CMA-ES (the ``cma`` package) from the cube's centre, step 0.3, over the unbounded
     space folded into the cube by mirroring at its faces (:func:`mirrored`), with IPOP restarts
     (each restart from a uniform random point with twice the population) while budget
-    remains. Its first population is ``population`` or CMA's default ``4 + floor(3 ln
-    d)``, whichever is larger (a generation is one batch call: a larger one spends a
-    smaller share of the time in CMA's own update). A
-    one-dimensional search runs in two dimensions (CMA needs two) and uses the first.
+    remains. A plateau (a generation whose best value equals its upper quartile's) stops
+    a strategy only after ``CMA_FLAT_GENERATIONS`` such generations in a row; pycma's
+    own flat-fitness stops (``tolfun``, ``tolfunhist``, ``tolflatfitness``) would stop
+    it after one and restart at every generation. Its first population is
+    ``population`` or CMA's default ``4 + floor(3 ln d)``, whichever is larger (a
+    generation is one batch call: a larger one spends a smaller share of the time in
+    CMA's own update). A one-dimensional search runs in two dimensions (CMA needs two)
+    and uses the first.
 ``de``
     SciPy's differential evolution (``best1bin``, Latin-hypercube start, ``updating =
     "deferred"``, ``vectorized``: a generation is one call), restarted with the next
@@ -45,6 +49,11 @@ CMA_SIGMA0 = 0.3
 # generation, one of 501 some 5 % of the search's time, and a search of a few hundred
 # runs cannot learn its 125,000 (or 12.5 million) entries.
 CMA_FULL_MAX = 100
+# A plateau stops a strategy only after this many flat generations in a row (a generation
+# whose best value equals its upper quartile's, pycma's own test): pycma would stop it after
+# one (``tolfun``) and restart at every generation, ~3 ms each on a 6-ms generation.
+CMA_FLAT_GENERATIONS = 10
+_FLAT_STOPS = frozenset({"tolfun", "tolfunhist", "tolflatfitness"})
 
 Evaluate = Callable[[np.ndarray], np.ndarray]
 _CONTROLLER = None  # threadpoolctl's, made on first use (False: not installed)
@@ -84,16 +93,31 @@ def _one_blas_thread():
     return _CONTROLLER.limit(limits=1, user_api="blas")
 
 
-def prepare(names: tuple[str, ...]) -> None:
-    """Import what optimisers ``names`` need (before a search's clock starts)."""
+def prepare(names: tuple[str, ...], d: int = 1, population: int = 1) -> None:
+    """Ready what optimisers ``names`` need, once per process, before a search's clock starts.
+
+    Their imports, and what each loads on first use: CMA-ES's evaluated options for a
+    search of ``d`` coordinates and ``population`` (:func:`_cma_options`, 8 ms), the Sobol
+    engine's direction numbers (20 ms). A search's own setup (a new strategy, engine or
+    solver) stays in its time.
+    """
     if "cma" in names:
         import cma  # noqa: F401
 
         _one_blas_thread()
+        dim = max(d, 2)
+        _cma_options(dim, _cma_population(dim, population), 1)
     if "de" in names:
-        import scipy.optimize
+        import scipy.optimize  # noqa: F401
     if "sobol" in names:
-        import scipy.stats.qmc  # noqa: F401
+        from scipy.stats import qmc
+
+        qmc.Sobol(d=1, scramble=False)  # loads the direction numbers (module-wide)
+
+
+def _cma_population(dim: int, population: int) -> int:
+    """Return CMA-ES's first population: its default ``4 + floor(3 ln dim)`` or the spec's."""
+    return max(4 + int(3 * math.log(dim)), population)
 
 
 _CMA_OPTIONS: dict = {}  # the options of a new CMA-ES, evaluated, by (dimension, population)
@@ -161,28 +185,42 @@ def _sobol(evaluate: Evaluate, d: int, population: int, seed: int, remaining) ->
 
 
 def _cma(evaluate: Evaluate, d: int, population: int, seed: int, remaining) -> None:
+    with _one_blas_thread():  # once per search: entering the limit costs ~0.1 ms
+        _cma_search(evaluate, d, population, seed, remaining)
+
+
+def _cma_search(evaluate: Evaluate, d: int, population: int, seed: int, remaining) -> None:
     import cma
 
     rng = np.random.default_rng(seed)
     dim = max(d, 2)
-    lam = max(4 + int(3 * math.log(dim)), population)  # CMA's default, or the spec's
+    lam = _cma_population(dim, population)
     restart = 0
     while remaining() > 0:
         x0 = np.full(dim, 0.5) if restart == 0 else rng.random(dim)
         options = _cma_options(dim, lam, int(rng.integers(1, 2**31 - 1)))
-        with _one_blas_thread():
-            es = cma.CMAEvolutionStrategy(x0.tolist(), CMA_SIGMA0, options)
-        while not es.stop() and remaining() > 0:
-            with _one_blas_thread():
-                points = np.asarray(es.ask(), dtype=float)
+        es = cma.CMAEvolutionStrategy(x0.tolist(), CMA_SIGMA0, options)
+        flat = 0  # flat generations in a row
+        while not _cma_stopped(es, flat) and remaining() > 0:
+            points = np.asarray(es.ask(), dtype=float)
             k = min(len(points), remaining())
             values = evaluate(mirrored(points[:k, :d]))
             if k < len(points):
                 return
-            with _one_blas_thread():
-                es.tell(list(points), _penalised(values).tolist())
+            fitness = _penalised(values)
+            ranked = np.sort(fitness)
+            flat = flat + 1 if ranked[0] >= ranked[int(0.75 * len(ranked))] else 0
+            es.tell(list(points), fitness.tolist())
         lam = 2 * es.popsize  # IPOP: a larger population at each restart
         restart += 1
+
+
+def _cma_stopped(es, flat: int) -> bool:
+    """Whether CMA-ES ``es`` stops, its flat-fitness stops ignored for a short plateau."""
+    reasons = set(es.stop())
+    if 0 < flat <= CMA_FLAT_GENERATIONS:
+        reasons -= _FLAT_STOPS
+    return bool(reasons)
 
 
 def _de(evaluate: Evaluate, d: int, population: int, seed: int, remaining) -> None:
