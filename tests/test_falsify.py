@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import logging
 import math
 import os
 import sys
@@ -427,6 +428,18 @@ def test_prepare_evaluates_cma_s_options_before_the_clock():
     search._CMA_OPTIONS.pop((3, 9), None)
     search.prepare(("cma",), 3, 9)
     assert (3, 9) in search._CMA_OPTIONS
+
+
+def test_no_progress_line_is_made_when_nothing_shows_it(caplog):
+    from mtnftc.studies.falsify.run import _Progress
+
+    caplog.set_level(logging.WARNING, logger="mtnftc.falsify")
+
+    class Unread:
+        def best_so_far(self):
+            raise AssertionError("a progress line was made that nobody reads")
+
+    _Progress(False)(Unread())  # not live, mtnftc.falsify's INFO records off
 
 
 def test_a_search_runs_from_the_spec_s_built_scenario(lock, monkeypatch):

@@ -195,7 +195,8 @@ class Evaluator:
     def _record(self, points: np.ndarray, results: list) -> None:
         best = self._best
         labels = [p.path for p in self.plan.params]
-        for u, r in zip(points, results, strict=True):
+        columns = [p.value(points[:, j]).tolist() for j, p in enumerate(self.plan.params)]
+        for i, (u, r) in enumerate(zip(points, results, strict=True)):
             if r is None or r[1] == "interrupted":
                 continue
             self.count += 1
@@ -215,8 +216,8 @@ class Evaluator:
                 "min_funnel_margin": r[3],
                 "message": r[4],
             }
-            for j, label in enumerate(labels):
-                row[label] = float(self.plan.params[j].value(u[j]))
+            for label, column in zip(labels, columns, strict=True):
+                row[label] = column[i]
             if self.plan.switching is not None:
                 table = self._tables.pop(u.tobytes(), None) or self.plan.switching.table(
                     u[len(labels) :], self.plan.t_final

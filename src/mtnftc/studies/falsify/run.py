@@ -151,6 +151,8 @@ class _Progress:
         self.live = sys.stderr.isatty() if live is None else live
 
     def __call__(self, ev: Evaluator) -> None:
+        if not self.live and not logger.isEnabledFor(logging.INFO):
+            return  # the line costs ~0.1 ms a generation, a few % of a plateau's
         best = ev.best_so_far()
         line = (
             f"{ev.optimiser}: {ev.count}/{ev.plan.budget} simulations, best robustness "
