@@ -199,6 +199,29 @@ def check_again(check: Callable[[], object], during: str) -> Callable[[], None]:
     return again
 
 
+def check_empty_folder(out: Path) -> None:
+    """Refuse an output folder that exists and is not an empty folder (a tune's, a search's).
+
+    Raises
+    ------
+    OutputFolderError
+        Naming the folder and the reason.
+    """
+    if out.exists() and not out.is_dir():
+        raise OutputFolderError(f"{out}: exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()):
+        raise OutputFolderError(f"{out}: output folder exists and is not empty (use another)")
+
+
+def csv_cell(value) -> str:
+    """Return one CSV cell of a study's table: floats read back bit for bit, booleans as TOML's."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value) if math.isfinite(value) else ("nan" if value != value else str(value))
+    return str(value)
+
+
 def check_output_file(path: str | Path, *, replace: bool = True) -> Path:
     """Check that a regular file may be written at ``path``, without creating anything.
 

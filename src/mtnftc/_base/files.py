@@ -11,6 +11,7 @@ Errors name the path the caller gave, never the temporary file.
 from __future__ import annotations
 
 import errno
+import math
 import os
 import stat
 import tempfile
@@ -18,7 +19,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import BinaryIO
 
-__all__ = ["atomic_write_bytes", "atomic_write_text", "file_target_problem"]
+__all__ = ["atomic_write_bytes", "atomic_write_text", "file_target_problem", "json_plain"]
 
 _KINDS = (
     (stat.S_ISFIFO, "a FIFO"),
@@ -110,3 +111,23 @@ def _umask() -> int:
 def atomic_write_text(path: Path, text: str) -> Path:
     """Write ``text`` (UTF-8) atomically; see :func:`atomic_write_bytes`."""
     return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def json_plain(value):
+    """Return ``value`` as JSON data: NumPy scalars as Python's, non-finite floats as None.
+
+    Dicts (their keys as strings), lists and tuples are converted all the way down; JSON
+    has no NaN or infinity, so a file written with ``allow_nan=False`` stays standard.
+    """
+    if isinstance(value, dict):
+        return {str(k): json_plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_plain(v) for v in value]
+    if type(value).__module__ == "numpy":  # NumPy only when one of its scalars is met
+        import numpy as np
+
+        if isinstance(value, (np.floating, np.integer)):
+            value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value

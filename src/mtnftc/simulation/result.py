@@ -10,6 +10,7 @@ from typing import BinaryIO
 
 import numpy as np
 
+from mtnftc._base.files import json_plain
 from mtnftc.scenario.core import Scenario
 from mtnftc.simulation.engines._trajectory import Trajectory
 from mtnftc.simulation.engines.closed_loop import ClosedLoop
@@ -167,7 +168,7 @@ class SimulationResult:
 
     def metrics_json(self) -> str:
         """Return the metrics as JSON text (non-finite numbers become ``null``)."""
-        return json.dumps(_jsonable(self.metrics), indent=2, allow_nan=False) + "\n"
+        return json.dumps(json_plain(self.metrics), indent=2, allow_nan=False) + "\n"
 
     def claims(self) -> list[tuple[str, bool, str]]:
         """Return the paper's claims checked on this run (see :func:`~.metrics.claims`)."""
@@ -206,18 +207,6 @@ class SimulationResult:
             f"SimulationResult({self.scenario.name!r}, status={self.status!r}, "
             f"t_end={self.t_end:g}, n_steps={self.n_steps})"
         )
-
-
-def _jsonable(value):
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, (np.floating, np.integer)):
-        value = value.item()
-    if isinstance(value, float) and not np.isfinite(value):
-        return None  # JSON has no NaN or infinity
-    return value
 
 
 def write_csv(result: SimulationResult, fh: BinaryIO) -> None:

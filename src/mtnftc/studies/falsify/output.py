@@ -22,36 +22,31 @@ import math
 from pathlib import Path
 
 from mtnftc.errors import ScenarioError
-from mtnftc.output import DPI, OutputFolderError, _staged_folder, check_again, write_run
+from mtnftc.output import (
+    DPI,
+    _staged_folder,
+    check_again,
+    check_empty_folder,
+    csv_cell,
+    write_run,
+)
 from mtnftc.scenario.files import scenario_from_dict, scenario_to_toml
 from mtnftc.simulation.simulate import simulate
 from mtnftc.studies.report import write_report
 
 from .robustness import FUNNEL, StlMonitor, funnel_robustness
 
-__all__ = ["check_folder", "robustness_csv", "robustness_figure", "write_outputs"]
+__all__ = ["robustness_csv", "robustness_figure", "write_outputs"]
 
 _COLOURS = {"cma": "#1f77b4", "de": "#ff7f0e", "random": "#7f7f7f", "sobol": "#2ca02c"}
 
 
-def check_folder(out: Path) -> None:
-    """Refuse an output folder that exists and is not an empty folder."""
-    if out.exists() and not out.is_dir():
-        raise OutputFolderError(f"{out}: exists and is not a folder")
-    if out.is_dir() and any(out.iterdir()):
-        raise OutputFolderError(f"{out}: output folder exists and is not empty (use another)")
-
-
 def _cell(value) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, float):
-        return repr(value) if math.isfinite(value) else ("nan" if value != value else str(value))
     if value is None:
         return ""
     if isinstance(value, dict):  # a schedule: JSON, made here rather than per run searched
         return json.dumps(value)
-    return str(value)
+    return csv_cell(value)
 
 
 def robustness_csv(result) -> str:
@@ -153,7 +148,9 @@ def write_outputs(result, out: Path) -> list[Path]:
     result.files = [out / n for n in names]
     if worst is not None:
         result.files += [out / "worst", out / "worst" / "report.html"]
-    with _staged_folder(out, check_again(lambda: check_folder(out), "the falsification")) as write:
+    with _staged_folder(
+        out, check_again(lambda: check_empty_folder(out), "the falsification")
+    ) as write:
         if worst is not None:
             text = "".join(f"# {line}\n" for line in _header(result))
             write("worst.toml", (text + scenario_to_toml(worst.scenario)).encode("utf-8"))

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mtnftc._base.files import json_plain
 from mtnftc.errors import ScenarioError
 
 from .evaluate import Evaluator
@@ -83,7 +84,7 @@ class FalsifyResult:
 
     def summary(self) -> dict:
         """Return the result as plain data (``summary.json``, ``mtnftc falsify --json``)."""
-        return _plain(
+        return json_plain(
             {
                 "status": self.status,
                 "specification": self.plan.specification,
@@ -114,18 +115,6 @@ class FalsifyResult:
         import pandas as pd
 
         return pd.DataFrame(self.rows)
-
-
-def _plain(value):
-    if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_plain(v) for v in value]
-    if isinstance(value, float | np.floating):
-        return float(value) if math.isfinite(value) else None
-    if isinstance(value, np.integer):
-        return int(value)
-    return value
 
 
 def _plan(spec) -> FalsifyPlan:
@@ -287,9 +276,10 @@ def falsify(
     """
     from dataclasses import replace
 
+    from mtnftc.output import check_empty_folder
     from mtnftc.studies.sweep.spec import _int
 
-    from .output import check_folder, write_outputs
+    from .output import write_outputs
     from .spec import MAX_BUDGET
 
     plan = _plan(spec)
@@ -306,7 +296,7 @@ def falsify(
         raise exc.in_source(plan.source) from None
     if out is not None:
         out = Path(out)
-        check_folder(out)
+        check_empty_folder(out)
     result = run_search(plan, threads=threads, progress=progress)
     if out is not None:
         write_outputs(result, out)

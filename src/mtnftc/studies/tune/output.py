@@ -18,13 +18,12 @@ from __future__ import annotations
 import csv
 import io
 import json
-import math
 from pathlib import Path
 
 import numpy as np
 
 from mtnftc.errors import ScenarioError
-from mtnftc.output import DPI, _staged_folder
+from mtnftc.output import DPI, _staged_folder, csv_cell
 from mtnftc.scenario.files import scenario_from_dict, scenario_to_toml
 from mtnftc.studies.sweep.spec import apply_values
 from mtnftc.studies.tune.evaluate import Evaluator
@@ -44,14 +43,6 @@ def best_scenario_text(plan: TunePlan, values: dict, header: list[str]) -> str:
     return "".join(f"# {line}\n" for line in header) + body
 
 
-def _cell(value) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, float):
-        return repr(value) if math.isfinite(value) else ("nan" if value != value else str(value))
-    return str(value)
-
-
 def history_csv(ev: Evaluator) -> str:
     """Return the history as CSV text: generation, candidate, values, objective, feasible..."""
     names = ["generation", "candidate", *(a.path for a in ev.plan.axes)]
@@ -60,7 +51,7 @@ def history_csv(ev: Evaluator) -> str:
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(names)
     for row in ev.rows:
-        writer.writerow([_cell(row[n]) for n in names])
+        writer.writerow([csv_cell(row[n]) for n in names])
     return buffer.getvalue()
 
 

@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from mtnftc.errors import ScenarioError
-from mtnftc.output import OutputFolderError, check_again
+from mtnftc.output import check_again, check_empty_folder
 from mtnftc.scenario.files import scenario_from_dict
 from mtnftc.studies.tune.evaluate import Evaluator
 from mtnftc.studies.tune.spec import (
@@ -145,13 +145,6 @@ def _plan(spec) -> TunePlan:
     if isinstance(spec, dict):
         return tune_plan_from_dict(spec, "<api>", Path.cwd())
     return load_tune_spec(spec)
-
-
-def _check_folder(out: Path) -> None:
-    if out.exists() and not out.is_dir():
-        raise OutputFolderError(f"{out}: exists and is not a folder")
-    if out.is_dir() and any(out.iterdir()):
-        raise OutputFolderError(f"{out}: output folder exists and is not empty (use another)")
 
 
 class _Progress:
@@ -275,7 +268,7 @@ def tune(
     except ScenarioError as exc:
         raise exc.in_source(plan.source) from None
     out = Path(out)
-    _check_folder(out)
+    check_empty_folder(out)
     base = scenario_from_dict(plan.scenario, plan.source)
     tracker = _Progress(plan, progress)
     ev = Evaluator(plan, base, threads, report=tracker)
@@ -290,7 +283,7 @@ def tune(
         tracker.close()
     elapsed = time.monotonic() - start
     res = _result(plan, ev, result, status, out, elapsed)
-    again = check_again(lambda: _check_folder(out), "the tune")
+    again = check_again(lambda: check_empty_folder(out), "the tune")
     res.files = write_outputs(plan, ev, res, out, check=again)
     logger.info(
         "tune %s: best %s %.6g (%s) after %d generations",
