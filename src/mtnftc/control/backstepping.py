@@ -260,14 +260,17 @@ class Controller(ControllerKind):
             scalars["WIDTH"] = self.basis.width
         steps = {"MU": self.mu, "C": self.c, "LAMBDA": self.Lambda}
         steps["INV_2C2"] = [exact_inverse(2.0 * ci * ci) for ci in self.c]
-        ints = {
+        return CompiledNumbers(scalars, steps, self.basis.centres if grid else ())
+
+    def compiled_ints(self) -> dict:
+        """Return the basis, its order, what feeds it, and whether ``v_F`` is on."""
+        return {
             "BASIS": BASIS_CODES[self.basis.kind],
             "ORDER": self.basis.order,
             "ON_STATES": int(self.inputs.startswith("states")),
             "WITH_REF": int(self.inputs.endswith("+reference")),
             "EXTERNAL_TERM": int(self.external_fault_term),
         }
-        return CompiledNumbers(scalars, steps, ints, self.basis.centres if grid else ())
 
 
 ASSUMPTION_1 = "(Assumption 1: 0 < q_m <= h_{i,k})"

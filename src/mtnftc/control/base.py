@@ -39,13 +39,13 @@ class CompiledNumbers(NamedTuple):
 
     ``scalars``: ``fpar`` slots (:class:`~mtnftc.simulation.engines._layout.Fpar`);
     ``steps``: columns of the per-step ``gains`` table (``Gain``), ``n`` numbers;
-    ``ints``: ``ipar`` slots (``Ipar``); ``centres``: a grid network's centres, after
-    ``fpar``'s fixed slots; ``inner``: ``gains`` columns of steps 2..n (``n - 1``).
+    ``centres``: a grid network's centres, after ``fpar``'s fixed slots; ``inner``:
+    ``gains`` columns of steps 2..n (``n - 1``). Its integers (``ipar``) are
+    :meth:`ControllerKind.compiled_ints`.
     """
 
     scalars: dict
     steps: dict
-    ints: dict
     centres: tuple = ()
     inner: dict = {}  # noqa: RUF012 - read only
 
@@ -169,6 +169,10 @@ class ControllerKind:
     def compiled_numbers(self, sc: Scenario, constants: tuple) -> CompiledNumbers:
         """Return the numbers the compiled driver reads (:class:`CompiledNumbers`)."""
         raise NotImplementedError
+
+    def compiled_ints(self) -> dict:
+        """Return the ``ipar`` slots (``Ipar`` names) of its structure (none by default)."""
+        return {}
 
 
 def exact_inverse(d: float) -> float:

@@ -159,7 +159,7 @@ class PPCController(ControllerKind):
         """Return the gains ``k``, and ``rho_i(0)``, ``rho_i(oo)``, decays from step 2."""
         steps = {"K": self.k}
         inner = {"RHO0": constants, "RHO_INF": self.rho_inf, "DECAY": self.decay}
-        return CompiledNumbers({}, steps, {}, (), inner)
+        return CompiledNumbers({}, steps, (), inner)
 
 
 @dataclass(frozen=True)
@@ -229,7 +229,7 @@ class PIDController(ControllerKind):
     def compiled_numbers(self, sc, constants: tuple) -> CompiledNumbers:
         """Return the gains and the derivative filter's time constant."""
         scalars = {"KP": self.kp, "KI": self.ki, "KD": self.kd, "TF": self.tf}
-        return CompiledNumbers(scalars, {}, {})
+        return CompiledNumbers(scalars, {})
 
 
 class BaselineSignals(NamedTuple):

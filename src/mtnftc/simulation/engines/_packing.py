@@ -198,7 +198,7 @@ def _method_ipar(sc: Scenario, tab: Tableau, dt: float) -> np.ndarray:
     ipar = np.zeros(len(Ipar), dtype=np.int64)
     ipar[Ipar.N], ipar[Ipar.P] = sc.n, sc.p
     ipar[Ipar.CONTROLLER], ipar[Ipar.STATES] = CONTROLLER_CODES[c.kind], len(c.state_names())
-    for name, value in c.compiled_numbers(sc, ()).ints.items():  # its basis, its inputs...
+    for name, value in c.compiled_ints().items():  # its basis, its inputs...
         ipar[Ipar[name]] = value
     ipar[Ipar.METHOD], ipar[Ipar.STAGES] = tab.kind, tab.stages
     ipar[Ipar.ERROR_KIND] = 0 if not tab.adaptive else (2 if tab.kind == Kind.DOP853 else 1)
