@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 
 import mtnftc
+from mtnftc.control.base import exact_inverse
 from mtnftc.simulation.engines._layout import Counter, Fpar, Gain, Ipar
-from mtnftc.simulation.engines._packing import exact_inverse, pack, resolve_method
+from mtnftc.simulation.engines._packing import pack, resolve_method
 from mtnftc.simulation.engines._tableau import Kind
 from mtnftc.simulation.engines.closed_loop import ClosedLoop
 from mtnftc.simulation.engines.compiled import load_compiled, run_packed

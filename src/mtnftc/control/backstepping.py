@@ -201,11 +201,11 @@ class Controller(ControllerKind):
         for text in below:  # at the line that made the Scenario
             warnings.warn(text, UserWarning, stacklevel=5)
 
-    def law(self, loop, t, y, seg) -> LawOutput:
+    def signals(self, loop, t, y, seg) -> ControlSignals:
         """Evaluate (14)-(49) with the segment's ``h'`` and locked sum as the loop knows them."""
         n = loop.n
         h_prime, locked = loop.fault_terms(t, y, seg)
-        sig = control_law(
+        return control_law(
             self,
             loop.scenario.funnel,
             t,
@@ -216,7 +216,11 @@ class Controller(ControllerKind):
             h_prime,
             locked,
         )
-        named = {"v_F": sig.v_F, **{f"z{i + 1}": sig.z[i] for i in range(n)}}
+
+    def law(self, loop, t, y, seg) -> LawOutput:
+        """Evaluate the law (:meth:`signals`): the command, the estimates' rates, z and v_F."""
+        sig = self.signals(loop, t, y, seg)
+        named = {"v_F": sig.v_F, **{f"z{i + 1}": sig.z[i] for i in range(loop.n)}}
         return LawOutput(sig.gamma, sig.v0, [*sig.betahat_dot, sig.betahat_F_dot], named)
 
     def table(self) -> dict:

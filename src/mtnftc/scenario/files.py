@@ -162,9 +162,6 @@ def _implementation(root: _Table) -> Implementation:
     return out
 
 
-CONTROLLER_KINDS = tuple(KINDS)  # ("mtn-ftc", "ppc", "pid")
-
-
 def _controller(root: _Table, n: int) -> ControllerKind:
     """Return the ``[controller]`` of its ``kind`` (:data:`mtnftc.control.kinds.KINDS`)."""
     tab = root.table("controller")

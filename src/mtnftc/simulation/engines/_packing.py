@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mtnftc.control.base import CompiledNumbers, exact_inverse  # noqa: F401 - re-exported
+from mtnftc.control.base import CompiledNumbers
 from mtnftc.errors import ScenarioError
 from mtnftc.scenario.core import Scenario
 from mtnftc.simulation.engines._layout import CONTROLLER_CODES, Act, Fpar, Gain, Ipar, Opt, Seg

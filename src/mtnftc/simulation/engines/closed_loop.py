@@ -29,7 +29,7 @@ from functools import cached_property
 import numpy as np
 
 from mtnftc._base.codegen import broadcast_rows, numpy_function
-from mtnftc.control.backstepping import ControlSignals, control_law
+from mtnftc.control.backstepping import ControlSignals
 from mtnftc.scenario.core import Scenario
 from mtnftc.system.faults import PhaseInputs
 from mtnftc.system.implementation import estimate_updates
@@ -338,19 +338,7 @@ class ClosedLoop:
 
     def control(self, t, y, seg: Segment) -> ControlSignals:
         """Return the paper's controller's signals at ``t`` for closed-loop states ``y`` (rows)."""
-        n, sc = self.n, self.scenario
-        h_prime, locked = self.fault_terms(t, y, seg)
-        return control_law(
-            sc.controller,
-            sc.funnel,
-            t,
-            y[:n],
-            y[n : 2 * n],
-            y[2 * n],
-            self.reference(t),
-            h_prime,
-            locked,
-        )
+        return self.scenario.controller.signals(self, t, y, seg)
 
     def _stuck_sum(self, y, slots: tuple, seg: Segment):
         """Return ``sum_j hbar_j v_j`` over the stuck actuators ``slots`` (their states)."""
