@@ -42,11 +42,16 @@ MOVED = {
 
 
 def new_path(name: str) -> str | None:
-    """Return the new path of the old module ``name``, or None if it did not move."""
-    for old, new in MOVED.items():
-        if name == old or name.startswith(old + "."):
-            return new + name[len(old) :]
-    return None
+    """Return the new path of the old module ``name``, or None if it did not move.
+
+    One dictionary lookup: the finder is asked about every import of the process.
+    """
+    top, _, rest = name.partition(".")
+    if top != "mtnftc" or not rest:
+        return None
+    old = f"mtnftc.{rest.partition('.')[0]}"  # every old path is one level under mtnftc
+    new = MOVED.get(old)
+    return None if new is None else new + name[len(old) :]
 
 
 class MovedFinder(importlib.abc.MetaPathFinder, importlib.abc.Loader):
