@@ -16,6 +16,8 @@ tableau loops: the results are the same to the bit.
 
 import math
 
+import numpy as np
+
 from mtnftc.simulation.engines._tableau import tableau
 from mtnftc.simulation.engines.kernel.law import closed_loop_rhs, rhs_call
 
@@ -71,7 +73,7 @@ def initial_step(t0, y0, f0, t_bound, max_step, rtol, atol, order, tmp, f1, bund
     h0 = py_min(h0, length)
     for i in range(dim):
         tmp[0, i] = y0[i] + h0 * f0[i]
-    rhs_call(t0 + h0, tmp[0], f1, 0, n, law, sg, fpar, gains, mpar, mo, hd, model)
+    rhs_call(t0 + h0, tmp[0], f1, np.int64(0), n, law, sg, fpar, gains, mpar, mo, hd, model)
     for i in range(dim):
         tmp[0, i] = (f1[0, i] - f0[i]) / (atol + abs(y0[i]) * rtol)
     d2 = rms_norm(tmp[0]) / h0

@@ -16,6 +16,11 @@ Records: accepted steps go to ``step_buf`` (``t, y``), ``step_seg`` and ``step_m
 output points (each segment's start, the grid points, each segment's end or the
 event) to ``out_buf`` and ``out_seg``. A buffer that fills up ends the run with
 ``Status.FULL`` and the caller runs it again with larger buffers.
+
+Integer constants passed to a called (not inlined) function are written
+``np.int64(k)``: numba types a bare ``0`` as ``Literal[int](0)`` and compiles the callee
+once for the literal and once more for the ``int64`` of its other call sites (and a
+loop-carried ``gk = 0`` did so for the whole segment loop, ``run_segment``).
 """
 
 import math
@@ -477,7 +482,7 @@ def begin_piece(t, y, bundle, stop, K, tmp, opt, counters, info, fixed, h_abs):
     of fixed steps)``; ``h_abs`` is NaN if the right-hand side is not finite.
     """
     n, law, sg, fpar, gains, mpar, mo, hd, model = bundle
-    rhs_call(t, y, K, 0, n, law, sg, fpar, gains, mpar, mo, hd, model)
+    rhs_call(t, y, K, np.int64(0), n, law, sg, fpar, gains, mpar, mo, hd, model)
     counters[Counter.RHS] += 1
     bad = first_bad(K[0])
     if bad >= 0:
@@ -654,7 +659,7 @@ def run_segment(  # noqa: C901 - SciPy's step loop with our checks, read top to 
             info[Info.SWITCH_T] = t_sw
             return gk
         if event:
-            t_ev = locate_event(t, t_new, y_old, Q, tmp[0], ipar, bundle, -1, hyst)
+            t_ev = locate_event(t, t_new, y_old, Q, tmp[0], ipar, bundle, np.int64(-1), hyst)
             gk = cut_step(
                 t_ev, t, t_new, gk, y_old, Q, tmp[0], y, s, stop, ipar, opt, rec, dense_kind,
                 bundle,
@@ -763,7 +768,7 @@ def integrate(
     info[Info.INNER_STEP] = 0.0
     start_metrics(work[9])  # no sample taken yet
     y = y0.copy()
-    gk = 0  # next output-grid index
+    gk = np.int64(0)  # next output-grid index (int64, see the note on literals)
     regions, rows = ipar[Ipar.REGIONS], ipar[Ipar.MODES]
     for s in range(nseg):
         t, end = segs[s * rows, Seg.START], segs[s * rows, Seg.END]
@@ -854,7 +859,7 @@ def fold_outputs(rec, fpar, gains, ipar, segs, act, mpar, opt, windows, model, w
         fold_point(t, g, margin_of(lam, fpar), u, v, states, 0, n, settle, windows, t_end, metrics)
         if m > 0:
             ppc_ratios(t, y, n, fpar, gains, mo, ratios, 0)
-            fold_inner(ratios, 0, offset, metrics)
+            fold_inner(ratios, np.int64(0), offset, metrics)
     nsteps = counters[Counter.STORED]
     for k in range(nsteps):  # the margins' and the inner minima's slots are apart
         fold_margin(step_mg[k], metrics)
@@ -863,7 +868,7 @@ def fold_outputs(rec, fpar, gains, ipar, segs, act, mpar, opt, windows, model, w
             sg = segment_scalars(segs, act, step_seg[k])
             evaluate_model(t, step_buf[k, 1:], n, law, sg, mpar, mo, model, False)
             ppc_ratios(t, step_buf[k, 1:], n, fpar, gains, mo, ratios, 0)
-            fold_inner(ratios, 0, offset, metrics)
+            fold_inner(ratios, np.int64(0), offset, metrics)
             if k == nsteps - 1:  # a failure at an inner funnel's edge (the last step's)
                 for code in INNER_EDGE_CODES:
                     if counters[Counter.STATUS] == code:
@@ -999,7 +1004,7 @@ def run_many(
             counters[v],
             infos[v],
             metrics[v],
-            BUFFER_STEPS,
+            np.int64(BUFFER_STEPS),
         )
 
 
@@ -1011,7 +1016,7 @@ def rhs_at(t, y, fpar, gains, ipar, segs, act, s, mpar, model, dy):
     n = ipar[Ipar.N]
     mo, hd = new_output(n, ipar[Ipar.REGIONS]), np.empty(ipar[Ipar.ORDER] + 1)
     sg = segment_scalars(segs, act, s)
-    rhs_call(t, y, dy, 0, n, law_of(ipar), sg, fpar, gains, mpar, mo, hd, model)
+    rhs_call(t, y, dy, np.int64(0), n, law_of(ipar), sg, fpar, gains, mpar, mo, hd, model)
 
 
 def rhs_loop(count, t, y, fpar, gains, ipar, segs, act, s, mpar, model, dy):
