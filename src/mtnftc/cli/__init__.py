@@ -16,7 +16,7 @@ from __future__ import annotations
 import sys
 from collections.abc import Sequence
 
-from mtnftc.cli import engine, export, report, runs, studies  # noqa: F401 - their commands
+from mtnftc.cli import engine, explore, export, report, runs, studies  # noqa: F401 - commands
 from mtnftc.cli._app import (
     EPILOG,
     EXIT_STATUS,

@@ -93,6 +93,11 @@ class BatchResult:
 
         return batch_to_pandas(self)
 
+    def _repr_html_(self) -> str:
+        from mtnftc.simulation.interactive import batch_html
+
+        return batch_html(self)
+
     def records(self) -> list[dict]:
         """Return one plain dict per variant (parameters and metrics)."""
         out = []

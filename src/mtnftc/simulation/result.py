@@ -192,9 +192,13 @@ class SimulationResult:
         return result_to_xarray(self)
 
     def _repr_html_(self) -> str:
+        from mtnftc.simulation import interactive
         from mtnftc.simulation._frames import result_html
 
-        return result_html(self)
+        text = result_html(self)
+        if interactive.NOTEBOOK_FIGURES and interactive.bokeh_available():
+            text += interactive.notebook_html(self)  # zoomable, hoverable (docs/interactive.md)
+        return text
 
     def plot(self, which: str | None = None, **kwargs):
         """Plot the paper's figure set (see :func:`mtnftc.simulation.plotting.plot_result`)."""

@@ -156,8 +156,13 @@ def check_report_target(target: str | Path) -> Path:
     return path
 
 
-def write_report(folder: str | Path, out: str | Path | None = None) -> Path:
+def write_report(
+    folder: str | Path, out: str | Path | None = None, *, interactive: bool = False
+) -> Path:
     """Write :func:`report_html` of ``folder`` to ``out`` (default ``folder/report.html``).
+
+    ``interactive`` adds zoomable, hoverable figures (:func:`_with_interactive`; needs
+    Bokeh, else ImportError).
 
     An existing ``out`` is replaced only if it is a report mtnftc wrote
     (:func:`check_report_target`), checked before the page is built.
@@ -169,8 +174,33 @@ def write_report(folder: str | Path, out: str | Path | None = None) -> Path:
     """
     target = check_report_target(Path(out) if out is not None else Path(folder) / REPORT_NAME)
     page = report_html(folder)
+    if interactive:
+        page = _with_interactive(page, Path(folder))
     check_report_target(target)  # again: a file may have appeared while the page was built
     return atomic_write_text(target, page)
+
+
+# -- the interactive figures (mtnftc report --interactive) ---------------------------------
+
+
+def _with_interactive(page: str, path: Path) -> str:
+    """Return ``page`` with the interactive section of ``path`` before its footer.
+
+    The section (:func:`mtnftc.studies.interactive.interactive_section`) carries Bokeh's
+    JavaScript inlined, so the page stays one self-contained file.
+    """
+    from mtnftc.studies.interactive import interactive_section
+
+    if is_run_folder(path):
+        kind = "run"
+    elif is_sweep_folder(path):
+        kind = "sweep"
+    elif is_compare_folder(path):
+        kind = "compare"
+    else:
+        kind = "runs"
+    head, footer, tail = page.rpartition(_FOOTER)
+    return f"{head}{interactive_section(path, kind)}\n{footer}{tail}"
 
 
 # -- reading a run folder ------------------------------------------------------------------
