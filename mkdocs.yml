@@ -27,6 +27,7 @@ nav:
   - Tuning: tuning.md
   - Falsification: falsification.md
   - Export: export.md
+  - Figures you can explore: interactive.md
   - MTN choices: mtn-choices.md
   - Reliability: reliability.md
   - Architecture: architecture.md

@@ -221,6 +221,9 @@ class Explorer:
         except (ScenarioError, SimulationError, ArithmeticError, ValueError) as exc:
             self.error = str(exc)
             return None
+        except Exception as exc:  # never the server's end: the panel says what failed
+            self.error = f"{type(exc).__name__}: {exc}"
+            return None
         self.runs += 1
         return result
 
