@@ -352,3 +352,18 @@ def test_explore_page_in_headless_chromium(tmp_path):
         err = proc.stderr.read()
     assert code == 0, err[-2000:]
     assert err.strip().splitlines()[-1] == "mtnftc explore: stopped"
+
+
+def test_explorer_says_what_failed_when_no_run_can_be_made(example1, monkeypatch):
+    import mtnftc.simulation.simulate as simulate_module
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("the engine is gone")
+
+    monkeypatch.setattr(simulate_module, "simulate", broken)
+    ex = Explorer(example1.with_options(t_final=2.5))
+    assert ex.result is None and ex.runs == 0
+    assert "not simulated: RuntimeError: the engine is gone" in ex.claims.text
+    assert len(ex.sources["funnel"].data["gamma"]) == 0
+    ex.sliders["controller.mu[0]"].value = 22.5
+    assert "not simulated: RuntimeError" in ex.claims.text
