@@ -178,11 +178,14 @@ def run_figures(
     t_final: float | None = None,
     names: Sequence[str] = PANELS,
     height: int = 250,
+    scroll_zoom: bool = False,
 ):
     """Return the panels ``names`` of a run as a Bokeh grid (two columns, one time axis).
 
     ``panels`` and ``events`` are :func:`panel_data` and :func:`event_data` (or
     :func:`result_data`); ``t_final`` fixes the initial time axis (default: the data's).
+    With ``scroll_zoom`` the scroll wheel zooms at once (an app's page); without, a page
+    scrolls past the figures until the wheel-zoom tool is chosen in the toolbar.
     """
     require_bokeh()
     from bokeh.layouts import gridplot
@@ -202,7 +205,7 @@ def run_figures(
             sizing_mode="stretch_width",
             x_range=x_range,
             tools=TOOLS,
-            active_scroll="wheel_zoom",
+            active_scroll="wheel_zoom" if scroll_zoom else None,
             x_axis_label="time t [s]",
             y_axis_label=_YLABELS[name],
             name=f"figure-{name}",
@@ -351,7 +354,6 @@ def scatter_grid(
                 height=280,
                 sizing_mode="stretch_width",
                 tools=TOOLS,
-                active_scroll="wheel_zoom",
                 x_axis_label=axis,
                 y_axis_label=metric,
             )

@@ -171,7 +171,9 @@ class Explorer:
         self._pending = False
         self.result = self._simulate(base)
         panels, events = result_data(self.result) if self.result else _no_run(base)
-        self.grid = run_figures(panels, events, t_final=base.simulation.t_final, names=PANELS)
+        self.grid = run_figures(
+            panels, events, t_final=base.simulation.t_final, names=PANELS, scroll_zoom=True
+        )
         self.sources = {name: self.grid.select_one({"name": f"mtnftc-{name}"}) for name in PANELS}
         self.events = self.grid.select_one({"name": "mtnftc-events"})
         self.claims = Div(

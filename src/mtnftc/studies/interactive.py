@@ -43,9 +43,10 @@ __all__ = ["KINDS", "SWEEP_METRICS", "interactive_section", "read_series"]
 SWEEP_METRICS = ("min_funnel_margin", "rms_tracking_error")
 HEAD = (
     '<section id="interactive"><h2>Interactive figures</h2>'
-    '<p class="muted">drag to pan, scroll or draw a box to zoom, hover for the values; '
-    "the panels of a run share their time axis; a click on a legend entry hides its "
-    "line; the reset tool brings the whole run back</p>"
+    '<p class="muted">drag to pan, draw a box to zoom (or choose the wheel-zoom tool '
+    "in the toolbar and scroll), hover for the values; the panels of a run share their "
+    "time axis; a click on a legend entry hides its line; the reset tool brings the whole "
+    "run back</p>"
 )
 
 
@@ -188,7 +189,6 @@ def _compare_part(path: Path) -> str:
             sizing_mode="stretch_width",
             x_range=x_range,
             tools=TOOLS,
-            active_scroll="wheel_zoom",
             x_axis_label="time t [s]",
             y_axis_label=label,
         )
