@@ -33,6 +33,7 @@ from mtnftc.simulation.interactive import (
     event_data,
     panel_data,
     require_bokeh,
+    result_data,
     run_figures,
     scatter_grid,
     standalone_html,
@@ -51,6 +52,7 @@ HEAD = (
 
 
 KINDS = ("run", "runs", "sweep", "compare")
+_FAULTS = ("actuator fault", "external fault")
 
 
 def interactive_section(folder: str | Path, kind: str) -> str:
@@ -175,6 +177,9 @@ def _compare_part(path: Path) -> str:
     if not runs:
         return '<p class="muted">no scenario-*.toml files: nothing to draw</p>'
     t_final = max(r.scenario.simulation.t_final for _, r in runs)
+    _, events = result_data(runs[0][1])  # the fault times are the scenario's, not a run's
+    keep = [kind in _FAULTS for kind in events["kind"]]
+    faults = {k: [v for v, on in zip(col, keep, strict=True) if on] for k, col in events.items()}
     x_range = Range1d(0.0, t_final)
     specs = (
         ("output y of each controller", "y", "y"),
@@ -193,6 +198,7 @@ def _compare_part(path: Path) -> str:
             y_axis_label=label,
         )
         first = runs[0][1]
+        fig.vspan(x="x", source=faults, line_color="color", line_dash="dashed", line_alpha=0.6)
         if column == "y":
             fig.line(
                 first.t,
