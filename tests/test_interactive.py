@@ -367,3 +367,17 @@ def test_explorer_says_what_failed_when_no_run_can_be_made(example1, monkeypatch
     assert len(ex.sources["funnel"].data["gamma"]) == 0
     ex.sliders["controller.mu[0]"].value = 22.5
     assert "not simulated: RuntimeError" in ex.claims.text
+
+
+def test_explore_server_listens_on_the_loopback_only(example1):
+    from mtnftc.studies.explore import ExploreServer
+
+    server = ExploreServer(example1.with_options(t_final=2.5), port=0)
+    try:
+        assert server.addresses == ["127.0.0.1"] and server.port > 0
+        assert server.url == f"http://127.0.0.1:{server.port}/"
+    finally:
+        server.stop()
+    server.stop()  # once is enough; again does nothing
+    with socket.socket() as probe:  # the port is free again
+        probe.bind(("127.0.0.1", server.port))

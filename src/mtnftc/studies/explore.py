@@ -312,6 +312,7 @@ class ExploreServer:
         tornado = BokehTornado({"/": app}, extra_websocket_origins=origins)
         http = HTTPServer(tornado)
         http.add_sockets(sockets)
+        self._sockets = sockets
         self._server = BaseServer(IOLoop.current(), tornado, http)
 
     @property
@@ -352,4 +353,11 @@ class ExploreServer:
         if not getattr(self, "_stopped", False):
             self._stopped = True
             self._server.stop(wait=False)
-            self._server.io_loop.stop()
+            loop = self._server.io_loop
+            if getattr(loop, "asyncio_loop", None) is None or loop.asyncio_loop.is_running():
+                loop.stop()  # a loop not running is left alone (its next run is not cut short)
+
+    @property
+    def addresses(self) -> list[str]:
+        """The addresses the server listens on (127.0.0.1 only)."""
+        return sorted({s.getsockname()[0] for s in self._sockets})
