@@ -27,7 +27,7 @@ pytest.importorskip("bokeh", reason="bokeh is not installed (the interactive ext
 
 from mtnftc.simulation import interactive
 from mtnftc.studies.explore import Explorer, knobs
-from mtnftc.studies.report import report_html, write_report
+from mtnftc.studies.report import _FOOTER, report_html, write_report
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 try:
@@ -101,7 +101,7 @@ def test_interactive_report_of_a_run_is_one_self_contained_page(run_folder, tmp_
     out = write_report(run_folder, tmp_path / "page.html", interactive=True)
     page = out.read_text(encoding="utf-8")
     _self_contained(page)
-    head, _, _ = static.rpartition('<p class="muted">written by mtnftc report')
+    head, _, _ = static.rpartition(_FOOTER)
     assert page.startswith(head) and page.endswith(static[len(head) :])  # the page, plus
     assert page.count("/* BEGIN bokeh.min.js */") == 1
     for name in (*interactive.PANELS, "events"):

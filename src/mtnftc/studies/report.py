@@ -200,6 +200,8 @@ def _with_interactive(page: str, path: Path) -> str:
     else:
         kind = "runs"
     head, footer, tail = page.rpartition(_FOOTER)
+    if not footer:  # a page without the footer line: before the end of its body
+        head, footer, tail = page.rpartition("</body>")
     return f"{head}{interactive_section(path, kind)}\n{footer}{tail}"
 
 
