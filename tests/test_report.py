@@ -48,9 +48,13 @@ def test_run_page_tables_and_scenario(runs):
     folder = runs / "png-run"
     page = report_html(folder)
     metrics = json.loads((folder / "metrics.json").read_text())
-    margin = f"{metrics['min_funnel_margin']:.6g}"
-    assert f'<td>min_funnel_margin</td><td class="num">{margin}</td>' in page
-    assert "<td>step_info.tracking_error.PeakTime</td>" in page
+    margin = f"{metrics['min_funnel_margin']:.4g}"  # rounded for reading
+    assert (
+        f'<td>min funnel margin</td><td class="num">{margin}</td><td>of the funnel width</td>'
+        '<td class="key">min_funnel_margin</td>'
+    ) in page
+    peak = '<td>tracking error: time of the peak</td><td class="num">'
+    assert peak in page and '<td class="key">step_info.tracking_error.PeakTime</td>' in page
     held = (folder / "summary.txt").read_text().count("[held] ")
     assert held >= 3 and page.count('<td class="held">held</td>') == held
     # the resolved scenario, escaped (its TOML has quotes, which must not break the page)
@@ -61,6 +65,7 @@ def test_run_page_tables_and_scenario(runs):
 def test_page_is_self_contained(runs):
     page = report_html(runs)
     assert not re.search(r"""(src|href)\s*=\s*["']?(https?:|//)""", page)
+    assert "<script" not in page  # figures open full size with JavaScript off (CSS :target)
     assert "@import" not in page and "url(" not in page
     assert '<meta name="viewport" content="width=device-width, initial-scale=1">' in page
 
@@ -95,7 +100,28 @@ window.addEventListener("load", () => {
   d.id = "mtnftc-check";
   d.textContent = `images=${imgs.length} rendered=${ok} ` +
     `overflow=${document.documentElement.scrollWidth > window.innerWidth}`;
-  document.body.appendChild(d);
+  // a click on the first figure opens it full size: over the page, at its own size
+  const img = document.images[0], fig = img.closest("figure");
+  const before = Math.round(img.getBoundingClientRect().width);
+  img.click();
+  setTimeout(() => {
+    const box = fig.getBoundingClientRect(), style = getComputedStyle(fig);
+    const close = fig.querySelector("a.close");
+    const view = document.documentElement;  // the view, its scroll bar left out
+    const covers = box.left <= 0 && box.top <= 0 && box.right >= view.clientWidth &&
+      box.bottom >= view.clientHeight;
+    d.textContent += ` | target=${location.hash === "#" + fig.id} ` +
+      `fixed=${style.position === "fixed"} ` +
+      `covers=${covers} ` +
+      `thumb=${before < img.naturalWidth} ` +
+      `full=${Math.round(img.getBoundingClientRect().width) === img.naturalWidth} ` +
+      `close=${getComputedStyle(close).display !== "none"}`;
+    close.click();
+    setTimeout(() => {
+      d.textContent += ` | closed=${getComputedStyle(fig).position === "static"}`;
+      document.body.appendChild(d);
+    }, 50);
+  }, 50);
 });
 </script>"""
 
@@ -122,7 +148,11 @@ def test_page_in_headless_chromium(runs, tmp_path):
     assert not console, console  # no errors (nor any message) in the console
     marker = re.search(r'<div id="mtnftc-check">([^<]*)</div>', dom.stdout)
     assert marker, dom.stdout[-2000:]
-    assert marker.group(1) == "images=8 rendered=8 overflow=false"  # narrow: no side scroll
+    narrow, opened, closed = marker.group(1).split(" | ")
+    assert narrow == "images=8 rendered=8 overflow=false"  # narrow: no side scroll
+    # clicked, the figure covers the view with its image at its own (full) size
+    assert opened == "target=true fixed=true covers=true thumb=true full=true close=true"
+    assert closed == "closed=true"
     shot = tmp_path / "phone.png"
     res = _chromium(tmp_path, "--hide-scrollbars", f"--screenshot={shot}", html_file.as_uri())
     assert res.returncode == 0 and shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -157,7 +187,8 @@ def test_sweep_folder_page(tmp_path):
     for status, count in table["status"].value_counts().items():
         assert f"<td>{status}</td><td class='num'>{count}</td>" in page
     low = float(table["min_funnel_margin"].min())
-    assert f'<td class="num">{low:.6g}</td>' in page
+    row = f'<tr><td>min funnel margin</td><td class="num">{low:.4g}</td>'  # readable, rounded
+    assert row in page and '<td class="key">min_funnel_margin</td>' in page
     for figure in sorted((tmp_path / "sweep" / "figures").glob("*.png")):
         assert base64.b64encode(figure.read_bytes()).decode("ascii") in page
     assert "controller.mu[0]" in page  # the spec, shown as written

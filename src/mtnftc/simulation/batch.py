@@ -65,7 +65,13 @@ class BatchResult:
     ----------
     metrics
         Name -> array with one entry per variant (``max_abs_input`` has one column
-        per actuator). ``status`` and ``message`` are string arrays.
+        per actuator). ``status`` and ``message`` are string arrays;
+        ``max_abs_tracking_error_after_fault`` holds each variant's dict, by fault time,
+        as in ``metrics.json``; ``fault_time`` the variants' actuator fault times, one
+        column per ``[[actuators.faults]]``, and ``external_fault_time`` (if a variant
+        has an external fault) the external fault's: NaN where a variant has no such
+        fault, or was not built. :meth:`to_pandas` and :meth:`to_xarray` flatten the
+        dicts into one column per fault (the sweep table's).
     params
         The parameter arrays the variants were made from (empty for a list).
     engine
@@ -88,10 +94,28 @@ class BatchResult:
         return self.metrics[name]
 
     def to_pandas(self):
-        """Return one row per variant, flat columns (``max_abs_input_1``, ...); needs pandas."""
+        """Return one row per variant, flat columns (``max_abs_input_1``, ...); needs pandas.
+
+        The parameters (by path), then the metrics; per-actuator metrics and the fault
+        times one column each (``fault_time_1``, ...); the peak errors after the faults
+        one column per fault, by its index (``max_abs_tracking_error_after_fault_1``,
+        ..., ``max_abs_tracking_error_after_external_fault``), as in a sweep's table
+        (:func:`~mtnftc.simulation.metrics.after_fault_columns`).
+        """
         from mtnftc.simulation._frames import batch_to_pandas
 
         return batch_to_pandas(self)
+
+    def to_xarray(self):
+        """Return the metrics as an :class:`xarray.Dataset` over ``variant``; needs xarray.
+
+        The metric columns of :meth:`to_pandas` are its variables; the parameter arrays
+        (named by their paths) and the fault times (``fault_time_1``, ...,
+        ``external_fault_time``) its coordinates on ``variant``; the engine an attribute.
+        """
+        from mtnftc.simulation._frames import batch_to_xarray
+
+        return batch_to_xarray(self)
 
     def records(self) -> list[dict]:
         """Return one plain dict per variant (parameters and metrics)."""
@@ -445,6 +469,7 @@ def _metrics(variants: list, rows: list, p: int) -> dict:
     m[after] = np.empty(count, dtype=object)
     for i, r in enumerate(full):
         m[after][i] = r[after]
+    m.update(_fault_times(variants))
     inner = [r[INNER] for r in full if INNER in r]
     if inner:  # the PPC's inner funnels (NaN for the variants of other controllers)
         m[INNER] = np.full((count, len(inner[0])), np.nan)
@@ -452,6 +477,29 @@ def _metrics(variants: list, rows: list, p: int) -> dict:
             if INNER in r:
                 m[INNER][i] = r[INNER]
     return m
+
+
+def _fault_times(variants: list) -> dict:
+    """Return each variant's fault times: ``fault_time`` (one column per actuator fault).
+
+    Then ``external_fault_time`` if a variant has an external fault. NaN for a fault a
+    variant has not, and for a variant not built (``invalid``).
+    """
+    built = [sc for sc in variants if isinstance(sc, Scenario)]
+    faults = max((len(sc.actuators.faults) for sc in built), default=0)
+    times = np.full((len(variants), faults), np.nan)
+    external = None
+    if any(sc.plant.external_fault is not None for sc in built):
+        external = np.full(len(variants), np.nan)
+    for i, sc in enumerate(variants):
+        if isinstance(sc, Scenario):
+            times[i, : len(sc.actuators.faults)] = [f.time for f in sc.actuators.faults]
+            if external is not None and sc.plant.external_fault is not None:
+                external[i] = sc.plant.external_fault.time
+    out = {"fault_time": times}
+    if external is not None:
+        out["external_fault_time"] = external
+    return out
 
 
 def _dtype(fill):

@@ -14,10 +14,15 @@ if TYPE_CHECKING:
     from mtnftc.simulation.result import SimulationResult
 
 __all__ = [
+    "AFTER_EXTERNAL_FAULT",
+    "AFTER_FAULT",
+    "METRIC_NAMES",
+    "after_fault_columns",
     "assumption_1",
     "claims",
     "claims_heading",
     "compute_metrics",
+    "metric_name",
     "metrics_dict",
     "step_info",
 ]
@@ -25,6 +30,118 @@ __all__ = [
 _TRANSFORM_TERMS = ("xi", "zeta", "eta", "margin")
 PAPER_EXAMPLES = ("paper-example-1", "paper-example-2")
 FAULT_WINDOW = _layout.FAULT_WINDOW  # seconds after a fault over which the peak error is reported
+
+
+AFTER_FAULT = "max_abs_tracking_error_after_fault"
+AFTER_EXTERNAL_FAULT = "max_abs_tracking_error_after_external_fault"
+
+# The readable name and the unit of every metric a run, a batch or a study's table writes,
+# by its key: a dotted key for the nested dicts of metrics.json (``step_info.output.Peak``),
+# ``*`` for the part of a key that varies (a fault's time, an actuator's number, a
+# signal's name), which the name shows where it has ``{}``. The paper's examples have no
+# physical units: "y's unit" is whatever unit the model gives its output y (u's: its
+# actuators' commands, x's: its states); a margin is a fraction of the funnel's width.
+# The report (``mtnftc report``) reads its tables' names and units here; a test checks
+# that every key a run, a batch and a sweep write has an entry.
+METRIC_NAMES: dict[str, tuple[str, str]] = {
+    "status": ("status", ""),
+    "message": ("message", ""),
+    "engine": ("engine (integrator)", ""),
+    "t_end": ("end of the run", "s"),
+    "t_final": ("horizon t_final", "s"),
+    "funnel_kept": ("funnel kept", ""),
+    "min_funnel_margin": ("min funnel margin", "of the funnel width"),
+    "settle_time": ("funnel settled from (steady metrics after it)", "s"),
+    "rms_tracking_error": ("rms tracking error, funnel settled", "y's unit"),
+    "max_abs_tracking_error": ("max |tracking error|, funnel settled", "y's unit"),
+    "max_abs_input": ("max |u_j| (commands, per actuator)", "u's unit"),
+    "max_abs_input_*": ("max |u_{}| (command)", "u's unit"),
+    "max_abs_actuator_output": ("max |v_j| (delivered, per actuator)", "u's unit"),
+    "max_abs_actuator_output_*": ("max |v_{}| (delivered)", "u's unit"),
+    "control_energy": ("control energy, integral of sum u_j^2", "u's unit^2 s"),
+    "max_abs_state": ("max |x_i| (plant states)", "x's unit"),
+    "max_betahat": ("max betahat (adaptive estimates)", ""),
+    "min_inner_funnel_margin": ("min inner funnel margins (steps 2..n)", "of the funnel width"),
+    AFTER_FAULT: ("max |tracking error| after each fault (none in the horizon)", "y's unit"),
+    f"{AFTER_FAULT}.*": ("max |tracking error| after the fault at t = {} s", "y's unit"),
+    f"{AFTER_FAULT}_*": ("max |tracking error| after actuator fault {}", "y's unit"),
+    AFTER_EXTERNAL_FAULT: ("max |tracking error| after the external fault", "y's unit"),
+    "fault_time": ("actuator fault times", "s"),
+    "fault_time_*": ("time of actuator fault {}", "s"),
+    "external_fault_time": ("time of the external fault", "s"),
+    "n_steps": ("integrator steps accepted", ""),
+    "n_rejected": ("integrator steps rejected", ""),
+    "n_rhs": ("right-hand side evaluations", ""),
+    "compute_time": ("compute time per variant", "s"),
+    "event": ("stop event (none)", ""),
+    "event_time": ("time of the stop event", "s"),
+    "event.time": ("time of the stop event", "s"),
+    "event.signal": ("signal that stopped the run", ""),
+    "event.inner_funnel": ("inner funnel that was left", ""),
+    "event.values": ("values at the last output point (none)", ""),
+    "event.values.*": ("{} at the last output point", ""),
+    "event.values_time": ("last output point before the stop", "s"),
+    "step_info": ("step response (none)", ""),
+    "step_info.tracking_error.SettlingTime": ("tracking error: settling time", "s"),
+    "step_info.tracking_error.SettlingBand": ("tracking error: settling band", "y's unit"),
+    "step_info.tracking_error.Overshoot": ("tracking error: overshoot", "%"),
+    "step_info.tracking_error.Peak": ("tracking error: peak |gamma|", "y's unit"),
+    "step_info.tracking_error.PeakTime": ("tracking error: time of the peak", "s"),
+    "step_info.output.SettlingTime": ("output: settling time", "s"),
+    "step_info.output.Overshoot": ("output: overshoot over max y_d", "%"),
+    "step_info.output.Peak": ("output: peak |y|", "y's unit"),
+    "step_info.output.PeakTime": ("output: time of the peak", "s"),
+}
+
+
+def metric_name(key: str) -> tuple[str, str] | None:
+    """Return the readable name and the unit of a metric's key, or None if it has no entry.
+
+    ``key`` is a :data:`METRIC_NAMES` key, or one with a varying last part in place of
+    its ``*``: ``max_abs_tracking_error_after_fault.8`` is "max |tracking error| after
+    the fault at t = 8 s", ``max_abs_input_2`` "max |u_2| (command)".
+    """
+    if key in METRIC_NAMES:
+        return METRIC_NAMES[key]
+    for sep in (".", "_"):
+        stem, _, last = key.rpartition(sep)
+        entry = METRIC_NAMES.get(f"{stem}{sep}*") if stem else None
+        if entry is not None and (sep == "." or last.isdigit()):
+            return entry[0].replace("{}", last), entry[1]
+    return None
+
+
+def after_fault_columns(
+    windows, fault_time: np.ndarray, external_fault_time: np.ndarray | None = None
+) -> dict[str, np.ndarray]:
+    """Return the peak errors after the faults as flat columns, one per fault, by its index.
+
+    The one flattening of :data:`AFTER_FAULT` (a dict per variant, by fault time as
+    ``f"{time:g}"``, the times inside the horizon only) into columns: the batch's
+    ``to_pandas`` and ``to_xarray``, the sweep's table and the tune's metrics read it.
+    ``windows`` holds one such dict per variant; ``fault_time`` the variants' actuator
+    fault times, one column per ``[[actuators.faults]]`` in order (NaN: no such fault);
+    ``external_fault_time`` the external fault's, if one has one (NaN: none).
+
+    Returns ``max_abs_tracking_error_after_fault_1`` ... (one per column of
+    ``fault_time``) and, with ``external_fault_time``,
+    ``max_abs_tracking_error_after_external_fault``; NaN where a variant has no window
+    at that time (a fault at or after ``t_final``, a variant that did not run).
+    """
+    times = np.asarray(fault_time, dtype=float).reshape(len(windows), -1)
+    out = {}
+    columns = [(f"{AFTER_FAULT}_{k + 1}", times[:, k]) for k in range(times.shape[1])]
+    if external_fault_time is not None:
+        columns.append((AFTER_EXTERNAL_FAULT, np.asarray(external_fault_time, dtype=float)))
+    for name, at in columns:
+        out[name] = np.array(
+            [
+                w.get(f"{t:g}", math.nan) if math.isfinite(t) else math.nan
+                for w, t in zip(windows, at.tolist(), strict=True)
+            ],
+            dtype=float,
+        )
+    return out
 
 
 def settle_time(result: SimulationResult) -> float:

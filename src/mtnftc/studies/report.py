@@ -25,6 +25,7 @@ from pathlib import Path
 
 from mtnftc._base.files import atomic_write_text
 from mtnftc.output import OutputFolderError, check_output_file
+from mtnftc.simulation.metrics import metric_name
 
 __all__ = [
     "GENERATOR",
@@ -40,6 +41,7 @@ REPORT_NAME = "report.html"
 GENERATOR = '<meta name="generator" content="mtnftc report">'
 _FOOTER = '<p class="muted">written by mtnftc report</p></body></html>'  # before GENERATOR
 IMAGE_TYPES = {".png": "image/png", ".svg": "image/svg+xml"}
+READ = 4  # significant digits of a metric in the page's tables (metrics.json has them all)
 
 CSS = """
 :root { color-scheme: light; --line: #d0d4da; --muted: #5b6470; }
@@ -57,7 +59,19 @@ h3 { font-size: 1.05rem; margin-top: 1.2rem; }
   grid-template-columns: repeat(auto-fit, minmax(min(100%, 26rem), 1fr)); }
 figure { margin: 0; border: 1px solid var(--line); border-radius: 0.3rem; padding: 0.4rem; }
 figure img { display: block; width: 100%; height: auto; }
+figure a.open { cursor: zoom-in; }
 figcaption { font-size: 0.85rem; color: var(--muted); margin-top: 0.2rem; }
+figcaption a { margin-left: 0.4rem; }
+figure .close { display: none; }
+figure:target { position: fixed; inset: 0; z-index: 10; margin: 0; border: 0;
+  border-radius: 0; padding: 2.4rem 0.5rem 0.5rem; overflow: auto; background: #fff; }
+figure:target img { width: auto; max-width: none; }
+figure:target a.open { cursor: default; }
+figure:target figcaption { position: fixed; top: 0; left: 0; right: 0; margin: 0;
+  padding: 0.5rem; background: #fff; border-bottom: 1px solid var(--line); }
+figure:target figcaption a.open { display: none; }
+figure:target .close { display: inline; font-weight: 600; }
+td.key { color: var(--muted); font-size: 0.8rem; font-family: ui-monospace, monospace; }
 .scroll { overflow-x: auto; -webkit-overflow-scrolling: touch; }
 table { border-collapse: collapse; font-size: 0.9rem; }
 th, td { border: 1px solid var(--line); padding: 0.25rem 0.5rem; text-align: left;
@@ -252,12 +266,15 @@ def _sweep_page(path: Path) -> str:
     for name in SWEEP_METRICS:
         if name in table and len(table):
             col = table[name].astype(float)
-            cells = "".join(f'<td class="num">{_e(_num(float(v)))}</td>'
+            cells = "".join(f'<td class="num">{_e(_num(float(v), READ))}</td>'
                             for v in (col.min(), col.median(), col.max()))  # fmt: skip
-            stats.append(f"<tr><td>{_e(name)}</td>{cells}</tr>")
+            stats.append(
+                f"<tr><td>{_e(_label(name))}</td>{cells}<td>{_e(_unit(name))}</td>"
+                f'<td class="key">{_e(name)}</td></tr>'
+            )
     ranges = (
         '<div class="scroll"><table><tr><th>metric</th><th>min</th><th>median</th>'
-        f"<th>max</th></tr>{''.join(stats)}</table></div>"
+        f"<th>max</th><th>unit</th><th>column</th></tr>{''.join(stats)}</table></div>"
     )
     figures = sorted((path / "figures").glob("*")) if (path / "figures").is_dir() else []
     parts = [
@@ -375,7 +392,7 @@ def _run_section(run: dict, index: int) -> str:
     return "\n".join(
         [
             head,
-            _figures(run["figures"]),
+            _figures(run["figures"], f"run-{index}-fig"),
             "<h3>Claims</h3>",
             _claims_table(run["summary"]),
             "<h3>Metrics</h3>",
@@ -391,18 +408,29 @@ def _run_section(run: dict, index: int) -> str:
     )
 
 
-def _figures(files: list[Path]) -> str:
+def _figures(files: list[Path], prefix: str = "fig") -> str:
+    """Return the figures, each opening full size on a click (``prefix``: their ids').
+
+    A figure is its own full-size view: its image links to the figure's id, and the
+    CSS shows the figure ``:target`` over the page, the image at its own size (in a view
+    that scrolls), with a link back to where it was. No script: it works with
+    JavaScript off, and each image is in the page once.
+    """
     shown = [p for p in files if p.suffix in IMAGE_TYPES]
     other = [p for p in files if p.suffix not in IMAGE_TYPES]
     out = ["<h3>Figures</h3>"] if files else []
     if shown:
         out.append('<div class="figures">')
-        for p in shown:
+        for k, p in enumerate(shown):
             data = base64.b64encode(p.read_bytes()).decode("ascii")
+            name, here = f"{prefix}-{k}", f"{prefix}-{k}-cell"
             out.append(
-                f'<figure><img src="data:{IMAGE_TYPES[p.suffix]};base64,{data}" '
-                f'alt="{_e(p.stem)}" loading="eager"><figcaption>{_e(p.name)}</figcaption>'
-                "</figure>"
+                f'<div class="cell" id="{here}"><figure id="{name}">'
+                f'<a class="open" href="#{name}" title="open full size">'
+                f'<img src="data:{IMAGE_TYPES[p.suffix]};base64,{data}" '
+                f'alt="{_e(p.stem)}" loading="eager"></a>'
+                f'<figcaption>{_e(p.name)} <a class="open" href="#{name}">full size</a>'
+                f'<a class="close" href="#{here}">close</a></figcaption></figure></div>'
             )
         out.append("</div>")
     if other:
@@ -431,12 +459,28 @@ def _claims_line(summary: str) -> str:
 
 
 def _metrics_table(metrics: dict) -> str:
+    """Return the metrics by their readable names, rounded for reading, with units and keys."""
     rows = [
-        f'<tr><td>{_e(key)}</td><td class="num">{_e(_value(value))}</td></tr>'
+        f'<tr><td>{_e(_label(key))}</td><td class="num">{_e(_value(value, READ))}</td>'
+        f'<td>{_e(_unit(key))}</td><td class="key">{_e(key)}</td></tr>'
         for key, value in _flatten(metrics)
     ]
     body = "\n".join(rows)
-    return f'<div class="scroll"><table><tr><th>metric</th><th>value</th></tr>{body}</table></div>'
+    return (
+        '<div class="scroll"><table><tr><th>metric</th><th>value</th><th>unit</th>'
+        f"<th>key (metrics.json)</th></tr>{body}</table></div>"
+    )
+
+
+def _label(key: str) -> str:
+    """Return a metric's readable name (:data:`~mtnftc.simulation.metrics.METRIC_NAMES`)."""
+    entry = metric_name(key)
+    return entry[0] if entry else key
+
+
+def _unit(key: str) -> str:
+    entry = metric_name(key)
+    return entry[1] if entry else ""
 
 
 def _flatten(value: object, prefix: str = "") -> list[tuple[str, object]]:
@@ -449,17 +493,19 @@ def _flatten(value: object, prefix: str = "") -> list[tuple[str, object]]:
     return [(prefix, "-" if value == {} else value)]
 
 
-def _value(value: object) -> str:
+def _value(value: object, digits: int = 6) -> str:
     if isinstance(value, list):
-        return ", ".join(_value(v) for v in value)
+        return ", ".join(_value(v, digits) for v in value)
     if value is None:
         return "-"
-    return _num(value) if isinstance(value, float) else str(value)
+    return _num(value, digits) if isinstance(value, float) else str(value)
 
 
-def _num(value: object) -> str:
-    """Return a number as text (``.6g``), anything else as ``str``: plain text, to escape."""
-    return f"{value:.6g}" if isinstance(value, (int, float)) else str(value)
+def _num(value: object, digits: int = 6) -> str:
+    """Return a number as text (``digits`` significant), anything else as ``str``: to escape."""
+    if isinstance(value, bool):
+        return str(value)
+    return f"{value:.{digits}g}" if isinstance(value, (int, float)) else str(value)
 
 
 def _listed(value: object) -> str:

@@ -22,6 +22,7 @@ from mtnftc.errors import ScenarioError
 from mtnftc.scenario.core import Scenario
 from mtnftc.scenario.files import scenario_from_dict
 from mtnftc.simulation.batch import PreparedBatch, prepare_many, run_prepared
+from mtnftc.simulation.metrics import AFTER_EXTERNAL_FAULT, AFTER_FAULT, after_fault_columns
 from mtnftc.studies.sweep.series import chunk_series
 from mtnftc.studies.sweep.spec import SweepPlan, apply_values, sample_groups
 from mtnftc.studies.sweep.variants import variants
@@ -104,9 +105,9 @@ def _columns(plan: SweepPlan) -> list[tuple[str, str]]:
     for name in ("max_abs_input", "max_abs_actuator_output"):
         cols += [(f"{name}_{j}", "float64") for j in range(1, p + 1)]
     cols += [(name, "float64") for name in _AFTER]
-    cols += [(f"max_abs_tracking_error_after_fault_{i}", "float64") for i in range(1, faults + 1)]
+    cols += [(f"{AFTER_FAULT}_{i}", "float64") for i in range(1, faults + 1)]
     if external:
-        cols.append(("max_abs_tracking_error_after_external_fault", "float64"))
+        cols.append((AFTER_EXTERNAL_FAULT, "float64"))
     cols += [(name, "int64") for name in _COUNTS] + [("compute_time", "float64")]
     return cols
 
@@ -181,20 +182,6 @@ def _concatenate(parts: list[dict]) -> dict:
     return out
 
 
-def _fault_times(base: Scenario, params: dict, i: int) -> tuple[list[float], float | None]:
-    times = [
-        float(params.get(f"actuators.faults[{k}].time", [f.time] * (i + 1))[i])
-        for k, f in enumerate(base.actuators.faults)
-    ]
-    ext = base.plant.external_fault
-    ext_time = (
-        None
-        if ext is None
-        else float(params.get("plant.external_fault.time", [ext.time] * (i + 1))[i])
-    )
-    return times, ext_time
-
-
 def _fill(out: dict, rows: np.ndarray, m: dict, base: Scenario, params: dict, sec: float):
     """Write one group's metrics (``m``) into the chunk's columns at ``rows``."""
     for name in ("status", "message"):
@@ -209,16 +196,10 @@ def _fill(out: dict, rows: np.ndarray, m: dict, base: Scenario, params: dict, se
                 out[f"{name}_{j + 1}"][rows] = m[name][:, j]
     t_final = params.get("simulation.t_final", [base.simulation.t_final] * rows.size)
     out["t_final"][rows] = t_final
-    windows = m.get("max_abs_tracking_error_after_fault")
-    for i, row in enumerate(rows.tolist()):
-        peaks = windows[i] if windows is not None else {}
-        times, ext_time = _fault_times(base, params, i)
-        for k, tf in enumerate(times, start=1):
-            out[f"max_abs_tracking_error_after_fault_{k}"][row] = peaks.get(f"{tf:g}", math.nan)
-        if ext_time is not None:
-            out["max_abs_tracking_error_after_external_fault"][row] = peaks.get(
-                f"{ext_time:g}", math.nan
-            )
+    if AFTER_FAULT in m:  # (not when every variant of the group is invalid)
+        flat = after_fault_columns(m[AFTER_FAULT], m["fault_time"], m.get("external_fault_time"))
+        for name, values in flat.items():
+            out[name][rows] = values
 
 
 def _empty(cols: list[tuple[str, str]], n: int) -> dict:

@@ -22,6 +22,7 @@ import numpy as np
 
 from mtnftc.scenario.core import Scenario
 from mtnftc.simulation.batch import BatchResult, simulate_many
+from mtnftc.simulation.metrics import AFTER_EXTERNAL_FAULT, AFTER_FAULT, after_fault_columns
 from mtnftc.studies.tune.spec import BOOLEAN_METRICS, PER_ACTUATOR, TunePlan
 
 __all__ = ["Evaluator", "Interrupted", "metric_values"]
@@ -31,14 +32,6 @@ class Interrupted(KeyboardInterrupt):
     """Ctrl-C while the batch engine ran a generation."""
 
 
-def _fault_times(base: Scenario, params: dict, count: int) -> list[np.ndarray]:
-    times = []
-    for k, fault in enumerate(base.actuators.faults):
-        given = params.get(f"actuators.faults[{k}].time")
-        times.append(np.full(count, fault.time) if given is None else np.asarray(given, float))
-    return times
-
-
 def metric_values(batch: BatchResult, name: str, base: Scenario, params: dict) -> np.ndarray:
     """Return metric ``name`` (a :func:`~mtnftc.studies.tune.spec.metric_names` name) per variant.
 
@@ -46,7 +39,6 @@ def metric_values(batch: BatchResult, name: str, base: Scenario, params: dict) -
     is the peak ``|gamma|`` in the window after fault ``k``'s time (NaN where the batch
     has none, as in a sweep's table).
     """
-    count = len(batch)
     if name == "funnel_kept":
         return batch["funnel_kept"].astype(float)
     if name in PER_ACTUATOR:
@@ -54,15 +46,10 @@ def metric_values(batch: BatchResult, name: str, base: Scenario, params: dict) -
     for stem in PER_ACTUATOR:
         if name.startswith(stem + "_"):
             return batch[stem][:, int(name[len(stem) + 1 :]) - 1].astype(float)
-    if name.startswith("max_abs_tracking_error_after_"):
-        windows = batch["max_abs_tracking_error_after_fault"]
-        if name.endswith("external_fault"):
-            ext = base.plant.external_fault
-            given = params.get("plant.external_fault.time")
-            times = np.full(count, ext.time) if given is None else np.asarray(given, float)
-        else:
-            times = _fault_times(base, params, count)[int(name.rsplit("_", 1)[1]) - 1]
-        return np.array([w.get(f"{t:g}", np.nan) for w, t in zip(windows, times, strict=True)])
+    if name.startswith(AFTER_FAULT + "_") or name == AFTER_EXTERNAL_FAULT:
+        m = batch.metrics  # flattened as a sweep's table is
+        flat = after_fault_columns(m[AFTER_FAULT], m["fault_time"], m.get("external_fault_time"))
+        return flat[name]
     return batch[name].astype(float)
 
 
