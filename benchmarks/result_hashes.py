@@ -118,7 +118,8 @@ def batch_hash() -> str:
     sc = mtnftc.load_scenario("paper-example-1").with_options(t_final=10.0)
     batch = mtnftc.simulate_many(sc, {"controller.mu[0]": [9.0, 15.0, 22.0]}, threads=1)
     arrays = []
-    for name in sorted(batch.metrics):
+    inputs = {"fault_time", "external_fault_time"}  # the variants' fault times, not results
+    for name in sorted(set(batch.metrics) - inputs):
         values = np.asarray(batch.metrics[name])
         arrays += [name, values.astype(str) if values.dtype.kind in "OU" else values]
     return _digest(*arrays)
