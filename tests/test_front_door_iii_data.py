@@ -217,3 +217,10 @@ def test_run_page_metrics_readable(tmp_path):
     assert f"{peak:.4g}" != repr(peak)  # rounded on the page; metrics.json has every digit
     assert json.loads((tmp_path / "run" / "metrics.json").read_text())[AFTER_FAULT]["15"] == peak
     assert '<td class="num">' + f"{res.metrics['n_steps']}" + "</td><td></td>" in page
+    # large numbers to their units, small ones to 4 digits: never 2.28e+04 on the page
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    metrics.update(control_energy=22803.015836497096, max_betahat=0.000123456789)
+    (tmp_path / "run" / "metrics.json").write_text(json.dumps(metrics))
+    page = report_html(tmp_path / "run")
+    assert '<td class="num">22803</td><td>u&#x27;s unit^2 s</td>' in page
+    assert '<td class="num">0.0001235</td>' in page

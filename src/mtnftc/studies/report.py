@@ -502,10 +502,16 @@ def _value(value: object, digits: int = 6) -> str:
 
 
 def _num(value: object, digits: int = 6) -> str:
-    """Return a number as text (``digits`` significant), anything else as ``str``: to escape."""
-    if isinstance(value, bool):
+    """Return a number as text (``digits`` significant), anything else as ``str``: to escape.
+
+    Rounded for reading (``digits`` below 6), a number from ``10**digits`` to 1e9 is
+    shown to its units (22803, not 2.28e+04).
+    """
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
         return str(value)
-    return f"{value:.{digits}g}" if isinstance(value, (int, float)) else str(value)
+    if digits < 6 and 10**digits <= abs(value) < 1e9:  # to its units, not 2.988e+04
+        return f"{value:.0f}"
+    return f"{value:.{digits}g}"
 
 
 def _listed(value: object) -> str:
