@@ -78,6 +78,8 @@ def test_one_flattening_of_the_peaks_after_the_faults():
     np.testing.assert_array_equal(flat[f"{AFTER_FAULT}_2"], [0.75, np.nan, np.nan])
     np.testing.assert_array_equal(flat[AFTER_EXTERNAL_FAULT], [0.75, np.nan, np.nan])
     assert list(after_fault_columns([{}], np.empty((1, 0)))) == []
+    none = after_fault_columns([None, {"1": 0.5}], np.array([[1.0], [1.0]]))  # a part not run
+    np.testing.assert_array_equal(none[f"{AFTER_FAULT}_1"], [np.nan, 0.5])
 
 
 def test_to_xarray_has_a_variant_dimension(batch):

@@ -119,7 +119,7 @@ def after_fault_columns(
     The one flattening of :data:`AFTER_FAULT` (a dict per variant, by fault time as
     ``f"{time:g}"``, the times inside the horizon only) into columns: the batch's
     ``to_pandas`` and ``to_xarray``, the sweep's table and the tune's metrics read it.
-    ``windows`` holds one such dict per variant; ``fault_time`` the variants' actuator
+    ``windows`` holds one such dict per variant (or None); ``fault_time`` the variants' actuator
     fault times, one column per ``[[actuators.faults]]`` in order (NaN: no such fault);
     ``external_fault_time`` the external fault's, if one has one (NaN: none).
 
@@ -128,6 +128,7 @@ def after_fault_columns(
     ``max_abs_tracking_error_after_external_fault``; NaN where a variant has no window
     at that time (a fault at or after ``t_final``, a variant that did not run).
     """
+    windows = [w if isinstance(w, dict) else {} for w in windows]  # None: a part not run
     times = np.asarray(fault_time, dtype=float).reshape(len(windows), -1)
     out = {}
     columns = [(f"{AFTER_FAULT}_{k + 1}", times[:, k]) for k in range(times.shape[1])]
