@@ -325,3 +325,43 @@ def test_sampled_outputs_are_drawn_as_held_steps():
         ax = plot_figure(r, "inputs").axes[0]
         lines = [ln for ln in ax.get_lines() if ln.get_label().startswith("$v_")]
         assert len(lines) == 2 and all(ln.get_drawstyle() == style for ln in lines)
+
+
+def _lab(colour) -> np.ndarray:
+    """CIELAB of a colour (D65), written out here to check the style's choice independently."""
+    from matplotlib.colors import to_rgb
+
+    rgb = np.asarray(to_rgb(colour))
+    lin = np.where(rgb > 0.04045, ((rgb + 0.055) / 1.055) ** 2.4, rgb / 12.92)
+    m = np.array([[0.4124, 0.3576, 0.1805], [0.2126, 0.7152, 0.0722], [0.0193, 0.1192, 0.9505]])
+    xyz = m @ lin / np.array([0.9505, 1.0, 1.089])
+    f = np.where(xyz > 0.008856, np.cbrt(xyz), 7.787 * xyz + 16 / 116)
+    return np.array([116 * f[1] - 16, 500 * (f[0] - f[1]), 200 * (f[1] - f[2])])
+
+
+def test_event_lines_use_colours_no_signal_uses(switched):
+    from matplotlib.colors import to_hex
+
+    # Every figure (the overview's six panels too): the colours of the data lines and of
+    # the event lines (2 points at one time) are apart, by at least 30 in CIELAB.
+    early = mtnftc.simulate(
+        mtnftc.load_scenario("paper-example-1", [*EARLY_FAULTS, "simulation.t_final=5"])
+    )
+    for r in (switched, early):
+        for name in FIGURES:
+            fig = plot_figure(r, name)
+            data, events = set(), set()
+            for ax in fig.axes:
+                for line in ax.get_lines():
+                    x = np.asarray(line.get_xdata(), dtype=float)
+                    vertical = x.size == 2 and x[0] == x[1]
+                    (events if vertical else data).add(to_hex(line.get_color()))
+            assert events, name
+            for e in events:
+                for d in data:
+                    assert np.linalg.norm(_lab(e) - _lab(d)) > 30, (name, e, d)
+    # and against the whole colour cycle of the styles, whatever a figure draws
+    from mtnftc.simulation._plot_style import EVENT_COLOURS, SIGNAL_COLOURS
+
+    for e in EVENT_COLOURS.values():
+        assert min(np.linalg.norm(_lab(e) - _lab(c)) for c in (*SIGNAL_COLOURS, "k")) > 30, e

@@ -232,3 +232,46 @@ def test_heatmap_titles_say_when_every_variant_kept_the_funnel():
     assert fig.axes[0].get_title().startswith("min funnel margin = 0.25 everywhere")
     lost = heatmaps_figure(df.assign(funnel_kept=[True, False] * 3), "a", "b")
     assert "funnel kept in 50% of variants" in lost.get_suptitle()
+
+
+def test_histogram_count_axes_have_integer_ticks():
+    from mtnftc.studies.sweep.figures import distributions_figure
+
+    # 35 variants, 29 of them in one bin: a count axis Matplotlib would tick 0, 2.5 .. 30
+    rng = np.random.default_rng(3)
+    margin = np.concatenate([np.full(29, 0.3), rng.uniform(0.1, 0.5, 6)])
+    df = _rows(min_funnel_margin=margin, funnel_kept=[True] * 35)
+    fig = distributions_figure(df)
+    for ax in fig.axes[:3]:  # the histograms; the CDFs below are fractions
+        ticks = ax.get_yticks()
+        assert ticks.size >= 3 and np.all(ticks == np.round(ticks)), ticks
+
+
+def test_sweep_plot_draws_any_metric_column_and_names_the_valid_ones(tmp_path, capsys):
+    # A fixed-seed grid where the fault is known: the tracking is the same in every
+    # variant, only the commands (and so the control energy) change with the lock value.
+    spec = {
+        **BASE,
+        "set": ["simulation.t_final=3", "actuators.faults[1].time=1"],
+        "axis": [
+            {"path": "actuators.faults[1].value", "values": [10.0, 60.0]},
+            {"path": "controller.mu[0]", "values": [55.0, 60.0]},
+        ],
+    }
+    folder = tmp_path / "s"
+    mtnftc.sweep(spec, folder, progress=False)
+    assert main(["sweep-plot", str(folder), "--metrics", "control_energy,n_steps"]) == 0
+    assert (folder / "figures" / "heatmaps.png").stat().st_size > 5_000
+    df = mtnftc.read_sweep(folder)
+    fig = heatmaps_figure(
+        df, "actuators.faults[1].value", "controller.mu[0]", ("control_energy", "peak_input")
+    )
+    titles = [ax.get_title() for ax in fig.axes[:2]]  # the maps (their colour bars follow)
+    assert titles[0].startswith("control energy") and titles[1].startswith("peak input")
+    capsys.readouterr()
+    before = (folder / "figures" / "heatmaps.png").read_bytes()
+    assert main(["sweep-plot", str(folder), "--metrics", "energy"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--metrics: no metric 'energy'" in err
+    assert "control_energy" in err and "peak_input" in err and "variant," not in err
+    assert (folder / "figures" / "heatmaps.png").read_bytes() == before  # nothing redrawn

@@ -340,12 +340,21 @@ def compare_command(
 
 @cli.command("sweep-plot")
 @click.argument("folder", type=click.Path(path_type=Path, file_okay=False))
-def sweep_plot_command(folder: Path) -> int:
+@click.option(
+    "--metrics",
+    "metrics",
+    multiple=True,
+    metavar="NAME[,NAME...]",
+    help="Draw these metric columns of the sweep's table (any numeric one, and peak_input) "
+    "instead of the default set; repeat or separate by commas.",
+)
+def sweep_plot_command(folder: Path, metrics: tuple[str, ...]) -> int:
     """Draw the figures of the sweep in FOLDER (and its Sobol indices, for random draws)."""
     from mtnftc.studies.sweep.study import write_outputs
 
     if not (folder / "manifest.json").is_file():
         raise OutputFolderError(f"{folder}: not a sweep folder (no manifest.json)")
-    for path in write_outputs(folder):
+    names = [n.strip() for m in metrics for n in m.split(",") if n.strip()] if metrics else None
+    for path in write_outputs(folder, names):
         click.echo(str(path))
     return 0

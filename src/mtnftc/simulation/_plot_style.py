@@ -3,6 +3,12 @@
 A style is data: figure sizes, Matplotlib rc settings applied while a figure is drawn and
 saved, and whether titles and legends go inside the axes. The ``paper`` style also names
 the files after the paper's figure numbers (Example 1: Figs. 2-7, Example 2: Figs. 8-13).
+
+Signals are drawn in the colours of :data:`SIGNAL_COLOURS` (Matplotlib's ``tab10``, set as
+the colour cycle of both styles, so that ``"C0"``..``"C9"`` name them) and black (the
+reference); the event lines (switching instants, fault times, a run's end) in those of
+:data:`EVENT_COLOURS`, which no signal uses: each is at least
+:data:`EVENT_COLOUR_DISTANCE` (CIELAB) from every signal colour.
 """
 
 from __future__ import annotations
@@ -11,7 +17,38 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 
-__all__ = ["PAPER_FIGURE_NUMBERS", "STYLES", "FigureStyle", "figure_stem", "get_style"]
+__all__ = [
+    "EVENT_COLOURS",
+    "PAPER_FIGURE_NUMBERS",
+    "SIGNAL_COLOURS",
+    "STYLES",
+    "FigureStyle",
+    "figure_stem",
+    "get_style",
+]
+
+# The signals' colours, in cycle order: "C0" is the first (Matplotlib's tab10).
+SIGNAL_COLOURS = (
+    "#1f77b4",
+    "#ff7f0e",
+    "#2ca02c",
+    "#d62728",
+    "#9467bd",
+    "#8c564b",
+    "#e377c2",
+    "#7f7f7f",
+    "#bcbd22",
+    "#17becf",
+)
+REFERENCE_COLOUR = "#000000"  # y_d
+# The event lines' colours: none is a signal's (burlywood, navy, dark violet, magenta).
+EVENT_COLOURS = {
+    "switching": "#deb887",
+    "actuator_fault": "#000080",
+    "external_fault": "#9400d3",
+    "stop": "#ff00ff",
+}
+EVENT_COLOUR_DISTANCE = 30.0  # the smallest CIELAB distance of an event to a signal colour
 
 
 @dataclass(frozen=True)
@@ -29,8 +66,10 @@ class FigureStyle:
     def context(self) -> Iterator[None]:
         """Apply the rc settings while drawing (and saving) a figure."""
         import matplotlib
+        from cycler import cycler
 
-        with matplotlib.rc_context(self.rc):
+        rc = {"axes.prop_cycle": cycler(color=list(SIGNAL_COLOURS)), **self.rc}
+        with matplotlib.rc_context(rc):
             yield
 
 

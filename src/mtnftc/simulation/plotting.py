@@ -32,7 +32,12 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from mtnftc.simulation._plot_style import FigureStyle, get_style
+from mtnftc.simulation._plot_style import (
+    EVENT_COLOURS,
+    REFERENCE_COLOUR,
+    FigureStyle,
+    get_style,
+)
 
 if TYPE_CHECKING:
     from mtnftc.simulation.result import SimulationResult
@@ -56,7 +61,7 @@ TIME_LABEL = "time t [s]"
 
 
 def _tracking(ax: Axes, r: SimulationResult) -> None:
-    ax.plot(r.t, r["y_d"], color="black", lw=1.2, ls="--", label="reference $y_d$")
+    ax.plot(r.t, r["y_d"], color=REFERENCE_COLOUR, lw=1.2, ls="--", label="reference $y_d$")
     ax.plot(r.t, r["y"], color="C0", lw=1.4, label="output $y = x_1$")
     ax.set_ylabel("output $y$, reference $y_d$")
     ax.set_title("output tracking")
@@ -208,10 +213,11 @@ def figure_title(result: SimulationResult, what: str = "") -> str:
     return " - ".join(parts) + (f"\n{note}" if note else "")
 
 
-ACTUATOR_FAULT_STYLE = {"color": "0.25", "ls": "--", "lw": 0.9}
-EXTERNAL_FAULT_STYLE = {"color": "C5", "ls": (0, (7, 3)), "lw": 1.1}
-SWITCH_STYLE = {"color": "C1", "ls": ":", "lw": 0.7}
-STOP_STYLE = {"color": "red", "ls": "-", "lw": 1.5}
+# in colours no signal uses (_plot_style.EVENT_COLOURS)
+ACTUATOR_FAULT_STYLE = {"color": EVENT_COLOURS["actuator_fault"], "ls": "--", "lw": 0.9}
+EXTERNAL_FAULT_STYLE = {"color": EVENT_COLOURS["external_fault"], "ls": (0, (7, 3)), "lw": 1.1}
+SWITCH_STYLE = {"color": EVENT_COLOURS["switching"], "ls": ":", "lw": 0.9}
+STOP_STYLE = {"color": EVENT_COLOURS["stop"], "ls": "-", "lw": 1.5}
 MAX_SWITCH_LINES = 200  # past this many switching instants, lines would hide the data
 BLOW_UP_FACTOR = 10.0  # a signal past 10 times its size over the first 90 % has blown up
 

@@ -13,6 +13,11 @@ Which figures a sweep gets follows from its axes (:func:`figure_kinds`):
 * random draws (random axes, Latin hypercube, Sobol, Saltelli, or repetitions):
   histograms and empirical CDFs of the metrics, with the funnel-kept rate.
 
+The metrics drawn are :data:`LINE_METRICS` (against one axis) and :data:`MAP_METRICS`
+(heatmaps, distributions) unless asked for by name (``metrics=``, ``mtnftc sweep-plot
+--metrics``): any numeric column of the sweep's table but its ids and axes
+(:func:`metric_names`), and ``peak_input``.
+
 Every function returns a :class:`matplotlib.figure.Figure` on the Agg canvas;
 :func:`write_sweep_figures` saves them as PNG files in ``DIR/figures``.
 """
@@ -26,11 +31,13 @@ from pathlib import Path
 import numpy as np
 
 __all__ = [
+    "check_metrics",
     "colour_scale",
     "distributions_figure",
     "figure_kinds",
     "heatmaps_figure",
     "kept_spans",
+    "metric_names",
     "metrics_figure",
     "write_sweep_figures",
 ]
@@ -43,6 +50,7 @@ LINE_METRICS = (
     "control_energy",
 )
 MAP_METRICS = ("min_funnel_margin", "rms_tracking_error", "peak_input")
+NOT_METRICS = ("variant", "point", "repeat", "seed")  # numeric columns that are ids
 KEPT_COLOUR = "#2ca02c"
 CONSTANT_SPREAD = 1e-6  # relative spread below which a heatmap is drawn as one value
 
@@ -128,14 +136,14 @@ def kept_spans(x: np.ndarray, kept: np.ndarray) -> list[tuple[float, float]]:
     return spans
 
 
-def metrics_figure(df, axis: str):
-    """Each metric against ``axis``; the values where every variant kept the funnel shaded."""
+def metrics_figure(df, axis: str, metrics: tuple[str, ...] = LINE_METRICS):
+    """Each of ``metrics`` against ``axis``; shaded where every variant kept the funnel."""
     df = with_peak_input(df)
     groups = df.groupby(axis, sort=True)
     x = np.asarray(sorted(groups.groups), float)
     kept = groups["funnel_kept"].all().to_numpy()
-    fig, axes = _figure(len(LINE_METRICS), 1, (7.0, 1.9 * len(LINE_METRICS)))
-    for ax, name in zip(axes, LINE_METRICS, strict=True):
+    fig, axes = _figure(len(metrics), 1, (7.0, 1.9 * max(len(metrics), 2)))
+    for ax, name in zip(axes, metrics, strict=True):
         for lo, hi in kept_spans(x, kept):
             ax.axvspan(lo, hi, color=KEPT_COLOUR, alpha=0.15, lw=0)
         ax.plot(x, groups[name].mean().to_numpy(), marker=".", color="C0")
@@ -198,15 +206,15 @@ def _map_title(kept) -> str:
     return f"black line: funnel lost beyond it; x: lost (funnel kept in {rate:.0%} of variants)"
 
 
-def heatmaps_figure(df, x: str, y: str):
-    """Heatmaps over ``x`` and ``y``; the black line is where the funnel is lost."""
+def heatmaps_figure(df, x: str, y: str, metrics: tuple[str, ...] = MAP_METRICS):
+    """Heatmaps of ``metrics`` over ``x`` and ``y``; the black line is where the funnel is lost."""
     from matplotlib.colors import LogNorm
     from matplotlib.ticker import ScalarFormatter
 
     df = with_peak_input(df).assign(_kept=lambda d: d["funnel_kept"].astype(float))
     xs, ys, kept = grid_of(df, x, y, "_kept")
-    fig, axes = _figure(1, len(MAP_METRICS), (4.6 * len(MAP_METRICS), 4.0))
-    for ax, name in zip(axes, MAP_METRICS, strict=True):
+    fig, axes = _figure(1, len(metrics), (4.6 * max(len(metrics), 2), 4.0))
+    for ax, name in zip(axes, metrics, strict=True):
         _, _, z = grid_of(df, x, y, name)
         norm, note = colour_scale(z)
         mesh = ax.pcolormesh(_edges(xs), _edges(ys), z, shading="flat", cmap="viridis", norm=norm)
@@ -290,14 +298,18 @@ def _bins(finite: np.ndarray):
     return np.array([lo - half, hi + half])
 
 
-def distributions_figure(df):
-    """Histograms and empirical CDFs of the metrics, split by whether the funnel was kept."""
+def distributions_figure(df, metrics: tuple[str, ...] = MAP_METRICS):
+    """Histograms and empirical CDFs of ``metrics``, split by whether the funnel was kept.
+
+    The histograms count variants: their count axes have integer ticks only.
+    """
     from matplotlib.ticker import MaxNLocator
 
     df = with_peak_input(df)
     kept = df["funnel_kept"].to_numpy(bool)
-    fig, axes = _figure(2, len(MAP_METRICS), (4.4 * len(MAP_METRICS), 6.0))
-    for j, name in enumerate(MAP_METRICS):
+    m = len(metrics)
+    fig, axes = _figure(2, m, (4.4 * max(m, 2), 6.0))
+    for j, name in enumerate(metrics):
         values = df[name].to_numpy(float)
         finite = values[np.isfinite(values)]
         bins = _bins(finite)
@@ -306,29 +318,75 @@ def distributions_figure(df):
             if part.size:
                 axes[j].hist(part, bins=bins, color=colour, alpha=0.6, label=label)
         xs, cdf = ecdf(values)
-        axes[len(MAP_METRICS) + j].step(xs, cdf, where="post", color="C0")
+        axes[m + j].step(xs, cdf, where="post", color="C0")
         axes[j].set_title(name.replace("_", " "), fontsize=10)
-        axes[len(MAP_METRICS) + j].set_xlabel(name.replace("_", " "))
-        axes[len(MAP_METRICS) + j].set_ylim(0, 1)
-        axes[len(MAP_METRICS) + j].grid(alpha=0.3)
-        for ax in (axes[j], axes[len(MAP_METRICS) + j]):  # long tick labels must not touch
+        axes[j].yaxis.set_major_locator(MaxNLocator(integer=True))  # counts: never 17.5
+        axes[m + j].set_xlabel(name.replace("_", " "))
+        axes[m + j].set_ylim(0, 1)
+        axes[m + j].grid(alpha=0.3)
+        for ax in (axes[j], axes[m + j]):  # long tick labels must not touch
             ax.xaxis.set_major_locator(MaxNLocator(5))
     axes[0].legend(title="funnel", fontsize=8)
     axes[0].set_ylabel("variants")
-    axes[len(MAP_METRICS)].set_ylabel("empirical CDF")
+    axes[m].set_ylabel("empirical CDF")
     fig.suptitle(f"{len(df)} variants; funnel kept in {kept.mean():.1%}")
     return fig
 
 
-def write_sweep_figures(folder: str | Path) -> list[Path]:
-    """Draw the figures of the sweep in ``folder``; save them in ``folder/figures``; list them."""
+def metric_names(manifest: dict) -> list[str]:
+    """Return the metrics a sweep's table can draw: its numeric columns but ids and axes.
+
+    ``peak_input`` (the largest ``max_abs_input_j``) is one of them when the table has those.
+    """
+    axes = {a["path"] for a in manifest["plan"]["axes"]}
+    out = [
+        c["name"]
+        for c in manifest["columns"]
+        if c["type"] in ("float64", "int64") and c["name"] not in (*NOT_METRICS, *axes)
+    ]
+    if any(n.startswith("max_abs_input_") for n in out):
+        out.append("peak_input")
+    return out
+
+
+def check_metrics(metrics, manifest: dict) -> tuple[str, ...]:
+    """Return ``metrics`` (names) as a tuple; a name not in :func:`metric_names` is an error.
+
+    Raises
+    ------
+    SweepError
+        ``--metrics: no metric 'NAME' in the sweep's table; valid: ...``, one line.
+    """
+    from mtnftc.errors import SweepError
+
+    valid = metric_names(manifest)
+    names = tuple(metrics)
+    if not names:
+        raise SweepError(f"--metrics: no metric named; valid: {', '.join(valid)}")
+    for name in names:
+        if name not in valid:
+            raise SweepError(
+                f"--metrics: no metric {name!r} in the sweep's table; valid: {', '.join(valid)}"
+            )
+    return tuple(dict.fromkeys(names))
+
+
+def write_sweep_figures(folder: str | Path, metrics=None) -> list[Path]:
+    """Draw the figures of the sweep in ``folder``; save them in ``folder/figures``; list them.
+
+    ``metrics``: the metric columns to draw (:func:`metric_names`); ``None`` for
+    :data:`LINE_METRICS` against one axis and :data:`MAP_METRICS` in heatmaps and
+    distributions.
+    """
     from mtnftc._base.files import atomic_write_bytes
     from mtnftc.studies.sweep.store import read_manifest, read_sweep
 
     folder = Path(folder)
     manifest = read_manifest(folder)
     plan = manifest["plan"]
-    drawn = {*LINE_METRICS, *MAP_METRICS, "funnel_kept", *(a["path"] for a in plan["axes"])}
+    chosen = None if metrics is None else check_metrics(metrics, manifest)
+    line, maps = (LINE_METRICS, MAP_METRICS) if chosen is None else (chosen, chosen)
+    drawn = {*line, *maps, "funnel_kept", "min_funnel_margin", *(a["path"] for a in plan["axes"])}
     # only the columns drawn: memory stays small however many variants the sweep has
     names = [c["name"] for c in manifest["columns"]]
     df = read_sweep(folder, [n for n in names if n in drawn or n.startswith("max_abs_input_")])
@@ -344,13 +402,13 @@ def write_sweep_figures(folder: str | Path) -> list[Path]:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             if kind == "metrics":
-                fig = metrics_figure(df, grid[0])
+                fig = metrics_figure(df, grid[0], line)
             elif kind == "heatmaps":
-                fig = heatmaps_figure(df, grid[0], grid[1])
+                fig = heatmaps_figure(df, grid[0], grid[1], maps)
             elif kind == "scatter":
                 fig = scatter_figure(df, numeric_axes(plan))
             else:
-                fig = distributions_figure(df)
+                fig = distributions_figure(df, maps)
         buffer = io.BytesIO()
         fig.savefig(buffer, format="png", dpi=110)
         atomic_write_bytes(out / f"{kind}.png", buffer.getvalue())

@@ -214,12 +214,16 @@ def _record_failure(folder: SweepFolder, done: int, where: str, exc: Exception) 
         pass  # the error being raised says why (a full disk, most likely)
 
 
-def write_outputs(folder: str | Path) -> list[Path]:
-    """Draw the figures of a finished sweep, and its Sobol indices where they apply; list them."""
+def write_outputs(folder: str | Path, metrics=None) -> list[Path]:
+    """Draw the figures of a finished sweep, and its Sobol indices where they apply; list them.
+
+    ``metrics``: the metrics the figures draw (``None``: the default set; see
+    :func:`mtnftc.studies.sweep.figures.write_sweep_figures`).
+    """
     from mtnftc.studies.sweep.figures import write_sweep_figures
     from mtnftc.studies.sweep.sensitivity import write_sensitivity
 
-    written = write_sweep_figures(folder)
+    written = write_sweep_figures(folder, metrics)
     table = write_sensitivity(folder)
     return written + ([table] if table is not None else [])
 
