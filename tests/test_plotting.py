@@ -365,3 +365,38 @@ def test_event_lines_use_colours_no_signal_uses(switched):
 
     for e in EVENT_COLOURS.values():
         assert min(np.linalg.norm(_lab(e) - _lab(c)) for c in (*SIGNAL_COLOURS, "k")) > 30, e
+
+
+@pytest.fixture(scope="module")
+def spike():
+    # x3(0) = -30 (the settled x3 swings within +-2.1): the states panel would be squashed
+    sets = ["plant.x0=[0.01,0.1,-30]", "simulation.t_final=6"]
+    return mtnftc.simulate(mtnftc.load_scenario("paper-example-1", sets))
+
+
+def test_an_initial_transient_is_cut_off_the_y_axis_and_said(spike):
+    from mtnftc.simulation.metrics import settle_time
+
+    start = settle_time(spike)
+    late = spike.t >= start
+    for fig in (plot_figure(spike, "states"), plot_figure(spike, "overview")):
+        ax = fig.axes[0] if len(fig.axes) == 1 else fig.axes[4]
+        lo, hi = ax.get_ylim()
+        assert lo > -5 and hi < 8  # not -30..4
+        for i in (2, 3):  # every value after the transient stays in view
+            assert lo <= spike[f"x{i}"][late].min() and spike[f"x{i}"][late].max() <= hi
+        notes = [t.get_text() for t in ax.texts]
+        assert notes == [
+            f"y axis clipped to t >= {start:.3g} s: the initial transient reaches -30 at t = 0 s"
+        ]
+    # a panel the transient does not squash is left as it was (v1, v2 settle to +-12, peak 25)
+    assert not plot_figure(spike, "inputs").axes[0].texts
+    assert not plot_figure(spike, "funnel").axes[0].texts  # the funnel has its zoom
+
+
+def test_a_blow_up_after_the_transient_stays_in_view(partial):
+    # The run leaves the funnel at about 1.45 s, inside the 4.6 s transient: no cut of a
+    # transient hides it, only the blow-up rule applies (see the test above it).
+    for name in ("inputs", "states", "v_F"):
+        ax = plot_figure(partial, name).axes[0]
+        assert all("initial transient" not in t.get_text() for t in ax.texts), name

@@ -17,9 +17,12 @@ overview   all of the above in one grid
 ========== ==================================================================
 
 Switching instants, actuator-fault and external-fault times are marked by vertical lines
-(the overview has one legend for them); a run that ended early is marked in every title
-and by a red line where it stopped, and its y axes show the part before the blow-up
-(:func:`blow_up_time`). Two styles: ``screen`` and ``paper`` (:mod:`._plot_style`).
+in colours no signal uses (the overview has one legend for them); a run that ended early
+is marked in every title and by a magenta line where it stopped, and its y axes show the
+part before the blow-up (:func:`blow_up_time`). An initial transient that would squash
+the actuator, v_F and state panels (more than half of the y axis before the funnel's
+settling time) is cut off their y axes, with a note giving its extreme; the funnel panel
+has its zoom instead. Two styles: ``screen`` and ``paper`` (:mod:`._plot_style`).
 """
 
 from __future__ import annotations
@@ -220,6 +223,8 @@ SWITCH_STYLE = {"color": EVENT_COLOURS["switching"], "ls": ":", "lw": 0.9}
 STOP_STYLE = {"color": EVENT_COLOURS["stop"], "ls": "-", "lw": 1.5}
 MAX_SWITCH_LINES = 200  # past this many switching instants, lines would hide the data
 BLOW_UP_FACTOR = 10.0  # a signal past 10 times its size over the first 90 % has blown up
+TRANSIENT_FACTOR = 2.0  # an initial transient that would take half the y axis is cut off
+TRANSIENT_PANELS = ("inputs", "v_F", "states")  # where it is (the funnel panel zooms)
 
 
 def switching_times(r: SimulationResult) -> np.ndarray:
@@ -290,44 +295,117 @@ def blow_up_time(r: SimulationResult) -> float:
     return first
 
 
-def _clip_to_before_blow_up(ax: Axes, r: SimulationResult, t_clip: float) -> None:
-    """Set the y axis to the data before ``t_clip``; say so on the axes if data go past it."""
-    kept, every = [], []
+def _data_lines(ax: Axes) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Return the (t, y) of the data lines on ``ax`` (event lines have two points)."""
+    out = []
     for line in ax.get_lines():
         x = np.asarray(line.get_xdata(), dtype=float)
         y = np.asarray(line.get_ydata(), dtype=float)
-        if x.size < 3 or x.shape != y.shape:
-            continue  # an event line, not data
-        every.append(y[np.isfinite(y)])
-        y = y[(x <= t_clip) & np.isfinite(y)]
-        kept.append(y)
-    kept = [y for y in kept if y.size]
-    if not kept:
-        return
-    lo, hi = min(float(y.min()) for y in kept), max(float(y.max()) for y in kept)
+        if x.size >= 3 and x.shape == y.shape:
+            out.append((x, y))
+    return out
+
+
+def _padded_range(lines, t0: float, t1: float) -> tuple[float, float] | None:
+    """Return the range of the finite data at ``t0 <= t <= t1``, 5 % wider; None if none."""
+    parts = [y[(x >= t0) & (x <= t1) & np.isfinite(y)] for x, y in lines]
+    parts = [y for y in parts if y.size]
+    if not parts:
+        return None
+    lo, hi = min(float(y.min()) for y in parts), max(float(y.max()) for y in parts)
     pad = 0.05 * (hi - lo) if hi > lo else max(abs(hi), 1.0) * 0.05
-    lo, hi = lo - pad, hi + pad
-    if all(y.size == 0 or (y.min() >= lo and y.max() <= hi) for y in every):
+    return lo - pad, hi + pad
+
+
+def _clip_y(ax: Axes, r: SimulationResult, *, transient: bool) -> None:
+    """Limit the y axis to the run's behaviour; say on the axes what is cut off.
+
+    Two cuts, each said in a note on the axes: a run that failed shows the part before its
+    blow-up (:func:`blow_up_time`), as before; and with ``transient``, an initial
+    transient (before the funnel's settling time) that would take more than
+    ``1 - 1 / TRANSIENT_FACTOR`` of the axis is cut, the note giving its extreme value and
+    time. Only data before the settling time are ever cut for a transient: whatever the
+    run does after it, a late blow-up too, stays in view.
+    """
+    lines = _data_lines(ax)
+    t_clip = blow_up_time(r)
+    whole = _padded_range(lines, 0.0, t_clip)
+    if whole is None:
         return
-    ax.set_ylim(lo, hi)
+    notes, limits, mark = [], None, None
+    if r.status != "completed" and any(
+        np.any((y[np.isfinite(y)] < whole[0]) | (y[np.isfinite(y)] > whole[1])) for _, y in lines
+    ):
+        limits = whole
+        notes.append(f"y axis clipped: blow-up after t = {t_clip:.4g} s")
+    cut = _transient_cut(lines, r, t_clip) if transient else None
+    if cut is not None:
+        limits, note, mark = cut
+        notes.append(note)
+    if limits is None:
+        return
+    ax.set_ylim(*limits)
+    if mark is not None:  # a triangle on the edge the transient leaves by, at its extreme
+        when, value = mark
+        edge, marker = (limits[1], "^") if value > limits[1] else (limits[0], "v")
+        ax.plot([when], [edge], ls="none", marker=marker, ms=6, color="firebrick", clip_on=False)
     ax.text(
         0.01,
         0.02,
-        f"y axis clipped: blow-up after t = {t_clip:.4g} s",
+        "\n".join(notes),
         transform=ax.transAxes,
         fontsize="x-small",
         color="firebrick",
         va="bottom",
+        bbox={"facecolor": "white", "alpha": 0.8, "lw": 0, "pad": 1.5},
     )
 
 
+def _transient_cut(lines, r: SimulationResult, t_clip: float):
+    """Return ``((lo, hi), note, (t, value))`` to cut an initial transient off, or None."""
+    from mtnftc.simulation.metrics import settle_time
+
+    start = settle_time(r)
+    if start >= t_clip:  # the run failed during its transient: that is its behaviour
+        return None
+    steady = _padded_range(lines, start, t_clip)
+    whole = _padded_range(lines, 0.0, t_clip)
+    if steady is None or whole is None:
+        return None
+    if whole[1] - whole[0] <= TRANSIENT_FACTOR * (steady[1] - steady[0]):
+        return None
+    worst, value, when = 0.0, 0.0, 0.0  # the point of the transient furthest outside
+    for x, y in lines:
+        early = (x < start) & np.isfinite(y)
+        if not early.any():
+            continue
+        out = np.maximum(steady[0] - y[early], y[early] - steady[1])
+        k = int(np.argmax(out))
+        if out[k] > worst:
+            worst, value, when = float(out[k]), float(y[early][k]), float(x[early][k])
+    if worst <= 0.0:
+        return None
+    note = (
+        f"y axis clipped to t >= {start:.3g} s: "
+        f"the initial transient reaches {value:.3g} at t = {when:.3g} s"
+    )
+    return steady, note, (when, value)
+
+
 def _finish_axes(
-    ax: Axes, r: SimulationResult, *, fault_lines: bool, legend: str, events_in_legend: bool
+    ax: Axes,
+    r: SimulationResult,
+    *,
+    fault_lines: bool,
+    legend: str,
+    events_in_legend: bool,
+    transient: bool = False,
 ) -> list:
     """Add time axis, grid, event lines, clipping and the legend; return the event handles.
 
     ``legend`` is ``"outside"`` (right of the axes), ``"inside"`` (upper right, above the
-    data) or ``"lower"`` (lower right, where the funnel settles).
+    data) or ``"lower"`` (lower right, where the funnel settles); ``transient``: cut an
+    initial transient off the y axis (:func:`_clip_y`).
     """
     handles, _ = ax.get_legend_handles_labels()
     events = _mark_events(ax, r) if fault_lines else []
@@ -336,8 +414,7 @@ def _finish_axes(
     ax.set_xlim(*_time_limits(r))
     ax.set_xlabel(TIME_LABEL)
     ax.grid(True, alpha=0.3)
-    if r.status != "completed":
-        _clip_to_before_blow_up(ax, r, blow_up_time(r))
+    _clip_y(ax, r, transient=transient)
     if legend == "outside":
         ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0))
         return events
@@ -405,7 +482,14 @@ def _single(result: SimulationResult, name: str, fault_lines: bool, st: FigureSt
         legend = "outside"
     else:
         legend = "lower" if name == "funnel" else "inside"
-    _finish_axes(ax, result, fault_lines=fault_lines, legend=legend, events_in_legend=True)
+    _finish_axes(
+        ax,
+        result,
+        fault_lines=fault_lines,
+        legend=legend,
+        events_in_legend=True,
+        transient=name in TRANSIENT_PANELS,
+    )
     if name == "funnel":
         _funnel_zoom(ax, result)
     if st.titles:
@@ -430,7 +514,12 @@ def _overview(result: SimulationResult, fault_lines: bool, st: FigureStyle) -> F
         panel(ax, result)
         legend = "lower" if name == "funnel" else "inside"
         events = _finish_axes(
-            ax, result, fault_lines=fault_lines, legend=legend, events_in_legend=False
+            ax,
+            result,
+            fault_lines=fault_lines,
+            legend=legend,
+            events_in_legend=False,
+            transient=name in TRANSIENT_PANELS,
         )
         if name == "funnel":
             _funnel_zoom(ax, result)
