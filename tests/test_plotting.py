@@ -370,7 +370,7 @@ def test_event_lines_use_colours_no_signal_uses(switched):
 @pytest.fixture(scope="module")
 def spike():
     # x3(0) = -30 (the settled x3 swings within +-2.1): the states panel would be squashed
-    sets = ["plant.x0=[0.01,0.1,-30]", "simulation.t_final=6"]
+    sets = ["plant.x0=[0.01,0.1,-30]", "simulation.t_final=10"]
     return mtnftc.simulate(mtnftc.load_scenario("paper-example-1", sets))
 
 
@@ -392,6 +392,13 @@ def test_an_initial_transient_is_cut_off_the_y_axis_and_said(spike):
     # a panel the transient does not squash is left as it was (v1, v2 settle to +-12, peak 25)
     assert not plot_figure(spike, "inputs").axes[0].texts
     assert not plot_figure(spike, "funnel").axes[0].texts  # the funnel has its zoom
+    # a run hardly longer than its transient: what follows cannot stand for it, no cut
+    short = mtnftc.simulate(
+        mtnftc.load_scenario(
+            "paper-example-1", ["plant.x0=[0.01,0.1,-30]", "simulation.t_final=8"]
+        )
+    )
+    assert plot_figure(short, "states").axes[0].get_ylim()[0] < -30
 
 
 def test_a_blow_up_after_the_transient_stays_in_view(partial):

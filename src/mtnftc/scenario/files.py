@@ -32,7 +32,7 @@ from mtnftc.scenario.text import (  # the writer lives in .text; re-exported her
 from mtnftc.system.faults import FAULT_KINDS, ActuatorFaults
 from mtnftc.system.funnel import Funnel
 from mtnftc.system.implementation import NO_NOISE, Implementation
-from mtnftc.system.plant import ExternalFault, Mode, Plant
+from mtnftc.system.plant import LABEL_FIELDS, ExternalFault, Mode, Plant
 from mtnftc.system.reference_signal import Reference
 from mtnftc.system.switching import (
     PeriodicSwitching,
@@ -116,7 +116,8 @@ def _plant(root: _Table) -> Plant:
     if et is not None:
         ext = et.build(ExternalFault, E=et.get("E"), time=et.get("time"))
         et.done()
-    plant = tab.build(Plant, modes=modes, x0=tab.get("x0"), external_fault=ext)
+    labels = {name: tab.get(name, ()) for name in LABEL_FIELDS}  # names, units, ...
+    plant = tab.build(Plant, modes=modes, x0=tab.get("x0"), external_fault=ext, **labels)
     tab.done()
     return plant
 

@@ -27,6 +27,11 @@ KEYS: dict[str, list[tuple[str, str, str]]] = {
     ],
     "plant": [
         ("x0", "initial state x(0), n numbers; x1(0) - y_d(0) strictly inside the funnel", ""),
+        ("names", "the states' names, n strings, for figures and tables", "x1..xn"),
+        ("units", 'the states\' units, n strings ("" for none)', "none"),
+        ("input_names", "the inputs' (actuators') names, p strings", "u1..up"),
+        ("input_units", "the inputs' units, p strings", "none"),
+        ("mode_names", "the modes' names, s strings", "1..s"),
     ],
     "plant.modes": [
         (
@@ -215,6 +220,15 @@ def _header(lines: list[str], name: str, note: str, array: bool = False) -> None
 def _plant(lines: list[str], plant: dict) -> None:
     _header(lines, "plant", "the switched plant (1); n, p and s are read from the modes")
     _keys(lines, "plant", plant)
+    n, p, s = len(plant["x0"]), len(plant["modes"][0]["hbar"]), len(plant["modes"])
+    examples = {
+        "names": [f"state {i}" for i in range(1, n + 1)],
+        "units": [""] * n,
+        "input_names": [f"actuator {j}" for j in range(1, p + 1)],
+        "input_units": [""] * p,
+        "mode_names": [f"mode {k}" for k in range(1, s + 1)],
+    }
+    _keys(lines, "plant", {k: v for k, v in examples.items() if k not in plant}, commented=True)
     for k, mode in enumerate(plant["modes"], start=1):
         _header(lines, "plant.modes", f"mode {k} (one [[plant.modes]] per mode)", array=True)
         _keys(lines, "plant.modes", mode)

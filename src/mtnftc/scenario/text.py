@@ -17,6 +17,7 @@ import sympy as sp
 from sympy.printing.str import StrPrinter
 
 from mtnftc.errors import ScenarioError
+from mtnftc.system.plant import LABEL_FIELDS
 from mtnftc.system.switching import PeriodicSwitching, ScheduledSwitching, StateSwitching
 
 if TYPE_CHECKING:
@@ -55,6 +56,8 @@ def scenario_to_dict(sc: Scenario) -> dict:
     """Return the scenario as the dict a scenario file holds (inverse of scenario_from_dict)."""
     plant: dict = {
         "x0": list(sc.plant.x0),
+        # the labels given (names, units, input_names, input_units, mode_names)
+        **{k: list(getattr(sc.plant, k)) for k in LABEL_FIELDS if getattr(sc.plant, k)},
         "modes": [
             {
                 "h": [_expr_text(e) for e in m.h],
@@ -235,4 +238,26 @@ def scenario_repr(sc: Scenario) -> str:
         f"  switching  {sw}",
         f"  simulation t_final={sc.simulation.t_final:g}, {sc.simulation.method})",
     ]
+    labels = _labels_line(sc)
+    if labels:
+        lines.insert(1, f"  labels     {labels}")
     return "\n".join(lines)
+
+
+def _labels_line(sc: Scenario) -> str:
+    """Return the plant's names and units in one line (``""`` if it has none)."""
+    pl = sc.plant
+
+    def listed(names, units) -> str:
+        return ", ".join(f"{a} [{u}]" if u else a for a, u in zip(names, units, strict=True))
+
+    parts = []
+    if pl.names or pl.units:
+        parts.append("states " + listed(map(pl.state_name, range(1, pl.n + 1)),
+                                         map(pl.state_unit, range(1, pl.n + 1))))  # fmt: skip
+    if pl.input_names or pl.input_units:
+        parts.append("inputs " + listed(map(pl.input_name, range(1, pl.p + 1)),
+                                        map(pl.input_unit, range(1, pl.p + 1))))  # fmt: skip
+    if pl.mode_names:
+        parts.append("modes " + ", ".join(pl.mode_names))
+    return "; ".join(parts)

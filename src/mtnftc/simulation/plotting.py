@@ -63,10 +63,47 @@ TIME_LABEL = "time t [s]"
 # -- panels: each draws one figure's content on an Axes ------------------------------------
 
 
+def _text(label: str) -> str:
+    """Return a user's label as Matplotlib text: plain, a ``$`` never starts mathtext."""
+    return label.replace("$", r"\$")
+
+
+def _unit(units) -> str:
+    """Return `` [unit]`` when every one of ``units`` is the same non-empty unit, else ``""``."""
+    units = set(units)
+    return f" [{_text(units.pop())}]" if len(units) == 1 and "" not in units else ""
+
+
+def _indexed(symbol: str, i: int) -> str:
+    """Return ``$symbol_i$`` (braces from i = 10 on, where ``$x_10$`` would read x_1 0)."""
+    return f"${symbol}_{i}$" if i < 10 else f"${symbol}_{{{i}}}$"
+
+
+def _state_label(r: SimulationResult, i: int, unit: bool = True) -> str:
+    """Return ``$x_i$``, after the state's name if it has one, with its unit if any."""
+    pl = r.scenario.plant
+    label = _indexed("x", i)
+    if pl.names:
+        label = f"{_text(pl.state_name(i))} {label}"
+    return label + (_unit([pl.state_unit(i)]) if unit else "")
+
+
+def _output_unit(r: SimulationResult) -> str:
+    return _unit([r.scenario.plant.state_unit(1)])
+
+
+def _inputs_unit(r: SimulationResult) -> str:
+    """Return `` [unit]`` of the inputs if they share one (v_F is in it too), else ``""``."""
+    pl = r.scenario.plant
+    return _unit([pl.input_unit(j) for j in range(1, pl.p + 1)])
+
+
 def _tracking(ax: Axes, r: SimulationResult) -> None:
+    pl = r.scenario.plant
+    named = f" ({_text(pl.state_name(1))})" if pl.names else ""
     ax.plot(r.t, r["y_d"], color=REFERENCE_COLOUR, lw=1.2, ls="--", label="reference $y_d$")
-    ax.plot(r.t, r["y"], color="C0", lw=1.4, label="output $y = x_1$")
-    ax.set_ylabel("output $y$, reference $y_d$")
+    ax.plot(r.t, r["y"], color="C0", lw=1.4, label=f"output $y = x_1${named}")
+    ax.set_ylabel(f"output $y${named}, reference $y_d${_output_unit(r)}")
     ax.set_title("output tracking")
 
 
@@ -94,24 +131,28 @@ def _funnel(ax: Axes, r: SimulationResult) -> None:
     )
     ax.plot(r.t, r["gamma"], color="C0", lw=1.4, label=r"tracking error $\gamma = y - y_d$")
     ax.axhline(0.0, color="0.6", lw=0.6)
-    ax.set_ylabel(r"tracking error $\gamma$")
+    ax.set_ylabel(r"tracking error $\gamma$" + _output_unit(r))
     ax.set_title("tracking error inside the prescribed funnel")
 
 
 def _inputs(ax: Axes, r: SimulationResult) -> None:
     styles = ("-", "--", ":", "-.")
+    pl = r.scenario.plant
     # sampled: the commands are held (zero-order hold), drawn as steps
     steps = "steps-post" if r.scenario.implementation.sampled else "default"
+    common = _inputs_unit(r)
     for j in range(1, r.scenario.p + 1):
+        what = _text(pl.input_name(j)) if pl.input_names else f"actuator {j} output"
+        own = "" if common else _unit([pl.input_unit(j)])  # units apart: each in its entry
         ax.plot(
             r.t,
             r[f"v{j}"],
             lw=1.2,
             ls=styles[(j - 1) % len(styles)],
             drawstyle=steps,
-            label=f"$v_{j}$ (actuator {j} output)",
+            label=f"{_indexed('v', j)} ({what}){own}",
         )
-    ax.set_ylabel("actuator output $v_j$")
+    ax.set_ylabel(f"actuator output $v_j${common}")
     ax.set_title("actuator outputs")
 
 
@@ -130,23 +171,31 @@ def _v_f(ax: Axes, r: SimulationResult) -> None:
         ax.set_title(r"the PPC's virtual controls (no $v_F$)")
         return
     ax.plot(r.t, r["v_F"], color="C4", lw=1.2, label="$v_F$")
-    ax.set_ylabel("compensation $v_F$")
+    ax.set_ylabel(f"compensation $v_F${_inputs_unit(r)}")
     ax.set_title("fault-compensation term $v_F$")
 
 
 def _states(ax: Axes, r: SimulationResult) -> None:
-    n = r.scenario.n
+    n, pl = r.scenario.n, r.scenario.plant
     for i in range(2, n + 1):  # x2 on top: it is often the smallest
-        ax.plot(r.t, r[f"x{i}"], lw=1.2, label=f"$x_{i}$", zorder=2 + n - i)
+        ax.plot(r.t, r[f"x{i}"], lw=1.2, label=_state_label(r, i), zorder=2 + n - i)
     names = ", ".join(f"$x_{i}$" for i in range(2, n + 1)) if n <= 5 else f"$x_2$..$x_{n}$"
-    ax.set_ylabel(f"state {names}" if n == 2 else f"states {names}")
+    shown = names
+    if pl.names and n <= 4:  # the names too, while the label stays short
+        shown = ", ".join(_state_label(r, i, unit=False) for i in range(2, n + 1))
+    unit = _unit([pl.state_unit(i) for i in range(2, n + 1)])
+    ax.set_ylabel((f"state {shown}" if n == 2 else f"states {shown}") + unit)
     ax.set_title(f"states {names}" if n > 2 else "state $x_2$")
 
 
 def _switching(ax: Axes, r: SimulationResult) -> None:
     ax.plot(r.t, r["sigma"], color="C1", lw=1.4, drawstyle="steps-post", label=r"$\sigma(t)$")
     modes = np.arange(1, r.scenario.s + 1)
-    ax.set_yticks(modes)
+    pl = r.scenario.plant
+    if pl.mode_names:
+        ax.set_yticks(modes, labels=[f"{_text(pl.mode_name(k))} ({k})" for k in modes])
+    else:
+        ax.set_yticks(modes)
     ax.set_ylim(0.5, r.scenario.s + 0.5)
     ax.set_ylabel(r"mode $\sigma(t)$")
     ax.set_title("switching signal")
@@ -225,6 +274,7 @@ MAX_SWITCH_LINES = 200  # past this many switching instants, lines would hide th
 BLOW_UP_FACTOR = 10.0  # a signal past 10 times its size over the first 90 % has blown up
 TRANSIENT_FACTOR = 2.0  # an initial transient that would take half the y axis is cut off
 TRANSIENT_PANELS = ("inputs", "v_F", "states")  # where it is (the funnel panel zooms)
+TRANSIENT_SHARE = 0.5  # ... when the transient is at most half of the run
 
 
 def switching_times(r: SimulationResult) -> np.ndarray:
@@ -322,7 +372,8 @@ def _clip_y(ax: Axes, r: SimulationResult, *, transient: bool) -> None:
 
     Two cuts, each said in a note on the axes: a run that failed shows the part before its
     blow-up (:func:`blow_up_time`), as before; and with ``transient``, an initial
-    transient (before the funnel's settling time) that would take more than
+    transient (before the funnel's settling time, when that is at most
+    :data:`TRANSIENT_SHARE` of the run before any blow-up) that would take more than
     ``1 - 1 / TRANSIENT_FACTOR`` of the axis is cut, the note giving its extreme value and
     time. Only data before the settling time are ever cut for a transient: whatever the
     run does after it, a late blow-up too, stays in view.
@@ -366,7 +417,9 @@ def _transient_cut(lines, r: SimulationResult, t_clip: float):
     from mtnftc.simulation.metrics import settle_time
 
     start = settle_time(r)
-    if start >= t_clip:  # the run failed during its transient: that is its behaviour
+    # A run that failed during its transient: that is its behaviour. A run not twice as long
+    # as its transient: what follows is too short to stand for the run.
+    if start > TRANSIENT_SHARE * t_clip:
         return None
     steady = _padded_range(lines, start, t_clip)
     whole = _padded_range(lines, 0.0, t_clip)

@@ -144,6 +144,30 @@ class SimulationResult:
         """The series names, in CSV column order (``t`` excluded)."""
         return list(self._series)
 
+    @property
+    def labels(self) -> dict[str, str]:
+        """Every series' label for tables: its name, and the plant's names and units.
+
+        ``x1`` of a plant with ``names = ["position", ...]``, ``units = ["m", ...]`` is
+        ``"x1: position [m]"``; ``u1`` and ``v1`` (the command and the output of actuator 1)
+        take the input's name and unit, ``y``, ``y_d`` and ``gamma`` the unit of ``x1``.
+        Without names or units a label is the series' name.
+        The series and the CSV columns keep the names (:attr:`names`).
+        """
+        pl = self.scenario.plant
+        out = {name: name for name in self.names}
+        own = {f"x{i}": (pl.names, pl.state_name(i), pl.state_unit(i)) for i in range(1, pl.n + 1)}
+        for j in range(1, pl.p + 1):
+            entry = (pl.input_names, pl.input_name(j), pl.input_unit(j))
+            own[f"u{j}"] = own[f"v{j}"] = entry
+        for name in ("y", "y_d", "gamma"):  # in the output's unit, x1's
+            own[name] = ((), name, pl.state_unit(1))
+        for name, (named, label, unit) in own.items():
+            if name in out:
+                text = f"{name}: {label}" if named else name
+                out[name] = f"{text} [{unit}]" if unit else text
+        return out
+
     def __getitem__(self, name: str) -> np.ndarray:
         if name == "t":
             return self.t
@@ -176,14 +200,17 @@ class SimulationResult:
 
         return claims(self)
 
-    def to_pandas(self):
+    def to_pandas(self, labelled: bool = False):
         """Return every series as a :class:`pandas.DataFrame` indexed by ``t`` (needs pandas).
 
-        One column per series, in CSV order; a breakpoint's time appears twice.
+        One column per series, in CSV order; a breakpoint's time appears twice. The columns
+        are the series' names (``x1``, ``u1``), as in the CSV; ``labelled=True`` names them
+        by :attr:`labels` (``"x1: position [m]"``) instead.
         """
         from mtnftc.simulation._frames import result_to_pandas
 
-        return result_to_pandas(self)
+        frame = result_to_pandas(self)
+        return frame.rename(columns=self.labels) if labelled else frame
 
     def to_xarray(self):
         """Return every series as an :class:`xarray.Dataset` over ``t`` (needs xarray)."""

@@ -9,6 +9,10 @@ with ``K(t - T)`` the step that switches the external fault ``E`` on at ``T``.
 
 Model functions are SymPy expressions; they are parsed from text by the safe
 parser of :mod:`mtnftc._base.expr` when given as strings.
+
+A plant may name its states, inputs and modes and give the units of its states and
+inputs (:data:`LABEL_FIELDS`): figures and tables show them; the model's expressions, the
+series and their CSV columns keep the canonical ``x1..xn`` and ``u1..up``.
 """
 
 from __future__ import annotations
@@ -24,7 +28,17 @@ from mtnftc._base import checks as v
 from mtnftc._base.expr import is_finite_real, numeric_value, parse_expression, symbols_for
 from mtnftc.errors import ScenarioError
 
-__all__ = ["ExternalFault", "Mode", "Plant", "state_names"]
+__all__ = ["LABEL_FIELDS", "ExternalFault", "Mode", "Plant", "state_names"]
+
+# The plant's labels: field -> (what it labels, how many: "n", "p" or "s", may be empty)
+LABEL_FIELDS = {
+    "names": ("state names", "n", False),
+    "units": ("state units", "n", True),
+    "input_names": ("input names", "p", False),
+    "input_units": ("input units", "p", True),
+    "mode_names": ("mode names", "s", False),
+}
+MAX_LABEL_LENGTH = 60
 
 
 def state_names(n: int) -> list[str]:
@@ -173,11 +187,23 @@ class Plant:
         Initial state ``x(0)``.
     external_fault
         The external fault, or ``None``.
+    names, units
+        The states' names and units, n each (``()``: ``x1..xn``, no units); plain text,
+        one line, at most 60 characters; a unit may be ``""`` (none).
+    input_names, input_units
+        The inputs' (actuators') names and units, p each (``()``: ``u1..up``).
+    mode_names
+        The modes' names, s of them (``()``: ``1..s``).
     """
 
     modes: tuple
     x0: tuple
     external_fault: ExternalFault | None = None
+    names: tuple = ()
+    units: tuple = ()
+    input_names: tuple = ()
+    input_units: tuple = ()
+    mode_names: tuple = ()
 
     def __post_init__(self) -> None:
         modes = tuple(self.modes)
@@ -205,6 +231,30 @@ class Plant:
             except ScenarioError as exc:
                 raise exc.at("external_fault") from None
             object.__setattr__(self, "external_fault", bound)
+        counts = {"n": self.n, "p": self.p, "s": self.s}
+        for name, (what, count, may_be_empty) in LABEL_FIELDS.items():
+            value = _labels(getattr(self, name), what, counts[count], count, may_be_empty, name)
+            object.__setattr__(self, name, value)
+
+    def state_name(self, i: int) -> str:
+        """Return the name of state ``i`` (1-based): its given name, or ``x<i>``."""
+        return self.names[i - 1] if self.names else f"x{i}"
+
+    def state_unit(self, i: int) -> str:
+        """Return the unit of state ``i`` (1-based), ``""`` if none is given."""
+        return self.units[i - 1] if self.units else ""
+
+    def input_name(self, j: int) -> str:
+        """Return the name of input ``j`` (1-based): its given name, or ``u<j>``."""
+        return self.input_names[j - 1] if self.input_names else f"u{j}"
+
+    def input_unit(self, j: int) -> str:
+        """Return the unit of input ``j`` (1-based), ``""`` if none is given."""
+        return self.input_units[j - 1] if self.input_units else ""
+
+    def mode_name(self, k: int) -> str:
+        """Return the name of mode ``k`` (1-based): its given name, or ``str(k)``."""
+        return self.mode_names[k - 1] if self.mode_names else str(k)
 
     @property
     def n(self) -> int:
@@ -220,6 +270,33 @@ class Plant:
     def s(self) -> int:
         """Number of modes."""
         return len(self.modes)
+
+
+def _labels(
+    value: object, what: str, count: int, symbol: str, may_be_empty: bool, key: str
+) -> tuple[str, ...]:
+    """Return ``value`` as a tuple of ``count`` one-line labels (or ``()``, the default)."""
+    if isinstance(value, (str, bytes)) or not isinstance(value, Sequence):
+        got = type(value).__name__
+        raise ScenarioError(f"expected a list of {symbol} = {count} {what}, got {got}", key=key)
+    if len(value) == 0:
+        return ()
+    if len(value) != count:
+        raise ScenarioError(f"expected {symbol} = {count} {what}, got {len(value)}", key=key)
+    for i, label in enumerate(value):
+        if not isinstance(label, str):
+            got = type(label).__name__
+            raise ScenarioError(f"expected a string, got {got}", key=f"{key}[{i}]")
+        if not label.strip() and not (may_be_empty and label == ""):
+            raise ScenarioError("must not be blank", key=f"{key}[{i}]")
+        if not label.isprintable() or label != label.strip():
+            reason = "must be one line of printable text without surrounding spaces"
+            raise ScenarioError(reason, key=f"{key}[{i}]")
+        if len(label) > MAX_LABEL_LENGTH:
+            raise ScenarioError(
+                f"longer than {MAX_LABEL_LENGTH} characters ({len(label)})", key=f"{key}[{i}]"
+            )
+    return tuple(value)
 
 
 @functools.lru_cache(maxsize=4096)
