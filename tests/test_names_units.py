@@ -183,3 +183,12 @@ def test_repr_lists_the_labels(named):
     assert "labels     states concentration [mol/l], temperature [K]; inputs coolant [K/s]" in text
     assert "modes feed A, feed B" in text
     assert "labels" not in repr(mtnftc.load_scenario("paper-example-2"))
+
+
+def test_the_api_takes_the_labels_and_checks_them():
+    sc = mtnftc.load_scenario("paper-example-2")
+    modes, x0 = sc.plant.modes, sc.plant.x0
+    plant = mtnftc.Plant(modes=modes, x0=x0, names=("c", "T"), mode_names=None)
+    assert plant.names == ("c", "T") and plant.mode_names == ()
+    with pytest.raises(mtnftc.ScenarioError, match=r"input_units: expected p = 2 input units"):
+        mtnftc.Plant(modes=modes, x0=x0, input_units=["K/s"])

@@ -276,6 +276,8 @@ def _labels(
     value: object, what: str, count: int, symbol: str, may_be_empty: bool, key: str
 ) -> tuple[str, ...]:
     """Return ``value`` as a tuple of ``count`` one-line labels (or ``()``, the default)."""
+    if value is None:  # through the API: the default
+        return ()
     if isinstance(value, (str, bytes)) or not isinstance(value, Sequence):
         got = type(value).__name__
         raise ScenarioError(f"expected a list of {symbol} = {count} {what}, got {got}", key=key)
