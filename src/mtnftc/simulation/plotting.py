@@ -17,9 +17,12 @@ overview   all of the above in one grid
 ========== ==================================================================
 
 Switching instants, actuator-fault and external-fault times are marked by vertical lines
-(the overview has one legend for them); a run that ended early is marked in every title
-and by a red line where it stopped, and its y axes show the part before the blow-up
-(:func:`blow_up_time`). Two styles: ``screen`` and ``paper`` (:mod:`._plot_style`).
+in colours no signal uses (the overview has one legend for them); a run that ended early
+is marked in every title and by a magenta line where it stopped, and its y axes show the
+part before the blow-up (:func:`blow_up_time`). An initial transient that would squash
+the actuator, v_F and state panels (more than half of the y axis before the funnel's
+settling time) is cut off their y axes, with a note giving its extreme; the funnel panel
+has its zoom instead. Two styles: ``screen`` and ``paper`` (:mod:`._plot_style`).
 """
 
 from __future__ import annotations
@@ -32,7 +35,12 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from mtnftc.simulation._plot_style import FigureStyle, get_style
+from mtnftc.simulation._plot_style import (
+    EVENT_COLOURS,
+    REFERENCE_COLOUR,
+    FigureStyle,
+    get_style,
+)
 
 if TYPE_CHECKING:
     from mtnftc.simulation.result import SimulationResult
@@ -55,10 +63,47 @@ TIME_LABEL = "time t [s]"
 # -- panels: each draws one figure's content on an Axes ------------------------------------
 
 
+def _text(label: str) -> str:
+    """Return a user's label as Matplotlib text: plain, a ``$`` never starts mathtext."""
+    return label.replace("$", r"\$")
+
+
+def _unit(units) -> str:
+    """Return `` [unit]`` when every one of ``units`` is the same non-empty unit, else ``""``."""
+    units = set(units)
+    return f" [{_text(units.pop())}]" if len(units) == 1 and "" not in units else ""
+
+
+def _indexed(symbol: str, i: int) -> str:
+    """Return ``$symbol_i$`` (braces from i = 10 on, where ``$x_10$`` would read x_1 0)."""
+    return f"${symbol}_{i}$" if i < 10 else f"${symbol}_{{{i}}}$"
+
+
+def _state_label(r: SimulationResult, i: int, unit: bool = True) -> str:
+    """Return ``$x_i$``, after the state's name if it has one, with its unit if any."""
+    pl = r.scenario.plant
+    label = _indexed("x", i)
+    if pl.names:
+        label = f"{_text(pl.state_name(i))} {label}"
+    return label + (_unit([pl.state_unit(i)]) if unit else "")
+
+
+def _output_unit(r: SimulationResult) -> str:
+    return _unit([r.scenario.plant.state_unit(1)])
+
+
+def _inputs_unit(r: SimulationResult) -> str:
+    """Return `` [unit]`` of the inputs if they share one (v_F is in it too), else ``""``."""
+    pl = r.scenario.plant
+    return _unit([pl.input_unit(j) for j in range(1, pl.p + 1)])
+
+
 def _tracking(ax: Axes, r: SimulationResult) -> None:
-    ax.plot(r.t, r["y_d"], color="black", lw=1.2, ls="--", label="reference $y_d$")
-    ax.plot(r.t, r["y"], color="C0", lw=1.4, label="output $y = x_1$")
-    ax.set_ylabel("output $y$, reference $y_d$")
+    pl = r.scenario.plant
+    named = f" ({_text(pl.state_name(1))})" if pl.names else ""
+    ax.plot(r.t, r["y_d"], color=REFERENCE_COLOUR, lw=1.2, ls="--", label="reference $y_d$")
+    ax.plot(r.t, r["y"], color="C0", lw=1.4, label=f"output $y = x_1${named}")
+    ax.set_ylabel(f"output $y${named}, reference $y_d${_output_unit(r)}")
     ax.set_title("output tracking")
 
 
@@ -86,24 +131,28 @@ def _funnel(ax: Axes, r: SimulationResult) -> None:
     )
     ax.plot(r.t, r["gamma"], color="C0", lw=1.4, label=r"tracking error $\gamma = y - y_d$")
     ax.axhline(0.0, color="0.6", lw=0.6)
-    ax.set_ylabel(r"tracking error $\gamma$")
+    ax.set_ylabel(r"tracking error $\gamma$" + _output_unit(r))
     ax.set_title("tracking error inside the prescribed funnel")
 
 
 def _inputs(ax: Axes, r: SimulationResult) -> None:
     styles = ("-", "--", ":", "-.")
+    pl = r.scenario.plant
     # sampled: the commands are held (zero-order hold), drawn as steps
     steps = "steps-post" if r.scenario.implementation.sampled else "default"
+    common = _inputs_unit(r)
     for j in range(1, r.scenario.p + 1):
+        what = _text(pl.input_name(j)) if pl.input_names else f"actuator {j} output"
+        own = "" if common else _unit([pl.input_unit(j)])  # units apart: each in its entry
         ax.plot(
             r.t,
             r[f"v{j}"],
             lw=1.2,
             ls=styles[(j - 1) % len(styles)],
             drawstyle=steps,
-            label=f"$v_{j}$ (actuator {j} output)",
+            label=f"{_indexed('v', j)} ({what}){own}",
         )
-    ax.set_ylabel("actuator output $v_j$")
+    ax.set_ylabel(f"actuator output $v_j${common}")
     ax.set_title("actuator outputs")
 
 
@@ -122,23 +171,31 @@ def _v_f(ax: Axes, r: SimulationResult) -> None:
         ax.set_title(r"the PPC's virtual controls (no $v_F$)")
         return
     ax.plot(r.t, r["v_F"], color="C4", lw=1.2, label="$v_F$")
-    ax.set_ylabel("compensation $v_F$")
+    ax.set_ylabel(f"compensation $v_F${_inputs_unit(r)}")
     ax.set_title("fault-compensation term $v_F$")
 
 
 def _states(ax: Axes, r: SimulationResult) -> None:
-    n = r.scenario.n
+    n, pl = r.scenario.n, r.scenario.plant
     for i in range(2, n + 1):  # x2 on top: it is often the smallest
-        ax.plot(r.t, r[f"x{i}"], lw=1.2, label=f"$x_{i}$", zorder=2 + n - i)
+        ax.plot(r.t, r[f"x{i}"], lw=1.2, label=_state_label(r, i), zorder=2 + n - i)
     names = ", ".join(f"$x_{i}$" for i in range(2, n + 1)) if n <= 5 else f"$x_2$..$x_{n}$"
-    ax.set_ylabel(f"state {names}" if n == 2 else f"states {names}")
+    shown = names
+    if pl.names and n <= 4:  # the names too, while the label stays short
+        shown = ", ".join(_state_label(r, i, unit=False) for i in range(2, n + 1))
+    unit = _unit([pl.state_unit(i) for i in range(2, n + 1)])
+    ax.set_ylabel((f"state {shown}" if n == 2 else f"states {shown}") + unit)
     ax.set_title(f"states {names}" if n > 2 else "state $x_2$")
 
 
 def _switching(ax: Axes, r: SimulationResult) -> None:
     ax.plot(r.t, r["sigma"], color="C1", lw=1.4, drawstyle="steps-post", label=r"$\sigma(t)$")
     modes = np.arange(1, r.scenario.s + 1)
-    ax.set_yticks(modes)
+    pl = r.scenario.plant
+    if pl.mode_names:
+        ax.set_yticks(modes, labels=[f"{_text(pl.mode_name(k))} ({k})" for k in modes])
+    else:
+        ax.set_yticks(modes)
     ax.set_ylim(0.5, r.scenario.s + 0.5)
     ax.set_ylabel(r"mode $\sigma(t)$")
     ax.set_title("switching signal")
@@ -208,12 +265,16 @@ def figure_title(result: SimulationResult, what: str = "") -> str:
     return " - ".join(parts) + (f"\n{note}" if note else "")
 
 
-ACTUATOR_FAULT_STYLE = {"color": "0.25", "ls": "--", "lw": 0.9}
-EXTERNAL_FAULT_STYLE = {"color": "C5", "ls": (0, (7, 3)), "lw": 1.1}
-SWITCH_STYLE = {"color": "C1", "ls": ":", "lw": 0.7}
-STOP_STYLE = {"color": "red", "ls": "-", "lw": 1.5}
+# in colours no signal uses (_plot_style.EVENT_COLOURS)
+ACTUATOR_FAULT_STYLE = {"color": EVENT_COLOURS["actuator_fault"], "ls": "--", "lw": 0.9}
+EXTERNAL_FAULT_STYLE = {"color": EVENT_COLOURS["external_fault"], "ls": (0, (7, 3)), "lw": 1.1}
+SWITCH_STYLE = {"color": EVENT_COLOURS["switching"], "ls": ":", "lw": 0.9}
+STOP_STYLE = {"color": EVENT_COLOURS["stop"], "ls": "-", "lw": 1.5}
 MAX_SWITCH_LINES = 200  # past this many switching instants, lines would hide the data
 BLOW_UP_FACTOR = 10.0  # a signal past 10 times its size over the first 90 % has blown up
+TRANSIENT_FACTOR = 2.0  # an initial transient that would take half the y axis is cut off
+TRANSIENT_PANELS = ("inputs", "v_F", "states")  # where it is (the funnel panel zooms)
+TRANSIENT_SHARE = 0.5  # ... when the transient is at most half of the run
 
 
 def switching_times(r: SimulationResult) -> np.ndarray:
@@ -284,44 +345,120 @@ def blow_up_time(r: SimulationResult) -> float:
     return first
 
 
-def _clip_to_before_blow_up(ax: Axes, r: SimulationResult, t_clip: float) -> None:
-    """Set the y axis to the data before ``t_clip``; say so on the axes if data go past it."""
-    kept, every = [], []
+def _data_lines(ax: Axes) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Return the (t, y) of the data lines on ``ax`` (event lines have two points)."""
+    out = []
     for line in ax.get_lines():
         x = np.asarray(line.get_xdata(), dtype=float)
         y = np.asarray(line.get_ydata(), dtype=float)
-        if x.size < 3 or x.shape != y.shape:
-            continue  # an event line, not data
-        every.append(y[np.isfinite(y)])
-        y = y[(x <= t_clip) & np.isfinite(y)]
-        kept.append(y)
-    kept = [y for y in kept if y.size]
-    if not kept:
-        return
-    lo, hi = min(float(y.min()) for y in kept), max(float(y.max()) for y in kept)
+        if x.size >= 3 and x.shape == y.shape:
+            out.append((x, y))
+    return out
+
+
+def _padded_range(lines, t0: float, t1: float) -> tuple[float, float] | None:
+    """Return the range of the finite data at ``t0 <= t <= t1``, 5 % wider; None if none."""
+    parts = [y[(x >= t0) & (x <= t1) & np.isfinite(y)] for x, y in lines]
+    parts = [y for y in parts if y.size]
+    if not parts:
+        return None
+    lo, hi = min(float(y.min()) for y in parts), max(float(y.max()) for y in parts)
     pad = 0.05 * (hi - lo) if hi > lo else max(abs(hi), 1.0) * 0.05
-    lo, hi = lo - pad, hi + pad
-    if all(y.size == 0 or (y.min() >= lo and y.max() <= hi) for y in every):
+    return lo - pad, hi + pad
+
+
+def _clip_y(ax: Axes, r: SimulationResult, *, transient: bool) -> None:
+    """Limit the y axis to the run's behaviour; say on the axes what is cut off.
+
+    Two cuts, each said in a note on the axes: a run that failed shows the part before its
+    blow-up (:func:`blow_up_time`), as before; and with ``transient``, an initial
+    transient (before the funnel's settling time, when that is at most
+    :data:`TRANSIENT_SHARE` of the run before any blow-up) that would take more than
+    ``1 - 1 / TRANSIENT_FACTOR`` of the axis is cut, the note giving its extreme value and
+    time. Only data before the settling time are ever cut for a transient: whatever the
+    run does after it, a late blow-up too, stays in view.
+    """
+    lines = _data_lines(ax)
+    t_clip = blow_up_time(r)
+    whole = _padded_range(lines, 0.0, t_clip)
+    if whole is None:
         return
-    ax.set_ylim(lo, hi)
+    notes, limits, mark = [], None, None
+    if r.status != "completed" and any(
+        np.any((y[np.isfinite(y)] < whole[0]) | (y[np.isfinite(y)] > whole[1])) for _, y in lines
+    ):
+        limits = whole
+        notes.append(f"y axis clipped: blow-up after t = {t_clip:.4g} s")
+    cut = _transient_cut(lines, r, t_clip) if transient else None
+    if cut is not None:
+        limits, note, mark = cut
+        notes.append(note)
+    if limits is None:
+        return
+    ax.set_ylim(*limits)
+    if mark is not None:  # a triangle on the edge the transient leaves by, at its extreme
+        when, value = mark
+        edge, marker = (limits[1], "^") if value > limits[1] else (limits[0], "v")
+        ax.plot([when], [edge], ls="none", marker=marker, ms=6, color="firebrick", clip_on=False)
     ax.text(
         0.01,
         0.02,
-        f"y axis clipped: blow-up after t = {t_clip:.4g} s",
+        "\n".join(notes),
         transform=ax.transAxes,
         fontsize="x-small",
         color="firebrick",
         va="bottom",
+        bbox={"facecolor": "white", "alpha": 0.8, "lw": 0, "pad": 1.5},
     )
 
 
+def _transient_cut(lines, r: SimulationResult, t_clip: float):
+    """Return ``((lo, hi), note, (t, value))`` to cut an initial transient off, or None."""
+    from mtnftc.simulation.metrics import settle_time
+
+    start = settle_time(r)
+    # A run that failed during its transient: that is its behaviour. A run not twice as long
+    # as its transient: what follows is too short to stand for the run.
+    if start > TRANSIENT_SHARE * t_clip:
+        return None
+    steady = _padded_range(lines, start, t_clip)
+    whole = _padded_range(lines, 0.0, t_clip)
+    if steady is None or whole is None:
+        return None
+    if whole[1] - whole[0] <= TRANSIENT_FACTOR * (steady[1] - steady[0]):
+        return None
+    worst, value, when = 0.0, 0.0, 0.0  # the point of the transient furthest outside
+    for x, y in lines:
+        early = (x < start) & np.isfinite(y)
+        if not early.any():
+            continue
+        out = np.maximum(steady[0] - y[early], y[early] - steady[1])
+        k = int(np.argmax(out))
+        if out[k] > worst:
+            worst, value, when = float(out[k]), float(y[early][k]), float(x[early][k])
+    if worst <= 0.0:
+        return None
+    note = (
+        f"y axis clipped to t >= {start:.3g} s: "
+        f"the initial transient reaches {value:.3g} at t = {when:.3g} s"
+    )
+    return steady, note, (when, value)
+
+
 def _finish_axes(
-    ax: Axes, r: SimulationResult, *, fault_lines: bool, legend: str, events_in_legend: bool
+    ax: Axes,
+    r: SimulationResult,
+    *,
+    fault_lines: bool,
+    legend: str,
+    events_in_legend: bool,
+    transient: bool = False,
 ) -> list:
     """Add time axis, grid, event lines, clipping and the legend; return the event handles.
 
     ``legend`` is ``"outside"`` (right of the axes), ``"inside"`` (upper right, above the
-    data) or ``"lower"`` (lower right, where the funnel settles).
+    data) or ``"lower"`` (lower right, where the funnel settles); ``transient``: cut an
+    initial transient off the y axis (:func:`_clip_y`).
     """
     handles, _ = ax.get_legend_handles_labels()
     events = _mark_events(ax, r) if fault_lines else []
@@ -330,8 +467,7 @@ def _finish_axes(
     ax.set_xlim(*_time_limits(r))
     ax.set_xlabel(TIME_LABEL)
     ax.grid(True, alpha=0.3)
-    if r.status != "completed":
-        _clip_to_before_blow_up(ax, r, blow_up_time(r))
+    _clip_y(ax, r, transient=transient)
     if legend == "outside":
         ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0))
         return events
@@ -399,7 +535,14 @@ def _single(result: SimulationResult, name: str, fault_lines: bool, st: FigureSt
         legend = "outside"
     else:
         legend = "lower" if name == "funnel" else "inside"
-    _finish_axes(ax, result, fault_lines=fault_lines, legend=legend, events_in_legend=True)
+    _finish_axes(
+        ax,
+        result,
+        fault_lines=fault_lines,
+        legend=legend,
+        events_in_legend=True,
+        transient=name in TRANSIENT_PANELS,
+    )
     if name == "funnel":
         _funnel_zoom(ax, result)
     if st.titles:
@@ -424,7 +567,12 @@ def _overview(result: SimulationResult, fault_lines: bool, st: FigureStyle) -> F
         panel(ax, result)
         legend = "lower" if name == "funnel" else "inside"
         events = _finish_axes(
-            ax, result, fault_lines=fault_lines, legend=legend, events_in_legend=False
+            ax,
+            result,
+            fault_lines=fault_lines,
+            legend=legend,
+            events_in_legend=False,
+            transient=name in TRANSIENT_PANELS,
         )
         if name == "funnel":
             _funnel_zoom(ax, result)
