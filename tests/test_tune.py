@@ -293,7 +293,9 @@ def test_integer_axis_reaches_its_bound_and_maximises(tmp_path):
     result = mtnftc.tune(spec, tmp_path / "out", progress=False)
     assert result.best_values == {"controller.mu[0]": 9}  # the margin grows with mu_1
     text = (tmp_path / "out" / "best.toml").read_text(encoding="utf-8")
-    assert "mu = [9.0, 8.0, 5.0]" in text
+    assert "mu = [9, 8, 5]" in text  # the base file's own line, the tuned entry changed
+    resolved = (tmp_path / "out" / "best-resolved.toml").read_text(encoding="utf-8")
+    assert "mu = [9.0, 8.0, 5.0]" in resolved
 
 
 def test_cli_json_and_an_infeasible_tune_exit_1(tmp_path):

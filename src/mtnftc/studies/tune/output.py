@@ -2,7 +2,10 @@
 
 ::
 
-    DIR/best.toml         the best scenario (a scenario file: ``mtnftc run DIR/best.toml``)
+    DIR/best.toml         the best scenario (a scenario file: ``mtnftc run DIR/best.toml``):
+                          the base scenario's file as its user wrote it, with only the
+                          tuned keys (and the spec's ``set`` keys) changed
+    DIR/best-resolved.toml  the same scenario resolved: every key, defaults included
     DIR/history.csv       one row per candidate of every generation
     DIR/convergence.png   the best objective against the generation, feasible marked
     DIR/summary.json      what ran and what it found (``mtnftc tune --json`` prints it)
@@ -15,6 +18,7 @@ so that a file put there while the tune ran is refused instead of replaced.
 
 from __future__ import annotations
 
+import copy
 import csv
 import io
 import json
@@ -22,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mtnftc._base.keypath import parse_key_path
 from mtnftc.errors import ScenarioError
 from mtnftc.output import DPI, _staged_folder, csv_cell
 from mtnftc.scenario.files import scenario_from_dict, scenario_to_toml
@@ -29,18 +34,80 @@ from mtnftc.studies.sweep.spec import apply_values
 from mtnftc.studies.tune.evaluate import Evaluator
 from mtnftc.studies.tune.spec import TunePlan
 
-__all__ = ["best_scenario_text", "convergence_figure", "history_csv", "write_outputs"]
+__all__ = [
+    "best_data",
+    "best_file_text",
+    "best_scenario_text",
+    "convergence_figure",
+    "history_csv",
+    "write_outputs",
+]
 
 FEASIBLE_COLOUR = "#2ca02c"
 INFEASIBLE_COLOUR = "#d62728"
 
 
-def best_scenario_text(plan: TunePlan, values: dict, header: list[str]) -> str:
-    """Return the base scenario with ``values`` set, as scenario-file text with a header."""
+def best_data(plan: TunePlan, values: dict) -> dict:
+    """Return the base scenario's dict with ``values`` set and the name ``NAME-tuned``."""
     data = apply_values(plan.scenario, list(values.items()), "<tune>")
     data["name"] = f"{data.get('name', 'scenario')}-tuned"
-    body = scenario_to_toml(scenario_from_dict(data, "<tune>"))
-    return "".join(f"# {line}\n" for line in header) + body
+    return data
+
+
+def best_scenario_text(plan: TunePlan, values: dict, header: list[str]) -> str:
+    """Return the base scenario with ``values`` set, resolved, as scenario-file text with a header.
+
+    Every key is written, defaults included (``best-resolved.toml``).
+    """
+    body = scenario_to_toml(scenario_from_dict(best_data(plan, values), "<tune>"))
+    return _comments(header) + body
+
+
+def best_file_text(plan: TunePlan, data: dict, paths: list[str], header: list[str]) -> str:
+    """Return the base scenario's own file with the keys at ``paths`` set as in ``data``.
+
+    The base file keeps what its user wrote (comments, expressions such as ``"1/1.5"``,
+    the order of its keys): only the spec's ``set`` keys and ``paths`` change, through
+    tomlkit. Where that cannot give a file that reads back to ``data`` exactly (no base
+    text: a scenario given as a dict), the resolved scenario is written instead.
+    """
+    if plan.base_text:
+        import tomlkit
+
+        try:
+            doc = tomlkit.parse(plan.base_text)
+            keys = [item.split("=", 1)[0].strip() for item in plan.base_set]
+            for path in [*keys, *paths]:
+                _put(doc, data, parse_key_path(path))
+            text = _comments(header) + tomlkit.dumps(doc)
+            if tomlkit.parse(text).unwrap() == data:
+                return text
+        except (tomlkit.exceptions.TOMLKitError, ValueError, LookupError, TypeError):
+            pass  # (a ScenarioError is one) the resolved one below
+    return _comments(header) + scenario_to_toml(scenario_from_dict(data, "<tune>"))
+
+
+def _put(doc, data: dict, parts: tuple) -> None:
+    """Set ``doc``'s value at key path ``parts`` to ``data``'s; add what ``doc`` lacks.
+
+    The first key missing from ``doc`` on the way takes ``data``'s whole subtree there
+    (a tuned default, such as ``implementation.sample_time`` in a file without the table).
+    """
+    node, want = doc, data
+    for depth, part in enumerate(parts):
+        want = want[part]
+        missing = part >= len(node) if isinstance(part, int) else part not in node
+        if missing and isinstance(part, int):
+            node.append(copy.deepcopy(want))
+            return
+        if missing or depth == len(parts) - 1:
+            node[part] = copy.deepcopy(want)
+            return
+        node = node[part]
+
+
+def _comments(lines: list[str]) -> str:
+    return "".join(f"# {line}\n" for line in lines)
 
 
 def history_csv(ev: Evaluator) -> str:
@@ -142,24 +209,35 @@ def _header(plan: TunePlan, res) -> list[str]:
     return lines
 
 
-def _best_text(plan: TunePlan, res) -> str:
-    """Return ``best.toml``: the best scenario, or the base one if the best is not valid.
+def _best_texts(plan: TunePlan, res) -> tuple[str, str]:
+    """Return ``best.toml`` and ``best-resolved.toml``: the best scenario, or the base one.
 
+    ``best.toml`` is the base scenario's file with the tuned keys changed
+    (:func:`best_file_text`), ``best-resolved.toml`` every key of it, defaults included.
     The best candidate is invalid only when no candidate ran at all (an invalid run is
-    worse than any that ran): ``best.toml`` is then the base scenario, unchanged, its
-    header saying so; ``res.best_invalid`` holds the reason.
+    worse than any that ran): both are then the base scenario, unchanged, their header
+    saying so; ``res.best_invalid`` holds the reason.
     """
     try:
-        return best_scenario_text(plan, res.best_values, _header(plan, res))
+        data = best_data(plan, res.best_values)
+        resolved = scenario_to_toml(scenario_from_dict(data, "<tune>"))
+        paths = ["name", *res.best_values]
     except ScenarioError as exc:
         res.best_invalid = exc.reason if exc.key is None else f"{exc.key}: {exc.reason}"
+        data, paths = plan.scenario, []
+        resolved = scenario_to_toml(scenario_from_dict(data, "<tune>"))
     header = _header(plan, res)
-    header[1:1] = [
-        f"The best values found make no valid scenario ({res.best_invalid}):",
-        "this file is the BASE scenario, unchanged; the values below are not set in it.",
+    if res.best_invalid:
+        header[1:1] = [
+            f"The best values found make no valid scenario ({res.best_invalid}):",
+            "this file is the BASE scenario, unchanged; the values below are not set in it.",
+        ]
+    own = [
+        *header,
+        "The base scenario's file with the tuned keys changed; every key, "
+        "defaults included: best-resolved.toml.",
     ]
-    body = scenario_to_toml(scenario_from_dict(plan.scenario, "<tune>"))
-    return "".join(f"# {line}\n" for line in header) + body
+    return best_file_text(plan, data, paths, own), _comments(header) + resolved
 
 
 def write_outputs(plan: TunePlan, ev: Evaluator, res, out: Path, check=None) -> list[Path]:
@@ -170,13 +248,14 @@ def write_outputs(plan: TunePlan, ev: Evaluator, res, out: Path, check=None) -> 
     """
     names = ["spec.toml", "history.csv", "convergence.png", "summary.json"]
     if res.best_values:
-        names.insert(0, "best.toml")
+        names[:0] = ["best.toml", "best-resolved.toml"]
     files = [out / n for n in names]
     res.files = files
-    best = _best_text(plan, res) if res.best_values else None
+    best = _best_texts(plan, res) if res.best_values else None
     with _staged_folder(out, check) as write:
         if best is not None:
-            write("best.toml", best.encode("utf-8"))
+            write("best.toml", best[0].encode("utf-8"))
+            write("best-resolved.toml", best[1].encode("utf-8"))
         spec = plan.text or "# this tune was started from Python; summary.json holds its plan\n"
         write("spec.toml", spec.encode("utf-8"))
         write("history.csv", history_csv(ev).encode("utf-8"))
