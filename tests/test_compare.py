@@ -81,7 +81,7 @@ def test_compare_table(example1):
     assert rows["mtn-ftc"]["basis terms"] == 12
     assert rows["rbf"]["basis terms"] == 9 + 81 + 729 == basis_terms(cmp.results["rbf"].scenario)
     # the rms windows: settle time, then cut at the faults at 15 and 25 s
-    spans = windows(paper)
+    spans = windows(paper.scenario)
     assert [round(a, 6) for a, _ in spans] == [round(np.log(100.0), 6), 15.0, 25.0]
     t, g = paper.t, paper["gamma"]
     inside = (t >= 15.0) & (t < 25.0)
@@ -92,7 +92,7 @@ def test_compare_table(example1):
     tv = np.sum(np.abs(np.diff(u, axis=1))) / (t[-1] - t[0])
     assert rows["mtn-ftc"]["TV(u) per s"] == pytest.approx(tv, rel=1e-12)
     assert "| mtn-ftc |" in cmp.markdown()
-    assert cmp.csv().splitlines()[0].startswith("controller,status,funnel kept")
+    assert cmp.csv().splitlines()[0].startswith("controller,status,stopped at [s],funnel kept")
 
 
 def test_compare_rejections(example1):

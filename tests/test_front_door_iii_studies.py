@@ -8,13 +8,19 @@
 
 from __future__ import annotations
 
+import csv
 import json
+import math
+import re
 
+import numpy as np
 import pytest
 from click.testing import CliRunner
 
 import mtnftc
 from mtnftc.cli import cli
+from mtnftc.studies.compare import compare, figures, write_comparison
+from mtnftc.studies.report import report_html
 
 EX1 = "paper-example-1"
 BUILTIN = mtnftc.scenario.reading.builtin_scenarios()[EX1].read_text(encoding="utf-8")
@@ -88,3 +94,76 @@ def test_best_toml_of_a_built_in_keeps_its_comments(tmp_path):
     assert 'name = "paper-example-1-tuned"' in text
     metrics = _run_metrics(tmp_path / "out" / "best.toml", tmp_path, "run")
     assert metrics["control_energy"] == result.best_objective
+
+
+# -- compare: fixed columns, rounded for reading, every actuator, styles and faults --------
+
+SIGNIFICANT = re.compile(r"\d+\.\d+(?:e[+-]\d+)?")
+
+
+@pytest.fixture(scope="module")
+def stopped_early():
+    """Two controllers that complete and one that leaves the funnel at about 5.5 s."""
+    sc = mtnftc.load_scenario(EX1, ["simulation.t_final=20"])
+    variants = {"tight": ["funnel.xi_inf=0.02"]}
+    return compare(sc, ["mtn-ftc", "no-lock"], variants=variants, timing=False)
+
+
+def test_compare_columns_are_the_scenarios_windows(stopped_early):
+    rows = {r["controller"]: r for r in stopped_early.rows}
+    tight = stopped_early.results["tight"]
+    assert tight.status == "funnel_violated" and 4.61 < tight.t_end < 15.0
+    settle = np.log(100.0)  # the funnel's settle time, ln(100) / a with a = 1
+    rms = [f"rms error [{settle:.4g}, 15) s", "rms error [15, 20) s"]
+    for row in rows.values():
+        assert [c for c in row if c.startswith("rms error")] == rms
+    assert list(rows["tight"]) == list(rows["mtn-ftc"])
+    assert all(math.isnan(rows["tight"][c]) for c in rms)  # it reached neither window's end
+    assert rows["tight"]["stopped at [s]"] == tight.t_end
+    assert math.isnan(rows["tight"]["min margin"])  # 0 where it left, by definition
+    assert math.isnan(rows["mtn-ftc"]["stopped at [s]"])
+    assert rows["no-lock"]["rms error [15, 20) s"] > 0
+
+
+def test_compare_tables_round_for_reading_and_keep_every_digit(stopped_early, tmp_path):
+    out = write_comparison(stopped_early, tmp_path / "cmp", {"scenario": EX1})
+    row = stopped_early.rows[0]
+    full = repr(row["min margin"])
+    assert len(full) > 8
+    table = (out / "table.md").read_text(encoding="utf-8")
+    for number in SIGNIFICANT.findall(table):
+        digits = number.split("e")[0].replace(".", "").lstrip("0")
+        assert len(digits) <= 4, number
+    assert f"| {row['min margin']:.4g} |" in table and full not in table
+    with open(out / "table.csv", newline="", encoding="utf-8") as fh:
+        first = next(csv.DictReader(fh))
+    assert float(first["min margin"]) == row["min margin"]
+    page = report_html(out)
+    assert full not in page and f'<td class="num">{row["min margin"]:.4g}</td>' in page
+    table_html = page[page.index("<h3>The table</h3>") :]
+    assert table_html.index('<div class="scroll"><table>') < table_html.index("min margin")
+
+
+def _controller_lines(ax, count: int) -> list:
+    return [line for line in ax.get_lines() if len(line.get_xdata()) > 2][:count]
+
+
+def test_compare_figures_every_actuator_styles_and_fault_lines(stopped_early):
+    figs = figures(stopped_early)
+    count = len(stopped_early.results)
+    inputs = figs["inputs"].axes
+    assert [ax.get_ylabel() for ax in inputs] == ["command $u_{1}$", "command $u_{2}$"]
+    for name, fig in figs.items():
+        for ax in fig.axes:
+            lines = _controller_lines(ax, count)
+            looks = {(line.get_color(), str(line.get_linestyle())) for line in lines}
+            assert len(looks) == count, name  # no two controllers look alike
+            widths = [line.get_linewidth() for line in lines]
+            assert widths == sorted(widths, reverse=True) and widths[0] > widths[-1], name
+            # the faults of Example 1: both actuators at 15 s (the external one at 25 s is
+            # past t_final = 20)
+            faults = [line for line in ax.get_lines() if list(line.get_xdata()) == [15.0, 15.0]]
+            assert faults, name
+    for j, ax in enumerate(inputs, start=1):
+        paper = stopped_early.results["mtn-ftc"]
+        assert np.array_equal(_controller_lines(ax, count)[0].get_ydata(), paper[f"u{j}"])

@@ -9,9 +9,14 @@ them:
 column                 meaning
 ====================== ==========================================================
 status, funnel kept    how the run ended, and whether the error stayed in the funnel
-min margin             the smallest funnel margin (share of the funnel's width)
+stopped at [s]         when a run that did not complete stopped (it left the funnel,
+                       diverged...); NaN for a completed run
+min margin             the smallest funnel margin (share of the funnel's width); NaN for
+                       a run that left the funnel (0 there by definition)
 rms error [a, b)       the rms tracking error over each window between the faults,
-                       from the settle time on (faults before it join the first window)
+                       from the settle time to t_final (faults before it join the first
+                       window): the scenario's windows, the same columns for every
+                       controller; NaN where a run stopped before a window's end
 peak abs(u)            the largest command of any actuator
 control energy         the integral of sum_j u_j^2
 TV(u) per s            the total variation of the commands on the output grid, summed
@@ -29,7 +34,7 @@ The folder (written as a whole, staged beside it and renamed into place)::
     DIR/compare.json          the table and what ran (``mtnftc compare --json`` prints it)
     DIR/tracking.png          y of each controller, and y_d
     DIR/funnel.png            the tracking error of each controller in the funnel
-    DIR/inputs.png            the command u_1 of each controller
+    DIR/inputs.png            every actuator's command u_j of each controller, a panel each
     DIR/scenario-NAME.toml    each controller's scenario (``mtnftc run`` takes it)
 """
 
@@ -59,6 +64,7 @@ from mtnftc.scenario.reading import string_list
 __all__ = [
     "CONTROLLERS",
     "Comparison",
+    "cell",
     "check_folder",
     "compare",
     "figures",
@@ -277,15 +283,19 @@ def controllers_of(
 # -- the table ---------------------------------------------------------------------------
 
 
-def windows(result) -> list[tuple[float, float]]:
-    """Return the rms windows: from the settle time to the end, cut at each fault time."""
+def windows(sc: Scenario) -> list[tuple[float, float]]:
+    """Return the scenario's rms windows: from the settle time to ``t_final``, cut at each fault.
+
+    They are the scenario's, not a run's: every controller's row has the same columns,
+    whenever its run stopped (:func:`row_of` leaves a window it did not finish NaN).
+    """
     from mtnftc.simulation.engines._packing import settle_time, windows_of
 
-    sc = result.scenario
-    start, end = settle_time(sc), float(result.t_end)
+    start, end = settle_time(sc), float(sc.simulation.t_final)
+    if start >= end:
+        return []
     cuts = [t for t in windows_of(sc) if start < t < end]
-    edges = [start, *cuts, max(end, start)]
-    return list(itertools.pairwise(edges))
+    return list(itertools.pairwise([start, *cuts, end]))
 
 
 def _rms(t: np.ndarray, g: np.ndarray, lo: float, hi: float, last: bool) -> float:
@@ -326,20 +336,32 @@ def rhs_nanoseconds(sc: Scenario, count: int = 200_000, repeat: int = 5) -> floa
     return float(np.median(times)) / count * 1e9
 
 
-def row_of(label: str, result, cost_ns: float) -> dict:
-    """Return one controller's row of the table."""
+def row_of(label: str, result, cost_ns: float, spans: Sequence | None = None) -> dict:
+    """Return one controller's row of the table.
+
+    ``spans`` are the rms windows (default: :func:`windows` of the run's scenario);
+    :func:`compare` gives every row the base scenario's. A window the run did not reach
+    to its end is NaN, and so is the min margin of a run that left the funnel (0 where it
+    left, by definition): ``stopped at [s]`` says when it did.
+    """
     sc, m = result.scenario, result.metrics
     t = np.asarray(result.t)
+    completed = result.status == "completed"
     row = {
         "controller": label,
         "status": result.status,
+        "stopped at [s]": math.nan if completed else float(result.t_end),
         "funnel kept": bool(m["funnel_kept"]),
-        "min margin": float(m["min_funnel_margin"]),
+        "min margin": (
+            math.nan if result.status == "funnel_violated" else float(m["min_funnel_margin"])
+        ),
     }
-    spans = windows(result)
+    spans = windows(sc) if spans is None else spans
     g = np.asarray(result["gamma"])
     for k, (lo, hi) in enumerate(spans):
-        row[f"rms error [{lo:.4g}, {hi:.4g}) s"] = _rms(t, g, lo, hi, k == len(spans) - 1)
+        reached = completed or float(result.t_end) >= hi
+        rms = _rms(t, g, lo, hi, k == len(spans) - 1) if reached else math.nan
+        row[f"rms error [{lo:.4g}, {hi:.4g}) s"] = rms
     u = np.vstack([np.asarray(result[f"u{j}"]) for j in range(1, sc.p + 1)])
     duration = float(t[-1] - t[0]) if t.size > 1 else math.nan
     row["peak abs(u)"] = float(np.max(m["max_abs_input"]))
@@ -381,7 +403,7 @@ class Comparison:
         """Return the table as Markdown."""
         cols = list(self.rows[0])
         lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-        lines += ["| " + " | ".join(_cell(r.get(c)) for c in cols) + " |" for r in self.rows]
+        lines += ["| " + " | ".join(cell(r.get(c)) for c in cols) + " |" for r in self.rows]
         return "\n".join(lines) + "\n"
 
     def csv(self) -> str:
@@ -394,7 +416,12 @@ class Comparison:
         return buf.getvalue()
 
 
-def _cell(value) -> str:
+def cell(value) -> str:
+    """Return a table value for reading: 4 significant digits, ``-`` for NaN and none.
+
+    ``table.md`` and the report page show these; ``table.csv`` and ``compare.json`` keep
+    every digit.
+    """
     if isinstance(value, bool):
         return "yes" if value else "no"
     if isinstance(value, float):
@@ -448,6 +475,7 @@ def compare(
     from mtnftc.simulation.simulate import simulate
 
     scenarios = controllers_of(scenario, controllers, variants)
+    spans = windows(scenario)
     results, rows = {}, []
     try:
         for k, (label, sc) in enumerate(scenarios.items(), start=1):
@@ -459,7 +487,7 @@ def compare(
             if timing and result.engine.startswith("compiled"):
                 cost = rhs_nanoseconds(sc)
             results[label] = result
-            rows.append(row_of(label, result, cost))
+            rows.append(row_of(label, result, cost, spans))
     except KeyboardInterrupt:
         return Comparison(results, rows, "interrupted")
     return Comparison(results, rows)
@@ -468,24 +496,80 @@ def compare(
 # -- the figures and the folder ------------------------------------------------------------
 
 
-def _figure(comparison: Comparison, draw, ylabel: str, size=(8.0, 3.4)):
+# One look per controller: a colour and a dash pattern, and a width that falls with the
+# drawing order, so that a curve drawn later over an identical one leaves it visible.
+# The palette leaves out C5, the external fault's line colour.
+COLOURS = tuple(f"C{k}" for k in (0, 1, 2, 3, 4, 6, 8, 9, 7))
+DASHES = ("-", (0, (5, 2)), (0, (1, 1.5)), (0, (6, 2, 1, 2)))
+WIDEST, NARROWEST = 2.6, 0.8
+
+
+def line_style(k: int, count: int) -> dict:
+    """Return the Matplotlib line style of controller ``k`` (from 0) of ``count``."""
+    step = (WIDEST - NARROWEST) / max(count - 1, 1)
+    return {
+        "color": COLOURS[k % len(COLOURS)],
+        "ls": DASHES[k % len(DASHES)],
+        "lw": WIDEST - step * k,
+        "zorder": 2 + k,
+    }
+
+
+def _fault_lines(ax, sc: Scenario) -> list:
+    """Draw the scenario's fault times as the run figures do; return their legend handles."""
+    from matplotlib.lines import Line2D
+
+    from mtnftc.simulation.plotting import ACTUATOR_FAULT_STYLE, EXTERNAL_FAULT_STYLE
+
+    t_final = sc.simulation.t_final
+    act = sorted({t for t in sc.actuators.times if t < t_final})
+    ext = sc.plant.external_fault
+    events = []
+    if act:
+        times = ", ".join(f"{t:g}" for t in act)
+        events.append((act, ACTUATOR_FAULT_STYLE, f"actuator fault (t = {times} s)"))
+    if ext is not None and ext.time < t_final:
+        events.append(([ext.time], EXTERNAL_FAULT_STYLE, f"external fault (t = {ext.time:g} s)"))
+    handles = []
+    for times, style, label in events:
+        for t in times:
+            ax.axvline(t, alpha=0.85, zorder=1, **style)
+        handles.append(Line2D([], [], label=label, **style))
+    return handles
+
+
+def _figure(comparison: Comparison, draw, ylabels: Sequence[str], size=(8.0, 3.4)):
+    """Return a figure of one panel per label, each controller drawn by ``draw(ax, i, r, style)``.
+
+    Every panel gets the fault lines; the legend (controllers, then the faults) sits
+    beside the first.
+    """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=size, layout="constrained")
+    rows = len(ylabels)
+    fig = Figure(figsize=(size[0], size[1] + 1.9 * (rows - 1)), layout="constrained")
     FigureCanvasAgg(fig)
-    ax = fig.add_subplot()
+    axes = fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
     first = next(iter(comparison.results.values()))
-    for k, (label, r) in enumerate(comparison.results.items()):
-        note = "" if r.status == "completed" else f" ({r.status} at {r.t_end:.3g} s)"
-        draw(ax, r, f"C{k % 10}", label + note)
-    ax.set_xlim(0.0, first.scenario.simulation.t_final)
-    ax.set_xlabel("time t [s]")
-    ax.set_ylabel(ylabel)
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small")
-    ax.set_title(f"{first.scenario.name}: {len(comparison.results)} controllers")
-    return fig, ax, first
+    count = len(comparison.results)
+    for i, (ax, ylabel) in enumerate(zip(axes, ylabels, strict=True)):
+        for k, (label, r) in enumerate(comparison.results.items()):
+            note = "" if r.status == "completed" else f" ({r.status} at {r.t_end:.3g} s)"
+            draw(ax, i, r, {**line_style(k, count), "label": label + note})
+        faults = _fault_lines(ax, first.scenario)
+        ax.set_xlim(0.0, first.scenario.simulation.t_final)
+        ax.set_ylabel(ylabel)
+        ax.grid(True, alpha=0.3)
+    axes[-1].set_xlabel("time t [s]")
+    axes[0].set_title(f"{first.scenario.name}: {count} controllers")
+    axes[0].legend(
+        handles=[*axes[0].get_legend_handles_labels()[0], *faults],
+        loc="upper left",
+        bbox_to_anchor=(1.01, 1.0),
+        fontsize="small",
+    )
+    return fig, axes, first
 
 
 def _limits(ax, series: list[np.ndarray]) -> None:
@@ -499,34 +583,50 @@ def _limits(ax, series: list[np.ndarray]) -> None:
 
 
 def figures(comparison: Comparison) -> dict:
-    """Return the overlaid figures: ``tracking``, ``funnel`` and ``inputs``."""
+    """Return the overlaid figures: ``tracking``, ``funnel`` and ``inputs`` (a panel per actuator).
+
+    Each controller has its colour, dash pattern and width (:func:`line_style`); the
+    scenario's fault times are drawn as the run figures draw them.
+    """
+    from mtnftc.simulation.engines._packing import settle_time
+
     done = [r for r in comparison.results.values() if r.status == "completed"]
 
-    def tracking(ax, r, colour, label):
-        ax.plot(r.t, r["y"], color=colour, lw=1.1, label=label)
+    def tracking(ax, _, r, style):
+        ax.plot(r.t, r["y"], **style)
 
-    fig_t, ax, first = _figure(comparison, tracking, "output y")
-    ax.plot(first.t, first["y_d"], color="black", ls="--", lw=1.0, label="reference $y_d$")
-    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small")
-    _limits(ax, [np.asarray(r["y"]) for r in done] + [np.asarray(first["y_d"])])
+    fig_t, axes, first = _figure(comparison, tracking, ["output y"])
+    axes[0].plot(first.t, first["y_d"], color="black", ls="--", lw=1.0, label="reference $y_d$")
+    handles = axes[0].get_legend().legend_handles
+    axes[0].legend(
+        handles=[axes[0].lines[-1], *handles],
+        loc="upper left",
+        bbox_to_anchor=(1.01, 1.0),
+        fontsize="small",
+    )
+    _limits(axes[0], [np.asarray(r["y"]) for r in done] + [np.asarray(first["y_d"])])
 
-    def funnel(ax, r, colour, label):
-        ax.plot(r.t, r["gamma"], color=colour, lw=1.0, label=label)
+    def funnel(ax, _, r, style):
+        ax.plot(r.t, r["gamma"], **style)
 
-    fig_f, ax, first = _figure(comparison, funnel, "tracking error gamma")
-    ax.fill_between(first.t, first["funnel_lower"], first["funnel_upper"], color="0.85", zorder=0)
-    settle = windows(first)[0][0]
-    band = first.t >= settle
+    fig_f, axes, first = _figure(comparison, funnel, ["tracking error gamma"])
+    axes[0].fill_between(
+        first.t, first["funnel_lower"], first["funnel_upper"], color="0.85", zorder=0
+    )
+    band = first.t >= settle_time(first.scenario)
     if np.any(band):  # zoom on the steady funnel, as the single-run funnel figure does
         hi = 1.6 * float(np.max(first["funnel_upper"][band]))
         lo = 1.6 * float(np.min(first["funnel_lower"][band]))
-        ax.set_ylim(lo, hi)
+        axes[0].set_ylim(lo, hi)
 
-    def inputs(ax, r, colour, label):
-        ax.plot(r.t, r["u1"], color=colour, lw=0.9, label=label)
+    def inputs(ax, j, r, style):
+        ax.plot(r.t, r[f"u{j + 1}"], **style)
 
-    fig_u, ax, _ = _figure(comparison, inputs, "command $u_1$")
-    _limits(ax, [np.asarray(r["u1"]) for r in done])
+    p = first.scenario.p
+    labels = [f"command $u_{{{j}}}$" for j in range(1, p + 1)]
+    fig_u, axes, _ = _figure(comparison, inputs, labels)
+    for j, ax in enumerate(axes, start=1):
+        _limits(ax, [np.asarray(r[f"u{j}"]) for r in done])
     return {"tracking": fig_t, "funnel": fig_f, "inputs": fig_u}
 
 

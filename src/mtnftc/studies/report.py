@@ -303,13 +303,45 @@ def _compare_page(path: Path) -> str:
         f"<style>{CSS}</style></head><body>",
         f"<h1>{name}: controllers side by side</h1>",
         f'<p class="muted">{_e(_listed(info.get("controllers", [])))}</p>',
-        *_csv_section(path / "table.csv", "The table"),
+        *_compare_table(info, path),
         _figures([p for p in figures if p.is_file()]),
         "<h3>Scenarios</h3>",
         *scenarios,
         _FOOTER,
     ]
     return "\n".join(parts) + "\n"
+
+
+def _compare_table(info: dict, path: Path) -> list[str]:
+    """Return a comparison's table for reading: 4 significant digits, in a box that scrolls.
+
+    The rows come from ``compare.json`` (an older folder without them: ``table.csv`` as
+    it is); ``table.csv`` and ``compare.json`` keep every digit.
+    """
+    rows = [r for r in info.get("rows") or [] if isinstance(r, dict)]
+    if not rows:
+        return _csv_section(path / "table.csv", "The table")
+    from mtnftc.studies.compare import cell
+
+    cols = list(dict.fromkeys(c for r in rows for c in r))
+    head = "".join(f"<th>{_e(c)}</th>" for c in cols)
+    body = "".join(
+        "<tr>"
+        + "".join(
+            f'<td class="num">{_e(cell(r.get(c)))}</td>'
+            if isinstance(r.get(c), int | float) and not isinstance(r.get(c), bool)
+            else f"<td>{_e(cell(r.get(c)))}</td>"
+            for c in cols
+        )
+        + "</tr>"
+        for r in rows
+    )
+    return [
+        "<h3>The table</h3>",
+        '<p class="muted">4 significant digits (table.csv and compare.json hold every '
+        "digit); a wide table scrolls in its box</p>",
+        f'<div class="scroll"><table><tr>{head}</tr>{body}</table></div>',
+    ]
 
 
 def _csv_section(path: Path, title: str) -> list[str]:
