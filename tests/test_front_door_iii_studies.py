@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import json
+import logging
 import math
 import re
 
@@ -19,8 +20,13 @@ from click.testing import CliRunner
 
 import mtnftc
 from mtnftc.cli import cli
+from mtnftc.studies import progress as progress_module
 from mtnftc.studies.compare import compare, figures, write_comparison
 from mtnftc.studies.report import report_html
+from mtnftc.studies.tune.evaluate import Evaluator
+from mtnftc.studies.tune.output import convergence_figure
+from mtnftc.studies.tune.spec import tune_plan_from_dict
+from mtnftc.studies.tune.study import _Progress
 
 EX1 = "paper-example-1"
 BUILTIN = mtnftc.scenario.reading.builtin_scenarios()[EX1].read_text(encoding="utf-8")
@@ -167,3 +173,103 @@ def test_compare_figures_every_actuator_styles_and_fault_lines(stopped_early):
     for j, ax in enumerate(inputs, start=1):
         paper = stopped_early.results["mtn-ftc"]
         assert np.array_equal(_controller_lines(ax, count)[0].get_ydata(), paper[f"u{j}"])
+
+
+# -- tune with nothing feasible: the violation apart, the live line says so ----------------------
+
+NOTHING_FEASIBLE = {
+    "scenario": EX1,
+    "set": ["simulation.t_final=2"],
+    "objective": "control_energy",
+    "constraints": ["funnel_kept", "min_funnel_margin >= 0.9"],
+    "popsize": 5,
+    "axis": [{"path": "controller.mu[0]", "bounds": [1.2, 30.0]}],
+}
+
+
+def _evaluator(rows: list[dict]) -> Evaluator:
+    plan = tune_plan_from_dict(NOTHING_FEASIBLE)
+    ev = Evaluator(plan, mtnftc.load_scenario(EX1, NOTHING_FEASIBLE["set"]))
+    ev.rows = rows
+    ev.generation = max(r["generation"] for r in rows)
+    return ev
+
+
+def _row(generation: int, objective: float, violation: float) -> dict:
+    return {
+        "generation": generation,
+        "objective": objective,
+        "feasible": violation == 0.0,
+        "violation": violation,
+        "status": "completed" if violation < 1.0 else "funnel_violated",
+    }
+
+
+# A diverging run's control energy is 6e19, a completed one's 3.5: no candidate feasible.
+INFEASIBLE = [_row(0, 3.5, 0.75), _row(0, 6e19, 2.2), _row(1, 4.25, 0.5), _row(1, 8e18, 2.1)]
+
+
+def test_convergence_draws_the_violation_apart_from_the_objective():
+    fig = convergence_figure(_evaluator(INFEASIBLE))
+    top, middle, _ = fig.axes
+    assert top.get_yscale() == "log"  # not a linear axis to 6e19 with three dots at 0
+    assert middle.get_ylabel() == "constraint violation" and middle.get_yscale() == "log"
+    least = next(line for line in middle.get_lines() if line.get_label() == "least so far")
+    assert list(least.get_ydata()) == [0.75, 0.5]
+    texts = [t.get_text() for t in top.texts]
+    assert texts == ["no feasible candidate"]
+
+
+def test_live_line_names_the_least_violation_until_a_candidate_is_feasible(caplog):
+    caplog.set_level(logging.INFO, logger="mtnftc.tune")
+    ev = _evaluator(INFEASIBLE)
+    ev.variants = 4
+    tracker = _Progress(ev.plan, live=False)
+    tracker(ev)
+    ev.rows = [*INFEASIBLE, _row(2, 5.5, 0.0)]
+    ev.generation = 2
+    tracker(ev)
+    tracker.close()
+    first, second = (r.getMessage() for r in caplog.records)
+    assert "no feasible candidate yet, least violation 0.5" in first and "nan" not in first
+    assert "best control_energy 5.5" in second
+
+
+# -- progress: a line at least every 10 s off a terminal ---------------------------------------
+
+
+def test_progress_line_repeats_itself_after_ten_quiet_seconds(caplog):
+    caplog.set_level(logging.INFO, logger="mtnftc.tune")
+    line = progress_module.ProgressLine("mtnftc.tune", "tune", live=False)
+    line.update("generation 3/9 done")
+    assert len(caplog.records) == 1
+    line.tick(now=line.last_log + 9.5)
+    assert len(caplog.records) == 1  # a record 9.5 s ago: none yet
+    line.tick(now=line.last_log + progress_module.LOG_EVERY)
+    assert len(caplog.records) == 2
+    assert caplog.records[-1].getMessage().startswith("tune: generation 3/9 done (")
+
+
+def test_compare_keeps_a_thread_that_ticks_off_a_terminal(caplog, monkeypatch):
+    caplog.set_level(logging.INFO, logger="mtnftc.compare")
+    ticked = []
+    real = progress_module.ProgressLine.tick
+
+    def counted(self, now=None):
+        ticked.append(self.label)
+        real(self, now)
+
+    monkeypatch.setattr(progress_module.ProgressLine, "tick", counted)
+    monkeypatch.setattr(progress_module.ProgressLine, "_run", _run_until_ticked)
+    sc = mtnftc.load_scenario(EX1, ["simulation.t_final=1"])
+    compare(sc, ["mtn-ftc"], timing=False, progress=False)
+    assert "compare" in ticked
+    messages = [r.getMessage() for r in caplog.records]
+    assert any(m.startswith("compare: running mtn-ftc (1 of 1)") for m in messages)
+
+
+def _run_until_ticked(self) -> None:
+    """The thread's loop, ticking once at its start (as it would after 10 quiet seconds)."""
+    self.tick()
+    while not self._stop.wait(0.01):
+        pass

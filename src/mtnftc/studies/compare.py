@@ -60,6 +60,7 @@ from mtnftc.control.baselines import PIDController, PPCController
 from mtnftc.errors import ScenarioError
 from mtnftc.scenario.core import Scenario
 from mtnftc.scenario.reading import string_list
+from mtnftc.studies.progress import ProgressLine
 
 __all__ = [
     "CONTROLLERS",
@@ -152,7 +153,6 @@ def tuned_pid(sc: Scenario, *, seed: int = 1, maxiter: int = 25) -> PIDControlle
                 for k, b in PID_BOUNDS.items()
             ],
         }
-        logger.info("compare: tuning the pid baseline's gains on the healthy plant")
         result = tune(spec, Path(tmp) / "tune", progress=False)
     if result.status == "interrupted":
         raise KeyboardInterrupt  # half-tuned gains are no baseline: the Ctrl-C goes on
@@ -436,6 +436,7 @@ def compare(
     variants: dict[str, Sequence[str]] | None = None,
     engine: str = "auto",
     timing: bool = True,
+    progress: bool | None = None,
 ) -> Comparison:
     """Run the scenario under each controller and tabulate what each achieves.
 
@@ -455,6 +456,10 @@ def compare(
     timing
         Measure each controller's compiled cost per evaluation (a few tenths of a second
         each); ``False`` leaves the column NaN.
+    progress
+        Draw a live line on stderr (default: when stderr is a terminal); otherwise the
+        ``mtnftc.compare`` logger has a record per controller and at least one every
+        10 s (:class:`~mtnftc.studies.progress.ProgressLine`).
 
     Returns
     -------
@@ -474,22 +479,26 @@ def compare(
     """
     from mtnftc.simulation.simulate import simulate
 
-    scenarios = controllers_of(scenario, controllers, variants)
-    spans = windows(scenario)
-    results, rows = {}, []
-    try:
-        for k, (label, sc) in enumerate(scenarios.items(), start=1):
-            logger.info("compare: running %s (%d of %d)", label, k, len(scenarios))
-            result = simulate(sc, engine=engine)
-            if result.status == "interrupted":  # the reference engine's Ctrl-C
-                raise KeyboardInterrupt
-            cost = math.nan
-            if timing and result.engine.startswith("compiled"):
-                cost = rhs_nanoseconds(sc)
-            results[label] = result
-            rows.append(row_of(label, result, cost, spans))
-    except KeyboardInterrupt:
-        return Comparison(results, rows, "interrupted")
+    with ProgressLine("mtnftc.compare", "compare", progress) as line:
+        if "pid" in controllers:
+            line.update("tuning the pid baseline's gains on the healthy plant")
+        scenarios = controllers_of(scenario, controllers, variants)
+        spans = windows(scenario)
+        results, rows = {}, []
+        try:
+            for k, (label, sc) in enumerate(scenarios.items(), start=1):
+                line.update(f"running {label} ({k} of {len(scenarios)})")
+                result = simulate(sc, engine=engine)
+                if result.status == "interrupted":  # the reference engine's Ctrl-C
+                    raise KeyboardInterrupt
+                cost = math.nan
+                if timing and result.engine.startswith("compiled"):
+                    cost = rhs_nanoseconds(sc)
+                results[label] = result
+                rows.append(row_of(label, result, cost, spans))
+        except KeyboardInterrupt:
+            return Comparison(results, rows, "interrupted")
+        line.update(f"{len(rows)} controllers ran")
     return Comparison(results, rows)
 
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import logging
 import math
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,6 +18,7 @@ import numpy as np
 
 from mtnftc._base.files import json_plain
 from mtnftc.errors import ScenarioError
+from mtnftc.studies.progress import ProgressLine
 
 from .evaluate import Evaluator
 from .search import optimiser_seeds, prepare, run_optimiser
@@ -134,28 +134,22 @@ def _check_packages(plan: FalsifyPlan) -> None:
 
 
 class _Progress:
-    """One ``mtnftc.falsify`` record per generation (a live line on a terminal)."""
+    """The search's :class:`~mtnftc.studies.progress.ProgressLine`, updated per generation."""
 
     def __init__(self, live: bool | None):
-        self.live = sys.stderr.isatty() if live is None else live
+        self.line = ProgressLine("mtnftc.falsify", "falsify", live).start()
 
     def __call__(self, ev: Evaluator) -> None:
-        if not self.live and not logger.isEnabledFor(logging.INFO):
+        if not self.line.shown():
             return  # the line costs ~0.1 ms a generation, a few % of a plateau's
         best = ev.best_so_far()
-        line = (
+        self.line.update(
             f"{ev.optimiser}: {ev.count}/{ev.plan.budget} simulations, best robustness "
             f"{best:.6g}" + (f", falsified at {ev.first_falsified}" if ev.first_falsified else "")
         )
-        if self.live:
-            sys.stderr.write("\r\x1b[2K" + line)
-            sys.stderr.flush()
-        logger.info("falsify: %s", line)
 
     def close(self) -> None:
-        if self.live:
-            sys.stderr.write("\n")
-            sys.stderr.flush()
+        self.line.close()
 
 
 def _search(plan: FalsifyPlan, ev: Evaluator, progress: _Progress) -> tuple[str, dict]:

@@ -11,7 +11,9 @@ at the end) from the same store, or with a one-variant batch call.
 
 The constraints the optimiser sees are *slacks*, ``>= 0`` where a constraint holds:
 first the run's own (0 if it completed and its objective is a finite number, else -1),
-then one per spec constraint (:meth:`~mtnftc.studies.tune.spec.Constraint.slack`).
+then one per spec constraint (:meth:`~mtnftc.studies.tune.spec.Constraint.slack`). A
+candidate's *violation* is the sum of its slacks' shortfalls below 0 (0 when feasible):
+the convergence figure and the progress line show the least one while none is feasible.
 """
 
 from __future__ import annotations
@@ -140,6 +142,7 @@ class Evaluator:
                 "values": {p: v[i].item() for p, v in params.items()},
                 "objective": float(objective[i]),
                 "feasible": bool(np.all(slack[i] >= 0)),
+                "violation": float(np.sum(np.maximum(-slack[i], 0.0))),
                 "status": str(status[i]),
                 "slack": slack[i],
                 "metrics": {
@@ -158,6 +161,7 @@ class Evaluator:
             e = self.store[c.tobytes()]
             row = {"generation": self.generation, "candidate": j, **e["values"]}
             row.update(objective=e["objective"], feasible=e["feasible"], status=e["status"])
+            row["violation"] = e["violation"]
             row.update(e["metrics"])
             self.rows.append(row)
         if self.report is not None:
@@ -199,6 +203,15 @@ class Evaluator:
         coords = np.ascontiguousarray(np.asarray(x, dtype=float).T)
         self._run(coords)
         return np.array([self.sign * self.store[c.tobytes()]["objective"] for c in coords])
+
+    def least_violation(self) -> float:
+        """Return the least constraint violation recorded so far (NaN if none recorded).
+
+        A candidate's violation is the sum of its slacks' shortfalls below 0: 1 for a run
+        that did not complete, plus how far each constraint it breaks is from its bound
+        (0 for a feasible candidate).
+        """
+        return min((r["violation"] for r in self.rows), default=float("nan"))
 
     def best_so_far(self) -> float:
         """Return the best feasible objective recorded so far (NaN if none)."""

@@ -7,7 +7,7 @@
                           tuned keys (and the spec's ``set`` keys) changed
     DIR/best-resolved.toml  the same scenario resolved: every key, defaults included
     DIR/history.csv       one row per candidate of every generation
-    DIR/convergence.png   the best objective against the generation, feasible marked
+    DIR/convergence.png   the objective and the constraint violation against the generation
     DIR/summary.json      what ran and what it found (``mtnftc tune --json`` prints it)
     DIR/spec.toml         the spec as given
 
@@ -123,72 +123,107 @@ def history_csv(ev: Evaluator) -> str:
 
 
 def convergence_figure(ev: Evaluator):
-    """Return the convergence figure: every candidate's objective, the best so far.
+    """Return the convergence figure: the objective, the constraint violation, the feasible share.
 
-    Feasible candidates are green dots, infeasible ones red crosses; the line is the
-    best feasible objective up to each generation. Below, the share of feasible
-    candidates per generation.
+    Top, every candidate's objective (feasible ones green dots, infeasible ones red
+    crosses) and the best feasible objective up to each generation; the axis spans the
+    feasible values (infeasible ones off it are drawn on its edge), or, while none is
+    feasible, every value, on a log (or symmetric log) scale where they span decades.
+    Middle, the constraint violation of the infeasible candidates and the least so far,
+    on a log scale: what the search improves until a candidate is feasible. Below, the
+    share of feasible candidates per generation.
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(7.0, 5.0), layout="constrained")
+    fig = Figure(figsize=(7.0, 6.4), layout="constrained")
     FigureCanvasAgg(fig)
-    top, bottom = fig.subplots(2, 1, sharex=True, height_ratios=(3, 1))
-    gen = np.array([r["generation"] for r in ev.rows])
+    top, middle, bottom = fig.subplots(3, 1, sharex=True, height_ratios=(3, 2, 1))
+    gen = np.array([r["generation"] for r in ev.rows], dtype=int)
     obj = np.array([r["objective"] for r in ev.rows], dtype=float)
     ok = np.array([r["feasible"] for r in ev.rows], dtype=bool)
-    finite = np.isfinite(obj)
-    lo, hi, log = _limits(obj[ok & finite] if np.any(ok & finite) else obj[finite])
-    shown = np.clip(obj, lo, hi)  # infeasible far-off values (a diverging run) on the edge
-    top.scatter(
-        gen[ok & finite],
-        shown[ok & finite],
-        s=8,
-        c=FEASIBLE_COLOUR,
-        alpha=0.5,
-        label="feasible candidate",
-    )
-    top.scatter(
-        gen[~ok & finite],
-        shown[~ok & finite],
-        s=12,
-        c=INFEASIBLE_COLOUR,
-        marker="x",
-        alpha=0.5,
-        label="infeasible candidate (clipped to the axes)",
-    )
     generations = np.arange(gen.max() + 1) if gen.size else np.arange(0)
-    best = []
-    for g in generations:
-        values = obj[(gen <= g) & ok]
-        best.append((values.min() if ev.sign > 0 else values.max()) if values.size else np.nan)
-    top.step(generations, best, where="post", color="black", lw=1.5, label="best feasible so far")
-    if log:
-        top.set_yscale("log")
-    if np.isfinite(lo):
-        top.set_ylim(lo, hi)
-    what = "minimised" if ev.sign > 0 else "maximised"
-    top.set_ylabel(ev.plan.objective)
-    top.set_title(f"{ev.plan.objective} ({what}): {len(ev.rows)} candidates")
-    top.legend(loc="best", fontsize="small")
+    _objective_panel(top, ev, gen, obj, ok, generations)
+    violation = np.array([r.get("violation", np.nan) for r in ev.rows], dtype=float)
+    _violation_panel(middle, gen, violation, ok, generations)
     share = [ok[gen == g].mean() if np.any(gen == g) else np.nan for g in generations]
     bottom.plot(generations, share, color=FEASIBLE_COLOUR, marker=".")
     bottom.set_ylim(-0.05, 1.05)
     bottom.set_ylabel("feasible share")
     bottom.set_xlabel("generation")
+    bottom.xaxis.get_major_locator().set_params(integer=True)
     return fig
 
 
-def _limits(feasible: np.ndarray) -> tuple[float, float, bool]:
-    """Return the objective axis's limits (the feasible values' span, padded) and log or not."""
-    if not feasible.size:
-        return -np.inf, np.inf, False
-    lo, hi = float(feasible.min()), float(feasible.max())
+def _objective_panel(ax, ev: Evaluator, gen, obj, ok, generations) -> None:
+    finite = np.isfinite(obj)
+    lo, hi, scale = _limits(obj[ok & finite] if np.any(ok & finite) else obj[finite])
+    shown = np.clip(obj, lo, hi)  # infeasible far-off values (a diverging run) on the edge
+    ax.scatter(
+        gen[ok & finite], shown[ok & finite], s=8, c=FEASIBLE_COLOUR, alpha=0.5,
+        label="feasible candidate" if np.any(ok & finite) else None,
+    )  # fmt: skip
+    clipped = " (clipped to the axes)" if np.any(ok & finite) else ""
+    ax.scatter(
+        gen[~ok & finite], shown[~ok & finite], s=12, c=INFEASIBLE_COLOUR, marker="x",
+        alpha=0.5, label=f"infeasible candidate{clipped}",
+    )  # fmt: skip
+    best = []
+    for g in generations:
+        values = obj[(gen <= g) & ok]
+        best.append((values.min() if ev.sign > 0 else values.max()) if values.size else np.nan)
+    if np.any(ok):
+        ax.step(
+            generations, best, where="post", color="black", lw=1.5, label="best feasible so far"
+        )
+    else:
+        ax.text(
+            0.5, 0.95, "no feasible candidate", transform=ax.transAxes, ha="center", va="top",
+            color=INFEASIBLE_COLOUR,
+        )  # fmt: skip
+    if scale == "symlog":
+        ax.set_yscale("symlog", linthresh=max(np.min(np.abs(obj[finite & (obj != 0)])), 1e-12))
+    elif scale == "log":
+        ax.set_yscale("log")
+    if np.isfinite(lo):
+        ax.set_ylim(lo, hi)
+    what = "minimised" if ev.sign > 0 else "maximised"
+    ax.set_ylabel(ev.plan.objective)
+    ax.set_title(f"{ev.plan.objective} ({what}): {len(ev.rows)} candidates")
+    ax.legend(loc="best", fontsize="small")
+
+
+def _violation_panel(ax, gen, violation, ok, generations) -> None:
+    """Draw the infeasible candidates' violations and the least so far (log scale)."""
+    bad = ~ok & np.isfinite(violation) & (violation > 0)
+    ax.scatter(gen[bad], violation[bad], s=12, c=INFEASIBLE_COLOUR, marker="x", alpha=0.5)
+    least = []
+    for g in generations:
+        values = violation[(gen <= g) & np.isfinite(violation)]
+        least.append(values.min() if values.size else np.nan)
+    positive = np.array(least, dtype=float)
+    positive[positive <= 0] = np.nan  # feasible from there on: off the log axis
+    ax.step(generations, positive, where="post", color="black", lw=1.5, label="least so far")
+    if np.any(bad):
+        ax.set_yscale("log")
+        ax.legend(loc="best", fontsize="small")
+    else:
+        ax.text(0.5, 0.5, "every candidate feasible", transform=ax.transAxes, ha="center")
+    ax.set_ylabel("constraint violation")
+
+
+def _limits(values: np.ndarray) -> tuple[float, float, str]:
+    """Return the objective axis's limits (the values' span, padded) and its scale."""
+    if not values.size:
+        return -np.inf, np.inf, "linear"
+    lo, hi = float(values.min()), float(values.max())
     if lo > 0 and hi / lo > 20:
-        return lo / 1.5, hi * 1.5, True
+        return lo / 1.5, hi * 1.5, "log"
+    small = np.min(np.abs(values[values != 0])) if np.any(values != 0) else 1.0
+    if hi - lo > 1e4 * small:  # decades across 0: a linear axis would show one dot
+        return lo - 0.5 * abs(lo), hi + 0.5 * abs(hi), "symlog"
     pad = 0.1 * (hi - lo) or 0.1 * abs(hi) or 1.0
-    return lo - pad, hi + pad, False
+    return lo - pad, hi + pad, "linear"
 
 
 def _figure_bytes(fig) -> bytes:

@@ -32,7 +32,6 @@ from __future__ import annotations
 import inspect
 import logging
 import math
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,6 +41,7 @@ import numpy as np
 from mtnftc.errors import ScenarioError
 from mtnftc.output import check_again, check_empty_folder
 from mtnftc.scenario.files import scenario_from_dict
+from mtnftc.studies.progress import ProgressLine
 from mtnftc.studies.tune.evaluate import Evaluator
 from mtnftc.studies.tune.spec import (
     TunePlan,
@@ -148,32 +148,44 @@ def _plan(spec) -> TunePlan:
 
 
 class _Progress:
-    """A live line on stderr (on a terminal) and one ``mtnftc.tune`` record per generation."""
+    """The tune's :class:`~mtnftc.studies.progress.ProgressLine`, updated after each generation.
+
+    It says the best feasible objective so far, or, until a candidate is feasible, the
+    least constraint violation.
+    """
 
     def __init__(self, plan: TunePlan, live: bool | None):
         self.plan = plan
-        self.live = sys.stderr.isatty() if live is None else live
-        self.start = time.monotonic()
+        self.line = ProgressLine("mtnftc.tune", "tune", live)
+
+    def start(self) -> None:
+        if self.line.shown():
+            self.line.start()
+            self.line.update(
+                f"{self.plan.population} candidates a generation, "
+                f"{self.plan.maxiter} generations after the first"
+            )
 
     def __call__(self, ev: Evaluator) -> None:
+        if not self.line.shown():
+            return
         gen = ev.generation
         rows = [r for r in ev.rows if r["generation"] == gen]
         feasible = sum(r["feasible"] for r in rows)
-        elapsed = time.monotonic() - self.start
-        line = (
-            f"generation {gen}/{self.plan.maxiter}: best {self.plan.objective} "
-            f"{ev.best_so_far():.6g}, feasible {feasible}/{len(rows)}, "
-            f"{ev.variants / elapsed if elapsed > 0 else 0.0:.0f} variants/s"
+        elapsed = self.line.elapsed
+        best = ev.best_so_far()
+        if math.isnan(best):
+            found = f"no feasible candidate yet, least violation {ev.least_violation():.3g}"
+        else:
+            found = f"best {self.plan.objective} {best:.6g}"
+        self.line.update(
+            f"generation {gen}/{self.plan.maxiter} done: {found}, feasible "
+            f"{feasible}/{len(rows)}, {ev.variants / elapsed if elapsed > 0 else 0.0:.0f} "
+            "variants/s"
         )
-        if self.live:
-            sys.stderr.write("\r\x1b[2K" + line)
-            sys.stderr.flush()
-        logger.info("tune: %s", line)
 
     def close(self) -> None:
-        if self.live:
-            sys.stderr.write("\n")
-            sys.stderr.flush()
+        self.line.close()
 
 
 def _seed_keyword() -> str:
@@ -272,6 +284,7 @@ def tune(
     base = scenario_from_dict(plan.scenario, plan.source)
     tracker = _Progress(plan, progress)
     ev = Evaluator(plan, base, threads, report=tracker)
+    tracker.start()
     start = time.monotonic()
     status, result = "complete", None
     try:
