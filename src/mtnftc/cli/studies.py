@@ -151,10 +151,11 @@ def tune_command(
     """Search SPEC's bounds (TOML) for the best objective under its constraints, into --out.
 
     Differential evolution over the batch engine, one batch call per generation; writes
-    best.toml (a scenario file for `mtnftc run`), history.csv, convergence.png and
-    summary.json. See docs/tuning.md. Exit status: 0 a feasible best was found, 1 no
-    candidate met every constraint, 2 bad input (nothing written), 6 the folder could
-    not be written, 130 interrupted (the generations run are written).
+    best.toml (the base scenario's file with the tuned keys changed, for `mtnftc run`),
+    best-resolved.toml (every key), history.csv, convergence.png and summary.json. See
+    docs/tuning.md. Exit status: 0 a feasible best was found, 1 no candidate met every
+    constraint, 2 bad input (nothing written), 6 the folder could not be written, 130
+    interrupted (the generations run are written).
     """
     import json
 
@@ -282,10 +283,13 @@ def compare_command(
 ) -> int:
     """Run SCENARIO under each controller; write a table and overlaid figures to --out.
 
-    The table (table.md, table.csv, compare.json): funnel kept, min margin, rms error
-    between the faults, peak |u|, control energy, total variation of u, adaptive
-    parameters, basis terms, compiled ns per evaluation. Figures: y, gamma in the funnel,
-    u_1, one colour per controller. A controller whose run fails is a row with its status.
+    The table (table.md, table.csv, compare.json): status and when a run stopped, funnel
+    kept, min margin, rms error between the faults (the scenario's windows), peak |u|,
+    control energy, total variation of u, adaptive parameters, basis terms, compiled ns
+    per evaluation; table.md rounds to 4 significant digits, the CSV and JSON keep every
+    digit. Figures: y, gamma in the funnel, every u_j (a panel each), a colour and dash
+    per controller, the fault times marked. A controller whose run fails is a row with
+    its status.
     Exit status: 0 written, 2 bad input (nothing written), 6 the folder could not be
     written, 130 interrupted (the controllers that ran are written, compare.json says
     status interrupted), 143 the same after a SIGTERM.

@@ -1,6 +1,6 @@
 """A study's progress line: live on a terminal, a record at least every 10 s elsewhere.
 
-A long study (``tune``, ``falsify``, ``compare``) says what it has done in one line of
+A long study (``sweep``, ``tune``, ``falsify``, ``compare``) says what it has done in one line of
 text, :meth:`ProgressLine.update`, whenever that changes (a generation, a run ended).
 On a terminal (or ``live=True``) the line is redrawn on stderr with the elapsed time
 every :data:`REDRAW` seconds; otherwise each update is one record on the study's logger
@@ -25,14 +25,12 @@ REDRAW = 0.2  # seconds between redraws of the live line
 
 
 def duration(seconds: float) -> str:
-    """Return ``seconds`` for reading: ``42s``, ``3m07s``, ``1h02m`` (``?`` if unknown)."""
+    """Return ``seconds`` for reading: ``0m42s``, ``3m07s``, ``1h02m`` (``?`` if unknown)."""
     if seconds != seconds or seconds == float("inf"):
         return "?"
     seconds = round(seconds)
     hours, rest = divmod(seconds, 3600)
-    if hours:
-        return f"{hours}h{rest // 60:02d}m"
-    return f"{rest // 60}m{rest % 60:02d}s" if rest >= 60 else f"{rest}s"
+    return f"{hours}h{rest // 60:02d}m" if hours else f"{rest // 60}m{rest % 60:02d}s"
 
 
 class ProgressLine:
@@ -48,13 +46,20 @@ class ProgressLine:
         Redraw the line on stderr (default: when stderr is a terminal).
     every
         Seconds without a record after which the latest line is logged again.
+    clock
+        End the line with the elapsed time (a sweep's line says its rate and ETA instead).
     """
 
     def __init__(
-        self, logger: str, label: str, live: bool | None = None, every: float = LOG_EVERY
+        self,
+        logger: str,
+        label: str,
+        live: bool | None = None,
+        every: float = LOG_EVERY,
+        clock: bool = True,
     ):
         self.logger = logging.getLogger(logger)
-        self.label, self.every = label, every
+        self.label, self.every, self.clock = label, every, clock
         self.live = sys.stderr.isatty() if live is None else live
         self.text = ""
         self.started = self.last_log = time.monotonic()
@@ -70,6 +75,8 @@ class ProgressLine:
     def line(self) -> str:
         """Return the line: the label, the latest text and the elapsed time."""
         text = f": {self.text}" if self.text else ""
+        if not self.clock:
+            return self.label + text
         return f"{self.label}{text} ({duration(self.elapsed)})"
 
     def shown(self) -> bool:

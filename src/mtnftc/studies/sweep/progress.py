@@ -3,29 +3,23 @@
 On a terminal (or ``live=True``) a `Rich <https://rich.readthedocs.io>`_ progress bar is
 drawn on stderr: variants done of the total, the session's rate and the time left. Rich
 is imported only then, so ``mtnftc --help`` and library use never load it. Otherwise the
-same as one plain line (:meth:`Progress.line`) is logged every :data:`LOG_EVERY` seconds
-and at the end; the CLI sends those records to stderr when stderr is not a terminal.
-Either way stdout is left alone (``mtnftc sweep --json`` prints only its summary there).
+same as one plain line (:meth:`Progress.line`) is logged every :data:`LOG_EVERY` seconds,
+also while a long chunk runs, and at the end (by
+:class:`~mtnftc.studies.progress.ProgressLine`, as tune, falsify and compare do); the
+CLI sends those records to stderr when stderr is not a terminal. Either way stdout is
+left alone (``mtnftc sweep --json`` prints only its summary there).
 """
 
 from __future__ import annotations
 
 import logging
-import sys
 import time
+
+from mtnftc.studies.progress import LOG_EVERY, ProgressLine, duration
 
 __all__ = ["LOG_EVERY", "Progress", "logger"]
 
 logger = logging.getLogger("mtnftc.sweep")
-LOG_EVERY = 10.0  # seconds between progress records on the logger
-
-
-def _duration(seconds: float) -> str:
-    if seconds != seconds or seconds == float("inf"):
-        return "?"
-    seconds = round(seconds)
-    hours, rest = divmod(seconds, 3600)
-    return f"{hours}h{rest // 60:02d}m" if hours else f"{rest // 60}m{rest % 60:02d}s"
 
 
 def _rich_bar(console, total: int, done: int):
@@ -66,9 +60,13 @@ class Progress:
 
     def __init__(self, total: int, done: int = 0, live: bool | None = None, console=None):
         self.total, self.done, self.start_done = total, done, done
-        self.live = sys.stderr.isatty() if live is None else live
-        self.started = self.last_log = time.monotonic()
+        self.started = time.monotonic()
+        self._plain = ProgressLine("mtnftc.sweep", "sweep", live, clock=False)
+        self.live = self._plain.live
         self._bar = _rich_bar(console, total, done) if self.live else None
+        if self._bar is not None:
+            self._plain.live = False  # the bar draws; the line only logs, if anyone listens
+        self._plain.start()
 
     @property
     def elapsed(self) -> float:
@@ -92,7 +90,7 @@ class Progress:
         share = 100.0 * self.done / self.total if self.total else 100.0
         return (
             f"{self.done}/{self.total} variants ({share:.1f} %), {self.rate:.1f} variants/s, "
-            f"ETA {_duration(self.eta)}"
+            f"ETA {duration(self.eta)}"
         )
 
     def update(self, count: int) -> None:
@@ -100,20 +98,13 @@ class Progress:
         self.done += count
         if self._bar is not None:
             bar, task = self._bar
-            bar.update(task, completed=self.done, rate=f"{self.rate:.1f}", eta=_duration(self.eta))
-        elif self.live:
-            sys.stderr.write("\r\x1b[2K" + self.line())
-            sys.stderr.flush()
-        now = time.monotonic()
-        if now - self.last_log >= LOG_EVERY or self.done == self.total:
-            self.last_log = now
-            logger.info("sweep: %s", self.line())
+            bar.update(task, completed=self.done, rate=f"{self.rate:.1f}", eta=duration(self.eta))
+        # a record now at the end, else from the line's thread every LOG_EVERY seconds
+        self._plain.update(self.line(), log=self.done == self.total)
 
     def close(self) -> None:
         """End the live bar or line."""
         if self._bar is not None:
             self._bar[0].stop()
             self._bar = None
-        elif self.live:
-            sys.stderr.write("\n")
-            sys.stderr.flush()
+        self._plain.close()
