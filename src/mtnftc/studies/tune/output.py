@@ -203,10 +203,11 @@ def _violation_panel(ax, gen, violation, ok, generations) -> None:
         least.append(values.min() if values.size else np.nan)
     positive = np.array(least, dtype=float)
     positive[positive <= 0] = np.nan  # feasible from there on: off the log axis
-    ax.step(generations, positive, where="post", color="black", lw=1.5, label="least so far")
+    if np.any(np.isfinite(positive)):  # until a candidate is feasible
+        ax.step(generations, positive, where="post", color="black", lw=1.5, label="least so far")
+        ax.legend(loc="best", fontsize="small")
     if np.any(bad):
         ax.set_yscale("log")
-        ax.legend(loc="best", fontsize="small")
     else:
         ax.text(0.5, 0.5, "every candidate feasible", transform=ax.transAxes, ha="center")
     ax.set_ylabel("constraint violation")
