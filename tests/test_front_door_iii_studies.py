@@ -144,10 +144,18 @@ def test_compare_tables_round_for_reading_and_keep_every_digit(stopped_early, tm
     with open(out / "table.csv", newline="", encoding="utf-8") as fh:
         first = next(csv.DictReader(fh))
     assert float(first["min margin"]) == row["min margin"]
+    strict = json.loads((out / "compare.json").read_text(encoding="utf-8"), parse_constant=_no)
+    assert strict["rows"][0]["stopped at [s]"] is None  # NaN: null in standard JSON
+    assert strict["rows"][0]["min margin"] == row["min margin"]
+    assert json.loads(stopped_early.json(), parse_constant=_no)[2]["min margin"] is None
     page = report_html(out)
     assert full not in page and f'<td class="num">{row["min margin"]:.4g}</td>' in page
     table_html = page[page.index("<h3>The table</h3>") :]
     assert table_html.index('<div class="scroll"><table>') < table_html.index("min margin")
+
+
+def _no(constant: str):
+    raise AssertionError(f"{constant} is not standard JSON")
 
 
 def _controller_lines(ax, count: int) -> list:

@@ -294,8 +294,6 @@ def compare_command(
     written, 130 interrupted (the controllers that ran are written, compare.json says
     status interrupted), 143 the same after a SIGTERM.
     """
-    import json
-
     from mtnftc.studies.compare import check_folder, compare, write_comparison
 
     sc = _load(scenario, overrides, unset)
@@ -327,7 +325,7 @@ def compare_command(
             f"while writing {out}: nothing written (the folder is left as it was)"
         ) from None
     if as_json:
-        click.echo(json.dumps(comparison.rows, indent=2, default=float))
+        click.echo(comparison.json())
     else:
         click.echo(comparison.markdown(), nl=False)
         click.echo(f"wrote {out}: table.md, table.csv, tracking.png, funnel.png, inputs.png")

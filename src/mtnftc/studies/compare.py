@@ -31,7 +31,8 @@ ns per evaluation      the compiled closed-loop right-hand side (control law, ad
 The folder (written as a whole, staged beside it and renamed into place)::
 
     DIR/table.md, table.csv   the table
-    DIR/compare.json          the table and what ran (``mtnftc compare --json`` prints it)
+    DIR/compare.json          the table and what ran (``mtnftc compare --json`` prints it);
+                              standard JSON: a NaN of the table is null there
     DIR/tracking.png          y of each controller, and y_d
     DIR/funnel.png            the tracking error of each controller in the funnel
     DIR/inputs.png            every actuator's command u_j of each controller, a panel each
@@ -54,6 +55,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mtnftc._base.files import json_plain
 from mtnftc.control.approximators import FuzzyBasis, RBFNetwork, grid_centres
 from mtnftc.control.backstepping import Controller as MTNController
 from mtnftc.control.baselines import PIDController, PPCController
@@ -406,6 +408,10 @@ class Comparison:
         lines += ["| " + " | ".join(cell(r.get(c)) for c in cols) + " |" for r in self.rows]
         return "\n".join(lines) + "\n"
 
+    def json(self) -> str:
+        """Return the table as standard JSON: a list of rows, NaN as null."""
+        return json.dumps(json_plain(self.rows), indent=2, allow_nan=False)
+
     def csv(self) -> str:
         """Return the table as CSV."""
         buf = io.StringIO()
@@ -714,11 +720,6 @@ def write_comparison(
             write(f"{name}.png", buf.getvalue())
         for label, r in comparison.results.items():
             write(f"scenario-{label}.toml", scenario_to_toml(r.scenario).encode())
-        write("compare.json", (json.dumps(summary, indent=2, default=_json) + "\n").encode())
+        text = json.dumps(json_plain(summary), indent=2, allow_nan=False)
+        write("compare.json", (text + "\n").encode())
     return path
-
-
-def _json(value):
-    if isinstance(value, np.generic):
-        return value.item()
-    raise TypeError(f"not JSON: {type(value).__name__}")
