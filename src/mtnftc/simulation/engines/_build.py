@@ -26,10 +26,20 @@ def _main(argv: list[str]) -> int:
     parser.add_argument(
         "--reuse", type=Path, help="copy a verified entry of this driver from here instead"
     )
+    parser.add_argument(
+        "--segment",
+        action="store_true",
+        help="build only the segment loop (the build's second process)",
+    )
     args = parser.parse_args(argv)
     os.environ["MTNFTC_CACHE_DIR"] = str(args.cache)
-    from mtnftc.simulation.engines._cache import _manifest_ok, cache_dir
-    from mtnftc.simulation.engines._kernels import _driver_name, driver
+    from mtnftc.simulation.engines._cache import _manifest_ok, cache_dir, load_module
+    from mtnftc.simulation.engines._kernels import (
+        _driver_name,
+        build_segment,
+        driver,
+        driver_source,
+    )
 
     name = _driver_name()
     if args.out is not None:
@@ -49,6 +59,9 @@ def _main(argv: list[str]) -> int:
     if cache_dir() != args.cache:
         print(f"mtnftc: cannot build in {args.cache} (not a private folder)", file=sys.stderr)
         return 2
+    if args.segment:
+        load_module("driver", name, driver_source(), build_segment)
+        return 0
     driver()
     if args.out is not None:
         if not seed_from(args.cache / "driver", args.out, name):

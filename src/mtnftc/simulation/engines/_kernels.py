@@ -21,6 +21,7 @@ import time
 from collections import OrderedDict
 from dataclasses import dataclass
 from importlib import resources
+from pathlib import Path
 from types import ModuleType
 
 import numpy as np
@@ -215,16 +216,89 @@ class Driver:
     seconds: float
 
 
-def _build_driver(module: ModuleType) -> None:
+def callee_signatures() -> dict[str, tuple]:
+    """Return the argument types with which ``run_one``'s tree calls three functions.
+
+    ``run_segment`` (from ``integrate``), ``capture`` (from ``integrate``) and
+    ``run_metrics`` (from ``run_one``): the types of :func:`_signatures`' ``run_one``
+    (contiguous arrays), ``y0.copy()``, the record of ``new_record`` and the work
+    arrays of ``work_arrays``. The build compiles them for exactly these ahead of
+    ``run_one`` (:func:`_build_driver`); a test checks that the driver holds one
+    overload of each, so that none was compiled again for other types.
+    """
+    from numba import types
+
+    f1, f2, f3 = types.float64[::1], types.float64[:, ::1], types.float64[:, :, ::1]
+    i1, i8, f8 = types.int64[::1], types.int64, types.float64
+    rec = types.Tuple((f2, i1, f2, i1, i1, f1, f1))  # new_record's
+    work = types.Tuple((f1, f1, f2, f2, f2, f1, f1, f2, i1, f1, f1))  # work_arrays'
+    tableau = (f2, f1, f1, f1, f1, f2)  # A, B, C, E, E3, P
+    arrays = (f2, f3, f1, f2, i1, f1, f1)  # segs, act, fpar, gains, ipar, mpar, opt
+    piece = (f1, i8, f8, f8, types.boolean, i8)  # y, row, start, end, check, grid index
+    return {
+        "run_segment": (*piece, *arrays, *tableau, i8, rec, work),
+        "capture": (f8, f1, i8, i8, *arrays, i8, work),
+        "run_metrics": (f1, f2, i1, f2, f3, f1, f1, f1, i8, rec, work, f1),
+    }
+
+
+# The entry points that do not call the segment loop, and two functions that run_one's
+# tree calls beside it: the build compiles them while its second process compiles the
+# loop (:func:`_build_driver`).
+_BESIDE_SEGMENT = ("fold_run", "rhs_at", "rhs_loop")
+_CALLEES_BESIDE = ("run_metrics", "capture")
+
+
+def build_segment(module: ModuleType) -> None:
+    """Compile only the segment loop of the driver ``module`` (the build's second process)."""
     from mtnftc.simulation.engines._portable import portable_cache
 
     module._jit_all(vars(module), INLINE, PARALLEL, portable_cache())
+    module.run_segment.compile(callee_signatures()["run_segment"])
+
+
+def _compile_entry(module: ModuleType, name: str, signature: tuple) -> None:
+    start = time.perf_counter()
+    getattr(module, name).compile(signature)
+    log.debug("mtnftc: driver entry %s ready in %.1f s", name, time.perf_counter() - start)
+
+
+def _build_driver(module: ModuleType) -> None:
+    """Compile (or load from numba's cache) every entry point of the driver ``module``.
+
+    The build of the portable driver uses two cores: the segment loop, ``run_segment``
+    (everything the step inlines: about half of the compile), is compiled by a second
+    process (:func:`_portable.start_segment_build`) while this one compiles the entry
+    points that do not call it; its numba files are then taken into this entry
+    (:func:`_portable.take_segment`), so that ``run_one`` loads the loop instead of
+    compiling it. Should the second process fail, this one compiles the loop itself.
+    """
+    from mtnftc.simulation.engines import _portable
+
+    module._jit_all(vars(module), INLINE, PARALLEL, _portable.portable_cache())
+    signatures = _signatures()
+    entry = Path(module.__file__)
+    side = _portable.start_segment_build(entry) if _portable.is_portable_process() else None
+    callees = callee_signatures()
+    try:
+        for name in _BESIDE_SEGMENT:
+            _compile_entry(module, name, signatures[name])
+        for name in _CALLEES_BESIDE if side is not None else ():
+            _compile_entry(module, name, callees[name])
+    except BaseException:
+        if side is not None:
+            _portable.take_segment(side, entry, entry.stem, cancel=True)
+        raise
+    if side is not None:
+        start = time.perf_counter()
+        if _portable.take_segment(side, entry, entry.stem):
+            module.run_segment.compile(callees["run_segment"])  # from the files just taken
+        log.debug("mtnftc: segment loop taken in %.1f s", time.perf_counter() - start)
     # Every entry point called from Python, compiled now: numba adds nothing to the
     # cache later, so the digests recorded after this stay valid.
-    for name, signature in _signatures().items():
-        start = time.perf_counter()
-        getattr(module, name).compile(signature)
-        log.debug("mtnftc: driver entry %s ready in %.1f s", name, time.perf_counter() - start)
+    for name, signature in signatures.items():
+        if name not in _BESIDE_SEGMENT:
+            _compile_entry(module, name, signature)
 
 
 def _ensure_portable() -> None:

@@ -18,10 +18,13 @@ about a second) stays numba's ordinary, host-CPU cache entry.
 from __future__ import annotations
 
 import functools
+import logging
 import os
 import shutil
 import subprocess
 import sys
+import tempfile
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
@@ -32,9 +35,12 @@ __all__ = [
     "portable_cache",
     "prebuilt_folder",
     "seed_from",
+    "start_segment_build",
+    "take_segment",
 ]
 
 PORTABLE_CPU = "generic"
+log = logging.getLogger("mtnftc")
 
 
 def is_portable_process() -> bool:
@@ -118,16 +124,92 @@ def _clear(folder: Path, keep: str | None = None) -> None:
             f.unlink(missing_ok=True)
 
 
+def _build_command(root: Path, *extra: str) -> tuple[list[str], dict]:
+    """Return the command and environment of a portable build into the cache ``root``."""
+    env = dict(os.environ, MTNFTC_CACHE_DIR=str(root), NUMBA_CPU_NAME=PORTABLE_CPU)
+    env["NUMBA_CPU_FEATURES"] = ""
+    src = str(Path(__file__).resolve().parents[3])  # this mtnftc, wherever it is imported from
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (src, env.get("PYTHONPATH")) if p)
+    return [sys.executable, "-m", "mtnftc.simulation.engines._build", str(root), *extra], env
+
+
+def _last_line(text: str | None, code: int) -> str:
+    lines = (text or "").strip().splitlines()
+    return lines[-1] if lines else f"exit code {code}"
+
+
 def compile_in_subprocess(root: Path) -> tuple[bool, str]:
     """Compile the portable driver into the cache folder ``root`` in a new process.
 
     Returns whether it succeeded and the process's last line of error output.
     """
-    env = dict(os.environ, MTNFTC_CACHE_DIR=str(root), NUMBA_CPU_NAME=PORTABLE_CPU)
-    env["NUMBA_CPU_FEATURES"] = ""
-    src = str(Path(__file__).resolve().parents[2])  # this mtnftc, wherever it is imported from
-    env["PYTHONPATH"] = os.pathsep.join(p for p in (src, env.get("PYTHONPATH")) if p)
-    cmd = [sys.executable, "-m", "mtnftc.simulation.engines._build", str(root)]
+    cmd, env = _build_command(root)
     done = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
-    lines = (done.stderr or done.stdout or "").strip().splitlines()
-    return done.returncode == 0, (lines[-1] if lines else f"exit code {done.returncode}")
+    return done.returncode == 0, _last_line(done.stderr or done.stdout, done.returncode)
+
+
+@dataclass
+class SegmentBuild:
+    """The second process of a driver build, compiling the segment loop into ``folder``."""
+
+    process: subprocess.Popen
+    folder: Path
+
+
+def _function_of(file: Path, name: str) -> str:
+    """Return the function part (``run_segment-1650``) of a numba file of entry ``name``."""
+    return file.name[len(name) + 1 :].split(".")[0]
+
+
+def start_segment_build(entry: Path) -> SegmentBuild | None:
+    """Start compiling the segment loop of the driver module file ``entry`` in a new process.
+
+    The process builds into a new folder beside ``entry``'s (``python -m
+    mtnftc.simulation.engines._build FOLDER --segment``); :func:`take_segment` waits
+    for it. None (nothing started) on a single core, or where the loop is cached.
+    """
+    name, cache = entry.stem, entry.parent / "__pycache__"
+    if len(os.sched_getaffinity(0)) < 2 or any(cache.glob(f"{name}.run_segment-*.nbi")):
+        return None
+    folder = Path(tempfile.mkdtemp(prefix=".segment-", dir=entry.parent.parent))
+    cmd, env = _build_command(folder, "--segment")
+    try:
+        process = subprocess.Popen(
+            cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+        )
+    except OSError:
+        shutil.rmtree(folder, ignore_errors=True)
+        return None
+    return SegmentBuild(process, folder)
+
+
+def take_segment(build: SegmentBuild, entry: str | Path, name: str, cancel: bool = False) -> bool:
+    """Wait for ``build``, copy its numba files into ``entry``'s cache, remove its folder.
+
+    Only the files of functions the entry does not hold yet are copied (the loop and
+    what only it calls); those of the others stay as this process compiled them. Each
+    function's index and data files go together, so that no index names another
+    process's data. Returns whether the loop was taken (False: the build failed, was
+    cancelled with ``cancel``, or does not verify; the caller then compiles it).
+    """
+    from mtnftc.simulation.engines._cache import _manifest_ok
+
+    try:
+        if cancel:
+            build.process.kill()
+        _, err = build.process.communicate()
+        side = build.folder / "driver"
+        if cancel or build.process.returncode != 0 or not _manifest_ok(side, name):
+            if not cancel:
+                why = _last_line(err, build.process.returncode)
+                log.warning("mtnftc: the segment loop's build failed (%s); compiling it here", why)
+            return False
+        cache = Path(entry).parent / "__pycache__"
+        cache.mkdir(mode=0o700, exist_ok=True)
+        held = {_function_of(f, name) for f in cache.glob(f"{name}.*.nbi")}
+        for f in sorted((side / "__pycache__").glob(f"{name}.*")):
+            if _function_of(f, name) not in held:
+                shutil.copyfile(f, cache / f.name)
+        return True
+    finally:
+        shutil.rmtree(build.folder, ignore_errors=True)

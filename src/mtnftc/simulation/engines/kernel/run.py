@@ -369,35 +369,48 @@ def first_bad(v):
     return -1
 
 
-def adaptive_step(t, y, h_abs, end, K, tmp, y_new, A, B, C, E, E3, ipar, opt, counters, bundle):
+def adaptive_step(  # noqa: C901 - SciPy's step, and the fixed step's branches
+    t, y, h_abs, end, K, tmp, y_new, A, B, C, E, E3, ipar, opt, counters, bundle, t_fixed
+):  # fmt: skip
     """SciPy's ``RungeKutta._step_impl``: return ``(t_new, next h_abs, lambda)``.
 
     ``t_new`` is NaN when the step size underflows, ``-inf`` when ``max_steps`` attempts
-    are spent.
+    are spent. A fixed-step method's step (``t_fixed``, its end; NaN for the adaptive
+    ones) goes through the same call of :func:`rk_step`, taken as it is: the segment
+    loop then holds one inlined copy of the step and its right-hand side, since each
+    copy is compiled again (the driver's build time).
     """
+    stages, rk45 = ipar[Ipar.STAGES], ipar[Ipar.METHOD] == Kind.RK45
+    fixed = t_fixed == t_fixed
     rtol, atol, max_step = opt[Opt.RTOL], opt[Opt.ATOL], opt[Opt.MAX_STEP]
-    stages, err_kind = ipar[Ipar.STAGES], ipar[Ipar.ERROR_KIND]
-    rk45 = ipar[Ipar.METHOD] == Kind.RK45
-    exponent = opt[Opt.ERROR_EXPONENT]
+    err_kind, exponent = ipar[Ipar.ERROR_KIND], opt[Opt.ERROR_EXPONENT]
     min_step = 10 * spacing(t)
-    if h_abs > max_step:
+    if fixed:
+        pass
+    elif h_abs > max_step:
         h_abs = max_step
     elif h_abs < min_step:
         h_abs = min_step
     rejected = False
     while True:
-        if not h_abs >= min_step:  # NaN too
-            return math.nan, h_abs, 0.0
-        if counters[Counter.ATTEMPTS] >= opt[Opt.MAX_STEPS]:
-            return -math.inf, h_abs, 0.0
-        t_new = t + h_abs
-        if t_new - end > 0:
-            t_new = end
+        if fixed:
+            t_new = t_fixed
+        else:
+            if not h_abs >= min_step:  # NaN too
+                return math.nan, h_abs, 0.0
+            if counters[Counter.ATTEMPTS] >= opt[Opt.MAX_STEPS]:
+                return -math.inf, h_abs, 0.0
+            t_new = t + h_abs
+            if t_new - end > 0:
+                t_new = end
         h = t_new - t
-        h_abs = abs(h)
+        if not fixed:
+            h_abs = abs(h)
         lam = rk_step(t, y, h, K, tmp, y_new, A, B, C, stages, bundle, rk45)
         counters[Counter.RHS] += stages
         counters[Counter.ATTEMPTS] += 1
+        if fixed:
+            return t_new, h_abs, lam
         err = error_norm(err_kind, y, y_new, h, K, E, E3, stages + 1, rtol, atol, tmp, rk45)
         if err < 1:
             factor = MAX_FACTOR if err == 0 else min(MAX_FACTOR, SAFETY * err**exponent)
@@ -408,15 +421,6 @@ def adaptive_step(t, y, h_abs, end, K, tmp, y_new, A, B, C, E, E3, ipar, opt, co
         h_abs *= py_max(MIN_FACTOR, SAFETY * err**exponent)
         rejected = True
         counters[Counter.REJECTED] += 1
-
-
-def fixed_step(t, y, h, K, tmp, y_new, A, B, C, stages, bundle, rk45):
-    """Take one fixed step (``rk_step``) as a call of its own.
-
-    The segment loop then holds one inlined copy of the step, the adaptive one: each
-    inlined copy is compiled again (the driver's compile time).
-    """
-    return rk_step(t, y, h, K, tmp, y_new, A, B, C, stages, bundle, rk45)
 
 
 def fixed_steps(start, end, dt):
@@ -599,20 +603,18 @@ def run_segment(  # noqa: C901 - SciPy's step loop with our checks, read top to 
     k_fixed, t, piece, lam = 0, start, start, 0.0
     while True:
         h_req, rejected = h_abs, counters[Counter.REJECTED]
-        if fixed:
-            if counters[Counter.ATTEMPTS] >= opt[Opt.MAX_STEPS]:
-                t_new = -math.inf
-            else:
-                k_fixed += 1
-                last = k_fixed == n_fixed
-                t_new = stop if last else piece + k_fixed * ((stop - piece) / n_fixed)
-                lam = fixed_step(t, y, t_new - t, K, tmp, y_new, A, B, C, stages, bundle, rk45)
-                counters[Counter.RHS] += stages
-                counters[Counter.ATTEMPTS] += 1
+        t_fixed = math.nan  # a fixed step's end
+        if fixed and counters[Counter.ATTEMPTS] < opt[Opt.MAX_STEPS]:
+            k_fixed += 1
+            last = k_fixed == n_fixed
+            t_fixed = stop if last else piece + k_fixed * ((stop - piece) / n_fixed)
+        if fixed and t_fixed != t_fixed:
+            t_new = -math.inf
         else:
             t_new, h_abs, lam = adaptive_step(
-                t, y, h_abs, stop, K, tmp, y_new, A, B, C, E, E3, ipar, opt, counters, bundle
-            )
+                t, y, h_abs, stop, K, tmp, y_new, A, B, C, E, E3, ipar, opt, counters, bundle,
+                t_fixed,
+            )  # fmt: skip
         if t_new != t_new:
             near = margin_at(t, y, n, law, sg, fpar, mpar, mo, model) < STALL_MARGIN
             set_status(counters, Status.FUNNEL_STALL if near else Status.TOO_SMALL)
