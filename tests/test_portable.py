@@ -146,3 +146,61 @@ def test_without_a_built_driver_it_is_built_in_a_process_of_its_own(tmp_path, mo
     )
     _kernels._ensure_portable()
     assert calls == [tmp_path / "cache"]
+
+
+def _overloads(folder: Path, name: str, function: str) -> list[tuple]:
+    """Return the argument types of every overload numba stored for ``function``."""
+    import pickle
+
+    (index,) = (folder / "__pycache__").glob(f"{name}.{function}-*.nbi")
+    with index.open("rb") as fh:
+        pickle.load(fh)  # numba's version
+        _stamp, overloads = pickle.loads(fh.read())
+    return [tuple(key[0]) for key in overloads]
+
+
+def test_the_build_compiled_the_shared_callees_once_for_their_types():
+    # The build's second process compiles the segment loop, the first capture and the
+    # metrics ahead of run_one, each for callee_signatures()' types: had run_one's tree
+    # asked for other types, the driver would hold a second overload of it.
+    folder, name = _prebuilt(), _kernels._driver_name()
+    for function, signature in _kernels.callee_signatures().items():
+        assert _overloads(folder, name, function) == [signature], function
+
+
+def _side_build(tmp_path: Path, code: int) -> _portable.SegmentBuild:
+    folder = tmp_path / ".segment-x"
+    (folder / "driver" / "__pycache__").mkdir(parents=True)
+    cmd = [sys.executable, "-c", f"import sys; sys.exit({code})"]
+    return _portable.SegmentBuild(subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True), folder)
+
+
+def test_a_failed_segment_build_is_said_and_leaves_nothing(tmp_path, caplog):
+    build = _side_build(tmp_path, 3)
+    entry = tmp_path / "driver" / "mtnftc_driver_x.py"
+    assert not _portable.take_segment(build, entry, "mtnftc_driver_x")
+    assert "segment loop's build failed (exit code 3)" in caplog.text
+    assert not build.folder.exists() and not (tmp_path / "driver").exists()
+
+
+def test_the_segment_build_adds_only_the_functions_not_held(tmp_path):
+    name = "mtnftc_driver_x"
+    build = _side_build(tmp_path, 0)
+    side = build.folder / "driver" / "__pycache__"
+    for f in ("run_segment-9.py311.nbi", "run_segment-9.py311.1.nbc", "bare-4.py311.nbi",
+              "bare-4.py311.1.nbc", "bare-4.py311.2.nbc"):  # fmt: skip
+        (side / f"{name}.{f}").write_text(f"side {f}")
+    _write_manifest(build.folder / "driver", name)
+    cache = tmp_path / "driver" / "__pycache__"
+    cache.mkdir(parents=True)
+    for f in ("bare-4.py311.nbi", "bare-4.py311.1.nbc"):  # this process's own
+        (cache / f"{name}.{f}").write_text(f"own {f}")
+    assert _portable.take_segment(build, cache.parent / f"{name}.py", name)
+    files = {f.name[len(name) + 1 :]: f.read_text() for f in cache.iterdir()}
+    assert files == {
+        "run_segment-9.py311.nbi": "side run_segment-9.py311.nbi",
+        "run_segment-9.py311.1.nbc": "side run_segment-9.py311.1.nbc",
+        "bare-4.py311.nbi": "own bare-4.py311.nbi",  # an index and its data stay together
+        "bare-4.py311.1.nbc": "own bare-4.py311.1.nbc",
+    }
+    assert not build.folder.exists()
