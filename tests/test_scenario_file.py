@@ -163,3 +163,23 @@ def test_read_scenario_dict(tmp_path, example1_text):
     bom = tmp_path / "bom.toml"
     bom.write_bytes(b"\xef\xbb\xbf" + example1_text.encode())
     assert read_scenario_dict(bom)[0] == data
+
+
+@pytest.mark.parametrize("l1", ["0.0", "-0.0", "0.0*x1 + 0.0", "0.1 + 0.2 - 0.3", "sin(0.0*x1)"])
+def test_an_l_equal_to_zero_at_the_origin_is_accepted(l1, tmp_path):
+    """``l = [..., "0.0"]`` is l_i(0) = 0: a Float zero (or rounding of one) passes."""
+    text = (builtin_scenarios()["paper-example-2"]).read_text()
+    path = tmp_path / "s.toml"
+    path.write_text(text.replace('l = ["-0.1*x1", "0"]', f'l = ["-0.1*x1", "{l1}"]'))
+    sc = load_scenario(path)
+    l_ = sc.plant.modes[0].l[1]
+    assert abs(float(l_.subs(dict.fromkeys(l_.free_symbols, 0)))) < 1e-15
+
+
+@pytest.mark.parametrize("l1", ["0.5", "1e-9", "0.0 + cos(x1)"])
+def test_an_l_not_zero_at_the_origin_is_still_refused(l1, tmp_path):
+    text = (builtin_scenarios()["paper-example-2"]).read_text()
+    path = tmp_path / "s.toml"
+    path.write_text(text.replace('l = ["-0.1*x1", "0"]', f'l = ["-0.1*x1", "{l1}"]'))
+    with pytest.raises(ScenarioError, match=r"plant\.modes\[0\]\.l\[1\].*needs l_i\(0\) = 0, got"):
+        load_scenario(path)

@@ -87,6 +87,26 @@ def _expressions(values: object, count: int, names_of, key: str) -> tuple[sp.Exp
     return tuple(as_expression(e, names_of(i), f"{key}[{i}]") for i, e in enumerate(values))
 
 
+ZERO_AT_ORIGIN = 1e-12  # |l_i(0)| at most this counts as l_i(0) = 0 (see _is_zero)
+
+
+def _is_zero(value: sp.Expr) -> bool:
+    """Return whether the constant ``value`` (an ``l_i`` at ``x = 0``) is zero.
+
+    Compared as a number: ``0.0`` and ``0.0 + sin(x1)`` give SymPy Floats, which SymPy
+    no longer equals to the integer 0, and the parser folds decimal numbers in floating
+    point (``0.1 + 0.2 - 0.3`` is 5.6e-17). So ``|l_i(0)| <= ZERO_AT_ORIGIN`` counts as
+    zero: the rounding of decimal numbers, far below any term the loop could resolve.
+    A value that is not a finite real number (``zoo``) is not zero.
+    """
+    if value == 0:
+        return True
+    if not value.is_number:
+        return False
+    number = numeric_value(value)
+    return is_finite_real(number) and abs(number.real) <= ZERO_AT_ORIGIN
+
+
 @dataclass(frozen=True)
 class Mode:
     """One subsystem k of the switched plant.
@@ -132,7 +152,7 @@ class Mode:
                 )
         for i, expr in enumerate(l_):
             value = expr.subs(origin)
-            if value != 0:
+            if not _is_zero(value):
                 raise ScenarioError(
                     f"the plant class needs l_i(0) = 0, got {sp.sstr(value)}", key=f"l[{i}]"
                 )
