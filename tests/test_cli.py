@@ -521,23 +521,33 @@ def test_reproduce(tmp_path):
     assert res.stdout.rstrip().endswith(f"mtnftc report {tmp_path / 'paper'}")
 
 
-def test_a_long_step_off_a_terminal_prints_a_line_every_few_seconds(monkeypatch, capsys):
-    """Off a terminal (a log, CI) the compile notice's ticker is not silent while it runs."""
+def test_a_long_compile_off_a_terminal_prints_a_line_at_least_every_10_s(capsys):
+    """Off a terminal (a log, CI) the compile notice is the studies' progress line."""
+    from mtnftc.cli import _app
+    from mtnftc.studies.progress import LOG_EVERY
+
+    with _app._compiling("x: compiling", live=False) as line:
+        assert line.every == LOG_EVERY == 10.0
+        line.tick(line.last_log + LOG_EVERY / 2)  # nothing yet
+        line.tick(line.last_log + LOG_EVERY)  # 10 s without a line: one
+        line.tick(line.last_log + LOG_EVERY)
+    lines = capsys.readouterr().err.splitlines()
+    assert lines[0] == "mtnftc: x: compiling (0m00s)", lines
+    assert len(lines) == 4 and all(
+        re.fullmatch(r"mtnftc: x: compiling \(\dm\d\ds\)", ln) for ln in lines[:3]
+    )
+    assert re.fullmatch(r"mtnftc: x: compiling: done in \d+\.\d s", lines[-1])
+
+
+def test_a_compile_on_a_terminal_is_one_live_line(capsys):
     from mtnftc.cli import _app
 
-    monkeypatch.setattr(_app._Ticker, "LOG_EVERY", 0.05)
-    ticker = _app._Ticker("mtnftc: x: compiling")
-    ticker.tty = False
-    with ticker:
-        time.sleep(0.4)
-    lines = capsys.readouterr().err.splitlines()
-    assert lines[0] == "mtnftc: x: compiling..." and lines[-1].startswith(
-        "mtnftc: x: compiling: done"
-    )
-    assert (
-        len([ln for ln in lines[1:-1] if re.fullmatch(r"mtnftc: x: compiling\.\.\. \d+ s", ln)])
-        >= 3
-    )
+    with pytest.raises(KeyboardInterrupt), _app._compiling("x: compiling", live=True):
+        raise KeyboardInterrupt
+    err = capsys.readouterr().err
+    assert err.startswith("\r\x1b[2Kx: compiling (0m00s)") and err.endswith("\n")
+    assert err.count("\n") == 1  # redrawn in place, ended once
+    assert re.search(r"\r\x1b\[2Kx: compiling: stopped in \d+\.\d s\n$", err)
 
 
 def test_paths_are_strings_or_paths(tmp_path, no_figures):

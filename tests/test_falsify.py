@@ -242,6 +242,38 @@ def test_worst_case_file_reproduces_its_robustness(lock, tmp_path):
     assert len(lines) == 1 + len(res.rows) and lines[0].startswith("optimiser,simulation")
 
 
+def test_worst_toml_is_the_user_s_file_and_mtnftc_run_reproduces_it(tmp_path):
+    """worst.toml: the base file with only the searched and set keys changed."""
+    user = LOCK.replace("[switching]", "# the user's own comment\n[switching]")
+    user = user.replace('y_d = "0"', 'y_d = "0*sin(t)"  # kept as written')
+    base = tmp_path / "mine.toml"
+    base.write_text(user, encoding="utf-8")
+    spec = _spec(base, 3.0, budget=6, optimisers=["sobol"])
+    spec["set"] = ["controller.c=1.5"]
+    spec["switching"] = {"pieces": 3, "min_dwell": 0.5, "max_dwell": 3.0}
+    out = tmp_path / "out"
+    res = mtnftc.falsify(spec, out)
+    text = (out / "worst.toml").read_text(encoding="utf-8")
+    assert "# the user's own comment\n[switching]" in text
+    assert 'y_d = "0*sin(t)"  # kept as written' in text
+    assert 'kind = "schedule"' in text and "dwell" not in text  # the searched schedule
+    assert "c = 1.5" in text and 'name = "lock-worst"' in text
+    assert "xi_0 = 1.0\nxi_inf = 0.1" in text  # untouched lines as the user wrote them
+    resolved = (out / "worst-resolved.toml").read_text(encoding="utf-8")
+    assert "# the user's own comment" not in resolved and "[implementation]" in resolved
+    same = mtnftc.load_scenario(out / "worst-resolved.toml")
+    assert mtnftc.scenario_to_toml(mtnftc.load_scenario(out / "worst.toml")) == (
+        mtnftc.scenario_to_toml(same)
+    )
+    run = CliRunner().invoke(cli, ["run", str(out / "worst.toml"), "--out", str(tmp_path / "r")])
+    assert run.exit_code in (0, 3), run.output  # 3: a partial run, as a falsified one is
+    metrics = json.loads((tmp_path / "r" / "metrics.json").read_text(encoding="utf-8"))
+    again = funnel_robustness(
+        metrics["status"], metrics["min_funnel_margin"], metrics["t_end"], same.simulation.t_final
+    )
+    assert again == res.worst_robustness == res.reproduced_robustness
+
+
 def test_ctrl_c_keeps_the_best_found_so_far(lock, monkeypatch):
     real, calls = falsify_evaluate.Evaluator._run_group, []
 

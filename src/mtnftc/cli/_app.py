@@ -16,8 +16,6 @@ import contextlib
 import re
 import signal
 import sys
-import threading
-import time
 import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -378,53 +376,39 @@ def _compile_notice(sc: Scenario, engine: str | None) -> None:
         from mtnftc.simulation.engines.compiled import precompile
     except (ImportError, OSError, TypeError, ValueError, NotImplementedError, ScenarioError):
         return  # no numba, an unwritable cache...: the engine itself will say
-    with _Ticker(f"mtnftc: {sc.name}: compiling {what}"):
+    with _compiling(f"{sc.name}: compiling {what}"):
         try:
             precompile(sc)
         except SimulationError:
             pass  # the run falls back or says why
 
 
-class _Ticker:
-    """Show ``label`` with the elapsed seconds on stderr while a block runs.
+@contextlib.contextmanager
+def _compiling(label: str, *, live: bool | None = None, every: float | None = None):
+    """Say ``label`` on stderr while a block compiles, then how long it took.
 
-    On a terminal the line is redrawn every 0.2 s; elsewhere (a log, a CI job) one line
-    before, one every :attr:`LOG_EVERY` seconds (so a job never looks stalled) and one
-    after.
+    The studies' progress line (:class:`mtnftc.studies.progress.ProgressLine`): on a
+    terminal (or ``live``) a line redrawn with the elapsed time; elsewhere (a log, a CI
+    job) a line at the start, one at least every ``every`` seconds (10 s) so that a job
+    never looks stalled, and one at the end: ``mtnftc: LABEL: done in 1.2 s``.
     """
+    from mtnftc.studies.progress import LOG_EVERY, ProgressLine
 
-    LOG_EVERY = 10.0  # seconds between the lines off a terminal
-
-    def __init__(self, label: str):
-        self.label = label
-        self.tty = sys.stderr.isatty()
-        self._stop = threading.Event()
-
-    def _tick(self) -> None:
-        every = 0.2 if self.tty else self.LOG_EVERY
-        while not self._stop.wait(every):
-            elapsed = time.perf_counter() - self.start
-            if self.tty:
-                click.echo(f"\r{self.label}... {elapsed:.1f} s", nl=False, err=True)
-            else:
-                click.echo(f"{self.label}... {elapsed:.0f} s", err=True)
-
-    def __enter__(self):
-        self.start = time.perf_counter()
-        if not self.tty:
-            click.echo(f"{self.label}...", err=True)
-        self._thread = threading.Thread(target=self._tick, daemon=True)
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self._stop.set()
-        self._thread.join()
-        done = "stopped" if exc[0] else "done"
-        prefix = "\r" if self.tty else ""
-        click.echo(
-            f"{prefix}{self.label}: {done} in {time.perf_counter() - self.start:.1f} s", err=True
+    live = sys.stderr.isatty() if live is None else live
+    with contextlib.nullcontext() if live else _plain_progress("mtnftc.compile"):
+        line = ProgressLine(
+            "mtnftc.compile", label, live=live, every=LOG_EVERY if every is None else every
         )
+        line.update("")  # the first record, or the live line drawn at once
+        line.start()
+        done = "stopped"
+        try:
+            yield line
+            done = "done"
+        finally:
+            line.clock = False  # the end says its own time
+            line.update(f"{done} in {line.elapsed:.1f} s")
+            line.close()
 
 
 @contextlib.contextmanager

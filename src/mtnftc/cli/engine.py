@@ -10,7 +10,7 @@ if TYPE_CHECKING:
     pass
 
 from mtnftc.cli._app import (
-    _Ticker,
+    _compiling,
     cli,
     load_scenario,
 )
@@ -24,7 +24,7 @@ def compile_command(scenario: str, overrides: tuple[str, ...]) -> int:
     from mtnftc.simulation.engines.compiled import precompile
 
     sc = load_scenario(scenario, overrides)
-    with _Ticker(f"mtnftc: {sc.name}: compiling"):
+    with _compiling(f"{sc.name}: compiling"):
         info = precompile(sc)
     state = "compiled" if info["compiled"] else "already compiled"
     click.echo(f"{sc.name}: {state} ({info['model']}, {info['seconds']:.2f} s)")

@@ -208,8 +208,9 @@ def falsify_command(
     """Search SPEC's bounds (TOML) for the run closest to breaking its specification.
 
     Each optimiser (CMA-ES, differential evolution, random, Sobol) runs at one budget of
-    simulations, one batch call per generation; writes worst.toml (a scenario file for
-    `mtnftc run`), its run folder and report page (worst/), robustness.csv,
+    simulations, one batch call per generation; writes worst.toml (the base scenario's
+    file with the searched keys changed, for `mtnftc run`), worst-resolved.toml (every
+    key), its run folder and report page (worst/), robustness.csv,
     robustness.png and summary.json. See docs/falsification.md. Exit status: 0 not
     falsified, 1 falsified (a run broke the specification), 2 bad input (nothing
     written), 6 the folder could not be written, 130 interrupted (what ran is written).

@@ -7,9 +7,11 @@ naming the file, the key path and the reason.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 
+from mtnftc._base.keypath import parse_key_path
 from mtnftc.control.base import ControllerKind
 from mtnftc.control.kinds import KINDS
 from mtnftc.errors import ScenarioError, one_line
@@ -44,6 +46,7 @@ from mtnftc.system.switching import (
 __all__ = [
     "apply_overrides",
     "builtin_scenarios",
+    "edited_file_text",
     "load_scenario",
     "remove_keys",
     "scenario_from_dict",
@@ -304,3 +307,50 @@ def load_scenario(
         With a one-line message naming the file, the key path and the reason.
     """
     return scenario_from_dict(*scenario_dict(name_or_path, overrides, unset))
+
+
+def edited_file_text(
+    base_text: str, data: dict, paths: Iterable[str], source: str = "<api>"
+) -> str:
+    """Return the scenario file ``base_text`` with the keys at ``paths`` set as in ``data``.
+
+    The file keeps what its user wrote (comments, expressions such as ``"1/1.5"``, the
+    order of its keys): only the keys at ``paths`` change, through tomlkit; a key the file
+    lacks is added (the first missing key on a path takes ``data``'s whole subtree there).
+    Where that cannot give a file that reads back to ``data`` exactly (no base text: a
+    scenario given as a dict), the resolved scenario (every key, defaults included) is
+    returned instead. ``data`` must be a valid scenario (``source`` names it if not).
+    Tune's ``best.toml`` and falsify's ``worst.toml`` are written by it.
+    """
+    if base_text:
+        import tomlkit
+
+        try:
+            doc = tomlkit.parse(base_text)
+            for path in paths:
+                _put(doc, data, parse_key_path(path))
+            text = tomlkit.dumps(doc)
+            if tomlkit.parse(text).unwrap() == data:
+                return text
+        except (tomlkit.exceptions.TOMLKitError, ValueError, LookupError, TypeError):
+            pass  # (a ScenarioError is one) the resolved one below
+    return scenario_to_toml(scenario_from_dict(data, source))
+
+
+def _put(doc, data: dict, parts: tuple) -> None:
+    """Set ``doc``'s value at key path ``parts`` to ``data``'s; add what ``doc`` lacks.
+
+    The first key missing from ``doc`` on the way takes ``data``'s whole subtree there
+    (a tuned default, such as ``implementation.sample_time`` in a file without the table).
+    """
+    node, want = doc, data
+    for depth, part in enumerate(parts):
+        want = want[part]
+        missing = part >= len(node) if isinstance(part, int) else part not in node
+        if missing and isinstance(part, int):
+            node.append(copy.deepcopy(want))
+            return
+        if missing or depth == len(parts) - 1:
+            node[part] = copy.deepcopy(want)
+            return
+        node = node[part]

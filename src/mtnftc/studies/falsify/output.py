@@ -2,7 +2,11 @@
 
 ::
 
-    DIR/worst.toml        the worst case found, a scenario file (``mtnftc run DIR/worst.toml``)
+    DIR/worst.toml        the worst case found, a scenario file (``mtnftc run DIR/worst.toml``):
+                          the base scenario's file as its user wrote it, with only the
+                          searched keys (and the spec's ``set`` keys) changed; a searched
+                          switching schedule is its ``[switching]`` table
+    DIR/worst-resolved.toml  the same scenario resolved: every key, defaults included
     DIR/worst/            its run folder (as ``mtnftc run`` writes it) and report.html
     DIR/robustness.csv    one row per simulation: optimiser, robustness, best so far, values
     DIR/robustness.png    the best robustness against the simulations, per optimiser
@@ -30,7 +34,7 @@ from mtnftc.output import (
     csv_cell,
     write_run,
 )
-from mtnftc.scenario.files import scenario_from_dict, scenario_to_toml
+from mtnftc.scenario.files import edited_file_text, scenario_from_dict, scenario_to_toml
 from mtnftc.simulation.simulate import simulate
 from mtnftc.studies.report import write_report
 
@@ -112,11 +116,31 @@ def _header(result) -> list[str]:
     return lines
 
 
-def worst_scenario(result):
-    """Return the worst case's scenario (built from the scenario dict it was run from)."""
+def worst_data(result) -> dict:
+    """Return the worst case's scenario dict: the candidate's, named ``NAME-worst``."""
     data = result.plan.candidate_dict(result.worst_point)
     data["name"] = f"{data.get('name', 'scenario')}-worst"
-    return scenario_from_dict(data, "<falsify>")
+    return data
+
+
+def worst_scenario(result):
+    """Return the worst case's scenario (built from the scenario dict it was run from)."""
+    return scenario_from_dict(worst_data(result), "<falsify>")
+
+
+def worst_file_text(result, header: list[str]) -> str:
+    """Return ``worst.toml``: the base scenario's own file with the searched keys changed.
+
+    The spec's ``set`` keys, the name and the searched keys change (a schedule as the
+    ``switching`` table), the rest stays as the user wrote it
+    (:func:`mtnftc.scenario.files.edited_file_text`; the resolved scenario where the file
+    cannot be kept, such as a base given as a dict).
+    """
+    plan = result.plan
+    keys = [item.split("=", 1)[0].strip() for item in plan.base_set]
+    keys += ["name", *(path for path, _ in plan.items(result.worst_point))]
+    body = edited_file_text(plan.base_text, worst_data(result), keys, "<falsify>")
+    return "".join(f"# {line}\n" for line in header) + body
 
 
 def reproduce(result, sc) -> tuple:
@@ -144,7 +168,7 @@ def write_outputs(result, out: Path) -> list[Path]:
             worst, result.reproduced_robustness = reproduce(result, sc)
     names = ["spec.toml", "robustness.csv", "robustness.png", "summary.json"]
     if worst is not None:
-        names.insert(0, "worst.toml")
+        names[:0] = ["worst.toml", "worst-resolved.toml"]
     result.files = [out / n for n in names]
     if worst is not None:
         result.files += [out / "worst", out / "worst" / "report.html"]
@@ -152,8 +176,15 @@ def write_outputs(result, out: Path) -> list[Path]:
         out, check_again(lambda: check_empty_folder(out), "the falsification")
     ) as write:
         if worst is not None:
-            text = "".join(f"# {line}\n" for line in _header(result))
-            write("worst.toml", (text + scenario_to_toml(worst.scenario)).encode("utf-8"))
+            header = _header(result)
+            own = [
+                *header,
+                "The base scenario's file with the searched keys changed; every key, "
+                "defaults included: worst-resolved.toml.",
+            ]
+            write("worst.toml", worst_file_text(result, own).encode("utf-8"))
+            text = "".join(f"# {line}\n" for line in header) + scenario_to_toml(worst.scenario)
+            write("worst-resolved.toml", text.encode("utf-8"))
         spec = result.plan.text or "# started from Python; summary.json holds the plan\n"
         write("spec.toml", spec.encode("utf-8"))
         write("robustness.csv", robustness_csv(result).encode("utf-8"))

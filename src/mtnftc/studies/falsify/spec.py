@@ -37,6 +37,7 @@ from mtnftc.studies.sweep.spec import (
     _resolved,
     _toml,
     apply_values,
+    base_scenario_text,
     read_spec_file,
     spec_base,
 )
@@ -171,6 +172,10 @@ class FalsifyPlan:
     stop_when_falsified: bool
     text: str = ""
     source: str = "<api>"
+    # the base scenario file's text ("" for a base given otherwise) and the spec's set
+    # overrides: worst.toml is that file with the overridden and searched keys changed
+    base_text: str = field(default="", repr=False)
+    base_set: tuple[str, ...] = ()
     _t_final: float = field(default=50.0, repr=False)
     # the scenario built from ``scenario`` when the spec was checked: a search without
     # expression params runs every candidate from it instead of building it again
@@ -443,6 +448,8 @@ def _plan(data: dict, folder: Path | None, text: str, source: str) -> FalsifyPla
         stop_when_falsified=stop,
         text=text,
         source=source,
+        base_text=base_scenario_text(data["scenario"], folder),
+        base_set=tuple(data.get("set", [])),
         _t_final=sc.simulation.t_final,
         built=sc,
     )

@@ -34,6 +34,7 @@ __all__ = [
     "MAX_DESIGN_VALUES",
     "SweepPlan",
     "apply_values",
+    "base_scenario_text",
     "load_sweep_spec",
     "plan_from_dict",
     "sample_groups",
@@ -218,6 +219,26 @@ def _base(data: dict, folder: Path | None, source: str) -> tuple[dict, str]:
         where = f"{where} (with set)"
         scenario = apply_overrides(scenario, overrides, where)
     return scenario, where
+
+
+def base_scenario_text(name: str, folder: Path | None) -> str:
+    """Return the text of a spec's base scenario file (``""`` if it cannot be read again).
+
+    The file was read and checked a moment ago (:func:`spec_base`); this is its text for
+    a study's own scenario file (tune's ``best.toml``, falsify's ``worst.toml``), resolved
+    as there: a built-in name, else a path from the spec's folder.
+    """
+    builtins = builtin_scenarios()
+    if name in builtins:
+        path = builtins[name]
+    else:
+        path = Path(name)
+        if folder is not None and not path.is_absolute():
+            path = folder / path
+    try:
+        return path.read_text(encoding="utf-8").removeprefix("\ufeff")
+    except (OSError, UnicodeDecodeError):
+        return ""
 
 
 def _resolved(data: dict) -> dict:

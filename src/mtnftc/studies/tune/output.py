@@ -18,7 +18,6 @@ so that a file put there while the tune ran is refused instead of replaced.
 
 from __future__ import annotations
 
-import copy
 import csv
 import io
 import json
@@ -26,10 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-from mtnftc._base.keypath import parse_key_path
 from mtnftc.errors import ScenarioError
 from mtnftc.output import DPI, _staged_folder, csv_cell
-from mtnftc.scenario.files import scenario_from_dict, scenario_to_toml
+from mtnftc.scenario.files import edited_file_text, scenario_from_dict, scenario_to_toml
 from mtnftc.studies.sweep.spec import apply_values
 from mtnftc.studies.tune.evaluate import Evaluator
 from mtnftc.studies.tune.spec import TunePlan
@@ -66,44 +64,12 @@ def best_scenario_text(plan: TunePlan, values: dict, header: list[str]) -> str:
 def best_file_text(plan: TunePlan, data: dict, paths: list[str], header: list[str]) -> str:
     """Return the base scenario's own file with the keys at ``paths`` set as in ``data``.
 
-    The base file keeps what its user wrote (comments, expressions such as ``"1/1.5"``,
-    the order of its keys): only the spec's ``set`` keys and ``paths`` change, through
-    tomlkit. Where that cannot give a file that reads back to ``data`` exactly (no base
-    text: a scenario given as a dict), the resolved scenario is written instead.
+    The spec's ``set`` keys and ``paths`` change, the rest stays as the user wrote it
+    (:func:`mtnftc.scenario.files.edited_file_text`; the resolved scenario where the file
+    cannot be kept, such as a base given as a dict).
     """
-    if plan.base_text:
-        import tomlkit
-
-        try:
-            doc = tomlkit.parse(plan.base_text)
-            keys = [item.split("=", 1)[0].strip() for item in plan.base_set]
-            for path in [*keys, *paths]:
-                _put(doc, data, parse_key_path(path))
-            text = _comments(header) + tomlkit.dumps(doc)
-            if tomlkit.parse(text).unwrap() == data:
-                return text
-        except (tomlkit.exceptions.TOMLKitError, ValueError, LookupError, TypeError):
-            pass  # (a ScenarioError is one) the resolved one below
-    return _comments(header) + scenario_to_toml(scenario_from_dict(data, "<tune>"))
-
-
-def _put(doc, data: dict, parts: tuple) -> None:
-    """Set ``doc``'s value at key path ``parts`` to ``data``'s; add what ``doc`` lacks.
-
-    The first key missing from ``doc`` on the way takes ``data``'s whole subtree there
-    (a tuned default, such as ``implementation.sample_time`` in a file without the table).
-    """
-    node, want = doc, data
-    for depth, part in enumerate(parts):
-        want = want[part]
-        missing = part >= len(node) if isinstance(part, int) else part not in node
-        if missing and isinstance(part, int):
-            node.append(copy.deepcopy(want))
-            return
-        if missing or depth == len(parts) - 1:
-            node[part] = copy.deepcopy(want)
-            return
-        node = node[part]
+    keys = [item.split("=", 1)[0].strip() for item in plan.base_set]
+    return _comments(header) + edited_file_text(plan.base_text, data, [*keys, *paths], "<tune>")
 
 
 def _comments(lines: list[str]) -> str:

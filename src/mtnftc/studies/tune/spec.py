@@ -17,10 +17,15 @@ from pathlib import Path
 
 from mtnftc.errors import ScenarioError, one_line
 from mtnftc.scenario.core import Scenario
-from mtnftc.scenario.reading import builtin_scenarios
 from mtnftc.studies.sweep.axes import _number, _pair
 from mtnftc.studies.sweep.paths import check_path, value_at
-from mtnftc.studies.sweep.spec import _int, _resolved, read_spec_file, spec_base
+from mtnftc.studies.sweep.spec import (
+    _int,
+    _resolved,
+    base_scenario_text,
+    read_spec_file,
+    spec_base,
+)
 
 __all__ = [
     "COUNT_LIMITS",
@@ -549,7 +554,7 @@ def _plan(data: dict, folder: Path | None, text: str, source: str) -> TunePlan:
         include_base=include_base,
         text=text,
         source=source,
-        base_text=_base_text(data["scenario"], folder),
+        base_text=base_scenario_text(data["scenario"], folder),
         base_set=tuple(data.get("set", [])),
         **_optimiser(data),
     )
@@ -569,25 +574,6 @@ def _plan(data: dict, folder: Path | None, text: str, source: str) -> TunePlan:
                     key=f"axis[{i}]",
                 )
     return plan
-
-
-def _base_text(name: str, folder: Path | None) -> str:
-    """Return the text of the base scenario's file (``""`` if it cannot be read again).
-
-    The file was read and checked a moment ago (:func:`spec_base`); this is its text for
-    ``best.toml``, resolved as there: a built-in name, else a path from the spec's folder.
-    """
-    builtins = builtin_scenarios()
-    if name in builtins:
-        path = builtins[name]
-    else:
-        path = Path(name)
-        if folder is not None and not path.is_absolute():
-            path = folder / path
-    try:
-        return path.read_text(encoding="utf-8").removeprefix("\ufeff")
-    except (OSError, UnicodeDecodeError):
-        return ""
 
 
 def load_tune_spec(path: str | Path) -> TunePlan:
