@@ -69,3 +69,30 @@ def test_tutorial_notebook_runs(tmp_path, monkeypatch):
     ]
     assert not errors
     assert any(cell.cell_type == "code" and cell.outputs for cell in nb.cells)
+
+
+def test_the_tutorial_opens_with_the_result_and_a_figure():
+    """The committed notebook: a run and its figure first, the scenario's TOML only after."""
+    import json
+
+    cells = json.loads(NOTEBOOK.read_text(encoding="utf-8"))["cells"]
+    code = [c for c in cells if c["cell_type"] == "code"]
+    first = "".join(code[0]["source"])
+    assert "mtnftc.simulate(" in first and not first.rstrip().endswith("\nsc")
+    shown = [o.get("data", {}) for o in code[1]["outputs"]]
+    assert any("image/png" in d for d in shown), "the second cell shows a figure"
+    assert "res.plot(" in "".join(code[1]["source"])
+    toml = next(i for i, c in enumerate(cells) if "What was simulated" in "".join(c["source"]))
+    claims = next(i for i, c in enumerate(cells) if "res.claims()" in "".join(c["source"]))
+    assert claims < toml  # the claims before what was simulated
+    for section in ("pandas", "Many variants"):  # the later sections kept
+        assert any(section in "".join(c["source"]) for c in cells if c["cell_type"] == "markdown")
+
+
+def test_a_result_s_figure_shows_itself_in_a_notebook():
+    """Without pyplot's inline backend IPython shows a figure by its _repr_png_."""
+    import mtnftc
+
+    sc = mtnftc.load_scenario("paper-example-2", ["simulation.t_final=1"])
+    png = mtnftc.simulate(sc, engine="reference").plot("funnel")._repr_png_()
+    assert png.startswith(b"\x89PNG\r\n\x1a\n")

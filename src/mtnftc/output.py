@@ -394,8 +394,8 @@ def _stop_lines(result: SimulationResult) -> list[str]:
     values = result.event.get("values") if result.status != "completed" else None
     if not values:
         return []
-    p = result.scenario.p
-    inputs = ", ".join(f"{values.get(f'u{j}', float('nan')):.4g}" for j in range(1, p + 1))
+    p, plant = result.scenario.p, result.scenario.plant
+    inputs = plant.input_values([values.get(f"u{j}", float("nan")) for j in range(1, p + 1)])
     where = "at the stop"
     at = result.event.get("values_time", result.stop_time)
     if at != result.stop_time:
@@ -428,7 +428,7 @@ def summary_text(result: SimulationResult) -> str:
     from mtnftc.simulation.metrics import claims_heading
 
     m, sc = result.metrics, result.scenario
-    inputs = ", ".join(f"{x:.4g}" for x in m["max_abs_input"])
+    inputs = sc.plant.input_values(m["max_abs_input"])
     lines = [
         f"{sc.name}: n={sc.n}, p={sc.p}, s={sc.s}, t = 0..{result.t_end:.6g} s "
         f"of {m['t_final']:g} s, engine {result.engine}",

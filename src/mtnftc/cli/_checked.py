@@ -55,7 +55,7 @@ if TYPE_CHECKING:
 
 __all__ = ["MAX_RECORDS", "Checked", "check"]
 
-FORMAT = 1  # of a record; part of the key
+FORMAT = 2  # of a record; part of the key
 MAX_RECORDS = 256
 LIBRARIES = ("sympy", "mpmath", "numpy") + (("tomli",) if sys.version_info < (3, 11) else ())
 _ROW = {"phase": int, "start": float, "mode": int, "h_prime": float, "locked_sum": float}
@@ -79,6 +79,9 @@ class Checked:
         The horizon.
     warnings
         The warnings building the scenario gave, in order.
+    mode_labels
+        Each mode's label for the derived table (``Plant.mode_label``): ``"heating (1)"``
+        with ``[plant] mode_names``, else none (the table shows the numbers).
     """
 
     name: str
@@ -90,6 +93,7 @@ class Checked:
     breakpoints: tuple[float, ...]
     t_final: float
     warnings: tuple[str, ...]
+    mode_labels: tuple[str, ...] = ()
 
     @classmethod
     def of(cls, sc: Scenario, messages: Iterable[str] = ()) -> Checked:
@@ -107,6 +111,7 @@ class Checked:
             tuple(float(t) for t in sc.breakpoints()),
             float(sc.simulation.t_final),
             tuple(messages),
+            tuple(map(sc.plant.mode_label, range(1, sc.s + 1))) if sc.plant.mode_names else (),
         )
 
     @classmethod
@@ -115,11 +120,13 @@ class Checked:
         if not isinstance(data, Mapping) or set(data) != set(cls.__dataclass_fields__):
             return None
         rows, points, messages = data["derived"], data["breakpoints"], data["warnings"]
+        labels = data["mode_labels"]
         good = (
             all(type(data[k]) is int for k in ("n", "p", "s"))
             and all(isinstance(data[k], str) for k in ("name", "toml"))
             and type(data["t_final"]) is float
-            and all(isinstance(x, list) for x in (rows, points, messages))
+            and all(isinstance(x, list) for x in (rows, points, messages, labels))
+            and all(isinstance(m, str) for m in labels)
             and all(map(_good_row, rows))
             and all(type(t) is float for t in points)
             and all(isinstance(m, str) for m in messages)
@@ -127,6 +134,7 @@ class Checked:
         if not good:
             return None
         tuples = {"derived": rows, "breakpoints": points, "warnings": messages}
+        tuples["mode_labels"] = labels
         return cls(**{**data, **{k: tuple(value) for k, value in tuples.items()}})
 
 

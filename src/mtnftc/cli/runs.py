@@ -74,7 +74,10 @@ def show(scenario: str, overrides: tuple[str, ...], unset: tuple[str, ...]) -> i
 def derived_lines(sc: Checked) -> list[str]:
     """Return the table of h'_{n,k} and locked sums (8) and the breakpoints, as comments."""
     columns = ("phase", "from t [s]", "mode", "h'_{n,k}", "locked sum")
-    header = "#  " + "  ".join(f"{c:>{w}}" for c, w in zip(columns, WIDTHS, strict=True))
+    labels = sc.mode_labels  # "heating (1)" with [plant] mode_names, else the numbers
+    widths = list(WIDTHS)
+    widths[2] = max([widths[2], *map(len, labels)])
+    header = "#  " + "  ".join(f"{c:>{w}}" for c, w in zip(columns, widths, strict=True))
     lines = [
         "",
         "# ---- derived (not read back) ----",
@@ -85,8 +88,9 @@ def derived_lines(sc: Checked) -> list[str]:
         header,
     ]
     for row in sc.derived:
+        mode = labels[row["mode"] - 1] if labels else row["mode"]
         lines.append(
-            f"#  {row['phase']:>5}  {row['start']:>10g}  {row['mode']:>4}  "
+            f"#  {row['phase']:>5}  {row['start']:>10g}  {mode:>{widths[2]}}  "
             f"{row['h_prime']:>10.6g}  {row['locked_sum']:>10.6g}"
         )
     points = ", ".join(f"{t:g}" for t in sc.breakpoints) or "none"

@@ -151,7 +151,7 @@ def result_html(result: SimulationResult) -> str:
             ("min funnel margin", f"{m['min_funnel_margin']:.4g}"),
             ("rms |gamma| (settled)", f"{m['rms_tracking_error']:.4g}"),
             ("max |gamma| (settled)", f"{m['max_abs_tracking_error']:.4g}"),
-            ("max |u_j|", ", ".join(f"{x:.4g}" for x in m["max_abs_input"])),
+            ("max |u_j|", result.scenario.plant.input_values(m["max_abs_input"])),
             ("steps (rejected)", f"{m['n_steps']} ({m['n_rejected']})"),
         ]
     )

@@ -51,10 +51,12 @@ __all__ = [
     "bokeh_available",
     "bokeh_script",
     "event_data",
+    "figure_labels",
     "notebook_html",
     "panel_data",
     "require_bokeh",
     "result_data",
+    "result_labels",
     "run_figures",
     "scatter_grid",
     "standalone_html",
@@ -168,6 +170,62 @@ def result_data(result: SimulationResult) -> tuple[dict[str, dict], dict[str, li
     return panel_data(series, sc.n, sc.p), events
 
 
+def figure_labels(
+    names: Sequence[str] = (),
+    units: Sequence[str] = (),
+    input_names: Sequence[str] = (),
+    input_units: Sequence[str] = (),
+    mode_names: Sequence[str] = (),
+) -> dict:
+    """Return the labels :func:`run_figures` takes from a plant's names and units.
+
+    The arguments are ``[plant] names``, ``units``, ``input_names``, ``input_units`` and
+    ``mode_names`` (empty where not given). The result maps a column (``v1``, ``x2``,
+    ``y``) to its legend, a panel (``inputs``) to its y axis label, and ``"modes"`` to
+    the mode ticks' labels; a label not given keeps its default, so without names and
+    units the dict is empty and the figures are as they always were.
+    """
+    out: dict = {}
+    if names:
+        out["y"] = f"output y = x1 ({names[0]})"
+        out.update({f"x{i}": f"x{i}: {name}" for i, name in enumerate(names, start=1)})
+    if input_names:
+        out.update({f"v{j}": f"v{j} ({name})" for j, name in enumerate(input_names, start=1)})
+    if units and units[0]:
+        out["tracking"], out["funnel"] = f"y, y_d [{units[0]}]", f"gamma [{units[0]}]"
+    _units(
+        out,
+        "states",
+        "x_i",
+        {f"x{i}": (u, f"x{i}") for i, u in enumerate(units, start=1) if i > 1},
+    )
+    inputs = {f"v{j}": (u, f"v{j} (actuator {j})") for j, u in enumerate(input_units, start=1)}
+    _units(out, "inputs", "v_j", inputs)
+    if mode_names:
+        out["modes"] = {k: f"{name} ({k})" for k, name in enumerate(mode_names, start=1)}
+    return out
+
+
+def _units(out: dict, panel: str, axis: str, lines: Mapping[str, tuple[str, str]]) -> None:
+    """Put the units of a panel's ``lines`` (column: unit, default legend) into ``out``.
+
+    One unit shared by every line goes on the y axis; units apart go in each legend.
+    """
+    shared = {unit for unit, _ in lines.values()}
+    if len(shared) == 1 and "" not in shared:
+        out[panel] = f"{axis} [{shared.pop()}]"
+        return
+    for key, (unit, default) in lines.items():
+        if unit:
+            out[key] = f"{out.get(key, default)} [{unit}]"
+
+
+def result_labels(result: SimulationResult) -> dict:
+    """Return :func:`figure_labels` of a run's plant."""
+    pl = result.scenario.plant
+    return figure_labels(pl.names, pl.units, pl.input_names, pl.input_units, pl.mode_names)
+
+
 # -- the figures ---------------------------------------------------------------------------
 
 
@@ -179,6 +237,7 @@ def run_figures(
     names: Sequence[str] = PANELS,
     height: int = 250,
     scroll_zoom: bool = False,
+    labels: Mapping | None = None,
 ):
     """Return the panels ``names`` of a run as a Bokeh grid (two columns, one time axis).
 
@@ -186,6 +245,8 @@ def run_figures(
     :func:`result_data`); ``t_final`` fixes the initial time axis (default: the data's).
     With ``scroll_zoom`` the scroll wheel zooms at once (an app's page); without, a page
     scrolls past the figures until the wheel-zoom tool is chosen in the toolbar.
+    ``labels`` (:func:`figure_labels`, :func:`result_labels`) names the lines, axes and
+    modes by the plant's names and units.
     """
     require_bokeh()
     from bokeh.layouts import gridplot
@@ -196,6 +257,7 @@ def run_figures(
     end = float(t_final) if t_final is not None else float(t[-1]) if len(t) else 1.0
     x_range = Range1d(0.0, end if end > 0 else 1.0)
     ev = ColumnDataSource(dict(events), name="mtnftc-events")
+    labels = labels or {}
     figures = []
     for name in names:
         source = ColumnDataSource(dict(panels[name]), name=f"mtnftc-{name}")
@@ -207,10 +269,10 @@ def run_figures(
             tools=TOOLS,
             active_scroll="wheel_zoom" if scroll_zoom else None,
             x_axis_label="time t [s]",
-            y_axis_label=_YLABELS[name],
+            y_axis_label=labels.get(name, _YLABELS[name]),
             name=f"figure-{name}",
         )
-        lines = _DRAW[name](fig, source, panels[name])
+        lines = _DRAW[name](fig, source, panels[name], labels)
         fig.vspan(x="x", source=ev, line_color="color", line_dash="dashed", line_alpha=0.6)
         tips = [("t", "@t{0.000}")] + [
             (k, f"@{{{k}}}{{0.0000}}") for k in panels[name] if k != "t"
@@ -223,17 +285,22 @@ def run_figures(
     return gridplot(figures, ncols=2, sizing_mode="stretch_width", merge_tools=True)
 
 
-def _tracking(fig, source, data) -> list:
+def _tracking(fig, source, data, labels) -> list:
     ref = fig.line(
         "t", "y_d", source=source, color="black", line_dash="dashed", legend_label="reference y_d"
     )
     out = fig.line(
-        "t", "y", source=source, color=PALETTE[0], line_width=1.6, legend_label="output y = x1"
+        "t",
+        "y",
+        source=source,
+        color=PALETTE[0],
+        line_width=1.6,
+        legend_label=labels.get("y", "output y = x1"),
     )
     return [out, ref]
 
 
-def _funnel(fig, source, data) -> list:
+def _funnel(fig, source, data, labels) -> list:
     fig.varea("t", "lower", "upper", source=source, fill_color=PALETTE[2], fill_alpha=0.08)
     up = fig.line(
         "t",
@@ -265,7 +332,7 @@ def _funnel(fig, source, data) -> list:
 def _many(prefix: str, label: str):
     """Return a panel drawing one line per column ``<prefix><i>``, labelled ``label``."""
 
-    def draw(fig, source, data) -> list:
+    def draw(fig, source, data, labels) -> list:
         keys = [k for k in data if k.startswith(prefix)]
         return [
             fig.line(
@@ -274,7 +341,7 @@ def _many(prefix: str, label: str):
                 source=source,
                 color=PALETTE[i % len(PALETTE)],
                 line_width=1.4,
-                legend_label=label.replace("#", k[len(prefix) :]),
+                legend_label=labels.get(k, label.replace("#", k[len(prefix) :])),
             )
             for i, k in enumerate(keys)
         ]
@@ -282,10 +349,12 @@ def _many(prefix: str, label: str):
     return draw
 
 
-def _switching(fig, source, data) -> list:
+def _switching(fig, source, data, labels) -> list:
     from bokeh.models import SingleIntervalTicker
 
     fig.yaxis.ticker = SingleIntervalTicker(interval=1)
+    if "modes" in labels:
+        fig.yaxis.major_label_overrides = dict(labels["modes"])
     return [
         fig.step(
             "t",
@@ -390,7 +459,13 @@ def standalone_html(root, *, script: bool = True) -> str:
 def notebook_html(result: SimulationResult) -> str:
     """Return a run's interactive panels as HTML for a notebook (Bokeh's JS inlined)."""
     panels, events = result_data(result)
-    grid = run_figures(panels, events, t_final=result.scenario.simulation.t_final, height=220)
+    grid = run_figures(
+        panels,
+        events,
+        t_final=result.scenario.simulation.t_final,
+        height=220,
+        labels=result_labels(result),
+    )
     return standalone_html(grid)
 
 

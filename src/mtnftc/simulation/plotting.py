@@ -48,7 +48,9 @@ if TYPE_CHECKING:
 __all__ = [
     "FIGURES",
     "blow_up_time",
+    "command_label",
     "figure_title",
+    "output_unit",
     "plot_figure",
     "plot_overview",
     "plot_result",
@@ -86,6 +88,23 @@ def _state_label(r: SimulationResult, i: int, unit: bool = True) -> str:
     if pl.names:
         label = f"{_text(pl.state_name(i))} {label}"
     return label + (_unit([pl.state_unit(i)]) if unit else "")
+
+
+def command_label(plant, j: int) -> str:
+    """Return an axis label of actuator ``j``'s command: ``command $u_j$``.
+
+    After the input's name if ``[plant] input_names`` gives one, with its unit if any:
+    ``pump command $u_1$ [L/s]``.
+    """
+    label = f"command $u_{{{j}}}$"
+    if plant.input_names:
+        label = f"{_text(plant.input_name(j))} {label}"
+    return label + _unit([plant.input_unit(j)])
+
+
+def output_unit(plant) -> str:
+    """Return `` [unit]`` of the output ``y`` (``x1``'s unit), ``""`` without one."""
+    return _unit([plant.state_unit(1)])
 
 
 def _output_unit(r: SimulationResult) -> str:
@@ -487,8 +506,24 @@ def _pad_for_legend(ax: Axes, rows: int) -> None:
     ax.set_ylim(lo, hi + (hi - lo) * share / (1.0 - share))
 
 
+class _ShownFigure(Figure):
+    """A Matplotlib figure that shows itself in a notebook, as a PNG.
+
+    The figures are made without pyplot (no global state); IPython shows a plain
+    ``Figure`` as ``<Figure size 700x400 with 1 Axes>`` until pyplot's inline backend
+    is loaded, so ``res.plot("funnel")`` in a notebook's first cell drew nothing.
+    """
+
+    def _repr_png_(self) -> bytes:
+        import io
+
+        buffer = io.BytesIO()
+        self.savefig(buffer, format="png")
+        return buffer.getvalue()
+
+
 def _new_figure(size: tuple[float, float]) -> Figure:
-    fig = Figure(figsize=size, layout="constrained")
+    fig = _ShownFigure(figsize=size, layout="constrained")
     FigureCanvasAgg(fig)
     return fig
 

@@ -610,7 +610,10 @@ def figures(comparison: Comparison) -> dict:
     def tracking(ax, _, r, style):
         ax.plot(r.t, r["y"], **style)
 
-    fig_t, axes, first = _figure(comparison, tracking, ["output y"])
+    from mtnftc.simulation.plotting import command_label, output_unit
+
+    unit = output_unit(next(iter(comparison.results.values())).scenario.plant)
+    fig_t, axes, first = _figure(comparison, tracking, [f"output y{unit}"])
     axes[0].plot(first.t, first["y_d"], color="black", ls="--", lw=1.0, label="reference $y_d$")
     handles = axes[0].get_legend().legend_handles
     axes[0].legend(
@@ -624,7 +627,7 @@ def figures(comparison: Comparison) -> dict:
     def funnel(ax, _, r, style):
         ax.plot(r.t, r["gamma"], **style)
 
-    fig_f, axes, first = _figure(comparison, funnel, ["tracking error gamma"])
+    fig_f, axes, first = _figure(comparison, funnel, [f"tracking error gamma{unit}"])
     axes[0].fill_between(
         first.t, first["funnel_lower"], first["funnel_upper"], color="0.85", zorder=0
     )
@@ -638,7 +641,7 @@ def figures(comparison: Comparison) -> dict:
         ax.plot(r.t, r[f"u{j + 1}"], **style)
 
     p = first.scenario.p
-    labels = [f"command $u_{{{j}}}$" for j in range(1, p + 1)]
+    labels = [command_label(first.scenario.plant, j) for j in range(1, p + 1)]
     fig_u, axes, _ = _figure(comparison, inputs, labels)
     for j, ax in enumerate(axes, start=1):
         _limits(ax, [np.asarray(r[f"u{j}"]) for r in done])

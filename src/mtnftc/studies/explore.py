@@ -34,7 +34,12 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from mtnftc.errors import ScenarioError, SimulationError
-from mtnftc.simulation.interactive import require_bokeh, result_data, run_figures
+from mtnftc.simulation.interactive import (
+    figure_labels,
+    require_bokeh,
+    result_data,
+    run_figures,
+)
 
 if TYPE_CHECKING:
     from mtnftc.scenario.core import Scenario
@@ -171,8 +176,15 @@ class Explorer:
         self._pending = False
         self.result = self._simulate(base)
         panels, events = result_data(self.result) if self.result else _no_run(base)
+        pl = base.plant
+        labels = figure_labels(pl.names, pl.units, pl.input_names, pl.input_units, pl.mode_names)
         self.grid = run_figures(
-            panels, events, t_final=base.simulation.t_final, names=PANELS, scroll_zoom=True
+            panels,
+            events,
+            t_final=base.simulation.t_final,
+            names=PANELS,
+            scroll_zoom=True,
+            labels=labels,
         )
         self.sources = {name: self.grid.select_one({"name": f"mtnftc-{name}"}) for name in PANELS}
         self.events = self.grid.select_one({"name": "mtnftc-events"})

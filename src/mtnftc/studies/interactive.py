@@ -31,9 +31,11 @@ from mtnftc.simulation.interactive import (
     TOOLS,
     bokeh_script,
     event_data,
+    figure_labels,
     panel_data,
     require_bokeh,
     result_data,
+    result_labels,
     run_figures,
     scatter_grid,
     standalone_html,
@@ -112,27 +114,36 @@ def _count(names, prefix: str) -> int:
     return count
 
 
-def _fault_times(path: Path) -> tuple[list[float], float | None, float | None]:
-    """Return a run's actuator-fault times, external-fault time and t_final (its TOML)."""
+def _fault_times(path: Path) -> tuple[list[float], float | None, float | None, dict]:
+    """Return a run's actuator-fault times, external-fault time, t_final and labels.
+
+    Read from its ``scenario.toml``: the labels are :func:`figure_labels` of its
+    ``[plant]`` names and units (none if the file has none or cannot be read).
+    """
     from mtnftc.errors import ScenarioError
     from mtnftc.scenario.reading import read_scenario_dict
 
     try:
         data, _ = read_scenario_dict(path)
     except (ScenarioError, OSError):
-        return [], None, None
+        return [], None, None, {}
+    plant = data.get("plant", {})
+    keys = ("names", "units", "input_names", "input_units", "mode_names")
+    given = [plant.get(k, ()) if isinstance(plant, dict) else () for k in keys]
+    good = all(isinstance(g, list | tuple) and all(isinstance(x, str) for x in g) for g in given)
+    labels = figure_labels(*given) if good else {}
     faults = data.get("actuators", {}).get("faults", [])
     times = [float(f["time"]) for f in faults if isinstance(f, dict) and "time" in f]
     ext = data.get("plant", {}).get("external_fault")
     ext_time = float(ext["time"]) if isinstance(ext, dict) and "time" in ext else None
     t_final = data.get("simulation", {}).get("t_final")
-    return times, ext_time, float(t_final) if isinstance(t_final, (int, float)) else None
+    return times, ext_time, float(t_final) if isinstance(t_final, (int, float)) else None, labels
 
 
 def _run_part(path: Path, heading: bool) -> str:
     series = read_series(path / "timeseries.csv")
     status = _status(path)
-    times, ext, t_final = _fault_times(path / "scenario.toml")
+    times, ext, t_final, labels = _fault_times(path / "scenario.toml")
     events = event_data(
         series["t"],
         series.get("sigma", np.ones_like(series["t"])),
@@ -147,7 +158,9 @@ def _run_part(path: Path, heading: bool) -> str:
         raise OutputFolderError(
             f"{path / 'timeseries.csv'}: no column {exc}: not a time series of mtnftc"
         ) from None
-    grid = run_figures(panels, events, t_final=t_final if status == "completed" else None)
+    grid = run_figures(
+        panels, events, t_final=t_final if status == "completed" else None, labels=labels
+    )
     title = f"<h3>{html.escape(path.name)}</h3>" if heading else ""
     return title + standalone_html(grid, script=False)
 
@@ -181,10 +194,15 @@ def _compare_part(path: Path) -> str:
     keep = [kind in _FAULTS for kind in events["kind"]]
     faults = {k: [v for v, on in zip(col, keep, strict=True) if on] for k, col in events.items()}
     x_range = Range1d(0.0, t_final)
+    labels = result_labels(runs[0][1])
     specs = (
-        ("output y of each controller", "y", "y"),
-        ("tracking error gamma of each controller in the funnel", "gamma", "gamma"),
-        ("actuator 1's output of each controller", "v1", "v1"),
+        ("output y of each controller", "y", labels.get("tracking", "y").replace(", y_d", "")),
+        (
+            "tracking error gamma of each controller in the funnel",
+            "gamma",
+            labels.get("funnel", "gamma"),
+        ),
+        ("actuator 1's output of each controller", "v1", labels.get("v1", "v1")),
     )
     figures = []
     for title, column, label in specs:

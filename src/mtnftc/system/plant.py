@@ -276,6 +276,25 @@ class Plant:
         """Return the name of mode ``k`` (1-based): its given name, or ``str(k)``."""
         return self.mode_names[k - 1] if self.mode_names else str(k)
 
+    def mode_label(self, k: int) -> str:
+        """Return mode ``k`` for a table or axis: ``"3"``, or ``"heating (3)"`` with names."""
+        return f"{self.mode_names[k - 1]} ({k})" if self.mode_names else str(k)
+
+    def input_values(self, values: Sequence[float], spec: str = ".4g") -> str:
+        """Return one number per input for a line of text, formatted with ``spec``.
+
+        ``"3.545, 1.2"``; with input names or units each is named and has its unit:
+        ``"pump 3.545 L/s, valve 1.2"``. The numbers are the same either way.
+        """
+        parts = []
+        for j, x in enumerate(values, start=1):
+            text = format(x, spec)
+            if self.input_names:
+                text = f"{self.input_name(j)} {text}"
+            unit = self.input_unit(j)
+            parts.append(f"{text} {unit}" if unit else text)
+        return ", ".join(parts)
+
     @property
     def n(self) -> int:
         """Number of states."""
