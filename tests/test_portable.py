@@ -204,3 +204,31 @@ def test_the_segment_build_adds_only_the_functions_not_held(tmp_path):
         "bare-4.py311.1.nbc": "own bare-4.py311.1.nbc",
     }
     assert not build.folder.exists()
+
+
+BUILD_IMPORTS = textwrap.dedent(
+    """
+    import sys
+
+    class Absent:  # the build environment has neither (pyproject.toml's build-system)
+        def find_spec(self, name, path=None, target=None):
+            if name.split(".")[0] in ("sympy", "scipy"):
+                raise ImportError(f"{name} is not in the build environment")
+
+    sys.meta_path.insert(0, Absent())
+    from mtnftc.simulation.engines import _build, _kernels
+
+    _kernels.driver_source(), _kernels._signatures(), _kernels.callee_signatures()
+    _kernels._driver_name()
+    print("ok")
+    """
+)
+
+
+def test_the_build_needs_neither_sympy_nor_scipy():
+    # pyproject.toml's build-system requires numba and NumPy only: the driver's build
+    # (its module, the source, the entry points' types) must import nothing else.
+    proc = subprocess.run(
+        [sys.executable, "-c", BUILD_IMPORTS], capture_output=True, text=True, timeout=120
+    )
+    assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr

@@ -23,13 +23,16 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from types import ModuleType
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from mtnftc._version import __version__
-from mtnftc.scenario.core import Scenario
 from mtnftc.simulation.engines._cache import load_module
-from mtnftc.simulation.engines._model import Model, model_of, region_conditions
+
+if TYPE_CHECKING:  # the driver's build imports neither (nor SymPy and SciPy with them)
+    from mtnftc.scenario.core import Scenario
+    from mtnftc.simulation.engines._model import Model
 
 __all__ = ["Driver", "LoadedModel", "driver", "is_compiled", "load_model", "structure"]
 
@@ -369,6 +372,8 @@ def driver() -> Driver:
 
 def structure(sc: Scenario) -> tuple:
     """Return what a scenario's model depends on: n and the expressions (switching's too)."""
+    from mtnftc.simulation.engines._model import region_conditions
+
     ext = sc.plant.external_fault
     modes = tuple((m.h, m.l) for m in sc.plant.modes)
     conditions = region_conditions(sc)
@@ -382,6 +387,8 @@ def model_for(sc: Scenario) -> Model:
         if key in _MODELS:
             _MODELS.move_to_end(key)
             return _MODELS[key]
+    from mtnftc.simulation.engines._model import model_of
+
     model = model_of(sc)
     with _LOCK:
         _MODELS[key] = model
