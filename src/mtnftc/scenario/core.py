@@ -197,9 +197,16 @@ class Scenario:
         except ScenarioError as exc:
             raise exc.at("implementation") from None
         self._check_offsets(errors)
-        phases = self.actuators.phases()
         with np.errstate(over="ignore"):  # an overflowing h' is refused below
             at_start, _ = self.actuators.phase_terms(tuple(m.hbar for m in self.plant.modes))
+        stack = self.actuators.phase_stack()
+        if (
+            not stack.has_ramp  # h' constant on each phase: its value at the start
+            and stack.gain.any(axis=1).all()
+            and all(0.0 < hp <= v.HUGE for row in at_start for hp in row)
+        ):
+            return  # what the loop below finds (it names the first failure)
+        phases = self.actuators.phases()
         for q, phase in enumerate(phases):
             if not np.count_nonzero(phase.gain):  # every W_j is 0
                 raise ScenarioError(
@@ -238,13 +245,20 @@ class Scenario:
         term below the largest double over p keeps every sum finite.
         """
         p = self.p
-        for i, fault in enumerate(self.actuators.faults):
+        faults = self.actuators.faults
+        if not faults:
+            return
+        hbars = (m.hbar for m in self.plant.modes)  # each actuator's largest |hbar_(n_j,k)|
+        largests = [max(map(abs, column)) for column in zip(*hbars, strict=True)]
+        for i, fault in enumerate(faults):
             locked, vbar, _, bias = fault.action()
             j = fault.actuator - 1
-            largest = max(abs(mode.hbar[j]) for mode in self.plant.modes)
+            largest = largests[j]
             if largest == 0.0:
                 continue
             limit = v.HUGE / (p * largest)
+            if abs(vbar if locked else bias) <= limit and not (locked and errors[j] != 0.0):
+                continue  # the one check below, passed
             where = f"hbar_(n_{j + 1},k) up to {largest:g}, p = {p}"
             checks = [(vbar if locked else bias, "", f"actuators.faults[{i}].value")]
             if locked and errors[j] != 0.0:

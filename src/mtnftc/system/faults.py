@@ -31,6 +31,7 @@ import operator
 import struct
 from dataclasses import dataclass, field, replace
 from functools import cached_property
+from typing import NamedTuple
 
 import numpy as np
 
@@ -45,6 +46,7 @@ __all__ = [
     "LockInPlace",
     "LossOfEffectiveness",
     "PhaseInputs",
+    "PhaseStack",
     "Stuck",
 ]
 
@@ -381,26 +383,62 @@ class PhaseInputs:
 _START_THEN_INDEX = operator.itemgetter(0, 2)  # of an occurrence (start, end, fault index)
 
 
-def _phase(t, w, locked, vbar, bias, ramp_start, ramp_end, stuck, capture) -> PhaseInputs:
-    """Return the :class:`PhaseInputs` of these lists, its cached properties filled in.
+class PhaseStack(NamedTuple):
+    """Every fault phase's numbers, one row per phase (:meth:`ActuatorFaults.phase_stack`).
 
-    Its float fields are views of one array, its slots of another (a batch builds
-    thousands of phases); ``gain``, ``offset`` and ``has_ramp`` are what the properties
-    compute, here from the lists.
+    The arrays the phases' fields are views of: not to be written to.
     """
-    p, has_ramp = len(w), any(map(math.isfinite, ramp_start))
-    gain = [0.0 if off else x for off, x in zip(locked, w, strict=True)]
-    offset = [v if off else b for off, v, b in zip(locked, vbar, bias, strict=True)]
-    floats = np.array(w + vbar + bias + ramp_start + ramp_end + gain + offset, dtype=float)
-    w, vbar, bias, ramp_start, ramp_end, gain, offset = floats.reshape(7, p)  # row views
-    stuck, capture = np.array(stuck + capture).reshape(2, p)
-    phase = PhaseInputs(
-        t, w, np.array(locked, dtype=bool), vbar, bias, ramp_start, ramp_end, stuck, capture
+
+    start: np.ndarray  # (phases,)
+    gain: np.ndarray  # (phases, p): W_j after any ramp, 0 where locked
+    offset: np.ndarray  # (phases, p): V_j
+    stuck: np.ndarray  # (phases, p): slot per actuator, -1 where not stuck
+    capture: np.ndarray  # (phases, p)
+    has_ramp: bool  # whether some phase has a ramp (in force or ended)
+
+
+def _stacked(starts: list, rows: list) -> tuple[tuple[PhaseInputs, ...], PhaseStack]:
+    """Return the :class:`PhaseInputs` of these phases, their cached properties filled in.
+
+    ``rows`` holds each phase's lists ``(w, locked, vbar, bias, ramp_start, ramp_end,
+    stuck, capture)``. The phases' float fields are views of one array, their slots of
+    another (a batch builds thousands of phases): ``gain``, ``offset`` and ``has_ramp``
+    are what the properties compute, here from the lists.
+    """
+    p = len(rows[0][0])
+    floats, slots, lockeds, ramps = [], [], [], []
+    for w, locked, vbar, bias, ramp_start, ramp_end, stuck, capture in rows:
+        gain = [0.0 if off else x for off, x in zip(locked, w, strict=True)]
+        offset = [v if off else b for off, v, b in zip(locked, vbar, bias, strict=True)]
+        floats.append(w + vbar + bias + ramp_start + ramp_end + gain + offset)
+        slots.append(stuck + capture)
+        lockeds.append(locked)
+        ramps.append(any(map(math.isfinite, ramp_start)))
+    table = np.array(floats, dtype=float).reshape(len(rows), 7, p)
+    slot_table = np.array(slots).reshape(len(rows), 2, p)
+    locked_table = np.array(lockeds, dtype=bool)
+    phases = []
+    for q, t in enumerate(starts):
+        w, vbar, bias, ramp_start, ramp_end, gain, offset = table[q]  # row views
+        stuck, capture = slot_table[q]
+        phase = object.__new__(PhaseInputs)  # every field given: nothing to fill in
+        vars(phase).update(
+            start=t, w=w, locked=locked_table[q], vbar=vbar, bias=bias,
+            ramp_start=ramp_start, ramp_end=ramp_end, stuck=stuck, capture=capture,
+            gain=gain, offset=offset, has_ramp=ramps[q],
+        )  # fmt: skip
+        if not ramps[q]:
+            vars(phase)["ramping"] = False
+        phases.append(phase)
+    stack = PhaseStack(
+        np.array(starts, dtype=float),
+        table[:, 5],
+        table[:, 6],
+        slot_table[:, 0],
+        slot_table[:, 1],
+        any(ramps),
     )
-    vars(phase).update(gain=gain, offset=offset, has_ramp=has_ramp)
-    if not has_ramp:
-        vars(phase)["ramping"] = False
-    return phase
+    return tuple(phases), stack
 
 
 def _sum(values: np.ndarray):
@@ -527,9 +565,17 @@ class ActuatorFaults:
         """
         return list(self._phases)
 
-    @cached_property
+    @property
     def _phases(self) -> tuple[PhaseInputs, ...]:
-        """The fault phases (:meth:`phases`).
+        return self._phase_rows[0]
+
+    def phase_stack(self) -> PhaseStack:
+        """Return the numbers of every phase as arrays, one row per phase (not to be written)."""
+        return self._phase_rows[1]
+
+    @cached_property
+    def _phase_rows(self) -> tuple[tuple[PhaseInputs, ...], PhaseStack]:
+        """The fault phases (:meth:`phases`) and their :class:`PhaseStack`.
 
         A sweep over the change times: the occurrences begun and not yet ended are in
         force; on each actuator the one of the latest start (then list order) wins. A
@@ -538,8 +584,9 @@ class ActuatorFaults:
         p, occurrences = self.p, self._sorted_occurrences
         slot_of = {i: k for k, i in enumerate(self._stuck)}
         active: list[tuple[float, float, int]] = []
-        phases, nxt = [], 0
-        for t in [0.0, *(t for t in self._change_times if t > 0.0)]:
+        rows, nxt = [], 0
+        starts = [0.0, *(t for t in self._change_times if t > 0.0)]
+        for t in starts:
             while nxt < len(occurrences) and occurrences[nxt][0] <= t:
                 active.append(occurrences[nxt])
                 nxt += 1
@@ -556,8 +603,8 @@ class ActuatorFaults:
                 stuck[j] = slot_of.get(i, -1)
                 if i in slot_of and a == t:
                     capture[j] = slot_of[i]
-            phases.append(_phase(t, w, locked, vbar, bias, ramp_start, ramp_end, stuck, capture))
-        return tuple(phases)
+            rows.append((w, locked, vbar, bias, ramp_start, ramp_end, stuck, capture))
+        return _stacked(starts, rows)
 
     def phase_terms(self, hbars) -> tuple[list, list]:
         """Return ``h'_{n,k}`` and the locked sum (8) of every phase ``q`` and mode ``k``.
@@ -571,9 +618,13 @@ class ActuatorFaults:
         key = hbar.tobytes()
         memo = self._terms_memo
         if key not in memo:
-            phases = self._phases
-            gains = np.array([ph.gain_at(ph.start) for ph in phases])[:, None, :]
-            offsets = np.array([ph.offset for ph in phases])[:, None, :]
+            stack = self.phase_stack()
+            gains = (  # W_j at each phase's start
+                np.array([ph.gain_at(ph.start) for ph in self._phases])
+                if stack.has_ramp
+                else stack.gain
+            )[:, None, :]
+            offsets = stack.offset[:, None, :]
             # the products in the order of PhaseInputs.h_prime and locked_sum
             h_prime = _sum_rows(gains * hbar[None] * np.asarray(self.rho))
             locked = _sum_rows(hbar[None] * offsets)

@@ -157,17 +157,21 @@ def actuator_table(sc: Scenario) -> np.ndarray:
     stuck slots delivered and captured (-1: none), and where the saturation acts (1: on
     the command, ``implementation.saturation_on``).
     """
-    phases = sc.actuators.phases()
-    act = np.zeros((len(phases), sc.p, len(Act)))
+    stack = sc.actuators.phase_stack()  # every phase's numbers, a row each
+    act = np.zeros((len(stack.start), sc.p, len(Act)))
     saturation, rate_limit = sc.implementation.limits(sc.p)
     act[:, :, Act.RHO] = sc.actuators.rho  # each column for every phase at once
-    act[:, :, Act.W] = [ph.gain_at(ph.start) for ph in phases]
-    act[:, :, Act.LOCK] = [ph.offset for ph in phases]
+    if stack.has_ramp:  # W_j and its slope at each phase's start
+        phases = sc.actuators.phases()
+        act[:, :, Act.W] = [ph.gain_at(ph.start) for ph in phases]
+        act[:, :, Act.W_RATE] = [ph.gain_rate(ph.start) for ph in phases]
+    else:  # constant on every phase: the gains, no slope
+        act[:, :, Act.W] = stack.gain
+    act[:, :, Act.LOCK] = stack.offset
     act[:, :, Act.SAT], act[:, :, Act.RATE] = saturation, rate_limit
-    act[:, :, Act.W_RATE] = [ph.gain_rate(ph.start) for ph in phases]
-    act[:, :, Act.T0] = [[ph.start] for ph in phases]
-    act[:, :, Act.SLOT] = [ph.stuck for ph in phases]
-    act[:, :, Act.CAPTURE] = [ph.capture for ph in phases]
+    act[:, :, Act.T0] = stack.start[:, None]
+    act[:, :, Act.SLOT] = stack.stuck
+    act[:, :, Act.CAPTURE] = stack.capture
     act[:, :, Act.SAT_ON_COMMAND] = float(sc.implementation.saturation_on == "command")
     return act
 
