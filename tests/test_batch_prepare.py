@@ -272,7 +272,24 @@ def _bad_cases() -> list:
             {"switching.s": [2, 3]},
             "switching",
         ),
+        # the fault checks' one test over every phase fails: the loop names the failure
+        (
+            _example1([FLOAT | {"until": 1.5}, FLOAT | {"actuator": 2, "time": 2.0}]),
+            {"actuators.faults[1].time": [2.0, 1.25]},
+            "actuators.faults",
+        ),
+        (_example1([_lock(2, 1.5)]), {"actuators.faults[0].value": [-4.5, -1e308]}, _VALUE),
+        (_example1([]), {"plant.modes[0].hbar[0]": [2.5, 1.5e308]}, "plant.modes[0].hbar"),
+        (
+            _example1([RAMP]),  # h' > 0 at the ramp's start, not at its end
+            {"plant.modes[1].hbar[1]": [-2.0, -2.0], "actuators.faults[0].w": [0.7, 0.6]},
+            "actuators.faults",
+        ),
     ]
+
+
+FLOAT = {"actuator": 1, "kind": "float", "time": 1.0}
+_VALUE = "actuators.faults[0].value"
 
 
 @pytest.mark.parametrize("case", range(len(_bad_cases())))
@@ -300,3 +317,61 @@ def test_the_messages_are_those_of_before():
     assert str(B.prepare_many(base, params).variants[1]) == (
         "controller.q_m: 5 exceeds h_{2,1} = 1 (Assumption 1: 0 < q_m <= h_{i,k})"
     )
+
+
+def test_the_fault_checks_messages_named_by_the_loop():
+    # the phases' one test passes where the loop finds nothing; where it fails the loop
+    # names the first failure, as before
+    expected = [
+        "actuators.faults: every actuator is locked or floating from t = 1.25: the plant is "
+        "not controllable",
+        "actuators.faults[0].value: -1e+308 times hbar, summed over the actuators in the "
+        "locked sum (8), would overflow",
+        "plant.modes[0].hbar: h'_(n,1) = sum_j w_j hbar_(n_j,1) rho_j (8) overflows in fault "
+        "phase 0",
+        "actuators.faults: h'_(n,2) = -0.1 <= 0 in fault phase 1 (from t = 1.5, at t = 3.5)",
+    ]
+    for (base, params, _), want in zip(_bad_cases()[9:], expected, strict=True):
+        assert str(B.prepare_many(base, params).variants[1]).startswith(want)
+
+
+def test_a_field_no_constructor_takes_is_refused_as_replace_refuses_it():
+    base = dataclasses.replace(
+        mtnftc.load_scenario("paper-example-1"),
+        switching=mtnftc.RandomSwitching(2.0, 6.0, seed=0),
+    )
+    try:
+        dataclasses.replace(base.switching, _drawn=1.5)
+    except ValueError as exc:
+        reason = str(exc)
+    got = B.prepare_many(base, {"switching._drawn": [1.5, 2.5]}).variants
+    assert [str(v) for v in got] == [
+        f"switching._drawn: cannot take {x!r} ({reason})" for x in (1.5, 2.5)
+    ]
+
+
+def test_the_phase_stack_holds_every_phases_numbers():
+    # ActuatorFaults.phase_stack: the rows the phases' fields are views of
+    for faults, ramp in (([RAMP, *STUCK], True), (LOCKS, False)):
+        act = _example1(faults).actuators
+        phases, stack = act.phases(), act.phase_stack()
+        assert stack.start.tolist() == [ph.start for ph in phases]
+        for name in ("gain", "offset", "stuck", "capture"):
+            rows = np.array([getattr(ph, name) for ph in phases])
+            got = getattr(stack, name)
+            assert (got.dtype, got.tobytes()) == (rows.dtype, rows.tobytes()), name
+        assert stack.has_ramp is any(ph.has_ramp for ph in phases) is ramp
+
+
+def test_the_segment_groups_are_the_segments():
+    # ClosedLoop.segment_groups: each segment's group holds its mode, phases and terms
+    for sc in (_example1([RAMP, *STUCK]), _example1(LOCKS, detection_delay=0.3)):
+        loop = ClosedLoop(sc)
+        starts, ends, external, groups, index = loop.segment_groups()
+        segments = loop.segments()
+        assert len(segments) == len(starts) == len(index)
+        for seg, start, end, ext, g in zip(segments, starts, ends, external, index, strict=True):
+            mode, phase, known, terms = groups[g]
+            fields = {"start": start, "end": end, "external": ext, "mode": mode}
+            fields |= {"phase": phase, "known": known, **terms}
+            assert dataclasses.asdict(seg) == fields

@@ -33,6 +33,7 @@ import contextlib
 import dataclasses
 import functools
 import gc
+import operator
 import threading
 from collections.abc import Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -176,6 +177,62 @@ def _changed(obj, sub, values: dict, here: str):
     return values[sub] if isinstance(sub, str) else _apply(obj, sub, values, here)
 
 
+def _planned(obj, tree: dict, where: str):
+    """Return ``values -> _apply(obj, tree, values, where)``, the tree walked once.
+
+    For a batch's variants, which change the same fields of one scenario: the paths
+    are checked (:func:`_lookup`) and the objects on the way found once; each variant
+    then only makes its copies. A dataclass is copied as :func:`dataclasses.replace`
+    copies it (its constructor, with the other fields as they are).
+    """
+    if isinstance(obj, tuple):
+        steps = []
+        for head, sub in tree.items():
+            if not isinstance(head, int) or head >= len(obj):
+                raise ScenarioError("index out of range", key=_first(sub))
+            steps.append((head, _step(obj[head], sub, f"{where}[{head}]")))
+
+        def copy_tuple(values: dict) -> tuple:
+            items = list(obj)
+            for head, step in steps:
+                items[head] = step(values)
+            return tuple(items)
+
+        return copy_tuple
+    names = _field_names(type(obj))
+    steps = []
+    for head, sub in tree.items():
+        if isinstance(head, int) or head not in names:
+            raise ScenarioError("no such parameter", key=_first(sub))
+        steps.append((head, _step(getattr(obj, head), sub, f"{where}.{head}" if where else head)))
+    build = _builder(obj, [head for head, _ in steps])
+
+    def copy(values: dict):
+        updates = {head: step(values) for head, step in steps}
+        try:
+            return build(updates)
+        except ScenarioError as exc:
+            raise (exc.at(where) if where else exc) from None
+
+    return copy
+
+
+def _step(obj, sub, here: str):
+    """Return ``values ->`` :func:`_changed` ``(obj, sub, values, here)``."""
+    return operator.itemgetter(sub) if isinstance(sub, str) else _planned(obj, sub, here)
+
+
+def _builder(obj, heads: list):
+    """Return ``updates ->`` the copy of ``obj`` with them, as :func:`_apply` makes it."""
+    if isinstance(obj, Scenario):  # its checks of the parts that did not change passed
+        return lambda updates: replace_parts(obj, **updates)
+    fields = [f for f in dataclasses.fields(obj) if f.init]
+    if not set(heads) <= {f.name for f in fields}:  # replace's error for the others
+        return lambda updates: dataclasses.replace(obj, **updates)
+    cls, kept = type(obj), {f.name: getattr(obj, f.name) for f in fields}
+    return lambda updates: cls(**{**kept, **updates})
+
+
 @functools.cache
 def _field_names(cls: type) -> frozenset:
     """Return the field names of a dataclass (none for any other class)."""
@@ -221,6 +278,8 @@ def _values(values, key: str) -> list:
 
 def _checked(value, current, key: str):
     """Refuse a value that is not of the field's kind (a bool for a number, None...)."""
+    if type(value) is type(current) and type(value) in (float, int):
+        return value  # a number for a number of its kind (no bool): nothing to refuse
     if isinstance(current, bool) or not isinstance(value, bool):
         if value is None:
             raise ScenarioError("expected a value, got None", key=key)
@@ -263,6 +322,7 @@ class _Variants:
         # Paths inside one another are applied one after the other, in the order given.
         self.nested = _nested(self.paths)
         self.tree = _tree([(parts, key) for key, parts in self.paths.items()])  # one shape
+        self.copy = None if self.nested else _planned(scenarios, self.tree, "")
 
     def build(self, lo: int, hi: int) -> list:
         """Return variants ``lo`` to ``hi - 1``."""
@@ -281,7 +341,7 @@ class _Variants:
                 value = values[key] = _checked(arrays[key][i], now, key)
                 if self.nested:
                     sc = _set(sc, [(parts, value, key)])
-            return sc if self.nested else _apply(self.base, self.tree, values, "")
+            return sc if self.nested else self.copy(values)
         except ScenarioError as exc:
             return exc
         except (TypeError, ValueError, OverflowError) as exc:  # a value of no use there

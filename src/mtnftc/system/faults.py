@@ -414,21 +414,24 @@ def _stacked(starts: list, rows: list) -> tuple[tuple[PhaseInputs, ...], PhaseSt
         slots.append(stuck + capture)
         lockeds.append(locked)
         ramps.append(any(map(math.isfinite, ramp_start)))
-    table = np.array(floats, dtype=float).reshape(len(rows), 7, p)
-    slot_table = np.array(slots).reshape(len(rows), 2, p)
+    count = len(rows)
+    table = np.array(floats, dtype=float).reshape(count, 7, p)
+    slot_table = np.array(slots).reshape(count, 2, p)
     locked_table = np.array(lockeds, dtype=bool)
+    # every row's view at once (iterating an array makes them in C)
+    float_rows, slot_rows = list(table.reshape(7 * count, p)), list(slot_table.reshape(-1, p))
     phases = []
-    for q, t in enumerate(starts):
-        w, vbar, bias, ramp_start, ramp_end, gain, offset = table[q]  # row views
-        stuck, capture = slot_table[q]
+    for q, (t, locked, ramp) in enumerate(zip(starts, locked_table, ramps, strict=True)):
+        w, vbar, bias, ramp_start, ramp_end, gain, offset = float_rows[7 * q : 7 * q + 7]
         phase = object.__new__(PhaseInputs)  # every field given: nothing to fill in
-        vars(phase).update(
-            start=t, w=w, locked=locked_table[q], vbar=vbar, bias=bias,
-            ramp_start=ramp_start, ramp_end=ramp_end, stuck=stuck, capture=capture,
-            gain=gain, offset=offset, has_ramp=ramps[q],
-        )  # fmt: skip
-        if not ramps[q]:
-            vars(phase)["ramping"] = False
+        fields = {
+            "start": t, "w": w, "locked": locked, "vbar": vbar, "bias": bias,
+            "ramp_start": ramp_start, "ramp_end": ramp_end, "stuck": slot_rows[2 * q],
+            "capture": slot_rows[2 * q + 1], "gain": gain, "offset": offset, "has_ramp": ramp,
+        }  # fmt: skip
+        if not ramp:
+            fields["ramping"] = False
+        object.__setattr__(phase, "__dict__", fields)
         phases.append(phase)
     stack = PhaseStack(
         np.array(starts, dtype=float),

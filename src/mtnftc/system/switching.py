@@ -46,12 +46,16 @@ class AbstractSwitching(ABC):
         """Return sigma(t) (vectorised over ``t``)."""
         t = np.asarray(t, dtype=float)
         horizon = float(np.max(t)) + 1.0 if t_final is None else float(t_final)
-        try:
-            starts, modes = _segment_arrays(self, horizon)
-        except TypeError:  # an unhashable user-defined signal
-            starts, modes = _segment_arrays.__wrapped__(self, horizon)
+        starts, modes = self._segment_arrays(horizon)
         index = np.searchsorted(starts, t, side="right") - 1
         return modes[np.maximum(index, 0)]
+
+    def _segment_arrays(self, horizon: float) -> tuple[np.ndarray, np.ndarray]:
+        """Return the segments' starts and modes up to ``horizon`` as (read-only) arrays."""
+        try:
+            return _segment_arrays(self, horizon)
+        except TypeError:  # an unhashable user-defined signal
+            return _segment_arrays.__wrapped__(self, horizon)
 
 
 @lru_cache(maxsize=16)
@@ -159,14 +163,23 @@ class RandomSwitching(AbstractSwitching):
             self._drawn[t_final] = self._draw(t_final)
         return list(self._drawn[t_final])
 
+    def _segment_arrays(self, horizon: float) -> tuple[np.ndarray, np.ndarray]:
+        # Kept with the draw: a batch's variants each have a signal of their own, which
+        # the shared cache of the other signals would only hash and evict.
+        key = ("arrays", horizon)
+        if key not in self._drawn:
+            self._drawn[key] = _segment_arrays.__wrapped__(self, horizon)
+        return self._drawn[key]
+
     def _draw(self, t_final: float) -> list[tuple[float, int]]:
         if t_final / self.min_dwell > MAX_SWITCHES:
             raise ScenarioError(
                 f"more than {MAX_SWITCHES} switches up to t_final", key="min_dwell"
             )
         rng = np.random.default_rng(self.seed)
-        t, mode, out = 0.0, self.initial_mode, []
+        t, mode = 0.0, self.initial_mode
         if self.s > 2:
+            out = []
             while t < t_final:
                 out.append((t, mode))
                 t += rng.uniform(self.min_dwell, self.max_dwell)
@@ -175,15 +188,18 @@ class RandomSwitching(AbstractSwitching):
             return out
         # One other mode (or none): its draw, rng.integers(1), is 0 and takes no bits from
         # the stream, so the dwells are the stream's uniforms, drawn a block at a time.
+        # Each block's starts are t, t + d_0, (t + d_0) + d_1, ...: add.accumulate adds
+        # in turn, as t += dwell does, up to the first start at or past t_final.
         block = min(int(t_final / (0.5 * (self.min_dwell + self.max_dwell))) + 8, 4096)
+        starts: list[float] = []
         while t < t_final:
-            for dwell in rng.uniform(self.min_dwell, self.max_dwell, block).tolist():
-                out.append((t, mode))
-                t += dwell
-                mode = 3 - mode if self.s == 2 else mode
-                if t >= t_final:
-                    break
-        return out
+            dwells = rng.uniform(self.min_dwell, self.max_dwell, block)
+            times = np.add.accumulate(np.concatenate(([t], dwells)))
+            take = min(int(times.searchsorted(t_final)), block)  # the starts before t_final
+            starts += times[:take].tolist()
+            t = float(times[take])
+        modes = [mode, 3 - mode] if self.s == 2 else [mode]
+        return list(zip(starts, modes * (len(starts) // len(modes) + 1), strict=False))
 
     def modes_used(self) -> set[int]:  # noqa: D102
         return set(range(1, self.s + 1))

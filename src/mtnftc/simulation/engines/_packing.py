@@ -90,44 +90,62 @@ def segment_table(
 
 def pieces_table(pieces: list[tuple], model: Model, hbar: tuple = (), stuck_at: int = 0):
     """Return :func:`segment_table` of :meth:`~mtnftc.closed_loop.ClosedLoop.segment_pieces`."""
+    group_of: dict = {}  # one group per terms dict
+    groups, index = [], []
+    for _, _, mode, phase, _, known, terms in pieces:
+        g = group_of.get(id(terms))
+        if g is None:
+            g = group_of[id(terms)] = len(groups)
+            groups.append((mode, phase, known, terms))
+        index.append(g)
+    starts, ends, external = ([piece[k] for piece in pieces] for k in (0, 1, 4))
+    return groups_table(starts, ends, external, groups, index, model, hbar, stuck_at)
+
+
+def groups_table(
+    starts: list,
+    ends: list,
+    external: list,
+    groups: list,
+    index: list,
+    model: Model,
+    hbar: tuple = (),
+    stuck_at: int = 0,
+) -> np.ndarray:
+    """Return :func:`segment_table` of :meth:`~mtnftc.closed_loop.ClosedLoop.segment_groups`.
+
+    The columns a segment's mode and phases set are made once per group, then gathered
+    for every segment (a batch packs thousands of tables, a few groups each).
+    """
     p = len(hbar[0]) if hbar else 0
-    table = np.zeros((len(pieces), Seg.HBAR + 2 * p))
-    if not pieces:
+    table = np.zeros((len(starts), Seg.HBAR + 2 * p))
+    if not starts:
         return table
-    # The columns a segment's mode and phases set, one row per terms dict, gathered for
-    # every segment (a batch packs thousands of tables, a few such rows each).
-    tails: dict = {}
-    tail_rows, index, heads = [], [], []
-    for start, end, mode, phase, external, _, terms in pieces:
-        row = tails.get(id(terms))
-        if row is None:
-            row = tails[id(terms)] = len(tail_rows)
-            tail = [
-                mode,
-                model.groups[mode - 1],
-                model.offsets[mode - 1],
-                phase,
-                terms["h_prime"],
-                terms["locked_sum"],
-                terms["ctrl_h_prime"],
-                terms["ctrl_locked_sum"],
-                terms["h_prime_rate"],
-                terms["ctrl_h_prime_rate"],
-            ]
-            if p:
-                tail += hbar[mode - 1]
-                tail += terms["ctrl_stuck"] or (-1.0,) * p
-            tail_rows.append(tail)
-        index.append(row)
-        heads.append((start, end, float(external)))
-    table[:, _SEG_HEAD] = heads
+    tail_rows = []
+    for mode, phase, _, terms in groups:
+        tail = [
+            mode,
+            model.groups[mode - 1],
+            model.offsets[mode - 1],
+            phase,
+            terms["h_prime"],
+            terms["locked_sum"],
+            terms["ctrl_h_prime"],
+            terms["ctrl_locked_sum"],
+            terms["h_prime_rate"],
+            terms["ctrl_h_prime_rate"],
+        ]
+        if p:
+            tail += hbar[mode - 1]
+            tail += terms["ctrl_stuck"] or (-1.0,) * p
+        tail_rows.append(tail)
+    table[:, Seg.START], table[:, Seg.END], table[:, Seg.EXTERNAL] = starts, ends, external
     table[:, Seg.STUCK_AT] = stuck_at
     table[:, _tail_columns(p)] = np.array(tail_rows, dtype=float)[index]
     return table
 
 
-# The columns of pieces_table's rows: each segment's own, then those of its terms.
-_SEG_HEAD = np.array([Seg.START, Seg.END, Seg.EXTERNAL], dtype=np.intp)
+# The columns of groups_table's rows of a group's terms.
 _SEG_TERMS = [
     Seg.MODE,
     Seg.GROUP,
@@ -319,8 +337,8 @@ def pack(
     hbar = tuple(m.hbar for m in sc.plant.modes)
     stuck_at = loop.stuck_start if loop.stuck_count else 0
     if segments is None and not state:  # no Segment objects (a batch packs thousands)
-        pieces = loop.segment_pieces()
-        nseg, table = len(pieces), pieces_table(pieces, model, hbar, stuck_at)
+        groups = loop.segment_groups()
+        nseg, table = len(groups[0]), groups_table(*groups, model, hbar, stuck_at)
     else:
         segments = loop.segments() if segments is None else segments
         nseg = len(segments)

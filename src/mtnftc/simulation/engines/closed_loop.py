@@ -21,7 +21,6 @@ loss of effectiveness with a ramp makes ``h'`` affine in ``t`` on a segment: a
 
 from __future__ import annotations
 
-import itertools
 import math
 from dataclasses import dataclass
 from functools import cached_property
@@ -203,8 +202,20 @@ class ClosedLoop:
         """Return :meth:`segments` as ``(start, end, mode, phase, external, known, terms)``.
 
         ``terms`` holds the segment's other fields by name; it is shared by the segments
-        of one mode and phases (do not change it). A batch packs thousands of segment
-        tables from these, without a :class:`Segment` per row.
+        of one mode and phases (do not change it).
+        """
+        starts, ends, external, groups, index = self.segment_groups()
+        return [
+            (start, end, groups[g][0], groups[g][1], ext, groups[g][2], groups[g][3])
+            for start, end, ext, g in zip(starts, ends, external, index, strict=True)
+        ]
+
+    def segment_groups(self) -> tuple[list, list, list, list, list]:
+        """Return :meth:`segment_pieces` as ``(starts, ends, external, groups, index)``.
+
+        ``groups`` holds ``(mode, phase, known, terms)`` once for the segments that share
+        them, ``index`` each segment's group (a batch packs thousands of segment tables
+        from these, without a tuple or :class:`Segment` per row).
         """
         sc = self.scenario
         t_final = sc.simulation.t_final
@@ -214,7 +225,7 @@ class ClosedLoop:
         starts = np.asarray(edges[:-1])
         modes = np.asarray(sc.switching.mode_at(starts, t_final)).reshape(-1)
         change_times = np.array([t for t in sc.actuators.change_times if t > 0.0])
-        phase_of = np.searchsorted(change_times, starts, side="right")
+        phase_of = change_times.searchsorted(starts, side="right")
         known_of = (  # without a detection delay the detection times are the change times
             phase_of
             if sc.implementation.detection_delay == 0.0
@@ -222,18 +233,23 @@ class ClosedLoop:
         )
         if isinstance(sc.switching, StateSwitching):  # the mode at x(0); later ones at run time
             modes = np.full(len(starts), self.region_mode(self.initial_region()))
-        out = []
-        rows = zip(
-            itertools.pairwise(edges),
-            modes.tolist(),
-            phase_of.tolist(),
-            known_of.tolist(),
-            strict=True,
+        begins = edges[:-1]
+        keys = zip(modes.tolist(), phase_of.tolist(), known_of.tolist(), strict=True)
+        if any(ph.has_ramp for ph in self.phases):  # h' depends on t: the start too
+            keys = ((*key, start) for key, start in zip(keys, begins, strict=True))
+        group_of: dict = {}
+        index, groups = [], []
+        for key, start in zip(keys, begins, strict=True):
+            g = group_of.get(key)
+            if g is None:
+                g = group_of[key] = len(groups)
+                mode, q, known = key[:3]
+                groups.append((mode, q, known, self._terms(mode, q, known, start)))
+            index.append(g)
+        external = (
+            [False] * len(begins) if ext is None else [start >= ext.time for start in begins]
         )
-        for (start, end), mode, q, known in rows:
-            external = ext is not None and start >= ext.time
-            out.append((start, end, mode, q, external, known, self._terms(mode, q, known, start)))
-        return out
+        return begins, edges[1:], external, groups, index
 
     def _terms(self, mode: int, q: int, known: int, start: float) -> dict:
         """Return the plant's and the controller's ``h'`` and locked sums (8), cached.
