@@ -12,8 +12,10 @@ call, ``run_packed``) measured in the same rounds.
 
 Prints medians over the repeats; ``--run`` also times the batch prepared whole then run
 (``prepare_many`` + ``run_prepared``, no overlap) and, from the CPU times, the rate it
-would reach on idle cores. ``--rate``: per round, the driver call (median of 10), then
-simulate_many and the batch prepared whole, each once, in turn; medians of the rounds.
+would reach on idle cores, and the making of the metrics from the run's records (the
+Python work after each compiled call, CPU per variant). ``--rate``: per round, the
+driver call (median of 10), then simulate_many and the batch prepared whole, each once,
+in turn; medians of the rounds.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from dataclasses import replace
 import numpy as np
 
 import mtnftc
-from mtnftc.simulation.batch import prepare_many, run_prepared
+from mtnftc.simulation.batch import _metrics, _rows, _run, prepare_many, run_prepared
 from mtnftc.simulation.engines._packing import pack, resolve_method
 from mtnftc.simulation.engines.closed_loop import ClosedLoop
 from mtnftc.simulation.engines.compiled import load_compiled, run_packed
@@ -89,6 +91,21 @@ def rate(count: int, rounds: int, threads: int) -> dict:
     return out
 
 
+def metrics_cpu(prepared, threads: int, repeat: int) -> float:
+    """Return the CPU seconds of making a run batch's metrics (rows, then columns), min."""
+    b = prepared
+    records = _run(b.packed, b.tab, b.address, threads, b.p)
+    times = []
+    for _ in range(repeat):
+        c0 = time.thread_time()
+        rows: list = [None] * len(b.variants)
+        for i, row in zip(b.valid, _rows(b.variants, b.valid, records, b.label), strict=True):
+            rows[i] = row
+        _metrics(b.variants, rows, b.p)
+        times.append(time.thread_time() - c0)
+    return min(times)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--count", type=int, default=1000)
@@ -142,6 +159,8 @@ def main() -> int:
             f"{run:.2f} ms CPU per variant over all threads, so on {args.threads} idle cores "
             f"about {1e3 / (prep + run / args.threads):.0f} variants/s"
         )
+        made = metrics_cpu(prepared, args.threads, args.repeat)
+        print(f"metrics: {made * ms:.3f} ms CPU per variant (min of {args.repeat})")
     if args.profile:
         import cProfile
         import pstats

@@ -478,14 +478,18 @@ class ActuatorFaults:
     faults: tuple = ()
 
     def __post_init__(self) -> None:
-        rho = v.vector(self.rho, "rho", check=v.positive)
+        rho = self.rho
+        if type(rho) is not tuple or not all(
+            type(x) is float and 0.0 < x <= v.HUGE for x in rho
+        ):  # what v.vector returns as it is (a batch's copies keep a checked rho)
+            rho = v.vector(rho, "rho", check=v.positive)
         if not rho:
             raise ScenarioError("needs at least one actuator", key="rho")
         object.__setattr__(self, "rho", rho)
         faults = tuple(self.faults)
-        names = ", ".join(k.__name__ for k in _KINDS)
         for i, fault in enumerate(faults):
             if not isinstance(fault, _KINDS):
+                names = ", ".join(k.__name__ for k in _KINDS)
                 raise ScenarioError(
                     f"expected one of {names}, got {type(fault).__name__}", key=f"faults[{i}]"
                 )

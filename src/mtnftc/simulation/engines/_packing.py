@@ -12,7 +12,6 @@ so the segments of a run are derived in one place for both engines.
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -118,52 +117,33 @@ def groups_table(
     for every segment (a batch packs thousands of tables, a few groups each).
     """
     p = len(hbar[0]) if hbar else 0
-    table = np.zeros((len(starts), Seg.HBAR + 2 * p))
     if not starts:
-        return table
-    tail_rows = []
+        return np.zeros((0, Seg.HBAR + 2 * p))
+    rows = []  # a group's row, columns in the order of Seg (its segments' own: 0)
     for mode, phase, _, terms in groups:
-        tail = [
+        row = [
+            0.0,  # START
+            0.0,  # END
             mode,
             model.groups[mode - 1],
             model.offsets[mode - 1],
-            phase,
+            0.0,  # EXTERNAL
             terms["h_prime"],
             terms["locked_sum"],
             terms["ctrl_h_prime"],
             terms["ctrl_locked_sum"],
+            phase,
             terms["h_prime_rate"],
             terms["ctrl_h_prime_rate"],
+            stuck_at,
         ]
         if p:
-            tail += hbar[mode - 1]
-            tail += terms["ctrl_stuck"] or (-1.0,) * p
-        tail_rows.append(tail)
+            row += hbar[mode - 1]
+            row += terms["ctrl_stuck"] or (-1.0,) * p
+        rows.append(row)
+    table = np.array(rows, dtype=float)[index]
     table[:, Seg.START], table[:, Seg.END], table[:, Seg.EXTERNAL] = starts, ends, external
-    table[:, Seg.STUCK_AT] = stuck_at
-    table[:, _tail_columns(p)] = np.array(tail_rows, dtype=float)[index]
     return table
-
-
-# The columns of groups_table's rows of a group's terms.
-_SEG_TERMS = [
-    Seg.MODE,
-    Seg.GROUP,
-    Seg.OFFSET,
-    Seg.PHASE,
-    Seg.H_PRIME,
-    Seg.LOCKED_SUM,
-    Seg.CTRL_H_PRIME,
-    Seg.CTRL_LOCKED_SUM,
-    Seg.H_PRIME_RATE,
-    Seg.CTRL_H_PRIME_RATE,
-]
-
-
-@functools.cache
-def _tail_columns(p: int) -> np.ndarray:
-    """Return the columns of a terms row with ``p`` actuators (then hbar, the stuck slots)."""
-    return np.array([*_SEG_TERMS, *range(Seg.HBAR, Seg.HBAR + 2 * p)], dtype=np.intp)
 
 
 def actuator_table(sc: Scenario) -> np.ndarray:
