@@ -601,15 +601,17 @@ class ActuatorFaults:
             w, locked, vbar, bias = [1.0] * p, [False] * p, [0.0] * p, [0.0] * p
             ramp_start, ramp_end = [math.nan] * p, [math.nan] * p
             stuck, capture = [-1] * p, [-1] * p
-            for a, _, i in sorted(active, key=_START_THEN_INDEX):  # latest last
+            in_force = sorted(active, key=_START_THEN_INDEX) if len(active) > 1 else active
+            for a, _, i in in_force:  # latest last
                 fault = self.faults[i]
                 j = fault.actuator - 1
                 locked[j], vbar[j], w[j], bias[j] = fault.action()
                 ramp = getattr(fault, "ramp", None)
                 ramp_start[j], ramp_end[j] = (a, a + ramp) if ramp is not None else (math.nan,) * 2
-                stuck[j] = slot_of.get(i, -1)
-                if i in slot_of and a == t:
-                    capture[j] = slot_of[i]
+                if slot_of:  # stuck faults
+                    stuck[j] = slot_of.get(i, -1)
+                    if i in slot_of and a == t:
+                        capture[j] = slot_of[i]
             rows.append((w, locked, vbar, bias, ramp_start, ramp_end, stuck, capture))
         return _stacked(starts, rows)
 

@@ -177,9 +177,8 @@ class RandomSwitching(AbstractSwitching):
                 f"more than {MAX_SWITCHES} switches up to t_final", key="min_dwell"
             )
         rng = np.random.default_rng(self.seed)
-        t, mode = 0.0, self.initial_mode
+        t, mode, out = 0.0, self.initial_mode, []
         if self.s > 2:
-            out = []
             while t < t_final:
                 out.append((t, mode))
                 t += rng.uniform(self.min_dwell, self.max_dwell)
@@ -188,18 +187,15 @@ class RandomSwitching(AbstractSwitching):
             return out
         # One other mode (or none): its draw, rng.integers(1), is 0 and takes no bits from
         # the stream, so the dwells are the stream's uniforms, drawn a block at a time.
-        # Each block's starts are t, t + d_0, (t + d_0) + d_1, ...: add.accumulate adds
-        # in turn, as t += dwell does, up to the first start at or past t_final.
         block = min(int(t_final / (0.5 * (self.min_dwell + self.max_dwell))) + 8, 4096)
-        starts: list[float] = []
         while t < t_final:
-            dwells = rng.uniform(self.min_dwell, self.max_dwell, block)
-            times = np.add.accumulate(np.concatenate(([t], dwells)))
-            take = min(int(times.searchsorted(t_final)), block)  # the starts before t_final
-            starts += times[:take].tolist()
-            t = float(times[take])
-        modes = [mode, 3 - mode] if self.s == 2 else [mode]
-        return list(zip(starts, modes * (len(starts) // len(modes) + 1), strict=False))
+            for dwell in rng.uniform(self.min_dwell, self.max_dwell, block).tolist():
+                out.append((t, mode))
+                t += dwell
+                mode = 3 - mode if self.s == 2 else mode
+                if t >= t_final:
+                    break
+        return out
 
     def modes_used(self) -> set[int]:  # noqa: D102
         return set(range(1, self.s + 1))

@@ -55,7 +55,7 @@ def settle_time(sc: Scenario) -> float:
 
 def windows_of(sc: Scenario) -> list[float]:
     """Return the fault times inside the horizon (actuator and external), sorted."""
-    times = set(sc.actuators.times)
+    times = {f.time for f in sc.actuators.faults}  # the onsets (ActuatorFaults.times)
     if sc.plant.external_fault is not None:
         times.add(sc.plant.external_fault.time)
     return sorted(t for t in times if t < sc.simulation.t_final)
