@@ -124,7 +124,7 @@ def _set(obj, changes: list, where: str = ""):
     name the full key path.
     """
     values = {path: value for _, value, path in changes}
-    return _apply(obj, _tree([(parts, path) for parts, _, path in changes]), values, where)
+    return _planned(obj, _tree([(parts, path) for parts, _, path in changes]), where)(values)
 
 
 def _tree(paths: list) -> dict:
@@ -148,42 +148,15 @@ def _first(node) -> str:
     return node
 
 
-def _apply(obj, tree: dict, values: dict, where: str):
-    """Return a copy of ``obj`` (at ``where``) with ``values[path]`` at each leaf of ``tree``."""
-    if isinstance(obj, tuple):
-        items = list(obj)
-        for head, sub in tree.items():
-            if not isinstance(head, int) or head >= len(obj):
-                raise ScenarioError("index out of range", key=_first(sub))
-            items[head] = _changed(obj[head], sub, values, f"{where}[{head}]")
-        return tuple(items)
-    names = _field_names(type(obj))
-    updates = {}
-    for head, sub in tree.items():
-        if isinstance(head, int) or head not in names:
-            raise ScenarioError("no such parameter", key=_first(sub))
-        here = f"{where}.{head}" if where else head
-        updates[head] = _changed(getattr(obj, head), sub, values, here)
-    try:
-        if isinstance(obj, Scenario):  # its checks of the parts that did not change passed
-            return replace_parts(obj, **updates)
-        return dataclasses.replace(obj, **updates)
-    except ScenarioError as exc:
-        raise (exc.at(where) if where else exc) from None
-
-
-def _changed(obj, sub, values: dict, here: str):
-    """Return ``obj`` (at ``here``) after the changes below it, or the value replacing it."""
-    return values[sub] if isinstance(sub, str) else _apply(obj, sub, values, here)
-
-
 def _planned(obj, tree: dict, where: str):
-    """Return ``values -> _apply(obj, tree, values, where)``, the tree walked once.
+    """Return ``values ->`` a copy of ``obj`` (at ``where``), ``values[path]`` at each leaf.
 
-    For a batch's variants, which change the same fields of one scenario: the paths
-    are checked (:func:`_lookup`) and the objects on the way found once; each variant
-    then only makes its copies. A dataclass is copied as :func:`dataclasses.replace`
-    copies it (its constructor, with the other fields as they are).
+    ``tree`` is :func:`_tree`'s, walked once: a batch's variants change the same fields
+    of one scenario, so the paths are checked and the objects on the way found once,
+    and each variant then only makes its copies. A dataclass is copied as
+    :func:`dataclasses.replace` copies it (its constructor, with the other fields as
+    they are), a scenario by :func:`~mtnftc.scenario.core.replace_parts`. Errors name
+    the full key path.
     """
     if isinstance(obj, tuple):
         steps = []
@@ -218,12 +191,12 @@ def _planned(obj, tree: dict, where: str):
 
 
 def _step(obj, sub, here: str):
-    """Return ``values ->`` :func:`_changed` ``(obj, sub, values, here)``."""
+    """Return ``values ->`` ``obj`` (at ``here``) after the changes below it, or its value."""
     return operator.itemgetter(sub) if isinstance(sub, str) else _planned(obj, sub, here)
 
 
 def _builder(obj, heads: list):
-    """Return ``updates ->`` the copy of ``obj`` with them, as :func:`_apply` makes it."""
+    """Return ``updates ->`` the copy of ``obj`` with them (fields by name)."""
     if isinstance(obj, Scenario):  # its checks of the parts that did not change passed
         return lambda updates: replace_parts(obj, **updates)
     fields = [f for f in dataclasses.fields(obj) if f.init]
