@@ -375,3 +375,14 @@ def test_the_segment_groups_are_the_segments():
             fields = {"start": start, "end": end, "external": ext, "mode": mode}
             fields |= {"phase": phase, "known": known, **terms}
             assert dataclasses.asdict(seg) == fields
+
+
+def test_replace_parts_copies_the_fields_and_refuses_an_unknown_one():
+    from mtnftc.scenario.core import replace_parts
+
+    sc = _example1(STUCK)
+    switching = mtnftc.PeriodicSwitching(1.5)
+    assert replace_parts(sc, switching=switching) == dataclasses.replace(sc, switching=switching)
+    assert vars(replace_parts(sc)) == vars(sc)
+    with pytest.raises(TypeError, match="Scenario has no field 'nope'"):
+        replace_parts(sc, switching=switching, nope=1.5)

@@ -199,13 +199,12 @@ class Scenario:
         self._check_offsets(errors)
         with np.errstate(over="ignore"):  # an overflowing h' is refused below
             at_start, _ = self.actuators.phase_terms(tuple(m.hbar for m in self.plant.modes))
-        stack = self.actuators.phase_stack()
-        if (
-            not stack.has_ramp  # h' constant on each phase: its value at the start
-            and stack.gain.any(axis=1).all()
-            and all(0.0 < hp <= v.HUGE for row in at_start for hp in row)
-        ):
-            return  # what the loop below finds (it names the first failure)
+        # Without a ramp h' is constant on each phase; if every one is a positive finite
+        # number (so some W_j is not 0), the loop below finds nothing: it names the
+        # first failure.
+        ramps = self.actuators.phase_stack().has_ramp
+        if not ramps and all(0.0 < hp <= v.HUGE for row in at_start for hp in row):
+            return
         phases = self.actuators.phases()
         for q, phase in enumerate(phases):
             if not np.count_nonzero(phase.gain):  # every W_j is 0
@@ -426,12 +425,13 @@ def replace_parts(sc: Scenario, **parts) -> Scenario:
         As building the copy would.
     """
     names = _field_names(type(sc))
-    unknown = sorted(set(parts) - set(names))
-    if unknown:
+    if not parts.keys() <= _field_set(type(sc)):
+        unknown = sorted(set(parts) - set(names))
         raise TypeError(f"{type(sc).__name__} has no field {unknown[0]!r}")
     out = object.__new__(type(sc))
-    for name in names:
-        object.__setattr__(out, name, parts[name] if name in parts else getattr(sc, name))
+    fields = {name: getattr(sc, name) for name in names}
+    fields.update(parts)
+    object.__setattr__(out, "__dict__", fields)  # a frozen dataclass's fields, set at once
     out._check(parts.keys())
     return out
 
@@ -439,3 +439,8 @@ def replace_parts(sc: Scenario, **parts) -> Scenario:
 @functools.cache
 def _field_names(cls: type) -> tuple[str, ...]:
     return tuple(f.name for f in fields(cls))
+
+
+@functools.cache
+def _field_set(cls: type) -> frozenset:
+    return frozenset(_field_names(cls))
