@@ -12,6 +12,7 @@ so the segments of a run are derived in one place for both engines.
 
 from __future__ import annotations
 
+import operator
 from dataclasses import dataclass
 
 import numpy as np
@@ -348,6 +349,7 @@ READS = {
     "ipar": ("controller", "plant"),  # _method_ipar
 }
 """The parts of a scenario each piece of :func:`pack` that a batch shares reads."""
+_READERS = {piece: operator.attrgetter(*names) for piece, names in READS.items()}  # tuples
 
 
 def _shared(shared: dict | None, piece: str, sc: Scenario, make):
@@ -358,7 +360,7 @@ def _shared(shared: dict | None, piece: str, sc: Scenario, make):
     """
     if shared is None:
         return make()
-    parts = tuple(getattr(sc, name) for name in READS[piece])
+    parts = _READERS[piece](sc)
     key = (piece, *map(id, parts))
     if key not in shared:
         shared[key] = (parts, make())
