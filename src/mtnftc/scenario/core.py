@@ -197,9 +197,15 @@ class Scenario:
         except ScenarioError as exc:
             raise exc.at("implementation") from None
         self._check_offsets(errors)
-        phases = self.actuators.phases()
         with np.errstate(over="ignore"):  # an overflowing h' is refused below
             at_start, _ = self.actuators.phase_terms(tuple(m.hbar for m in self.plant.modes))
+        # Without a ramp h' is constant on each phase; if every one is a positive finite
+        # number (so some W_j is not 0), the loop below finds nothing: it names the
+        # first failure.
+        ramps = self.actuators.phase_stack().has_ramp
+        if not ramps and all(0.0 < hp <= v.HUGE for row in at_start for hp in row):
+            return
+        phases = self.actuators.phases()
         for q, phase in enumerate(phases):
             if not np.count_nonzero(phase.gain):  # every W_j is 0
                 raise ScenarioError(
@@ -238,13 +244,20 @@ class Scenario:
         term below the largest double over p keeps every sum finite.
         """
         p = self.p
-        for i, fault in enumerate(self.actuators.faults):
+        faults = self.actuators.faults
+        if not faults:
+            return
+        hbars = (m.hbar for m in self.plant.modes)  # each actuator's largest |hbar_(n_j,k)|
+        largests = [max(map(abs, column)) for column in zip(*hbars, strict=True)]
+        for i, fault in enumerate(faults):
             locked, vbar, _, bias = fault.action()
             j = fault.actuator - 1
-            largest = max(abs(mode.hbar[j]) for mode in self.plant.modes)
+            largest = largests[j]
             if largest == 0.0:
                 continue
             limit = v.HUGE / (p * largest)
+            if abs(vbar if locked else bias) <= limit and not (locked and errors[j] != 0.0):
+                continue  # the one check below, passed
             where = f"hbar_(n_{j + 1},k) up to {largest:g}, p = {p}"
             checks = [(vbar if locked else bias, "", f"actuators.faults[{i}].value")]
             if locked and errors[j] != 0.0:
@@ -412,12 +425,13 @@ def replace_parts(sc: Scenario, **parts) -> Scenario:
         As building the copy would.
     """
     names = _field_names(type(sc))
-    unknown = sorted(set(parts) - set(names))
-    if unknown:
+    if not parts.keys() <= _field_set(type(sc)):
+        unknown = sorted(set(parts) - set(names))
         raise TypeError(f"{type(sc).__name__} has no field {unknown[0]!r}")
     out = object.__new__(type(sc))
-    for name in names:
-        object.__setattr__(out, name, parts[name] if name in parts else getattr(sc, name))
+    fields = {name: getattr(sc, name) for name in names}
+    fields.update(parts)
+    object.__setattr__(out, "__dict__", fields)  # a frozen dataclass's fields, set at once
     out._check(parts.keys())
     return out
 
@@ -425,3 +439,8 @@ def replace_parts(sc: Scenario, **parts) -> Scenario:
 @functools.cache
 def _field_names(cls: type) -> tuple[str, ...]:
     return tuple(f.name for f in fields(cls))
+
+
+@functools.cache
+def _field_set(cls: type) -> frozenset:
+    return frozenset(_field_names(cls))

@@ -33,6 +33,7 @@ import contextlib
 import dataclasses
 import functools
 import gc
+import operator
 import threading
 from collections.abc import Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -152,7 +153,7 @@ def _set(obj, changes: list, where: str = ""):
     name the full key path.
     """
     values = {path: value for _, value, path in changes}
-    return _apply(obj, _tree([(parts, path) for parts, _, path in changes]), values, where)
+    return _planned(obj, _tree([(parts, path) for parts, _, path in changes]), where)(values)
 
 
 def _tree(paths: list) -> dict:
@@ -176,33 +177,62 @@ def _first(node) -> str:
     return node
 
 
-def _apply(obj, tree: dict, values: dict, where: str):
-    """Return a copy of ``obj`` (at ``where``) with ``values[path]`` at each leaf of ``tree``."""
+def _planned(obj, tree: dict, where: str):
+    """Return ``values ->`` a copy of ``obj`` (at ``where``), ``values[path]`` at each leaf.
+
+    ``tree`` is :func:`_tree`'s, walked once: a batch's variants change the same fields
+    of one scenario, so the paths are checked and the objects on the way found once,
+    and each variant then only makes its copies. A dataclass is copied as
+    :func:`dataclasses.replace` copies it (its constructor, with the other fields as
+    they are), a scenario by :func:`~mtnftc.scenario.core.replace_parts`. Errors name
+    the full key path.
+    """
     if isinstance(obj, tuple):
-        items = list(obj)
+        steps = []
         for head, sub in tree.items():
             if not isinstance(head, int) or head >= len(obj):
                 raise ScenarioError("index out of range", key=_first(sub))
-            items[head] = _changed(obj[head], sub, values, f"{where}[{head}]")
-        return tuple(items)
+            steps.append((head, _step(obj[head], sub, f"{where}[{head}]")))
+
+        def copy_tuple(values: dict) -> tuple:
+            items = list(obj)
+            for head, step in steps:
+                items[head] = step(values)
+            return tuple(items)
+
+        return copy_tuple
     names = _field_names(type(obj))
-    updates = {}
+    steps = []
     for head, sub in tree.items():
         if isinstance(head, int) or head not in names:
             raise ScenarioError("no such parameter", key=_first(sub))
-        here = f"{where}.{head}" if where else head
-        updates[head] = _changed(getattr(obj, head), sub, values, here)
-    try:
-        if isinstance(obj, Scenario):  # its checks of the parts that did not change passed
-            return replace_parts(obj, **updates)
-        return dataclasses.replace(obj, **updates)
-    except ScenarioError as exc:
-        raise (exc.at(where) if where else exc) from None
+        steps.append((head, _step(getattr(obj, head), sub, f"{where}.{head}" if where else head)))
+    build = _builder(obj, [head for head, _ in steps])
+
+    def copy(values: dict):
+        updates = {head: step(values) for head, step in steps}
+        try:
+            return build(updates)
+        except ScenarioError as exc:
+            raise (exc.at(where) if where else exc) from None
+
+    return copy
 
 
-def _changed(obj, sub, values: dict, here: str):
-    """Return ``obj`` (at ``here``) after the changes below it, or the value replacing it."""
-    return values[sub] if isinstance(sub, str) else _apply(obj, sub, values, here)
+def _step(obj, sub, here: str):
+    """Return ``values ->`` ``obj`` (at ``here``) after the changes below it, or its value."""
+    return operator.itemgetter(sub) if isinstance(sub, str) else _planned(obj, sub, here)
+
+
+def _builder(obj, heads: list):
+    """Return ``updates ->`` the copy of ``obj`` with them (fields by name)."""
+    if isinstance(obj, Scenario):  # its checks of the parts that did not change passed
+        return lambda updates: replace_parts(obj, **updates)
+    fields = [f for f in dataclasses.fields(obj) if f.init]
+    if not set(heads) <= {f.name for f in fields}:  # replace's error for the others
+        return lambda updates: dataclasses.replace(obj, **updates)
+    cls, kept = type(obj), {f.name: getattr(obj, f.name) for f in fields}
+    return lambda updates: cls(**{**kept, **updates})
 
 
 @functools.cache
@@ -250,6 +280,8 @@ def _values(values, key: str) -> list:
 
 def _checked(value, current, key: str):
     """Refuse a value that is not of the field's kind (a bool for a number, None...)."""
+    if type(value) is type(current) and type(value) in (float, int):
+        return value  # a number for a number of its kind (no bool): nothing to refuse
     if isinstance(current, bool) or not isinstance(value, bool):
         if value is None:
             raise ScenarioError("expected a value, got None", key=key)
@@ -292,6 +324,7 @@ class _Variants:
         # Paths inside one another are applied one after the other, in the order given.
         self.nested = _nested(self.paths)
         self.tree = _tree([(parts, key) for key, parts in self.paths.items()])  # one shape
+        self.copy = None if self.nested else _planned(scenarios, self.tree, "")
 
     def build(self, lo: int, hi: int) -> list:
         """Return variants ``lo`` to ``hi - 1``."""
@@ -310,7 +343,7 @@ class _Variants:
                 value = values[key] = _checked(arrays[key][i], now, key)
                 if self.nested:
                     sc = _set(sc, [(parts, value, key)])
-            return sc if self.nested else _apply(self.base, self.tree, values, "")
+            return sc if self.nested else self.copy(values)
         except ScenarioError as exc:
             return exc
         except (TypeError, ValueError, OverflowError) as exc:  # a value of no use there

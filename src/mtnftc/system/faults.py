@@ -31,6 +31,7 @@ import operator
 import struct
 from dataclasses import dataclass, field, replace
 from functools import cached_property
+from typing import NamedTuple
 
 import numpy as np
 
@@ -45,6 +46,7 @@ __all__ = [
     "LockInPlace",
     "LossOfEffectiveness",
     "PhaseInputs",
+    "PhaseStack",
     "Stuck",
 ]
 
@@ -381,26 +383,65 @@ class PhaseInputs:
 _START_THEN_INDEX = operator.itemgetter(0, 2)  # of an occurrence (start, end, fault index)
 
 
-def _phase(t, w, locked, vbar, bias, ramp_start, ramp_end, stuck, capture) -> PhaseInputs:
-    """Return the :class:`PhaseInputs` of these lists, its cached properties filled in.
+class PhaseStack(NamedTuple):
+    """Every fault phase's numbers, one row per phase (:meth:`ActuatorFaults.phase_stack`).
 
-    Its float fields are views of one array, its slots of another (a batch builds
-    thousands of phases); ``gain``, ``offset`` and ``has_ramp`` are what the properties
-    compute, here from the lists.
+    The arrays the phases' fields are views of: not to be written to.
     """
-    p, has_ramp = len(w), any(map(math.isfinite, ramp_start))
-    gain = [0.0 if off else x for off, x in zip(locked, w, strict=True)]
-    offset = [v if off else b for off, v, b in zip(locked, vbar, bias, strict=True)]
-    floats = np.array(w + vbar + bias + ramp_start + ramp_end + gain + offset, dtype=float)
-    w, vbar, bias, ramp_start, ramp_end, gain, offset = floats.reshape(7, p)  # row views
-    stuck, capture = np.array(stuck + capture).reshape(2, p)
-    phase = PhaseInputs(
-        t, w, np.array(locked, dtype=bool), vbar, bias, ramp_start, ramp_end, stuck, capture
+
+    start: np.ndarray  # (phases,)
+    gain: np.ndarray  # (phases, p): W_j after any ramp, 0 where locked
+    offset: np.ndarray  # (phases, p): V_j
+    stuck: np.ndarray  # (phases, p): slot per actuator, -1 where not stuck
+    capture: np.ndarray  # (phases, p)
+    has_ramp: bool  # whether some phase has a ramp (in force or ended)
+
+
+def _stacked(starts: list, rows: list) -> tuple[tuple[PhaseInputs, ...], PhaseStack]:
+    """Return the :class:`PhaseInputs` of these phases, their cached properties filled in.
+
+    ``rows`` holds each phase's lists ``(w, locked, vbar, bias, ramp_start, ramp_end,
+    stuck, capture)``. The phases' float fields are views of one array, their slots of
+    another (a batch builds thousands of phases): ``gain``, ``offset`` and ``has_ramp``
+    are what the properties compute, here from the lists.
+    """
+    p = len(rows[0][0])
+    floats, slots, lockeds, ramps = [], [], [], []
+    for w, locked, vbar, bias, ramp_start, ramp_end, stuck, capture in rows:
+        gain = [0.0 if off else x for off, x in zip(locked, w, strict=True)]
+        offset = [v if off else b for off, v, b in zip(locked, vbar, bias, strict=True)]
+        floats.append(w + vbar + bias + ramp_start + ramp_end + gain + offset)
+        slots.append(stuck + capture)
+        lockeds.append(locked)
+        ramps.append(any(map(math.isfinite, ramp_start)))
+    count = len(rows)
+    table = np.array(floats, dtype=float).reshape(count, 7, p)
+    slot_table = np.array(slots).reshape(count, 2, p)
+    locked_table = np.array(lockeds, dtype=bool)
+    # every row's view at once (iterating an array makes them in C)
+    float_rows, slot_rows = list(table.reshape(7 * count, p)), list(slot_table.reshape(-1, p))
+    phases = []
+    for q, (t, locked, ramp) in enumerate(zip(starts, locked_table, ramps, strict=True)):
+        w, vbar, bias, ramp_start, ramp_end, gain, offset = float_rows[7 * q : 7 * q + 7]
+        phase = object.__new__(PhaseInputs)  # every field given: nothing to fill in
+        fields = {
+            "start": t, "w": w, "locked": locked, "vbar": vbar, "bias": bias,
+            "ramp_start": ramp_start, "ramp_end": ramp_end, "stuck": slot_rows[2 * q],
+            "capture": slot_rows[2 * q + 1], "gain": gain, "offset": offset, "has_ramp": ramp,
+        }  # fmt: skip
+        if not ramp:
+            fields["ramping"] = False
+        object.__setattr__(phase, "__dict__", fields)
+        phases.append(phase)
+    stack = PhaseStack(
+        np.array(starts, dtype=float),
+        table[:, 5],
+        table[:, 6],
+        slot_table[:, 0],
+        slot_table[:, 1],
+        any(ramps),
     )
-    vars(phase).update(gain=gain, offset=offset, has_ramp=has_ramp)
-    if not has_ramp:
-        vars(phase)["ramping"] = False
-    return phase
+    return tuple(phases), stack
 
 
 def _sum(values: np.ndarray):
@@ -437,14 +478,18 @@ class ActuatorFaults:
     faults: tuple = ()
 
     def __post_init__(self) -> None:
-        rho = v.vector(self.rho, "rho", check=v.positive)
+        rho = self.rho
+        if type(rho) is not tuple or not all(
+            type(x) is float and 0.0 < x <= v.HUGE for x in rho
+        ):  # what v.vector returns as it is (a batch's copies keep a checked rho)
+            rho = v.vector(rho, "rho", check=v.positive)
         if not rho:
             raise ScenarioError("needs at least one actuator", key="rho")
         object.__setattr__(self, "rho", rho)
         faults = tuple(self.faults)
-        names = ", ".join(k.__name__ for k in _KINDS)
         for i, fault in enumerate(faults):
             if not isinstance(fault, _KINDS):
+                names = ", ".join(k.__name__ for k in _KINDS)
                 raise ScenarioError(
                     f"expected one of {names}, got {type(fault).__name__}", key=f"faults[{i}]"
                 )
@@ -527,9 +572,17 @@ class ActuatorFaults:
         """
         return list(self._phases)
 
-    @cached_property
+    @property
     def _phases(self) -> tuple[PhaseInputs, ...]:
-        """The fault phases (:meth:`phases`).
+        return self._phase_rows[0]
+
+    def phase_stack(self) -> PhaseStack:
+        """Return the numbers of every phase as arrays, one row per phase (not to be written)."""
+        return self._phase_rows[1]
+
+    @cached_property
+    def _phase_rows(self) -> tuple[tuple[PhaseInputs, ...], PhaseStack]:
+        """The fault phases (:meth:`phases`) and their :class:`PhaseStack`.
 
         A sweep over the change times: the occurrences begun and not yet ended are in
         force; on each actuator the one of the latest start (then list order) wins. A
@@ -538,8 +591,9 @@ class ActuatorFaults:
         p, occurrences = self.p, self._sorted_occurrences
         slot_of = {i: k for k, i in enumerate(self._stuck)}
         active: list[tuple[float, float, int]] = []
-        phases, nxt = [], 0
-        for t in [0.0, *(t for t in self._change_times if t > 0.0)]:
+        rows, nxt = [], 0
+        starts = [0.0, *(t for t in self._change_times if t > 0.0)]
+        for t in starts:
             while nxt < len(occurrences) and occurrences[nxt][0] <= t:
                 active.append(occurrences[nxt])
                 nxt += 1
@@ -547,17 +601,19 @@ class ActuatorFaults:
             w, locked, vbar, bias = [1.0] * p, [False] * p, [0.0] * p, [0.0] * p
             ramp_start, ramp_end = [math.nan] * p, [math.nan] * p
             stuck, capture = [-1] * p, [-1] * p
-            for a, _, i in sorted(active, key=_START_THEN_INDEX):  # latest last
+            in_force = sorted(active, key=_START_THEN_INDEX) if len(active) > 1 else active
+            for a, _, i in in_force:  # latest last
                 fault = self.faults[i]
                 j = fault.actuator - 1
                 locked[j], vbar[j], w[j], bias[j] = fault.action()
                 ramp = getattr(fault, "ramp", None)
                 ramp_start[j], ramp_end[j] = (a, a + ramp) if ramp is not None else (math.nan,) * 2
-                stuck[j] = slot_of.get(i, -1)
-                if i in slot_of and a == t:
-                    capture[j] = slot_of[i]
-            phases.append(_phase(t, w, locked, vbar, bias, ramp_start, ramp_end, stuck, capture))
-        return tuple(phases)
+                if slot_of:  # stuck faults
+                    stuck[j] = slot_of.get(i, -1)
+                    if i in slot_of and a == t:
+                        capture[j] = slot_of[i]
+            rows.append((w, locked, vbar, bias, ramp_start, ramp_end, stuck, capture))
+        return _stacked(starts, rows)
 
     def phase_terms(self, hbars) -> tuple[list, list]:
         """Return ``h'_{n,k}`` and the locked sum (8) of every phase ``q`` and mode ``k``.
@@ -571,9 +627,13 @@ class ActuatorFaults:
         key = hbar.tobytes()
         memo = self._terms_memo
         if key not in memo:
-            phases = self._phases
-            gains = np.array([ph.gain_at(ph.start) for ph in phases])[:, None, :]
-            offsets = np.array([ph.offset for ph in phases])[:, None, :]
+            stack = self.phase_stack()
+            gains = (  # W_j at each phase's start
+                np.array([ph.gain_at(ph.start) for ph in self._phases])
+                if stack.has_ramp
+                else stack.gain
+            )[:, None, :]
+            offsets = stack.offset[:, None, :]
             # the products in the order of PhaseInputs.h_prime and locked_sum
             h_prime = _sum_rows(gains * hbar[None] * np.asarray(self.rho))
             locked = _sum_rows(hbar[None] * offsets)

@@ -46,12 +46,16 @@ class AbstractSwitching(ABC):
         """Return sigma(t) (vectorised over ``t``)."""
         t = np.asarray(t, dtype=float)
         horizon = float(np.max(t)) + 1.0 if t_final is None else float(t_final)
-        try:
-            starts, modes = _segment_arrays(self, horizon)
-        except TypeError:  # an unhashable user-defined signal
-            starts, modes = _segment_arrays.__wrapped__(self, horizon)
+        starts, modes = self._segment_arrays(horizon)
         index = np.searchsorted(starts, t, side="right") - 1
         return modes[np.maximum(index, 0)]
+
+    def _segment_arrays(self, horizon: float) -> tuple[np.ndarray, np.ndarray]:
+        """Return the segments' starts and modes up to ``horizon`` as (read-only) arrays."""
+        try:
+            return _segment_arrays(self, horizon)
+        except TypeError:  # an unhashable user-defined signal
+            return _segment_arrays.__wrapped__(self, horizon)
 
 
 @lru_cache(maxsize=16)
@@ -158,6 +162,14 @@ class RandomSwitching(AbstractSwitching):
         if t_final not in self._drawn:
             self._drawn[t_final] = self._draw(t_final)
         return list(self._drawn[t_final])
+
+    def _segment_arrays(self, horizon: float) -> tuple[np.ndarray, np.ndarray]:
+        # Kept with the draw: a batch's variants each have a signal of their own, which
+        # the shared cache of the other signals would only hash and evict.
+        key = ("arrays", horizon)
+        if key not in self._drawn:
+            self._drawn[key] = _segment_arrays.__wrapped__(self, horizon)
+        return self._drawn[key]
 
     def _draw(self, t_final: float) -> list[tuple[float, int]]:
         if t_final / self.min_dwell > MAX_SWITCHES:

@@ -12,7 +12,7 @@ so the segments of a run are derived in one place for both engines.
 
 from __future__ import annotations
 
-import functools
+import operator
 from dataclasses import dataclass
 
 import numpy as np
@@ -56,7 +56,7 @@ def settle_time(sc: Scenario) -> float:
 
 def windows_of(sc: Scenario) -> list[float]:
     """Return the fault times inside the horizon (actuator and external), sorted."""
-    times = set(sc.actuators.times)
+    times = {f.time for f in sc.actuators.faults}  # the onsets (ActuatorFaults.times)
     if sc.plant.external_fault is not None:
         times.add(sc.plant.external_fault.time)
     return sorted(t for t in times if t < sc.simulation.t_final)
@@ -90,62 +90,61 @@ def segment_table(
 
 def pieces_table(pieces: list[tuple], model: Model, hbar: tuple = (), stuck_at: int = 0):
     """Return :func:`segment_table` of :meth:`~mtnftc.closed_loop.ClosedLoop.segment_pieces`."""
+    group_of: dict = {}  # one group per terms dict
+    groups, index = [], []
+    for _, _, mode, phase, _, known, terms in pieces:
+        g = group_of.get(id(terms))
+        if g is None:
+            g = group_of[id(terms)] = len(groups)
+            groups.append((mode, phase, known, terms))
+        index.append(g)
+    starts, ends, external = ([piece[k] for piece in pieces] for k in (0, 1, 4))
+    return groups_table(starts, ends, external, groups, index, model, hbar, stuck_at)
+
+
+def groups_table(
+    starts: list,
+    ends: list,
+    external: list,
+    groups: list,
+    index: list,
+    model: Model,
+    hbar: tuple = (),
+    stuck_at: int = 0,
+) -> np.ndarray:
+    """Return :func:`segment_table` of :meth:`~mtnftc.closed_loop.ClosedLoop.segment_groups`.
+
+    The columns a segment's mode and phases set are made once per group, then gathered
+    for every segment (a batch packs thousands of tables, a few groups each).
+    """
     p = len(hbar[0]) if hbar else 0
-    table = np.zeros((len(pieces), Seg.HBAR + 2 * p))
-    if not pieces:
-        return table
-    # The columns a segment's mode and phases set, one row per terms dict, gathered for
-    # every segment (a batch packs thousands of tables, a few such rows each).
-    tails: dict = {}
-    tail_rows, index, heads = [], [], []
-    for start, end, mode, phase, external, _, terms in pieces:
-        row = tails.get(id(terms))
-        if row is None:
-            row = tails[id(terms)] = len(tail_rows)
-            tail = [
-                mode,
-                model.groups[mode - 1],
-                model.offsets[mode - 1],
-                phase,
-                terms["h_prime"],
-                terms["locked_sum"],
-                terms["ctrl_h_prime"],
-                terms["ctrl_locked_sum"],
-                terms["h_prime_rate"],
-                terms["ctrl_h_prime_rate"],
-            ]
-            if p:
-                tail += hbar[mode - 1]
-                tail += terms["ctrl_stuck"] or (-1.0,) * p
-            tail_rows.append(tail)
-        index.append(row)
-        heads.append((start, end, float(external)))
-    table[:, _SEG_HEAD] = heads
-    table[:, Seg.STUCK_AT] = stuck_at
-    table[:, _tail_columns(p)] = np.array(tail_rows, dtype=float)[index]
+    if not starts:
+        return np.zeros((0, Seg.HBAR + 2 * p))
+    rows = []  # a group's row, columns in the order of Seg (its segments' own: 0)
+    for mode, phase, _, terms in groups:
+        row = [
+            0.0,  # START
+            0.0,  # END
+            mode,
+            model.groups[mode - 1],
+            model.offsets[mode - 1],
+            0.0,  # EXTERNAL
+            terms["h_prime"],
+            terms["locked_sum"],
+            terms["ctrl_h_prime"],
+            terms["ctrl_locked_sum"],
+            phase,
+            terms["h_prime_rate"],
+            terms["ctrl_h_prime_rate"],
+            stuck_at,
+        ]
+        if p:
+            row += hbar[mode - 1]
+            row += terms["ctrl_stuck"] or (-1.0,) * p
+        rows.append(row)
+    table = np.array(rows, dtype=float)[index]
+    table[:, Seg.START], table[:, Seg.END], table[:, Seg.EXTERNAL] = starts, ends, external
     return table
-
-
-# The columns of pieces_table's rows: each segment's own, then those of its terms.
-_SEG_HEAD = np.array([Seg.START, Seg.END, Seg.EXTERNAL], dtype=np.intp)
-_SEG_TERMS = [
-    Seg.MODE,
-    Seg.GROUP,
-    Seg.OFFSET,
-    Seg.PHASE,
-    Seg.H_PRIME,
-    Seg.LOCKED_SUM,
-    Seg.CTRL_H_PRIME,
-    Seg.CTRL_LOCKED_SUM,
-    Seg.H_PRIME_RATE,
-    Seg.CTRL_H_PRIME_RATE,
-]
-
-
-@functools.cache
-def _tail_columns(p: int) -> np.ndarray:
-    """Return the columns of a terms row with ``p`` actuators (then hbar, the stuck slots)."""
-    return np.array([*_SEG_TERMS, *range(Seg.HBAR, Seg.HBAR + 2 * p)], dtype=np.intp)
 
 
 def actuator_table(sc: Scenario) -> np.ndarray:
@@ -157,17 +156,21 @@ def actuator_table(sc: Scenario) -> np.ndarray:
     stuck slots delivered and captured (-1: none), and where the saturation acts (1: on
     the command, ``implementation.saturation_on``).
     """
-    phases = sc.actuators.phases()
-    act = np.zeros((len(phases), sc.p, len(Act)))
+    stack = sc.actuators.phase_stack()  # every phase's numbers, a row each
+    act = np.zeros((len(stack.start), sc.p, len(Act)))
     saturation, rate_limit = sc.implementation.limits(sc.p)
     act[:, :, Act.RHO] = sc.actuators.rho  # each column for every phase at once
-    act[:, :, Act.W] = [ph.gain_at(ph.start) for ph in phases]
-    act[:, :, Act.LOCK] = [ph.offset for ph in phases]
+    if stack.has_ramp:  # W_j and its slope at each phase's start
+        phases = sc.actuators.phases()
+        act[:, :, Act.W] = [ph.gain_at(ph.start) for ph in phases]
+        act[:, :, Act.W_RATE] = [ph.gain_rate(ph.start) for ph in phases]
+    else:  # constant on every phase: the gains, no slope
+        act[:, :, Act.W] = stack.gain
+    act[:, :, Act.LOCK] = stack.offset
     act[:, :, Act.SAT], act[:, :, Act.RATE] = saturation, rate_limit
-    act[:, :, Act.W_RATE] = [ph.gain_rate(ph.start) for ph in phases]
-    act[:, :, Act.T0] = [[ph.start] for ph in phases]
-    act[:, :, Act.SLOT] = [ph.stuck for ph in phases]
-    act[:, :, Act.CAPTURE] = [ph.capture for ph in phases]
+    act[:, :, Act.T0] = stack.start[:, None]
+    act[:, :, Act.SLOT] = stack.stuck
+    act[:, :, Act.CAPTURE] = stack.capture
     act[:, :, Act.SAT_ON_COMMAND] = float(sc.implementation.saturation_on == "command")
     return act
 
@@ -315,8 +318,8 @@ def pack(
     hbar = tuple(m.hbar for m in sc.plant.modes)
     stuck_at = loop.stuck_start if loop.stuck_count else 0
     if segments is None and not state:  # no Segment objects (a batch packs thousands)
-        pieces = loop.segment_pieces()
-        nseg, table = len(pieces), pieces_table(pieces, model, hbar, stuck_at)
+        groups = loop.segment_groups()
+        nseg, table = len(groups[0]), groups_table(*groups, model, hbar, stuck_at)
     else:
         segments = loop.segments() if segments is None else segments
         nseg = len(segments)
@@ -346,6 +349,7 @@ READS = {
     "ipar": ("controller", "plant"),  # _method_ipar
 }
 """The parts of a scenario each piece of :func:`pack` that a batch shares reads."""
+_READERS = {piece: operator.attrgetter(*names) for piece, names in READS.items()}  # tuples
 
 
 def _shared(shared: dict | None, piece: str, sc: Scenario, make):
@@ -356,7 +360,7 @@ def _shared(shared: dict | None, piece: str, sc: Scenario, make):
     """
     if shared is None:
         return make()
-    parts = tuple(getattr(sc, name) for name in READS[piece])
+    parts = _READERS[piece](sc)
     key = (piece, *map(id, parts))
     if key not in shared:
         shared[key] = (parts, make())
