@@ -210,24 +210,27 @@ BUILD_IMPORTS = textwrap.dedent(
     """
     import sys
 
-    class Absent:  # the build environment has neither (pyproject.toml's build-system)
+    class Absent:  # the build environment has no SymPy (pyproject.toml's build-system)
         def find_spec(self, name, path=None, target=None):
-            if name.split(".")[0] in ("sympy", "scipy"):
+            if name.split(".")[0] == "sympy":
                 raise ImportError(f"{name} is not in the build environment")
 
     sys.meta_path.insert(0, Absent())
     from mtnftc.simulation.engines import _build, _kernels
 
-    _kernels.driver_source(), _kernels._signatures(), _kernels.callee_signatures()
-    _kernels._driver_name()
+    source = _kernels.driver_source()
+    _kernels._signatures(), _kernels.callee_signatures(), _kernels._driver_name()
+    # the driver module's own imports, as the build executes it (its functions not jitted)
+    exec(compile(source, "<driver>", "exec"), {"__name__": "mtnftc_driver_check"})
     print("ok")
     """
 )
 
 
-def test_the_build_needs_neither_sympy_nor_scipy():
-    # pyproject.toml's build-system requires numba and NumPy only: the driver's build
-    # (its module, the source, the entry points' types) must import nothing else.
+def test_the_build_needs_no_sympy():
+    # pyproject.toml's build-system requires numba, NumPy and SciPy, not SymPy: the
+    # driver's build (its module and source, the entry points' types, the driver
+    # module's own imports) must not import it.
     proc = subprocess.run(
         [sys.executable, "-c", BUILD_IMPORTS], capture_output=True, text=True, timeout=120
     )
