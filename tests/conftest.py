@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import signal
 import sys
 
 import pytest
@@ -44,3 +45,19 @@ def example1():
 def example2():
     """The paper-example-2 scenario."""
     return load_scenario("paper-example-2")
+
+
+def _sigint_default() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+@pytest.fixture(scope="session")
+def sigint_default():
+    """Return the ``preexec_fn`` of a child process that a test interrupts with SIGINT.
+
+    A process started in the background of a shell (or by a runner that does so) inherits
+    SIGINT ignored, and Python then installs no ``KeyboardInterrupt`` handler: the
+    child would rightly not see the signal. The child gets SIGINT's default disposition,
+    as a command started from a terminal has it.
+    """
+    return _sigint_default

@@ -454,7 +454,7 @@ def test_engine_failure_is_one_line(tmp_path, monkeypatch):
     assert not (tmp_path / "e").exists()
 
 
-def _run_and_interrupt(out: Path, delay: float) -> tuple[int, str, str]:
+def _run_and_interrupt(out: Path, delay: float, preexec) -> tuple[int, str, str]:
     proc = subprocess.Popen(
         [
             sys.executable,
@@ -475,6 +475,7 @@ def _run_and_interrupt(out: Path, delay: float) -> tuple[int, str, str]:
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        preexec_fn=preexec,
     )
     time.sleep(delay)
     proc.send_signal(signal.SIGINT)
@@ -483,10 +484,10 @@ def _run_and_interrupt(out: Path, delay: float) -> tuple[int, str, str]:
 
 
 @pytest.mark.slow
-def test_ctrl_c_in_a_subprocess(tmp_path):
+def test_ctrl_c_in_a_subprocess(tmp_path, sigint_default):
     out = tmp_path / "sig"
     for delay in (3.0, 8.0):  # a busy machine may still be importing after the first delay
-        code, stdout, stderr = _run_and_interrupt(out, delay)
+        code, stdout, stderr = _run_and_interrupt(out, delay, sigint_default)
         if "PARTIAL: interrupted" in stdout:
             break
     assert code == 130, stderr

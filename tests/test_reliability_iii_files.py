@@ -360,7 +360,7 @@ JOBS = {
 
 @pytest.mark.slow
 @pytest.mark.parametrize("case", list(JOBS))
-def test_signal_ends_the_command(tmp_path, case):
+def test_signal_ends_the_command(tmp_path, case, sigint_default):
     """A real signal once the work has started (a chunk written, a generation logged)."""
     job, sig, code, check = JOBS[case]
     args, started = job(tmp_path)
@@ -372,6 +372,7 @@ def test_signal_ends_the_command(tmp_path, case):
             stderr=err,
             text=True,
             env=_env(),
+            preexec_fn=sigint_default,
         )
         deadline = time.monotonic() + WAIT
         while not started(err_path.read_text()) and proc.poll() is None:
