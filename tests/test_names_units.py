@@ -6,6 +6,9 @@ import matplotlib
 
 matplotlib.use("Agg")
 
+
+import re
+
 import numpy as np
 import pytest
 
@@ -192,3 +195,23 @@ def test_the_api_takes_the_labels_and_checks_them():
     assert plant.names == ("c", "T") and plant.mode_names == ()
     with pytest.raises(mtnftc.ScenarioError, match=r"input_units: expected p = 2 input units"):
         mtnftc.Plant(modes=modes, x0=x0, input_units=["K/s"])
+
+
+def test_the_report_names_the_inputs_and_gives_the_units(runs, tmp_path):
+    from mtnftc.output import write_run
+    from mtnftc.studies.report import report_html
+
+    plain, named = runs
+    write_run(plain, tmp_path / "plain", figures="none")
+    write_run(named, tmp_path / "named", figures="none")
+    rows = {}
+    for which in ("plain", "named"):
+        page = report_html(tmp_path / which)
+        rows[which] = dict(
+            re.findall(r"<tr><td>([^<]*)</td><td class=\"num\">[^<]*</td><td>([^<]*)</td>", page)
+        )
+    assert rows["plain"]["rms tracking error, funnel settled"] == "y&#x27;s unit"
+    assert rows["named"]["rms tracking error, funnel settled"] == "mol/l"  # the output's
+    assert rows["named"]["max |u_j| (commands, per actuator): coolant, heater"] == "K/s"
+    assert rows["named"]["control energy, integral of sum u_j^2"] == "(K/s)^2 s"
+    assert rows["named"]["max |x_i| (plant states)"] == "x&#x27;s unit"  # mol/l and K differ

@@ -21,11 +21,18 @@ import base64
 import html
 import json
 import os
+import re
+import sys
 from pathlib import Path
 
 from mtnftc._base.files import atomic_write_text
 from mtnftc.output import OutputFolderError, check_output_file
 from mtnftc.simulation.metrics import metric_name
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
 
 __all__ = [
     "GENERATOR",
@@ -460,7 +467,7 @@ def _run_section(run: dict, index: int) -> str:
             "<h3>Claims</h3>",
             _claims_table(run["summary"]),
             "<h3>Metrics</h3>",
-            _metrics_table(m),
+            _metrics_table(m, _labels(run["toml"])),
             "<h3>Summary</h3>",
             f"<pre>{_e(run['summary'])}</pre>",
             "<details><summary>Resolved scenario (scenario.toml)</summary>",
@@ -522,11 +529,16 @@ def _claims_line(summary: str) -> str:
     return lines[-1] if lines else ""
 
 
-def _metrics_table(metrics: dict) -> str:
-    """Return the metrics by their readable names, rounded for reading, with units and keys."""
+def _metrics_table(metrics: dict, labels: dict | None = None) -> str:
+    """Return the metrics by their readable names, rounded for reading, with units and keys.
+
+    ``labels`` (:func:`_labels`): the run's input names and its output's, states' and
+    inputs' units, which take the place of ``u_j`` and of the registry's "y's unit".
+    """
+    labels = labels or {}
     rows = [
-        f'<tr><td>{_e(_label(key))}</td><td class="num">{_e(_value(value, READ))}</td>'
-        f'<td>{_e(_unit(key))}</td><td class="key">{_e(key)}</td></tr>'
+        f'<tr><td>{_e(_label(key, labels))}</td><td class="num">{_e(_value(value, READ))}</td>'
+        f'<td>{_e(_unit(key, labels))}</td><td class="key">{_e(key)}</td></tr>'
         for key, value in _flatten(metrics)
     ]
     body = "\n".join(rows)
@@ -536,15 +548,67 @@ def _metrics_table(metrics: dict) -> str:
     )
 
 
-def _label(key: str) -> str:
-    """Return a metric's readable name (:data:`~mtnftc.simulation.metrics.METRIC_NAMES`)."""
-    entry = metric_name(key)
-    return entry[0] if entry else key
+def _labels(toml_text: str) -> dict:
+    """Return the ``[plant]`` names and units of a run's ``scenario.toml`` that the tables use.
+
+    ``inputs``: the input names (empty: none given); ``y``, ``x``, ``u``: the unit of the
+    output (the first state's), of the states and of the inputs, where the file gives one
+    (the states' and the inputs' only if they all share it). Nothing for a file that
+    does not parse: the registry's generic names stay.
+    """
+    try:
+        plant = tomllib.loads(toml_text).get("plant", {})
+    except (tomllib.TOMLDecodeError, RecursionError):
+        return {}
+    plant = plant if isinstance(plant, dict) else {}
+
+    def strings(key: str) -> list[str]:
+        value = plant.get(key, [])
+        return [v for v in value if isinstance(v, str)] if isinstance(value, list) else []
+
+    def shared(units: list[str]) -> str:
+        return units[0] if units and units[0] and len(set(units)) == 1 else ""
+
+    units, inputs = strings("units"), strings("input_units")
+    return {
+        "inputs": strings("input_names"),
+        "y": units[0] if units else "",
+        "x": shared(units),
+        "u": shared(inputs),
+    }
 
 
-def _unit(key: str) -> str:
+_INPUT_METRIC = re.compile(r"(max_abs_input|max_abs_actuator_output)_(\d+)")
+
+
+def _label(key: str, labels: dict | None = None) -> str:
+    """Return a metric's readable name (:data:`~mtnftc.simulation.metrics.METRIC_NAMES`).
+
+    With the run's input names (``labels``, :func:`_labels`): ``max |coolant| (command)``
+    for ``max |u_1| (command)``.
+    """
     entry = metric_name(key)
-    return entry[1] if entry else ""
+    name = entry[0] if entry else key
+    names = (labels or {}).get("inputs", [])
+    found = _INPUT_METRIC.fullmatch(key)
+    if names and found and 0 < int(found.group(2)) <= len(names):
+        j = int(found.group(2))
+        return name.replace(f"u_{j}", names[j - 1]).replace(f"v_{j}", names[j - 1])
+    if names and key in ("max_abs_input", "max_abs_actuator_output"):
+        return f"{name}: {', '.join(names)}"
+    return name
+
+
+def _unit(key: str, labels: dict | None = None) -> str:
+    """Return a metric's unit, the registry's generic one made the run's (``labels``)."""
+    entry = metric_name(key)
+    unit = entry[1] if entry else ""
+    for generic, mark in (("y's unit", "y"), ("x's unit", "x"), ("u's unit", "u")):
+        given = (labels or {}).get(mark, "")
+        if given and generic in unit:
+            power = unit != generic  # u's unit^2 s: a compound unit
+            unit = unit.replace(generic, f"({given})" if power and "/" in given else given)
+    return unit
 
 
 def _flatten(value: object, prefix: str = "") -> list[tuple[str, object]]:
