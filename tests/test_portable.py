@@ -235,3 +235,24 @@ def test_the_build_needs_no_sympy():
         [sys.executable, "-c", BUILD_IMPORTS], capture_output=True, text=True, timeout=120
     )
     assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr
+
+
+def test_an_interrupted_wait_ends_the_segment_build(tmp_path, monkeypatch):
+    folder = tmp_path / ".segment-x"
+    folder.mkdir()
+    proc = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    build = _portable.SegmentBuild(proc, folder)
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(proc, "communicate", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        _portable.take_segment(build, tmp_path / "driver" / "x.py", "x")
+    assert proc.poll() is not None and not folder.exists()
+
+
+def test_one_core_starts_no_second_process(tmp_path, monkeypatch):
+    monkeypatch.setattr(_portable, "_cores", lambda: 1)
+    assert _portable.start_segment_build(tmp_path / "driver" / "mtnftc_driver_x.py") is None
+    assert not list(tmp_path.iterdir())

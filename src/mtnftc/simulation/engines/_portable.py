@@ -161,6 +161,12 @@ def _function_of(file: Path, name: str) -> str:
     return file.name[len(name) + 1 :].split(".")[0]
 
 
+def _cores() -> int:
+    """Return the number of cores this process may run on (all of them where not known)."""
+    affinity = getattr(os, "sched_getaffinity", None)  # Linux; not macOS
+    return len(affinity(0)) if affinity is not None else os.cpu_count() or 1
+
+
 def start_segment_build(entry: Path) -> SegmentBuild | None:
     """Start compiling the segment loop of the driver module file ``entry`` in a new process.
 
@@ -169,7 +175,7 @@ def start_segment_build(entry: Path) -> SegmentBuild | None:
     for it. None (nothing started) on a single core, or where the loop is cached.
     """
     name, cache = entry.stem, entry.parent / "__pycache__"
-    if len(os.sched_getaffinity(0)) < 2 or any(cache.glob(f"{name}.run_segment-*.nbi")):
+    if _cores() < 2 or any(cache.glob(f"{name}.run_segment-*.nbi")):
         return None
     folder = Path(tempfile.mkdtemp(prefix=".segment-", dir=entry.parent.parent))
     cmd, env = _build_command(folder, "--segment")
@@ -197,7 +203,12 @@ def take_segment(build: SegmentBuild, entry: str | Path, name: str, cancel: bool
     try:
         if cancel:
             build.process.kill()
-        _, err = build.process.communicate()
+        try:
+            _, err = build.process.communicate()
+        except BaseException:  # a Ctrl-C while waiting: the second process goes too
+            build.process.kill()
+            build.process.wait()
+            raise
         side = build.folder / "driver"
         if cancel or build.process.returncode != 0 or not _manifest_ok(side, name):
             if not cancel:
