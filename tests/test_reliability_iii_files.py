@@ -315,9 +315,14 @@ def _sweep_job(tmp_path: Path) -> tuple[list[str], object]:
     return ["sweep", str(spec), "--out", str(out)], lambda err: first.exists()
 
 
+TUNE_GENERATIONS = 100
+
+
 def _tune_job(tmp_path: Path) -> tuple[list[str], object]:
     sets = ["simulation.t_final=200", "simulation.output_dt=1"]
-    spec = _tune_spec(tmp_path, sets, popsize=8, maxiter=12)
+    # A generation takes some 30 ms: enough of them that the signal, 0.2-0.3 s after the
+    # first, falls inside the search.
+    spec = _tune_spec(tmp_path, sets, popsize=8, maxiter=TUNE_GENERATIONS)
     return ["tune", str(spec), "--out", str(tmp_path / "out")], (
         lambda err: "tune: generation 0/" in err
     )
@@ -339,7 +344,7 @@ def _check_sweep(out: Path) -> None:
 
 def _check_tune(out: Path) -> None:
     summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
-    assert summary["status"] == "interrupted" and summary["generations"] < 12
+    assert summary["status"] == "interrupted" and summary["generations"] < TUNE_GENERATIONS
     rows = (out / "history.csv").read_text(encoding="utf-8").splitlines()[1:]
     assert rows and len(rows) % 8 == 0  # whole generations only
     assert (out / "convergence.png").stat().st_size > 0 and (out / "best.toml").is_file()
