@@ -256,3 +256,14 @@ def test_one_core_starts_no_second_process(tmp_path, monkeypatch):
     monkeypatch.setattr(_portable, "_cores", lambda: 1)
     assert _portable.start_segment_build(tmp_path / "driver" / "mtnftc_driver_x.py") is None
     assert not list(tmp_path.iterdir())
+
+
+def test_clearing_the_driver_removes_a_killed_builds_folder(tmp_path, monkeypatch):
+    import mtnftc
+
+    monkeypatch.setenv("MTNFTC_CACHE_DIR", str(tmp_path))
+    left = tmp_path / ".segment-abc" / "driver" / "__pycache__"
+    left.mkdir(parents=True)
+    (left / "x.nbc").write_bytes(b"\x00" * 100)
+    assert mtnftc.cache_clear() == 0 and left.exists()  # the models only
+    assert mtnftc.cache_clear(driver=True) == 100 and not (tmp_path / ".segment-abc").exists()

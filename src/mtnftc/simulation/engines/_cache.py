@@ -355,10 +355,15 @@ def cache_info() -> dict:
 def cache_clear(*, driver: bool = False) -> int:
     """Remove the model entries and scenario records (and with ``driver=True`` the driver).
 
+    With the driver go the folders a driver build's second process left behind, should
+    the build have been killed (``.segment-*``, :func:`._portable.start_segment_build`).
     Returns the bytes freed.
     """
     root = cache_dir()
     freed = 0
+    for side in sorted(root.glob(".segment-*")) if driver else ():
+        freed += _size(f for f in side.rglob("*") if f.is_file())
+        shutil.rmtree(side, ignore_errors=True)
     if (root / "scenarios").is_dir():
         freed += _size((root / "scenarios").glob("*.json"))
         shutil.rmtree(root / "scenarios")
