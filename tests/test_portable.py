@@ -178,7 +178,7 @@ def _side_build(tmp_path: Path, code: int) -> _portable.SegmentBuild:
 def test_a_failed_segment_build_is_said_and_leaves_nothing(tmp_path, caplog):
     build = _side_build(tmp_path, 3)
     entry = tmp_path / "driver" / "mtnftc_driver_x.py"
-    assert not _portable.take_segment(build, entry, "mtnftc_driver_x")
+    assert not _portable.take_segment(build, entry)
     assert "segment loop's build failed (exit code 3)" in caplog.text
     assert not build.folder.exists() and not (tmp_path / "driver").exists()
 
@@ -195,7 +195,7 @@ def test_the_segment_build_adds_only_the_functions_not_held(tmp_path):
     cache.mkdir(parents=True)
     for f in ("bare-4.py311.nbi", "bare-4.py311.1.nbc"):  # this process's own
         (cache / f"{name}.{f}").write_text(f"own {f}")
-    assert _portable.take_segment(build, cache.parent / f"{name}.py", name)
+    assert _portable.take_segment(build, cache.parent / f"{name}.py")
     files = {f.name[len(name) + 1 :]: f.read_text() for f in cache.iterdir()}
     assert files == {
         "run_segment-9.py311.nbi": "side run_segment-9.py311.nbi",
@@ -248,7 +248,7 @@ def test_an_interrupted_wait_ends_the_segment_build(tmp_path, monkeypatch):
 
     monkeypatch.setattr(proc, "communicate", interrupted)
     with pytest.raises(KeyboardInterrupt):
-        _portable.take_segment(build, tmp_path / "driver" / "x.py", "x")
+        _portable.take_segment(build, tmp_path / "driver" / "x.py")
     assert proc.poll() is not None and not folder.exists()
 
 

@@ -290,11 +290,11 @@ def _build_driver(module: ModuleType) -> None:
             _compile_entry(module, name, callees[name])
     except BaseException:
         if side is not None:
-            _portable.take_segment(side, entry, entry.stem, cancel=True)
+            _portable.take_segment(side, entry, cancel=True)
         raise
     if side is not None:
         start = time.perf_counter()
-        if _portable.take_segment(side, entry, entry.stem):
+        if _portable.take_segment(side, entry):
             module.run_segment.compile(callees["run_segment"])  # from the files just taken
         log.debug("mtnftc: segment loop taken in %.1f s", time.perf_counter() - start)
     # Every entry point called from Python, compiled now: numba adds nothing to the

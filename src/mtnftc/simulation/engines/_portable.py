@@ -189,7 +189,7 @@ def start_segment_build(entry: Path) -> SegmentBuild | None:
     return SegmentBuild(process, folder)
 
 
-def take_segment(build: SegmentBuild, entry: str | Path, name: str, cancel: bool = False) -> bool:
+def take_segment(build: SegmentBuild, entry: str | Path, cancel: bool = False) -> bool:
     """Wait for ``build``, copy its numba files into ``entry``'s cache, remove its folder.
 
     Only the files of functions the entry does not hold yet are copied (the loop and
@@ -200,6 +200,7 @@ def take_segment(build: SegmentBuild, entry: str | Path, name: str, cancel: bool
     """
     from mtnftc.simulation.engines._cache import _manifest_ok
 
+    name = Path(entry).stem
     try:
         if cancel:
             build.process.kill()
