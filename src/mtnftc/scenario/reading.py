@@ -25,13 +25,16 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 __all__ = [
+    "LABEL_KEYS",
     "MAX_FILE_BYTES",
     "MAX_NESTING",
     "apply_overrides",
     "builtin_scenarios",
+    "plant_labels",
     "read_scenario_dict",
     "remove_keys",
     "scenario_dict",
+    "toml_dict",
 ]
 
 MAX_FILE_BYTES = 1_000_000
@@ -80,14 +83,43 @@ def read_scenario_dict(name_or_path: str | Path) -> tuple[dict, str]:
         text = raw.decode("utf-8").removeprefix("\ufeff")
     except UnicodeDecodeError as exc:
         raise ScenarioError(f"not UTF-8 text (byte {exc.start})", source=source) from None
+    return toml_dict(text, source), source
+
+
+def toml_dict(text: str, source: str) -> dict:
+    """Return TOML ``text`` as a dict; a ScenarioError naming ``source`` if it is not TOML.
+
+    Arrays or inline tables nested deeper than :data:`MAX_NESTING` are refused before
+    tomllib's recursion meets them.
+    """
     if _nesting(text) > MAX_NESTING:
         reason = f"arrays or inline tables nested deeper than {MAX_NESTING} levels"
         raise ScenarioError(f"invalid TOML: {reason}", source=source)
     try:
-        return tomllib.loads(text), source
+        return tomllib.loads(text)
     except (tomllib.TOMLDecodeError, RecursionError) as exc:
         reason = one_line(str(exc).strip().split("\n")[0] or "syntax error")
         raise ScenarioError(f"invalid TOML: {reason}", source=source) from None
+
+
+# The [plant] keys that name the states, inputs and modes and give their units.
+LABEL_KEYS = ("names", "units", "input_names", "input_units", "mode_names")
+
+
+def plant_labels(data: dict) -> dict[str, tuple[str, ...]]:
+    """Return a scenario dict's ``[plant]`` names and units (:data:`LABEL_KEYS`), as written.
+
+    Empty where a key is not given, and all empty if one is not a list of strings (a
+    file mtnftc did not write): what reads them (a run folder's figures and tables)
+    then keeps its generic labels.
+    """
+    plant = data.get("plant", {}) if isinstance(data, dict) else {}
+    given = {k: plant.get(k, ()) if isinstance(plant, dict) else () for k in LABEL_KEYS}
+    if not all(
+        isinstance(v, list | tuple) and all(isinstance(x, str) for x in v) for v in given.values()
+    ):
+        return dict.fromkeys(LABEL_KEYS, ())
+    return {k: tuple(v) for k, v in given.items()}
 
 
 def scenario_dict(

@@ -121,17 +121,13 @@ def _fault_times(path: Path) -> tuple[list[float], float | None, float | None, d
     ``[plant]`` names and units (none if the file has none or cannot be read).
     """
     from mtnftc.errors import ScenarioError
-    from mtnftc.scenario.reading import read_scenario_dict
+    from mtnftc.scenario.reading import plant_labels, read_scenario_dict
 
     try:
         data, _ = read_scenario_dict(path)
     except (ScenarioError, OSError):
         return [], None, None, {}
-    plant = data.get("plant", {})
-    keys = ("names", "units", "input_names", "input_units", "mode_names")
-    given = [plant.get(k, ()) if isinstance(plant, dict) else () for k in keys]
-    good = all(isinstance(g, list | tuple) and all(isinstance(x, str) for x in g) for g in given)
-    labels = figure_labels(*given) if good else {}
+    labels = figure_labels(**plant_labels(data))
     faults = data.get("actuators", {}).get("faults", [])
     times = [float(f["time"]) for f in faults if isinstance(f, dict) and "time" in f]
     ext = data.get("plant", {}).get("external_fault")

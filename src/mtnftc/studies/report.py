@@ -22,17 +22,13 @@ import html
 import json
 import os
 import re
-import sys
 from pathlib import Path
 
 from mtnftc._base.files import atomic_write_text
+from mtnftc.errors import ScenarioError
 from mtnftc.output import OutputFolderError, check_output_file
+from mtnftc.scenario.reading import plant_labels, toml_dict
 from mtnftc.simulation.metrics import metric_name
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
 
 __all__ = [
     "GENERATOR",
@@ -557,24 +553,19 @@ def _labels(toml_text: str) -> dict:
     does not parse: the registry's generic names stay.
     """
     try:
-        plant = tomllib.loads(toml_text).get("plant", {})
-    except (tomllib.TOMLDecodeError, RecursionError):
+        given = plant_labels(toml_dict(toml_text, "scenario.toml"))
+    except ScenarioError:
         return {}
-    plant = plant if isinstance(plant, dict) else {}
 
-    def strings(key: str) -> list[str]:
-        value = plant.get(key, [])
-        return [v for v in value if isinstance(v, str)] if isinstance(value, list) else []
-
-    def shared(units: list[str]) -> str:
+    def shared(units: tuple[str, ...]) -> str:
         return units[0] if units and units[0] and len(set(units)) == 1 else ""
 
-    units, inputs = strings("units"), strings("input_units")
+    units = given["units"]
     return {
-        "inputs": strings("input_names"),
+        "inputs": list(given["input_names"]),
         "y": units[0] if units else "",
         "x": shared(units),
-        "u": shared(inputs),
+        "u": shared(given["input_units"]),
     }
 
 
