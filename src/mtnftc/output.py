@@ -64,6 +64,7 @@ __all__ = [
     "check_again",
     "check_output_file",
     "check_output_folder",
+    "figure_bytes",
     "is_run_record",
     "run_info",
     "save_figure",
@@ -444,11 +445,16 @@ def summary_text(result: SimulationResult) -> str:
     return "\n".join(lines) + "\n"
 
 
-def save_figure(fig: Figure, path: str | Path, *, fmt: str = "png", dpi: int = DPI) -> Path:
-    """Render ``fig`` in memory and write it atomically to ``path``."""
+def figure_bytes(fig: Figure, *, fmt: str = "png", dpi: int = DPI) -> bytes:
+    """Return ``fig`` rendered in memory as a ``fmt`` file's bytes."""
     buf = io.BytesIO()
     fig.savefig(buf, format=fmt, dpi=dpi)
-    return atomic_write_bytes(Path(path), buf.getvalue())
+    return buf.getvalue()
+
+
+def save_figure(fig: Figure, path: str | Path, *, fmt: str = "png", dpi: int = DPI) -> Path:
+    """Render ``fig`` in memory and write it atomically to ``path``."""
+    return atomic_write_bytes(Path(path), figure_bytes(fig, fmt=fmt, dpi=dpi))
 
 
 def write_run(
@@ -710,7 +716,6 @@ def _write_figures(
     for name in FIGURES if names is None else names:
         with st.context():
             fig = plot_figure(result, name, style=st)
-            buf = io.BytesIO()
-            fig.savefig(buf, format=fmt, dpi=DPI)
+            data = figure_bytes(fig, fmt=fmt)
         fig.clear()
-        write(f"{figure_stem(result.scenario.name, name, style)}.{fmt}", buf.getvalue())
+        write(f"{figure_stem(result.scenario.name, name, style)}.{fmt}", data)

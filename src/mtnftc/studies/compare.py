@@ -706,7 +706,7 @@ def write_comparison(
     OutputFolderError
         If the folder may not take the comparison (nothing is written).
     """
-    from mtnftc.output import DPI, _staged_folder, check_again
+    from mtnftc.output import _staged_folder, check_again, figure_bytes
     from mtnftc.scenario.files import scenario_to_toml
 
     path = Path(folder)
@@ -718,9 +718,7 @@ def write_comparison(
         write("table.md", comparison.markdown().encode())
         write("table.csv", comparison.csv().encode())
         for name, fig in figs.items():
-            buf = io.BytesIO()
-            fig.savefig(buf, format="png", dpi=DPI)
-            write(f"{name}.png", buf.getvalue())
+            write(f"{name}.png", figure_bytes(fig))
         for label, r in comparison.results.items():
             write(f"scenario-{label}.toml", scenario_to_toml(r.scenario).encode())
         text = json.dumps(json_plain(summary), indent=2, allow_nan=False)

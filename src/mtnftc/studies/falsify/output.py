@@ -27,11 +27,11 @@ from pathlib import Path
 
 from mtnftc.errors import ScenarioError
 from mtnftc.output import (
-    DPI,
     _staged_folder,
     check_again,
     check_empty_folder,
     csv_cell,
+    figure_bytes,
     write_run,
 )
 from mtnftc.scenario.files import edited_file_text, scenario_from_dict, scenario_to_toml
@@ -94,12 +94,6 @@ def robustness_figure(result):
     if ax.get_legend_handles_labels()[0]:
         ax.legend()
     return fig
-
-
-def _figure_bytes(fig) -> bytes:
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=DPI)
-    return buffer.getvalue()
 
 
 def _header(result) -> list[str]:
@@ -188,7 +182,7 @@ def write_outputs(result, out: Path) -> list[Path]:
         spec = result.plan.text or "# started from Python; summary.json holds the plan\n"
         write("spec.toml", spec.encode("utf-8"))
         write("robustness.csv", robustness_csv(result).encode("utf-8"))
-        write("robustness.png", _figure_bytes(robustness_figure(result)))
+        write("robustness.png", figure_bytes(robustness_figure(result)))
         summary = {**result.summary(), "plan": result.plan.describe()}
         write("summary.json", (json.dumps(summary, indent=2) + "\n").encode("utf-8"))
     if worst is not None:

@@ -24,7 +24,6 @@ Every function returns a :class:`matplotlib.figure.Figure` on the Agg canvas;
 
 from __future__ import annotations
 
-import io
 import warnings
 from pathlib import Path
 
@@ -379,6 +378,7 @@ def write_sweep_figures(folder: str | Path, metrics=None) -> list[Path]:
     distributions.
     """
     from mtnftc._base.files import atomic_write_bytes
+    from mtnftc.output import figure_bytes
     from mtnftc.studies.sweep.store import read_manifest, read_sweep
 
     folder = Path(folder)
@@ -409,8 +409,6 @@ def write_sweep_figures(folder: str | Path, metrics=None) -> list[Path]:
                 fig = scatter_figure(df, numeric_axes(plan))
             else:
                 fig = distributions_figure(df, maps)
-        buffer = io.BytesIO()
-        fig.savefig(buffer, format="png", dpi=110)
-        atomic_write_bytes(out / f"{kind}.png", buffer.getvalue())
+        atomic_write_bytes(out / f"{kind}.png", figure_bytes(fig, dpi=110))
         written.append(out / f"{kind}.png")
     return written

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from mtnftc.errors import ScenarioError
-from mtnftc.output import DPI, _staged_folder, csv_cell
+from mtnftc.output import _staged_folder, csv_cell, figure_bytes
 from mtnftc.scenario.files import edited_file_text, scenario_from_dict, scenario_to_toml
 from mtnftc.studies.sweep.spec import apply_values
 from mtnftc.studies.tune.evaluate import Evaluator
@@ -193,12 +193,6 @@ def _limits(values: np.ndarray) -> tuple[float, float, str]:
     return lo - pad, hi + pad, "linear"
 
 
-def _figure_bytes(fig) -> bytes:
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=DPI)
-    return buffer.getvalue()
-
-
 def _header(plan: TunePlan, res) -> list[str]:
     state = "feasible" if res.feasible else "INFEASIBLE: no candidate met every constraint"
     lines = [
@@ -261,7 +255,7 @@ def write_outputs(plan: TunePlan, ev: Evaluator, res, out: Path, check=None) -> 
         spec = plan.text or "# this tune was started from Python; summary.json holds its plan\n"
         write("spec.toml", spec.encode("utf-8"))
         write("history.csv", history_csv(ev).encode("utf-8"))
-        write("convergence.png", _figure_bytes(convergence_figure(ev)))
+        write("convergence.png", figure_bytes(convergence_figure(ev)))
         summary = {**res.summary(), "plan": plan.describe()}
         write("summary.json", (json.dumps(summary, indent=2) + "\n").encode("utf-8"))
     return files
