@@ -11,19 +11,13 @@ import matplotlib
 matplotlib.use("Agg")
 
 import pytest
+from test_names_units import LABELS  # every label given, as the names' own tests give them
 
 import mtnftc
 from mtnftc.cli import main
 from mtnftc.output import summary_text
 from mtnftc.simulation._frames import result_html
 
-LABELS = [
-    'plant.names=["concentration", "temperature"]',
-    'plant.units=["mol/l", "K"]',
-    'plant.input_names=["coolant", "heater"]',
-    'plant.input_units=["K/s", "K/s"]',
-    'plant.mode_names=["feed A", "feed B"]',
-]
 SHORT = ["simulation.t_final=2"]
 
 
