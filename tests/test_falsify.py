@@ -109,7 +109,8 @@ def _spec(lock, high: float, **extra) -> dict:
 
 
 def test_each_optimiser_finds_the_known_violation(lock):
-    res = run_search(falsify_plan_from_dict(_spec(lock, 3.0)))
+    # the region is a sixth of the values; CMA-ES (seed 0) first lands in it at run 25
+    res = run_search(falsify_plan_from_dict(_spec(lock, 3.0, budget=36)))
     assert res.falsified and res.status == "complete"
     for name, info in res.optimisers.items():
         assert info["falsified"], name
@@ -277,11 +278,11 @@ def test_worst_toml_is_the_user_s_file_and_mtnftc_run_reproduces_it(tmp_path):
 def test_ctrl_c_keeps_the_best_found_so_far(lock, monkeypatch):
     real, calls = falsify_evaluate.Evaluator._run_group, []
 
-    def interrupted_at_the_third(self, base, points):
+    def interrupted_at_the_third(self, base, points, columns):
         calls.append(1)
         if len(calls) == 3:
             raise KeyboardInterrupt
-        return real(self, base, points)
+        return real(self, base, points, columns)
 
     monkeypatch.setattr(falsify_evaluate.Evaluator, "_run_group", interrupted_at_the_third)
     res = mtnftc.falsify(_spec(lock, 2.4, optimisers=["random", "sobol"]))
@@ -427,39 +428,118 @@ def test_cma_restarts_start_as_a_new_strategy_would():
     assert search._cma_options(search.CMA_FULL_MAX + 1, 7, 1)["CMA_diagonal"] is True
 
 
-def test_cma_keeps_its_strategy_over_a_short_plateau(monkeypatch):
+@pytest.mark.parametrize("d", [2, 11])  # cma.purecma.CMAES, cma.CMAEvolutionStrategy
+def test_cma_keeps_its_strategy_over_a_short_plateau(monkeypatch, d):
     # a flat fitness (every candidate 0.5) stopped pycma's strategy after one generation
     # (tolfun), so CMA-ES restarted at every generation; it now restarts after
-    # CMA_FLAT_GENERATIONS flat generations in a row
+    # FLAT_GENERATIONS flat generations in a row
     import cma
+    from cma import purecma
 
     from mtnftc.studies.falsify import search
 
+    assert (d <= search.CMA_PURE_MAX) == (d == 2)
     made = []
-    original = cma.CMAEvolutionStrategy.__init__
+    lam = search._cma_population(d, 8)
+    for size in (lam, 2 * lam):  # the options' own strategies are made before counting
+        search._cma_options(d, size, 1)
+    for cls in (cma.CMAEvolutionStrategy, purecma.CMAES):
+        original = cls.__init__
 
-    def counted(self, *args, **kwargs):
-        made.append(1)
-        original(self, *args, **kwargs)
+        def counted(self, *args, _original=original, **kwargs):
+            made.append(type(self).__name__)
+            _original(self, *args, **kwargs)
 
-    search._cma_options(2, 8, 1)  # the options' own strategy is made before counting
-    monkeypatch.setattr(cma.CMAEvolutionStrategy, "__init__", counted)
-    budget = [8 * search.CMA_FLAT_GENERATIONS]
+        monkeypatch.setattr(cls, "__init__", counted)
+    budget = [lam * (search.FLAT_GENERATIONS + 1)]
 
     def flat(points):
         budget[0] -= len(points)
         return np.full(len(points), 0.5)
 
-    search.run_optimiser("cma", flat, 2, 8, 7, lambda: budget[0])
-    assert budget[0] == 0 and len(made) == 1
+    search.run_optimiser("cma", flat, d, 8, 7, lambda: budget[0])
+    assert budget[0] == 0
+    assert made == ["CMAES" if d == 2 else "CMAEvolutionStrategy"]
+    # the generation after FLAT_GENERATIONS flat ones starts a new strategy
+    made.clear()
+    budget[0] = lam * (search.FLAT_GENERATIONS + 2)
+    search.run_optimiser("cma", flat, d, 8, 7, lambda: budget[0])
+    assert len(made) == 2
+
+
+def test_small_cma_searches_are_seeded_and_restart_with_their_own_seed():
+    from mtnftc.studies.falsify import search
+
+    def asked(seed):
+        es = search._cma_strategy([0.3, 0.7, 0.4], 7, seed)
+        return np.array([es.ask() for _ in range(2)])
+
+    assert type(search._cma_strategy([0.5, 0.5], 6, 1)).__name__ == "CMAES"
+    assert np.array_equal(asked(11), asked(11))
+    assert not np.array_equal(asked(11), asked(12))
+    assert asked(11).shape == (2, 7, 3)
 
 
 def test_prepare_evaluates_cma_s_options_before_the_clock():
     from mtnftc.studies.falsify import search
 
-    search._CMA_OPTIONS.pop((3, 9), None)
-    search.prepare(("cma",), 3, 9)
-    assert (3, 9) in search._CMA_OPTIONS
+    d = search.CMA_PURE_MAX + 1
+    lam = search._cma_population(d, 9)
+    search._CMA_OPTIONS.pop((d, lam), None)
+    search.prepare(("cma",), d, 9)
+    assert (d, lam) in search._CMA_OPTIONS
+    search._CMA_OPTIONS.pop((2, 9), None)
+    search.prepare(("cma",), 2, 9)  # a small search makes no pycma strategy
+    assert (2, 9) not in search._CMA_OPTIONS
+
+
+def test_de_keeps_its_population_over_a_short_plateau(monkeypatch):
+    # with tol = 0 SciPy's DE converged at a flat generation, however spread, and
+    # restarted every generation (2 evaluations a solver); it now keeps its population
+    # for FLAT_GENERATIONS flat generations, then restarts
+    import scipy.optimize
+
+    from mtnftc.studies.falsify import search
+
+    starts = []
+    real = scipy.optimize.differential_evolution
+
+    def counted(*args, **kwargs):
+        starts.append(1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(scipy.optimize, "differential_evolution", counted)
+    population, generations = 6, search.FLAT_GENERATIONS + 3
+    budget, calls = [population * generations], []
+
+    def flat(points):
+        calls.append(len(points))
+        budget[0] -= len(points)
+        return np.full(len(points), 0.5)
+
+    search.run_optimiser("de", flat, 2, population, 7, lambda: budget[0])
+    assert budget[0] == 0 and calls == [population] * generations
+    # the first solver: its start and FLAT_GENERATIONS + 1 flat generations
+    assert len(starts) == 2
+
+
+def test_de_stops_at_once_when_its_population_is_one_point():
+    from types import SimpleNamespace
+
+    from mtnftc.studies.falsify.search import FLAT_GENERATIONS, _DeStop
+
+    flat = np.full(4, 0.5)
+    one_point = SimpleNamespace(population=np.full((4, 2), 0.3), population_energies=flat)
+    spread = SimpleNamespace(
+        population=np.linspace(0, 1, 8).reshape(4, 2), population_energies=flat
+    )
+    graded = SimpleNamespace(population=spread.population, population_energies=np.arange(4.0))
+    assert _DeStop(lambda: 5)(one_point)
+    assert _DeStop(lambda: 0)(graded)  # the budget is spent
+    stop = _DeStop(lambda: 5)
+    assert [stop(spread) for _ in range(FLAT_GENERATIONS)] == [False] * FLAT_GENERATIONS
+    assert not stop(graded) and stop.flat == 0  # a graded generation starts the count again
+    assert [stop(spread) for _ in range(FLAT_GENERATIONS + 1)][-1]
 
 
 def test_no_progress_line_is_made_when_nothing_shows_it(caplog):

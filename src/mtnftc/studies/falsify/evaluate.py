@@ -58,6 +58,9 @@ class Evaluator:
         self.generation = 0
         self.first_falsified: int | None = None
         self._best = math.inf  # the current optimiser's lowest robustness so far
+        self._labels = [q.path for q in plan.params]
+        self._numbers = [j for j, q in enumerate(plan.params) if q.kind == "number"]
+        self._expression = [j for j, q in enumerate(plan.params) if q.in_expression]
 
     def start(self, name: str) -> None:
         """Start counting for optimiser ``name``."""
@@ -96,11 +99,9 @@ class Evaluator:
                 self._groups[key] = exc
         return self._groups[key]
 
-    def _params(self, points: np.ndarray) -> dict:
+    def _params(self, points: np.ndarray, columns: list) -> dict:
         plan = self.plan
-        params = {
-            p.path: p.value(points[:, j]) for j, p in enumerate(plan.params) if p.kind == "number"
-        }
+        params = {self._labels[j]: columns[j] for j in self._numbers}
         if plan.switching is not None:
             tables = [plan.switching.table(u[len(plan.params) :], plan.t_final) for u in points]
             self._tables.update({u.tobytes(): t for u, t in zip(points, tables, strict=True)})
@@ -109,15 +110,17 @@ class Evaluator:
             ]
         return params
 
-    def _run_group(self, base: Scenario, points: np.ndarray) -> list[tuple]:
+    def _run_group(self, base: Scenario, points: np.ndarray, columns: list) -> list[tuple]:
         """Return ``(robustness, status, stop time, min margin, message)`` of each point.
+
+        ``columns`` holds each parameter's values at the points.
 
         The time spent here counts as the simulations' (:attr:`sim_seconds`): the variants'
         building and validation (the schedules' too), and the batch call.
         """
         start = time.perf_counter()
         try:
-            params = self._params(points)
+            params = self._params(points, columns)
             if self.monitor is None:
                 batch = (
                     simulate_many(base, params or None, threads=self.threads)
@@ -170,32 +173,36 @@ class Evaluator:
     def evaluate(self, points: np.ndarray) -> np.ndarray:
         """Run one generation (``(k, d)`` unit coordinates); return each robustness."""
         points = np.atleast_2d(np.asarray(points, dtype=float))
-        expression = [j for j, p in enumerate(self.plan.params) if p.in_expression]
-        keys = [tuple(u[expression].tolist()) for u in points]
+        columns = [p.value(points[:, j]) for j, p in enumerate(self.plan.params)]
+        if self._expression:
+            keys = [tuple(u[self._expression].tolist()) for u in points]
+            groups = {key: [i for i, k in enumerate(keys) if k == key] for key in keys}
+        else:  # one structure: one group of every point
+            groups = {(): list(range(len(points)))}
         results: list = [None] * len(points)
         try:
-            for key in dict.fromkeys(keys):
-                rows = [i for i, k in enumerate(keys) if k == key]
+            for key, rows in groups.items():
                 base = self._group(key, points[rows[0]])
                 if isinstance(base, ScenarioError):
                     for i in rows:
                         results[i] = (math.nan, "invalid", math.nan, math.nan, str(base))
                     continue
+                part = [c[rows] for c in columns] if len(groups) > 1 else columns
                 try:
-                    for i, r in zip(rows, self._run_group(base, points[rows]), strict=True):
+                    for i, r in zip(rows, self._run_group(base, points[rows], part), strict=True):
                         results[i] = r
                 except _Partial as partial:
                     for i, r in zip(rows, partial.rows, strict=False):
                         results[i] = r
                     raise KeyboardInterrupt from None
         finally:
-            self._record(points, results)
+            self._record(points, results, columns)
         return np.array([r[0] for r in results], dtype=float)
 
-    def _record(self, points: np.ndarray, results: list) -> None:
+    def _record(self, points: np.ndarray, results: list, values: list) -> None:
         best = self._best
-        labels = [p.path for p in self.plan.params]
-        columns = [p.value(points[:, j]).tolist() for j, p in enumerate(self.plan.params)]
+        labels = self._labels
+        columns = [v.tolist() for v in values]
         for i, (u, r) in enumerate(zip(points, results, strict=True)):
             if r is None or r[1] == "interrupted":
                 continue

@@ -9,17 +9,23 @@ which returns one robustness per candidate and keeps the count against the budge
     space folded into the cube by mirroring at its faces (:func:`mirrored`), with IPOP restarts
     (each restart from a uniform random point with twice the population) while budget
     remains. A plateau (a generation whose best value equals its upper quartile's) stops
-    a strategy only after ``CMA_FLAT_GENERATIONS`` such generations in a row; pycma's
+    a strategy only after ``FLAT_GENERATIONS`` such generations in a row; pycma's
     own flat-fitness stops (``tolfun``, ``tolfunhist``, ``tolflatfitness``) would stop
     it after one and restart at every generation. Its first population is
     ``population`` or CMA's default ``4 + floor(3 ln d)``, whichever is larger (a
     generation is one batch call: a larger one spends a smaller share of the time in
     CMA's own update). A one-dimensional search runs in two dimensions (CMA needs two)
-    and uses the first.
+    and uses the first. Up to ``CMA_PURE_MAX`` coordinates the strategy is ``cma``'s
+    pure-Python CMA-ES (``cma.purecma.CMAES``: the same algorithm and default
+    parameters, without pycma's active covariance update), whose ask and tell cost a
+    sixth of ``cma.CMAEvolutionStrategy``'s there and a new strategy a fortieth; above
+    it, ``cma.CMAEvolutionStrategy``.
 ``de``
     SciPy's differential evolution (``best1bin``, Latin-hypercube start, ``updating =
     "deferred"``, ``vectorized``: a generation is one call), restarted with the next
-    seed if it converges with budget left.
+    seed if it converges with budget left: when its population is one point, or after
+    ``FLAT_GENERATIONS`` generations in a row whose values are all equal (a plateau;
+    :class:`_DeStop`).
 ``random``, ``sobol``
     Uniform random points and a scrambled Sobol sequence, ``population`` at a time: the
     baselines.
@@ -35,6 +41,7 @@ import contextlib
 import copy
 import inspect
 import math
+import random
 import warnings
 from collections.abc import Callable
 
@@ -49,10 +56,20 @@ CMA_SIGMA0 = 0.3
 # generation, one of 501 some 5 % of the search's time, and a search of a few hundred
 # runs cannot learn its 125,000 (or 12.5 million) entries.
 CMA_FULL_MAX = 100
+# Up to this many coordinates CMA-ES is ``cma.purecma.CMAES``, ``cma``'s own CMA-ES in pure
+# Python. On two coordinates and a population of 8 a new one takes 0.06 ms and a
+# generation's ask, tell and stop 0.10 ms, against 2.2 ms and 0.61 ms for
+# ``cma.CMAEvolutionStrategy``; its lists cost O(d^2) a candidate, so at 10 coordinates
+# a generation costs as much as the NumPy strategy's (0.66 ms against 0.68 ms) and at 20
+# three and a half times as much.
+CMA_PURE_MAX = 10
+# purecma evaluates its ``maxfevals`` (a formula by default, ~11,000 runs at two
+# coordinates); ``cma.CMAEvolutionStrategy`` has no such limit, nor has this.
+_PURE_NO_LIMIT = 2**62
 # A plateau stops a strategy only after this many flat generations in a row (a generation
 # whose best value equals its upper quartile's, pycma's own test): pycma would stop it after
 # one (``tolfun``) and restart at every generation, ~3 ms each on a 6-ms generation.
-CMA_FLAT_GENERATIONS = 10
+FLAT_GENERATIONS = 10
 _FLAT_STOPS = frozenset({"tolfun", "tolfunhist", "tolflatfitness"})
 
 Evaluate = Callable[[np.ndarray], np.ndarray]
@@ -102,11 +119,12 @@ def prepare(names: tuple[str, ...], d: int = 1, population: int = 1) -> None:
     solver) stays in its time.
     """
     if "cma" in names:
-        import cma  # noqa: F401
-
-        _one_blas_thread()
         dim = max(d, 2)
-        _cma_options(dim, _cma_population(dim, population), 1)
+        if dim <= CMA_PURE_MAX:
+            from cma import purecma  # noqa: F401
+        else:
+            _one_blas_thread()
+            _cma_options(dim, _cma_population(dim, population), 1)
     if "de" in names:
         import scipy.optimize  # noqa: F401
     if "sobol" in names:
@@ -185,24 +203,43 @@ def _sobol(evaluate: Evaluate, d: int, population: int, seed: int, remaining) ->
 
 
 def _cma(evaluate: Evaluate, d: int, population: int, seed: int, remaining) -> None:
+    if max(d, 2) <= CMA_PURE_MAX:
+        _cma_search(evaluate, d, population, seed, remaining)
+        return
     with _one_blas_thread():  # once per search: entering the limit costs ~0.1 ms
         _cma_search(evaluate, d, population, seed, remaining)
 
 
-def _cma_search(evaluate: Evaluate, d: int, population: int, seed: int, remaining) -> None:
+def _cma_strategy(x0: list, lam: int, seed: int):
+    """Return a new CMA-ES at ``x0`` with population ``lam``, seeded (``CMA_PURE_MAX``)."""
+    dim = len(x0)
+    if dim <= CMA_PURE_MAX:
+        from cma import purecma
+
+        return purecma.CMAES(
+            x0,
+            CMA_SIGMA0,
+            popsize=lam,
+            maxfevals=_PURE_NO_LIMIT,
+            randn=random.Random(seed).normalvariate,
+        )
     import cma
 
+    return cma.CMAEvolutionStrategy(x0, CMA_SIGMA0, _cma_options(dim, lam, seed))
+
+
+def _cma_search(evaluate: Evaluate, d: int, population: int, seed: int, remaining) -> None:
     rng = np.random.default_rng(seed)
     dim = max(d, 2)
     lam = _cma_population(dim, population)
     restart = 0
     while remaining() > 0:
         x0 = np.full(dim, 0.5) if restart == 0 else rng.random(dim)
-        options = _cma_options(dim, lam, int(rng.integers(1, 2**31 - 1)))
-        es = cma.CMAEvolutionStrategy(x0.tolist(), CMA_SIGMA0, options)
+        es = _cma_strategy(x0.tolist(), lam, int(rng.integers(1, 2**31 - 1)))
         flat = 0  # flat generations in a row
         while not _cma_stopped(es, flat) and remaining() > 0:
-            points = np.asarray(es.ask(), dtype=float)
+            asked = es.ask()
+            points = np.asarray(asked, dtype=float)
             k = min(len(points), remaining())
             values = evaluate(mirrored(points[:k, :d]))
             if k < len(points):
@@ -210,15 +247,15 @@ def _cma_search(evaluate: Evaluate, d: int, population: int, seed: int, remainin
             fitness = _penalised(values)
             ranked = np.sort(fitness)
             flat = flat + 1 if ranked[0] >= ranked[int(0.75 * len(ranked))] else 0
-            es.tell(list(points), fitness.tolist())
-        lam = 2 * es.popsize  # IPOP: a larger population at each restart
+            es.tell(asked, fitness.tolist())
+        lam *= 2  # IPOP: a larger population at each restart
         restart += 1
 
 
 def _cma_stopped(es, flat: int) -> bool:
     """Whether CMA-ES ``es`` stops, its flat-fitness stops ignored for a short plateau."""
     reasons = set(es.stop())
-    if 0 < flat <= CMA_FLAT_GENERATIONS:
+    if 0 < flat <= FLAT_GENERATIONS:
         reasons -= _FLAT_STOPS
     return bool(reasons)
 
@@ -243,14 +280,43 @@ def _de(evaluate: Evaluate, d: int, population: int, seed: int, remaining) -> No
             maxiter=1_000_000,
             popsize=max(1, math.ceil(population / d)),
             tol=0.0,
+            atol=-math.inf,  # SciPy's own test off: _DeStop decides when DE has converged
             polish=False,
             init="latinhypercube",
             updating="deferred",
             vectorized=True,
-            callback=lambda *_: remaining() <= 0,
+            callback=_DeStop(remaining),
             **{_rng_keyword(differential_evolution): seed + restart},
         )
         restart += 1
+
+
+class _DeStop:
+    """DE's callback: stop for the budget, or once the population has converged.
+
+    With ``tol = 0`` SciPy's DE converges when its population's values are all equal,
+    which on a plateau is at its first generation, however spread the population is, so
+    DE restarted at every generation (a new solver, ~0.4 ms). Here a population whose
+    values are all equal stops DE at once only if its members are all one point (it can
+    no longer move); spread over a plateau it stops after ``FLAT_GENERATIONS`` such
+    generations in a row, as CMA-ES does.
+    """
+
+    def __init__(self, remaining: Callable[[], int]):
+        self.remaining = remaining
+        self.flat = 0
+
+    def __call__(self, intermediate_result) -> bool:
+        if self.remaining() <= 0:
+            return True
+        energies = intermediate_result.population_energies
+        if energies.min() < energies.max():
+            self.flat = 0
+            return False
+        self.flat += 1
+        population = intermediate_result.population
+        collapsed = bool(np.all(population == population[0]))
+        return collapsed or self.flat > FLAT_GENERATIONS
 
 
 _OPTIMISERS = {"cma": _cma, "de": _de, "random": _random, "sobol": _sobol}
