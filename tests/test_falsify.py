@@ -432,7 +432,7 @@ def test_cma_restarts_start_as_a_new_strategy_would():
 def test_cma_keeps_its_strategy_over_a_short_plateau(monkeypatch, d):
     # a flat fitness (every candidate 0.5) stopped pycma's strategy after one generation
     # (tolfun), so CMA-ES restarted at every generation; it now restarts after
-    # FLAT_GENERATIONS flat generations in a row
+    # CMA_FLAT_GENERATIONS flat generations in a row
     import cma
     from cma import purecma
 
@@ -451,7 +451,7 @@ def test_cma_keeps_its_strategy_over_a_short_plateau(monkeypatch, d):
             _original(self, *args, **kwargs)
 
         monkeypatch.setattr(cls, "__init__", counted)
-    budget = [lam * (search.FLAT_GENERATIONS + 1)]
+    budget = [lam * (search.CMA_FLAT_GENERATIONS + 1)]
 
     def flat(points):
         budget[0] -= len(points)
@@ -460,9 +460,9 @@ def test_cma_keeps_its_strategy_over_a_short_plateau(monkeypatch, d):
     search.run_optimiser("cma", flat, d, 8, 7, lambda: budget[0])
     assert budget[0] == 0
     assert made == ["CMAES" if d == 2 else "CMAEvolutionStrategy"]
-    # the generation after FLAT_GENERATIONS flat ones starts a new strategy
+    # the generation after CMA_FLAT_GENERATIONS flat ones starts a new strategy
     made.clear()
-    budget[0] = lam * (search.FLAT_GENERATIONS + 2)
+    budget[0] = lam * (search.CMA_FLAT_GENERATIONS + 2)
     search.run_optimiser("cma", flat, d, 8, 7, lambda: budget[0])
     assert len(made) == 2
 
@@ -491,55 +491,6 @@ def test_prepare_evaluates_cma_s_options_before_the_clock():
     search._CMA_OPTIONS.pop((2, 9), None)
     search.prepare(("cma",), 2, 9)  # a small search makes no pycma strategy
     assert (2, 9) not in search._CMA_OPTIONS
-
-
-def test_de_keeps_its_population_over_a_short_plateau(monkeypatch):
-    # with tol = 0 SciPy's DE converged at a flat generation, however spread, and
-    # restarted every generation (2 evaluations a solver); it now keeps its population
-    # for FLAT_GENERATIONS flat generations, then restarts
-    import scipy.optimize
-
-    from mtnftc.studies.falsify import search
-
-    starts = []
-    real = scipy.optimize.differential_evolution
-
-    def counted(*args, **kwargs):
-        starts.append(1)
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(scipy.optimize, "differential_evolution", counted)
-    population, generations = 6, search.FLAT_GENERATIONS + 3
-    budget, calls = [population * generations], []
-
-    def flat(points):
-        calls.append(len(points))
-        budget[0] -= len(points)
-        return np.full(len(points), 0.5)
-
-    search.run_optimiser("de", flat, 2, population, 7, lambda: budget[0])
-    assert budget[0] == 0 and calls == [population] * generations
-    # the first solver: its start and FLAT_GENERATIONS + 1 flat generations
-    assert len(starts) == 2
-
-
-def test_de_stops_at_once_when_its_population_is_one_point():
-    from types import SimpleNamespace
-
-    from mtnftc.studies.falsify.search import FLAT_GENERATIONS, _DeStop
-
-    flat = np.full(4, 0.5)
-    one_point = SimpleNamespace(population=np.full((4, 2), 0.3), population_energies=flat)
-    spread = SimpleNamespace(
-        population=np.linspace(0, 1, 8).reshape(4, 2), population_energies=flat
-    )
-    graded = SimpleNamespace(population=spread.population, population_energies=np.arange(4.0))
-    assert _DeStop(lambda: 5)(one_point)
-    assert _DeStop(lambda: 0)(graded)  # the budget is spent
-    stop = _DeStop(lambda: 5)
-    assert [stop(spread) for _ in range(FLAT_GENERATIONS)] == [False] * FLAT_GENERATIONS
-    assert not stop(graded) and stop.flat == 0  # a graded generation starts the count again
-    assert [stop(spread) for _ in range(FLAT_GENERATIONS + 1)][-1]
 
 
 def test_no_progress_line_is_made_when_nothing_shows_it(caplog):

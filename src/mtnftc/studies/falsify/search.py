@@ -9,7 +9,7 @@ which returns one robustness per candidate and keeps the count against the budge
     space folded into the cube by mirroring at its faces (:func:`mirrored`), with IPOP restarts
     (each restart from a uniform random point with twice the population) while budget
     remains. A plateau (a generation whose best value equals its upper quartile's) stops
-    a strategy only after ``FLAT_GENERATIONS`` such generations in a row; pycma's
+    a strategy only after ``CMA_FLAT_GENERATIONS`` such generations in a row; pycma's
     own flat-fitness stops (``tolfun``, ``tolfunhist``, ``tolflatfitness``) would stop
     it after one and restart at every generation. Its first population is
     ``population`` or CMA's default ``4 + floor(3 ln d)``, whichever is larger (a
@@ -23,9 +23,7 @@ which returns one robustness per candidate and keeps the count against the budge
 ``de``
     SciPy's differential evolution (``best1bin``, Latin-hypercube start, ``updating =
     "deferred"``, ``vectorized``: a generation is one call), restarted with the next
-    seed if it converges with budget left: when its population is one point, or after
-    ``FLAT_GENERATIONS`` generations in a row whose values are all equal (a plateau;
-    :class:`_DeStop`).
+    seed if it converges with budget left.
 ``random``, ``sobol``
     Uniform random points and a scrambled Sobol sequence, ``population`` at a time: the
     baselines.
@@ -69,7 +67,7 @@ _PURE_NO_LIMIT = 2**62
 # A plateau stops a strategy only after this many flat generations in a row (a generation
 # whose best value equals its upper quartile's, pycma's own test): pycma would stop it after
 # one (``tolfun``) and restart at every generation, ~3 ms each on a 6-ms generation.
-FLAT_GENERATIONS = 10
+CMA_FLAT_GENERATIONS = 10
 _FLAT_STOPS = frozenset({"tolfun", "tolfunhist", "tolflatfitness"})
 
 Evaluate = Callable[[np.ndarray], np.ndarray]
@@ -255,7 +253,7 @@ def _cma_search(evaluate: Evaluate, d: int, population: int, seed: int, remainin
 def _cma_stopped(es, flat: int) -> bool:
     """Whether CMA-ES ``es`` stops, its flat-fitness stops ignored for a short plateau."""
     reasons = set(es.stop())
-    if 0 < flat <= FLAT_GENERATIONS:
+    if 0 < flat <= CMA_FLAT_GENERATIONS:
         reasons -= _FLAT_STOPS
     return bool(reasons)
 
@@ -280,43 +278,14 @@ def _de(evaluate: Evaluate, d: int, population: int, seed: int, remaining) -> No
             maxiter=1_000_000,
             popsize=max(1, math.ceil(population / d)),
             tol=0.0,
-            atol=-math.inf,  # SciPy's own test off: _DeStop decides when DE has converged
             polish=False,
             init="latinhypercube",
             updating="deferred",
             vectorized=True,
-            callback=_DeStop(remaining),
+            callback=lambda *_: remaining() <= 0,
             **{_rng_keyword(differential_evolution): seed + restart},
         )
         restart += 1
-
-
-class _DeStop:
-    """DE's callback: stop for the budget, or once the population has converged.
-
-    With ``tol = 0`` SciPy's DE converges when its population's values are all equal,
-    which on a plateau is at its first generation, however spread the population is, so
-    DE restarted at every generation (a new solver, ~0.4 ms). Here a population whose
-    values are all equal stops DE at once only if its members are all one point (it can
-    no longer move); spread over a plateau it stops after ``FLAT_GENERATIONS`` such
-    generations in a row, as CMA-ES does.
-    """
-
-    def __init__(self, remaining: Callable[[], int]):
-        self.remaining = remaining
-        self.flat = 0
-
-    def __call__(self, intermediate_result) -> bool:
-        if self.remaining() <= 0:
-            return True
-        energies = intermediate_result.population_energies
-        if energies.min() < energies.max():
-            self.flat = 0
-            return False
-        self.flat += 1
-        population = intermediate_result.population
-        collapsed = bool(np.all(population == population[0]))
-        return collapsed or self.flat > FLAT_GENERATIONS
 
 
 _OPTIMISERS = {"cma": _cma, "de": _de, "random": _random, "sobol": _sobol}
