@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import gc
 import itertools
+import threading
 
 import numpy as np
 import pytest
@@ -132,3 +133,81 @@ def test_the_collector_is_back_however_the_blocks_interleave():
     assert not gc.isenabled()  # the second block is still open
     second.__exit__(None, None, None)
     assert gc.isenabled()
+
+
+def test_a_call_is_shared_out_a_piece_at_a_time():
+    # a quarter of the rows left per thread, down to one: every row once, in order
+    pieces = batch._Pieces(range(3, 259), 2)
+    taken = list(iter(pieces.take, None))
+    sizes = [s.stop - s.start for s in taken]
+    assert sizes[:4] == [64, 48, 36, 27] and sizes[-1] == 1 and sum(sizes) == 256
+    assert taken[0].start == 3 and all(a.stop == b.start for a, b in itertools.pairwise(taken))
+    pieces = batch._Pieces(range(10), 3)
+    pieces.take()
+    pieces.halt()
+    assert pieces.take() is None
+
+
+class _MeetingDriver:
+    """The compiled driver; its first two calls wait for each other (two threads, or none)."""
+
+    def __init__(self):
+        self.real, self.module = batch.driver(), self
+        self.meeting, self.lock = threading.Barrier(2, timeout=60), threading.Lock()
+        self.calls: list = []  # (thread, variants)
+
+    def run_many(self, *args):
+        with self.lock:
+            self.calls.append((threading.current_thread(), args[0].shape[0]))
+            first = len(self.calls) <= 2
+        if first:  # one compiled call for the whole call (numba's own split) never meets
+            self.meeting.wait()
+        self.real.module.run_many(*args)
+
+
+def test_the_threads_take_the_pieces_of_a_call(short, monkeypatch):
+    params = {"controller.mu[0]": [2.5, 7.5, 5.0, 11.0, 3.5, 6.0, 4.0, 8.0]}
+    whole = batch.run_prepared(batch.prepare_many(short, params), 1)
+    fake = _MeetingDriver()
+    monkeypatch.setattr(batch, "driver", lambda: fake)
+    for run in (lambda: mtnftc.simulate_many(short, params, threads=2),
+                lambda: batch.run_prepared(batch.prepare_many(short, params), 2)):  # fmt: skip
+        fake.calls.clear()
+        fake.meeting.reset()
+        _same(run(), whole)
+        assert len({thread for thread, _ in fake.calls}) == 2
+        assert sum(size for _, size in fake.calls) == 8 and len(fake.calls) > 2
+
+
+class _InterruptedPiece(_CountingDriver):
+    """The compiled driver; a Ctrl-C from its second call, in whichever thread makes it."""
+
+    def run_many(self, *args):
+        self.calls += 1
+        if self.calls == 2:
+            raise KeyboardInterrupt
+        self.real.module.run_many(*args)
+
+
+def test_a_ctrl_c_in_a_runner_stops_the_call(short, monkeypatch):
+    fake = _InterruptedPiece()
+    monkeypatch.setattr(batch, "driver", lambda: fake)
+    res = mtnftc.simulate_many(short, {"controller.mu[0]": [2.5, 7.5, 5.0, 11.0, 3.5, 6.0]})
+    assert res.interrupted and set(res["status"]) == {"interrupted"}  # one call: dropped
+    calls = fake.calls
+    batch._runners().submit(int).result()  # every runner is idle again: no piece left
+    assert fake.calls == calls
+
+
+def test_one_thread_helps_every_batch_of_a_thread(short, monkeypatch):
+    # a thread started per batch cost a search of small batches a thread start each
+    helpers, real = [], batch._records
+
+    def records(*args):
+        helpers.append(threading.current_thread())
+        return real(*args)
+
+    monkeypatch.setattr(batch, "_records", records)  # made by the helper, not this thread
+    for _ in range(2):
+        mtnftc.simulate_many(short, {"controller.mu[0]": [2.5, 7.5]}, threads=2)
+    assert helpers[0] is helpers[1] and helpers[0] is not threading.current_thread()

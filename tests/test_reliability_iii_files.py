@@ -131,28 +131,27 @@ def _is_fifo(path: Path) -> bool:
 # -- 1: a Ctrl-C is never lost ---------------------------------------------------------------
 
 
-class _InterruptingDriver:
-    """The compiled driver, with a Ctrl-C seen when its ``stop_at``-th call returns.
+class _InterruptingCalls:
+    """A batch's compiled calls, with a Ctrl-C seen when the ``stop_at``-th one returns.
 
     Python sees a Ctrl-C that arrived during a compiled call only once the call has
-    returned: the call has then run its whole sub-batch.
+    returned: the call has then run its whole sub-batch (on every thread, its pieces).
     """
 
     def __init__(self, stop_at: int):
-        self.real = batch.driver()
+        self.real = batch._call
         self.calls, self.stop_at = 0, stop_at
-        self.module = SimpleNamespace(run_many=self.run_many)
 
-    def run_many(self, *args):
+    def __call__(self, *args):
         self.calls += 1
-        self.real.module.run_many(*args)
+        self.real(*args)
         if self.calls == self.stop_at:
             raise KeyboardInterrupt
 
 
-def _interrupt_batches(monkeypatch, stop_at: int) -> _InterruptingDriver:
-    fake = _InterruptingDriver(stop_at)
-    monkeypatch.setattr(batch, "driver", lambda: fake)
+def _interrupt_batches(monkeypatch, stop_at: int) -> _InterruptingCalls:
+    fake = _InterruptingCalls(stop_at)
+    monkeypatch.setattr(batch, "_call", fake)
     return fake
 
 

@@ -37,6 +37,7 @@ import operator
 import threading
 from collections.abc import Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import wait as futures_wait
 
 import numpy as np
 
@@ -55,7 +56,6 @@ __all__ = ["BatchResult", "PreparedBatch", "prepare_many", "run_prepared", "simu
 
 CHUNK = 256  # most variants per compiled call: Ctrl-C is honoured between calls (see _run)
 FIRST_CHUNK = 16  # simulate_many's first call's (see _slices)
-_CHUNKSIZE = 1
 
 
 @dataclasses.dataclass
@@ -418,33 +418,95 @@ def _records(arrays: tuple, p: int) -> tuple:
     return counters, infos, np.zeros((count, metric_size(p, arrays[-1].shape[1], n)))
 
 
-@contextlib.contextmanager
-def _numba_threads(threads: int | None):
-    """Run this thread's parallel calls on ``threads`` threads (default numba's).
-
-    Each thread takes the next variant as it finishes one (numba's chunk size 1): with
-    a preparing thread beside them, the threads do not run at one speed.
-    """
+def _thread_count(threads: int | None) -> int:
+    """Return the threads a batch's calls run on: ``threads``, default numba's, at most numba's."""
     import numba
 
-    old, size = numba.get_num_threads(), numba.get_parallel_chunksize()
-    numba.set_num_threads(min(threads or old, numba.config.NUMBA_NUM_THREADS))
-    numba.set_parallel_chunksize(_CHUNKSIZE)
+    return min(threads or numba.get_num_threads(), numba.config.NUMBA_NUM_THREADS)
+
+
+@contextlib.contextmanager
+def _numba_threads(threads: int):
+    """Run this thread's parallel calls on ``threads`` threads (numba's count is per thread)."""
+    import numba
+
+    old = numba.get_num_threads()
+    numba.set_num_threads(threads)
     try:
         yield
     finally:
-        numba.set_parallel_chunksize(size)
         numba.set_num_threads(old)
 
 
-def _call(arrays: tuple, tab, address: int, records: tuple, rows: slice) -> None:
-    """Run the variants ``rows`` of ``arrays`` in one compiled call, into ``records``.
+class _Pieces:
+    """The rows of one call, handed out a piece at a time to the threads that run them.
+
+    numba's OpenMP loop gives each thread one contiguous share of the rows before it
+    starts (a chunk size of 1 changes the chunks, not that), so a thread slowed by the
+    helper beside it, or given the longer variants, left the other core idle at the end
+    of every call. Here each thread takes the next piece as it finishes one: a quarter
+    of the rows left per thread at first, down to one variant, so the threads end
+    within about one variant of each other and take few pieces (each a compiled call,
+    and the GIL to make it).
+    """
+
+    def __init__(self, rows: range, threads: int):
+        self.next, self.stop, self.threads = rows.start, rows.stop, threads
+        self.lock, self.halted = threading.Lock(), False
+
+    def take(self) -> slice | None:
+        """Return the next piece's rows (None: none left, or the call was stopped)."""
+        with self.lock:
+            if self.halted or self.next >= self.stop:
+                return None
+            lo = self.next
+            self.next = min(self.stop, lo + max(1, (self.stop - lo) // (2 * self.threads)))
+            return slice(lo, self.next)
+
+    def halt(self) -> None:
+        """Let no thread take a piece any more (the pieces taken are run to their end)."""
+        with self.lock:
+            self.halted = True
+
+
+def _call(arrays: tuple, tab, address: int, records: tuple, rows: slice, threads: int) -> None:
+    """Run the variants ``rows`` of ``arrays`` on ``threads`` threads, into ``records``.
+
+    This thread and ``threads - 1`` runners (:func:`_runners`) take the rows a piece at
+    a time (:class:`_Pieces`), each piece one compiled call on one thread; a call of no
+    more variants than threads (or on one thread) is one compiled call on ``threads``.
+    Returns once every piece taken has run.
 
     Raises
     ------
     KeyboardInterrupt
-        For a Ctrl-C, also one seen while numba called back into Python.
+        For a Ctrl-C (this thread's, or one a runner's call raised), also one seen while
+        numba called back into Python; the runners have stopped by then.
     """
+    span = range(*rows.indices(arrays[0].shape[0]))
+    if threads == 1 or len(span) <= threads:
+        with _numba_threads(threads):
+            _piece(arrays, tab, address, records, slice(span.start, span.stop))
+        return
+    pieces = _Pieces(span, threads)
+    work = (arrays, tab, address, records, pieces)
+    helpers = [_runners().submit(_run_pieces, *work) for _ in range(threads - 1)]
+    try:
+        _run_pieces(*work)
+    finally:
+        pieces.halt()
+        _join(helpers)
+
+
+def _run_pieces(arrays: tuple, tab, address: int, records: tuple, pieces: _Pieces) -> None:
+    """Run pieces of ``pieces`` one after the other on this thread until none is left."""
+    with _numba_threads(1):
+        while (rows := pieces.take()) is not None:
+            _piece(arrays, tab, address, records, rows)
+
+
+def _piece(arrays: tuple, tab, address: int, records: tuple, rows: slice) -> None:
+    """Run the variants ``rows`` of ``arrays`` in one compiled call, into ``records``."""
     try:
         driver().module.run_many(
             *(a[rows] for a in arrays), *method_arrays(tab), address, *(r[rows] for r in records)
@@ -455,15 +517,44 @@ def _call(arrays: tuple, tab, address: int, records: tuple, rows: slice) -> None
         raise KeyboardInterrupt from None
 
 
+def _join(futures: list) -> None:
+    """Wait for ``futures``, through a Ctrl-C (raised after); raise the first one's error."""
+    interrupted = False
+    while True:
+        try:
+            for future in futures:
+                future.exception()
+            break
+        except KeyboardInterrupt:
+            interrupted = True
+    if interrupted:
+        raise KeyboardInterrupt
+    for future in futures:
+        future.result()
+
+
+@functools.cache
+def _runners() -> ThreadPoolExecutor:
+    """Return the threads that run a call's pieces beside the calling one (made once).
+
+    Shared by the batches of every thread: a runner that starts after the other threads
+    took every piece finds none left and ends at once.
+    """
+    import numba
+
+    return ThreadPoolExecutor(
+        max(1, numba.config.NUMBA_NUM_THREADS - 1), thread_name_prefix="mtnftc-run"
+    )
+
+
 def _run(arrays: tuple, tab, address: int, threads: int | None, p: int) -> tuple:
     records = _records(arrays, p)
     counters = records[0]
-    current = slice(0, 0)
+    current, threads = slice(0, 0), _thread_count(threads)
     try:
-        with _numba_threads(threads):
-            for lo in range(0, counters.shape[0], CHUNK):
-                current = slice(lo, lo + CHUNK)
-                _call(arrays, tab, address, records, current)
+        for lo in range(0, counters.shape[0], CHUNK):
+            current = slice(lo, lo + CHUNK)
+            _call(arrays, tab, address, records, current, threads)
     except KeyboardInterrupt:
         # Python sees a Ctrl-C only once the compiled call it arrived in has returned, so
         # that sub-batch is dropped too: its variants, like those not run, keep
@@ -803,52 +894,96 @@ def _pipeline(source: _Variants, threads: int | None) -> BatchResult:
     it, the calls finished keep their metrics, the call it arrived in and those after
     are ``interrupted`` (the variants not built yet are then built, and checked, for
     their status). A check that fails raises once every variant is checked.
+
+    Between two calls this thread gives the helper its work (the metrics of the call
+    before, the call after next) last, right before the call, and the helper makes a
+    call's records too: a helper woken earlier took the GIL from this thread, and the
+    cores waited Python's switch interval (5 ms) for it back.
     """
     count, variants = source.count, [None] * source.count
-    packer = _Packer()
+    packer, threads = _Packer(), _thread_count(threads)
     slices = _slices(count, CHUNK)
 
     def prepare(rows: slice, packing: bool = True) -> _Chunk:
         variants[rows] = source.build(rows.start, rows.stop)
         valid = packer.check(variants, range(rows.start, rows.stop))
-        return _Chunk(rows, valid, packer.pack(variants, valid) if packing else None)
+        arrays = packer.pack(variants, valid) if packing else None
+        records = None if arrays is None else _records(arrays, packer.first.p)
+        return _Chunk(rows, valid, arrays, records)
 
     def metrics(chunk: _Chunk) -> list:
         return _rows(variants, chunk.valid, chunk.records, packer.label)
 
-    ran: list[tuple[_Chunk, object]] = []  # the calls finished, and their metrics (futures)
+    ran: list[list] = []  # the calls finished: [chunk, its metrics (a future, or None)]
+    given: list = []  # every future of the helper's
+    helper = _helper()
+
+    def give(work, *args):
+        given.append(helper.submit(work, *args))
+        return given[-1]
+
     started = False
-    pool = ThreadPoolExecutor(1, thread_name_prefix="mtnftc-batch")
     try:
-        with _numba_threads(threads):
-            following = pool.submit(prepare, slices[0])
-            for k in range(len(slices)):
-                chunk = following.result()
-                if k + 1 < len(slices):
-                    following = pool.submit(prepare, slices[k + 1])
-                if chunk.arrays is None:
-                    continue
-                started, records = True, _records(chunk.arrays, packer.first.p)
-                _call(chunk.arrays, packer.method[0], packer.loaded.address, records, slice(None))
-                chunk.records = records
-                ran.append((chunk, pool.submit(metrics, chunk)))
+        following = give(prepare, slices[0])
+        for k in range(len(slices)):
+            chunk = following.result()
+            if ran and ran[-1][1] is None:  # the metrics of the call before
+                ran[-1][1] = give(metrics, ran[-1][0])
+            if k + 1 < len(slices):
+                following = give(prepare, slices[k + 1])
+            if chunk.records is not None:
+                started, tab, address = True, packer.method[0], packer.loaded.address
+                _call(chunk.arrays, tab, address, chunk.records, slice(None), threads)
+                ran.append([chunk, None])
     except KeyboardInterrupt:
-        pool.shutdown(wait=True, cancel_futures=True)
+        _settle(given)
         if not started:
             raise
         for rows in slices:  # the variants not built: each one's status (and the checks)
             if variants[rows.stop - 1] is None:
                 prepare(rows, packing=False)
     finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+        _settle(given)
     packer.raise_failure()
-    rows: list = [None] * count
-    for chunk, made in ran:
-        done = made.done() and not made.cancelled()
-        for i, row in zip(chunk.valid, made.result() if done else metrics(chunk), strict=True):
-            rows[i] = row
+    rows = _kept_rows(ran, count, metrics)
     return BatchResult(_metrics(variants, rows, packer.first.p if packer.first else 0),
                        source.arrays, packer.label or "compiled")  # fmt: skip
+
+
+def _kept_rows(ran: list, count: int, metrics) -> list:
+    """Return each variant's metrics from the calls ``ran`` (None: not run).
+
+    ``metrics`` makes those of a call the helper has not made.
+    """
+    rows: list = [None] * count
+    for chunk, made in ran:
+        done = made is not None and made.done() and not made.cancelled()
+        for i, row in zip(chunk.valid, made.result() if done else metrics(chunk), strict=True):
+            rows[i] = row
+    return rows
+
+
+_HELPERS = threading.local()
+
+
+def _helper() -> ThreadPoolExecutor:
+    """Return this thread's helper for :func:`_pipeline` (made by its first batch, then kept).
+
+    A thread started per batch cost a search of many small batches (a falsification's)
+    a thread start each; the helper ends with the thread that made it (its executor is
+    then collected, and the idle worker told to stop).
+    """
+    pool = getattr(_HELPERS, "pool", None)
+    if pool is None:
+        pool = _HELPERS.pool = ThreadPoolExecutor(1, thread_name_prefix="mtnftc-batch")
+    return pool
+
+
+def _settle(futures: list) -> None:
+    """Cancel the futures not started and wait for those running (their errors are theirs)."""
+    for future in futures:
+        future.cancel()
+    futures_wait(futures)
 
 
 @dataclasses.dataclass
