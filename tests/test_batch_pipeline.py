@@ -35,16 +35,15 @@ def small_calls(monkeypatch):
     monkeypatch.setattr(batch, "FIRST_CHUNK", 2)
 
 
-class _CountingDriver:
-    """The compiled driver, counting its calls; a Ctrl-C when call ``stop_at`` returns."""
+class _CountingCalls:
+    """A batch's compiled calls (on all threads), counted; a Ctrl-C as call ``stop_at`` returns."""
 
     def __init__(self, stop_at: int = 0):
-        self.real, self.calls, self.stop_at = batch.driver(), 0, stop_at
-        self.module = self
+        self.real, self.calls, self.stop_at = batch._call, 0, stop_at
 
-    def run_many(self, *args):
+    def __call__(self, *args):
         self.calls += 1
-        self.real.module.run_many(*args)
+        self.real(*args)
         if self.calls == self.stop_at:
             raise KeyboardInterrupt
 
@@ -75,8 +74,8 @@ def test_the_pipelined_batch_is_the_prepared_batch(short, small_calls, monkeypat
         "controller.mu[0]": [2.5, 7.5, 5.0, 11.0, 3.5],
         "actuators.faults[0].time": [0.4, 1.1, 0.8, 0.25, 0.6],
     }
-    fake = _CountingDriver()
-    monkeypatch.setattr(batch, "driver", lambda: fake)
+    fake = _CountingCalls()
+    monkeypatch.setattr(batch, "_call", fake)
     piped = mtnftc.simulate_many(short, params, threads=2)
     assert fake.calls == 3  # 2, 2 and 1 variants, the invalid one not sent
     whole = batch.run_prepared(batch.prepare_many(short, params), 2)
@@ -104,8 +103,8 @@ def test_a_batch_raises_the_first_failure_of_the_checks_wherever_it_lies(short, 
 def test_a_ctrl_c_keeps_the_calls_before_and_the_status_of_the_rest(
     short, small_calls, monkeypatch
 ):
-    fake = _CountingDriver(stop_at=2)
-    monkeypatch.setattr(batch, "driver", lambda: fake)
+    fake = _CountingCalls(stop_at=2)
+    monkeypatch.setattr(batch, "_call", fake)
     mu = [2.5, 7.5, 5.0, 11.0, 3.5, 6.0, 4.0, 8.0, 9.0]
     dwell = [1.0] * 8 + [-1.0]  # the last variant invalid, in a call never prepared
     res = mtnftc.simulate_many(short, {"controller.mu[0]": mu, "switching.dwell": dwell})
@@ -179,8 +178,11 @@ def test_the_threads_take_the_pieces_of_a_call(short, monkeypatch):
         assert sum(size for _, size in fake.calls) == 8 and len(fake.calls) > 2
 
 
-class _InterruptedPiece(_CountingDriver):
+class _InterruptedPiece:
     """The compiled driver; a Ctrl-C from its second call, in whichever thread makes it."""
+
+    def __init__(self):
+        self.real, self.calls, self.module = batch.driver(), 0, self
 
     def run_many(self, *args):
         self.calls += 1
@@ -211,3 +213,22 @@ def test_one_thread_helps_every_batch_of_a_thread(short, monkeypatch):
     for _ in range(2):
         mtnftc.simulate_many(short, {"controller.mu[0]": [2.5, 7.5]}, threads=2)
     assert helpers[0] is helpers[1] and helpers[0] is not threading.current_thread()
+
+
+def test_numba_threads_are_set_once_per_batch(short, small_calls, monkeypatch):
+    # numba's calls for the count let go of the GIL: made between two compiled calls,
+    # with the helper at work, each waited 5 ms for it back
+    import numba
+
+    asked = []
+    for name in ("get_num_threads", "set_num_threads"):
+        real = getattr(numba, name)
+
+        def counted(*args, real=real, name=name):
+            asked.append(name)
+            return real(*args)
+
+        monkeypatch.setattr(numba, name, counted)
+    params = {"controller.mu[0]": [2.5, 7.5, 5.0, 11.0, 3.5, 6.0, 4.0, 8.0]}
+    mtnftc.simulate_many(short, params, threads=2)  # four calls
+    assert asked == ["get_num_threads", "set_num_threads", "set_num_threads"]  # and back

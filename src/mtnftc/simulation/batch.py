@@ -427,7 +427,12 @@ def _thread_count(threads: int | None) -> int:
 
 @contextlib.contextmanager
 def _numba_threads(threads: int):
-    """Run this thread's parallel calls on ``threads`` threads (numba's count is per thread)."""
+    """Run this thread's parallel calls on ``threads`` threads (numba's count is per thread).
+
+    Set once per batch, before the helper has work: numba reads and sets the count
+    through calls that let go of the GIL, and this thread then waited for the helper
+    to give it back, Python's switch interval (5 ms) before every call.
+    """
     import numba
 
     old = numba.get_num_threads()
@@ -447,7 +452,7 @@ class _Pieces:
     of every call. Here each thread takes the next piece as it finishes one: a quarter
     of the rows left per thread at first, down to one variant, so the threads end
     within about one variant of each other and take few pieces (each a compiled call,
-    and the GIL to make it).
+    and the GIL to make it). One thread takes every row at once.
     """
 
     def __init__(self, rows: range, threads: int):
@@ -459,8 +464,9 @@ class _Pieces:
         with self.lock:
             if self.halted or self.next >= self.stop:
                 return None
-            lo = self.next
-            self.next = min(self.stop, lo + max(1, (self.stop - lo) // (2 * self.threads)))
+            lo, left = self.next, self.stop - self.next
+            size = left if self.threads == 1 else max(1, left // (2 * self.threads))
+            self.next = lo + size
             return slice(lo, self.next)
 
     def halt(self) -> None:
@@ -472,10 +478,9 @@ class _Pieces:
 def _call(arrays: tuple, tab, address: int, records: tuple, rows: slice, threads: int) -> None:
     """Run the variants ``rows`` of ``arrays`` on ``threads`` threads, into ``records``.
 
-    This thread and ``threads - 1`` runners (:func:`_runners`) take the rows a piece at
-    a time (:class:`_Pieces`), each piece one compiled call on one thread; a call of no
-    more variants than threads (or on one thread) is one compiled call on ``threads``.
-    Returns once every piece taken has run.
+    This thread (its numba thread count 1: :func:`_numba_threads`) and ``threads - 1``
+    runners (:func:`_runners`) take the rows a piece at a time (:class:`_Pieces`), each
+    piece one compiled call on one core. Returns once every piece taken has run.
 
     Raises
     ------
@@ -483,12 +488,7 @@ def _call(arrays: tuple, tab, address: int, records: tuple, rows: slice, threads
         For a Ctrl-C (this thread's, or one a runner's call raised), also one seen while
         numba called back into Python; the runners have stopped by then.
     """
-    span = range(*rows.indices(arrays[0].shape[0]))
-    if threads == 1 or len(span) <= threads:
-        with _numba_threads(threads):
-            _piece(arrays, tab, address, records, slice(span.start, span.stop))
-        return
-    pieces = _Pieces(span, threads)
+    pieces = _Pieces(range(*rows.indices(arrays[0].shape[0])), threads)
     work = (arrays, tab, address, records, pieces)
     helpers = [_runners().submit(_run_pieces, *work) for _ in range(threads - 1)]
     try:
@@ -500,9 +500,8 @@ def _call(arrays: tuple, tab, address: int, records: tuple, rows: slice, threads
 
 def _run_pieces(arrays: tuple, tab, address: int, records: tuple, pieces: _Pieces) -> None:
     """Run pieces of ``pieces`` one after the other on this thread until none is left."""
-    with _numba_threads(1):
-        while (rows := pieces.take()) is not None:
-            _piece(arrays, tab, address, records, rows)
+    while (rows := pieces.take()) is not None:
+        _piece(arrays, tab, address, records, rows)
 
 
 def _piece(arrays: tuple, tab, address: int, records: tuple, rows: slice) -> None:
@@ -537,13 +536,17 @@ def _join(futures: list) -> None:
 def _runners() -> ThreadPoolExecutor:
     """Return the threads that run a call's pieces beside the calling one (made once).
 
-    Shared by the batches of every thread: a runner that starts after the other threads
-    took every piece finds none left and ends at once.
+    Each runs its compiled calls on one thread (set once, as it starts). Shared by the
+    batches of every thread: a runner that starts after the other threads took every
+    piece finds none left and ends at once.
     """
     import numba
 
     return ThreadPoolExecutor(
-        max(1, numba.config.NUMBA_NUM_THREADS - 1), thread_name_prefix="mtnftc-run"
+        max(1, numba.config.NUMBA_NUM_THREADS - 1),
+        thread_name_prefix="mtnftc-run",
+        initializer=numba.set_num_threads,
+        initargs=(1,),
     )
 
 
@@ -552,9 +555,10 @@ def _run(arrays: tuple, tab, address: int, threads: int | None, p: int) -> tuple
     counters = records[0]
     current, threads = slice(0, 0), _thread_count(threads)
     try:
-        for lo in range(0, counters.shape[0], CHUNK):
-            current = slice(lo, lo + CHUNK)
-            _call(arrays, tab, address, records, current, threads)
+        with _numba_threads(1):
+            for lo in range(0, counters.shape[0], CHUNK):
+                current = slice(lo, lo + CHUNK)
+                _call(arrays, tab, address, records, current, threads)
     except KeyboardInterrupt:
         # Python sees a Ctrl-C only once the compiled call it arrived in has returned, so
         # that sub-batch is dropped too: its variants, like those not run, keep
@@ -744,7 +748,9 @@ def simulate_many(
     with _collecting(False):
         source = _Variants(scenarios, params, options)
         _check_threads(threads)
-        return _pipeline(source, threads)
+        count = _thread_count(threads)  # numba's default: this thread's count, read first
+        with _numba_threads(1):
+            return _pipeline(source, count)
 
 
 def _check_threads(threads) -> None:
@@ -885,15 +891,16 @@ class _Chunk:
     records: tuple | None = None
 
 
-def _pipeline(source: _Variants, threads: int | None) -> BatchResult:
-    """Run a batch, each compiled call while a helper thread prepares the next.
+def _pipeline(source: _Variants, threads: int) -> BatchResult:
+    """Run a batch on ``threads`` threads, each compiled call while a helper prepares the next.
 
-    The compiled driver releases the GIL: while this thread runs one call's variants on
-    the cores, the helper builds, checks and packs the next call's and makes the
-    metrics of the call before, in Python. A Ctrl-C before the first call raises; after
-    it, the calls finished keep their metrics, the call it arrived in and those after
-    are ``interrupted`` (the variants not built yet are then built, and checked, for
-    their status). A check that fails raises once every variant is checked.
+    The compiled driver releases the GIL: while this thread (its numba thread count 1,
+    :func:`_call`) and the runners run one call's variants on the cores, the helper
+    builds, checks and packs the next call's and makes the metrics of the call before,
+    in Python. A Ctrl-C before the first call raises; after it, the calls finished keep
+    their metrics, the call it arrived in and those after are ``interrupted`` (the
+    variants not built yet are then built, and checked, for their status). A check that
+    fails raises once every variant is checked.
 
     Between two calls this thread gives the helper its work (the metrics of the call
     before, the call after next) last, right before the call, and the helper makes a
@@ -901,7 +908,7 @@ def _pipeline(source: _Variants, threads: int | None) -> BatchResult:
     cores waited Python's switch interval (5 ms) for it back.
     """
     count, variants = source.count, [None] * source.count
-    packer, threads = _Packer(), _thread_count(threads)
+    packer = _Packer()
     slices = _slices(count, CHUNK)
 
     def prepare(rows: slice, packing: bool = True) -> _Chunk:
