@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import gc
 import itertools
+import sys
 import threading
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -232,3 +234,26 @@ def test_numba_threads_are_set_once_per_batch(short, small_calls, monkeypatch):
     params = {"controller.mu[0]": [2.5, 7.5, 5.0, 11.0, 3.5, 6.0, 4.0, 8.0]}
     mtnftc.simulate_many(short, params, threads=2)  # four calls
     assert asked == ["get_num_threads", "set_num_threads", "set_num_threads"]  # and back
+
+
+def test_the_gil_is_handed_over_quickly_while_the_calls_run(short, monkeypatch):
+    # a runner back from a piece waited the switch interval (5 ms) for the helper's GIL
+    seen, real = [], batch.driver()
+
+    def run_many(*args):
+        seen.append(sys.getswitchinterval())
+        real.module.run_many(*args)
+
+    monkeypatch.setattr(batch, "driver", lambda: SimpleNamespace(module=SimpleNamespace(
+        run_many=run_many)))  # fmt: skip
+    before = sys.getswitchinterval()
+    mtnftc.simulate_many(short, {"controller.mu[0]": [2.5, 7.5, 5.0, 11.0]}, threads=2)
+    assert seen and max(seen) <= batch.SWITCH_INTERVAL < before
+    assert sys.getswitchinterval() == before
+    first, second = batch._handing_over(), batch._handing_over()
+    first.__enter__()
+    second.__enter__()  # another thread's batch
+    first.__exit__(None, None, None)
+    assert sys.getswitchinterval() == batch.SWITCH_INTERVAL  # the second block is open
+    second.__exit__(None, None, None)
+    assert sys.getswitchinterval() == before

@@ -34,6 +34,7 @@ import dataclasses
 import functools
 import gc
 import operator
+import sys
 import threading
 from collections.abc import Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -490,12 +491,13 @@ def _call(arrays: tuple, tab, address: int, records: tuple, rows: slice, threads
     """
     pieces = _Pieces(range(*rows.indices(arrays[0].shape[0])), threads)
     work = (arrays, tab, address, records, pieces)
-    helpers = [_runners().submit(_run_pieces, *work) for _ in range(threads - 1)]
-    try:
-        _run_pieces(*work)
-    finally:
-        pieces.halt()
-        _join(helpers)
+    with _handing_over():
+        helpers = [_runners().submit(_run_pieces, *work) for _ in range(threads - 1)]
+        try:
+            _run_pieces(*work)
+        finally:
+            pieces.halt()
+            _join(helpers)
 
 
 def _run_pieces(arrays: tuple, tab, address: int, records: tuple, pieces: _Pieces) -> None:
@@ -1054,6 +1056,38 @@ def _collecting(on: bool):
 _GC_LOCK = threading.Lock()
 _blocks_open = 0  # the _collecting blocks open, in any thread
 _was_enabled = True  # the collector's state before the first of them
+
+SWITCH_INTERVAL = 0.0005
+"""Python's switch interval (s) while a batch's compiled calls run (:func:`_handing_over`)."""
+
+
+@contextlib.contextmanager
+def _handing_over():
+    """Let a thread wait at most :data:`SWITCH_INTERVAL` for the GIL in the block.
+
+    A thread back from a compiled piece needs the GIL to start the next, and Python
+    makes the thread holding it (a helper preparing variants) let go only after the
+    switch interval, 5 ms by default, a core idle meanwhile. The interval is the
+    process's: it is set while any block is open, in any thread, and then set back
+    to what it was before the first (:func:`_collecting`'s rule).
+    """
+    global _handovers_open, _interval_before
+    with _GC_LOCK:
+        if _handovers_open == 0:
+            _interval_before = sys.getswitchinterval()
+            sys.setswitchinterval(min(_interval_before, SWITCH_INTERVAL))
+        _handovers_open += 1
+    try:
+        yield
+    finally:
+        with _GC_LOCK:
+            _handovers_open -= 1
+            if _handovers_open == 0:
+                sys.setswitchinterval(_interval_before)
+
+
+_handovers_open = 0  # the _handing_over blocks open, in any thread
+_interval_before = 0.005  # the switch interval before the first of them
 
 
 def _prepare(scenarios, params, threads, options: dict) -> PreparedBatch:
