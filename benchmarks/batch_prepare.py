@@ -9,25 +9,31 @@ call, ``run_packed``) measured in the same rounds.
 
     python benchmarks/batch_prepare.py [--count 1000] [--repeat 5] [--run] [--profile]
     python benchmarks/batch_prepare.py --rate [--rounds 5] [--count 1000]
+    python benchmarks/batch_prepare.py --timeline [--count 1000]
 
 Prints medians over the repeats; ``--run`` also times the batch prepared whole then run
 (``prepare_many`` + ``run_prepared``, no overlap) and, from the CPU times, the rate it
 would reach on idle cores, and the making of the metrics from the run's records (the
 Python work after each compiled call, CPU per variant). ``--rate``: per round, the
 driver call (median of 10), then simulate_many and the batch prepared whole, each once,
-in turn; medians of the rounds.
+in turn; medians of the rounds. ``--timeline``: one simulate_many, call by call (start,
+wall, the pieces and how far apart the threads ended, what the helper did beside it),
+and the cores' time lost, ``threads x wall - CPU``, by where it was lost.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import statistics
+import threading
 import time
 from dataclasses import replace
 
 import numpy as np
 
 import mtnftc
+from mtnftc.simulation import batch as batch_module
 from mtnftc.simulation.batch import _metrics, _rows, _run, prepare_many, run_prepared
 from mtnftc.simulation.engines._packing import pack, resolve_method
 from mtnftc.simulation.engines.closed_loop import ClosedLoop
@@ -106,6 +112,71 @@ def metrics_cpu(prepared, threads: int, repeat: int) -> float:
     return min(times)
 
 
+def timeline(count: int, threads: int) -> None:
+    """Print one simulate_many call by call, and where the cores' time was lost."""
+    base, params = batch(count)
+    mtnftc.simulate_many(base, {k: v[:2] for k, v in params.items()}, threads=threads)
+    calls, pieces, helped = [], [], []
+    real_call, real_piece, real_rows = batch_module._call, batch_module._piece, batch_module._rows
+
+    def call(arrays, *args):
+        t0, c0 = time.perf_counter(), time.process_time()
+        real_call(arrays, *args)
+        calls.append((t0, time.perf_counter(), c0, time.process_time(), arrays[0].shape[0]))
+
+    def piece(*args):
+        t0 = time.perf_counter()
+        real_piece(*args)
+        pieces.append((threading.get_ident(), t0, time.perf_counter()))
+
+    def timed(real):  # the helper's work: build, check, pack; the metrics' rows
+        def run(*args):
+            t0, c0 = time.perf_counter(), time.thread_time()
+            out = real(*args)
+            helped.append((t0, time.perf_counter(), time.thread_time() - c0))
+            return out
+
+        return run
+
+    module, packer, variants = batch_module, batch_module._Packer, batch_module._Variants
+    kept = (module._call, module._piece, module._rows, variants.build, packer.check, packer.pack)
+    module._call, module._piece, module._rows = call, piece, timed(real_rows)
+    variants.build, packer.check, packer.pack = (timed(f) for f in kept[3:])
+    try:
+        t0, c0 = time.perf_counter(), time.process_time()
+        mtnftc.simulate_many(base, params, threads=threads)
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    finally:
+        module._call, module._piece, module._rows = kept[:3]
+        variants.build, packer.check, packer.pack = kept[3:]
+    print(f"simulate_many of {count}: wall {wall * 1e3:.1f} ms, CPU {cpu * 1e3:.1f} ms, "
+          f"{threads} x wall - CPU = {(threads * wall - cpu) * 1e3:.1f} ms lost")  # fmt: skip
+    before, lost_in, spread = t0, 0.0, 0.0
+    for start, end, p0, p1, size in calls:
+        mine = [q for q in pieces if start <= q[1] <= end]
+        ends = {}
+        for ident, _, stop in mine:
+            ends[ident] = max(ends.get(ident, 0.0), stop)
+        apart = max(ends.values()) - min(ends.values()) if len(ends) > 1 else 0.0
+        busy = sum(max(0.0, min(b, end) - max(a, start)) for a, b, _ in helped)
+        lost_in += threads * (end - start) - (p1 - p0)
+        spread += apart
+        took = end - start
+        print(f"  call of {size:3d} at {(start - t0) * 1e3:7.1f} ms: {took * 1e3:6.1f} ms "
+              f"({took / size * 1e3:.2f} per variant), {len(mine):2d} pieces, threads "
+              f"ended {apart * 1e3:4.1f} ms apart; the helper busy {busy * 1e3:5.1f} ms; "
+              f"{(start - before) * 1e3:4.1f} ms since the call before")  # fmt: skip
+        before = end
+    first, last = calls[0][0] - t0, t0 + wall - calls[-1][1]
+    gaps = sum(b[0] - a[1] for a, b in itertools.pairwise(calls))
+    helper = sum(c for _, _, c in helped)
+    print(f"  lost: before the first call {first * 1e3:.1f} ms wall, between calls "
+          f"{gaps * 1e3:.1f} ms, after the last {last * 1e3:.1f} ms (x {threads} cores, less "
+          f"the helper's share); inside the calls {lost_in * 1e3:.1f} ms of core time, of "
+          f"which the threads' ends apart {spread * 1e3:.1f} ms")  # fmt: skip
+    print(f"  the helper's CPU: {helper * 1e3:.1f} ms = {helper / count * 1e3:.3f} ms per variant")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--count", type=int, default=1000)
@@ -115,7 +186,11 @@ def main() -> int:
     parser.add_argument("--profile", action="store_true", help="cProfile one preparation")
     parser.add_argument("--rate", action="store_true", help="the batch's rate against the target")
     parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--timeline", action="store_true", help="one batch, call by call")
     args = parser.parse_args()
+    if args.timeline:
+        timeline(args.count, args.threads)
+        return 0
     if args.rate:
         r = rate(args.count, args.rounds, args.threads)
         ratios = " ".join(f"{x:.2f}" for x in r["ratios"])

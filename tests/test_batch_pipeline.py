@@ -15,6 +15,7 @@ import gc
 import itertools
 import sys
 import threading
+from concurrent.futures import ThreadPoolExecutor
 from types import SimpleNamespace
 
 import numpy as np
@@ -257,3 +258,26 @@ def test_the_gil_is_handed_over_quickly_while_the_calls_run(short, monkeypatch):
     assert sys.getswitchinterval() == batch.SWITCH_INTERVAL  # the second block is open
     second.__exit__(None, None, None)
     assert sys.getswitchinterval() == before
+
+
+def test_a_call_does_not_wait_for_runners_busy_elsewhere(short):
+    # another thread's batch holds every runner: this call runs its pieces itself
+    runners, free = batch._runners(), threading.Event()
+    blockers = [runners.submit(free.wait, 60) for _ in range(runners._max_workers)]
+    try:
+        params = {"controller.mu[0]": [2.5, 7.5, 5.0, 11.0]}
+        res = batch.run_prepared(batch.prepare_many(short, params), 2)
+        assert not any(b.done() for b in blockers)  # returned while they still block
+    finally:
+        free.set()
+    assert set(res["status"]) == {"completed"}
+    _same(res, batch.run_prepared(batch.prepare_many(short, params), 1))
+
+
+def test_batches_of_two_threads_at_once(short):
+    params = {"controller.mu[0]": [2.5, 7.5, 5.0, 11.0, 3.5, 6.0]}
+    alone = mtnftc.simulate_many(short, params, threads=2)
+    with ThreadPoolExecutor(2) as pool:
+        both = list(pool.map(lambda _: mtnftc.simulate_many(short, params, threads=2), (0, 1)))
+    for res in both:
+        _same(res, alone)

@@ -519,18 +519,23 @@ def _piece(arrays: tuple, tab, address: int, records: tuple, rows: slice) -> Non
 
 
 def _join(futures: list) -> None:
-    """Wait for ``futures``, through a Ctrl-C (raised after); raise the first one's error."""
+    """Wait for the runners' ``futures``, through a Ctrl-C (raised after); raise their error.
+
+    A runner not started yet (the runners busy with another thread's batch) is not
+    waited for: no piece is left for it.
+    """
+    started = [future for future in futures if not future.cancel()]
     interrupted = False
     while True:
         try:
-            for future in futures:
+            for future in started:
                 future.exception()
             break
         except KeyboardInterrupt:
             interrupted = True
     if interrupted:
         raise KeyboardInterrupt
-    for future in futures:
+    for future in started:
         future.result()
 
 
