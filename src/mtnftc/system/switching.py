@@ -176,7 +176,7 @@ class RandomSwitching(AbstractSwitching):
             raise ScenarioError(
                 f"more than {MAX_SWITCHES} switches up to t_final", key="min_dwell"
             )
-        rng = np.random.default_rng(self.seed)
+        rng = np.random.Generator(np.random.PCG64(self.seed))  # default_rng's, without its checks
         t, mode, out = 0.0, self.initial_mode, []
         if self.s > 2:
             while t < t_final:

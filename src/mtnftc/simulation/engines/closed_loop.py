@@ -118,6 +118,11 @@ class ClosedLoop:
         return [np.asarray(m.hbar) for m in self.scenario.plant.modes]
 
     @cached_property
+    def _lock_errors(self) -> np.ndarray:
+        """The lock estimate errors (one per actuator), asked once per loop."""
+        return self.scenario.implementation.lock_errors(self.p)
+
+    @cached_property
     def _rho(self) -> np.ndarray:
         return np.asarray(self.scenario.actuators.rho)
 
@@ -235,7 +240,7 @@ class ClosedLoop:
             modes = np.full(len(starts), self.region_mode(self.initial_region()))
         begins = edges[:-1]
         keys = zip(modes.tolist(), phase_of.tolist(), known_of.tolist(), strict=True)
-        if any(ph.has_ramp for ph in self.phases):  # h' depends on t: the start too
+        if sc.actuators.phase_stack().has_ramp:  # some phase ramps: h' depends on the start
             keys = ((*key, start) for key, start in zip(keys, begins, strict=True))
         group_of: dict = {}
         index, groups = [], []
@@ -302,7 +307,7 @@ class ClosedLoop:
         """Return :func:`known_phase` of phase ``known``, its lock values as believed (cached)."""
         if known not in self._known_cache:
             sc = self.scenario
-            believed = self.phases[known].with_lock_error(sc.implementation.lock_errors(self.p))
+            believed = self.phases[known].with_lock_error(self._lock_errors)
             self._known_cache[known] = known_phase(sc.controller, believed, self.phases[0])
         return self._known_cache[known]
 
