@@ -1,9 +1,10 @@
-"""Many variants of one scenario structure in one compiled, parallel call.
+"""Many variants of one scenario structure in compiled calls, in parallel over the cores.
 
 :func:`simulate_many` takes either a list of scenarios of one structure (the same
 plant, external-fault and reference expressions) or one scenario with arrays of
-parameter values, runs every variant in the compiled engine's kernel with numba's
-``prange`` over the machine's cores, and returns the metrics of each variant.
+parameter values, runs every variant in the compiled engine's driver on the machine's
+cores (each call shared out a piece at a time between the calling thread and runner
+threads, :func:`_call`), and returns the metrics of each variant.
 
 The metrics are computed inside the compiled driver with the one rule set of every
 path (:mod:`mtnftc.simulation.engines.kernel.metrics`), on the same points as a single run (the
@@ -23,7 +24,7 @@ the batch has; one before the first call raises ``KeyboardInterrupt``.
 
 :func:`simulate_many` runs each call while a helper thread builds, checks and packs the
 next call's variants and makes the metrics of the call before (:func:`_pipeline`): the
-driver releases the GIL, so the Python work shares the cores with the driver's threads
+driver releases the GIL, so the Python work shares the cores with the compiled calls
 instead of running before them.
 """
 
