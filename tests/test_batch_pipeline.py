@@ -13,6 +13,10 @@ from __future__ import annotations
 
 import gc
 import itertools
+import sys
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -34,16 +38,15 @@ def small_calls(monkeypatch):
     monkeypatch.setattr(batch, "FIRST_CHUNK", 2)
 
 
-class _CountingDriver:
-    """The compiled driver, counting its calls; a Ctrl-C when call ``stop_at`` returns."""
+class _CountingCalls:
+    """A batch's compiled calls (on all threads), counted; a Ctrl-C as call ``stop_at`` returns."""
 
     def __init__(self, stop_at: int = 0):
-        self.real, self.calls, self.stop_at = batch.driver(), 0, stop_at
-        self.module = self
+        self.real, self.calls, self.stop_at = batch._call, 0, stop_at
 
-    def run_many(self, *args):
+    def __call__(self, *args):
         self.calls += 1
-        self.real.module.run_many(*args)
+        self.real(*args)
         if self.calls == self.stop_at:
             raise KeyboardInterrupt
 
@@ -74,8 +77,8 @@ def test_the_pipelined_batch_is_the_prepared_batch(short, small_calls, monkeypat
         "controller.mu[0]": [2.5, 7.5, 5.0, 11.0, 3.5],
         "actuators.faults[0].time": [0.4, 1.1, 0.8, 0.25, 0.6],
     }
-    fake = _CountingDriver()
-    monkeypatch.setattr(batch, "driver", lambda: fake)
+    fake = _CountingCalls()
+    monkeypatch.setattr(batch, "_call", fake)
     piped = mtnftc.simulate_many(short, params, threads=2)
     assert fake.calls == 3  # 2, 2 and 1 variants, the invalid one not sent
     whole = batch.run_prepared(batch.prepare_many(short, params), 2)
@@ -103,8 +106,8 @@ def test_a_batch_raises_the_first_failure_of_the_checks_wherever_it_lies(short, 
 def test_a_ctrl_c_keeps_the_calls_before_and_the_status_of_the_rest(
     short, small_calls, monkeypatch
 ):
-    fake = _CountingDriver(stop_at=2)
-    monkeypatch.setattr(batch, "driver", lambda: fake)
+    fake = _CountingCalls(stop_at=2)
+    monkeypatch.setattr(batch, "_call", fake)
     mu = [2.5, 7.5, 5.0, 11.0, 3.5, 6.0, 4.0, 8.0, 9.0]
     dwell = [1.0] * 8 + [-1.0]  # the last variant invalid, in a call never prepared
     res = mtnftc.simulate_many(short, {"controller.mu[0]": mu, "switching.dwell": dwell})
@@ -132,3 +135,149 @@ def test_the_collector_is_back_however_the_blocks_interleave():
     assert not gc.isenabled()  # the second block is still open
     second.__exit__(None, None, None)
     assert gc.isenabled()
+
+
+def test_a_call_is_shared_out_a_piece_at_a_time():
+    # a quarter of the rows left per thread, down to one: every row once, in order
+    pieces = batch._Pieces(range(3, 259), 2)
+    taken = list(iter(pieces.take, None))
+    sizes = [s.stop - s.start for s in taken]
+    assert sizes[:4] == [64, 48, 36, 27] and sizes[-1] == 1 and sum(sizes) == 256
+    assert taken[0].start == 3 and all(a.stop == b.start for a, b in itertools.pairwise(taken))
+    pieces = batch._Pieces(range(10), 3)
+    pieces.take()
+    pieces.halt()
+    assert pieces.take() is None
+
+
+class _MeetingDriver:
+    """The compiled driver; its first two calls wait for each other (two threads, or none)."""
+
+    def __init__(self):
+        self.real, self.module = batch.driver(), self
+        self.meeting, self.lock = threading.Barrier(2, timeout=60), threading.Lock()
+        self.calls: list = []  # (thread, variants)
+
+    def run_many(self, *args):
+        with self.lock:
+            self.calls.append((threading.current_thread(), args[0].shape[0]))
+            first = len(self.calls) <= 2
+        if first:  # one compiled call for the whole call (numba's own split) never meets
+            self.meeting.wait()
+        self.real.module.run_many(*args)
+
+
+def test_the_threads_take_the_pieces_of_a_call(short, monkeypatch):
+    params = {"controller.mu[0]": [2.5, 7.5, 5.0, 11.0, 3.5, 6.0, 4.0, 8.0]}
+    whole = batch.run_prepared(batch.prepare_many(short, params), 1)
+    fake = _MeetingDriver()
+    monkeypatch.setattr(batch, "driver", lambda: fake)
+    for run in (lambda: mtnftc.simulate_many(short, params, threads=2),
+                lambda: batch.run_prepared(batch.prepare_many(short, params), 2)):  # fmt: skip
+        fake.calls.clear()
+        fake.meeting.reset()
+        _same(run(), whole)
+        assert len({thread for thread, _ in fake.calls}) == 2
+        assert sum(size for _, size in fake.calls) == 8 and len(fake.calls) > 2
+
+
+class _InterruptedPiece:
+    """The compiled driver; a Ctrl-C from its second call, in whichever thread makes it."""
+
+    def __init__(self):
+        self.real, self.calls, self.module = batch.driver(), 0, self
+
+    def run_many(self, *args):
+        self.calls += 1
+        if self.calls == 2:
+            raise KeyboardInterrupt
+        self.real.module.run_many(*args)
+
+
+def test_a_ctrl_c_in_a_runner_stops_the_call(short, monkeypatch):
+    fake = _InterruptedPiece()
+    monkeypatch.setattr(batch, "driver", lambda: fake)
+    res = mtnftc.simulate_many(short, {"controller.mu[0]": [2.5, 7.5, 5.0, 11.0, 3.5, 6.0]})
+    assert res.interrupted and set(res["status"]) == {"interrupted"}  # one call: dropped
+    calls = fake.calls
+    batch._runners().submit(int).result()  # every runner is idle again: no piece left
+    assert fake.calls == calls
+
+
+def test_one_thread_helps_every_batch_of_a_thread(short, monkeypatch):
+    # a thread started per batch cost a search of small batches a thread start each
+    helpers, real = [], batch._records
+
+    def records(*args):
+        helpers.append(threading.current_thread())
+        return real(*args)
+
+    monkeypatch.setattr(batch, "_records", records)  # made by the helper, not this thread
+    for _ in range(2):
+        mtnftc.simulate_many(short, {"controller.mu[0]": [2.5, 7.5]}, threads=2)
+    assert helpers[0] is helpers[1] and helpers[0] is not threading.current_thread()
+
+
+def test_numba_threads_are_set_once_per_batch(short, small_calls, monkeypatch):
+    # numba's calls for the count let go of the GIL: made between two compiled calls,
+    # with the helper at work, each waited 5 ms for it back
+    import numba
+
+    asked = []
+    for name in ("get_num_threads", "set_num_threads"):
+        real = getattr(numba, name)
+
+        def counted(*args, real=real, name=name):
+            asked.append(name)
+            return real(*args)
+
+        monkeypatch.setattr(numba, name, counted)
+    params = {"controller.mu[0]": [2.5, 7.5, 5.0, 11.0, 3.5, 6.0, 4.0, 8.0]}
+    mtnftc.simulate_many(short, params, threads=2)  # four calls
+    assert asked == ["get_num_threads", "set_num_threads", "set_num_threads"]  # and back
+
+
+def test_the_gil_is_handed_over_quickly_while_the_calls_run(short, monkeypatch):
+    # a runner back from a piece waited the switch interval (5 ms) for the helper's GIL
+    seen, real = [], batch.driver()
+
+    def run_many(*args):
+        seen.append(sys.getswitchinterval())
+        real.module.run_many(*args)
+
+    monkeypatch.setattr(batch, "driver", lambda: SimpleNamespace(module=SimpleNamespace(
+        run_many=run_many)))  # fmt: skip
+    before = sys.getswitchinterval()
+    mtnftc.simulate_many(short, {"controller.mu[0]": [2.5, 7.5, 5.0, 11.0]}, threads=2)
+    assert seen and max(seen) <= batch.SWITCH_INTERVAL < before
+    assert sys.getswitchinterval() == before
+    first, second = batch._handing_over(), batch._handing_over()
+    first.__enter__()
+    second.__enter__()  # another thread's batch
+    first.__exit__(None, None, None)
+    assert sys.getswitchinterval() == batch.SWITCH_INTERVAL  # the second block is open
+    second.__exit__(None, None, None)
+    assert sys.getswitchinterval() == before
+
+
+def test_a_call_does_not_wait_for_runners_busy_elsewhere(short):
+    # another thread's batch holds every runner: this call runs its pieces itself
+    runners, free = batch._runners(), threading.Event()
+    blockers = [runners.submit(free.wait, 60) for _ in range(runners._max_workers)]
+    try:
+        params = {"controller.mu[0]": [2.5, 7.5, 5.0, 11.0]}
+        res = batch.run_prepared(batch.prepare_many(short, params), 2)
+        assert not any(b.done() for b in blockers)  # returned while they still block
+    finally:
+        free.set()
+    assert set(res["status"]) == {"completed"}
+    _same(res, batch.run_prepared(batch.prepare_many(short, params), 1))
+
+
+def test_batches_of_two_threads_at_once(short):
+    params = {"controller.mu[0]": [2.5, 7.5, 5.0, 11.0, 3.5, 6.0]}
+    alone = mtnftc.simulate_many(short, params, threads=2)
+    with ThreadPoolExecutor(2) as pool:
+        both = list(pool.map(lambda _: mtnftc.simulate_many(short, params, threads=2), (0, 1)))
+    for res in both:
+        _same(res, alone)

@@ -1,9 +1,10 @@
-"""Many variants of one scenario structure in one compiled, parallel call.
+"""Many variants of one scenario structure in compiled calls, in parallel over the cores.
 
 :func:`simulate_many` takes either a list of scenarios of one structure (the same
 plant, external-fault and reference expressions) or one scenario with arrays of
-parameter values, runs every variant in the compiled engine's kernel with numba's
-``prange`` over the machine's cores, and returns the metrics of each variant.
+parameter values, runs every variant in the compiled engine's driver on the machine's
+cores (each call shared out a piece at a time between the calling thread and runner
+threads, :func:`_call`), and returns the metrics of each variant.
 
 The metrics are computed inside the compiled driver with the one rule set of every
 path (:mod:`mtnftc.simulation.engines.kernel.metrics`), on the same points as a single run (the
@@ -23,7 +24,7 @@ the batch has; one before the first call raises ``KeyboardInterrupt``.
 
 :func:`simulate_many` runs each call while a helper thread builds, checks and packs the
 next call's variants and makes the metrics of the call before (:func:`_pipeline`): the
-driver releases the GIL, so the Python work shares the cores with the driver's threads
+driver releases the GIL, so the Python work shares the cores with the compiled calls
 instead of running before them.
 """
 
@@ -34,9 +35,11 @@ import dataclasses
 import functools
 import gc
 import operator
+import sys
 import threading
 from collections.abc import Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import wait as futures_wait
 
 import numpy as np
 
@@ -55,7 +58,6 @@ __all__ = ["BatchResult", "PreparedBatch", "prepare_many", "run_prepared", "simu
 
 CHUNK = 256  # most variants per compiled call: Ctrl-C is honoured between calls (see _run)
 FIRST_CHUNK = 16  # simulate_many's first call's (see _slices)
-_CHUNKSIZE = 1
 
 
 @dataclasses.dataclass
@@ -418,33 +420,95 @@ def _records(arrays: tuple, p: int) -> tuple:
     return counters, infos, np.zeros((count, metric_size(p, arrays[-1].shape[1], n)))
 
 
-@contextlib.contextmanager
-def _numba_threads(threads: int | None):
-    """Run this thread's parallel calls on ``threads`` threads (default numba's).
+def _thread_count(threads: int | None) -> int:
+    """Return the threads a batch's calls run on: ``threads``, default numba's, at most numba's."""
+    import numba
 
-    Each thread takes the next variant as it finishes one (numba's chunk size 1): with
-    a preparing thread beside them, the threads do not run at one speed.
+    return min(threads or numba.get_num_threads(), numba.config.NUMBA_NUM_THREADS)
+
+
+@contextlib.contextmanager
+def _numba_threads(threads: int):
+    """Run this thread's parallel calls on ``threads`` threads (numba's count is per thread).
+
+    Set once per batch, before the helper has work: numba reads and sets the count
+    through calls that let go of the GIL, and this thread then waited for the helper
+    to give it back, Python's switch interval (5 ms) before every call.
     """
     import numba
 
-    old, size = numba.get_num_threads(), numba.get_parallel_chunksize()
-    numba.set_num_threads(min(threads or old, numba.config.NUMBA_NUM_THREADS))
-    numba.set_parallel_chunksize(_CHUNKSIZE)
+    old = numba.get_num_threads()
+    numba.set_num_threads(threads)
     try:
         yield
     finally:
-        numba.set_parallel_chunksize(size)
         numba.set_num_threads(old)
 
 
-def _call(arrays: tuple, tab, address: int, records: tuple, rows: slice) -> None:
-    """Run the variants ``rows`` of ``arrays`` in one compiled call, into ``records``.
+class _Pieces:
+    """The rows of one call, handed out a piece at a time to the threads that run them.
+
+    numba's OpenMP loop gives each thread one contiguous share of the rows before it
+    starts (a chunk size of 1 changes the chunks, not that), so a thread slowed by the
+    helper beside it, or given the longer variants, left the other core idle at the end
+    of every call. Here each thread takes the next piece as it finishes one: a quarter
+    of the rows left per thread at first, down to one variant, so the threads end
+    within about one variant of each other and take few pieces (each a compiled call,
+    and the GIL to make it). One thread takes every row at once.
+    """
+
+    def __init__(self, rows: range, threads: int):
+        self.next, self.stop, self.threads = rows.start, rows.stop, threads
+        self.lock, self.halted = threading.Lock(), False
+
+    def take(self) -> slice | None:
+        """Return the next piece's rows (None: none left, or the call was stopped)."""
+        with self.lock:
+            if self.halted or self.next >= self.stop:
+                return None
+            lo, left = self.next, self.stop - self.next
+            size = left if self.threads == 1 else max(1, left // (2 * self.threads))
+            self.next = lo + size
+            return slice(lo, self.next)
+
+    def halt(self) -> None:
+        """Let no thread take a piece any more (the pieces taken are run to their end)."""
+        with self.lock:
+            self.halted = True
+
+
+def _call(arrays: tuple, tab, address: int, records: tuple, rows: slice, threads: int) -> None:
+    """Run the variants ``rows`` of ``arrays`` on ``threads`` threads, into ``records``.
+
+    This thread (its numba thread count 1: :func:`_numba_threads`) and ``threads - 1``
+    runners (:func:`_runners`) take the rows a piece at a time (:class:`_Pieces`), each
+    piece one compiled call on one core. Returns once every piece taken has run.
 
     Raises
     ------
     KeyboardInterrupt
-        For a Ctrl-C, also one seen while numba called back into Python.
+        For a Ctrl-C (this thread's, or one a runner's call raised), also one seen while
+        numba called back into Python; the runners have stopped by then.
     """
+    pieces = _Pieces(range(*rows.indices(arrays[0].shape[0])), threads)
+    work = (arrays, tab, address, records, pieces)
+    with _handing_over():
+        helpers = [_runners().submit(_run_pieces, *work) for _ in range(threads - 1)]
+        try:
+            _run_pieces(*work)
+        finally:
+            pieces.halt()
+            _join(helpers)
+
+
+def _run_pieces(arrays: tuple, tab, address: int, records: tuple, pieces: _Pieces) -> None:
+    """Run pieces of ``pieces`` one after the other on this thread until none is left."""
+    while (rows := pieces.take()) is not None:
+        _piece(arrays, tab, address, records, rows)
+
+
+def _piece(arrays: tuple, tab, address: int, records: tuple, rows: slice) -> None:
+    """Run the variants ``rows`` of ``arrays`` in one compiled call, into ``records``."""
     try:
         driver().module.run_many(
             *(a[rows] for a in arrays), *method_arrays(tab), address, *(r[rows] for r in records)
@@ -455,15 +519,54 @@ def _call(arrays: tuple, tab, address: int, records: tuple, rows: slice) -> None
         raise KeyboardInterrupt from None
 
 
+def _join(futures: list) -> None:
+    """Wait for the runners' ``futures``, through a Ctrl-C (raised after); raise their error.
+
+    A runner not started yet (the runners busy with another thread's batch) is not
+    waited for: no piece is left for it.
+    """
+    started = [future for future in futures if not future.cancel()]
+    interrupted = False
+    while True:
+        try:
+            for future in started:
+                future.exception()
+            break
+        except KeyboardInterrupt:
+            interrupted = True
+    if interrupted:
+        raise KeyboardInterrupt
+    for future in started:
+        future.result()
+
+
+@functools.cache
+def _runners() -> ThreadPoolExecutor:
+    """Return the threads that run a call's pieces beside the calling one (made once).
+
+    Each runs its compiled calls on one thread (set once, as it starts). Shared by the
+    batches of every thread: a runner that starts after the other threads took every
+    piece finds none left and ends at once.
+    """
+    import numba
+
+    return ThreadPoolExecutor(
+        max(1, numba.config.NUMBA_NUM_THREADS - 1),
+        thread_name_prefix="mtnftc-run",
+        initializer=numba.set_num_threads,
+        initargs=(1,),
+    )
+
+
 def _run(arrays: tuple, tab, address: int, threads: int | None, p: int) -> tuple:
     records = _records(arrays, p)
     counters = records[0]
-    current = slice(0, 0)
+    current, threads = slice(0, 0), _thread_count(threads)
     try:
-        with _numba_threads(threads):
+        with _numba_threads(1):
             for lo in range(0, counters.shape[0], CHUNK):
                 current = slice(lo, lo + CHUNK)
-                _call(arrays, tab, address, records, current)
+                _call(arrays, tab, address, records, current, threads)
     except KeyboardInterrupt:
         # Python sees a Ctrl-C only once the compiled call it arrived in has returned, so
         # that sub-batch is dropped too: its variants, like those not run, keep
@@ -653,7 +756,9 @@ def simulate_many(
     with _collecting(False):
         source = _Variants(scenarios, params, options)
         _check_threads(threads)
-        return _pipeline(source, threads)
+        count = _thread_count(threads)  # numba's default: this thread's count, read first
+        with _numba_threads(1):
+            return _pipeline(source, count)
 
 
 def _check_threads(threads) -> None:
@@ -794,15 +899,21 @@ class _Chunk:
     records: tuple | None = None
 
 
-def _pipeline(source: _Variants, threads: int | None) -> BatchResult:
-    """Run a batch, each compiled call while a helper thread prepares the next.
+def _pipeline(source: _Variants, threads: int) -> BatchResult:
+    """Run a batch on ``threads`` threads, each compiled call while a helper prepares the next.
 
-    The compiled driver releases the GIL: while this thread runs one call's variants on
-    the cores, the helper builds, checks and packs the next call's and makes the
-    metrics of the call before, in Python. A Ctrl-C before the first call raises; after
-    it, the calls finished keep their metrics, the call it arrived in and those after
-    are ``interrupted`` (the variants not built yet are then built, and checked, for
-    their status). A check that fails raises once every variant is checked.
+    The compiled driver releases the GIL: while this thread (its numba thread count 1,
+    :func:`_call`) and the runners run one call's variants on the cores, the helper
+    builds, checks and packs the next call's and makes the metrics of the call before,
+    in Python. A Ctrl-C before the first call raises; after it, the calls finished keep
+    their metrics, the call it arrived in and those after are ``interrupted`` (the
+    variants not built yet are then built, and checked, for their status). A check that
+    fails raises once every variant is checked.
+
+    Between two calls this thread gives the helper its work (the metrics of the call
+    before, the call after next) last, right before the call, and the helper makes a
+    call's records too: a helper woken earlier took the GIL from this thread, and the
+    cores waited Python's switch interval (5 ms) for it back.
     """
     count, variants = source.count, [None] * source.count
     packer = _Packer()
@@ -811,44 +922,83 @@ def _pipeline(source: _Variants, threads: int | None) -> BatchResult:
     def prepare(rows: slice, packing: bool = True) -> _Chunk:
         variants[rows] = source.build(rows.start, rows.stop)
         valid = packer.check(variants, range(rows.start, rows.stop))
-        return _Chunk(rows, valid, packer.pack(variants, valid) if packing else None)
+        arrays = packer.pack(variants, valid) if packing else None
+        records = None if arrays is None else _records(arrays, packer.first.p)
+        return _Chunk(rows, valid, arrays, records)
 
     def metrics(chunk: _Chunk) -> list:
         return _rows(variants, chunk.valid, chunk.records, packer.label)
 
-    ran: list[tuple[_Chunk, object]] = []  # the calls finished, and their metrics (futures)
+    ran: list[list] = []  # the calls finished: [chunk, its metrics (a future, or None)]
+    given: list = []  # every future of the helper's
+    helper = _helper()
+
+    def give(work, *args):
+        given.append(helper.submit(work, *args))
+        return given[-1]
+
     started = False
-    pool = ThreadPoolExecutor(1, thread_name_prefix="mtnftc-batch")
     try:
-        with _numba_threads(threads):
-            following = pool.submit(prepare, slices[0])
-            for k in range(len(slices)):
-                chunk = following.result()
-                if k + 1 < len(slices):
-                    following = pool.submit(prepare, slices[k + 1])
-                if chunk.arrays is None:
-                    continue
-                started, records = True, _records(chunk.arrays, packer.first.p)
-                _call(chunk.arrays, packer.method[0], packer.loaded.address, records, slice(None))
-                chunk.records = records
-                ran.append((chunk, pool.submit(metrics, chunk)))
+        following = give(prepare, slices[0])
+        for k in range(len(slices)):
+            chunk = following.result()
+            if ran and ran[-1][1] is None:  # the metrics of the call before
+                ran[-1][1] = give(metrics, ran[-1][0])
+            if k + 1 < len(slices):
+                following = give(prepare, slices[k + 1])
+            if chunk.records is not None:
+                started, tab, address = True, packer.method[0], packer.loaded.address
+                _call(chunk.arrays, tab, address, chunk.records, slice(None), threads)
+                ran.append([chunk, None])
     except KeyboardInterrupt:
-        pool.shutdown(wait=True, cancel_futures=True)
+        _settle(given)
         if not started:
             raise
         for rows in slices:  # the variants not built: each one's status (and the checks)
             if variants[rows.stop - 1] is None:
                 prepare(rows, packing=False)
     finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+        _settle(given)
     packer.raise_failure()
-    rows: list = [None] * count
-    for chunk, made in ran:
-        done = made.done() and not made.cancelled()
-        for i, row in zip(chunk.valid, made.result() if done else metrics(chunk), strict=True):
-            rows[i] = row
+    rows = _kept_rows(ran, count, metrics)
     return BatchResult(_metrics(variants, rows, packer.first.p if packer.first else 0),
                        source.arrays, packer.label or "compiled")  # fmt: skip
+
+
+def _kept_rows(ran: list, count: int, metrics) -> list:
+    """Return each variant's metrics from the calls ``ran`` (None: not run).
+
+    ``metrics`` makes those of a call the helper has not made.
+    """
+    rows: list = [None] * count
+    for chunk, made in ran:
+        done = made is not None and made.done() and not made.cancelled()
+        for i, row in zip(chunk.valid, made.result() if done else metrics(chunk), strict=True):
+            rows[i] = row
+    return rows
+
+
+_HELPERS = threading.local()
+
+
+def _helper() -> ThreadPoolExecutor:
+    """Return this thread's helper for :func:`_pipeline` (made by its first batch, then kept).
+
+    A thread started per batch cost a search of many small batches (a falsification's)
+    a thread start each; the helper ends with the thread that made it (its executor is
+    then collected, and the idle worker told to stop).
+    """
+    pool = getattr(_HELPERS, "pool", None)
+    if pool is None:
+        pool = _HELPERS.pool = ThreadPoolExecutor(1, thread_name_prefix="mtnftc-batch")
+    return pool
+
+
+def _settle(futures: list) -> None:
+    """Cancel the futures not started and wait for those running (their errors are theirs)."""
+    for future in futures:
+        future.cancel()
+    futures_wait(futures)
 
 
 @dataclasses.dataclass
@@ -912,6 +1062,38 @@ def _collecting(on: bool):
 _GC_LOCK = threading.Lock()
 _blocks_open = 0  # the _collecting blocks open, in any thread
 _was_enabled = True  # the collector's state before the first of them
+
+SWITCH_INTERVAL = 0.0005
+"""Python's switch interval (s) while a batch's compiled calls run (:func:`_handing_over`)."""
+
+
+@contextlib.contextmanager
+def _handing_over():
+    """Let a thread wait at most :data:`SWITCH_INTERVAL` for the GIL in the block.
+
+    A thread back from a compiled piece needs the GIL to start the next, and Python
+    makes the thread holding it (a helper preparing variants) let go only after the
+    switch interval, 5 ms by default, a core idle meanwhile. The interval is the
+    process's: it is set while any block is open, in any thread, and then set back
+    to what it was before the first (:func:`_collecting`'s rule).
+    """
+    global _handovers_open, _interval_before
+    with _GC_LOCK:
+        if _handovers_open == 0:
+            _interval_before = sys.getswitchinterval()
+            sys.setswitchinterval(min(_interval_before, SWITCH_INTERVAL))
+        _handovers_open += 1
+    try:
+        yield
+    finally:
+        with _GC_LOCK:
+            _handovers_open -= 1
+            if _handovers_open == 0:
+                sys.setswitchinterval(_interval_before)
+
+
+_handovers_open = 0  # the _handing_over blocks open, in any thread
+_interval_before = 0.005  # the switch interval before the first of them
 
 
 def _prepare(scenarios, params, threads, options: dict) -> PreparedBatch:
