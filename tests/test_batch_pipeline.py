@@ -281,3 +281,52 @@ def test_batches_of_two_threads_at_once(short):
         both = list(pool.map(lambda _: mtnftc.simulate_many(short, params, threads=2), (0, 1)))
     for res in both:
         _same(res, alone)
+
+
+_WORKQUEUE_BATCH = """
+import json, multiprocessing
+import numba, numpy as np, mtnftc
+sc = mtnftc.load_scenario("paper-example-1").with_options(t_final=1.5)
+P = {"actuators.faults[0].w": np.linspace(0.35, 0.85, 6)}
+def margins(_=None):
+    b = mtnftc.simulate_many(sc, P, threads=2)
+    return [float(v) for v in b["min_funnel_margin"]]
+if __name__ == "__main__":
+    here = margins()
+    with multiprocessing.get_context("fork").Pool(1) as pool:  # after a batch here
+        child = pool.map_async(margins, [0]).get(timeout=120)[0]
+    print(json.dumps([numba.threading_layer(), here, child]))
+"""
+
+
+def test_a_threading_layer_that_takes_one_caller_runs_the_batch_as_one_call(short, tmp_path):
+    # numba's own workqueue layer (where neither OpenMP nor TBB is installed) ends the
+    # process when two threads launch parallel calls at once: a batch's call is not
+    # shared out in pieces there, but split by numba, with the same metrics
+    import json
+    import os
+    import subprocess
+
+    # (a process forked after a batch, which that layer allows, gets threads of its own:
+    # the copies of the parent's runners and helper would never run its work)
+    script = tmp_path / "batch.py"
+    script.write_text(_WORKQUEUE_BATCH, encoding="utf-8")
+    env = dict(os.environ, NUMBA_THREADING_LAYER="workqueue")
+    run = subprocess.run(
+        [sys.executable, str(script)], env=env, capture_output=True, text=True, timeout=240
+    )
+    assert run.returncode == 0, run.stderr[-2000:]
+    layer, there, child = json.loads(run.stdout.strip().splitlines()[-1])
+    assert layer == "workqueue"
+    here = mtnftc.simulate_many(
+        short, {"actuators.faults[0].w": np.linspace(0.35, 0.85, 6)}, threads=2
+    )
+    assert there == child == [float(v) for v in here["min_funnel_margin"]]
+
+
+def test_the_calling_thread_keeps_numba_s_split_where_calls_cannot_be_shared(monkeypatch):
+    monkeypatch.setattr(batch, "_concurrent_calls", lambda: False)
+    assert batch._sharing(2) == (2, 1)
+    assert batch._sharing(1) == (1, 1)
+    monkeypatch.setattr(batch, "_concurrent_calls", lambda: True)
+    assert batch._sharing(2) == (1, 2)

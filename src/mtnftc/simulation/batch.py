@@ -35,6 +35,7 @@ import dataclasses
 import functools
 import gc
 import operator
+import os
 import sys
 import threading
 from collections.abc import Mapping, Sequence
@@ -427,6 +428,36 @@ def _thread_count(threads: int | None) -> int:
     return min(threads or numba.get_num_threads(), numba.config.NUMBA_NUM_THREADS)
 
 
+@functools.cache
+def _concurrent_calls() -> bool:
+    """Whether numba's threading layer takes parallel calls from several threads at once.
+
+    OpenMP's and TBB's do. numba's own ``workqueue`` layer, which numba uses where
+    neither is installed (no ``libgomp``, no ``tbb``), ends the process when a second
+    thread launches a parallel call while one runs; there a call is not shared out in
+    pieces (:func:`_call`) but split by numba over the threads, as one call.
+    """
+    import numba
+
+    numba.get_num_threads()  # starts the threading layer, which threading_layer() names
+    try:
+        return numba.threading_layer() in ("omp", "tbb")
+    except ValueError:  # no layer started: none to share with
+        return False
+
+
+def _sharing(threads: int) -> tuple[int, int]:
+    """Return the calling thread's numba thread count and how many threads share a call.
+
+    ``(1, threads)``: the call's pieces shared by this thread and ``threads - 1`` runners
+    (:func:`_call`); ``(threads, 1)`` where the threading layer cannot take calls from
+    several threads (:func:`_concurrent_calls`): one piece, numba's split.
+    """
+    if threads > 1 and not _concurrent_calls():
+        return threads, 1
+    return 1, threads
+
+
 @contextlib.contextmanager
 def _numba_threads(threads: int):
     """Run this thread's parallel calls on ``threads`` threads (numba's count is per thread).
@@ -561,12 +592,13 @@ def _runners() -> ThreadPoolExecutor:
 def _run(arrays: tuple, tab, address: int, threads: int | None, p: int) -> tuple:
     records = _records(arrays, p)
     counters = records[0]
-    current, threads = slice(0, 0), _thread_count(threads)
+    current = slice(0, 0)
+    own, sharing = _sharing(_thread_count(threads))
     try:
-        with _numba_threads(1):
+        with _numba_threads(own):
             for lo in range(0, counters.shape[0], CHUNK):
                 current = slice(lo, lo + CHUNK)
-                _call(arrays, tab, address, records, current, threads)
+                _call(arrays, tab, address, records, current, sharing)
     except KeyboardInterrupt:
         # Python sees a Ctrl-C only once the compiled call it arrived in has returned, so
         # that sub-batch is dropped too: its variants, like those not run, keep
@@ -756,9 +788,10 @@ def simulate_many(
     with _collecting(False):
         source = _Variants(scenarios, params, options)
         _check_threads(threads)
-        count = _thread_count(threads)  # numba's default: this thread's count, read first
-        with _numba_threads(1):
-            return _pipeline(source, count)
+        # numba's default: this thread's count, read before it is set
+        own, sharing = _sharing(_thread_count(threads))
+        with _numba_threads(own):
+            return _pipeline(source, sharing)
 
 
 def _check_threads(threads) -> None:
@@ -992,6 +1025,22 @@ def _helper() -> ThreadPoolExecutor:
     if pool is None:
         pool = _HELPERS.pool = ThreadPoolExecutor(1, thread_name_prefix="mtnftc-batch")
     return pool
+
+
+def _forget_threads() -> None:
+    """Forget the runners and helpers in a forked child: their threads stayed in the parent.
+
+    A child's copy of an executor still counts the parent's threads as its own, so work
+    given to it would never run (a batch in the child would wait for its helper for
+    ever). numba's ``workqueue`` and TBB layers can run in a child forked after a
+    batch; GNU OpenMP ends such a child itself.
+    """
+    global _HELPERS
+    _HELPERS = threading.local()
+    _runners.cache_clear()
+
+
+os.register_at_fork(after_in_child=_forget_threads)
 
 
 def _settle(futures: list) -> None:
