@@ -67,6 +67,24 @@ def cache(tmp_path, warm_driver) -> Path:
     return root
 
 
+@pytest.fixture(scope="module")
+def shape_cache(tmp_path_factory, warm_driver) -> tuple[Path, dict]:
+    """A cache folder holding SHAPE's model, and the run that compiled it (made once)."""
+    root = tmp_path_factory.mktemp("shape") / "cache"
+    root.mkdir(mode=0o700)
+    shutil.copytree(warm_driver, root / "driver")
+    return root, _run(root, SHAPE)
+
+
+@pytest.fixture
+def compiled(tmp_path, shape_cache) -> tuple[Path, dict]:
+    """A copy of :func:`shape_cache` of its own, to damage, and the run that compiled it."""
+    source, first = shape_cache
+    root = tmp_path / "cache"
+    shutil.copytree(source, root)  # the files' times too: the index's stamps hold
+    return root, first
+
+
 def _run(cache: Path, *overrides: str, extra_env: dict | None = None, script: str = RUN) -> dict:
     env = {**os.environ, "MTNFTC_CACHE_DIR": str(cache), **(extra_env or {})}
     proc = subprocess.run(
@@ -98,8 +116,8 @@ def test_a_new_structure_compiles_then_loads(cache):
 
 
 @pytest.mark.parametrize("damage", ["truncate", "garble", "delete-index"])
-def test_a_damaged_entry_is_rebuilt_once(cache, damage):
-    first = _run(cache, SHAPE)
+def test_a_damaged_entry_is_rebuilt_once(compiled, damage):
+    cache, first = compiled
     files = _numba_files(cache)
     assert files
     for f in files:
@@ -125,8 +143,8 @@ class _Payload:
         return (Path.touch, (self.marker,))
 
 
-def test_a_crafted_pickle_is_never_loaded(cache, tmp_path):
-    _run(cache, SHAPE)
+def test_a_crafted_pickle_is_never_loaded(compiled, tmp_path):
+    cache = compiled[0]
     marker = tmp_path / "pwned"
     for f in _numba_files(cache):
         f.write_bytes(pickle.dumps(_Payload(marker)))

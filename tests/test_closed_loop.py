@@ -325,7 +325,10 @@ def test_fault_unaware_runs():
 def test_integrator_accuracy(name, t_final, bound, full_runs):
     sc = load_scenario(name)
     default = run(sc, t_final=t_final) if t_final != 50.0 else full_runs[name]
-    tight = run(sc, t_final=t_final, rtol=1e-10, atol=1e-12)
+    # the near-exact solution from the compiled engine (its own RK45, which agrees with
+    # this one to 1e-9 at equal tolerances, test_compiled.py): 0.2 s where the
+    # reference engine took 10-15 s at this tolerance, with the same errors to 3 digits
+    tight = simulate(sc, engine="compiled", t_final=t_final, rtol=1e-10, atol=1e-12)
     assert tight.status == default.status == "completed"
     np.testing.assert_array_equal(default.t, tight.t)  # the shared output grid
     err = np.max(np.abs(default["y"] - tight["y"]))
