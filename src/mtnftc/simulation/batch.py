@@ -1083,66 +1083,63 @@ def prepare_many(
         return _prepare(scenarios, params, threads, option_changes(options, method, dt))
 
 
-@contextlib.contextmanager
+class _HeldSetting:
+    """A process-wide setting that blocks change, set back once the last block has ended.
+
+    Blocks may overlap (batches in several threads): whichever way they interleave, the
+    setting is what it was before the first once the last has ended.
+    """
+
+    _lock = threading.Lock()  # one for every setting: blocks are opened rarely
+
+    def __init__(self, read, write):
+        self._read, self._write = read, write
+        self._open, self._before = 0, None
+
+    @contextlib.contextmanager
+    def held(self, value):
+        """Hold the setting at ``value`` in the block."""
+        with self._lock:
+            if self._open == 0:
+                self._before = self._read()
+            self._open += 1
+            self._write(value)
+        try:
+            yield
+        finally:
+            with self._lock:
+                self._open -= 1
+                if self._open == 0:
+                    self._write(self._before)
+
+
+_COLLECTOR = _HeldSetting(gc.isenabled, lambda on: (gc.enable if on else gc.disable)())
+_SWITCH = _HeldSetting(sys.getswitchinterval, sys.setswitchinterval)
+
+
 def _collecting(on: bool):
     """Switch Python's cyclic garbage collector on or off in the block (then as it was).
 
     A batch builds some fifty objects per variant, all of them kept (the variants and
     their arrays), and the collector's passes over them found nothing and cost a tenth
-    of the preparation; any garbage is collected after the block. Blocks may overlap
-    (batches prepared in several threads): the collector is as it was before the
-    first once the last has ended, however they interleave.
+    of the preparation; any garbage is collected after the block.
     """
-    global _blocks_open, _was_enabled
-    with _GC_LOCK:
-        if _blocks_open == 0:
-            _was_enabled = gc.isenabled()
-        _blocks_open += 1
-        (gc.enable if on else gc.disable)()
-    try:
-        yield
-    finally:
-        with _GC_LOCK:
-            _blocks_open -= 1
-            if _blocks_open == 0:
-                (gc.enable if _was_enabled else gc.disable)()
+    return _COLLECTOR.held(on)
 
-
-_GC_LOCK = threading.Lock()
-_blocks_open = 0  # the _collecting blocks open, in any thread
-_was_enabled = True  # the collector's state before the first of them
 
 SWITCH_INTERVAL = 0.0005
 """Python's switch interval (s) while a batch's compiled calls run (:func:`_handing_over`)."""
 
 
-@contextlib.contextmanager
 def _handing_over():
     """Let a thread wait at most :data:`SWITCH_INTERVAL` for the GIL in the block.
 
     A thread back from a compiled piece needs the GIL to start the next, and Python
     makes the thread holding it (a helper preparing variants) let go only after the
     switch interval, 5 ms by default, a core idle meanwhile. The interval is the
-    process's: it is set while any block is open, in any thread, and then set back
-    to what it was before the first (:func:`_collecting`'s rule).
+    process's (:class:`_HeldSetting`); a shorter one already set is kept.
     """
-    global _handovers_open, _interval_before
-    with _GC_LOCK:
-        if _handovers_open == 0:
-            _interval_before = sys.getswitchinterval()
-            sys.setswitchinterval(min(_interval_before, SWITCH_INTERVAL))
-        _handovers_open += 1
-    try:
-        yield
-    finally:
-        with _GC_LOCK:
-            _handovers_open -= 1
-            if _handovers_open == 0:
-                sys.setswitchinterval(_interval_before)
-
-
-_handovers_open = 0  # the _handing_over blocks open, in any thread
-_interval_before = 0.005  # the switch interval before the first of them
+    return _SWITCH.held(min(sys.getswitchinterval(), SWITCH_INTERVAL))
 
 
 def _prepare(scenarios, params, threads, options: dict) -> PreparedBatch:
