@@ -112,7 +112,8 @@ def prepare(names: tuple[str, ...], d: int = 1, population: int = 1) -> None:
     """Ready what optimisers ``names`` need, once per process, before a search's clock starts.
 
     Their imports, and what each loads on first use: CMA-ES's evaluated options for a
-    search of ``d`` coordinates and ``population`` (:func:`_cma_options`, 8 ms), the Sobol
+    search of ``d`` coordinates (more than ``CMA_PURE_MAX``; fewer need ``cma.purecma``
+    only) and ``population`` (:func:`_cma_options`, 8 ms), the Sobol
     engine's direction numbers (20 ms). A search's own setup (a new strategy, engine or
     solver) stays in its time.
     """
