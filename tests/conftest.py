@@ -61,3 +61,34 @@ def sigint_default():
     as a command started from a terminal has it.
     """
     return _sigint_default
+
+
+class CountedCalls:
+    """A batch's compiled calls (``batch._call``, on all threads), counted.
+
+    With ``stop_at``, a Ctrl-C is seen as that call returns: Python sees a Ctrl-C that
+    arrived during a compiled call only once the call has returned, so the call has
+    then run its whole sub-batch (on every thread, its pieces).
+    """
+
+    def __init__(self, real, stop_at: int):
+        self.real, self.calls, self.stop_at = real, 0, stop_at
+
+    def __call__(self, *args):
+        self.calls += 1
+        self.real(*args)
+        if self.calls == self.stop_at:
+            raise KeyboardInterrupt
+
+
+@pytest.fixture
+def count_calls(monkeypatch):
+    """Return ``count(stop_at=0)``, which counts the batch's calls from then on."""
+    from mtnftc.simulation import batch
+
+    def count(stop_at: int = 0) -> CountedCalls:
+        fake = CountedCalls(batch._call, stop_at)
+        monkeypatch.setattr(batch, "_call", fake)
+        return fake
+
+    return count

@@ -38,19 +38,6 @@ def small_calls(monkeypatch):
     monkeypatch.setattr(batch, "FIRST_CHUNK", 2)
 
 
-class _CountingCalls:
-    """A batch's compiled calls (on all threads), counted; a Ctrl-C as call ``stop_at`` returns."""
-
-    def __init__(self, stop_at: int = 0):
-        self.real, self.calls, self.stop_at = batch._call, 0, stop_at
-
-    def __call__(self, *args):
-        self.calls += 1
-        self.real(*args)
-        if self.calls == self.stop_at:
-            raise KeyboardInterrupt
-
-
 def test_the_calls_double_then_halve():
     sizes = [s.stop - s.start for s in batch._slices(1000, 256)]
     assert sizes == [16, 32, 64, 128, 256, 252, 126, 63, 32, 16, 15]
@@ -71,14 +58,13 @@ def _same(a: batch.BatchResult, b: batch.BatchResult) -> None:
             np.testing.assert_array_equal(value, b.metrics[key], err_msg=key)
 
 
-def test_the_pipelined_batch_is_the_prepared_batch(short, small_calls, monkeypatch):
+def test_the_pipelined_batch_is_the_prepared_batch(short, small_calls, count_calls):
     params = {
         "switching.dwell": [1.3, 0.7, -1.0, 0.45, 0.9],  # -1: an invalid variant
         "controller.mu[0]": [2.5, 7.5, 5.0, 11.0, 3.5],
         "actuators.faults[0].time": [0.4, 1.1, 0.8, 0.25, 0.6],
     }
-    fake = _CountingCalls()
-    monkeypatch.setattr(batch, "_call", fake)
+    fake = count_calls()
     piped = mtnftc.simulate_many(short, params, threads=2)
     assert fake.calls == 3  # 2, 2 and 1 variants, the invalid one not sent
     whole = batch.run_prepared(batch.prepare_many(short, params), 2)
@@ -104,10 +90,9 @@ def test_a_batch_raises_the_first_failure_of_the_checks_wherever_it_lies(short, 
 
 
 def test_a_ctrl_c_keeps_the_calls_before_and_the_status_of_the_rest(
-    short, small_calls, monkeypatch
+    short, small_calls, count_calls
 ):
-    fake = _CountingCalls(stop_at=2)
-    monkeypatch.setattr(batch, "_call", fake)
+    fake = count_calls(stop_at=2)
     mu = [2.5, 7.5, 5.0, 11.0, 3.5, 6.0, 4.0, 8.0, 9.0]
     dwell = [1.0] * 8 + [-1.0]  # the last variant invalid, in a call never prepared
     res = mtnftc.simulate_many(short, {"controller.mu[0]": mu, "switching.dwell": dwell})

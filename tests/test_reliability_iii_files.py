@@ -131,35 +131,11 @@ def _is_fifo(path: Path) -> bool:
 # -- 1: a Ctrl-C is never lost ---------------------------------------------------------------
 
 
-class _InterruptingCalls:
-    """A batch's compiled calls, with a Ctrl-C seen when the ``stop_at``-th one returns.
-
-    Python sees a Ctrl-C that arrived during a compiled call only once the call has
-    returned: the call has then run its whole sub-batch (on every thread, its pieces).
-    """
-
-    def __init__(self, stop_at: int):
-        self.real = batch._call
-        self.calls, self.stop_at = 0, stop_at
-
-    def __call__(self, *args):
-        self.calls += 1
-        self.real(*args)
-        if self.calls == self.stop_at:
-            raise KeyboardInterrupt
-
-
-def _interrupt_batches(monkeypatch, stop_at: int) -> _InterruptingCalls:
-    fake = _InterruptingCalls(stop_at)
-    monkeypatch.setattr(batch, "_call", fake)
-    return fake
-
-
 @pytest.mark.parametrize(("count", "kept"), [(5, 4), (2, 0)])  # the last of 3, the only one
-def test_ctrl_c_in_the_last_sub_batch(monkeypatch, count, kept):
+def test_ctrl_c_in_the_last_sub_batch(monkeypatch, count_calls, count, kept):
     sc = mtnftc.load_scenario("paper-example-1", SHORT)
     monkeypatch.setattr(batch, "CHUNK", 2)
-    fake = _interrupt_batches(monkeypatch, stop_at=(count + 1) // 2)  # the last call
+    fake = count_calls(stop_at=(count + 1) // 2)  # the last call
     res = mtnftc.simulate_many(sc, {"controller.mu[0]": np.linspace(3.0, 9.0, count)})
     assert fake.calls == (count + 1) // 2
     assert res.interrupted
@@ -227,9 +203,9 @@ bounds = [2.5, 20.0]
     return spec
 
 
-def test_ctrl_c_in_a_tune_generation(tmp_path, monkeypatch):
+def test_ctrl_c_in_a_tune_generation(tmp_path, count_calls):
     spec = _tune_spec(tmp_path, SHORT, popsize=6, maxiter=8)
-    _interrupt_batches(monkeypatch, stop_at=3)  # in a generation's batch (a single sub-batch)
+    count_calls(stop_at=3)  # in a generation's batch (a single sub-batch)
     out = tmp_path / "out"
     res = invoke("tune", spec, "--out", out)
     assert res.exit_code == 130, res.output
@@ -240,14 +216,14 @@ def test_ctrl_c_in_a_tune_generation(tmp_path, monkeypatch):
     assert summary["generations"] < 8
 
 
-def test_ctrl_c_in_a_boundary_search(tmp_path, monkeypatch):
+def test_ctrl_c_in_a_boundary_search(tmp_path, count_calls):
     spec = tmp_path / "sweep.toml"
     spec.write_text(
         'scenario = "paper-example-1"\nset = ["simulation.t_final=2"]\n\n'
         '[[axis]]\npath = "controller.mu[0]"\nvalues = [2.5, 20.0]\n',
         encoding="utf-8",
     )
-    _interrupt_batches(monkeypatch, stop_at=1)
+    count_calls(stop_at=1)
     out = tmp_path / "b"
     res = invoke("sweep", spec, "--out", out, "--boundary", "controller.mu[0]")
     assert res.exit_code == 130, res.output
