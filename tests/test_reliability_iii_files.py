@@ -271,9 +271,11 @@ def test_pid_tuning_interrupted(monkeypatch):
         mtnftc.compare(sc, ["mtn-ftc", "pid"], timing=False)
 
 
+# A chunk of 24 runs of 500 s takes about 1 s on 2 cores, the signal comes 0.2 s into
+# the second (at 150 s a chunk took 0.2-0.4 s, and the second could end before it).
 SWEEP_SPEC = """\
 scenario = "paper-example-1"
-set = ["simulation.t_final=150"]
+set = ["simulation.t_final=500", "simulation.output_dt=0.1"]
 chunk = 24
 
 [[axis]]
